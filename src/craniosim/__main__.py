@@ -1,0 +1,5 @@
+"""``python -m craniosim``."""
+
+from .cli import main
+
+raise SystemExit(main())
