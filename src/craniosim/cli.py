@@ -1,0 +1,517 @@
+"""The ``craniosim`` command line: a thin layer over the public API.
+
+Every command reports a bad input as one line ``craniosim: error: ...`` on stderr and
+exits with status 2, leaving no partial output. Each subcommand has an ``_add_<name>``
+function that declares its options and a ``_run_<name>`` function that calls the API.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from . import __version__
+from .errors import CraniosimError
+
+log = logging.getLogger("craniosim")
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with usage errors reported in the project's one-line style (exit 2)."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        sys.stderr.write(f"craniosim: error: {message}\n")
+        raise SystemExit(2)
+
+
+def _triple(text: str) -> tuple[float, float, float]:
+    """Parse ``X,Y,Z`` (mm) into a float triple."""
+    parts = text.replace(" ", "").split(",")
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError(f"expected X,Y,Z in mm, got {text!r}")
+    try:
+        return tuple(float(p) for p in parts)  # type: ignore[return-value]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected X,Y,Z in mm, got {text!r}") from None
+
+
+def _pair(text: str) -> tuple[float, float]:
+    """Parse ``A,B`` into a float pair."""
+    parts = text.replace(" ", "").split(",")
+    if len(parts) != 2:
+        raise argparse.ArgumentTypeError(f"expected two numbers A,B, got {text!r}")
+    try:
+        return float(parts[0]), float(parts[1])
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected two numbers A,B, got {text!r}") from None
+
+
+# ---------------------------------------------------------------------------------------
+# Input options shared by every command that reads a CT.
+
+
+def _add_input_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("ct", help="a CT: DICOM folder, .nii/.nii.gz, .nrrd/.nhdr, .mha/.mhd, or 'phantom'")
+    p.add_argument("--series", metavar="UID", help="DICOM SeriesInstanceUID to read (default: the CT series with most slices)")
+    p.add_argument("--rescale", type=_pair, metavar="SLOPE,INTERCEPT", help="map stored values to HU as slope*v+intercept")
+    p.add_argument("--force", action="store_true", help="accept a non-CT modality or an image that fails the HU sanity check")
+
+
+def _load_input(args: argparse.Namespace):
+    """Load the CT named on the command line (or the built-in phantom)."""
+    from .volume import load_ct
+
+    if args.ct == "phantom":
+        from .phantom import make_phantom
+
+        return make_phantom().volume
+    return load_ct(args.ct, series=args.series, rescale=args.rescale, force=args.force)
+
+
+# ---------------------------------------------------------------------------------------
+# craniosim phantom
+
+
+def _add_phantom(sub) -> None:
+    p = sub.add_parser("phantom", help="write the built-in synthetic head CT")
+    p.add_argument("out", help="output image: .nii.gz, .nii, .nrrd or .mha")
+    p.add_argument("--spacing", type=float, default=1.0, help="voxel size in mm (default 1.0)")
+
+
+def _run_phantom(args: argparse.Namespace) -> int:
+    from .phantom import make_phantom
+    from .volume import save_volume
+
+    save_volume(make_phantom(spacing=args.spacing).volume, args.out)
+    return 0
+
+
+# ---------------------------------------------------------------------------------------
+# Progress on a terminal
+
+
+class _Progress:
+    """Stage messages on stderr (only on a terminal, and not with --quiet); timings with -v."""
+
+    def __init__(self, quiet: bool) -> None:
+        self.show = not quiet and sys.stderr.isatty()
+        self.t0 = time.perf_counter()
+
+    def __call__(self, text: str) -> None:
+        log.info("%6.2f s  %s", time.perf_counter() - self.t0, text)
+        if self.show and not log.isEnabledFor(logging.INFO):
+            sys.stderr.write(f"\r\033[K[{time.perf_counter() - self.t0:6.1f} s] {text}")
+            sys.stderr.flush()
+
+    def done(self) -> None:
+        if self.show and not log.isEnabledFor(logging.INFO):
+            sys.stderr.write("\r\033[K")
+            sys.stderr.flush()
+
+
+def _write_json(path, data: dict) -> None:
+    path.write_text(json.dumps(data, indent=2, default=_json_default))
+
+
+def _json_default(x):
+    import numpy as np
+
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, np.generic):
+        return x.item()
+    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
+
+
+# ---------------------------------------------------------------------------------------
+# craniosim surfaces
+
+
+def _add_segment_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("segmentation and surfaces")
+    g.add_argument("--skin-hu", type=float, default=-300.0, help="air/tissue threshold in HU (default -300)")
+    g.add_argument("--bone-hu", type=float, default=250.0, help="bone threshold in HU (default 250)")
+    g.add_argument("--shoulder-cut-z", type=float, metavar="Z", help="drop everything below this LPS z (mm)")
+    g.add_argument("--mandible-plane", nargs=2, type=_triple, action="append", metavar=("POINT", "NORMAL"),
+                   help="manual mandible split: bone on the NORMAL side of every such plane is mandible (repeatable)")
+    g.add_argument("--skin-faces", type=int, default=10000, help="skin triangles after decimation (0: full resolution)")
+    g.add_argument("--bone-faces", type=int, default=20000, help="bone triangles after decimation (0: full resolution)")
+    g.add_argument("--smooth-iterations", type=int, default=20, help="non-shrinking smoothing iterations (default 20)")
+
+
+def _segment_kwargs(args: argparse.Namespace) -> dict:
+    return {
+        "skin_hu": args.skin_hu,
+        "bone_hu": args.bone_hu,
+        "shoulder_cut_z": args.shoulder_cut_z,
+        "mandible_planes": args.mandible_plane,
+    }
+
+
+def _surface_kwargs(args: argparse.Namespace) -> dict:
+    return {"skin_faces": args.skin_faces, "bone_faces": args.bone_faces, "smooth_iterations": args.smooth_iterations}
+
+
+def _add_surfaces(sub) -> None:
+    p = sub.add_parser("surfaces", help="segment a CT and write skin, bone and mandible meshes")
+    _add_input_args(p)
+    _add_segment_args(p)
+    p.add_argument("--out", required=True, help="output folder")
+
+
+def _run_surfaces(args: argparse.Namespace) -> int:
+    from ._output import atomic_dir
+    from .segment import PIECE_MANDIBLE, PIECE_SKULL, segment
+    from .surface import Mesh, extract_surfaces, mesh_quality, save_mesh
+
+    prog = _Progress(args.quiet)
+    timing = {}
+    t = time.perf_counter()
+    prog("loading CT")
+    vol = _load_input(args)
+    timing["load"] = time.perf_counter() - t
+    t = time.perf_counter()
+    prog("segmenting skin and bone")
+    seg = segment(vol, **_segment_kwargs(args))
+    timing["segment"] = time.perf_counter() - t
+    t = time.perf_counter()
+    prog("extracting surfaces")
+    surf = extract_surfaces(vol, seg, **_surface_kwargs(args))
+    timing["surfaces"] = time.perf_counter() - t
+    meshes = {"skin": surf.skin, "bone": surf.bone}
+    for name, pid in (("mandible", PIECE_MANDIBLE), ("skull", PIECE_SKULL)):
+        f = surf.bone.faces[surf.bone_piece == pid]
+        used, inv = np.unique(f, return_inverse=True)
+        meshes[name] = Mesh(surf.bone.vertices[used], inv.reshape(-1, 3))
+    prog("writing meshes")
+    with atomic_dir(args.out) as tmp:
+        for name, mesh in meshes.items():
+            for ext in (".ply", ".stl"):
+                save_mesh(mesh, tmp / f"{name}{ext}")
+        summary = {
+            "input": vol.metadata,
+            "thresholds_hu": {"skin": seg.skin_hu, "bone": seg.bone_hu},
+            "segmentation": seg.info,
+            "meshes": {name: mesh_quality(mesh) for name, mesh in meshes.items()},
+            "timing_s": timing,
+            "coordinates": "LPS patient frame, millimetres",
+        }
+        _write_json(tmp / "summary.json", summary)
+    prog.done()
+    if not args.quiet:
+        q = summary["meshes"]
+        print(f"skin {q['skin']['vertices']} vertices / {q['skin']['faces']} triangles; bone {q['bone']['faces']} "
+              f"triangles (mandible {q['mandible']['faces']}) -> {args.out}")
+    return 0
+
+
+# ---------------------------------------------------------------------------------------
+# craniosim build
+
+
+def _add_tissue_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("tissue model")
+    g.add_argument("--lip-z", type=float, metavar="Z", help="lip level (stomion height, LPS z mm); default: found automatically")
+    g.add_argument("--upper-centre", type=_triple, metavar="X,Y,Z", help="ray centre in the upper jaw (LPS mm); default: automatic")
+    g.add_argument("--lower-centre", type=_triple, metavar="X,Y,Z", help="ray centre in the lower jaw (LPS mm); default: automatic")
+    g.add_argument("--region", default="face", choices=("face", "lower-face", "whole-head"), help="skin region modelled (default face)")
+    g.add_argument("--fill", default="average", choices=("average", "local"),
+                   help="second pass for rays without a bone hit: the average thickness (paper) or a local average")
+    g.add_argument("--node-layers", type=int, default=3, help="node layers from skin to bone (default 3, as in the paper)")
+    g.add_argument("--patient-layers", action="store_true", help="place layer boundaries from the CT intensity along each ray")
+    g.add_argument("--shear", action="store_true", help="add diagonal shear springs across prism side faces")
+    g.add_argument("--materials", metavar="FILE", help="per-layer material parameters (JSON, as written by 'craniosim calibrate')")
+
+
+def _tissue_kwargs(args: argparse.Namespace) -> dict:
+    from .tissue import read_materials
+
+    return {
+        "lip_z": args.lip_z,
+        "upper_centre": args.upper_centre,
+        "lower_centre": args.lower_centre,
+        "region": args.region,
+        "fill": args.fill,
+        "node_layers": args.node_layers,
+        "patient_layers": args.patient_layers,
+        "shear": args.shear,
+        "materials": read_materials(args.materials) if args.materials else None,
+    }
+
+
+def _add_build(sub) -> None:
+    p = sub.add_parser("build", help="build the layered tissue model of a CT (or the phantom)")
+    _add_input_args(p)
+    _add_segment_args(p)
+    _add_tissue_args(p)
+    p.add_argument("--out", required=True, help="model folder (model.vtu, model.npz, summary.json)")
+
+
+def _build(args: argparse.Namespace, prog: _Progress):
+    from .tissue import build_model
+
+    prog("loading CT")
+    t = time.perf_counter()
+    vol = _load_input(args)
+    load_s = time.perf_counter() - t
+    prog("segmenting, contouring and building the tissue model")
+    model = build_model(vol, **_segment_kwargs(args), **_surface_kwargs(args), **_tissue_kwargs(args))
+    model.info.setdefault("timing_s", {})["load"] = load_s
+    model.info["input"] = vol.metadata
+    return model
+
+
+def _run_build(args: argparse.Namespace) -> int:
+    from .tissue import save_model
+
+    prog = _Progress(args.quiet)
+    model = _build(args, prog)
+    prog("writing the model")
+    save_model(model, args.out)
+    prog.done()
+    if not args.quiet:
+        print(f"{model.nodes.shape[0]} nodes, {model.springs.shape[0]} springs, {model.prisms.shape[0]} prisms "
+              f"({model.n_region} region skin vertices) -> {args.out}")
+    return 0
+
+
+# ---------------------------------------------------------------------------------------
+# craniosim simulate
+
+
+def _add_plan_args(p: argparse.ArgumentParser) -> None:
+    from .plan import PRESETS
+
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--plan", metavar="FILE", help="plan file (YAML or JSON; see examples/)")
+    g.add_argument("--preset", choices=PRESETS, help="a preset operation")
+    p.add_argument("--amount", type=float, help="preset size: mm for moves, degrees for mouth_opening")
+    p.add_argument("--force", action="store_true", help="allow moves beyond the sanity bounds")
+
+
+def _plan(args: argparse.Namespace):
+    from .plan import load_plan, preset
+
+    return load_plan(args.plan) if args.plan else preset(args.preset, args.amount)
+
+
+def _load_model_arg(args: argparse.Namespace):
+    from .tissue import load_model, read_materials
+
+    model = load_model(args.model)
+    if getattr(args, "materials", None):
+        model = model.with_materials(read_materials(args.materials))
+    return model
+
+
+def _add_simulate(sub) -> None:
+    p = sub.add_parser("simulate", help="apply a surgical plan to a model and predict the face")
+    p.add_argument("model", help="model folder written by 'craniosim build'")
+    _add_plan_args(p)
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--materials", metavar="FILE", help="override the model's per-layer materials (JSON)")
+    p.add_argument("--no-pictures", action="store_true", help="skip the pictures")
+    p.add_argument("--frames", type=int, default=10, help="animation frames for rotation plans (default 10)")
+
+
+def _simulate_and_write(model, plan, out, args, prog: _Progress, extra: dict | None = None) -> dict:
+    from .report import write_result
+    from .simulate import simulate
+
+    prog("solving (mass-spring chain)")
+    res = simulate(model, plan, force=args.force)
+    prog("writing meshes, pictures and report")
+    summary = write_result(res, out, pictures=not getattr(args, "no_pictures", False), n_frames=getattr(args, "frames", 10),
+                           extra_summary=extra)
+    prog.done()
+    if not args.quiet:
+        d = summary["displacement_mm"]["overall"]
+        print(f"{plan.name}: skin displacement max {d.get('max', 0):.2f} mm, mean {d.get('mean', 0):.2f} mm; "
+              f"MSC solve {1000 * summary['timing_s']['msc_solve']:.2f} ms -> {out}/report.html")
+    return summary
+
+
+def _run_simulate(args: argparse.Namespace) -> int:
+    prog = _Progress(args.quiet)
+    plan = _plan(args)
+    prog("loading the model")
+    model = _load_model_arg(args)
+    _simulate_and_write(model, plan, args.out, args, prog)
+    return 0
+
+
+# ---------------------------------------------------------------------------------------
+# craniosim demo
+
+
+def _add_demo(sub) -> None:
+    p = sub.add_parser("demo", help="phantom -> model -> 6 mm mandibular setback -> pictures and report")
+    p.add_argument("--out", default="demo_out", help="output folder (default demo_out)")
+    p.add_argument("--preset", default="setback", help="the operation (default setback)")
+    p.add_argument("--amount", type=float, default=6.0, help="size of the move (default 6 mm)")
+
+
+def _run_demo(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .plan import preset
+    from .tissue import build_model, save_model
+
+    from .phantom import make_phantom
+
+    prog = _Progress(args.quiet)
+    t0 = time.perf_counter()
+    prog("generating the phantom head CT")
+    vol = make_phantom().volume
+    prog("building the tissue model")
+    model = build_model(vol)
+    build_s = time.perf_counter() - t0
+    out = Path(args.out)
+    prog("writing the model")
+    save_model(model, out / "model")
+    args.force = False
+    _simulate_and_write(model, preset(args.preset, args.amount), out, args, prog, extra={"demo": {"build_s": build_s}})
+    if not args.quiet:
+        print(f"demo finished in {time.perf_counter() - t0:.1f} s; open {out / 'report.html'}")
+    return 0
+
+
+# ---------------------------------------------------------------------------------------
+# craniosim compare / calibrate / bench
+
+
+def _add_compare(sub) -> None:
+    p = sub.add_parser("compare", help="MSC against a classic mass-spring system and FEM on the same model and plan")
+    p.add_argument("model", help="model folder written by 'craniosim build'")
+    _add_plan_args(p)
+    p.add_argument("--out", required=True, help="output folder (comparison.json, table, difference picture)")
+    p.add_argument("--materials", metavar="FILE", help="override the model's per-layer materials (JSON)")
+    p.add_argument("--nonlinear", action="store_true", help="use the neo-Hookean FEM reference instead of linear elasticity")
+
+
+def _run_compare(args: argparse.Namespace) -> int:
+    from .reference.compare import compare, format_table, write_comparison
+
+    prog = _Progress(args.quiet)
+    model = _load_model_arg(args)
+    prog("solving MSC, MSS and FEM")
+    result = compare(model, _plan(args), nonlinear=args.nonlinear, force=args.force)
+    prog("writing the comparison")
+    write_comparison(result, args.out)
+    prog.done()
+    if not args.quiet:
+        print(format_table(result))
+    return 0
+
+
+def _add_calibrate(sub) -> None:
+    p = sub.add_parser("calibrate", help="fit MSC's per-layer parameters to the FEM reference")
+    p.add_argument("model", help="model folder written by 'craniosim build'")
+    p.add_argument("--out", required=True, help="parameter file to write (JSON; accepted by build/simulate --materials)")
+    p.add_argument("--train", nargs="+", default=None, metavar="PRESET[:AMOUNT]", help="training plans (default: a built-in set)")
+    p.add_argument("--test", nargs="+", default=None, metavar="PRESET[:AMOUNT]", help="held-out plans (default: a built-in set)")
+
+
+def _plans_arg(items):
+    from .plan import preset
+
+    if items is None:
+        return None
+    plans = []
+    for it in items:
+        name, _, amount = it.partition(":")
+        plans.append(preset(name, float(amount) if amount else None))
+    return plans
+
+
+def _run_calibrate(args: argparse.Namespace) -> int:
+    from .reference.calibrate import calibrate, format_calibration, write_calibration
+
+    prog = _Progress(args.quiet)
+    model = _load_model_arg(args)
+    prog("calibrating against FEM")
+    result = calibrate(model, _plans_arg(args.train), _plans_arg(args.test))
+    write_calibration(result, args.out)
+    prog.done()
+    if not args.quiet:
+        print(format_calibration(result))
+    return 0
+
+
+def _add_bench(sub) -> None:
+    p = sub.add_parser("bench", help="benchmarks: MSC at the paper's sizes and larger; MSS and FEM on the same models")
+    p.add_argument("--quick", action="store_true", help="skip the 100x lattice and the real-CT model")
+    p.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
+
+
+def _run_bench(args: argparse.Namespace) -> int:
+    from .msc import benchmark, format_benchmark
+
+    rows = benchmark(quick=args.quick)
+    print(format_benchmark(rows))
+    out = {"msc": rows}
+    if not args.quick:
+        from .reference.compare import benchmark_suite, format_suite
+
+        suite = benchmark_suite()
+        print(format_suite(suite))
+        out["reference"] = suite
+    if args.json:
+        from pathlib import Path
+
+        _write_json(Path(args.json), out)
+    return 0
+
+
+# ---------------------------------------------------------------------------------------
+# command table
+
+_COMMANDS = {
+    "phantom": (_add_phantom, _run_phantom),
+    "surfaces": (_add_surfaces, _run_surfaces),
+    "build": (_add_build, _run_build),
+    "simulate": (_add_simulate, _run_simulate),
+    "demo": (_add_demo, _run_demo),
+    "compare": (_add_compare, _run_compare),
+    "calibrate": (_add_calibrate, _run_calibrate),
+    "bench": (_add_bench, _run_bench),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the ``craniosim`` command."""
+    parser = _Parser(prog="craniosim", description="Craniofacial surgery simulation (mass-spring chain).")
+    parser.add_argument("--version", action="version", version=f"craniosim {__version__}")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log stage timings")
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress output")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+    for add, _ in _COMMANDS.values():
+        add(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit status."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING,
+        format="craniosim: %(message)s",
+        stream=sys.stderr,
+        force=True,
+    )
+    try:
+        return _COMMANDS[args.command][1](args)
+    except CraniosimError as exc:
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        sys.stderr.write(f"craniosim: error: {msg}\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write("craniosim: interrupted\n")
+        return 130

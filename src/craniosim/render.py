@@ -1,0 +1,158 @@
+"""Pictures of a prediction, rendered off-screen (no display, no GPU needed).
+
+Views: ``front`` looks at the face from anterior; ``profile`` from the patient's right
+(the face points to the right of the picture). Pictures are PNG; animations GIF.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from .surface import Mesh, to_pyvista
+
+SKIN_RGB = (0.93, 0.78, 0.68)
+PRE_RGB = (0.25, 0.45, 0.85)
+BONE_RGB = (0.92, 0.90, 0.82)
+SEGMENT_RGB = ((0.92, 0.90, 0.82), (0.55, 0.80, 0.55), (0.85, 0.55, 0.45), (0.55, 0.65, 0.90), (0.85, 0.75, 0.40))
+VIEWS = ("front", "profile")
+
+
+def _pv():
+    import pyvista as pv
+
+    pv.OFF_SCREEN = True
+    pv.global_theme.multi_samples = 0  # translucent meshes vanish with MSAA + depth peeling
+    return pv
+
+
+def _plotter(size: tuple[int, int]):
+    pv = _pv()
+    p = pv.Plotter(off_screen=True, window_size=list(size))
+    p.set_background("white")
+    p.enable_depth_peeling(number_of_peels=8)
+    return p
+
+
+def _place_camera(p, bounds: np.ndarray, view: str) -> None:
+    """Point the camera at the centre of ``bounds`` (6,) from the named anatomical view."""
+    if view not in VIEWS:
+        raise ValueError(f"unknown view {view!r} (known: {', '.join(VIEWS)})")
+    lo, hi = bounds[:3], bounds[3:]
+    centre = 0.5 * (lo + hi)
+    radius = 0.5 * float(np.linalg.norm(hi - lo))
+    direction = np.array([0.0, -1.0, 0.0]) if view == "front" else np.array([-1.0, 0.0, 0.0])
+    p.camera_position = [tuple(centre + 3.2 * radius * direction), tuple(centre), (0.0, 0.0, 1.0)]
+    p.camera.view_angle = 30.0
+    p.reset_camera_clipping_range()
+
+
+def _bounds(*meshes: Mesh) -> np.ndarray:
+    v = np.concatenate([m.vertices for m in meshes if m.n_vertices])
+    return np.concatenate([v.min(axis=0), v.max(axis=0)])
+
+
+def _shot(p, path: Path) -> Path:
+    p.render()
+    p.screenshot(str(path))
+    p.close()
+    return path
+
+
+def render_mesh(mesh: Mesh, path: str | Path, *, view: str = "front", size: tuple[int, int] = (800, 800),
+                overlay: Mesh | None = None, bounds: np.ndarray | None = None) -> Path:
+    """Render ``mesh`` in skin colour; ``overlay`` (e.g. the pre-op skin) is drawn translucent blue."""
+    p = _plotter(size)
+    p.add_mesh(to_pyvista(mesh), color=SKIN_RGB, smooth_shading=True, specular=0.2)
+    if overlay is not None:
+        p.add_mesh(to_pyvista(overlay), color=PRE_RGB, opacity=0.35, smooth_shading=True)
+    _place_camera(p, _bounds(mesh) if bounds is None else bounds, view)
+    return _shot(p, Path(path))
+
+
+def render_displacement(mesh: Mesh, displacement_mm: np.ndarray, path: str | Path, *, view: str = "front",
+                        size: tuple[int, int] = (800, 800), clim: tuple[float, float] | None = None) -> Path:
+    """Colour map of per-vertex displacement magnitude (mm) on ``mesh`` with a scale bar in mm."""
+    mag = np.asarray(displacement_mm, dtype=np.float64)
+    if mag.ndim == 2:
+        mag = np.linalg.norm(mag, axis=1)
+    poly = to_pyvista(mesh)
+    poly.point_data["displacement (mm)"] = mag
+    top = float(mag.max()) if mag.size and mag.max() > 0 else 1.0
+    p = _plotter(size)
+    p.add_mesh(
+        poly,
+        scalars="displacement (mm)",
+        cmap="viridis",
+        clim=clim or (0.0, top),
+        smooth_shading=True,
+        scalar_bar_args={"title": "displacement (mm)", "vertical": True, "position_x": 0.84, "position_y": 0.1,
+                         "color": "black", "fmt": "%.1f", "n_labels": 5},
+    )
+    _place_camera(p, _bounds(mesh), view)
+    return _shot(p, Path(path))
+
+
+def render_bone(bone_pre: Mesh, bone_post: Mesh, segment: np.ndarray, path: str | Path, *,
+                view: str = "profile", size: tuple[int, int] = (800, 800)) -> Path:
+    """The moved bone segments (coloured per segment) over the pre-operative bone (translucent)."""
+    p = _plotter(size)
+    p.add_mesh(to_pyvista(bone_pre), color=PRE_RGB, opacity=0.25)
+    poly = to_pyvista(bone_post)
+    seg = np.asarray(segment, dtype=np.int64)
+    for s in np.unique(seg):
+        part = poly.extract_cells(np.flatnonzero(seg == s))
+        p.add_mesh(part, color=SEGMENT_RGB[int(s) % len(SEGMENT_RGB)], smooth_shading=True)
+    _place_camera(p, _bounds(bone_pre, bone_post), view)
+    return _shot(p, Path(path))
+
+
+def render_animation(frames: Sequence[Mesh], path: str | Path, *, view: str = "profile",
+                     size: tuple[int, int] = (480, 480), fps: float = 8.0, frame_dir: str | Path | None = None) -> Path:
+    """An animated GIF of skin meshes (e.g. mouth opening); PNG frames also go to ``frame_dir``."""
+    import imageio.v2 as imageio
+
+    bounds = _bounds(*frames)
+    p = _plotter(size)
+    actor_mesh = to_pyvista(frames[0])
+    p.add_mesh(actor_mesh, color=SKIN_RGB, smooth_shading=True, specular=0.2)
+    _place_camera(p, bounds, view)
+    images = []
+    for i, fr in enumerate(frames):
+        actor_mesh.points = fr.vertices
+        actor_mesh.compute_normals(inplace=True)
+        p.render()
+        img = p.screenshot(return_img=True)
+        images.append(img)
+        if frame_dir is not None:
+            Path(frame_dir).mkdir(parents=True, exist_ok=True)
+            imageio.imwrite(Path(frame_dir) / f"frame_{i:03d}.png", img)
+    p.close()
+    path = Path(path)
+    imageio.mimsave(path, images + images[-2:0:-1], duration=1.0 / fps, loop=0)
+    return path
+
+
+def render_result_views(skin_pre: Mesh, skin_post: Mesh, displacement: np.ndarray, out_dir: str | Path, *,
+                        size: tuple[int, int] = (800, 800)) -> dict[str, Path]:
+    """The paper's Figure 9 pictures, front and profile: pre, post, superimposed, displacement.
+
+    Returns ``{name: path}`` with names like ``pre_front``, ``superimposed_profile``,
+    ``displacement_front``.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    bounds = _bounds(skin_pre, skin_post)
+    pics: dict[str, Path] = {}
+    for view in VIEWS:
+        pics[f"pre_{view}"] = render_mesh(skin_pre, out / f"pre_{view}.png", view=view, size=size, bounds=bounds)
+        pics[f"post_{view}"] = render_mesh(skin_post, out / f"post_{view}.png", view=view, size=size, bounds=bounds)
+        pics[f"superimposed_{view}"] = render_mesh(
+            skin_post, out / f"superimposed_{view}.png", view=view, size=size, overlay=skin_pre, bounds=bounds
+        )
+        pics[f"displacement_{view}"] = render_displacement(
+            skin_post, displacement, out / f"displacement_{view}.png", view=view, size=size
+        )
+    return pics

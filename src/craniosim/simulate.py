@@ -1,0 +1,226 @@
+"""Tissue model + surgical plan -> post-operative face (paper section 4).
+
+Boundary conditions (the contract between the tissue model and the solver):
+
+* a bone attachment node whose bone triangle belongs to a *moved* segment is driven:
+  its target is the segment's rigid transform applied to its rest position;
+* a bone attachment node on bone that stays is constrained (never repositioned);
+* a second-pass node with no bone under it (``attachment == PIECE_NONE``) is free and
+  follows the tissue like any inner node.
+
+The solve is stateless: every plan (and every animation frame) is solved from the
+rest state with the total bone transform.
+"""
+
+from __future__ import annotations
+
+import time
+import weakref
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import msc
+from .errors import PlanError
+from .landmarks import face_regions
+from .plan import Plan, move_matrix, named_points, resolve, segment_faces, validate
+from .segment import PIECE_NONE
+from .surface import Mesh
+from .tissue import TissueModel, prism_volumes
+
+
+@dataclass(eq=False)
+class BoundaryConditions:
+    """Driven node indices with their targets, and constrained node indices."""
+
+    driven: np.ndarray
+    targets: np.ndarray
+    constrained: np.ndarray
+    plan: Plan
+    segment_names: tuple[str, ...]
+    face_segment: np.ndarray
+    transforms: dict[str, np.ndarray]
+
+
+@dataclass(eq=False)
+class Result:
+    """The prediction for one plan: post-operative meshes, displacements and numbers."""
+
+    model: TissueModel
+    bc: BoundaryConditions
+    positions: np.ndarray
+    skin_pre: Mesh
+    skin_post: Mesh
+    displacement: np.ndarray
+    bone_post: Mesh
+    bone_post_segment: np.ndarray
+    solve: msc.MSCResult
+    stats: dict = field(default_factory=dict)
+    timing_s: dict = field(default_factory=dict)
+
+    @property
+    def plan(self) -> Plan:
+        return self.bc.plan
+
+
+_LATTICES: "weakref.WeakKeyDictionary[TissueModel, msc.Lattice]" = weakref.WeakKeyDictionary()
+
+
+def model_lattice(model: TissueModel) -> msc.Lattice:
+    """The MSC lattice of a model (built once per model object, then reused)."""
+    lat = _LATTICES.get(model)
+    if lat is None:
+        lat = msc.make_lattice(model.nodes, model.springs, rest=model.spring_rest, **model.spring_material_arrays())
+        _LATTICES[model] = lat
+    return lat
+
+
+def _apply(m: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    return pts @ m[:3, :3].T + m[:3, 3]
+
+
+def boundary_conditions(model: TissueModel, plan: Plan, *, force: bool = False, fraction: float = 1.0) -> BoundaryConditions:
+    """The driven, constrained and free bone nodes of ``model`` under ``plan``.
+
+    ``fraction`` scales every move (0 = rest, 1 = the full plan), for animations.
+    """
+    points = named_points(model.bone, model.bone_piece, model.landmarks)
+    resolved = resolve(plan, points)
+    masks = segment_faces(model.bone, model.bone_piece, resolved, points)
+    validate(resolved, set(masks), force=force)
+    names = tuple(masks)
+    face_seg = np.full(model.bone.n_faces, -1, dtype=np.int64)
+    for i, name in enumerate(names):
+        face_seg[masks[name]] = i
+    transforms = {m.segment: move_matrix(m, points, fraction) for m in resolved.moves}
+    bone_nodes = model.bone_nodes
+    bf = np.asarray(model.bone_face)
+    node_seg = np.where((bf >= 0) & (np.asarray(model.attachment) != PIECE_NONE), face_seg[np.maximum(bf, 0)], -1)
+    driven_parts, target_parts, constrained = [], [], np.zeros(0, dtype=np.int64)
+    moved = np.zeros(node_seg.shape, dtype=bool)
+    for i, name in enumerate(names):
+        sel = node_seg == i
+        if name in transforms and sel.any():
+            nodes = bone_nodes[sel]
+            driven_parts.append(nodes)
+            target_parts.append(_apply(transforms[name], model.nodes[nodes]))
+            moved |= sel
+    constrained = bone_nodes[(node_seg >= 0) & ~moved]
+    driven = np.concatenate(driven_parts) if driven_parts else np.zeros(0, dtype=np.int64)
+    targets = np.concatenate(target_parts) if target_parts else np.zeros((0, 3))
+    order = np.argsort(driven, kind="stable")
+    return BoundaryConditions(
+        driven[order].astype(np.int64), targets[order], np.sort(constrained).astype(np.int64), resolved, names, face_seg, transforms
+    )
+
+
+def moved_bone(model: TissueModel, bc: BoundaryConditions) -> tuple[Mesh, np.ndarray]:
+    """The bone mesh after the plan: each segment a separate part, moved rigidly.
+
+    Returns the mesh and the segment index of each of its faces.
+    """
+    verts, faces, seg = [], [], []
+    offset = 0
+    for i, name in enumerate(bc.segment_names):
+        f = model.bone.faces[bc.face_segment == i]
+        if f.size == 0:
+            continue
+        used, inv = np.unique(f, return_inverse=True)
+        v = model.bone.vertices[used]
+        if name in bc.transforms:
+            v = _apply(bc.transforms[name], v)
+        verts.append(v)
+        faces.append(inv.reshape(-1, 3) + offset)
+        seg.append(np.full(f.shape[0], i, dtype=np.int64))
+        offset += used.size
+    if not verts:
+        return Mesh(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)), np.zeros(0, dtype=np.int64)
+    return Mesh(np.concatenate(verts), np.concatenate(faces)), np.concatenate(seg)
+
+
+def skin_after(model: TissueModel, positions: np.ndarray) -> Mesh:
+    """The full skin mesh with the region's vertices moved to the solved skin nodes."""
+    v = model.skin.vertices.copy()
+    v[model.region_vertices] = positions[model.skin_nodes]
+    return Mesh(v, model.skin.faces)
+
+
+def displacement_stats(displacement: np.ndarray, model: TissueModel) -> dict:
+    """Skin displacement magnitude statistics (mm): overall and per facial region."""
+    mag = np.linalg.norm(displacement[model.region_vertices], axis=1)
+
+    def stats(x: np.ndarray) -> dict:
+        if x.size == 0:
+            return {"n": 0}
+        return {
+            "n": int(x.size),
+            "max": float(x.max()),
+            "mean": float(x.mean()),
+            "p95": float(np.percentile(x, 95)),
+        }
+
+    out = {"overall": stats(mag)}
+    for name, mask in face_regions(model).items():
+        out[name] = stats(mag[np.asarray(mask, dtype=bool)])
+    return out
+
+
+def simulate(model: TissueModel, plan: Plan, *, force: bool = False) -> Result:
+    """Predict the post-operative face for ``plan`` with the mass-spring chain.
+
+    >>> from craniosim.plan import preset
+    >>> # result = simulate(model, preset("setback", 6)); result.stats["overall"]["max"]
+    """
+    t0 = time.perf_counter()
+    bc = boundary_conditions(model, plan, force=force)
+    t1 = time.perf_counter()
+    lat = model_lattice(model)
+    t2 = time.perf_counter()
+    res = msc.solve(lat, bc.driven, bc.targets, bc.constrained)
+    t3 = time.perf_counter()
+    if not np.all(np.isfinite(res.positions)):
+        raise PlanError("the solve produced non-finite positions; check the plan's moves")
+    skin_post = skin_after(model, res.positions)
+    disp = skin_post.vertices - model.skin.vertices
+    bone_post, bone_seg = moved_bone(model, bc)
+    vol_pre = prism_volumes(model.nodes, model.prisms)
+    vol_post = prism_volumes(res.positions, model.prisms)
+    stats = displacement_stats(disp, model)
+    stats["prisms"] = {
+        "total": int(model.prisms.shape[0]),
+        "inverted_before": int(np.count_nonzero(vol_pre <= 0)),
+        "inverted_after": int(np.count_nonzero(vol_post <= 0)),
+        "volume_change_percent": float(100.0 * (vol_post.sum() / vol_pre.sum() - 1.0)) if vol_pre.sum() else 0.0,
+    }
+    stats["springs"] = {
+        "total": int(model.springs.shape[0]),
+        "outside_limits": int(np.asarray(res.violated).size),
+        "max_stretch_percent": float(100.0 * max(0.0, float(np.max(res.strain, initial=0.0)))),
+        "max_compression_percent": float(100.0 * max(0.0, -float(np.min(res.strain, initial=0.0)))),
+    }
+    stats["nodes"] = {
+        "total": int(model.nodes.shape[0]),
+        "driven": int(bc.driven.size),
+        "constrained": int(bc.constrained.size),
+        "reached": int(np.count_nonzero(np.asarray(res.level) >= 0)),
+        "wavefront_steps": int(res.steps),
+    }
+    t4 = time.perf_counter()
+    timing = {"boundary_conditions": t1 - t0, "lattice": t2 - t1, "msc_solve": t3 - t2, "results": t4 - t3}
+    return Result(model, bc, res.positions, model.skin, skin_post, disp, bone_post, bone_seg, res, stats, timing)
+
+
+def animate(model: TissueModel, plan: Plan, n_frames: int = 12, *, force: bool = False) -> list[Mesh]:
+    """Skin meshes for ``n_frames`` evenly spaced fractions (0..1] of the plan's moves.
+
+    Each frame is one stateless solve with the interpolated total bone transform.
+    """
+    if n_frames < 1:
+        raise PlanError("an animation needs at least one frame")
+    lat = model_lattice(model)
+    fractions = np.linspace(0.0, 1.0, n_frames + 1)[1:]
+    bcs = [boundary_conditions(model, plan, force=force, fraction=float(f)) for f in fractions]
+    driven = bcs[0].driven
+    frames = np.stack([bc.targets for bc in bcs])
+    pos = msc.animate(lat, driven, frames, bcs[0].constrained)
+    return [skin_after(model, p) for p in pos]
