@@ -24,3 +24,22 @@ def headsq_path() -> Path:
     if not HEADSQ.exists():
         pytest.fail(f"real data missing: {HEADSQ}")
     return HEADSQ
+
+
+@pytest.fixture(scope="session")
+def phantom_model():
+    """The tissue model of the built-in phantom with default options (built once per run)."""
+    from craniosim.phantom import make_phantom
+    from craniosim.tissue import build_model
+
+    return build_model(make_phantom().volume)
+
+
+@pytest.fixture(scope="session")
+def model_dir(tmp_path_factory, phantom_model) -> Path:
+    """``phantom_model`` saved as a model folder."""
+    from craniosim.tissue import save_model
+
+    out = tmp_path_factory.mktemp("model") / "phantom_model"
+    save_model(phantom_model, out)
+    return out

@@ -492,8 +492,18 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS, help="log stage timings")
+    common.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS, help="no progress output")
+
+    class _Sub:
+        """Subparser factory that gives every command the common -v/-q options."""
+
+        def add_parser(self, name: str, **kw):
+            return sub.add_parser(name, parents=[common], **kw)
+
     for add, _ in _COMMANDS.values():
-        add(sub)
+        add(_Sub())
     return parser
 
 

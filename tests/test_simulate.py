@@ -1,0 +1,153 @@
+"""Surgery end to end on the phantom: boundary conditions, predictions, outputs, CLI errors."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from craniosim.cli import main
+from craniosim.landmarks import face_regions
+from craniosim.plan import Move, Plan, preset
+from craniosim.segment import PIECE_MANDIBLE, PIECE_NONE
+from craniosim.simulate import boundary_conditions, simulate
+
+
+@pytest.fixture(scope="module")
+def model(phantom_model):
+    return phantom_model
+
+
+def test_boundary_conditions_of_a_setback(model):
+    bc = boundary_conditions(model, preset("setback", 6))
+    bottom = model.bone_nodes
+    mand = bottom[np.asarray(model.attachment) == PIECE_MANDIBLE]
+    free = bottom[np.asarray(model.attachment) == PIECE_NONE]
+    assert set(bc.driven.tolist()) == set(mand.tolist())
+    assert np.allclose(bc.targets - model.nodes[bc.driven], [0.0, 6.0, 0.0])
+    assert not set(bc.constrained.tolist()) & set(bc.driven.tolist())
+    assert not set(free.tolist()) & (set(bc.constrained.tolist()) | set(bc.driven.tolist()))
+    assert bc.driven.size + bc.constrained.size + free.size == bottom.size
+
+
+def test_setback_moves_chin_back_and_leaves_upper_face(model):
+    res = simulate(model, preset("setback", 6))
+    regions = face_regions(model)
+    d = res.displacement[model.region_vertices]
+    chin = regions["chin"]
+    assert chin.any()
+    # the chin's soft tissue follows the bone posterior (+y) by a sizeable fraction of 6 mm
+    assert np.median(d[chin, 1]) > 2.0
+    assert np.median(d[chin, 1]) <= 6.0 + 1e-6
+    # the upper face stays still
+    fore = regions["forehead"]
+    assert fore.any()
+    assert np.abs(d[fore]).max() <= 0.2
+    assert res.stats["prisms"]["inverted_after"] == 0
+    # the moved mandible is in the result, 6 mm back
+    seg = list(res.bc.segment_names).index("mandible")
+    moved = res.bone_post.vertices[np.unique(res.bone_post.faces[res.bone_post_segment == seg])]
+    orig = model.bone.vertices[np.unique(model.bone.faces[model.bone_piece == PIECE_MANDIBLE])]
+    assert moved.mean(axis=0) - orig.mean(axis=0) == pytest.approx([0, 6, 0], abs=1e-6)
+
+
+def test_empty_plan_changes_nothing(model):
+    res = simulate(model, Plan("nothing"))
+    assert np.array_equal(res.skin_post.vertices, model.skin.vertices)
+    assert np.abs(res.displacement).max() == 0.0
+    zero = simulate(model, Plan("zero", moves=(Move("mandible", np.zeros(3)),)))
+    assert np.abs(zero.displacement).max() == 0.0
+
+
+def test_mouth_opening_opens_the_mouth(model):
+    res = simulate(model, preset("mouth_opening", 12))
+    regions = face_regions(model)
+    z = model.skin.vertices[model.region_vertices, 2]
+    lips = regions["lips"]
+    lip_z = model.landmarks.lip_z
+    upper = lips & (z > lip_z)
+    lower = lips & (z <= lip_z)
+    d = res.displacement[model.region_vertices]
+    assert np.median(d[lower, 2]) < -1.0  # lower lip goes down
+    assert abs(np.median(d[upper, 2])) < abs(np.median(d[lower, 2])) / 3
+    chin = regions["chin"]
+    assert np.median(d[chin, 2]) < np.median(d[lower, 2])  # the chin, further from the condyles, moves more
+
+
+@pytest.fixture(scope="module")
+def demo_dir(tmp_path_factory, model):
+    from craniosim.report import write_result
+
+    out = tmp_path_factory.mktemp("demo") / "out"
+    res = simulate(model, preset("mouth_opening", 10))
+    write_result(res, out, n_frames=3, size=(320, 320))
+    return out
+
+
+def test_outputs_exist_and_pictures_are_not_blank(demo_dir):
+    import imageio.v2 as imageio
+
+    summary = json.loads((demo_dir / "summary.json").read_text())
+    for stem in ("skin_post", "bone_post"):
+        for ext in (".stl", ".ply", ".obj", ".vtp"):
+            assert (demo_dir / f"{stem}{ext}").stat().st_size > 1000
+    names = {"pre_front", "post_front", "superimposed_front", "displacement_front", "pre_profile", "post_profile",
+             "superimposed_profile", "displacement_profile", "bone_profile", "animation"}
+    assert names <= set(summary["files"])
+    for name, rel in summary["files"].items():
+        img = np.asarray(imageio.imread(demo_dir / rel))
+        if name != "animation":
+            assert img.shape[:2] == (320, 320), name
+        assert img.astype(float).var() > 50.0, f"{name} looks blank"
+    assert len(list((demo_dir / "frames").glob("frame_*.png"))) == 4
+    for key in ("overall", "lips", "chin", "cheeks", "nose"):
+        assert key in summary["displacement_mm"]
+    assert summary["timing_s"]["msc_solve"] > 0
+
+
+def test_report_refers_only_to_existing_files(demo_dir):
+    html = (demo_dir / "report.html").read_text()
+    refs = re.findall(r'(?:href|src)="([^"]+)"', html)
+    assert refs
+    local = [r for r in refs if not r.startswith("data:")]
+    assert local
+    for r in local:
+        assert (demo_dir / r).is_file(), r
+    assert html.count("data:image/png;base64,") >= 9
+
+
+def test_vtp_carries_displacement(demo_dir):
+    import pyvista as pv
+
+    poly = pv.read(demo_dir / "skin_post.vtp")
+    summary = json.loads((demo_dir / "summary.json").read_text())
+    assert poly["displacement_mm"].max() == pytest.approx(summary["displacement_mm"]["overall"]["max"], rel=1e-6)
+
+
+@pytest.mark.parametrize("plan_text, match", [
+    ('{"moves": [{"segment": "maxila", "translate": {"posterior": 3}}]}', "unknown segment"),
+    ('{"segments": [{"name": "chin", "piece": "mandible", "cuts": [{"point": [0, 0, -900], "normal": "inferior"}]}],'
+     ' "moves": [{"segment": "chin", "translate": {"anterior": 3}}]}', "no bone"),
+    ('{"moves": [{"segment": "mandible", "translate": {"posterior": 35}}]}', "sanity bound"),
+    ('{"moves": [{"segment": "mandible", "translate": [0, NaN, 0]}]}', "non-finite"),
+])
+def test_invalid_plans_exit_2_without_output(tmp_path, capsys, model_dir, plan_text, match):
+    plan = tmp_path / "plan.json"
+    plan.write_text(plan_text)
+    out = tmp_path / "out"
+    assert main(["simulate", str(model_dir), "--plan", str(plan), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("craniosim: error:") and re.search(match, err), err
+    assert len(err.splitlines()) == 1
+    assert not out.exists()
+
+
+def test_force_allows_a_large_move(tmp_path, model_dir):
+    plan = tmp_path / "plan.json"
+    plan.write_text('{"moves": [{"segment": "mandible", "translate": {"posterior": 21}}]}')
+    out = tmp_path / "out"
+    assert main(["-q", "simulate", str(model_dir), "--plan", str(plan), "--out", str(out), "--force", "--no-pictures"]) == 0
+    assert (out / "summary.json").is_file()
