@@ -168,7 +168,7 @@ def _add_surfaces(sub) -> None:
 def _run_surfaces(args: argparse.Namespace) -> int:
     from ._output import atomic_dir
     from .segment import PIECE_MANDIBLE, PIECE_SKULL, segment
-    from .surface import Mesh, extract_surfaces, mesh_quality, save_mesh
+    from .surface import extract_surfaces, mesh_quality, save_mesh, submesh
 
     prog = _Progress(args.quiet)
     timing = {}
@@ -186,9 +186,7 @@ def _run_surfaces(args: argparse.Namespace) -> int:
     timing["surfaces"] = time.perf_counter() - t
     meshes = {"skin": surf.skin, "bone": surf.bone}
     for name, pid in (("mandible", PIECE_MANDIBLE), ("skull", PIECE_SKULL)):
-        f = surf.bone.faces[surf.bone_piece == pid]
-        used, inv = np.unique(f, return_inverse=True)
-        meshes[name] = Mesh(surf.bone.vertices[used], inv.reshape(-1, 3))
+        meshes[name] = submesh(surf.bone, surf.bone_piece == pid)
     prog("writing meshes")
     with atomic_dir(args.out) as tmp:
         for name, mesh in meshes.items():

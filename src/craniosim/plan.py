@@ -51,12 +51,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 
 from .errors import PlanError
 from .segment import PIECE_MANDIBLE, PIECE_NAMES, PIECE_SKULL
-from .surface import Mesh
+from .surface import Mesh, face_components
 
 #: Anatomical directions as LPS unit vectors.
 DIRECTIONS: dict[str, np.ndarray] = {
@@ -208,17 +206,6 @@ def move_matrix(move: Move, points: dict[str, np.ndarray], fraction: float = 1.0
 # Segments
 
 
-def _face_components(faces: np.ndarray, n_vertices: int) -> np.ndarray:
-    """Connected-component label of each face (faces sharing a vertex are connected)."""
-    m = faces.shape[0]
-    rows = np.repeat(np.arange(m), 3)
-    inc = sp.csr_matrix((np.ones(3 * m), (rows, faces.ravel())), shape=(m, n_vertices))
-    # faces -> vertices -> faces; label vertices then map back to faces
-    adj = (inc.T @ inc).tocsr()
-    _, vlab = connected_components(adj, directed=False)
-    return vlab[faces[:, 0]]
-
-
 def segment_faces(bone: Mesh, bone_piece: np.ndarray, plan: Plan, points: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """Boolean face masks over ``bone`` for every segment of ``plan`` (pieces included)."""
     centroids = bone.vertices[bone.faces].mean(axis=1)
@@ -238,7 +225,7 @@ def segment_faces(bone: Mesh, bone_piece: np.ndarray, plan: Plan, points: dict[s
         if not keep.any():
             raise PlanError(f"segment {spec.name!r}: the cuts leave no bone of the {spec.piece}")
         idx = np.flatnonzero(keep)
-        lab = _face_components(bone.faces[idx], bone.n_vertices)
+        _, lab = face_components(Mesh(bone.vertices, bone.faces[idx]))
         if spec.seed is not None:
             seed = _point(spec.seed, points, f"seed of segment {spec.name!r}")
             chosen = lab[np.argmin(np.linalg.norm(centroids[idx] - seed, axis=1))]

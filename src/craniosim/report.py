@@ -5,7 +5,7 @@ Layout of the output folder::
     skin_post.{stl,ply,obj,vtp}   post-operative skin; PLY and VTP carry per-vertex
                                   ``displacement_mm`` (magnitude) and ``displacement``
     skin_pre.vtp                  pre-operative skin
-    bone_post.{stl,ply,obj,vtp}   moved bone; VTP/PLY carry the ``segment`` of each face
+    bone_post.{stl,ply,obj,vtp}   moved bone; VTP/PLY carry each vertex's ``segment`` index
     summary.json                  counts, timings, displacement statistics, model quality
     plan.json                     the plan as resolved on this model (LPS mm)
     pictures/*.png                pre, post, superimposed, displacement; front and profile
@@ -98,9 +98,12 @@ def write_result(result: Result, out_dir: str | Path, *, pictures: bool = True, 
             data = {"displacement_mm": mag, "displacement": result.displacement} if ext in (".ply", ".vtp") else None
             save_mesh(result.skin_post, tmp / f"skin_post{ext}", point_data=data)
         save_mesh(result.skin_pre, tmp / "skin_pre.vtp")
+        # segments are separate parts of bone_post, so each vertex has one segment
+        vseg = np.zeros(result.bone_post.n_vertices, dtype=np.int64)
+        vseg[result.bone_post.faces.ravel()] = np.repeat(result.bone_post_segment, 3)
         for ext in MESH_FORMATS:
-            data = {"segment": result.bone_post_segment} if ext in (".ply", ".vtp") else None
-            save_mesh(result.bone_post, tmp / f"bone_post{ext}", cell_data=data)
+            data = {"segment": vseg} if ext in (".ply", ".vtp") else None
+            save_mesh(result.bone_post, tmp / f"bone_post{ext}", point_data=data)
         files: dict[str, str] = {}
         if pictures:
             pics = render_result_views(result.skin_pre, result.skin_post, mag, tmp / "pictures", size=size)

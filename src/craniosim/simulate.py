@@ -25,7 +25,7 @@ from .errors import PlanError
 from .landmarks import face_regions
 from .plan import Plan, move_matrix, named_points, resolve, segment_faces, validate
 from .segment import PIECE_NONE
-from .surface import Mesh
+from .surface import Mesh, submesh
 from .tissue import TissueModel, prism_volumes
 
 
@@ -119,23 +119,21 @@ def moved_bone(model: TissueModel, bc: BoundaryConditions) -> tuple[Mesh, np.nda
 
     Returns the mesh and the segment index of each of its faces.
     """
-    verts, faces, seg = [], [], []
-    offset = 0
+    parts, seg = [], []
     for i, name in enumerate(bc.segment_names):
-        f = model.bone.faces[bc.face_segment == i]
-        if f.size == 0:
+        mask = bc.face_segment == i
+        if not mask.any():
             continue
-        used, inv = np.unique(f, return_inverse=True)
-        v = model.bone.vertices[used]
+        part = submesh(model.bone, mask)
         if name in bc.transforms:
-            v = _apply(bc.transforms[name], v)
-        verts.append(v)
-        faces.append(inv.reshape(-1, 3) + offset)
-        seg.append(np.full(f.shape[0], i, dtype=np.int64))
-        offset += used.size
-    if not verts:
+            part = Mesh(_apply(bc.transforms[name], part.vertices), part.faces)
+        parts.append(part)
+        seg.append(np.full(part.n_faces, i, dtype=np.int64))
+    if not parts:
         return Mesh(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)), np.zeros(0, dtype=np.int64)
-    return Mesh(np.concatenate(verts), np.concatenate(faces)), np.concatenate(seg)
+    offsets = np.cumsum([0] + [p.n_vertices for p in parts[:-1]])
+    mesh = Mesh(np.concatenate([p.vertices for p in parts]), np.concatenate([p.faces + o for p, o in zip(parts, offsets)]))
+    return mesh, np.concatenate(seg)
 
 
 def skin_after(model: TissueModel, positions: np.ndarray) -> Mesh:
