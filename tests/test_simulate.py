@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from craniosim.cli import main
-from craniosim.landmarks import face_regions
 from craniosim.plan import Move, Plan, preset
 from craniosim.segment import PIECE_MANDIBLE, PIECE_NONE
 from craniosim.simulate import boundary_conditions, simulate
+from craniosim.tissue import face_regions
 
 
 @pytest.fixture(scope="module")
@@ -26,11 +26,19 @@ def test_boundary_conditions_of_a_setback(model):
     bottom = model.bone_nodes
     mand = bottom[np.asarray(model.attachment) == PIECE_MANDIBLE]
     free = bottom[np.asarray(model.attachment) == PIECE_NONE]
-    assert set(bc.driven.tolist()) == set(mand.tolist())
+    assert set(mand.tolist()) <= set(bc.driven.tolist())
+    # second-pass nodes join the nearest attached node's segment within 10 mm, else stay free
+    followers = set(bc.driven.tolist()) - set(mand.tolist())
+    assert followers <= set(free.tolist())
     assert np.allclose(bc.targets - model.nodes[bc.driven], [0.0, 6.0, 0.0])
     assert not set(bc.constrained.tolist()) & set(bc.driven.tolist())
-    assert not set(free.tolist()) & (set(bc.constrained.tolist()) | set(bc.driven.tolist()))
-    assert bc.driven.size + bc.constrained.size + free.size == bottom.size
+    attached = bottom[np.asarray(model.attachment) != PIECE_NONE]
+    from scipy.spatial import cKDTree
+
+    dist, _ = cKDTree(model.nodes[attached]).query(model.nodes[free])
+    assert set(free[dist > 10.0].tolist()).isdisjoint(set(bc.constrained.tolist()) | set(bc.driven.tolist()))
+    assert set(free[dist <= 10.0].tolist()) <= set(bc.constrained.tolist()) | set(bc.driven.tolist())
+    assert bc.driven.size + bc.constrained.size <= bottom.size
 
 
 def test_setback_moves_chin_back_and_leaves_upper_face(model):

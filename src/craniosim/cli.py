@@ -58,9 +58,9 @@ def _pair(text: str) -> tuple[float, float]:
 
 def _add_input_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("ct", help="a CT: DICOM folder, .nii/.nii.gz, .nrrd/.nhdr, .mha/.mhd, or 'phantom'")
-    p.add_argument("--series", metavar="UID", help="DICOM SeriesInstanceUID to read (default: the CT series with most slices)")
+    p.add_argument("--series", metavar="UID", help="DICOM SeriesInstanceUID or SeriesNumber to read (default: the CT series with the most slices)")
     p.add_argument("--rescale", type=_pair, metavar="SLOPE,INTERCEPT", help="map stored values to HU as slope*v+intercept")
-    p.add_argument("--force", action="store_true", help="accept a non-CT modality or an image that fails the HU sanity check")
+    p.add_argument("--force", action="store_true", help="accept a non-CT modality or an image that fails the HU sanity check, and resample missing or unevenly spaced slices")
 
 
 def _load_input(args: argparse.Namespace):

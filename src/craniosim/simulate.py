@@ -5,8 +5,13 @@ Boundary conditions (the contract between the tissue model and the solver):
 * a bone attachment node whose bone triangle belongs to a *moved* segment is driven:
   its target is the segment's rigid transform applied to its rest position;
 * a bone attachment node on bone that stays is constrained (never repositioned);
-* a second-pass node with no bone under it (``attachment == PIECE_NONE``) is free and
-  follows the tissue like any inner node.
+* a second-pass node with no bone under it (``attachment == PIECE_NONE``) within
+  ``follow_mm`` (default 10 mm) of an attached bottom node belongs to that node's
+  segment (driven or constrained with it): its depth was only estimated, and the tissue
+  just beyond a bone's edge (under the chin, at the mandibular border) is carried by
+  that bone. Farther second-pass nodes are free and follow the tissue like any inner
+  node. (With every second-pass node free, the bottom triangles at the chin border,
+  half driven and half lagging, invert under a 6 mm setback on the phantom.)
 
 The solve is stateless: every plan (and every animation frame) is solved from the
 rest state with the total bone transform.
@@ -19,14 +24,14 @@ import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from . import msc
 from .errors import PlanError
-from .landmarks import face_regions
 from .plan import Plan, move_matrix, named_points, resolve, segment_faces, validate
 from .segment import PIECE_NONE
 from .surface import Mesh, submesh
-from .tissue import TissueModel, prism_volumes
+from .tissue import TissueModel, face_regions, prism_volumes
 
 
 @dataclass(eq=False)
@@ -79,10 +84,16 @@ def _apply(m: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return pts @ m[:3, :3].T + m[:3, 3]
 
 
-def boundary_conditions(model: TissueModel, plan: Plan, *, force: bool = False, fraction: float = 1.0) -> BoundaryConditions:
+#: Second-pass nodes this close (mm) to an attached bottom node follow its segment.
+FOLLOW_MM = 10.0
+
+
+def boundary_conditions(model: TissueModel, plan: Plan, *, force: bool = False, fraction: float = 1.0,
+                        follow_mm: float = FOLLOW_MM) -> BoundaryConditions:
     """The driven, constrained and free bone nodes of ``model`` under ``plan``.
 
-    ``fraction`` scales every move (0 = rest, 1 = the full plan), for animations.
+    ``fraction`` scales every move (0 = rest, 1 = the full plan), for animations;
+    ``follow_mm`` is the reach of the second-pass rule in the module docstring.
     """
     points = named_points(model.bone, model.bone_piece, model.landmarks)
     resolved = resolve(plan, points)
@@ -96,6 +107,12 @@ def boundary_conditions(model: TissueModel, plan: Plan, *, force: bool = False, 
     bone_nodes = model.bone_nodes
     bf = np.asarray(model.bone_face)
     node_seg = np.where((bf >= 0) & (np.asarray(model.attachment) != PIECE_NONE), face_seg[np.maximum(bf, 0)], -1)
+    loose = np.flatnonzero(node_seg < 0)
+    held = np.flatnonzero(node_seg >= 0)
+    if loose.size and held.size and follow_mm > 0:
+        dist, near = cKDTree(model.nodes[bone_nodes[held]]).query(model.nodes[bone_nodes[loose]])
+        close = dist <= follow_mm
+        node_seg[loose[close]] = node_seg[held[near[close]]]
     driven_parts, target_parts, constrained = [], [], np.zeros(0, dtype=np.int64)
     moved = np.zeros(node_seg.shape, dtype=bool)
     for i, name in enumerate(names):

@@ -1,4 +1,4 @@
-"""CT volumes: the :class:`Volume` data type and :func:`load_ct`.
+"""CT volumes: the :class:`Volume` data type, :func:`load_ct` and :func:`save_volume`.
 
 Conventions
 -----------
@@ -8,13 +8,53 @@ Conventions
   voxel index ``(i, j, k)`` is ``origin + direction @ (spacing * (i, j, k))`` where
   the columns of ``direction`` are the unit vectors of the i, j and k axes in LPS.
 * LPS: +x towards the patient's Left, +y Posterior, +z Superior.
+
+Loading (:func:`load_ct`)
+-------------------------
+* **DICOM folder** (searched recursively; any file names and order; files that are
+  not DICOM are skipped). Slices are grouped by SeriesInstanceUID; the CT series with
+  the most slices is read unless ``series=`` names a SeriesInstanceUID (or its
+  SeriesNumber). Slices are sorted along the slice normal (row x column direction
+  cosines) by ImagePositionPatient; the direction cosines are kept, so the k axis of
+  the returned volume points along the normal. Each slice's RescaleSlope/Intercept is
+  applied (by SimpleITK/GDCM, which also decodes compressed transfer syntaxes).
+  **Missing slices or uneven slice spacing are refused** with a message naming the
+  gap (a silently interpolated slab would put invented anatomy in the model); with
+  ``force=True`` the slices are resampled linearly onto the median spacing and
+  ``metadata["resampled"]`` says so. Gantry-tilted (sheared) series and mixed
+  orientations are refused.
+* **NIfTI** (.nii, .nii.gz), **NRRD** (.nrrd, .nhdr) and **MetaImage** (.mha, .mhd) via
+  SimpleITK, which reports every format in LPS (it converts NIfTI's RAS).
+* ``rescale=(slope, intercept)`` maps the values as read to HU (``slope*v+intercept``),
+  for images that are not stored in HU.
+* A sanity check refuses images that do not look like CT in HU (at least 0.5 % of the
+  voxels below -500 HU, i.e. air, and some tissue above -200 HU), and DICOM series whose
+  Modality is not CT, unless ``force=True``.
+* ``metadata`` holds non-identifying fields only, copied from a fixed list: modality,
+  manufacturer, manufacturer_model, slice_thickness_mm, kvp, convolution_kernel,
+  body_part, series_description, number_of_slices, rows, columns, source_format (and
+  resampled). Patient name/ID/birth date, institution, physicians, accession numbers,
+  dates and UIDs are never copied.
+
+Every problem with the input raises :class:`~craniosim.errors.InputError` with a
+one-line message that names the file and the problem.
 """
 
 from __future__ import annotations
 
+import contextlib
+import gzip
+import os
+import struct
+import tempfile
+import zlib
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
+
+from .errors import InputError
 
 
 @dataclass(eq=False)
@@ -57,3 +97,485 @@ class Volume:
         xyz = np.asarray(xyz, dtype=np.float64)
         m = self.direction * self.spacing[None, :]
         return np.linalg.solve(m, (xyz - self.origin).T).T
+
+
+# ---------------------------------------------------------------------------------------
+# loading
+
+#: File suffixes read by SimpleITK, with the name of the format.
+IMAGE_SUFFIXES = {
+    ".nii": "nifti",
+    ".nii.gz": "nifti",
+    ".nrrd": "nrrd",
+    ".nhdr": "nrrd",
+    ".mha": "metaimage",
+    ".mhd": "metaimage",
+}
+#: Suffixes :func:`save_volume` writes.
+SAVE_SUFFIXES = (".nii", ".nii.gz", ".nrrd", ".mha")
+
+#: Non-identifying DICOM attributes copied into ``Volume.metadata`` (keyword -> key).
+DICOM_METADATA = {
+    "Modality": "modality",
+    "Manufacturer": "manufacturer",
+    "ManufacturerModelName": "manufacturer_model",
+    "SliceThickness": "slice_thickness_mm",
+    "KVP": "kvp",
+    "ConvolutionKernel": "convolution_kernel",
+    "BodyPartExamined": "body_part",
+    "SeriesDescription": "series_description",
+}
+_DICOM_TAGS = [
+    "SeriesInstanceUID",
+    "SeriesNumber",
+    "ImagePositionPatient",
+    "ImageOrientationPatient",
+    "PixelSpacing",
+    "Rows",
+    "Columns",
+    "SamplesPerPixel",
+    "NumberOfFrames",
+    *DICOM_METADATA,
+]
+
+
+def _suffix(path: Path) -> str:
+    name = path.name.lower()
+    return ".nii.gz" if name.endswith(".nii.gz") else path.suffix.lower()
+
+
+def load_ct(
+    path: str | os.PathLike,
+    *,
+    series: str | None = None,
+    rescale: tuple[float, float] | None = None,
+    force: bool = False,
+) -> Volume:
+    """Read a head CT: a DICOM folder, NIfTI, NRRD/NHDR or MHA/MHD file.
+
+    Parameters
+    ----------
+    path : DICOM folder (or one DICOM file of the series) or image file.
+    series : SeriesInstanceUID (or SeriesNumber) to read from a DICOM folder;
+        default the CT series with the most slices.
+    rescale : ``(slope, intercept)`` mapping the values as read to HU.
+    force : accept a non-CT modality, an image that fails the HU sanity check, and
+        uneven DICOM slice spacing (resampled to the median spacing).
+
+    Returns
+    -------
+    Volume with float32 HU, spacing, origin, direction (LPS) and non-identifying
+    metadata. Raises :class:`InputError` for a bad input.
+    """
+    p = Path(path)
+    if not p.exists():
+        raise InputError(f"{p}: no such file or folder")
+    if p.is_dir():
+        vol = _load_dicom_dir(p, series=series, force=force)
+    elif _suffix(p) in IMAGE_SUFFIXES:
+        if series is not None:
+            raise InputError(f"{p}: --series applies to DICOM folders only")
+        vol = _load_image_file(p)
+    elif _is_dicom_file(p):
+        vol = _load_dicom_dir(p.parent, series=series, force=force, member=p)
+    else:
+        raise InputError(
+            f"{p}: unsupported file type (expected a DICOM folder, .nii, .nii.gz, .nrrd, .nhdr, .mha or .mhd)"
+        )
+    if rescale is not None:
+        try:
+            slope, intercept = (float(v) for v in rescale)
+        except (TypeError, ValueError):
+            raise InputError(f"{p}: invalid rescale {rescale!r} (need two numbers SLOPE,INTERCEPT)") from None
+        if not (np.isfinite(slope) and np.isfinite(intercept)) or slope == 0:
+            raise InputError(f"{p}: invalid rescale {rescale!r} (need a finite non-zero slope)")
+        vol.hu *= np.float32(slope)
+        vol.hu += np.float32(intercept)
+        vol.metadata["rescale"] = f"{slope:g},{intercept:g}"
+    _check_hu(vol, p, force)
+    return vol
+
+
+def _check_hu(vol: Volume, p: Path, force: bool) -> None:
+    """Refuse (unless ``force``) an image that does not look like CT in HU."""
+    hu = vol.hu
+    if not (np.isfinite(hu.min()) and np.isfinite(hu.max())):  # NaN propagates through min/max
+        raise InputError(f"{p}: image contains NaN or infinite values")
+    if force:
+        return
+    sample = hu[:: max(1, hu.shape[0] // 24)]  # whole slices: contiguous memory
+    air = np.count_nonzero(sample < -500) / sample.size
+    tissue = np.count_nonzero(sample > -200) / sample.size
+    if air < 0.005 or tissue < 0.001:
+        lo, hi = float(sample.min()), float(sample.max())
+        raise InputError(
+            f"{p}: values {lo:.0f}..{hi:.0f} do not look like CT in HU (air below -500 HU in "
+            f"{100 * air:.1f}% of voxels); give --rescale SLOPE,INTERCEPT, or --force to load it anyway"
+        )
+
+
+def _check_3d(shape_ijk: Sequence[int], p: Path) -> None:
+    if len(shape_ijk) < 3 or min(shape_ijk[:3]) < 2:
+        dims = " x ".join(str(int(n)) for n in shape_ijk)
+        raise InputError(f"{p}: a 2-D image ({dims} voxels); a 3-D CT volume is needed")
+
+
+def _load_image_file(p: Path) -> Volume:
+    import SimpleITK as sitk
+
+    fmt = IMAGE_SUFFIXES[_suffix(p)]
+    native: list[str] = []
+    try:
+        with _native_output(native):
+            reader = sitk.ImageFileReader()
+            reader.SetFileName(str(p))
+            reader.ReadImageInformation()
+            size = reader.GetSize()
+            if reader.GetNumberOfComponents() != 1:
+                raise InputError(f"{p}: a multi-component (colour or vector) image; a scalar CT volume is needed")
+            if len(size) == 4 and size[3] == 1:
+                reader.SetExtractIndex([0, 0, 0, 0])
+                reader.SetExtractSize([size[0], size[1], size[2], 0])
+            elif len(size) > 3:
+                dims = " x ".join(map(str, size))
+                raise InputError(f"{p}: a {len(size)}-D image ({dims}); a 3-D CT volume is needed")
+            _check_3d(size, p)
+            if fmt == "nifti":
+                _check_nifti_complete(p)
+            img = reader.Execute()
+    except RuntimeError as exc:
+        why = _first_line(exc)
+        if native and ("no such file" in why.lower() or "reason:" in why.lower()):
+            why = " ".join(native[:2])
+        raise InputError(f"{p}: cannot read {fmt} image, unreadable or truncated ({why})") from None
+    hu = sitk.GetArrayViewFromImage(img).astype(np.float32)  # one pass: stored type -> float32
+    return Volume(
+        hu=hu,
+        spacing=img.GetSpacing(),
+        origin=img.GetOrigin(),
+        direction=np.array(img.GetDirection()).reshape(3, 3),
+        metadata={"source_format": fmt, "number_of_slices": str(hu.shape[0])},
+    )
+
+
+@contextlib.contextmanager
+def _native_output(lines: list[str]):
+    """Capture what C++ libraries print on stdout/stderr (file descriptors 1 and 2)."""
+    with tempfile.TemporaryFile(mode="w+b") as tmp:
+        saved = []
+        try:
+            for fd in (1, 2):
+                try:
+                    saved.append((fd, os.dup(fd)))
+                    os.dup2(tmp.fileno(), fd)
+                except OSError:
+                    pass
+            yield lines
+        finally:
+            for fd, dup in saved:
+                os.dup2(dup, fd)
+                os.close(dup)
+            tmp.seek(0)
+            text = tmp.read().decode("utf-8", "replace")
+            lines.extend(" ".join(ln.split()) for ln in text.splitlines() if ln.strip())
+
+
+def _check_nifti_complete(p: Path) -> None:
+    """Refuse a NIfTI file whose voxel data is shorter than its header says.
+
+    (SimpleITK's NIfTI reader silently zero-fills truncated files.)
+    """
+    gz = _suffix(p) == ".nii.gz"
+    try:
+        with gzip.open(p, "rb") if gz else open(p, "rb") as fh:
+            hdr = fh.read(352)
+    except (OSError, EOFError, zlib.error) as exc:
+        raise InputError(f"{p}: unreadable or truncated NIfTI file ({exc})") from None
+    expected = None
+    for end in "<>":
+        if len(hdr) >= 348 and struct.unpack(end + "i", hdr[:4])[0] == 348:
+            dim = struct.unpack(end + "8h", hdr[40:56])
+            bitpix = struct.unpack(end + "h", hdr[72:74])[0]
+            vox_offset = int(struct.unpack(end + "f", hdr[108:112])[0])
+            nd = max(1, min(int(dim[0]), 7))
+            expected = max(vox_offset, 352) + int(np.prod([max(1, d) for d in dim[1 : nd + 1]])) * bitpix // 8
+        elif len(hdr) >= 540 - 192 and struct.unpack(end + "i", hdr[:4])[0] == 540:
+            return  # NIfTI-2: leave it to the reader
+    if expected is None:
+        raise InputError(f"{p}: not a NIfTI-1 file (bad header)")
+    if not gz:
+        size = p.stat().st_size
+    else:
+        with open(p, "rb") as fh:
+            fh.seek(-4, os.SEEK_END)
+            isize = struct.unpack("<I", fh.read(4))[0]
+        if isize == expected % (1 << 32):
+            return
+        size = _gunzipped_size(p)
+    if size < expected:
+        raise InputError(f"{p}: truncated NIfTI file ({size} of {expected} bytes)")
+
+
+def _gunzipped_size(p: Path) -> int:
+    """Length of the decompressed stream; a truncated stream ends early."""
+    d = zlib.decompressobj(16 + zlib.MAX_WBITS)
+    n = 0
+    with open(p, "rb") as fh:
+        while chunk := fh.read(1 << 22):
+            try:
+                n += len(d.decompress(chunk))
+            except zlib.error:
+                return n
+            if d.eof:
+                break
+    return n
+
+
+def _first_line(exc: BaseException) -> str:
+    """The most informative single line of a library error message."""
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    for ln in lines:
+        low = ln.lower()
+        if "exception" in low and ":" in ln and "itk::" in ln:
+            continue
+        if low.startswith(("description:", "itk::error", "error:")) or "unable" in low or "could not" in low:
+            return ln.split(":", 1)[-1].strip() if low.startswith("description:") else ln
+    return lines[-1] if lines else type(exc).__name__
+
+
+# ---------------------------------------------------------------------------------------
+# DICOM
+
+
+def _is_dicom_file(p: Path) -> bool:
+    try:
+        with open(p, "rb") as fh:
+            head = fh.read(132)
+    except OSError:
+        return False
+    return len(head) == 132 and head[128:132] == b"DICM"
+
+
+def _read_header(f: Path):
+    """The header of one DICOM file (pydicom dataset), or None when it is not DICOM."""
+    import pydicom
+    from pydicom.errors import InvalidDicomError
+
+    try:
+        return pydicom.dcmread(f, stop_before_pixels=True, specific_tags=_DICOM_TAGS)
+    except InvalidDicomError:
+        return None
+    except Exception as exc:  # truncated or corrupt header
+        if _is_dicom_file(f):
+            raise InputError(f"{f}: unreadable or truncated DICOM file ({type(exc).__name__}: {_first_line(exc)})") from None
+        return None
+
+
+def _series_label(uid: str, hdrs: list) -> str:
+    mod = str(getattr(hdrs[0][1], "Modality", "?") or "?")
+    num = getattr(hdrs[0][1], "SeriesNumber", None)
+    return f"{uid} (series {num}, {mod}, {len(hdrs)} slices)" if num is not None else f"{uid} ({mod}, {len(hdrs)} slices)"
+
+
+def _load_dicom_dir(folder: Path, *, series: str | None, force: bool, member: Path | None = None) -> Volume:
+    files = sorted(f for f in folder.rglob("*") if f.is_file()) if member is None else sorted(
+        f for f in folder.iterdir() if f.is_file()
+    )
+    if not files:
+        raise InputError(f"{folder}: empty folder (no files)")
+    groups: dict[str, list] = {}
+    for f in files:
+        ds = _read_header(f)
+        if ds is None:
+            continue  # not DICOM
+        if "Rows" not in ds or "ImagePositionPatient" not in ds:
+            sop = getattr(getattr(ds, "file_meta", None), "MediaStorageSOPClassUID", None)
+            if sop is not None and "Image Storage" in str(getattr(sop, "name", "")) and "Rows" not in ds:
+                raise InputError(f"{f}: truncated or incomplete DICOM image file (header ends early)")
+            continue  # not an image slice (DICOMDIR, report, presentation state, other file)
+        uid = str(getattr(ds, "SeriesInstanceUID", "") or "unknown")
+        groups.setdefault(uid, []).append((f, ds))
+    if not groups:
+        images = [f.name for f in files if _suffix(f) in IMAGE_SUFFIXES]
+        hint = f" (it holds {images[0]}: give that file as the input)" if images else ""
+        raise InputError(f"{folder}: no DICOM image slices among its {len(files)} file(s){hint}")
+    if member is not None and series is None:
+        ds = _read_header(member)
+        series = str(getattr(ds, "SeriesInstanceUID", "")) if ds is not None else None
+    if series is not None:
+        chosen = [u for u, h in groups.items() if u == series or str(getattr(h[0][1], "SeriesNumber", "")) == series]
+        if len(chosen) != 1:
+            avail = "; ".join(_series_label(u, h) for u, h in groups.items())
+            what = "not found" if not chosen else "ambiguous"
+            raise InputError(f"{folder}: series {series} {what}; available: {avail}")
+        uid = chosen[0]
+    else:
+        ct = {u: h for u, h in groups.items() if str(getattr(h[0][1], "Modality", "")).upper() == "CT"}
+        pool = ct if ct else groups
+        if not ct and not force:
+            avail = "; ".join(_series_label(u, h) for u, h in groups.items())
+            raise InputError(f"{folder}: no CT series (found {avail}); use --force to load it anyway")
+        uid = max(pool, key=lambda u: (len(pool[u]), u))
+    hdrs = groups[uid]
+    modality = str(getattr(hdrs[0][1], "Modality", "") or "unknown")
+    if modality.upper() != "CT" and not force:
+        raise InputError(f"{folder}: series {uid} has modality {modality}, not CT; use --force to load it anyway")
+    return _read_series(folder, hdrs, force)
+
+
+def _read_series(folder: Path, hdrs: list, force: bool) -> Volume:
+    import SimpleITK as sitk
+
+    multi = [f for f, ds in hdrs if int(getattr(ds, "NumberOfFrames", 1) or 1) > 1]
+    if multi:
+        raise InputError(f"{multi[0]}: multi-frame DICOM is not supported; export the series as single slices")
+    try:
+        iop_all = np.array([[float(v) for v in ds.ImageOrientationPatient] for _, ds in hdrs])
+    except (AttributeError, ValueError, TypeError) as exc:
+        raise InputError(f"{hdrs[0][0]}: missing or invalid ImageOrientationPatient ({exc})") from None
+    # a localizer or another stack with its own orientation or size can share the
+    # series: keep the largest stack of slices with one orientation and one size
+    keys = [(tuple(np.round(o, 3)), int(ds.Rows), int(ds.Columns)) for o, (_, ds) in zip(iop_all, hdrs)]
+    uniq, inv, counts = np.unique(np.array([str(k) for k in keys]), return_inverse=True, return_counts=True)
+    keep = inv == int(np.argmax(counts))
+    ignored = int((~keep).sum())
+    hdrs = [h for h, k in zip(hdrs, keep) if k]
+    first = hdrs[0][1]
+    try:
+        iop = iop_all[keep]
+        ipp = np.array([[float(v) for v in ds.ImagePositionPatient] for _, ds in hdrs])
+        ps = np.array([float(v) for v in first.PixelSpacing])
+    except (AttributeError, ValueError, TypeError) as exc:
+        raise InputError(f"{hdrs[0][0]}: missing or invalid geometry tags ({exc})") from None
+    row, col = iop[0, :3], iop[0, 3:]
+    row, col = row / np.linalg.norm(row), col / np.linalg.norm(col)
+    normal = np.cross(row, col)
+    pos = ipp @ normal
+    order = np.argsort(pos, kind="stable")
+    pos, ipp = pos[order], ipp[order]
+    files = [str(hdrs[i][0]) for i in order]
+    n = len(files)
+    if n < 2:
+        raise InputError(f"{files[0]}: a single slice, a 2-D image; a 3-D CT volume is needed")
+    gaps = np.diff(pos)
+    if gaps.min() < 1e-3:
+        j = int(gaps.argmin())
+        raise InputError(f"{files[j + 1]}: duplicate slice position {pos[j]:.2f} mm along the slice normal")
+    # in-plane drift of the slice origins = gantry tilt (sheared volume)
+    drift = (ipp - ipp[0]) - np.outer(pos - pos[0], normal)
+    if np.abs(drift).max() > 0.05 * max(ps.min(), 1e-3) + 1e-3:
+        raise InputError(f"{folder}: slice positions are sheared (gantry tilt); resample the series first")
+    dz = float(np.median(gaps))
+    uneven = np.abs(gaps - dz) > max(0.01 * dz, 1e-3)
+    resample = False
+    if uneven.any():
+        j = int(np.flatnonzero(uneven)[np.abs(gaps[uneven] - dz).argmax()])
+        missing = gaps[j] / dz - 1
+        kind = f"{missing:.0f} missing slice(s)" if gaps[j] > dz and abs(missing - round(missing)) < 0.05 else "uneven slice spacing"
+        if not force:
+            raise InputError(
+                f"{folder}: {kind}: gap of {gaps[j]:.2f} mm between slices at {pos[j]:.2f} and {pos[j + 1]:.2f} mm "
+                f"(spacing {dz:.2f} mm elsewhere); use --force to resample"
+            )
+        resample = True
+    reader = sitk.ImageSeriesReader()
+    reader.SetFileNames(files)
+    reader.SetOutputPixelType(sitk.sitkFloat32)
+    warn = sitk.ProcessObject.GetGlobalWarningDisplay()
+    sitk.ProcessObject.SetGlobalWarningDisplay(False)
+    try:
+        img = reader.Execute()
+    except RuntimeError as exc:
+        bad = _find_unreadable(files)
+        raise InputError(f"{bad or folder}: unreadable or truncated DICOM pixel data ({_first_line(exc)})") from None
+    finally:
+        sitk.ProcessObject.SetGlobalWarningDisplay(warn)
+    hu = sitk.GetArrayFromImage(img)
+    if hu.shape[0] != n:
+        raise InputError(f"{folder}: read {hu.shape[0]} slices from {n} files (multi-frame files are not supported)")
+    meta = {"source_format": "dicom"}
+    for kw, key in DICOM_METADATA.items():
+        v = getattr(first, kw, None)
+        if isinstance(v, (float, int)):  # DS / IS values
+            meta[key] = f"{float(v):g}"
+        elif v is not None and str(v).strip():
+            meta[key] = str(v).strip()
+    meta["rows"], meta["columns"] = str(int(first.Rows)), str(int(first.Columns))
+    if resample:
+        hu, n_new = _resample_slices(hu, pos - pos[0], dz)
+        meta["resampled"] = f"{n} slices with uneven spacing resampled to {n_new} at {dz:.3f} mm"
+    meta["number_of_slices"] = str(hu.shape[0])
+    if ignored:
+        meta["ignored_slices"] = f"{ignored} slice(s) with another orientation or size (e.g. a localizer)"
+    return Volume(
+        hu=hu,
+        spacing=(ps[1], ps[0], dz),
+        origin=ipp[0],
+        direction=np.stack([row, col, normal], axis=1),
+        metadata=meta,
+    )
+
+
+def _find_unreadable(files: list[str]) -> str | None:
+    import SimpleITK as sitk
+
+    for f in files:
+        try:
+            sitk.ReadImage(f, sitk.sitkFloat32)
+        except RuntimeError:
+            return f
+    return None
+
+
+def _resample_slices(hu: np.ndarray, z: np.ndarray, dz: float) -> tuple[np.ndarray, int]:
+    """Linear interpolation of slices at positions ``z`` (ascending) onto a ``dz`` grid."""
+    n_new = int(np.floor(z[-1] / dz + 1e-6)) + 1
+    zn = dz * np.arange(n_new)
+    i1 = np.clip(np.searchsorted(z, zn, side="right"), 1, len(z) - 1)
+    i0 = i1 - 1
+    w = ((zn - z[i0]) / (z[i1] - z[i0])).astype(np.float32)[:, None, None]
+    return (1 - w) * hu[i0] + w * hu[i1], n_new
+
+
+# ---------------------------------------------------------------------------------------
+# saving
+
+
+def save_volume(volume: Volume, path: str | os.PathLike) -> Path:
+    """Write ``volume`` as .nii, .nii.gz, .nrrd or .mha (by suffix) with geometry only.
+
+    No metadata is written (nothing identifying can leak). Values are stored as int16
+    when they are all integers within range, else float32. The file appears only when
+    complete (written to a temporary file, then renamed). Returns the path.
+    """
+    import SimpleITK as sitk
+
+    p = Path(path)
+    suffix = _suffix(p)
+    if suffix not in SAVE_SUFFIXES:
+        raise InputError(f"{p}: unsupported output type (use {', '.join(SAVE_SUFFIXES)})")
+    hu = volume.hu
+    lo, hi = (float(hu.min()), float(hu.max())) if hu.size else (0.0, 0.0)
+    if -32768 <= lo and hi <= 32767 and np.array_equal(hu, np.round(hu)):
+        arr = hu.astype(np.int16)
+    else:
+        arr = np.ascontiguousarray(hu, dtype=np.float32)
+    img = sitk.GetImageFromArray(arr)
+    img.SetSpacing([float(v) for v in volume.spacing])
+    img.SetOrigin([float(v) for v in volume.origin])
+    img.SetDirection([float(v) for v in volume.direction.ravel()])
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=suffix, dir=p.parent)
+        os.close(fd)
+    except OSError as exc:
+        raise InputError(f"{p}: cannot write ({exc.strerror or exc})") from None
+    try:
+        sitk.WriteImage(img, tmp, useCompression=suffix != ".nii")
+        os.replace(tmp, p)
+    except (RuntimeError, OSError) as exc:
+        raise InputError(f"{p}: cannot write ({_first_line(exc)})") from None
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return p

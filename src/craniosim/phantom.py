@@ -1,0 +1,578 @@
+"""The built-in synthetic head CT (the embedded default) and its ground truth.
+
+:func:`make_phantom` samples an analytic head, built from implicit shapes (approximate
+signed distance functions of ellipsoids, rounded boxes, tapered capsules and extruded
+polylines, blended with smooth unions), on a regular grid of about 1 mm voxels. The
+same analytic label function (:func:`label_at`) answers ground-truth queries at any
+point, so :meth:`Phantom.layer_thickness` measures the layers of the analytic head
+(label changes located to ~0.002 mm), independent of the voxel grid; the voxel labels
+are exactly that function sampled at the voxel centres.
+
+Geometry: LPS millimetres, identity direction, the head's centre near the origin,
+face toward -y (anterior), vertex toward +z. Grid: x in [-85, 85], y in [-125, 110],
+z in [-135, 105] mm (171 x 236 x 241 voxels at 1 mm).
+
+Anatomy and Hounsfield units (``labels`` codes in brackets):
+
+============================  =========  =============================================
+tissue                        HU         where
+============================  =========  =============================================
+air [0]                       -1000      outside, and the mouth slit (stomion groove)
+skin / dermis [1]             +40        1.5 mm shell under the outer surface
+subcutaneous fat [2]          -100       2 mm (forehead, scalp) to ~7 mm (cheeks),
+                                         ~5 mm at the chin; also the orbital fat
+muscle / soft tissue [3]      +40        everything else inside the head that is not
+                                         listed below (muscle, tongue, neck); the
+                                         brain (+35) and the eyeballs (+15) also carry
+                                         label 3
+cortical bone [4]             +1400      2 mm tables of the cranium, walls of the face
+cancellous bone [4]           +500       cranial diploe (3 mm), core of the mandible
+                                         and of the cervical spine
+teeth [5]                     +2000      upper and lower dental arches
+cavity, air inside [6]        -1000      nasal cavity (incl. the nostrils), maxillary
+                                         sinuses
+============================  =========  =============================================
+
+Bones: cranium (ellipsoidal shell, 7 mm, with a skull base rising toward the front),
+orbital frame with two orbits (eyeball and orbital fat inside), zygomas and zygomatic
+arches, midface block (maxilla) with nasal cavity, maxillary sinuses and palate,
+upper alveolar process with the upper teeth, cervical spine joined to the skull base,
+and a **separate mandible**: anterior arch and posterior body (extruded polylines),
+mental protuberance (chin), rami, coronoid processes, condylar necks and condyles.
+Each condyle sits in a glenoid fossa carved into the skull base; every skull voxel is
+at least :data:`GAP_MM` (2.5 mm) from the mandible and the lower teeth are
+:data:`OCCLUSAL_GAP_MM` (2 mm) below the upper teeth, so a bone threshold plus
+26-connected components separates the mandible from the skull at spacings up to
+1.25 mm.
+
+Soft tissue: the outer surface is a smooth union of the cranium envelope (5.5 mm over
+the bone), the upper face, the midface (~10-12 mm over the maxilla and cheeks), the
+lower face (~10-12 mm over the mandible), nose (with nostrils), upper and lower lips
+(~14 mm over the incisors) meeting at the stomion ``lip_z`` = -62 mm, and a closed neck
+stub ending at z = -124 mm.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import InputError
+from .volume import Volume
+
+#: Minimum distance (mm) between any skull voxel and the mandible (condyles in fossae).
+GAP_MM = 2.5
+#: Vertical gap (mm) between the upper and the lower teeth.
+OCCLUSAL_GAP_MM = 2.0
+#: Height (LPS z, mm) of the occlusal plane and of the stomion.
+Z_OCCLUSAL = -62.0
+LIP_Z = Z_OCCLUSAL
+#: Grid extent (mm) of the phantom, voxel centres at the bounds.
+BOUNDS = np.array([[-85.0, 85.0], [-125.0, 110.0], [-135.0, 105.0]])
+
+# material codes -> (label, HU)
+(_AIR, _SKIN, _FAT, _MUSCLE, _CORTICAL, _TEETH, _CAVITY, _CANCELLOUS, _BRAIN, _EYE,
+ _M_CORTICAL, _M_CANCELLOUS, _M_TEETH) = range(13)
+_MAT_LABEL = np.array([0, 1, 2, 3, 4, 5, 6, 4, 3, 3, 4, 4, 5], dtype=np.uint8)
+_MAT_HU = np.array([-1000, 40, -100, 40, 1400, 2000, -1000, 500, 35, 15, 1400, 500, 2000], dtype=np.int16)
+_MAT_MANDIBLE = np.zeros(13, bool)
+_MAT_MANDIBLE[[_M_CORTICAL, _M_CANCELLOUS, _M_TEETH]] = True
+
+LABEL_NAMES = {0: "air", 1: "skin", 2: "fat", 3: "muscle", 4: "bone", 5: "teeth", 6: "cavity"}
+
+_BLOCK_MM = 32.0  # edge of the blocks the grid is sampled in
+_MARGIN = np.float32(20.0)  # mm: a shape farther than this from a point cannot change its label
+
+
+# ---------------------------------------------------------------------------------------
+# implicit primitives (vectorised over flat float32 arrays x, y, z)
+
+
+class _Shape:
+    """An (approximate) signed distance function with an axis-aligned bounding box."""
+
+    __slots__ = ("fn", "lo", "hi")
+
+    def __init__(self, fn, lo, hi) -> None:
+        self.fn = fn
+        self.lo = np.asarray(lo, dtype=np.float64)
+        self.hi = np.asarray(hi, dtype=np.float64)
+
+    def __call__(self, x, y, z, blo, bhi):
+        """Distances at the points; ``None`` when the whole point set is far (> margin).
+
+        Inside a partly covered point set, points farther than the margin from the
+        bounding box get the constant ``_MARGIN`` (inert: every label decision uses
+        thresholds and blend radii well below it), so labels do not depend on how
+        points are grouped into blocks.
+        """
+        lo, hi = self.lo - _MARGIN, self.hi + _MARGIN
+        if np.any(lo > bhi) or np.any(hi < blo):
+            return None
+        if np.all(lo <= blo) and np.all(hi >= bhi):
+            return self.fn(x, y, z)
+        sel = (x >= lo[0]) & (x <= hi[0]) & (y >= lo[1]) & (y <= hi[1]) & (z >= lo[2]) & (z <= hi[2])
+        out = np.full(x.shape, _MARGIN, np.float32)
+        if sel.any():
+            out[sel] = self.fn(x[sel], y[sel], z[sel])
+        return out
+
+
+def _ellipsoid(c, r) -> _Shape:
+    c = np.asarray(c, np.float32)
+    r = np.asarray(r, np.float32)
+
+    def fn(x, y, z):
+        px, py, pz = (x - c[0]) / r[0], (y - c[1]) / r[1], (z - c[2]) / r[2]
+        k0 = np.sqrt(px * px + py * py + pz * pz)
+        k1 = np.sqrt((px / r[0]) ** 2 + (py / r[1]) ** 2 + (pz / r[2]) ** 2)
+        return np.where(k1 > 1e-6, k0 * (k0 - 1.0) / np.maximum(k1, 1e-6), -r.min())
+
+    return _Shape(fn, c - r, c + r)
+
+
+def _superellipsoid4(c, r) -> _Shape:
+    """A box-like superellipsoid (exponent 4); distance scaled by the smallest radius."""
+    c = np.asarray(c, np.float32)
+    r = np.asarray(r, np.float32)
+    s = np.float32(r.min())
+
+    def fn(x, y, z):
+        px, py, pz = ((x - c[0]) / r[0]) ** 2, ((y - c[1]) / r[1]) ** 2, ((z - c[2]) / r[2]) ** 2
+        return (np.sqrt(np.sqrt(px * px + py * py + pz * pz)) - 1.0) * s
+
+    return _Shape(fn, c - r, c + r)
+
+
+def _round_box(c, h, rounding=1.0) -> _Shape:
+    """Exact SDF of an axis-aligned box of half sizes ``h`` with rounded edges."""
+    c = np.asarray(c, np.float32)
+    h = np.asarray(h, np.float32) - rounding
+
+    def fn(x, y, z):
+        qx, qy, qz = np.abs(x - c[0]) - h[0], np.abs(y - c[1]) - h[1], np.abs(z - c[2]) - h[2]
+        out = np.sqrt(np.maximum(qx, 0) ** 2 + np.maximum(qy, 0) ** 2 + np.maximum(qz, 0) ** 2)
+        return out + np.minimum(np.maximum(np.maximum(qx, qy), qz), 0) - rounding
+
+    return _Shape(fn, c - h - rounding, c + h + rounding)
+
+
+def _capsule(a, b, ra, rb) -> _Shape:
+    """Tapered capsule from ``a`` (radius ``ra``) to ``b`` (radius ``rb``)."""
+    a = np.asarray(a, np.float32)
+    b = np.asarray(b, np.float32)
+    ab = b - a
+    ll = np.float32(ab @ ab)
+
+    def fn(x, y, z):
+        dx, dy, dz = x - a[0], y - a[1], z - a[2]
+        t = np.clip((dx * ab[0] + dy * ab[1] + dz * ab[2]) / ll, 0, 1)
+        ex, ey, ez = dx - t * ab[0], dy - t * ab[1], dz - t * ab[2]
+        return np.sqrt(ex * ex + ey * ey + ez * ez) - (ra + t * (rb - ra))
+
+    rmax = max(ra, rb)
+    return _Shape(fn, np.minimum(a, b) - rmax, np.maximum(a, b) + rmax)
+
+
+def _extruded_polyline(pts, w, zlo, zhi) -> _Shape:
+    """Exact SDF of a 2-D band of half-width ``w`` around a polyline (xy), extruded in z."""
+    pts = np.asarray(pts, np.float32)
+
+    def fn(x, y, z):
+        d2 = None
+        for a, b in zip(pts[:-1], pts[1:]):
+            ab = b - a
+            dx, dy = x - a[0], y - a[1]
+            t = np.clip((dx * ab[0] + dy * ab[1]) / np.float32(ab @ ab), 0, 1)
+            ex, ey = dx - t * ab[0], dy - t * ab[1]
+            d = ex * ex + ey * ey
+            d2 = d if d2 is None else np.minimum(d2, d)
+        dxy = np.sqrt(d2) - w
+        dz = np.maximum(zlo - z, z - zhi)
+        out = np.sqrt(np.maximum(dxy, 0) ** 2 + np.maximum(dz, 0) ** 2)
+        return out + np.minimum(np.maximum(dxy, dz), 0)
+
+    lo = [pts[:, 0].min() - w, pts[:, 1].min() - w, zlo]
+    hi = [pts[:, 0].max() + w, pts[:, 1].max() + w, zhi]
+    return _Shape(fn, lo, hi)
+
+
+def _extruded_ellipse(c, r, zlo, zhi) -> _Shape:
+    """An elliptic cylinder (approximate 2-D distance) from ``zlo`` to ``zhi``."""
+    c = np.asarray(c, np.float32)
+    r = np.asarray(r, np.float32)
+
+    def fn(x, y, z):
+        px, py = (x - c[0]) / r[0], (y - c[1]) / r[1]
+        k0 = np.sqrt(px * px + py * py)
+        k1 = np.sqrt((px / r[0]) ** 2 + (py / r[1]) ** 2)
+        dxy = np.where(k1 > 1e-6, k0 * (k0 - 1.0) / np.maximum(k1, 1e-6), -r.min())
+        dz = np.maximum(zlo - z, z - zhi)
+        out = np.sqrt(np.maximum(dxy, 0) ** 2 + np.maximum(dz, 0) ** 2)
+        return out + np.minimum(np.maximum(dxy, dz), 0)
+
+    return _Shape(fn, [c[0] - r[0], c[1] - r[1], zlo], [c[0] + r[0], c[1] + r[1], zhi])
+
+
+def _union(shapes, x, y, z, blo, bhi):
+    """Hard union (min) of shapes; ``None`` where every shape was culled."""
+    out = None
+    for s in shapes:
+        d = s(x, y, z, blo, bhi)
+        if d is not None:
+            out = d if out is None else np.minimum(out, d)
+    return out
+
+
+def _smooth_union(shapes, k, x, y, z, blo, bhi):
+    """Polynomial smooth minimum (blend radius ``k`` mm) of shapes."""
+    out = None
+    for s in shapes:
+        d = s(x, y, z, blo, bhi)
+        if d is not None:
+            out = d if out is None else _smooth_min(out, d, k)
+    return out
+
+
+# ---------------------------------------------------------------------------------------
+# the anatomy
+
+_CRAN_C = (0.0, 5.0, 15.0)
+_CRAN_R = (70.0, 92.0, 78.0)
+_CRANIAL_SHELL = 7.0
+_TABLE = 2.0
+
+
+def _arch(a, b, yc, theta_max_deg, n=10):
+    t = np.radians(np.linspace(-theta_max_deg, theta_max_deg, n))
+    return np.stack([a * np.sin(t), yc - b * np.cos(t)], axis=1)
+
+
+_DENTAL_ARCH = _arch(25.0, 30.0, -45.0, 100.0)
+_MAND_ARCH = np.concatenate(
+    [[[-45.0, -2.0], [-36.0, -30.0]], _arch(27.0, 30.0, -45.0, 90.0, 9), [[36.0, -30.0], [45.0, -2.0]]]
+)
+
+
+class _Anatomy:
+    """The phantom's shapes (built once)."""
+
+    def __init__(self) -> None:
+        zo = Z_OCCLUSAL
+        g2 = OCCLUSAL_GAP_MM / 2.0
+        # --- outer skin surface (smooth union)
+        self.soft = [
+            _ellipsoid(_CRAN_C, (75.5, 97.5, 83.5)),  # scalp and forehead
+            _ellipsoid((0, -52, -5), (66, 43, 30)),  # brows, eyelids
+            _ellipsoid((0, -42, -46), (72, 53, 46)),  # midface, cheeks
+            _ellipsoid((0, -15, -65), (66, 48, 38)),  # jaw angles, masseters
+            _ellipsoid((0, -40, -82), (60, 50, 24)),  # lower face, submental
+            _ellipsoid((0, -81, -88), (22, 14, 14)),  # chin
+            _extruded_ellipse((0, 15), (56, 58), -124.0, -10.0),  # neck stub
+        ]
+        self.nose = [
+            _capsule((0, -91, -10), (0, -111, -41), 4.0, 7.0),  # dorsum and tip
+            _ellipsoid((0, -99, -43), (17, 11, 7.5)),  # alae and columella
+        ]
+        self.lips = [
+            _ellipsoid((0, -84, zo + 6.0), (25, 8.5, 7.5)),
+            _ellipsoid((0, -83.5, zo - 6.0), (23, 8.5, 7.5)),
+        ]
+        # --- cranium
+        self.cran_outer = _ellipsoid(_CRAN_C, _CRAN_R)
+        # --- skull (everything but the mandible)
+        self.face_bone = [
+            _superellipsoid4((0, -70, -2), (52, 16, 16)),  # orbital frame
+            _ellipsoid((0, -59, -30), (50, 25, 22)),  # midface block (maxilla)
+            *[_ellipsoid((s * 46, -62, -20), (10, 12, 12)) for s in (1, -1)],  # zygomas
+            *[_capsule((s * 46, -60, -20), (s * 62, -8, -12), 4.0, 4.0) for s in (1, -1)],  # zygomatic arches
+            _extruded_polyline(_DENTAL_ARCH, 6.0, zo + 8.0, -30.0),  # upper alveolar process
+            _capsule((0, 30, -25), (0, 30, -128), 9.0, 9.0),  # cervical spine
+        ]
+        self.upper_teeth = _extruded_polyline(_DENTAL_ARCH, 3.5, zo + g2, zo + 16.0)
+        self.orbits = [_ellipsoid((s * 32, -72, -2), (16, 24, 15)) for s in (1, -1)]
+        self.eyes = [_ellipsoid((s * 32, -74, -2), (11, 11, 11)) for s in (1, -1)]
+        self.cavities = [
+            _ellipsoid((0, -62, -30), (10, 24, 19)),  # nasal cavity
+            _capsule((0, -84, -26), (0, -100, -40), 6.0, 3.0),  # nasal vestibule
+            *[_ellipsoid((s * 7, -101, -43), (3.5, 6, 3.5)) for s in (1, -1)],  # nostrils
+            *[_ellipsoid((s * 24, -60, -33), (12, 14, 12)) for s in (1, -1)],  # sinuses
+        ]
+        # --- mandible
+        self.mandible = [
+            _extruded_polyline(_MAND_ARCH, 6.0, -94.0, zo - 8.0),  # body
+            _ellipsoid((0, -79, -88), (14, 6, 8)),  # mental protuberance
+            *[_round_box((s * 46.5, -10, -60), (3.5, 14, 26), 1.5) for s in (1, -1)],  # rami
+            *[_ellipsoid((s * 45, -20, -36), (3, 5, 9)) for s in (1, -1)],  # coronoids
+            *[_ellipsoid((s * 48, -3, -40), (4, 5, 9)) for s in (1, -1)],  # condylar necks
+            *[_ellipsoid((s * 48, -3, -28), (9, 5, 5)) for s in (1, -1)],  # condyles
+        ]
+        self.lower_teeth = _extruded_polyline(_DENTAL_ARCH, 3.5, zo - 16.0, zo - g2)
+
+    # -----------------------------------------------------------------------------------
+    def materials(self, x, y, z) -> np.ndarray:
+        """Material codes at points (flat float32 arrays)."""
+        n = x.shape[0]
+        blo = np.array([x.min(), y.min(), z.min()], np.float64)
+        bhi = np.array([x.max(), y.max(), z.max()], np.float64)
+        mat = np.zeros(n, np.uint8)
+        skin = _smooth_union(self.soft, 10.0, x, y, z, blo, bhi)
+        if skin is None:
+            return mat
+        nose = _smooth_union(self.nose, 6.0, x, y, z, blo, bhi)
+        if nose is not None:
+            skin = _smooth_min(skin, nose, 5.0)
+        lips = _smooth_union(self.lips, 2.0, x, y, z, blo, bhi)
+        if lips is not None:
+            skin = _smooth_min(skin, lips, 5.0)
+        inside = skin < 0
+        if not inside.any():
+            return mat
+        # soft-tissue layers by depth below the outer surface
+        mat[inside] = _MUSCLE
+        shell = np.flatnonzero(inside & (skin > -(1.5 + _FAT_MAX)))
+        if shell.size:
+            sx, sy, sz, ss = x[shell], y[shell], z[shell], skin[shell]
+            fat_depth = 1.5 + _fat_thickness(sx, sy, sz)
+            mat[shell[ss > -fat_depth]] = _FAT
+            mat[shell[ss > -1.5]] = _SKIN
+        # cranium
+        co = self.cran_outer(x, y, z, blo, bhi)
+        if co is not None:
+            zb = _skull_base(y)
+            cran = (co < 0) & (z > zb - 10.0)
+            brain = (co < -_CRANIAL_SHELL) & (z > zb)
+            mat[brain] = _BRAIN
+            shell = cran & ~brain
+            diploe = shell & (co < -_TABLE) & (co > -(_CRANIAL_SHELL - _TABLE)) & (z > zb)
+            mat[shell] = _CORTICAL
+            mat[diploe] = _CANCELLOUS
+        # face bones
+        fb = _union(self.face_bone, x, y, z, blo, bhi)
+        if fb is not None:
+            mat[fb < 0] = _CORTICAL
+            spine = self.face_bone[-1](x, y, z, blo, bhi)
+            if spine is not None:
+                mat[spine < -2.0] = _CANCELLOUS
+        orb = _union(self.orbits, x, y, z, blo, bhi)
+        if orb is not None:
+            mat[orb < 0] = _FAT
+            eye = _union(self.eyes, x, y, z, blo, bhi)
+            if eye is not None:
+                mat[eye < 0] = _EYE
+        cav = _union(self.cavities, x, y, z, blo, bhi)
+        if cav is not None:
+            mat[(cav < 0) & inside] = _CAVITY
+        ut = self.upper_teeth(x, y, z, blo, bhi)
+        if ut is not None:
+            mat[ut < 0] = _TEETH
+        # mandible: the skull is carved wherever it comes within GAP_MM of it
+        md = _union(self.mandible, x, y, z, blo, bhi)
+        lt = self.lower_teeth(x, y, z, blo, bhi)
+        if md is not None:
+            near = md < GAP_MM
+            if lt is not None:
+                near |= lt < OCCLUSAL_GAP_MM * 0.999
+            bone_here = (mat == _CORTICAL) | (mat == _CANCELLOUS) | (mat == _TEETH)
+            mat[near & bone_here] = _MUSCLE
+            mat[md < 0] = _M_CORTICAL
+            mat[md < -2.0] = _M_CANCELLOUS
+        if lt is not None:
+            mat[lt < 0] = _M_TEETH
+        # the mouth slit (stomion groove), open to the air
+        slit = (np.abs(z - LIP_Z) < 0.8) & (y < -84.0) & (np.abs(x) < 20.0) & inside
+        mat[slit] = _AIR
+        mat[~inside] = _AIR
+        return mat
+
+
+def _smooth_min(a, b, k):
+    """Quadratic smooth minimum; exactly ``min(a, b)`` where ``|a - b| >= k``."""
+    h = np.maximum(k - np.abs(a - b), 0.0) / k
+    return np.minimum(a, b) - (0.25 * k) * h * h
+
+
+def _skull_base(y):
+    """Height (z, mm) of the cranial floor: -20 posteriorly, rising to +15 at the front."""
+    return -20.0 + 35.0 / (1.0 + np.exp((y + 52.0) / 5.0))
+
+
+_FAT_MAX = 10.0  # mm, bound of _fat_thickness
+
+
+def _fat_thickness(x, y, z):
+    """Subcutaneous fat thickness (mm): 2 mm base, thicker over the cheeks and chin."""
+    ax = np.abs(x)
+    cheek = np.exp(-((ax - 38.0) ** 2 + (z + 45.0) ** 2) / (2 * 14.0**2))
+    chin = np.exp(-(ax**2 + (z + 90.0) ** 2) / (2 * 12.0**2)) * (y < -40)
+    return 2.0 + 5.0 * cheek * (y < -20) + 3.0 * chin
+
+
+_ANATOMY: _Anatomy | None = None
+
+
+def _anatomy() -> _Anatomy:
+    global _ANATOMY
+    if _ANATOMY is None:
+        _ANATOMY = _Anatomy()
+    return _ANATOMY
+
+
+def label_at(points: np.ndarray) -> np.ndarray:
+    """Ground-truth tissue labels (uint8, codes of :data:`LABEL_NAMES`) at (n, 3) LPS mm."""
+    p = np.asarray(points, dtype=np.float32).reshape(-1, 3)
+    out = np.empty(p.shape[0], np.uint8)
+    step = 1 << 19
+    an = _anatomy()
+    for s in range(0, p.shape[0], step):
+        q = p[s : s + step]
+        out[s : s + step] = _MAT_LABEL[an.materials(q[:, 0].copy(), q[:, 1].copy(), q[:, 2].copy())]
+    return out
+
+
+# ---------------------------------------------------------------------------------------
+# the phantom
+
+
+@dataclass(eq=False)
+class Phantom:
+    """The synthetic head CT with its ground truth (see the module docstring).
+
+    ``labels`` (uint8[k, j, i]): 0 air, 1 skin, 2 fat, 3 muscle/soft tissue, 4 bone,
+    5 teeth, 6 cavity. ``bone_mask``: labels 4 or 5. ``mandible_mask``: the mandible
+    and the lower teeth. ``lip_z``: stomion height (z, mm); ``stomion``: the stomion on
+    the skin surface in the mid-sagittal plane; ``upper_centre``/``lower_centre``:
+    points inside the maxilla and the mandible (ray targets of the tissue model).
+    """
+
+    volume: Volume
+    labels: np.ndarray
+    bone_mask: np.ndarray
+    mandible_mask: np.ndarray
+    lip_z: float
+    stomion: np.ndarray
+    upper_centre: np.ndarray
+    lower_centre: np.ndarray
+
+    def layer_thickness(
+        self, points: np.ndarray, directions: np.ndarray, *, max_mm: float = 80.0, step: float = 0.25
+    ) -> np.ndarray:
+        """Thickness (mm) of (skin, fat, muscle) along each ray until the first bone.
+
+        ``points`` (n, 3) are skin points, ``directions`` (n, 3) the (inward) rays;
+        returns (n, 3) lengths of label 1, 2 and 3 met from each point to the first
+        bone or tooth (air and cavities are not counted), from the analytic phantom:
+        labels are sampled every ``step`` mm and each change of label is located by
+        bisection to ``step / 128``. Rows are NaN where no bone lies within ``max_mm``.
+        """
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+        if p.shape != d.shape:
+            raise ValueError("points and directions must both be (n, 3)")
+        d = d / np.linalg.norm(d, axis=1, keepdims=True)
+        t = np.arange(int(np.ceil(max_mm / step)) + 1) * step
+        out = np.zeros((p.shape[0], 3))
+        chunk = max(1, (1 << 20) // t.size)
+        for s in range(0, p.shape[0], chunk):
+            pp, dd = p[s : s + chunk], d[s : s + chunk]
+            m = pp.shape[0]
+            lab = label_at((pp[:, None, :] + t[None, :, None] * dd[:, None, :]).reshape(-1, 3)).reshape(m, t.size)
+            bone = (lab == 4) | (lab == 5)
+            hit = bone.any(axis=1)
+            first = np.where(hit, bone.argmax(axis=1), 0)
+            # label changes between samples i and i + 1, up to the first bone sample
+            change = (lab[:, 1:] != lab[:, :-1]) & (np.arange(t.size - 1)[None, :] < first[:, None])
+            ri, ii = np.nonzero(change)  # sorted by ray, then along the ray
+            lab_lo = lab[ri, ii]
+            lo, hi = t[ii], t[ii + 1]
+            for _ in range(7):
+                mid = 0.5 * (lo + hi)
+                same = label_at(pp[ri] + mid[:, None] * dd[ri]) == lab_lo
+                lo, hi = np.where(same, mid, lo), np.where(same, hi, mid)
+            tb = 0.5 * (lo + hi)
+            prev = np.zeros_like(tb)
+            cont = np.r_[False, ri[1:] == ri[:-1]]
+            prev[cont] = tb[:-1][cont[1:]]
+            seg = tb - prev
+            res = np.zeros((m, 3))
+            for c, code in enumerate((1, 2, 3)):
+                sel = lab_lo == code
+                np.add.at(res[:, c], ri[sel], seg[sel])
+            res[~hit] = np.nan
+            out[s : s + chunk] = res
+        return out
+
+    def tissue_thickness(self, points: np.ndarray, directions: np.ndarray, **kw) -> np.ndarray:
+        """Total soft-tissue thickness (mm) along each ray: the sum of :meth:`layer_thickness`."""
+        return self.layer_thickness(points, directions, **kw).sum(axis=1)
+
+    def skin_point(self, origin: np.ndarray, direction: np.ndarray, *, max_mm: float = 200.0) -> np.ndarray:
+        """The first skin (outer surface) point on the ray ``origin + t * direction`` (t > 0),
+        marching from outside inward at 0.05 mm; NaN if the ray misses the head."""
+        o = np.asarray(origin, dtype=np.float64).reshape(3)
+        dv = np.asarray(direction, dtype=np.float64).reshape(3)
+        dv = dv / np.linalg.norm(dv)
+        t = np.arange(0.0, max_mm, 0.05)
+        lab = label_at(o[None, :] + t[:, None] * dv[None, :])
+        idx = np.flatnonzero(lab != 0)
+        return np.full(3, np.nan) if idx.size == 0 else o + t[idx[0]] * dv
+
+
+def make_phantom(spacing: float = 1.0) -> Phantom:
+    """Sample the synthetic head on a grid of ``spacing`` mm voxels (deterministic).
+
+    Returns a :class:`Phantom` whose ``volume`` has identity direction, LPS geometry
+    and HU as documented in the module docstring.
+    """
+    spacing = float(spacing)
+    if not (0.5 <= spacing <= 4.0):
+        raise InputError(f"phantom spacing must be within 0.5..4 mm, got {spacing:g}")
+    n = np.floor((BOUNDS[:, 1] - BOUNDS[:, 0]) / spacing + 1e-9).astype(int) + 1
+    ax = [BOUNDS[a, 0] + spacing * np.arange(n[a]) for a in range(3)]
+    an = _anatomy()
+    mat = np.empty((n[2], n[1], n[0]), np.uint8)
+    b = max(8, int(round(_BLOCK_MM / spacing)))
+    xs = ax[0].astype(np.float32)
+    for k0 in range(0, n[2], b):
+        zs = ax[2][k0 : k0 + b].astype(np.float32)
+        for j0 in range(0, n[1], b):
+            ys = ax[1][j0 : j0 + b].astype(np.float32)
+            for i0 in range(0, n[0], b):
+                xx = xs[i0 : i0 + b]
+                Z, Y, X = np.meshgrid(zs, ys, xx, indexing="ij")
+                m = an.materials(X.ravel(), Y.ravel(), Z.ravel())
+                mat[k0 : k0 + b, j0 : j0 + b, i0 : i0 + b] = m.reshape(Z.shape)
+    labels = _MAT_LABEL[mat]
+    hu = _MAT_HU.astype(np.float32)[mat]
+    origin = BOUNDS[:, 0].copy()
+    volume = Volume(
+        hu=hu,
+        spacing=np.full(3, spacing),
+        origin=origin,
+        direction=np.eye(3),
+        metadata={"modality": "CT", "source_format": "phantom", "series_description": "craniosim phantom"},
+    )
+    bone_mask = (labels == 4) | (labels == 5)
+    mand = _MAT_MANDIBLE[mat]
+    # the stomion: mid-sagittal front of the lips just above and below the slit
+    y_st = 0.5 * (_surface_y(an, 0.0, LIP_Z + 0.85) + _surface_y(an, 0.0, LIP_Z - 0.85))
+    return Phantom(
+        volume=volume,
+        labels=labels,
+        bone_mask=bone_mask,
+        mandible_mask=mand,
+        lip_z=LIP_Z,
+        stomion=np.array([0.0, y_st, LIP_Z]),
+        upper_centre=np.array([0.0, -60.0, -51.0]),
+        lower_centre=np.array([0.0, -75.0, -85.0]),
+    )
+
+
+def _surface_y(an: _Anatomy, x: float, z: float) -> float:
+    """Most anterior y of the skin surface at (x, z)."""
+    y = np.arange(-125.0, -40.0, 0.02, dtype=np.float32)
+    zz = np.full_like(y, z)
+    mat = an.materials(np.full_like(y, x), y, zz)
+    idx = np.flatnonzero(mat != _AIR)
+    return float(y[idx[0]]) if idx.size else float("nan")

@@ -1,0 +1,157 @@
+"""The built-in phantom: geometry, HU, labels, separate mandible, layer ground truth."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import ndimage as ndi
+
+from craniosim.phantom import GAP_MM, LIP_Z, Phantom, label_at, make_phantom
+
+ANTERIOR = np.array([0.0, 1.0, 0.0])  # inward ray direction from the face (toward +y)
+
+
+@pytest.fixture(scope="module")
+def ph() -> Phantom:
+    return make_phantom()
+
+
+def _ray_from_front(ph: Phantom, x: float, z: float) -> np.ndarray:
+    p = ph.skin_point(np.array([x, -130.0, z]), ANTERIOR)
+    assert np.all(np.isfinite(p)), (x, z)
+    return p
+
+
+def test_geometry_and_types(ph):
+    v = ph.volume
+    assert v.hu.dtype == np.float32 and ph.labels.dtype == np.uint8
+    assert v.hu.shape == ph.labels.shape == ph.bone_mask.shape == ph.mandible_mask.shape
+    assert v.hu.shape == (241, 236, 171)
+    np.testing.assert_array_equal(v.spacing, [1.0, 1.0, 1.0])
+    np.testing.assert_array_equal(v.direction, np.eye(3))
+    np.testing.assert_array_equal(v.origin, [-85.0, -125.0, -135.0])
+    assert set(np.unique(ph.labels)) == {0, 1, 2, 3, 4, 5, 6}
+    assert v.metadata["modality"] == "CT"
+    # the head is closed inside the grid: no tissue on the border faces
+    lab = ph.labels
+    for face in (lab[0], lab[-1], lab[:, 0], lab[:, -1], lab[:, :, 0], lab[:, :, -1]):
+        assert not face.any()
+
+
+def test_hu_per_label(ph):
+    hu, lab = ph.volume.hu, ph.labels
+    assert np.all(hu[lab == 0] == -1000) and np.all(hu[lab == 6] == -1000)
+    assert np.all((hu[lab == 1] >= 20) & (hu[lab == 1] <= 50))
+    assert np.all(hu[lab == 2] == -100)
+    assert np.all((hu[lab == 3] >= 0) & (hu[lab == 3] <= 60))
+    bone = hu[lab == 4]
+    assert set(np.unique(bone)) == {500.0, 1400.0}  # cancellous and cortical both present
+    assert (bone == 1400).mean() > 0.5
+    assert np.all(hu[lab == 5] == 2000)
+
+
+def test_deterministic_and_matches_analytic_labels():
+    a, b = make_phantom(spacing=2.0), make_phantom(spacing=2.0)
+    np.testing.assert_array_equal(a.volume.hu, b.volume.hu)
+    np.testing.assert_array_equal(a.labels, b.labels)
+    np.testing.assert_array_equal(a.mandible_mask, b.mandible_mask)
+    assert a.volume.hu.shape == (121, 118, 86)
+    # the voxel labels are the analytic label function sampled at voxel centres
+    rng = np.random.default_rng(1)
+    kji = np.stack([rng.integers(0, n, 20000) for n in a.labels.shape], axis=1)
+    pts = a.volume.index_to_lps(kji[:, ::-1].astype(float))
+    np.testing.assert_array_equal(label_at(pts), a.labels[tuple(kji.T)])
+
+
+def test_mandible_is_a_separate_bone_component(ph):
+    lab, n = ndi.label(ph.bone_mask, structure=np.ones((3, 3, 3)))
+    assert n == 2
+    sizes = np.bincount(lab.ravel())[1:]
+    ids = np.unique(lab[ph.mandible_mask])
+    assert ids.size == 1
+    assert sizes[ids[0] - 1] == ph.mandible_mask.sum()  # the component is exactly the mandible
+    assert sizes.argmax() + 1 != ids[0]  # the skull is the larger piece
+    # every skull voxel keeps the gap from the mandible
+    box = tuple(slice(max(0, sl.start - 6), sl.stop + 6) for sl in ndi.find_objects(ph.mandible_mask.view(np.uint8))[0])
+    mand = ph.mandible_mask[box]
+    dist = ndi.distance_transform_edt(~mand)
+    skull = ph.bone_mask[box] & ~mand
+    assert skull.any() and dist[skull].min() >= GAP_MM - 0.5
+    # lower teeth belong to the mandible, upper teeth to the skull, with an occlusal gap
+    teeth = ph.labels == 5
+    z = ph.volume.origin[2] + np.arange(ph.labels.shape[0])
+    below = z < LIP_Z
+    assert np.all(ph.mandible_mask[below][teeth[below]])
+    assert not np.any(ph.mandible_mask[~below][teeth[~below]])
+    assert not teeth[np.abs(z - LIP_Z) < 0.9].any()
+
+
+def test_condyles_sit_in_glenoid_fossae(ph):
+    m = ph.mandible_mask
+    k_top = np.flatnonzero(m.any(axis=(1, 2))).max()
+    z_top = ph.volume.origin[2] + k_top
+    assert -30.0 < z_top < -15.0  # condyles reach the skull base
+    for side in (1, -1):
+        i = int(round(48 * side + 85))
+        col = m[:, :, i].any(axis=1)
+        k = np.flatnonzero(col).max()
+        j = np.flatnonzero(m[k, :, i])[0]
+        above = ph.bone_mask[k + 1 : k + 8, j, i] & ~m[k + 1 : k + 8, j, i]
+        gap = np.flatnonzero(above)
+        assert gap.size and 2 <= gap[0] + 1 <= 5  # fossa roof 2..5 mm above the condyle
+
+
+def test_centres_and_stomion(ph):
+    v = ph.volume
+    ij = lambda p: tuple(np.round(v.lps_to_index(p[None])[0]).astype(int)[::-1])  # noqa: E731
+    assert ph.labels[ij(ph.upper_centre)] == 4 and not ph.mandible_mask[ij(ph.upper_centre)]
+    assert ph.labels[ij(ph.lower_centre)] == 4 and ph.mandible_mask[ij(ph.lower_centre)]
+    assert ph.lip_z == LIP_Z and ph.stomion[2] == LIP_Z
+    # the mouth slit: air at the stomion height inside the lips, tissue just above and below
+    s = ph.stomion
+    assert label_at(s + [0, 3.0, 0])[0] == 0
+    assert label_at(s + [0, 3.0, 2.0])[0] != 0 and label_at(s + [0, 3.0, -2.0])[0] != 0
+    # the stomion lies on the lips' front surface
+    assert label_at(s + [0, -1.0, 1.0])[0] == 0 and label_at(s + [0, 1.0, 1.0])[0] != 0
+
+
+def test_layer_thickness_matches_voxel_counts(ph):
+    lab = ph.labels
+    v = ph.volume
+    for x, z in [(0, 50), (25, 40), (38, -40), (0, -56), (0, -69), (0, -88), (20, -75)]:
+        p = _ray_from_front(ph, x, z)
+        lt = ph.layer_thickness(p[None], ANTERIOR[None])[0]
+        i, k = int(x - v.origin[0]), int(z - v.origin[2])
+        row = lab[k, :, i]
+        j0 = np.flatnonzero(row != 0)[0]
+        j1 = np.flatnonzero((row == 4) | (row == 5))[0]
+        counts = [np.count_nonzero(row[j0:j1] == c) for c in (1, 2, 3)]
+        np.testing.assert_allclose(lt, counts, atol=1.05, err_msg=f"ray at x={x}, z={z}")
+        assert np.all(lt > 0)
+
+
+def test_layer_thickness_is_realistic(ph):
+    def total(x, z):
+        p = _ray_from_front(ph, x, z)
+        return ph.tissue_thickness(p[None], ANTERIOR[None])[0]
+
+    assert 5.0 <= total(0, 50) <= 7.5  # forehead
+    assert 10.0 <= total(38, -40) <= 18.0  # cheek
+    assert 10.0 <= total(0, -56) <= 18.0  # upper lip
+    assert 10.0 <= total(0, -69) <= 18.0  # lower lip
+    assert 8.0 <= total(0, -88) <= 15.0  # chin
+    p = _ray_from_front(ph, 25, 40)
+    skin, fat, muscle = ph.layer_thickness(p[None], ANTERIOR[None])[0]
+    assert 1.3 <= skin <= 2.0 and fat > 1.5 and muscle > 1.0
+
+
+def test_layer_thickness_nan_without_bone_and_sum(ph):
+    tip = _ray_from_front(ph, 0, -36)
+    pts = np.array([tip, _ray_from_front(ph, 38, -40)])
+    dirs = np.array([[0.0, -1.0, 0.0], [0.0, 1.0, 0.0]])  # outward from the nose: no bone
+    lt = ph.layer_thickness(pts, dirs)
+    assert np.all(np.isnan(lt[0])) and np.all(np.isfinite(lt[1]))
+    tt = ph.tissue_thickness(pts, dirs)
+    assert np.isnan(tt[0]) and tt[1] == pytest.approx(lt[1].sum())
+    with pytest.raises(ValueError):
+        ph.layer_thickness(pts, dirs[:1])
