@@ -159,3 +159,25 @@ def test_force_allows_a_large_move(tmp_path, model_dir):
     out = tmp_path / "out"
     assert main(["-q", "simulate", str(model_dir), "--plan", str(plan), "--out", str(out), "--force", "--no-pictures"]) == 0
     assert (out / "summary.json").is_file()
+
+
+def test_outputs_never_carry_identifying_dicom_fields(tmp_path):
+    """build + simulate from a DICOM series with identifying tags: no output file mentions them."""
+    from dicom_series import IDENTIFYING, write_series
+
+    from craniosim.phantom import make_phantom
+
+    vol = make_phantom(spacing=2.0).volume
+    write_series(vol, tmp_path / "dcm")
+    model_out, sim_out = tmp_path / "model", tmp_path / "sim"
+    assert main(["-q", "build", str(tmp_path / "dcm"), "--out", str(model_out)]) == 0
+    assert main(["-q", "simulate", str(model_out), "--preset", "setback", "--out", str(sim_out), "--no-pictures"]) == 0
+    files = [f for d in (model_out, sim_out) for f in d.rglob("*") if f.is_file()]
+    assert len(files) > 8
+    needles = [v.encode() for v in IDENTIFYING.values()]
+    for f in files:
+        data = f.read_bytes()
+        for needle in needles:
+            assert needle not in data, f"{needle!r} found in {f.name}"
+    summary = json.loads((model_out / "summary.json").read_text()) if (model_out / "summary.json").exists() else {}
+    assert "PatientName" not in json.dumps(summary)

@@ -236,7 +236,7 @@ def _tissue_kwargs(args: argparse.Namespace) -> dict:
         "lower_centre": args.lower_centre,
         "region": args.region,
         "fill": args.fill,
-        "node_layers": args.node_layers,
+        "layers": args.node_layers,
         "patient_layers": args.patient_layers,
         "shear": args.shear,
         "materials": read_materials(args.materials) if args.materials else None,
