@@ -221,7 +221,10 @@ def _add_tissue_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--region", default="face", choices=("face", "lower-face", "whole-head"), help="skin region modelled (default face)")
     g.add_argument("--fill", default="average", choices=("average", "local"),
                    help="second pass for rays without a bone hit: the average thickness (paper) or a local average")
-    g.add_argument("--node-layers", type=int, default=3, help="node layers from skin to bone (default 3, as in the paper)")
+    g.add_argument("--fill-radius", type=float, default=15.0, metavar="MM", help="radius of the local average for --fill local (default 15 mm)")
+    g.add_argument("--max-thickness", type=float, default=40.0, metavar="MM", help="reject bone hits deeper than this (default 40 mm)")
+    g.add_argument("--layers", type=int, default=3, metavar="N", help="node layers from skin to bone (default 3, as in the paper)")
+    g.add_argument("--keep-inverted", action="store_true", help="keep skin triangles whose prisms invert (default: drop and count them)")
     g.add_argument("--patient-layers", action="store_true", help="place layer boundaries from the CT intensity along each ray")
     g.add_argument("--shear", action="store_true", help="add diagonal shear springs across prism side faces")
     g.add_argument("--materials", metavar="FILE", help="per-layer material parameters (JSON, as written by 'craniosim calibrate')")
@@ -236,7 +239,10 @@ def _tissue_kwargs(args: argparse.Namespace) -> dict:
         "lower_centre": args.lower_centre,
         "region": args.region,
         "fill": args.fill,
-        "layers": args.node_layers,
+        "layers": args.layers,
+        "fill_radius": args.fill_radius,
+        "max_thickness": args.max_thickness,
+        "drop_inverted": not args.keep_inverted,
         "patient_layers": args.patient_layers,
         "shear": args.shear,
         "materials": read_materials(args.materials) if args.materials else None,

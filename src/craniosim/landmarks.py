@@ -1,10 +1,48 @@
-"""Facial landmarks for the tissue model: lip level, the two centre points, face regions."""
+"""Facial landmarks for the tissue model: lip level, the two centre points, face regions.
+
+Conventions: LPS millimetres, the face looks toward -y (anterior), +z is superior. All
+detection works on the skin and bone meshes (V/F arrays), no image access.
+
+Automatic detection (:func:`find_landmarks`):
+
+* **midline** ``x``: centre of the mandible's bounding box in x (a symmetric U), else of
+  the whole bone.
+* **occlusal level**: between the highest point of the anterior mandible (lower incisal
+  edges) and the lowest point of the anterior skull piece above it (upper incisal edges),
+  i.e. the bone piece boundary at the teeth.
+* **lip level** (stomion): on the mid-sagittal anterior skin profile (first skin hit of
+  rays cast backward in the mid-sagittal plane every 0.5 mm), the deepest notch: the
+  point lying furthest behind the chords joining the profile 2, 4 and 6 mm above and
+  below it (at least 1.5 mm summed, and not at the window's edge), searched within 6 mm
+  of the occlusal level (without a mandible: 15-55 mm below the nose tip); where the
+  surface shows no such groove (lips closed smoothly), the occlusal level itself.
+* **upper centre**: mid-sagittal, ``centre_depth`` mm (25 mm) behind the most anterior
+  skull-piece bone point between the lip level and 25 mm above it, at the height of that
+  band's centroid: inside the maxilla / palate.
+* **lower centre**: mid-sagittal, ``centre_depth`` mm behind the most anterior mandible point
+  between the chin bottom (menton) and the lip level, halfway up that band: behind the
+  symphysis, inside the mandible's arch.
+* **chin** (menton) ``z``: lowest anterior mandible point; **ear line** ``y``: the most
+  posterior mandible point (condyles, just in front of the ear canal); **brow** ``z``:
+  facial thirds, ``menton + 3 (lip - menton)`` (stomion sits about 2/3 of the lower third
+  above menton, and the three thirds are about equal), capped by the bone's top.
+"""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from .errors import ModelError
+from .segment import PIECE_MANDIBLE
+from .surface import Mesh
+
+#: Region names accepted by :func:`select_region`.
+REGIONS = ("face", "lower-face", "whole-head")
+
+_NAN = float("nan")
 
 
 @dataclass(eq=False)
@@ -15,6 +53,12 @@ class Landmarks:
     cast rays toward ``upper_centre``, the others toward ``lower_centre``).
     ``stomion`` is the 3-D point on the skin, ``source`` says per field whether it was
     found automatically (``"auto"``) or given by the user (``"user"``).
+
+    The extra fields are helpers for region selection (NaN when unknown):
+    ``midline_x`` (mid-sagittal plane), ``chin_z`` (menton, lowest anterior mandible
+    point), ``brow_z`` (top of the face region), ``ear_y`` (ear line: skin in front of it,
+    ``y < ear_y``, is face), ``occlusal_z`` (bone piece boundary at the incisors) and
+    ``nose_z`` (height of the nose tip on the skin profile).
     """
 
     lip_z: float
@@ -22,3 +66,332 @@ class Landmarks:
     upper_centre: np.ndarray
     lower_centre: np.ndarray
     source: dict[str, str]
+    midline_x: float = _NAN
+    chin_z: float = _NAN
+    brow_z: float = _NAN
+    ear_y: float = _NAN
+    occlusal_z: float = _NAN
+    nose_z: float = _NAN
+
+    def to_dict(self) -> dict:
+        """JSON-serialisable form (used in model files and summary.json)."""
+        return {
+            "lip_z": float(self.lip_z),
+            "stomion": [float(v) for v in self.stomion],
+            "upper_centre": [float(v) for v in self.upper_centre],
+            "lower_centre": [float(v) for v in self.lower_centre],
+            "source": dict(self.source),
+            "midline_x": _jf(self.midline_x),
+            "chin_z": _jf(self.chin_z),
+            "brow_z": _jf(self.brow_z),
+            "ear_y": _jf(self.ear_y),
+            "occlusal_z": _jf(self.occlusal_z),
+            "nose_z": _jf(self.nose_z),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Landmarks":
+        """Inverse of :meth:`to_dict`."""
+        nan = lambda v: _NAN if v is None else float(v)  # noqa: E731
+        return cls(
+            lip_z=float(d["lip_z"]),
+            stomion=np.asarray(d["stomion"], dtype=np.float64),
+            upper_centre=np.asarray(d["upper_centre"], dtype=np.float64),
+            lower_centre=np.asarray(d["lower_centre"], dtype=np.float64),
+            source=dict(d["source"]),
+            midline_x=nan(d.get("midline_x")),
+            chin_z=nan(d.get("chin_z")),
+            brow_z=nan(d.get("brow_z")),
+            ear_y=nan(d.get("ear_y")),
+            occlusal_z=nan(d.get("occlusal_z")),
+            nose_z=nan(d.get("nose_z")),
+        )
+
+
+def _jf(v: float) -> float | None:
+    return None if v is None or not math.isfinite(float(v)) else float(v)
+
+
+def _point(value, name: str) -> np.ndarray:
+    try:
+        p = np.asarray(value, dtype=np.float64).reshape(3)
+    except (TypeError, ValueError):
+        raise ModelError(f"{name} must be three numbers X,Y,Z in mm, got {value!r}") from None
+    if not np.all(np.isfinite(p)):
+        raise ModelError(f"{name} must be finite, got {value!r}")
+    return p
+
+
+def skin_profile(skin: Mesh, midline_x: float, *, z_range: tuple[float, float] | None = None, step: float = 0.5):
+    """Anterior mid-sagittal profile of the skin.
+
+    Casts rays in +y (posterior) from in front of the face in the plane ``x = midline_x``
+    every ``step`` mm of height; returns ``(z, y)``: heights and the first skin hit (most
+    anterior skin point) at each, rays that miss filled by interpolation.
+    """
+    from .tissue import cast_rays
+
+    v = skin.vertices
+    lo, hi = (float(v[:, 2].min()), float(v[:, 2].max())) if z_range is None else z_range
+    zc = np.arange(lo + 0.5 * step, hi, step)
+    if zc.size < 3:
+        raise ModelError("the skin is too short to find the lip level")
+    y0 = float(v[:, 1].min()) - 10.0
+    o = np.stack([np.full(zc.size, midline_x), np.full(zc.size, y0), zc], axis=1)
+    d = np.tile([0.0, 1.0, 0.0], (zc.size, 1))
+    t, f = cast_rays(skin, o, d)
+    ok = f >= 0
+    if ok.sum() < 3:
+        raise ModelError("no skin at the mid-sagittal plane: cannot find the lip level")
+    prof = np.interp(zc, zc[ok], y0 + t[ok])
+    return zc, prof
+
+
+def _stomion_on_profile(zc: np.ndarray, prof: np.ndarray, lo: float, hi: float, min_score: float = 1.5) -> int | None:
+    """Index of the deepest notch of the profile in [lo, hi]: the point that lies most
+    posterior to the chords of the profile 2, 4 and 6 mm above and below it (summed, mm).
+
+    None when there is no clear notch (best score below ``min_score`` mm, or the best
+    point on the window's edge, i.e. a slope rather than a groove)."""
+    score = np.zeros_like(prof)
+    for r in (2.0, 4.0, 6.0):
+        y_up = np.interp(zc + r, zc, prof)
+        y_dn = np.interp(zc - r, zc, prof)
+        score += prof - 0.5 * (y_up + y_dn)
+    idx = np.flatnonzero((zc >= lo) & (zc <= hi))
+    if idx.size < 3:
+        return None
+    k = int(np.argmax(score[idx]))
+    if score[idx[k]] < min_score or k in (0, idx.size - 1):
+        return None
+    return int(idx[k])
+
+
+def _check_lip(lip: float, z_lo: float, z_hi: float) -> None:
+    if not (math.isfinite(lip) and z_lo < lip < z_hi):
+        raise ModelError(f"lip level z={lip:.1f} mm lies outside the face (skin and bone span z {z_lo:.1f}..{z_hi:.1f} mm)")
+
+
+def _check_centre(p: np.ndarray, name: str, bmin: np.ndarray, bmax: np.ndarray) -> np.ndarray:
+    if not np.all(np.isfinite(p)) or np.any(p < bmin) or np.any(p > bmax):
+        raise ModelError(
+            f"{name} ({p[0]:.1f}, {p[1]:.1f}, {p[2]:.1f}) mm lies outside the bone "
+            f"(bounding box {np.round(bmin, 1).tolist()}..{np.round(bmax, 1).tolist()} mm)"
+        )
+    return p
+
+
+def check_landmarks(landmarks: Landmarks, skin: Mesh, bone: Mesh) -> None:
+    """Raise :class:`ModelError` if the lip level lies outside the face (the z range that
+    skin and bone share) or a centre point outside the bone's bounding box."""
+    if bone.n_vertices == 0:
+        raise ModelError("no bone surface: the segmentation found no bone")
+    bmin, bmax = bone.vertices.min(axis=0), bone.vertices.max(axis=0)
+    sv = skin.vertices
+    _check_lip(float(landmarks.lip_z), max(float(sv[:, 2].min()), float(bmin[2])), min(float(sv[:, 2].max()), float(bmax[2])))
+    _check_centre(_point(landmarks.upper_centre, "upper centre"), "upper centre", bmin, bmax)
+    _check_centre(_point(landmarks.lower_centre, "lower centre"), "lower centre", bmin, bmax)
+
+
+def find_landmarks(
+    skin: Mesh,
+    bone: Mesh,
+    bone_piece: np.ndarray,
+    *,
+    lip_z: float | None = None,
+    upper_centre=None,
+    lower_centre=None,
+    centre_depth: float = 25.0,
+) -> Landmarks:
+    """Find the lip level (stomion) and the two ray centre points; each can be overridden.
+
+    ``bone_piece`` labels each bone face (``PIECE_SKULL`` / ``PIECE_MANDIBLE``). Overrides
+    are validated: a centre outside the bone's bounding box, or a lip level outside the
+    face (outside the z range shared by skin and bone), raises :class:`ModelError`.
+    """
+    if bone.n_faces == 0 or bone.n_vertices == 0:
+        raise ModelError("no bone surface: the segmentation found no bone")
+    if skin.n_faces == 0:
+        raise ModelError("no skin surface: the segmentation found no skin")
+    bone_piece = np.asarray(bone_piece).reshape(-1)
+    if bone_piece.shape[0] != bone.n_faces:
+        raise ModelError(f"bone_piece has {bone_piece.shape[0]} labels for {bone.n_faces} bone faces")
+    bv = bone.vertices
+    bmin, bmax = bv.min(axis=0), bv.max(axis=0)
+    sv = skin.vertices
+    z_lo = max(float(sv[:, 2].min()), float(bmin[2]))
+    z_hi = min(float(sv[:, 2].max()), float(bmax[2]))
+
+    # vertices of each piece (a vertex takes the label of any face using it)
+    vpiece = np.zeros(bone.n_vertices, dtype=np.uint8)
+    vpiece[bone.faces.reshape(-1)] = np.repeat(bone_piece, 3)
+    mand = bv[vpiece == PIECE_MANDIBLE]
+    skull = bv[vpiece != PIECE_MANDIBLE]
+    has_mand = mand.shape[0] >= 10
+    if not has_mand:
+        mand = bv
+    if skull.shape[0] < 10:
+        skull = bv
+    midline_x = 0.5 * float(mand[:, 0].min() + mand[:, 0].max())
+
+    # anterior mandible: incisors and symphysis
+    ant = mand[(mand[:, 1] < mand[:, 1].min() + 15.0) & (np.abs(mand[:, 0] - midline_x) < 15.0)]
+    if ant.shape[0] == 0:
+        ant = mand
+    occlusal_z = _NAN
+    if has_mand:
+        top_mand = float(ant[:, 2].max())
+        box = (
+            (np.abs(skull[:, 0] - midline_x) < 15.0)
+            & (skull[:, 1] < mand[:, 1].min() + 25.0)
+            & (skull[:, 2] > top_mand - 10.0)
+        )
+        if box.any():
+            occlusal_z = 0.5 * (top_mand + float(skull[box, 2].min()))
+        else:
+            occlusal_z = top_mand
+    chin_z = float(ant[:, 2].min()) if has_mand else _NAN
+    ear_y = float(mand[:, 1].max()) if has_mand else float(bmin[1] + 0.55 * (bmax[1] - bmin[1]))
+
+    source: dict[str, str] = {}
+    zc, prof = skin_profile(skin, midline_x)
+    inside = (zc >= z_lo) & (zc <= z_hi)
+    if math.isfinite(occlusal_z):  # the nose tip lies 15-60 mm above the teeth
+        band = inside & (zc >= occlusal_z + 15.0) & (zc <= occlusal_z + 60.0)
+        inside = band if band.any() else inside
+    nose_i = int(np.flatnonzero(inside)[np.argmin(prof[inside])]) if inside.any() else int(np.argmin(prof))
+    nose_z = float(zc[nose_i])
+    if lip_z is None:
+        if math.isfinite(occlusal_z):
+            lo, hi = occlusal_z - 6.0, occlusal_z + 6.0
+        else:
+            lo, hi = nose_z - 55.0, nose_z - 15.0
+        i = _stomion_on_profile(zc, prof, max(lo, z_lo), min(hi, z_hi))
+        if i is not None:
+            lip = float(zc[i])
+        elif math.isfinite(occlusal_z):
+            lip = float(occlusal_z)  # lips closed without a groove on the surface
+        else:
+            raise ModelError("cannot find the lip level (no lip groove, no mandible): give it with lip_z")
+        source["lip_z"] = "auto"
+    else:
+        try:
+            lip = float(lip_z)
+        except (TypeError, ValueError):
+            raise ModelError(f"lip level must be a number (mm), got {lip_z!r}") from None
+        source["lip_z"] = "user"
+    _check_lip(lip, z_lo, z_hi)
+    # stomion: the profile point at the lip level
+    stomion = np.array([midline_x, float(np.interp(lip, zc, prof)), lip])
+    if not math.isfinite(chin_z):
+        chin_z = max(z_lo, lip - 45.0)
+    brow_z = min(float(bmax[2]), chin_z + 3.0 * (lip - chin_z))
+
+    def check(p: np.ndarray, name: str) -> np.ndarray:
+        return _check_centre(p, name, bmin, bmax)
+
+    if upper_centre is None:
+        band = skull[(skull[:, 2] >= lip) & (skull[:, 2] <= lip + 25.0) & (np.abs(skull[:, 0] - midline_x) < 35.0)]
+        if band.shape[0] == 0:
+            band = skull
+        ymin = float(band[:, 1].min())
+        uc = np.array([midline_x, min(ymin + centre_depth, float(bmax[1])), float(band[:, 2].mean())])
+        uc = np.clip(uc, bmin, bmax)
+        source["upper_centre"] = "auto"
+    else:
+        uc = _point(upper_centre, "upper centre")
+        source["upper_centre"] = "user"
+    if lower_centre is None:
+        band = mand[(mand[:, 2] <= lip) & (mand[:, 2] >= chin_z) & (np.abs(mand[:, 0] - midline_x) < 35.0)]
+        if band.shape[0] == 0:
+            band = mand
+        ymin = float(band[:, 1].min())
+        lc = np.array([midline_x, min(ymin + centre_depth, float(bmax[1])), 0.5 * (chin_z + lip)])
+        lc = np.clip(lc, bmin, bmax)
+        source["lower_centre"] = "auto"
+    else:
+        lc = _point(lower_centre, "lower centre")
+        source["lower_centre"] = "user"
+    check(uc, "upper centre")
+    check(lc, "lower centre")
+    return Landmarks(
+        lip_z=lip,
+        stomion=stomion,
+        upper_centre=uc,
+        lower_centre=lc,
+        source=source,
+        midline_x=midline_x,
+        chin_z=float(chin_z),
+        brow_z=float(brow_z),
+        ear_y=float(ear_y),
+        occlusal_z=float(occlusal_z),
+        nose_z=nose_z,
+    )
+
+
+def select_region(skin: Mesh, bone: Mesh, landmarks: Landmarks, region: str = "face") -> np.ndarray:
+    """Boolean (n_vertices,) mask of the skin vertices in a region of interest.
+
+    ``"face"``: in front of the ear line (``y < ear_y``), from 15 mm below the chin
+    (menton) up to the brow; ``"lower-face"``: the same, up to halfway between the lip
+    level and the nose tip (subnasale); ``"whole-head"``: every skin vertex. All regions
+    are cut to the bone's vertical extent: skin above (or below) the bone is never used.
+    """
+    if region not in REGIONS:
+        raise ModelError(f"unknown region {region!r}: choose one of {', '.join(REGIONS)}")
+    v = skin.vertices
+    zb = bone.vertices[:, 2]
+    m = (v[:, 2] >= zb.min()) & (v[:, 2] <= zb.max())
+    if region == "whole-head":
+        return m
+    lm = landmarks
+    chin = lm.chin_z if math.isfinite(lm.chin_z) else lm.lip_z - 45.0
+    if region == "face":
+        top = lm.brow_z if math.isfinite(lm.brow_z) else chin + 3.0 * (lm.lip_z - chin)
+    else:
+        nose = lm.nose_z if math.isfinite(lm.nose_z) and lm.nose_z > lm.lip_z else lm.lip_z + 30.0
+        top = 0.5 * (lm.lip_z + nose)
+    m &= (v[:, 2] >= chin - 15.0) & (v[:, 2] <= top)
+    if math.isfinite(lm.ear_y):
+        m &= v[:, 1] < lm.ear_y
+    return m
+
+
+def region_masks(
+    points: np.ndarray, landmarks: Landmarks, *, lip_half_height: float = 10.0
+) -> dict[str, np.ndarray]:
+    """Named sub-regions of the face over ``points`` (n, 3) skin positions.
+
+    Heights come from ``landmarks`` (lip level, nose tip, menton, brow); widths from the
+    midline:
+
+    * ``lips``: within 25 mm of the midline and ``lip_half_height`` mm of the lip level;
+    * ``chin``: within 25 mm of the midline, from the lips down to 10 mm below menton;
+    * ``nose``: within 18 mm of the midline, from 10 mm above the lip level (subnasale)
+      up to 10 mm above the nose tip;
+    * ``cheeks``: 30-75 mm from the midline, from the lip level up to 10 mm below the
+      nose tip height plus 10 mm;
+    * ``forehead``: the upper face, everything in the region above the nose tip plus
+      two thirds of the way to the brow (stays still in a mandible move);
+    * ``upper_face``: everything above the lip level plus ``lip_half_height``;
+      ``lower_face``: everything below the lip level minus ``lip_half_height``.
+    """
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    lm = landmarks
+    mid = lm.midline_x if math.isfinite(lm.midline_x) else float(np.median(p[:, 0]))
+    chin = lm.chin_z if math.isfinite(lm.chin_z) else lm.lip_z - 45.0
+    nose = lm.nose_z if math.isfinite(lm.nose_z) and lm.nose_z > lm.lip_z + 5 else lm.lip_z + 30.0
+    brow = lm.brow_z if math.isfinite(lm.brow_z) and lm.brow_z > nose else nose + 30.0
+    ax = np.abs(p[:, 0] - mid)
+    z = p[:, 2]
+    anterior = np.ones(p.shape[0], dtype=bool)
+    out = {
+        "lips": anterior & (ax < 25.0) & (np.abs(z - lm.lip_z) <= lip_half_height),
+        "chin": anterior & (ax < 25.0) & (z < lm.lip_z - lip_half_height) & (z >= chin - 10.0),
+        "nose": anterior & (ax < 18.0) & (z > lm.lip_z + lip_half_height) & (z <= nose + 10.0),
+        "cheeks": anterior & (ax >= 30.0) & (ax <= 75.0) & (z >= lm.lip_z) & (z <= nose + 10.0),
+        "forehead": z >= nose + (2.0 / 3.0) * (brow - nose),
+        "upper_face": z > lm.lip_z + lip_half_height,
+        "lower_face": z < lm.lip_z - lip_half_height,
+    }
+    return out
