@@ -6,6 +6,7 @@ Views: ``front`` looks at the face from anterior; ``profile`` from the patient's
 
 from __future__ import annotations
 
+import os
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -21,6 +22,12 @@ VIEWS = ("front", "profile")
 
 
 def _pv():
+    if not os.environ.get("DISPLAY") and "VTK_DEFAULT_OPENGL_WINDOW" not in os.environ:
+        import ctypes.util
+
+        if ctypes.util.find_library("EGL"):
+            # headless: go straight to EGL instead of failing over from X with a warning
+            os.environ["VTK_DEFAULT_OPENGL_WINDOW"] = "vtkEGLRenderWindow"
     import pyvista as pv
 
     pv.OFF_SCREEN = True
@@ -63,17 +70,19 @@ def _shot(p, path: Path) -> Path:
 
 def render_mesh(mesh: Mesh, path: str | Path, *, view: str = "front", size: tuple[int, int] = (800, 800),
                 overlay: Mesh | None = None, bounds: np.ndarray | None = None) -> Path:
-    """Render ``mesh`` in skin colour; ``overlay`` (e.g. the pre-op skin) is drawn translucent blue."""
+    """Render ``mesh`` in skin colour; ``overlay`` (e.g. the moved part of the pre-op skin)
+    is drawn translucent blue on top. ``bounds`` (6,) frames the camera (default: the mesh)."""
     p = _plotter(size)
     p.add_mesh(to_pyvista(mesh), color=SKIN_RGB, smooth_shading=True, specular=0.2)
-    if overlay is not None:
-        p.add_mesh(to_pyvista(overlay), color=PRE_RGB, opacity=0.35, smooth_shading=True)
+    if overlay is not None and overlay.n_faces:
+        p.add_mesh(to_pyvista(overlay), color=PRE_RGB, opacity=0.45, smooth_shading=True)
     _place_camera(p, _bounds(mesh) if bounds is None else bounds, view)
     return _shot(p, Path(path))
 
 
 def render_displacement(mesh: Mesh, displacement_mm: np.ndarray, path: str | Path, *, view: str = "front",
-                        size: tuple[int, int] = (800, 800), clim: tuple[float, float] | None = None) -> Path:
+                        size: tuple[int, int] = (800, 800), clim: tuple[float, float] | None = None,
+                        bounds: np.ndarray | None = None) -> Path:
     """Colour map of per-vertex displacement magnitude (mm) on ``mesh`` with a scale bar in mm."""
     mag = np.asarray(displacement_mm, dtype=np.float64)
     if mag.ndim == 2:
@@ -91,20 +100,23 @@ def render_displacement(mesh: Mesh, displacement_mm: np.ndarray, path: str | Pat
         scalar_bar_args={"title": "displacement (mm)", "vertical": True, "position_x": 0.84, "position_y": 0.1,
                          "color": "black", "fmt": "%.1f", "n_labels": 5},
     )
-    _place_camera(p, _bounds(mesh), view)
+    _place_camera(p, _bounds(mesh) if bounds is None else bounds, view)
     return _shot(p, Path(path))
 
 
 def render_bone(bone_pre: Mesh, bone_post: Mesh, segment: np.ndarray, path: str | Path, *,
-                view: str = "profile", size: tuple[int, int] = (800, 800)) -> Path:
-    """The moved bone segments (coloured per segment) over the pre-operative bone (translucent)."""
+                view: str = "profile", size: tuple[int, int] = (800, 800), moved_faces: np.ndarray | None = None) -> Path:
+    """The bone after the plan, coloured per segment, with the pre-operative position of
+    the moved bone (faces of ``bone_pre`` selected by ``moved_faces``) translucent blue."""
     p = _plotter(size)
-    p.add_mesh(to_pyvista(bone_pre), color=PRE_RGB, opacity=0.25)
     poly = to_pyvista(bone_post)
     seg = np.asarray(segment, dtype=np.int64)
     for s in np.unique(seg):
         part = poly.extract_cells(np.flatnonzero(seg == s))
         p.add_mesh(part, color=SEGMENT_RGB[int(s) % len(SEGMENT_RGB)], smooth_shading=True)
+    if moved_faces is not None and np.any(moved_faces):
+        pre = Mesh(bone_pre.vertices, bone_pre.faces[np.asarray(moved_faces, dtype=bool)])
+        p.add_mesh(to_pyvista(pre), color=PRE_RGB, opacity=0.35)
     _place_camera(p, _bounds(bone_pre, bone_post), view)
     return _shot(p, Path(path))
 
@@ -136,23 +148,30 @@ def render_animation(frames: Sequence[Mesh], path: str | Path, *, view: str = "p
 
 
 def render_result_views(skin_pre: Mesh, skin_post: Mesh, displacement: np.ndarray, out_dir: str | Path, *,
-                        size: tuple[int, int] = (800, 800)) -> dict[str, Path]:
+                        size: tuple[int, int] = (800, 800), bounds: np.ndarray | None = None,
+                        moved_mm: float = 0.5) -> dict[str, Path]:
     """The paper's Figure 9 pictures, front and profile: pre, post, superimposed, displacement.
 
-    Returns ``{name: path}`` with names like ``pre_front``, ``superimposed_profile``,
-    ``displacement_front``.
+    In the superimposed pictures the post-operative skin is opaque and the pre-operative
+    skin is drawn translucent blue where it moved more than ``moved_mm`` (elsewhere the
+    two coincide). ``bounds`` (6,) frames every picture (default: both meshes).
+    Returns ``{name: path}`` with names like ``pre_front``, ``superimposed_profile``.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    bounds = _bounds(skin_pre, skin_post)
+    box = _bounds(skin_pre, skin_post) if bounds is None else np.asarray(bounds, dtype=np.float64)
+    mag = np.asarray(displacement, dtype=np.float64)
+    if mag.ndim == 2:
+        mag = np.linalg.norm(mag, axis=1)
+    moved = Mesh(skin_pre.vertices, skin_pre.faces[(mag[skin_pre.faces] > moved_mm).any(axis=1)])
     pics: dict[str, Path] = {}
     for view in VIEWS:
-        pics[f"pre_{view}"] = render_mesh(skin_pre, out / f"pre_{view}.png", view=view, size=size, bounds=bounds)
-        pics[f"post_{view}"] = render_mesh(skin_post, out / f"post_{view}.png", view=view, size=size, bounds=bounds)
+        pics[f"pre_{view}"] = render_mesh(skin_pre, out / f"pre_{view}.png", view=view, size=size, bounds=box)
+        pics[f"post_{view}"] = render_mesh(skin_post, out / f"post_{view}.png", view=view, size=size, bounds=box)
         pics[f"superimposed_{view}"] = render_mesh(
-            skin_post, out / f"superimposed_{view}.png", view=view, size=size, overlay=skin_pre, bounds=bounds
+            skin_post, out / f"superimposed_{view}.png", view=view, size=size, overlay=moved, bounds=box
         )
         pics[f"displacement_{view}"] = render_displacement(
-            skin_post, displacement, out / f"displacement_{view}.png", view=view, size=size
+            skin_post, mag, out / f"displacement_{view}.png", view=view, size=size, bounds=box
         )
     return pics

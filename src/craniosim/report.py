@@ -106,9 +106,14 @@ def write_result(result: Result, out_dir: str | Path, *, pictures: bool = True, 
             save_mesh(result.bone_post, tmp / f"bone_post{ext}", point_data=data)
         files: dict[str, str] = {}
         if pictures:
-            pics = render_result_views(result.skin_pre, result.skin_post, mag, tmp / "pictures", size=size)
+            face = result.model.nodes[result.model.skin_nodes]
+            box = np.concatenate([face.min(axis=0) - 20.0, face.max(axis=0) + 20.0])
+            pics = render_result_views(result.skin_pre, result.skin_post, mag, tmp / "pictures", size=size, bounds=box)
+            bc = result.bc
+            moved = np.isin(bc.face_segment, [i for i, n in enumerate(bc.segment_names) if n in bc.transforms])
             pics["bone_profile"] = render_bone(
-                result.model.bone, result.bone_post, result.bone_post_segment, tmp / "pictures" / "bone_profile.png", size=size
+                result.model.bone, result.bone_post, result.bone_post_segment, tmp / "pictures" / "bone_profile.png",
+                size=size, moved_faces=moved,
             )
             files.update({k: str(v.relative_to(tmp)) for k, v in pics.items()})
         if animation is None:
