@@ -1,0 +1,489 @@
+"""Tests of the mass-spring chain solver (craniosim.msc) and its example lattices."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from craniosim import lattices
+from craniosim.errors import SolverError
+from craniosim.msc import LIMIT_TOL, animate, benchmark, make_lattice, solve
+
+MAT = {"alpha": 0.5, "beta": 3.0, "d_max": 0.3, "s_max": 0.3, "c_max": 0.3}
+
+
+def grid(nx: int, ny: int, nz: int = 1, *, both_diagonals: bool = True, centred=True):
+    """A regular grid lattice (1 mm spacing): edges, plus both diagonals of each xy cell."""
+    ix, iy, iz = np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz), indexing="ij")
+    idx = (ix * ny + iy) * nz + iz
+    pos = np.stack([ix, iy, iz], axis=-1).reshape(-1, 3).astype(float)
+    if centred:
+        pos[:, 0] -= (nx - 1) / 2.0  # symmetric about x = 0 (exact half-integers)
+    pairs = [
+        (idx[:-1], idx[1:]),
+        (idx[:, :-1], idx[:, 1:]),
+        (idx[:, :, :-1], idx[:, :, 1:]),
+    ]
+    if both_diagonals:
+        pairs += [(idx[:-1, :-1], idx[1:, 1:]), (idx[1:, :-1], idx[:-1, 1:])]
+    springs = np.concatenate([np.stack([a.ravel(), b.ravel()], 1) for a, b in pairs])
+    return pos, springs, idx
+
+
+@pytest.fixture(scope="module")
+def face():
+    return lattices.face()
+
+
+@pytest.fixture(scope="module")
+def moon():
+    return lattices.moon()
+
+
+# ----------------------------------------------------------------------------- example lattices
+
+
+def test_example_sizes_follow_the_paper(face, moon):
+    v = lattices.FACE_VERTICES
+    assert face.lattice.n_nodes == 3 * v == 7884
+    edges = lattices.mesh_edges(face.faces)
+    assert face.lattice.n_springs == 2 * len(edges) + 2 * v
+    assert abs(face.lattice.n_springs - 19724) / 19724 < 0.01
+    # moon: closed genus-0 triangle surface, edges as springs
+    assert moon.lattice.n_nodes == 3198
+    nf = len(moon.faces)
+    assert moon.lattice.n_nodes - moon.lattice.n_springs + nf == 2
+    assert moon.lattice.n_springs == 3 * 3198 - 6
+    assert abs(moon.lattice.n_springs - 9505) / 9505 < 0.01
+
+
+# ----------------------------------------------------------------------------- properties
+
+
+def test_rigid_material_translates_a_free_lattice():
+    pos, springs, idx = grid(6, 5, 3)
+    lat = make_lattice(pos, springs, **{**MAT, "alpha": 1.0})
+    move = np.array([1.5, -0.7, 2.25])
+    d = int(idx[2, 1, 0])
+    res = solve(lat, [d], pos[[d]] + move)
+    assert (res.level >= 0).all()
+    np.testing.assert_allclose(res.displacement, np.broadcast_to(move, pos.shape), atol=1e-9)
+    np.testing.assert_allclose(res.strain, 0.0, atol=1e-12)
+    assert res.violated.size == 0
+    assert res.positions[d].tolist() == (pos[d] + move).tolist()
+
+
+def test_zero_move_changes_nothing_exactly(face, moon):
+    for ex in (face, moon):
+        lat = ex.lattice
+        res = solve(lat, ex.driven, lat.positions[ex.driven], ex.constrained)
+        assert np.array_equal(res.positions, lat.positions)
+        assert np.array_equal(res.strain, np.zeros(lat.n_springs))
+        assert res.violated.size == 0
+        assert res.steps > 10
+
+
+def _within_limits(lat, res):
+    length = (res.strain + 1.0) * lat.rest
+    lo = lat.rest * (1 - lat.c_max) - 2 * LIMIT_TOL * lat.rest
+    hi = lat.rest * (1 + lat.s_max) + 2 * LIMIT_TOL * lat.rest
+    return (length >= lo) & (length <= hi)
+
+
+def test_springs_within_limits_after_solve(face, moon):
+    for ex in (face, moon):
+        res = solve(ex.lattice, ex.driven, ex.targets, ex.constrained)
+        assert res.violated.size == 0
+        assert _within_limits(ex.lattice, res).all()
+        assert np.abs(res.displacement).max() > 4.0  # it did move (5 mm setback / 6.7 mm pull)
+
+
+def test_unsatisfiable_limits_are_reported():
+    # pulling the figure 7 strip 6 mm: its springs (30 % stretch at most) cannot reach
+    ex = lattices.figure7(move=(6.0, 0.0, 0.0))
+    res = solve(ex.lattice, ex.driven, ex.targets, ex.constrained)
+    ok = _within_limits(ex.lattice, res)
+    assert res.violated.size > 0
+    assert set(res.violated.tolist()) == set(np.flatnonzero(~ok).tolist())
+
+
+def test_constrained_nodes_never_move(face):
+    res = solve(face.lattice, face.driven, face.targets, face.constrained)
+    c = face.constrained
+    assert np.array_equal(res.positions[c], face.lattice.positions[c])
+    assert (res.level[c] == -2).all()
+    assert (res.level[face.driven] == 0).all()
+    assert (res.level != -1).all()  # one connected lattice: every free node is reached
+    assert np.array_equal(res.positions[face.driven], face.targets)
+    # springs attached to constrained nodes do deform
+    sp = face.lattice.springs
+    touching = np.isin(sp, c).any(axis=1)
+    assert np.abs(res.strain[touching]).max() > 0.01
+
+
+def test_displacement_decays_with_wavefront_level():
+    # chain along x: pull, push and a sideways move of node 0
+    n = 25
+    pos = np.stack([np.arange(n, dtype=float), np.zeros(n), np.zeros(n)], 1)
+    springs = np.stack([np.arange(n - 1), np.arange(1, n)], 1)
+    lat = make_lattice(pos, springs, **MAT)
+    for move in ([-0.8, 0, 0], [0.8, 0, 0], [0, 1.0, 0.5]):
+        res = solve(lat, [0], pos[[0]] + move)
+        mag = np.linalg.norm(res.displacement, axis=1)
+        assert np.array_equal(res.level, np.arange(n))
+        assert (np.diff(mag) <= 1e-12).all()
+        assert mag[-1] < 0.05 * mag[0]
+    # grid: one edge driven, mean displacement per level
+    pos, springs, idx = grid(12, 12)
+    lat = make_lattice(pos, springs, **MAT)
+    d = idx[:, 0, 0]
+    res = solve(lat, d, pos[d] + [0.3, -1.0, 0.4])
+    mag = np.linalg.norm(res.displacement, axis=1)
+    per_level = np.array([mag[res.level == k].mean() for k in range(res.steps + 1)])
+    assert res.steps == 11
+    assert (np.diff(per_level) <= 1e-12).all()
+    assert per_level[-1] < 0.1 * per_level[0]
+
+
+def test_mirror_symmetric_lattice_and_move_give_symmetric_result():
+    pos, springs, idx = grid(9, 7, 2)
+    mirror = idx[::-1].ravel()[np.argsort(idx.ravel())]  # node -> its mirror image (x -> -x)
+    assert np.array_equal(pos[mirror] * [-1, 1, 1], pos)
+    lat = make_lattice(pos, springs, **MAT)
+    # drive a mirror-symmetric pair with mirrored targets, constrain the far row
+    d = np.array([idx[1, 0, 0], idx[7, 0, 0]])
+    t = pos[d] + np.array([[0.6, -1.2, 0.5], [-0.6, -1.2, 0.5]])
+    c = idx[:, -1, :].ravel()
+    res = solve(lat, d, t, c)
+    assert res.violated.size == 0
+    np.testing.assert_allclose(res.positions[mirror] * [-1, 1, 1], res.positions, atol=1e-9)
+    assert np.abs(res.displacement[:, 0]).max() > 0.1  # not trivially symmetric
+
+
+def test_numbering_independence(face):
+    rng = np.random.default_rng(7)
+    lat = face.lattice
+    n, m = lat.n_nodes, lat.n_springs
+    perm = rng.permutation(n)  # new index of old node i is inv[i]
+    inv = np.argsort(perm)
+    sperm = rng.permutation(m)
+    springs = inv[lat.springs[sperm]]
+    flip = rng.random(m) < 0.5
+    springs[flip] = springs[flip][:, ::-1]
+    lat2 = make_lattice(lat.positions[perm], springs, **MAT)
+    dorder = rng.permutation(face.driven.size)
+    res = solve(lat, face.driven, face.targets, face.constrained)
+    res2 = solve(lat2, inv[face.driven[dorder]], face.targets[dorder],
+                 inv[rng.permutation(face.constrained)])
+    np.testing.assert_allclose(res2.positions[inv], res.positions, rtol=0, atol=1e-9)
+    # sums run in a position-sorted order, so (no two nodes share a position) it is exact
+    assert np.array_equal(res2.positions[inv], res.positions)
+    assert np.array_equal(res2.level[inv], res.level)
+    np.testing.assert_allclose(res2.strain, res.strain[sperm], rtol=0, atol=1e-9)
+
+
+def test_bit_identical_repeat_and_cheap_material_swap(face):
+    a = solve(face.lattice, face.driven, face.targets, face.constrained)
+    b = solve(face.lattice, face.driven, face.targets, face.constrained)
+    assert np.array_equal(a.positions, b.positions)
+    assert np.array_equal(a.strain, b.strain)
+    assert np.array_equal(a.level, b.level)
+    stiff = face.lattice.with_materials(alpha=0.9)
+    assert stiff.nbr is face.lattice.nbr  # adjacency shared, not rebuilt
+    ref = make_lattice(face.lattice.positions, face.lattice.springs, **{**MAT, "alpha": 0.9})
+    c = solve(stiff, face.driven, face.targets, face.constrained)
+    d = solve(ref, face.driven, face.targets, face.constrained)
+    assert np.array_equal(c.positions, d.positions)
+    # a stiffer tissue carries more of the move to the skin
+    skin = face.layer == 0
+    assert (np.linalg.norm(c.displacement[skin], axis=1).mean()
+            > np.linalg.norm(a.displacement[skin], axis=1).mean())
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_figure7_pull_and_push(sign):
+    ex = lattices.figure7(move=(sign * 0.6, 0.0, 0.0))
+    lat = ex.lattice
+    res = solve(lat, ex.driven, ex.targets, ex.constrained)
+    p0 = lat.positions
+    assert np.array_equal(res.positions[ex.driven], ex.targets)  # pulled vertex at its target
+    assert np.array_equal(res.positions[ex.constrained], p0[ex.constrained])
+    assert res.violated.size == 0
+    assert (res.positions[:, 2] == 0.0).all()  # stays planar
+    free = np.setdiff1d(np.arange(lat.n_nodes), np.concatenate([ex.driven, ex.constrained]))
+    # the deformation spreads to every free vertex, in the direction of the move
+    assert (sign * res.displacement[free, 0] > 1e-3).all()
+    assert (res.level[free] > 0).all()
+    # pulling stretches the figure, pushing compresses it
+    bottom_row = np.arange(4)  # horizontal springs 0-1 .. 3-4 (spring order of figure7)
+    hor = np.arange(8)  # all horizontal springs
+    assert sign * res.strain[hor].sum() > 0.1
+    length = res.positions[4, 0] - res.positions[0, 0]
+    assert sign * (length - 4.0) > 0.0
+    # springs into the constrained vertices deform too
+    assert ex.lattice.springs[bottom_row[0]].tolist() == [0, 1]
+    assert sign * res.strain[bottom_row[0]] > 0.0
+    # displacement decays from the pulled vertex toward the constrained side
+    dx = sign * res.displacement[:, 0]
+    per_level = [dx[res.level == k].mean() for k in range(res.steps + 1)]
+    assert res.steps == 3
+    assert per_level[0] > per_level[1] > per_level[2] > per_level[3] > 0
+    assert dx[9] > dx[8] > dx[7] > dx[6] > 0  # along the top row
+
+
+def test_animate_frames_equal_solves(face):
+    angles = [0.0, 4.0, 8.0, 12.0]
+    frames = lattices.mouth_opening_frames(face, angles)
+    out = animate(face.lattice, face.driven, frames, face.constrained)
+    assert out.shape == (4, face.lattice.n_nodes, 3)
+    for i in range(4):
+        ref = solve(face.lattice, face.driven, frames[i], face.constrained).positions
+        assert np.array_equal(out[i], ref)
+    np.testing.assert_allclose(out[0], face.lattice.positions, atol=1e-9)
+    # the mouth opens: the lower lip moves down, more with a larger angle; the forehead stays
+    p0 = face.lattice.positions
+    v = lattices.FACE_VERTICES
+    lower_lip = np.flatnonzero((face.layer == 0) & (p0[:, 2] < -40) & (p0[:, 2] > -50)
+                               & (np.abs(p0[:, 0]) < 15))
+    forehead = np.flatnonzero((face.layer == 0) & (p0[:, 2] > 40))
+    dz = (out[:, lower_lip, 2] - p0[lower_lip, 2]).mean(axis=1)
+    assert dz[3] < dz[2] < dz[1] < -0.5
+    assert np.abs(out[3, forehead] - p0[forehead]).max() < 0.5 * abs(dz[3])
+    assert lower_lip.size > 10 and v > 0
+
+
+def test_benchmark_rows():
+    rows = benchmark(["figure7", "moon"], repeats=1)
+    assert [r["name"] for r in rows] == ["figure7", "moon"]
+    moon = rows[1]
+    assert moon["nodes"] == 3198 and moon["springs"] == 9588
+    assert moon["paper_s"] == 0.015
+    assert moon["speedup"] == pytest.approx(0.015 / moon["median_s"])
+    assert moon["ns_per_spring"] == pytest.approx(moon["median_s"] / 9588 * 1e9)
+    assert rows[0]["speedup"] is None
+    assert [r["name"] for r in benchmark(["moon", "moon100"], quick=True)] == ["moon"]
+
+
+# ----------------------------------------------------------------------------- bad input
+
+
+def _small():
+    pos, springs, idx = grid(3, 3)
+    return pos, springs, make_lattice(pos, springs, **MAT)
+
+
+@pytest.mark.parametrize(
+    "springs, kwargs, match",
+    [
+        ([[0, 9]], {}, "outside"),
+        ([[0, -1]], {}, "outside"),
+        ([[2, 2]], {}, "zero length"),
+        ([[0, 1]], {"rest": [0.0]}, "rest length"),
+        ([[0, 1]], {"rest": [1.0, 2.0]}, "shape"),
+        ([[0.0, 1.0]], {}, "integer"),
+        ([[0, 1, 2]], {}, "shape"),
+        ([[0, 1]], {"alpha": 1.5}, "alpha"),
+        ([[0, 1]], {"beta": 0.0}, "beta"),
+        ([[0, 1]], {"d_max": -0.1}, "d_max"),
+        ([[0, 1]], {"s_max": np.nan}, "s_max"),
+        ([[0, 1]], {"c_max": 1.0}, "c_max"),
+        ([[0, 1]], {"alpha": [0.5, 0.5]}, "alpha"),
+    ],
+)
+def test_bad_lattice_raises(springs, kwargs, match):
+    pos, _, _ = grid(3, 3)
+    with pytest.raises(SolverError, match=match):
+        make_lattice(pos, springs, **kwargs)
+
+
+def test_bad_positions_raise():
+    pos, springs, _ = grid(3, 3)
+    bad = pos.copy()
+    bad[4, 1] = np.nan
+    with pytest.raises(SolverError, match="node 4"):
+        make_lattice(bad, springs)
+    bad[4, 1] = np.inf
+    with pytest.raises(SolverError, match="not finite"):
+        make_lattice(bad, springs)
+    dup = pos.copy()
+    dup[1] = dup[0]
+    with pytest.raises(SolverError, match="zero length"):
+        make_lattice(dup, springs)
+    with pytest.raises(SolverError, match="shape"):
+        make_lattice(pos[:, :2], springs)
+
+
+@pytest.mark.parametrize(
+    "driven, targets, constrained, match",
+    [
+        ([9], [[0, 0, 0]], [], "not a node"),
+        ([-1], [[0, 0, 0]], [], "not a node"),
+        ([0], [[np.nan, 0, 0]], [], "not finite"),
+        ([0], [[np.inf, 0, 0]], [], "not finite"),
+        ([0, 0], [[0, 0, 0], [1, 0, 0]], [], "driven twice"),
+        ([0], [[0, 0, 0]], [0], "both driven and constrained"),
+        ([0], [[0, 0, 0]], [12], "not a node"),
+        ([0], [[0, 0, 0], [1, 1, 1]], [], "targets must have shape"),
+        ([0], [0, 0, 0], [], "targets must have shape"),
+        ([0.0], [[0, 0, 0]], [], "integer"),
+        ([[0]], [[0, 0, 0]], [], "1-D"),
+    ],
+)
+def test_bad_boundary_conditions_raise(driven, targets, constrained, match):
+    _, _, lat = _small()
+    with pytest.raises(SolverError, match=match):
+        solve(lat, driven, targets, constrained)
+
+
+def test_bad_animate_input_raises():
+    _, _, lat = _small()
+    with pytest.raises(SolverError, match="target_frames"):
+        animate(lat, [0], np.zeros((2, 2, 3)))
+    frames = np.zeros((3, 1, 3))
+    frames[1, 0, 0] = np.nan
+    with pytest.raises(SolverError, match=r"target_frames\[1\]"):
+        animate(lat, [0], frames)
+    with pytest.raises(SolverError, match="both driven"):
+        animate(lat, [0], np.zeros((2, 1, 3)), [0])
+    with pytest.raises(SolverError, match="sweeps"):
+        solve(lat, [0], [[0, 0, 0]], sweeps=-1)
+    with pytest.raises(SolverError, match="sweeps"):
+        solve(lat, [0], [[0, 0, 0]], sweeps="many")
+
+
+def test_empty_boundary_and_unreached_nodes():
+    pos, springs, idx = grid(5, 1)
+    lat = make_lattice(pos, springs, **MAT)
+    res = solve(lat, [], np.zeros((0, 3)))
+    assert np.array_equal(res.positions, pos) and (res.level == -1).all() and res.steps == 0
+    # node 2 constrained cuts nodes 3, 4 off from the driver at node 0
+    res = solve(lat, [0], pos[[0]] + [0.2, 0.1, 0], [2])
+    assert res.level.tolist() == [0, 1, -2, -1, -1]
+    assert np.array_equal(res.positions[2:], pos[2:])
+
+
+def test_from_model_and_material_errors():
+    from types import SimpleNamespace
+
+    from craniosim.msc import format_benchmark, from_model, warmup
+
+    pos, springs, _ = grid(3, 3)
+    rest = np.linalg.norm(pos[springs[:, 1]] - pos[springs[:, 0]], axis=1)
+    m = len(springs)
+    mats = {"alpha": np.full(m, 0.7), "beta": np.full(m, 2.0), "d_max": np.full(m, 0.2),
+            "s_max": np.full(m, 0.25), "c_max": np.full(m, 0.2)}
+    model = SimpleNamespace(nodes=pos, springs=springs, spring_rest=rest,
+                            spring_material_arrays=lambda: mats)
+    lat = from_model(model)
+    assert np.array_equal(lat.rest, make_lattice(pos, springs).rest)  # snapped to geometry
+    assert lat.alpha.tolist() == [0.7] * m and lat._mtab.shape == (1, 5)
+    with pytest.raises(SolverError, match="alpha"):
+        lat.with_materials(alpha=-0.1)
+    with pytest.raises(SolverError, match="shape"):
+        lat.with_materials(beta=np.ones(m + 1))
+    # per-spring materials: two distinct rows in the material table
+    two = lat.with_materials(alpha=np.where(np.arange(m) % 2 == 0, 0.2, 0.9))
+    assert two._mtab.shape == (2, 5)
+    assert warmup() > 0.0
+    rows = benchmark(["figure7"], repeats=1)
+    table = format_benchmark(rows)
+    assert "figure7" in table and len(table.splitlines()) == 3
+
+
+def test_non_numeric_input_raises():
+    pos, springs, lat = _small()
+    with pytest.raises(SolverError, match="alpha must be numeric"):
+        make_lattice(pos, springs, alpha="stiff")
+    with pytest.raises(SolverError, match="positions must be numeric"):
+        make_lattice([[0, 0, 0], [1, 0]], [[0, 1]])
+    with pytest.raises(SolverError, match="targets must be numeric"):
+        solve(lat, [0], [["a", 0, 0]])
+
+
+def _reference_msc(pos, springs, mat, driven, targets, constrained, sweeps):
+    """A direct, slow transcription of the algorithm in the msc module docstring."""
+    n = len(pos)
+    rest = np.linalg.norm(pos[springs[:, 1]] - pos[springs[:, 0]], axis=1)
+    mat = {k: np.broadcast_to(np.asarray(v, dtype=float), rest.shape) for k, v in mat.items()}
+    adj = [[] for _ in range(n)]
+    for e, (i, j) in enumerate(springs):
+        adj[i].append((j, e))
+        adj[j].append((i, e))
+    lo, hi = rest * (1 - mat["c_max"]), rest * (1 + mat["s_max"])
+    level = np.full(n, -1)
+    level[constrained] = -2
+    level[driven] = 0
+    disp = np.zeros((n, 3))
+    disp[driven] = targets - pos[driven]
+    wave, k = list(driven), 0
+    while True:
+        new = sorted({t for a in wave for t, _ in adj[a] if level[t] == -1})
+        if not new:
+            return pos + disp, level
+        level[new] = k + 1
+        for s in new:
+            props = []
+            for t, e in adj[s]:
+                if level[t] != k:
+                    continue
+                r = rest[e]
+                u = pos[s] - pos[t]
+                w = u - (1 - mat["alpha"][e]) * disp[t]
+                dr = np.linalg.norm(w) - r
+                de = mat["d_max"][e] * r * (1 - np.exp(-mat["beta"][e] * abs(dr) / r))
+                length = np.clip(r + np.sign(dr) * de, lo[e], hi[e])
+                props.append(disp[t] + w * length / np.linalg.norm(w) - u)
+            disp[s] = np.mean(props, axis=0)
+        for _ in range(sweeps):
+            corr = {}
+            for s in new:
+                cs = []
+                for t, e in adj[s]:
+                    if level[t] == k + 1:
+                        share = 0.5
+                    elif level[t] == -2 or 0 <= level[t] <= k:
+                        share = 1.0
+                    else:
+                        continue
+                    vec = (pos[s] + disp[s]) - (pos[t] + disp[t])
+                    ln = np.linalg.norm(vec)
+                    tol = LIMIT_TOL * rest[e]
+                    if lo[e] - tol <= ln <= hi[e] + tol:
+                        continue
+                    target = hi[e] if ln > hi[e] else lo[e]
+                    cs.append(-share * (ln - target) * vec / ln)
+                if cs:
+                    corr[s] = np.mean(cs, axis=0)
+            if not corr:
+                break
+            for s, c in corr.items():
+                disp[s] += c
+        wave, k = new, k + 1
+
+
+def test_kernel_matches_a_direct_transcription_of_the_algorithm():
+    pos, springs, idx = grid(7, 6, 2)
+    driven = idx[0].ravel()
+    constrained = idx[-1, :3].ravel()
+    targets = pos[driven] + [1.5, 2.5, 0.5]  # a shear the springs cannot fully take
+    for sweeps in (3, 100):
+        res = solve(make_lattice(pos, springs, **MAT), driven, targets, constrained,
+                    sweeps=sweeps)
+        assert res.sweeps > 3  # corrections conflict: several sweeps in some steps
+        ref_pos, ref_level = _reference_msc(pos, springs, MAT, driven, targets, constrained,
+                                            sweeps)
+        assert np.array_equal(res.level, ref_level)
+        np.testing.assert_allclose(res.positions, ref_pos, rtol=0, atol=1e-10)
+    # per-spring materials (a few distinct ones, shuffled over the springs)
+    rng = np.random.default_rng(3)
+    m = len(springs)
+    per = {"alpha": rng.choice([0.0, 0.4, 0.8, 1.0], m), "beta": rng.choice([1.0, 5.0], m),
+           "d_max": rng.choice([0.1, 0.3], m), "s_max": rng.choice([0.2, 0.4], m),
+           "c_max": rng.choice([0.1, 0.3], m)}
+    lat = make_lattice(pos, springs, **per)
+    assert 2 < lat._mtab.shape[0] <= 64
+    res = solve(lat, driven, targets, constrained)
+    ref_pos, _ = _reference_msc(pos, springs, per, driven, targets, constrained, 100)
+    np.testing.assert_allclose(res.positions, ref_pos, rtol=0, atol=1e-10)
+    again = make_lattice(pos, springs).with_materials(**per)
+    assert np.array_equal(solve(again, driven, targets, constrained).positions, res.positions)
