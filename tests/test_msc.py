@@ -424,6 +424,9 @@ def _reference_msc(pos, springs, mat, driven, targets, constrained, sweeps):
         for s in new:
             props = []
             for t, e in adj[s]:
+                if level[t] == -2:  # an anchoring constrained node: "stay at rest"
+                    props.append(np.zeros(3))
+                    continue
                 if level[t] != k:
                     continue
                 r = rest[e]
@@ -487,3 +490,23 @@ def test_kernel_matches_a_direct_transcription_of_the_algorithm():
     np.testing.assert_allclose(res.positions, ref_pos, rtol=0, atol=1e-10)
     again = make_lattice(pos, springs).with_materials(**per)
     assert np.array_equal(solve(again, driven, targets, constrained).positions, res.positions)
+
+
+def test_constrained_nodes_anchor_their_neighbours():
+    """With anchor (the default) each constrained neighbour adds the proposal "stay at
+    rest", so tissue next to fixed bone moves less than without it."""
+    pos, springs, idx = grid(8, 4, 2)
+    driven = idx[0].ravel()
+    constrained = idx[-1].ravel()
+    targets = pos[driven] + [0.0, 1.0, 0.0]
+    lat = make_lattice(pos, springs, **MAT)
+    held = solve(lat, driven, targets, constrained)
+    loose = solve(lat, driven, targets, constrained, anchor=False)
+    near = idx[-2].ravel()  # the column next to the constrained one
+    d_held = np.linalg.norm(held.displacement[near], axis=1)
+    d_loose = np.linalg.norm(loose.displacement[near], axis=1)
+    assert np.all(d_held < d_loose)
+    # nodes with no constrained neighbour are placed by the same rule either way
+    first = idx[1].ravel()
+    np.testing.assert_array_equal(held.displacement[first], loose.displacement[first])
+    assert np.abs(held.displacement[constrained]).max() == 0.0

@@ -29,6 +29,9 @@ Step ``k`` (active set = the nodes of level ``k``):
        L   = clip(L, rest (1 - c_max), rest (1 + s_max))
 
    and S is proposed at ``A + L w / |w|`` (along ``u`` if ``|w|`` vanishes).
+   A constrained node C joined to S (``anchor=True``, the default) adds one more
+   proposal: S stays at its rest position (the proposal of the spring C -> S with C
+   unmoved).
 3. S takes the **mean** of its proposals.
 4. Correction sweeps: every spring of a semi-active node S whose other end is
    semi-active (a *semi-active spring*: both ends move, half the excess each) or already
@@ -61,6 +64,14 @@ Choices the paper leaves open, and why
   Wavefront levels are graph distances. Renumbering nodes and springs therefore gives
   bit-identical positions unless two nodes share a rest position (then the sums may
   differ in the last bit, far below 1e-9 mm).
+* **Constrained nodes anchor their neighbours** (``anchor=True``). The paper lets a
+  constrained node influence the tissue only through the length limits of its springs,
+  so tissue on bone that stays still follows the moving bone wherever the limits allow:
+  on the phantom a 6 mm mandibular setback then moves the forehead by 0.25 mm. Treating
+  each constrained node as an active node with zero displacement for its semi-active
+  neighbours (one "stay at rest" proposal in the mean) keeps the rule local and
+  order-free and halves that (0.10 mm) while the chin and lips move as before.
+  ``anchor=False`` is the paper's rule.
 * **Springs into done or constrained nodes.** A node's level-``k`` neighbours drive it
   (active springs); a breadth-first wavefront never joins a level-``k + 1`` node to a
   done node of level ``< k``. Springs from a semi-active node to an active, done or
@@ -161,7 +172,7 @@ def _lengths(pos, springs):
 
 @njit(cache=True)
 def _propagate(rest, indptr, nbr, hrest, hmat, mtab, driven, targets, constrained,
-               max_sweeps, level, disp, queue, corr, chk, moved, stamp):
+               max_sweeps, anchor, level, disp, queue, corr, chk, moved, stamp):
     """Run one MSC solve. Returns (code, a, b): code < 0 is an input error at item a;
     code == 0 means success with a = wavefront steps, b = correction sweeps run."""
     n = rest.shape[0]
@@ -233,6 +244,8 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, driven, targets, constraine
                         level[t] = k + 2
                         queue[qn] = t
                         qn += 1
+                    elif lt == -2 and anchor:  # a constrained node proposes "stay at rest"
+                        cnt += 1
                     continue
                 mid = hmat[h]
                 r = hrest[h]
@@ -695,13 +708,13 @@ def _release(lattice: Lattice, ws: tuple) -> None:
     lattice._scratch["ws"] = ws
 
 
-def _run(lattice: Lattice, d, t, c, sweeps: int, ws: tuple):
+def _run(lattice: Lattice, d, t, c, sweeps: int, ws: tuple, anchor: bool = True):
     """Run the kernel on internal indices; ``ws[0], ws[1]`` get level and displacement."""
     di = lattice._node_rank[d]
     ci = lattice._node_rank[c]
     order = np.argsort(di, kind="stable")  # wavefront 0 in memory order: better locality
     code, a, b = _propagate(lattice._pos, lattice.indptr, lattice.nbr, lattice._hrest,
-                            lattice._hmat, lattice._mtab, di[order], t[order], ci, sweeps, *ws)
+                            lattice._hmat, lattice._mtab, di[order], t[order], ci, sweeps, anchor, *ws)
     if code < 0:
         if code in (-4, -5):
             arr, i = c, a
@@ -767,26 +780,27 @@ def _check_sweeps(sweeps: int) -> int:
 
 
 def solve(lattice: Lattice, driven, targets, constrained=(), *,
-          sweeps: int = DEFAULT_SWEEPS) -> MSCResult:
+          sweeps: int = DEFAULT_SWEEPS, anchor: bool = True) -> MSCResult:
     """Solve the lattice from its rest state with ``driven`` nodes moved to ``targets``.
 
     driven: (K,) distinct node indices; targets: (K, 3) their positions in mm;
     constrained: (C,) node indices that never move (disjoint from ``driven``);
-    sweeps: maximum correction sweeps per wavefront step. Raises SolverError on bad input
-    before any propagation.
+    sweeps: maximum correction sweeps per wavefront step; anchor: constrained nodes
+    propose "stay at rest" to their semi-active neighbours (see the module notes).
+    Raises SolverError on bad input before any propagation.
     """
     d, c = _boundary(lattice, driven, constrained)
     t = _targets(targets, (d.shape[0], 3))
     sweeps = _check_sweeps(sweeps)
     ws = _workspace(lattice)
-    steps, nsw = _run(lattice, d, t, c, sweeps, ws)
+    steps, nsw = _run(lattice, d, t, c, sweeps, ws, anchor)
     res = _result(lattice, ws[0], ws[1], steps, nsw)
     _release(lattice, ws)
     return res
 
 
 def animate(lattice: Lattice, driven, target_frames, constrained=(), *,
-            sweeps: int = DEFAULT_SWEEPS) -> np.ndarray:
+            sweeps: int = DEFAULT_SWEEPS, anchor: bool = True) -> np.ndarray:
     """Solve one frame per driver pose: ``target_frames`` (F, K, 3) -> positions (F, N, 3).
 
     Frame ``i`` equals ``solve(lattice, driven, target_frames[i], constrained).positions``
@@ -805,7 +819,7 @@ def animate(lattice: Lattice, driven, target_frames, constrained=(), *,
     ws = _workspace(lattice)
     rank = lattice._node_rank
     for f in range(tf.shape[0]):  # a loop over frames, not nodes
-        _run(lattice, d, np.ascontiguousarray(tf[f]), c, sweeps, ws)
+        _run(lattice, d, np.ascontiguousarray(tf[f]), c, sweeps, ws, anchor)
         np.add(lattice.positions, ws[1][rank], out=out[f])
     _release(lattice, ws)
     return out

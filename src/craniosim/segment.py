@@ -1,6 +1,19 @@
 """Segmentation of a head CT into skin (head) and bone masks, and bone pieces.
 
 Masks are boolean arrays indexed like ``Volume.hu`` (``[k, j, i]``).
+
+Pipeline (:func:`segment`):
+
+1. head: HU > ``skin_hu`` (default :data:`SKIN_HU` = -300), optionally only above
+   ``shoulder_cut_z``; one voxel of erosion detaches thin objects (CT table, lines,
+   tubes), the largest component is kept and grown back; holes are filled slice by
+   slice (axial, coronal, axial) so internal air (sinuses, airway, the mouth and the
+   nasal cavity behind the lips and nostrils) makes no inner skin surface.
+2. bone: HU > ``bone_hu`` (default :data:`BONE_HU` = 250) inside the head, without
+   components under ``min_bone_mm3``.
+3. pieces: the mandible split from the rest of the skull, automatically (a raised
+   threshold and/or erosion until it separates at the condyles and teeth, then grown
+   back inside the bone) or by cut planes.
 """
 
 from __future__ import annotations
@@ -27,3 +40,379 @@ class Segmentation:
     skin_hu: float
     bone_hu: float
     info: dict = field(default_factory=dict)
+
+
+# ---------------------------------------------------------------------------
+# Thresholds and clean-up
+# ---------------------------------------------------------------------------
+
+#: Default skin threshold (HU): between air (-1000) and fat (-100); -300 keeps the
+#: air/skin boundary stable against partial volume and CT noise in air.
+SKIN_HU = -300.0
+#: Default bone threshold (HU): above soft tissue and muscle (< 100) and enhanced
+#: vessels, below cortical bone (> 1000); 250 keeps thin facial bone.
+BONE_HU = 250.0
+
+_STRUCT6 = None
+
+
+def _struct6() -> np.ndarray:
+    global _STRUCT6
+    if _STRUCT6 is None:
+        from scipy import ndimage as ndi
+
+        _STRUCT6 = ndi.generate_binary_structure(3, 1)
+    return _STRUCT6
+
+
+def _bbox(mask: np.ndarray, pad: int = 0) -> tuple[slice, slice, slice] | None:
+    """Bounding box of the True voxels grown by ``pad`` (clipped); None if empty."""
+    slices = []
+    for axis in range(mask.ndim):
+        other = tuple(a for a in range(mask.ndim) if a != axis)
+        nz = np.flatnonzero(np.any(mask, axis=other))
+        if nz.size == 0:
+            return None
+        slices.append(slice(max(int(nz[0]) - pad, 0), min(int(nz[-1]) + pad + 1, mask.shape[axis])))
+    return tuple(slices)  # type: ignore[return-value]
+
+
+def _components(mask: np.ndarray, keep: int = 254) -> tuple[np.ndarray, np.ndarray]:
+    """6-connected components, largest first: (uint8 labels 1..keep, with 255 for
+    every smaller component; voxel counts of all components)."""
+    import SimpleITK as sitk
+
+    if not mask.any():
+        return np.zeros(mask.shape, dtype=np.uint8), np.zeros(0, dtype=np.int64)
+    img = sitk.GetImageFromArray(np.ascontiguousarray(mask).view(np.uint8))
+    relabel = sitk.RelabelComponentImageFilter()
+    relabel.SetSortByObjectSize(True)
+    lab = relabel.Execute(sitk.ConnectedComponent(img, False))
+    lab = sitk.Cast(sitk.Minimum(lab, min(int(keep) + 1, 255)), sitk.sitkUInt8)
+    out = sitk.GetArrayFromImage(lab)
+    if keep < 254:
+        out[out == keep + 1] = 255
+    return out, np.asarray(relabel.GetSizeOfObjectsInPixels(), dtype=np.int64)
+
+
+def _fill_holes_slices(mask: np.ndarray, axis: int) -> np.ndarray:
+    """Fill the holes of every 2-D slice of ``mask`` across array ``axis``.
+
+    The slices, each framed by one background pixel, are tiled side by side into
+    one 2-D image so one 4-connected labelling finds the background connected to
+    the frames; everything else is inside."""
+    import SimpleITK as sitk
+
+    m = np.moveaxis(mask, axis, 0)  # (n, r, c)
+    n, r, c = m.shape
+    tiled = np.ones((r + 2, n, c + 2), dtype=np.uint8)  # 1 = background
+    tiled[1:-1, :, 1:-1] = ~m.transpose(1, 0, 2)
+    img = sitk.GetImageFromArray(tiled.reshape(r + 2, n * (c + 2)))
+    lab = sitk.GetArrayFromImage(sitk.ConnectedComponent(img, False))
+    outside = (lab == lab[0, 0]).reshape(r + 2, n, c + 2)[1:-1, :, 1:-1].transpose(1, 0, 2)
+    return np.moveaxis(~outside, 0, axis)
+
+
+def _z_axis(volume) -> int:
+    """Array axis (0 k, 1 j, 2 i) most aligned with the patient's z (superior) axis."""
+    return 2 - int(np.argmax(np.abs(volume.direction[2, :])))
+
+
+def _y_axis(volume) -> int:
+    """Array axis (0 k, 1 j, 2 i) most aligned with the patient's y (anterior-posterior) axis."""
+    return 2 - int(np.argmax(np.abs(volume.direction[1, :])))
+
+
+def _lps_coord(volume, axis: int, box, idx_kji: tuple[np.ndarray, np.ndarray, np.ndarray]) -> np.ndarray:
+    """LPS coordinate ``axis`` (0 x, 1 y, 2 z) of voxels (k, j, i index arrays in ``box``)."""
+    k, j, i = (a + s.start for a, s in zip(idx_kji, box))
+    m = volume.direction * volume.spacing[None, :]
+    return volume.origin[axis] + m[axis, 0] * i + m[axis, 1] * j + m[axis, 2] * k
+
+
+def _above_z(volume, box, z_cut: float) -> np.ndarray:
+    """Boolean [k, j, i] array over ``box``: voxel centre z (LPS mm) >= ``z_cut``."""
+    m = volume.direction * volume.spacing[None, :]
+    k = np.arange(box[0].start, box[0].stop, dtype=np.float32)[:, None, None]
+    j = np.arange(box[1].start, box[1].stop, dtype=np.float32)[None, :, None]
+    i = np.arange(box[2].start, box[2].stop, dtype=np.float32)[None, None, :]
+    z = np.float32(volume.origin[2]) + np.float32(m[2, 2]) * k
+    z = z + np.float32(m[2, 1]) * j + np.float32(m[2, 0]) * i
+    return z >= np.float32(z_cut)
+
+
+def head_mask(volume, skin_hu: float = SKIN_HU, shoulder_cut_z: float | None = None
+              ) -> tuple[np.ndarray, tuple[slice, slice, slice], dict]:
+    """The head: voxels above ``skin_hu``, one voxel of erosion to detach thin
+    objects (table, lines, tubes, noise), the largest 6-connected component, grown
+    back by one voxel inside the threshold mask, holes filled in every axial slice
+    (sinuses, airway, closed mouth and any enclosed cavity), then in every coronal
+    slice (nasal cavity and mouth behind the nostrils and lips, which stay open), and
+    once more in axial slices. Returns the mask over
+    its bounding box, the box (k, j, i slices) and info."""
+    from scipy import ndimage as ndi
+
+    from .errors import InputError
+
+    hu = volume.hu
+    body = hu > np.float32(skin_hu)
+    if shoulder_cut_z is not None:
+        full = (slice(0, hu.shape[0]), slice(0, hu.shape[1]), slice(0, hu.shape[2]))
+        body &= _above_z(volume, full, float(shoulder_cut_z))
+    box = _bbox(body, pad=1)
+    if box is None:
+        raise InputError(f"no voxel above the skin threshold {skin_hu:g} HU: not a CT of a head (or wrong rescale)")
+    sub = body[box]
+    del body
+    eroded = ndi.binary_erosion(sub, _struct6())
+    if not eroded.any():
+        eroded = sub
+    lab, sizes = _components(eroded, keep=1)
+    del eroded
+    comp = lab == 1
+    del lab
+    head = ndi.binary_dilation(comp, _struct6()) & sub
+    dropped = int(np.count_nonzero(sub) - np.count_nonzero(head))
+    del comp, sub
+    # fill holes in axial slices (sinuses, airway, mouth closed in the slice), then in
+    # coronal slices (the nasal cavity and mouth behind the nostrils and the lips)
+    head = _fill_holes_slices(head, _z_axis(volume))
+    head = _fill_holes_slices(head, _y_axis(volume))
+    head = _fill_holes_slices(head, _z_axis(volume))  # holes the coronal pass closed off
+    # shrink the box to the head
+    inner = _bbox(head, pad=1)
+    head = head[inner]
+    box = tuple(slice(b.start + s.start, b.start + s.stop) for b, s in zip(box, inner))
+    info = {"components": int(sizes.size), "dropped_voxels": dropped, "voxels": int(np.count_nonzero(head))}
+    return head, box, info  # type: ignore[return-value]
+
+
+# ---------------------------------------------------------------------------
+# Bone and the mandible
+# ---------------------------------------------------------------------------
+
+#: Search schedule for the automatic mandible split: (HU above ``bone_hu``, erosion
+#: in voxels). Tried in order until a mandible-like component separates.
+MANDIBLE_SCHEDULE = ((0, 0), (0, 1), (150, 0), (150, 1), (350, 0), (350, 1), (550, 0), (550, 1),
+                     (750, 0), (750, 1), (1000, 0))
+
+
+def _component_stats(volume, box, lab: np.ndarray, sizes: np.ndarray, n: int, voxel_mm3: float) -> list[dict]:
+    """LPS extents and centroids of the ``n`` largest labelled components."""
+    from scipy import ndimage as ndi
+
+    out = []
+    objects = ndi.find_objects(lab, max_label=n)
+    for label in range(1, min(n, sizes.size) + 1):
+        sl = objects[label - 1]
+        if sl is None:
+            continue
+        local = np.nonzero(lab[sl] == label)
+        idx = tuple(a + s.start for a, s in zip(local, sl))
+        step = max(1, idx[0].size // 20000)
+        idx = tuple(a[::step] for a in idx)
+        x, y, z = (_lps_coord(volume, ax, box, idx) for ax in range(3))
+        out.append({"label": label, "volume_mm3": float(sizes[label - 1] * voxel_mm3),
+                    "x": (float(x.min()), float(x.max())), "y_min": float(y.min()),
+                    "z": (float(z.min()), float(z.max())), "centroid": (float(x.mean()), float(y.mean()), float(z.mean()))})
+    return out
+
+
+def _pick_mandible(stats: list[dict], y_front: float) -> dict | None:
+    """The mandible among components (largest first; the first is the skull):
+    at least 3 cm³ and 50 mm wide (x), reaching within 40 mm of the most anterior
+    bone (y), centroid below the skull's; of those with at least 30 % of the
+    largest such volume, the lowest."""
+    if len(stats) < 2:
+        return None
+    skull = stats[0]
+    cands = [c for c in stats[1:]
+             if c["volume_mm3"] >= 3000.0 and c["x"][1] - c["x"][0] >= 50.0
+             and c["y_min"] <= y_front + 40.0 and c["centroid"][2] < skull["centroid"][2]]
+    if not cands:
+        return None
+    vmax = max(c["volume_mm3"] for c in cands)
+    cands = [c for c in cands if c["volume_mm3"] >= 0.3 * vmax]
+    return min(cands, key=lambda c: c["centroid"][2])
+
+
+def _grow_pieces(bone: np.ndarray, core_m: np.ndarray, core_s: np.ndarray, n_iter: int) -> np.ndarray:
+    """Split ``bone`` into mandible (True) and the rest by growing the two cores
+    alternately, one 6-connected voxel layer at a time inside ``bone``; voxels not
+    reached after ``n_iter`` layers go to the nearest labelled voxel; finally only
+    the mandible part connected to its core is kept."""
+    from scipy import ndimage as ndi
+
+    st = _struct6()
+    lab = np.zeros(bone.shape, dtype=np.uint8)
+    lab[core_s & bone] = 1
+    lab[core_m & bone] = 2
+    free = bone & (lab == 0)
+    for it in range(n_iter):
+        changed = False
+        for value in ((2, 1) if it % 2 == 0 else (1, 2)):
+            grow = ndi.binary_dilation(lab == value, st) & free
+            if grow.any():
+                lab[grow] = value
+                free &= ~grow
+                changed = True
+        if not changed:
+            break
+    if free.any() and (lab > 0).any():
+        nearest = ndi.distance_transform_edt(lab == 0, return_distances=False, return_indices=True)
+        lab[free] = lab[tuple(n[free] for n in nearest)]
+        del nearest
+    mand = lab == 2
+    comp, _ = _components(mand)
+    touching = np.unique(comp[core_m & mand])
+    touching = touching[touching > 0]
+    return np.isin(comp, touching) & mand
+
+
+def _find_mandible(volume, box, hu: np.ndarray, bone: np.ndarray, bone_hu: float) -> tuple[np.ndarray | None, dict]:
+    """Automatic mandible: raise the threshold and/or erode the bone
+    (:data:`MANDIBLE_SCHEDULE`) until a mandible-like component separates from the
+    skull, then grow it back inside the bone mask (:func:`_grow_pieces`)."""
+    from scipy import ndimage as ndi
+
+    voxel_mm3 = float(np.prod(volume.spacing))
+    idx = np.nonzero(bone)
+    step = max(1, idx[0].size // 200000)
+    y_front = float(_lps_coord(volume, 1, box, tuple(a[::step] for a in idx)).min())
+    for extra, erosion in MANDIBLE_SCHEDULE:
+        mask = bone & (hu > np.float32(bone_hu + extra)) if extra else bone
+        if erosion:
+            mask = ndi.binary_erosion(mask, _struct6(), iterations=erosion)
+        lab, sizes = _components(mask, keep=16)
+        if sizes.size < 2:
+            continue
+        stats = _component_stats(volume, box, lab, sizes, 16, voxel_mm3)
+        pick = _pick_mandible(stats, y_front)
+        if pick is None:
+            continue
+        core_m = lab == pick["label"]
+        core_s = (lab > 0) & ~core_m
+        # grow back in a box around the mandible core, 15 mm margin
+        margin = np.ceil(15.0 / volume.spacing[::-1]).astype(int)
+        cb = _bbox(core_m)
+        cb = tuple(slice(max(s.start - m, 0), min(s.stop + m, n)) for s, m, n in zip(cb, margin, bone.shape))
+        n_iter = int(np.ceil(4.0 / float(volume.spacing.min()))) + 1
+        mand = np.zeros(bone.shape, dtype=bool)
+        mand[cb] = _grow_pieces(bone[cb], core_m[cb], core_s[cb], n_iter)
+        info = {"method": "auto", "threshold_hu": float(bone_hu + extra), "erosion_voxels": int(erosion),
+                "core_voxels": int(np.count_nonzero(core_m)),
+                "voxels": int(np.count_nonzero(mand)),
+                "volume_mm3": float(np.count_nonzero(mand) * voxel_mm3),
+                "z_range_mm": list(pick["z"]), "width_mm": float(pick["x"][1] - pick["x"][0])}
+        return mand, info
+    return None, {"method": "auto", "found": False, "voxels": 0}
+
+
+def _parse_planes(planes) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Validate cut planes: a sequence of (point, normal), each 3 finite numbers."""
+    from .errors import InputError
+
+    out = []
+    for n_plane, plane in enumerate(planes):
+        try:
+            point, normal = (np.asarray(a, dtype=np.float64).reshape(3) for a in plane)
+        except (TypeError, ValueError):
+            raise InputError(f"mandible plane {n_plane + 1}: expected (point, normal), each 3 numbers") from None
+        if not np.all(np.isfinite(point)) or not np.all(np.isfinite(normal)) or np.linalg.norm(normal) == 0:
+            raise InputError(f"mandible plane {n_plane + 1}: point and normal must be finite, normal non-zero")
+        out.append((point, normal))
+    return out
+
+
+def _mandible_from_planes(volume, box, bone: np.ndarray, planes) -> tuple[np.ndarray, dict]:
+    """Bone voxels whose centres lie on the normal side of every plane,
+    (x - point) · normal > 0, then the largest 6-connected component of those."""
+    keep = bone.copy()
+    idx = np.nonzero(bone)
+    pos = np.stack([_lps_coord(volume, ax, box, idx) for ax in range(3)], axis=1)
+    side = np.ones(pos.shape[0], dtype=bool)
+    for point, normal in planes:
+        side &= (pos - point) @ normal > 0
+    keep[idx] = side
+    lab, sizes = _components(keep, keep=1)
+    mand = lab == 1
+    info = {"method": "planes", "planes": [[p.tolist(), n.tolist()] for p, n in planes],
+            "voxels": int(np.count_nonzero(mand)),
+            "volume_mm3": float(np.count_nonzero(mand) * np.prod(volume.spacing))}
+    return mand, info
+
+
+def segment(volume, *, skin_hu: float = SKIN_HU, bone_hu: float = BONE_HU,
+            shoulder_cut_z: float | None = None, mandible_planes=None,
+            min_bone_mm3: float = 1500.0, find_mandible: bool = True) -> Segmentation:
+    """Segment a head CT into head (inside the skin), bone and bone pieces.
+
+    * head: HU > ``skin_hu`` (default -300), optionally only at LPS z >=
+      ``shoulder_cut_z`` mm; thin objects detached by one voxel of erosion (table,
+      lines, tubes) and everything but the largest component dropped; holes in
+      every axial and then every coronal slice filled (see :func:`head_mask`).
+    * bone: HU > ``bone_hu`` (default 250) inside the head; components under
+      ``min_bone_mm3`` (default 1.5 cm³) dropped (noise, wires and lines, calcifications,
+      metal streaks, loose fragments).
+    * pieces: 1 skull (everything but the mandible), 2 mandible. By default the
+      mandible is found automatically (:data:`MANDIBLE_SCHEDULE`: a raised threshold
+      and/or erosion until a component at least 50 mm wide, near the front and below
+      the skull separates, then grown back inside the bone). ``mandible_planes``, a
+      sequence of (point, normal) in LPS mm, overrides it: the mandible is the largest
+      6-connected set of bone voxels with (x - point) · normal > 0 for every plane.
+      ``info["mandible"]`` says how it was found and its voxel count.
+    """
+    import time
+
+    from .errors import InputError
+
+    hu = np.asarray(volume.hu)
+    if hu.ndim != 3 or min(hu.shape) < 2:
+        raise InputError(f"segment: expected a 3-D volume, got shape {hu.shape}")
+    planes = _parse_planes(mandible_planes) if mandible_planes is not None else []
+    t0 = time.perf_counter()
+    head_sub, box, head_info = head_mask(volume, skin_hu, shoulder_cut_z)
+    t1 = time.perf_counter()
+    hu_sub = hu[box]
+    bone_sub = (hu_sub > np.float32(bone_hu)) & head_sub
+    voxel_mm3 = float(np.prod(volume.spacing))
+    lab, sizes = _components(bone_sub, keep=254)
+    big = np.flatnonzero(sizes * voxel_mm3 >= min_bone_mm3) + 1
+    big = big[big < 255]
+    lut = np.zeros(256, dtype=bool)
+    lut[big] = True
+    bone_sub = lut[lab]
+    del lab
+    t2 = time.perf_counter()
+    pieces_sub = bone_sub.astype(np.uint8) * np.uint8(PIECE_SKULL)
+    bb = _bbox(bone_sub)
+    if bb is None:
+        mand_info = {"method": "none", "voxels": 0}
+    else:
+        bbox_abs = tuple(slice(b.start + s.start, b.start + s.stop) for b, s in zip(box, bb))
+        if planes:
+            mand, mand_info = _mandible_from_planes(volume, bbox_abs, bone_sub[bb], planes)
+        elif find_mandible:
+            mand, mand_info = _find_mandible(volume, bbox_abs, hu_sub[bb], bone_sub[bb], bone_hu)
+        else:
+            mand, mand_info = None, {"method": "none", "voxels": 0}
+        if mand is not None:
+            pieces_sub[bb][mand] = PIECE_MANDIBLE
+    t3 = time.perf_counter()
+    shape = hu.shape
+    head = np.zeros(shape, dtype=bool)
+    head[box] = head_sub
+    bone = np.zeros(shape, dtype=bool)
+    bone[box] = bone_sub
+    pieces = np.zeros(shape, dtype=np.uint8)
+    pieces[box] = pieces_sub
+    info = {
+        "skin_hu": float(skin_hu), "bone_hu": float(bone_hu), "shoulder_cut_z": shoulder_cut_z,
+        "bbox_kji": [[s.start, s.stop] for s in box],
+        "head": head_info,
+        "bone": {"voxels": int(np.count_nonzero(bone_sub)), "volume_mm3": float(np.count_nonzero(bone_sub) * voxel_mm3),
+                 "components_kept": int(big.size), "min_bone_mm3": float(min_bone_mm3)},
+        "mandible": mand_info,
+        "timing_s": {"head": t1 - t0, "bone": t2 - t1, "mandible": t3 - t2, "total": time.perf_counter() - t0},
+    }
+    return Segmentation(head=head, bone=bone, pieces=pieces, skin_hu=float(skin_hu), bone_hu=float(bone_hu), info=info)

@@ -1,12 +1,19 @@
 """Triangle surfaces: the :class:`Mesh` type, contouring, decimation, smoothing, quality.
 
 Meshes are V/F arrays (libigl style): ``vertices`` (n, 3) float64 in LPS millimetres
-and ``faces`` (m, 3) int64, counter-clockwise seen from outside (outward normals).
+(the patient frame of the CT, as ITK/DICOM and 3D Slicer's LPS files) and ``faces``
+(m, 3) int64, counter-clockwise seen from outside (outward normals).
+
+Pipeline (:func:`extract_surfaces`): :func:`contour` (VTK flying edges on the mask
+cropped to its bounding box) -> :func:`largest_component` -> :func:`decimate`
+(fast-simplification quadric decimation) -> :func:`repair` (closed manifold) ->
+:func:`smooth` (VTK windowed sinc, non-shrinking); :func:`mesh_quality` reports
+the result. :func:`save_mesh` writes .stl/.ply/.obj/.vtp/.vtk.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -44,3 +51,654 @@ class Surfaces:
     skin: Mesh
     bone: Mesh
     bone_piece: np.ndarray
+    info: dict = field(default_factory=dict)
+
+    def piece(self, piece: int) -> Mesh:
+        """The bone faces of one piece (``PIECE_SKULL`` or ``PIECE_MANDIBLE``) as a mesh."""
+        return submesh(self.bone, np.asarray(self.bone_piece) == piece)
+
+
+# ---------------------------------------------------------------------------
+# Helpers
+# ---------------------------------------------------------------------------
+
+
+def _bbox(mask: np.ndarray, pad: int = 1) -> tuple[slice, slice, slice] | None:
+    """Bounding box slices of the True voxels of a [k, j, i] mask, grown by ``pad``
+    (clipped to the array); None for an empty mask."""
+    slices = []
+    for axis in range(3):
+        other = tuple(a for a in range(3) if a != axis)
+        nz = np.flatnonzero(np.any(mask, axis=other))
+        if nz.size == 0:
+            return None
+        lo = max(int(nz[0]) - pad, 0)
+        hi = min(int(nz[-1]) + pad + 1, mask.shape[axis])
+        slices.append(slice(lo, hi))
+    return tuple(slices)  # type: ignore[return-value]
+
+
+def _signed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Signed enclosed volume (mm³); positive when faces are counter-clockwise
+    seen from outside."""
+    if faces.shape[0] == 0:
+        return 0.0
+    a, b, c = (vertices[faces[:, n]] for n in range(3))
+    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
+
+
+# ---------------------------------------------------------------------------
+# Contouring
+# ---------------------------------------------------------------------------
+
+
+def contour(mask: np.ndarray, volume, level: float = 0.5) -> Mesh:
+    """Iso-surface of a [k, j, i] mask (bool or float) at ``level``, in LPS mm.
+
+    The mask is cropped to its bounding box and padded with one empty voxel, so
+    the surface is closed even where the mask touches the volume border. VTK's
+    flying edges (via pyvista) contours the crop; vertices are mapped with the
+    volume's spacing, direction and origin, and faces are ordered so normals
+    point out of the mask (also for direction matrices with a negative
+    determinant). Returns an empty mesh for an empty mask.
+    """
+    mask = np.asarray(mask)
+    if mask.shape != tuple(volume.hu.shape):
+        from .errors import InputError
+
+        raise InputError(f"contour: mask shape {mask.shape} differs from volume shape {volume.hu.shape}")
+    inside = mask if mask.dtype == bool else mask > level
+    box = _bbox(inside, pad=1)
+    if box is None:
+        return Mesh(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64))
+    return contour_box(mask[box], tuple(s.start for s in box), volume, level)
+
+
+def contour_box(sub: np.ndarray, start_kji, volume, level: float = 0.5, step: int = 1) -> Mesh:
+    """:func:`contour` of a cropped mask ``sub`` whose voxel [0, 0, 0] is voxel
+    ``start_kji`` (k, j, i) of ``volume``. With ``step`` > 1 the mask is first
+    averaged over step³ blocks (a partial-volume image on a coarser grid, about
+    step² times fewer triangles; note that fast-simplification decimates such
+    smooth contours less reliably than full-resolution binary ones)."""
+    import pyvista as pv
+
+    step = max(int(step), 1)
+    if step > 1:
+        m = sub.astype(np.float32) if sub.dtype != bool else sub.view(np.uint8)
+        pad = [(0, (-n) % step) for n in m.shape]
+        m = np.pad(m, pad, mode="constant", constant_values=0)
+        nk, nj, ni = (n // step for n in m.shape)
+        sub = m.reshape(nk, step, nj, step, ni, step).mean(axis=(1, 3, 5), dtype=np.float32)
+        # block means are multiples of 1/step³: a level exactly on one of them puts
+        # vertices on grid points (zero-area triangles, which stall decimation)
+        level = float(level) - 0.01 / step**3
+    if sub.dtype == bool:
+        sub, outside = sub.view(np.uint8), 0
+    else:
+        if sub.dtype not in (np.float32, np.float64):
+            sub = sub.astype(np.float32)
+        outside = min(float(level) - 1.0, float(np.min(sub)))  # pad below the level
+    sub = np.pad(sub, 1, mode="constant", constant_values=outside)
+    nk, nj, ni = sub.shape
+    grid = pv.ImageData(dimensions=(ni, nj, nk))  # unit spacing: points are indices
+    grid.point_data["m"] = np.ascontiguousarray(sub).ravel(order="C")
+    surf = grid.contour([level], scalars="m", method="flying_edges", compute_normals=False,
+                        compute_gradients=False, compute_scalars=False)
+    if surf.n_points == 0:
+        return Mesh(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64))
+    if not surf.is_all_triangles:
+        surf = surf.triangulate()
+    # grid point p (i, j, k order) -> voxel index: step * (p - 1) + (step - 1) / 2 + start
+    start_ijk = np.asarray(start_kji, dtype=np.float64)[::-1]
+    ijk = (np.asarray(surf.points, dtype=np.float64) - 1.0) * step + (step - 1) / 2.0 + start_ijk
+    faces = np.asarray(surf.faces).reshape(-1, 4)[:, 1:].astype(np.int64)
+    m = volume.direction * volume.spacing[None, :]  # index (i, j, k) -> LPS, as Volume.index_to_lps
+    vertices = np.dot(ijk, m.T) + volume.origin
+    # flying edges orients triangles outward (towards decreasing values) in index
+    # space; a left-handed index-to-LPS map mirrors the mesh and reverses winding
+    if np.linalg.det(volume.direction) < 0:
+        faces = faces[:, ::-1].copy()
+    return Mesh(vertices, faces)
+
+
+def _orient_outward(mesh: Mesh) -> Mesh:
+    """Flip all faces if the mesh encloses negative volume (normals pointing in)."""
+    if _signed_volume(mesh.vertices, mesh.faces) < 0:
+        return Mesh(mesh.vertices, mesh.faces[:, ::-1].copy())
+    return mesh
+
+
+# ---------------------------------------------------------------------------
+# Conversion and I/O
+# ---------------------------------------------------------------------------
+
+
+def to_pyvista(mesh: Mesh, point_data: dict[str, np.ndarray] | None = None):
+    """A ``pyvista.PolyData`` of the mesh, with optional per-vertex arrays."""
+    import pyvista as pv
+
+    poly = pv.PolyData.from_regular_faces(mesh.vertices, mesh.faces.astype(np.int64))
+    for name, values in (point_data or {}).items():
+        values = np.asarray(values)
+        if values.shape[0] != mesh.n_vertices:
+            from .errors import InputError
+
+            raise InputError(f"point data '{name}' has {values.shape[0]} values for {mesh.n_vertices} vertices")
+        poly.point_data[name] = values
+    return poly
+
+
+def from_pyvista(poly) -> Mesh:
+    """A :class:`Mesh` from a ``pyvista.PolyData`` (polygons are triangulated)."""
+    if poly.n_cells and not poly.is_all_triangles:
+        poly = poly.triangulate()
+    faces = np.asarray(poly.faces).reshape(-1, 4)[:, 1:] if poly.n_cells else np.zeros((0, 3))
+    return Mesh(np.asarray(poly.points, dtype=np.float64), faces)
+
+
+MESH_SUFFIXES = (".stl", ".ply", ".obj", ".vtp", ".vtk")
+
+
+def save_mesh(mesh: Mesh, path, point_data: dict[str, np.ndarray] | None = None) -> None:
+    """Write a mesh; the format follows the suffix (.stl, .ply, .obj, .vtp, .vtk).
+
+    Coordinates are LPS millimetres (as in the CT). ``point_data`` (per-vertex arrays)
+    is kept in .vtp and .vtk and written as extra vertex properties in .ply; .stl and
+    .obj store geometry only. STL is binary float32; the others keep float64 where
+    the format allows.
+    """
+    from pathlib import Path
+
+    from .errors import InputError
+
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in MESH_SUFFIXES:
+        raise InputError(f"{path}: unknown mesh format '{suffix}' (use one of {', '.join(MESH_SUFFIXES)})")
+    if suffix == ".ply":
+        _write_ply(mesh, path, point_data)
+        return
+    poly = to_pyvista(mesh, point_data if suffix in (".vtp", ".vtk") else None)
+    try:
+        poly.save(str(path), binary=True) if suffix != ".obj" else poly.save(str(path))
+    except OSError as exc:  # pragma: no cover - depends on file system
+        raise InputError(f"{path}: cannot write mesh ({exc})") from None
+
+
+def _write_ply(mesh: Mesh, path, point_data: dict[str, np.ndarray] | None) -> None:
+    """Binary little-endian PLY with float64 vertices, optional per-vertex scalar
+    properties (float32) and uint8 colours (a point_data entry named ``rgb``)."""
+    from .errors import InputError
+
+    fields = [("x", "<f8"), ("y", "<f8"), ("z", "<f8")]
+    columns: list[tuple[str, np.ndarray]] = []
+    for name, values in (point_data or {}).items():
+        values = np.asarray(values)
+        if values.shape[0] != mesh.n_vertices:
+            raise InputError(f"point data '{name}' has {values.shape[0]} values for {mesh.n_vertices} vertices")
+        if name == "rgb":
+            for c, channel in enumerate(("red", "green", "blue")):
+                fields.append((channel, "u1"))
+                columns.append((channel, values[:, c].astype(np.uint8)))
+        elif values.ndim == 1:
+            fields.append((name, "<f4"))
+            columns.append((name, values.astype(np.float32)))
+        else:
+            for c in range(values.shape[1]):
+                key = f"{name}_{c}"
+                fields.append((key, "<f4"))
+                columns.append((key, values[:, c].astype(np.float32)))
+    vert = np.empty(mesh.n_vertices, dtype=fields)
+    vert["x"], vert["y"], vert["z"] = mesh.vertices.T
+    for key, col in columns:
+        vert[key] = col
+    face = np.empty(mesh.n_faces, dtype=[("n", "u1"), ("v", "<i4", (3,))])
+    face["n"] = 3
+    face["v"] = mesh.faces
+    ply_type = {"<f8": "double", "<f4": "float", "u1": "uchar"}
+    header = ["ply", "format binary_little_endian 1.0", "comment craniosim mesh, LPS millimetres",
+              f"element vertex {mesh.n_vertices}"]
+    header += [f"property {ply_type[t]} {n}" for n, t in fields]
+    header += [f"element face {mesh.n_faces}", "property list uchar int vertex_indices", "end_header"]
+    try:
+        with open(path, "wb") as fh:
+            fh.write(("\n".join(header) + "\n").encode("ascii"))
+            fh.write(vert.tobytes())
+            fh.write(face.tobytes())
+    except OSError as exc:  # pragma: no cover
+        raise InputError(f"{path}: cannot write mesh ({exc})") from None
+
+
+def read_mesh(path) -> Mesh:
+    """Read a mesh file written by :func:`save_mesh` (any format VTK reads)."""
+    from pathlib import Path
+
+    import pyvista as pv
+
+    from .errors import InputError
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: mesh file not found")
+    try:
+        poly = pv.read(str(path))
+    except Exception as exc:  # VTK readers raise various types
+        raise InputError(f"{path}: cannot read mesh ({exc})") from None
+    if not isinstance(poly, pv.PolyData):
+        poly = poly.extract_surface()
+    return from_pyvista(poly)
+
+
+# ---------------------------------------------------------------------------
+# Mesh operations
+# ---------------------------------------------------------------------------
+
+
+def face_normals(mesh: Mesh, normalize: bool = True) -> np.ndarray:
+    """(m, 3) face normals (unit, or with length twice the area)."""
+    v = mesh.vertices
+    f = mesh.faces
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    if normalize:
+        length = np.linalg.norm(n, axis=1, keepdims=True)
+        n = n / np.where(length > 0, length, 1.0)
+    return n
+
+
+def vertex_normals(mesh: Mesh) -> np.ndarray:
+    """(n, 3) unit vertex normals: area-weighted mean of the adjacent face normals
+    (outward for a mesh from :func:`contour`); zero for unused vertices."""
+    fn = face_normals(mesh, normalize=False)
+    vn = np.zeros((mesh.n_vertices, 3))
+    idx = mesh.faces.ravel()
+    for c in range(3):
+        vn[:, c] = np.bincount(idx, weights=np.repeat(fn[:, c], 3), minlength=mesh.n_vertices)
+    length = np.linalg.norm(vn, axis=1, keepdims=True)
+    return vn / np.where(length > 0, length, 1.0)
+
+
+def remove_unused_vertices(mesh: Mesh) -> Mesh:
+    """Drop vertices that no face references (faces renumbered)."""
+    used = np.zeros(mesh.n_vertices, dtype=bool)
+    used[mesh.faces.ravel()] = True
+    if used.all():
+        return mesh
+    new_index = np.cumsum(used) - 1
+    return Mesh(mesh.vertices[used], new_index[mesh.faces])
+
+
+def submesh(mesh: Mesh, face_mask: np.ndarray) -> Mesh:
+    """The faces selected by a boolean (m,) mask, with unused vertices dropped."""
+    return remove_unused_vertices(Mesh(mesh.vertices, mesh.faces[np.asarray(face_mask, dtype=bool)]))
+
+
+def face_components(mesh: Mesh) -> tuple[int, np.ndarray]:
+    """Connected components of the faces (sharing a vertex): (count, (m,) labels)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    if mesh.n_faces == 0:
+        return 0, np.zeros(0, dtype=np.int64)
+    f = mesh.faces
+    rows = np.concatenate([f[:, 0], f[:, 1]])
+    cols = np.concatenate([f[:, 1], f[:, 2]])
+    graph = coo_matrix((np.ones(rows.size, dtype=np.int8), (rows, cols)),
+                       shape=(mesh.n_vertices, mesh.n_vertices)).tocsr()
+    _, vlabel = connected_components(graph, directed=False)
+    flabel = vlabel[f[:, 0]]
+    uniq, flabel = np.unique(flabel, return_inverse=True)
+    return int(uniq.size), flabel.astype(np.int64)
+
+
+def largest_component(mesh: Mesh) -> Mesh:
+    """The connected component with the most faces."""
+    n, labels = face_components(mesh)
+    if n <= 1:
+        return remove_unused_vertices(mesh)
+    big = int(np.argmax(np.bincount(labels)))
+    return submesh(mesh, labels == big)
+
+
+def keep_components(mesh: Mesh, min_fraction: float) -> Mesh:
+    """Drop components with fewer than ``min_fraction`` of the largest one's faces."""
+    n, labels = face_components(mesh)
+    if n <= 1:
+        return remove_unused_vertices(mesh)
+    counts = np.bincount(labels)
+    keep = counts >= min_fraction * counts.max()
+    return submesh(mesh, keep[labels])
+
+
+def decimate(mesh: Mesh, target_faces: int | None) -> Mesh:
+    """Quadric-error decimation (fast-simplification) to about ``target_faces``
+    triangles; 0, None or a target at least the current count return the mesh."""
+    import fast_simplification
+
+    if not target_faces or target_faces >= mesh.n_faces or mesh.n_faces == 0:
+        return mesh
+    v, f = fast_simplification.simplify(mesh.vertices, mesh.faces.astype(np.int32),
+                                        target_count=int(target_faces), agg=7.0)
+    out = Mesh(v, f)
+    # drop faces that collapsed to a line or repeat a vertex
+    bad = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
+    if bad.any():
+        out = submesh(out, ~bad)
+    return remove_unused_vertices(out)
+
+
+def smooth(mesh: Mesh, iterations: int = 20, pass_band: float = 0.1) -> Mesh:
+    """Non-shrinking smoothing: VTK's windowed-sinc filter (pyvista ``smooth_taubin``).
+
+    ``iterations`` 0 returns the mesh; smaller ``pass_band`` smooths more."""
+    if not iterations or mesh.n_faces == 0:
+        return mesh
+    poly = to_pyvista(mesh)
+    out = poly.smooth_taubin(n_iter=int(iterations), pass_band=pass_band, boundary_smoothing=False,
+                             feature_smoothing=False, non_manifold_smoothing=True,
+                             normalize_coordinates=True)
+    return Mesh(np.asarray(out.points, dtype=np.float64), mesh.faces)
+
+
+def _edges(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
+    """Unique undirected edges (e, 2) and how many faces use each."""
+    f = mesh.faces
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    e.sort(axis=1)
+    key = e[:, 0] * np.int64(mesh.n_vertices) + e[:, 1]
+    uniq, counts = np.unique(key, return_counts=True)
+    n = np.int64(mesh.n_vertices)
+    return np.stack([uniq // n, uniq % n], axis=1), counts
+
+
+def mesh_quality(mesh: Mesh) -> dict:
+    """Mesh statistics: vertices, faces, components, boundary_edges (used by one
+    face), non_manifold_edges (used by more than two), closed (neither, and not
+    empty), euler characteristic, area_mm2, volume_mm3 (signed, > 0 when normals
+    point outward), degenerate_faces (zero area), min_angle_deg and the 1st
+    percentile of the triangle angles."""
+    out = {"vertices": mesh.n_vertices, "faces": mesh.n_faces}
+    if mesh.n_faces == 0:
+        out.update(components=0, boundary_edges=0, non_manifold_edges=0, closed=False, euler=0,
+                   area_mm2=0.0, volume_mm3=0.0, degenerate_faces=0, min_angle_deg=0.0,
+                   angle_p01_deg=0.0)
+        return out
+    used = np.zeros(mesh.n_vertices, dtype=bool)
+    used[mesh.faces.ravel()] = True
+    edges, counts = _edges(mesh)
+    n_comp, _ = face_components(mesh)
+    fn = face_normals(mesh, normalize=False)
+    area = 0.5 * np.linalg.norm(fn, axis=1)
+    v = mesh.vertices[mesh.faces]
+    angles = []
+    for c in range(3):
+        a = v[:, (c + 1) % 3] - v[:, c]
+        b = v[:, (c + 2) % 3] - v[:, c]
+        cosang = np.einsum("ij,ij->i", a, b) / np.maximum(
+            np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
+        angles.append(np.degrees(np.arccos(np.clip(cosang, -1.0, 1.0))))
+    angles = np.concatenate(angles)
+    boundary = int(np.count_nonzero(counts == 1))
+    non_manifold = int(np.count_nonzero(counts > 2))
+    out.update(
+        components=n_comp,
+        boundary_edges=boundary,
+        non_manifold_edges=non_manifold,
+        closed=bool(boundary == 0 and non_manifold == 0),
+        euler=int(used.sum() - edges.shape[0] + mesh.n_faces),
+        area_mm2=float(area.sum()),
+        volume_mm3=_signed_volume(mesh.vertices, mesh.faces),
+        degenerate_faces=int(np.count_nonzero(area <= 1e-12)),
+        min_angle_deg=float(angles.min()),
+        angle_p01_deg=float(np.percentile(angles, 1)),
+    )
+    return out
+
+
+def remove_duplicate_faces(mesh: Mesh) -> Mesh:
+    """Drop degenerate faces (a repeated vertex) and every copy of faces that
+    occur more than once with the same vertices (zero-thickness double sheets)."""
+    f = mesh.faces
+    if f.shape[0] == 0:
+        return mesh
+    good = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
+    fs = np.sort(f, axis=1)
+    _, inverse, counts = np.unique(fs, axis=0, return_inverse=True, return_counts=True)
+    good &= counts[inverse.ravel()] == 1
+    return submesh(mesh, good) if not good.all() else mesh
+
+
+def fill_holes(mesh: Mesh) -> Mesh:
+    """Close every boundary loop with a fan of triangles around its centroid,
+    oriented like the surrounding faces."""
+    f = mesh.faces
+    if f.shape[0] == 0:
+        return mesh
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    boundary = _boundary_half_edges(mesh)
+    if boundary.shape[0] == 0:
+        return mesh
+    verts_b = np.unique(boundary)
+    local = np.searchsorted(verts_b, boundary)
+    g = coo_matrix((np.ones(local.shape[0]), (local[:, 0], local[:, 1])),
+                   shape=(verts_b.size, verts_b.size))
+    n_loops, loop_of = connected_components(g, directed=False)
+    centre = np.zeros((n_loops, 3))
+    counts = np.bincount(loop_of, minlength=n_loops).astype(np.float64)
+    for c in range(3):
+        centre[:, c] = np.bincount(loop_of, weights=mesh.vertices[verts_b, c], minlength=n_loops) / counts
+    centre_index = mesh.n_vertices + loop_of[local[:, 0]]
+    new_faces = np.stack([boundary[:, 1], boundary[:, 0], centre_index], axis=1)
+    return Mesh(np.vstack([mesh.vertices, centre]), np.vstack([f, new_faces]))
+
+
+def repair(mesh: Mesh) -> Mesh:
+    """Make a decimated surface manifold and closed: drop degenerate and
+    duplicated faces and the faces around non-manifold edges (a few passes), keep
+    the largest component and close the remaining holes (:func:`fill_holes`)."""
+    for _ in range(4):
+        mesh = remove_duplicate_faces(mesh)
+        if mesh.n_faces == 0:
+            return mesh
+        f = mesh.faces
+        e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+        e.sort(axis=1)
+        key = e[:, 0] * np.int64(mesh.n_vertices) + e[:, 1]
+        uniq, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+        bad_edge = counts[inverse.ravel()] > 2
+        if not bad_edge.any():
+            break
+        bad_face = bad_edge.reshape(3, -1).any(axis=0)
+        mesh = submesh(mesh, ~bad_face)
+    mesh = largest_component(mesh)
+    # open up pinched boundary vertices (two holes touching at a vertex) so every
+    # hole is a simple loop that a fan closes without new non-manifold edges
+    for _ in range(10):
+        boundary = _boundary_half_edges(mesh)
+        if boundary.shape[0] == 0:
+            return mesh
+        pinch = np.bincount(boundary[:, 0], minlength=mesh.n_vertices) > 1
+        if not pinch.any():
+            break
+        mesh = largest_component(submesh(mesh, ~pinch[mesh.faces].any(axis=1)))
+    return fill_holes(mesh)
+
+
+def decimate_clean(mesh: Mesh, target_faces: int | None) -> Mesh:
+    """:func:`decimate` then :func:`repair`, landing within a few % of the target:
+    decimate to 10 % above it, repair (which drops some faces), then decimate the
+    repaired mesh to the target and repair again."""
+    if not target_faces or target_faces >= mesh.n_faces:
+        return repair(mesh)
+    out = repair(decimate(mesh, int(round(1.1 * target_faces))))
+    if out.n_faces > 1.01 * target_faces:
+        out = repair(decimate(out, int(target_faces)))
+    return out
+
+
+def _boundary_half_edges(mesh: Mesh) -> np.ndarray:
+    """Directed edges (a, b) of faces whose reverse (b, a) is in no face."""
+    f = mesh.faces
+    he = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    n = np.int64(mesh.n_vertices)
+    return he[~np.isin(he[:, 0] * n + he[:, 1], he[:, 1] * n + he[:, 0])]
+
+
+# ---------------------------------------------------------------------------
+# The skin and bone surfaces of a segmentation
+# ---------------------------------------------------------------------------
+
+
+#: Contours with at most this many triangles are also smoothed before decimation:
+#: cheap, and it removes the voxel staircase of coarse scans.
+PRESMOOTH_MAX_FACES = 200_000
+
+
+def _presmooth(mesh: Mesh, iterations: int) -> Mesh:
+    return smooth(mesh, iterations) if mesh.n_faces <= PRESMOOTH_MAX_FACES else mesh
+
+
+def _surface(sub: np.ndarray, start, volume, target_faces: int | None, smooth_iterations: int) -> tuple[Mesh, dict]:
+    """Contour a cropped mask, keep its largest component, decimate, repair and
+    smooth it; returns the mesh and timings."""
+    import time
+
+    t0 = time.perf_counter()
+    mesh = contour_box(sub, start, volume)
+    raw_faces = mesh.n_faces
+    mesh = largest_component(mesh)
+    mesh = _presmooth(mesh, smooth_iterations)
+    t1 = time.perf_counter()
+    mesh = decimate_clean(mesh, target_faces)
+    t2 = time.perf_counter()
+    mesh = smooth(mesh, smooth_iterations)
+    if _signed_volume(mesh.vertices, mesh.faces) < 0:
+        mesh = Mesh(mesh.vertices, mesh.faces[:, ::-1].copy())
+    t3 = time.perf_counter()
+    return mesh, {"contour_faces": raw_faces, "contour_s": t1 - t0, "decimate_s": t2 - t1, "smooth_s": t3 - t2}
+
+
+def extract_surfaces(volume, segmentation, *, skin_faces: int | None = 10000, bone_faces: int | None = 20000,
+                     smooth_iterations: int = 20, fill_bone: bool = True,
+                     min_mandible_share: float = 0.15) -> Surfaces:
+    """Skin and bone surfaces of a :class:`~craniosim.segment.Segmentation`.
+
+    Each mask is contoured (:func:`contour`) and reduced to its largest component;
+    contours of up to :data:`PRESMOOTH_MAX_FACES` triangles are smoothed once here.
+    Then each is decimated to its target and repaired to a closed manifold
+    (:func:`decimate_clean`): ``skin_faces`` for the skin, ``bone_faces`` shared
+    between the skull and the mandible in proportion to their areas with at least
+    ``min_mandible_share`` for the mandible (0 or None: full resolution). Last, a
+    non-shrinking smoothing (:func:`smooth`, ``smooth_iterations``). With
+    ``fill_bone`` the bone surfaces are outer surfaces: cavities enclosed within an
+    axial slice (cranial cavity, sinuses, marrow) are filled before contouring.
+    ``Surfaces.bone`` holds the skull, then the mandible; ``bone_piece`` labels each
+    bone face (``PIECE_SKULL``, ``PIECE_MANDIBLE``). ``Surfaces.info`` has the mesh
+    quality of each surface and the timings.
+    """
+    import time
+
+    from .errors import ModelError
+    from .segment import _bbox as seg_bbox
+    from .segment import _fill_holes_slices, _z_axis
+
+    t0 = time.perf_counter()
+    outer = segmentation.info.get("bbox_kji")  # everything lies in this box
+    outer = tuple(slice(a, b) for a, b in outer) if outer else tuple(slice(0, n) for n in segmentation.head.shape)
+    head = segmentation.head[outer]
+    box = seg_bbox(head, pad=1)
+    if box is None:
+        raise ModelError("segmentation has an empty head mask: no skin surface")
+    start = [o.start + s.start for o, s in zip(outer, box)]
+    skin, skin_t = _surface(head[box], start, volume, skin_faces, smooth_iterations)
+    t1 = time.perf_counter()
+    raw: list[tuple[int, Mesh, tuple]] = []
+    pieces = segmentation.pieces[outer]
+    for piece in (PIECE_SKULL, PIECE_MANDIBLE):
+        pmask = pieces == piece
+        pbox = seg_bbox(pmask, pad=1)
+        if pbox is None:
+            continue
+        sub = pmask[pbox]
+        if fill_bone:
+            sub = _fill_holes_slices(sub, _z_axis(volume))
+        start = [o.start + s.start for o, s in zip(outer, pbox)]
+        mesh = largest_component(contour_box(sub, start, volume))
+        raw.append((piece, mesh, pbox))
+    areas = np.array([mesh_quality_area(m) for _, m, _ in raw])
+    share = areas / max(areas.sum(), 1e-12)
+    pieces_present = [p for p, _, _ in raw]
+    if PIECE_MANDIBLE in pieces_present and len(raw) > 1:
+        im = pieces_present.index(PIECE_MANDIBLE)
+        if share[im] < min_mandible_share:
+            share = share * (1.0 - min_mandible_share) / (1.0 - share[im])
+            share[im] = min_mandible_share
+    meshes, labels, bone_t = [], [], {}
+    for (piece, mesh, _), frac in zip(raw, share):
+        target = None
+        if bone_faces:
+            target = max(int(round(bone_faces * frac)), 200)
+        ta = time.perf_counter()
+        mesh = decimate_clean(_presmooth(mesh, smooth_iterations), target)
+        mesh = smooth(mesh, smooth_iterations)
+        if _signed_volume(mesh.vertices, mesh.faces) < 0:
+            mesh = Mesh(mesh.vertices, mesh.faces[:, ::-1].copy())
+        bone_t[PIECE_NAMES[piece]] = time.perf_counter() - ta
+        meshes.append(mesh)
+        labels.append(np.full(mesh.n_faces, piece, dtype=np.uint8))
+    t2 = time.perf_counter()
+    if meshes:
+        offsets = np.cumsum([0] + [m.n_vertices for m in meshes[:-1]])
+        bone = Mesh(np.vstack([m.vertices for m in meshes]),
+                    np.vstack([m.faces + o for m, o in zip(meshes, offsets)]))
+        bone_piece = np.concatenate(labels)
+    else:
+        bone = Mesh(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64))
+        bone_piece = np.zeros(0, dtype=np.uint8)
+    surfaces = Surfaces(skin=skin, bone=bone, bone_piece=bone_piece)
+    surfaces.info = {
+        "skin_faces_target": skin_faces, "bone_faces_target": bone_faces, "smooth_iterations": smooth_iterations,
+        "skin": mesh_quality(skin),
+        "bone": {PIECE_NAMES[p]: mesh_quality(m) for (p, _, _), m in zip(raw, meshes)},
+        "timing_s": {"skin": t1 - t0, "bone": t2 - t1, "skin_detail": skin_t, "bone_detail": bone_t},
+    }
+    return surfaces
+
+
+def mesh_quality_area(mesh: Mesh) -> float:
+    """Total area of a mesh in mm²."""
+    if mesh.n_faces == 0:
+        return 0.0
+    return float(0.5 * np.linalg.norm(face_normals(mesh, normalize=False), axis=1).sum())
+
+
+def vertex_piece(surfaces: Surfaces) -> np.ndarray:
+    """(n,) uint8 bone piece of every bone vertex (from the labels of its faces)."""
+    out = np.zeros(surfaces.bone.n_vertices, dtype=np.uint8)
+    out[surfaces.bone.faces.ravel()] = np.repeat(np.asarray(surfaces.bone_piece, dtype=np.uint8), 3)
+    return out
+
+
+def save_surfaces(surfaces: Surfaces, out_dir, formats=(".ply", ".stl")) -> list:
+    """Write ``skin``, ``bone`` (all pieces, PLY/VTK keep a per-vertex ``piece``
+    label), ``skull`` and ``mandible`` meshes into ``out_dir``, once per format
+    (suffixes as in :func:`save_mesh`). Returns the paths written."""
+    from pathlib import Path
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    meshes = {"skin": (surfaces.skin, None),
+              "bone": (surfaces.bone, {"piece": vertex_piece(surfaces).astype(np.float32)}),
+              "skull": (surfaces.piece(PIECE_SKULL), None),
+              "mandible": (surfaces.piece(PIECE_MANDIBLE), None)}
+    written = []
+    for name, (mesh, data) in meshes.items():
+        if mesh.n_faces == 0:
+            continue
+        for suffix in formats:
+            suffix = suffix if suffix.startswith(".") else "." + suffix
+            path = out_dir / f"{name}{suffix}"
+            save_mesh(mesh, path, point_data=data)
+            written.append(path)
+    return written

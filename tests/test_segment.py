@@ -1,0 +1,200 @@
+"""Segmentation: head mask clean-up, bone, the automatic and the plane-based
+mandible, on the phantom (against its ground truth) and on the real CTs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from craniosim.errors import InputError
+from craniosim.segment import (
+    PIECE_MANDIBLE,
+    PIECE_SKULL,
+    Segmentation,
+    _components,
+    _fill_holes_slices,
+    segment,
+)
+from craniosim.volume import Volume
+
+
+def _dice(a: np.ndarray, b: np.ndarray) -> float:
+    return 2.0 * np.count_nonzero(a & b) / (np.count_nonzero(a) + np.count_nonzero(b))
+
+
+@pytest.fixture(scope="module")
+def phantom():
+    from craniosim.phantom import make_phantom
+
+    return make_phantom()
+
+
+@pytest.fixture(scope="module")
+def phantom_seg(phantom):
+    return segment(phantom.volume)
+
+
+def test_phantom_masks_match_ground_truth(phantom, phantom_seg):
+    seg = phantom_seg
+    assert isinstance(seg, Segmentation)
+    lab = phantom.labels
+    tissue = (lab >= 1) & (lab <= 5)
+    assert np.mean(seg.head[tissue]) > 0.999
+    assert np.mean(seg.head[lab == 6]) > 0.95  # internal air (nasal cavity, sinuses) filled
+    assert np.count_nonzero(seg.head & (lab == 0)) < 0.01 * np.count_nonzero(seg.head)
+    assert _dice(seg.bone, phantom.bone_mask) > 0.99
+    mand = seg.pieces == PIECE_MANDIBLE
+    assert _dice(mand, phantom.mandible_mask) > 0.97
+    assert np.array_equal(seg.pieces > 0, seg.bone)
+    assert seg.pieces.dtype == np.uint8 and set(np.unique(seg.pieces)) == {0, PIECE_SKULL, PIECE_MANDIBLE}
+    info = seg.info["mandible"]
+    assert info["method"] == "auto" and info["voxels"] == np.count_nonzero(mand)
+    assert seg.skin_hu == -300.0 and seg.bone_hu == 250.0
+
+
+def test_foreign_objects_table_and_lines_are_dropped(phantom, phantom_seg):
+    vol = phantom.volume
+    hu = vol.hu.copy()
+    k, j, i = np.nonzero(phantom_seg.head)
+    # a table: a 3-voxel plate 3 voxels behind the head, as wide as the volume
+    jb = j.max() + 4
+    assert jb + 3 < hu.shape[1]
+    hu[:, jb : jb + 3, :] = 200.0
+    # a thin rod (tube, wire) touching the cheek and running out of the head
+    kc = int(np.median(k))
+    front = j[k == kc].min()
+    hu[kc, 1 : front + 2, int(np.median(i))] = 100.0
+    # a blob floating beside the head
+    hu[kc - 3 : kc + 3, 5:11, 2:8] = 0.0
+    seg = segment(Volume(hu, vol.spacing, vol.origin, vol.direction))
+    extra = np.count_nonzero(seg.head & ~phantom_seg.head)
+    assert extra <= 3  # at most the rod's voxel touching the skin
+    assert _dice(seg.head, phantom_seg.head) > 0.9999
+    assert np.array_equal(seg.pieces, phantom_seg.pieces)
+
+
+def test_shoulder_cut(phantom, phantom_seg):
+    vol = phantom.volume
+    z_cut = phantom.lip_z - 40.0
+    seg = segment(vol, shoulder_cut_z=z_cut)
+    z = vol.origin[2] + vol.spacing[2] * np.arange(vol.hu.shape[0])
+    assert not seg.head[z < z_cut].any()
+    above = z >= z_cut + 2
+    assert np.array_equal(seg.head[above], phantom_seg.head[above])
+    assert seg.info["shoulder_cut_z"] == z_cut
+
+
+def test_mandible_planes_override(phantom, phantom_seg):
+    vol = phantom.volume
+    point = np.array([0.0, 0.0, phantom.lip_z - 5.0])
+    normal = np.array([0.0, 0.0, -1.0])  # everything below z = lip_z - 5
+    seg = segment(vol, mandible_planes=[(point, normal)])
+    mand = seg.pieces == PIECE_MANDIBLE
+    assert seg.info["mandible"]["method"] == "planes"
+    assert seg.info["mandible"]["voxels"] == np.count_nonzero(mand) > 1000
+    k, j, i = np.nonzero(mand)
+    xyz = vol.index_to_lps(np.stack([i, j, k], axis=1).astype(float))
+    assert np.all((xyz - point) @ normal > 0)
+    # the rule: the largest 6-connected set of bone voxels on the normal side
+    z = vol.origin[2] + vol.spacing[2] * np.arange(vol.hu.shape[0])
+    side = seg.bone & (z < point[2])[:, None, None]
+    lab, sizes = _components(side, keep=1)
+    assert np.array_equal(mand, lab == 1)
+    assert np.array_equal(seg.bone, phantom_seg.bone)
+    off = segment(vol, find_mandible=False)
+    assert not (off.pieces == PIECE_MANDIBLE).any() and off.info["mandible"]["method"] == "none"
+
+
+def test_segmentation_follows_the_patient_frame(phantom, phantom_seg):
+    """The same anatomy stored with the i axis reversed (direction diag(-1, 1, 1))
+    gives the same masks in the patient frame."""
+    vol = phantom.volume
+    ni = vol.hu.shape[2]
+    origin = vol.origin + vol.direction[:, 0] * vol.spacing[0] * (ni - 1)
+    flipped = Volume(vol.hu[:, :, ::-1].copy(), vol.spacing, origin, vol.direction @ np.diag([-1.0, 1.0, 1.0]))
+    seg = segment(flipped)
+    assert np.array_equal(seg.pieces[:, :, ::-1], phantom_seg.pieces)
+    assert np.array_equal(seg.head[:, :, ::-1], phantom_seg.head)
+
+
+def test_fill_holes_slices():
+    m = np.zeros((3, 9, 9), bool)
+    m[:, 1:8, 1:8] = True
+    m[:, 3:6, 3:6] = False  # a hole in every slice
+    m[1, 4, 1:4] = False  # slice 1: the hole opens to the outside
+    filled = _fill_holes_slices(m, 0)
+    assert filled[0, 4, 4] and filled[2, 4, 4]
+    assert not filled[1, 4, 4] and not filled[1, 4, 0]
+    # along another axis: only holes inside each (k, i) plane are filled
+    assert not _fill_holes_slices(m, 1)[1, 4, 4]
+
+
+def test_bad_input():
+    air = Volume(np.full((10, 10, 10), -1000.0, np.float32), [1, 1, 1], [0, 0, 0], np.eye(3))
+    with pytest.raises(InputError, match="skin threshold"):
+        segment(air)
+    with pytest.raises(InputError):
+        segment(Volume(np.zeros((1, 10, 10), np.float32), [1, 1, 1], [0, 0, 0], np.eye(3)))
+    hu = np.full((30, 30, 30), -1000.0, np.float32)
+    hu[3:27, 3:27, 3:27] = 0.0
+    hu[8:22, 8:22, 8:22] = 1000.0
+    box = Volume(hu, [1, 1, 1], [0, 0, 0], np.eye(3))
+    with pytest.raises(InputError, match="plane 1"):
+        segment(box, mandible_planes=[((0, 0, 0), (0, 0, 0))])
+    seg = segment(box)  # no mandible-like component: all bone is skull
+    assert seg.info["mandible"]["voxels"] == 0 and np.count_nonzero(seg.pieces == PIECE_SKULL) == 14**3
+
+
+# --------------------------------------------------------------------------- real CTs
+
+
+@pytest.fixture(scope="module")
+def vhf(vhf_path):
+    from craniosim.volume import load_ct
+
+    vol = load_ct(vhf_path)
+    return vol, segment(vol)
+
+
+@pytest.fixture(scope="module")
+def headsq(headsq_path):
+    from craniosim.volume import load_ct
+
+    vol = load_ct(headsq_path)
+    return vol, segment(vol)
+
+
+@pytest.mark.parametrize("case", ["vhf", "headsq"])
+def test_real_ct_segmentation(case, request):
+    vol, seg = request.getfixturevalue(case)
+    box = tuple(slice(a, b) for a, b in seg.info["bbox_kji"])
+    head = seg.head[box]
+    assert np.count_nonzero(seg.head) == np.count_nonzero(head)
+    _, sizes = _components(head, keep=1)
+    assert sizes.size == 1  # one head, foreign objects dropped
+    assert np.array_equal(_fill_holes_slices(head, 0), head)  # no enclosed air left
+    vv = float(np.prod(vol.spacing))
+    assert np.count_nonzero(head) * vv > 1.5e6
+    mand = seg.pieces == PIECE_MANDIBLE
+    info = seg.info["mandible"]
+    assert info["method"] == "auto" and info["voxels"] == np.count_nonzero(mand)
+    assert 15e3 < info["volume_mm3"] < 120e3
+    # the mandible is below the skull's centroid and in front of the spine
+    k, j, i = np.nonzero(mand)
+    m_xyz = vol.index_to_lps(np.stack([i, j, k], axis=1)[::10].astype(float))
+    k, j, i = np.nonzero(seg.pieces == PIECE_SKULL)
+    s_xyz = vol.index_to_lps(np.stack([i, j, k], axis=1)[::50].astype(float))
+    assert m_xyz[:, 2].mean() < s_xyz[:, 2].mean()
+    assert m_xyz[:, 1].min() < np.median(s_xyz[:, 1])  # the chin is in front
+    assert m_xyz[:, 1].min() < s_xyz[:, 1].min() + 40
+    assert not (seg.bone & ~seg.head).any()
+
+
+def test_vhf_table_and_lines_outside(vhf):
+    vol, seg = vhf
+    # the CT table lies at rows j >= 440 in the lowest slices: not part of the head
+    assert (vol.hu[:8, 440:, :] > -300).any()
+    assert not seg.head[:, 440:, :].any()
+    # small bright lines and fragments are not bone
+    _, sizes = _components(seg.bone, keep=1)
+    assert np.all(sizes * np.prod(vol.spacing) >= seg.info["bone"]["min_bone_mm3"])

@@ -1,0 +1,384 @@
+"""Surfaces: contouring in the patient frame, decimation, smoothing, repair, quality,
+mesh files; the phantom's surfaces against its analytic geometry; the real CTs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from craniosim.errors import CraniosimError, InputError
+from craniosim.segment import PIECE_MANDIBLE, PIECE_SKULL, segment
+from craniosim.surface import (
+    Mesh,
+    contour,
+    decimate,
+    extract_surfaces,
+    face_components,
+    fill_holes,
+    from_pyvista,
+    largest_component,
+    mesh_quality,
+    read_mesh,
+    repair,
+    save_mesh,
+    smooth,
+    submesh,
+    to_pyvista,
+    vertex_normals,
+)
+from craniosim.volume import Volume
+
+
+def _ball(shape=(40, 50, 60), centre=(20, 25, 30), radius=12.0) -> np.ndarray:
+    k, j, i = np.indices(shape)
+    return (i - centre[2]) ** 2 + (j - centre[1]) ** 2 + (k - centre[0]) ** 2 < radius**2
+
+
+def _rotation(axis, angle_deg) -> np.ndarray:
+    a = np.asarray(axis, float) / np.linalg.norm(axis)
+    t = np.radians(angle_deg)
+    k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    return np.eye(3) + np.sin(t) * k + (1 - np.cos(t)) * k @ k
+
+
+DIRECTIONS = {
+    "identity": np.eye(3),
+    "flip_i": np.diag([-1.0, 1.0, 1.0]),  # left-handed: winding must be reversed
+    "swap_ij": np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]),  # left-handed
+    "oblique": _rotation([1, 2, 3], 25.0),
+    "oblique_flip_k": _rotation([1, -1, 0.5], 40.0) @ np.diag([1.0, 1.0, -1.0]),
+}
+
+
+def _tetra() -> Mesh:
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
+    f = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    return Mesh(v, f)
+
+
+# --------------------------------------------------------------------------- contour
+
+
+@pytest.mark.parametrize("name", sorted(DIRECTIONS))
+def test_contour_lps_position_and_outward_normals(name):
+    direction = DIRECTIONS[name]
+    spacing = np.array([0.8, 1.1, 1.5])
+    origin = np.array([-40.0, 12.0, 100.0])
+    mask = _ball()
+    vol = Volume(np.zeros(mask.shape, np.float32), spacing, origin, direction)
+    mesh = contour(mask, vol)
+    q = mesh_quality(mesh)
+    assert q["closed"] and q["components"] == 1
+    # the sphere's centre voxel (i, j, k) = (30, 25, 20) in LPS
+    centre = origin + direction @ (spacing * np.array([30.0, 25.0, 20.0]))
+    assert np.allclose(mesh.vertices.mean(axis=0), centre, atol=0.3)
+    # in index space it is a sphere of radius 12 voxels
+    ijk = vol.lps_to_index(mesh.vertices)
+    r = np.linalg.norm(ijk - [30, 25, 20], axis=1)
+    assert abs(r.mean() - 12.0) < 0.3
+    # outward: every face normal points away from the centre, volume positive
+    v = mesh.vertices[mesh.faces]
+    n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
+    assert np.mean(np.einsum("ij,ij->i", n, v.mean(axis=1) - centre) > 0) > 0.999
+    expected = 4 / 3 * np.pi * 12.0**3 * np.prod(spacing)
+    assert q["volume_mm3"] == pytest.approx(expected, rel=0.03)
+    vn = vertex_normals(mesh)
+    assert np.allclose(np.linalg.norm(vn, axis=1), 1.0)
+    assert np.mean(np.einsum("ij,ij->i", vn, mesh.vertices - centre) > 0) > 0.999
+
+
+def test_contour_closes_at_the_volume_border_and_keeps_cavities_outward():
+    mask = np.zeros((20, 20, 20), bool)
+    mask[:, 5:15, 5:15] = True  # touches the first and last slice
+    mask[8:12, 8:12, 8:12] = False  # an inner cavity: a second, inverted shell
+    vol = Volume(np.zeros(mask.shape), [1, 1, 1], [0, 0, 0], np.eye(3))
+    mesh = contour(mask, vol)
+    q = mesh_quality(mesh)
+    assert q["closed"] and q["components"] == 2
+    # slab of 20 x 10 x 10 voxels (surface half a voxel out), minus the 4³ cavity
+    assert q["volume_mm3"] == pytest.approx(20 * 100 - 64, rel=0.02)
+    assert mesh.vertices[:, 2].min() == pytest.approx(-0.5, abs=1e-6)
+
+
+def test_contour_float_level_and_errors():
+    k, j, i = np.indices((30, 30, 30))
+    field = np.sqrt((i - 15.0) ** 2 + (j - 15.0) ** 2 + (k - 15.0) ** 2)
+    vol = Volume(np.zeros(field.shape), [2, 2, 2], [0, 0, 0], np.eye(3))
+    mesh = contour(-field, vol, level=-8.0)  # inside = larger values
+    r = np.linalg.norm(mesh.vertices - 30.0, axis=1)
+    assert abs(r.mean() - 16.0) < 0.1  # 8 voxels of 2 mm
+    assert contour(np.zeros((30, 30, 30), bool), vol).n_faces == 0
+    with pytest.raises(InputError):
+        contour(np.zeros((3, 3, 3), bool), vol)
+
+
+def test_contour_box_offset_and_coarse_step():
+    from craniosim.surface import contour_box
+
+    mask = _ball((70, 70, 70), (35, 35, 35), 25.0)
+    vol = Volume(np.zeros((100, 100, 100)), [0.5, 0.5, 0.5], [10, 20, 30], np.eye(3))
+    fine = contour_box(mask, (5, 10, 15), vol)  # crop starts at voxel k=5, j=10, i=15
+    centre = np.array([10 + 0.5 * 50, 20 + 0.5 * 45, 30 + 0.5 * 40])  # voxel (i, j, k) = (50, 45, 40)
+    for mesh in (fine, contour_box(mask, (5, 10, 15), vol, step=2)):
+        assert mesh_quality(mesh)["closed"]
+        r = np.linalg.norm(mesh.vertices - centre, axis=1)
+        assert abs(r.mean() - 12.5) < 0.15 and r.std() < 0.3
+    coarse = contour_box(mask, (5, 10, 15), vol, step=2)
+    assert coarse.n_faces < 0.35 * fine.n_faces
+
+
+# --------------------------------------------------------------------------- mesh operations
+
+
+@pytest.fixture(scope="module")
+def sphere() -> Mesh:
+    mask = _ball((70, 70, 70), (35, 35, 35), 30.0)
+    return contour(mask, Volume(np.zeros(mask.shape), [1, 1, 1], [0, 0, 0], np.eye(3)))
+
+
+@pytest.mark.parametrize("target", [500, 3000, 12000])
+def test_decimate_hits_target(sphere, target):
+    out = decimate(sphere, target)
+    assert abs(out.n_faces - target) <= 0.03 * target
+    q = mesh_quality(out)
+    assert q["components"] == 1 and q["volume_mm3"] > 0
+    r = np.linalg.norm(out.vertices - 35.0, axis=1)
+    assert abs(r.mean() - 30.0) < 0.3
+    assert decimate(sphere, None) is sphere and decimate(sphere, 0) is sphere
+    assert decimate(sphere, 10**9) is sphere
+
+
+def test_smooth_does_not_shrink(sphere):
+    coarse = decimate(sphere, 4000)
+    out = smooth(coarse, 30)
+    assert out.n_faces == coarse.n_faces
+    r0 = np.linalg.norm(coarse.vertices - 35.0, axis=1)
+    r1 = np.linalg.norm(out.vertices - 35.0, axis=1)
+    assert abs(r1.mean() - 30.0) < 0.1  # the radius stays (Laplacian smoothing shrinks)
+    assert abs(r0.mean() - 30.0) < 0.2
+    assert r1.std() < r0.std()  # the staircase is smoothed
+    assert smooth(coarse, 0) is coarse
+
+
+def test_largest_component_and_components():
+    a = _ball((40, 80, 40), (20, 20, 20), 10.0)
+    b = _ball((40, 80, 40), (20, 60, 20), 6.0)
+    vol = Volume(np.zeros(a.shape), [1, 1, 1], [0, 0, 0], np.eye(3))
+    mesh = contour(a | b, vol)
+    n, labels = face_components(mesh)
+    assert n == 2 and labels.shape == (mesh.n_faces,)
+    big = largest_component(mesh)
+    assert mesh_quality(big)["components"] == 1
+    assert np.allclose(big.vertices.mean(axis=0), [20, 20, 20], atol=0.2)
+    assert big.n_vertices == big.faces.max() + 1
+
+
+def test_mesh_quality_counts():
+    t = _tetra()
+    q = mesh_quality(t)
+    assert (q["vertices"], q["faces"], q["components"], q["boundary_edges"], q["non_manifold_edges"]) == (4, 4, 1, 0, 0)
+    assert q["closed"] and q["euler"] == 2
+    assert q["volume_mm3"] == pytest.approx(1 / 6)
+    open_ = submesh(t, np.array([True, True, True, False]))
+    q = mesh_quality(open_)
+    assert q["boundary_edges"] == 3 and not q["closed"]
+    fin = Mesh(np.vstack([t.vertices, [[1, 1, 1]]]), np.vstack([t.faces, [[1, 2, 4]]]))
+    q = mesh_quality(fin)
+    assert q["non_manifold_edges"] == 1 and q["boundary_edges"] == 2 and not q["closed"]
+    assert mesh_quality(Mesh(np.zeros((0, 3)), np.zeros((0, 3))))["faces"] == 0
+
+
+def test_fill_holes_and_repair(sphere):
+    coarse = decimate(sphere, 2000)
+    centre = coarse.vertices.mean(axis=0)
+    cut = coarse.vertices[coarse.faces].mean(axis=1)[:, 2] < centre[2] + 25  # cap removed
+    holed = submesh(coarse, cut)
+    assert mesh_quality(holed)["boundary_edges"] > 0
+    closed = fill_holes(holed)
+    q = mesh_quality(closed)
+    assert q["closed"] and q["volume_mm3"] > 0.97 * mesh_quality(coarse)["volume_mm3"]
+    # a duplicated face and a fin make it non-manifold; repair restores a closed surface
+    bad = Mesh(np.vstack([coarse.vertices, [centre + [0, 0, 40]]]),
+               np.vstack([coarse.faces, coarse.faces[:1], [[coarse.faces[5, 0], coarse.faces[5, 1], coarse.n_vertices]]]))
+    assert mesh_quality(bad)["non_manifold_edges"] > 0
+    fixed = repair(bad)
+    q = mesh_quality(fixed)
+    assert q["closed"] and q["components"] == 1 and q["volume_mm3"] > 0
+
+
+@pytest.mark.parametrize("suffix", [".stl", ".ply", ".obj", ".vtp", ".vtk"])
+def test_save_mesh_round_trip(sphere, tmp_path, suffix):
+    mesh = decimate(sphere, 1000)
+    mesh = Mesh(mesh.vertices + [-100.25, 20.5, 300.125], mesh.faces)
+    thickness = np.linspace(0.0, 10.0, mesh.n_vertices)
+    path = tmp_path / f"m{suffix}"
+    save_mesh(mesh, path, point_data={"thickness": thickness})
+    back = read_mesh(path)
+    assert back.n_faces == mesh.n_faces
+    tol = 1e-4 if suffix == ".stl" else 1e-6
+    c0 = np.sort(mesh.vertices[mesh.faces].mean(axis=1).round(3), axis=0)
+    c1 = np.sort(back.vertices[back.faces].mean(axis=1).round(3), axis=0)
+    assert np.allclose(c0, c1, atol=1e-3 + tol)
+    # orientation survives: same positive volume
+    assert mesh_quality(back)["volume_mm3"] == pytest.approx(mesh_quality(mesh)["volume_mm3"], rel=1e-4)
+    if suffix in (".vtp", ".vtk"):
+        import pyvista as pv
+
+        poly = pv.read(str(path))
+        assert np.allclose(poly.point_data["thickness"], thickness)
+    if suffix == ".ply":
+        header = path.read_bytes()[:400].decode("ascii", "replace")
+        assert "property float thickness" in header
+
+
+def test_save_mesh_errors(sphere, tmp_path):
+    with pytest.raises(CraniosimError):
+        save_mesh(sphere, tmp_path / "m.xyz")
+    with pytest.raises(InputError):
+        save_mesh(sphere, tmp_path / "m.vtp", point_data={"bad": np.zeros(3)})
+    with pytest.raises(InputError):
+        read_mesh(tmp_path / "missing.ply")
+
+
+def test_pyvista_round_trip(sphere):
+    poly = to_pyvista(sphere, {"i": np.arange(sphere.n_vertices)})
+    assert poly.n_cells == sphere.n_faces and poly.point_data["i"][-1] == sphere.n_vertices - 1
+    back = from_pyvista(poly)
+    assert np.array_equal(back.faces, sphere.faces) and np.allclose(back.vertices, sphere.vertices)
+
+
+# --------------------------------------------------------------------------- phantom
+
+
+@pytest.fixture(scope="module")
+def phantom_surfaces():
+    from craniosim.phantom import make_phantom
+
+    ph = make_phantom()
+    seg = segment(ph.volume)
+    return ph, seg, extract_surfaces(ph.volume, seg, skin_faces=40000, bone_faces=80000)
+
+
+def _ray_distance(mesh: Mesh, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    import trimesh
+
+    tm = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
+    loc, ray, _ = tm.ray.intersects_location(origins, directions, multiple_hits=False)
+    out = np.full(origins.shape[0], np.nan)
+    out[ray] = np.linalg.norm(loc - origins[ray], axis=1)
+    return out
+
+
+def test_phantom_skin_to_bone_matches_tissue_thickness(phantom_surfaces):
+    ph, _, surf = phantom_surfaces
+    skin = surf.skin
+    normals = vertex_normals(skin)
+    centre = skin.vertices.mean(axis=0)
+    face = np.flatnonzero(skin.vertices[:, 1] < centre[1] - 30)[::9]  # anterior (face) vertices
+    pts, rays = skin.vertices[face], -normals[face]
+    truth = ph.tissue_thickness(pts, rays)
+    measured = _ray_distance(surf.bone, pts, rays)
+    ok = np.isfinite(truth) & np.isfinite(measured)
+    assert ok.sum() > 0.9 * len(face) and len(face) > 300
+    err = np.abs(measured[ok] - truth[ok])
+    spacing = ph.volume.spacing.max()
+    assert np.median(err) < 0.3 * spacing
+    assert np.mean(err < spacing) > 0.85
+
+
+def test_phantom_mandible_surface_near_mask(phantom_surfaces):
+    from scipy import ndimage as ndi
+
+    ph, seg, surf = phantom_surfaces
+    mand = surf.piece(PIECE_MANDIBLE)
+    assert mesh_quality(mand)["closed"]
+    m = ph.mandible_mask
+    k, j, i = np.nonzero(m)
+    lo = np.array([k.min(), j.min(), i.min()]) - 10
+    crop = m[lo[0] : k.max() + 11, lo[1] : j.max() + 11, lo[2] : i.max() + 11]
+    # distance (voxels = mm) of each voxel to the mask boundary
+    dist = np.where(crop, ndi.distance_transform_edt(crop), ndi.distance_transform_edt(~crop))
+    ijk = np.rint(ph.volume.lps_to_index(mand.vertices)).astype(int)
+    d = dist[ijk[:, 2] - lo[0], ijk[:, 1] - lo[1], ijk[:, 0] - lo[2]]
+    assert np.percentile(d, 99) <= 1.5 and np.median(d) <= 1.0
+    skull = surf.piece(PIECE_SKULL)
+    ijk = np.rint(ph.volume.lps_to_index(skull.vertices)).astype(int)
+    assert np.mean(m[ijk[:, 2], ijk[:, 1], ijk[:, 0]]) < 0.01  # skull is not on the mandible
+
+
+def test_phantom_default_surfaces(tmp_path):
+    from craniosim.phantom import make_phantom
+    from craniosim.surface import save_surfaces, vertex_piece
+
+    ph = make_phantom()
+    surf = extract_surfaces(ph.volume, segment(ph.volume))
+    written = save_surfaces(surf, tmp_path)
+    assert sorted(p.name for p in written) == sorted(
+        f"{n}.{s}" for n in ("skin", "bone", "skull", "mandible") for s in ("ply", "stl"))
+    mand_file = read_mesh(tmp_path / "mandible.ply")
+    assert mand_file.n_faces == np.count_nonzero(surf.bone_piece == PIECE_MANDIBLE)
+    vp = vertex_piece(surf)
+    assert np.array_equal(vp[surf.bone.faces[:, 0]], surf.bone_piece)
+    assert abs(surf.skin.n_faces - 10000) <= 300
+    assert abs(surf.bone.n_faces - 20000) <= 600
+    assert surf.bone_piece.shape == (surf.bone.n_faces,)
+    assert set(np.unique(surf.bone_piece)) == {PIECE_SKULL, PIECE_MANDIBLE}
+    n_mand = np.count_nonzero(surf.bone_piece == PIECE_MANDIBLE)
+    assert 0.15 * 20000 * 0.95 <= n_mand < 0.5 * 20000
+    for q in [surf.info["skin"], *surf.info["bone"].values()]:
+        assert q["closed"] and q["components"] == 1 and q["volume_mm3"] > 0
+        assert q["non_manifold_edges"] == 0 and q["boundary_edges"] == 0
+
+
+# --------------------------------------------------------------------------- real CTs
+
+
+def _real(path):
+    from craniosim.volume import load_ct
+
+    vol = load_ct(path)
+    seg = segment(vol)
+    return vol, seg, extract_surfaces(vol, seg)
+
+
+@pytest.fixture(scope="module")
+def vhf(vhf_path):
+    return _real(vhf_path)
+
+
+@pytest.fixture(scope="module")
+def headsq(headsq_path):
+    return _real(headsq_path)
+
+
+@pytest.mark.parametrize("case", ["vhf", "headsq"])
+def test_real_ct_surfaces(case, request):
+    vol, seg, surf = request.getfixturevalue(case)
+    skin = surf.skin
+    q = mesh_quality(skin)
+    assert q["closed"] and q["components"] == 1 and q["volume_mm3"] > 1.5e6  # > 1.5 litre
+    assert abs(skin.n_faces - 10000) <= 300
+    mand, skull = surf.piece(PIECE_MANDIBLE), surf.piece(PIECE_SKULL)
+    qm, qs = mesh_quality(mand), mesh_quality(skull)
+    assert qm["closed"] and qs["closed"] and qm["components"] == 1 and qs["components"] == 1
+    assert abs(surf.bone.n_faces - 20000) <= 600
+    # a mandible of plausible size: 15 to 120 cm³, 70 to 130 mm wide
+    assert 15e3 < qm["volume_mm3"] < 120e3
+    width = np.ptp(mand.vertices[:, 0])
+    assert 70 < width < 130
+    # the face is in the skin: the nose tip is the most anterior skin point near the
+    # mid-sagittal plane, in front of the chin, above the mandible's centroid
+    mid_x = np.median(mand.vertices[:, 0])
+    near_mid = np.abs(skin.vertices[:, 0] - mid_x) < 15
+    tip = skin.vertices[near_mid][np.argmin(skin.vertices[near_mid, 1])]
+    assert tip[1] <= skin.vertices[:, 1].min() + 25  # near the front of the whole head
+    chin_y = mand.vertices[:, 1].min()
+    assert tip[1] < chin_y - 5  # the nose is in front of the bony chin
+    m_centroid = mand.vertices.mean(axis=0)
+    assert m_centroid[2] < tip[2]
+    # the mandible lies below the maxilla: below the skull's bone in front of the ramus
+    front = skull.vertices[skull.vertices[:, 1] < chin_y + 20]
+    assert np.median(front[:, 2]) > m_centroid[2]
+    # skin encloses the bone
+    assert skin.vertices[:, 2].min() <= surf.bone.vertices[:, 2].min() + 1
+    assert seg.info["mandible"]["method"] == "auto" and seg.info["mandible"]["voxels"] > 0
