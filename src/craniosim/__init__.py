@@ -22,6 +22,7 @@ from .tissue import TissueModel, build_model, build_tissue, load_model, save_mod
 from .plan import Plan, load_plan, preset  # noqa: E402
 from .simulate import Result, animate, simulate  # noqa: E402
 from .report import write_result  # noqa: E402
+from .planner import PlannerSession, run_planner  # noqa: E402
 
 __all__ = [
     "CraniosimError",
@@ -52,5 +53,7 @@ __all__ = [
     "animate",
     "simulate",
     "write_result",
+    "PlannerSession",
+    "run_planner",
     "__version__",
 ]

@@ -289,10 +289,10 @@ def _run_build(args: argparse.Namespace) -> int:
 # craniosim simulate
 
 
-def _add_plan_args(p: argparse.ArgumentParser) -> None:
+def _add_plan_args(p: argparse.ArgumentParser, required: bool = True) -> None:
     from .plan import PRESETS
 
-    g = p.add_mutually_exclusive_group(required=True)
+    g = p.add_mutually_exclusive_group(required=required)
     g.add_argument("--plan", metavar="FILE", help="plan file (YAML or JSON; see examples/)")
     g.add_argument("--preset", choices=PRESETS, help="a preset operation")
     p.add_argument("--amount", type=float, help="preset size: mm for moves, degrees for mouth_opening")
@@ -302,7 +302,9 @@ def _add_plan_args(p: argparse.ArgumentParser) -> None:
 def _plan(args: argparse.Namespace):
     from .plan import load_plan, preset
 
-    return load_plan(args.plan) if args.plan else preset(args.preset, args.amount)
+    if args.plan:
+        return load_plan(args.plan)
+    return preset(args.preset, args.amount) if args.preset else None
 
 
 def _load_model_arg(args: argparse.Namespace):
@@ -474,6 +476,33 @@ def _run_bench(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------------------------
+# craniosim planner
+
+
+def _add_planner(sub) -> None:
+    p = sub.add_parser("planner", help="interactive planner: move bone segments with sliders, the face follows")
+    p.add_argument("model", help="model folder written by 'craniosim build'")
+    _add_plan_args(p, required=False)
+    p.add_argument("--segments", default="", metavar="PRESET,...", help="extra segments to offer, e.g. lefort1,genioplasty")
+    p.add_argument("--materials", metavar="FILE", help="override the model's per-layer materials (JSON)")
+    p.add_argument("--save", default="plan.json", metavar="PLAN", help="where the 's' key saves the plan (default plan.json)")
+    p.add_argument("--screenshot", metavar="PNG", help="render one off-screen picture of the starting state and exit")
+    p.add_argument("--size", nargs=2, type=int, default=(1200, 900), metavar=("W", "H"), help="window size (default 1200 900)")
+    p.add_argument("--view", choices=("front", "profile"), default="profile", help="starting view (default profile)")
+
+
+def _run_planner(args: argparse.Namespace) -> int:
+    from .planner import run_planner
+
+    model = _load_model_arg(args)
+    run_planner(model, plan=_plan(args), segments=[s for s in args.segments.split(",") if s], plan_path=args.save,
+                screenshot=args.screenshot, window_size=tuple(args.size), view=args.view, force=args.force)
+    if args.screenshot and not args.quiet:
+        print(f"planner picture -> {args.screenshot}")
+    return 0
+
+
+# ---------------------------------------------------------------------------------------
 # command table
 
 _COMMANDS = {
@@ -484,6 +513,7 @@ _COMMANDS = {
     "demo": (_add_demo, _run_demo),
     "compare": (_add_compare, _run_compare),
     "calibrate": (_add_calibrate, _run_calibrate),
+    "planner": (_add_planner, _run_planner),
     "bench": (_add_bench, _run_bench),
 }
 

@@ -495,6 +495,28 @@ def make_prisms(region_faces: np.ndarray, n_region: int, n_node_layers: int) -> 
     return prisms, layer
 
 
+def lip_split(skin_points: np.ndarray, springs: np.ndarray, kind: np.ndarray, landmarks: Landmarks, n_region: int,
+              *, half_width: float = 22.0, depth: float = 15.0, band: float = 6.0) -> np.ndarray:
+    """Boolean (M,) mask of the edge springs that cross the mouth slit.
+
+    A closed mouth's skin surface runs straight across the lips, so without a cut the
+    lower lip drags the upper one when the jaw opens. The mouth is the box of region
+    vertices within ``half_width`` mm of the midline, within ``depth`` mm behind the
+    stomion and ``band`` mm of the lip level; an edge spring (any node layer) whose two
+    ends lie in the box on opposite sides of the lip level is cut.
+    """
+    p = np.asarray(skin_points, dtype=np.float64)
+    mid = landmarks.midline_x if np.isfinite(landmarks.midline_x) else landmarks.stomion[0]
+    inside = (
+        (np.abs(p[:, 0] - mid) <= half_width)
+        & (p[:, 1] <= landmarks.stomion[1] + depth)
+        & (np.abs(p[:, 2] - landmarks.lip_z) <= band)
+    )
+    above = p[:, 2] > landmarks.lip_z
+    a, b = springs[:, 0] % n_region, springs[:, 1] % n_region
+    return (np.asarray(kind) == SPRING_EDGE) & inside[a] & inside[b] & (above[a] != above[b])
+
+
 def make_springs(
     nodes: np.ndarray, region_faces: np.ndarray, n_region: int, n_node_layers: int, *, shear: bool = False
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -700,6 +722,7 @@ def build_tissue(
     patient_layers: bool = False,
     materials: dict[str, Material] | None = None,
     drop_inverted: bool = True,
+    split_lips: bool = True,
 ) -> TissueModel:
     """Build the layered prism model from skin and bone surfaces (see the module notes).
 
@@ -708,7 +731,8 @@ def build_tissue(
     three node layers), a node-layer count, or a sequence of :class:`Layer`.
     ``patient_layers=True`` needs ``volume`` (the CT) and places the layer boundaries at
     the fat/muscle transitions along each ray. ``materials`` replaces layer materials by
-    name.
+    name. ``split_lips`` removes the edge springs that cross the mouth slit
+    (:func:`lip_split`), so the lips can part when the jaw opens.
     """
     t0 = time.perf_counter()
     skin, bone, piece = surfaces.skin, surfaces.bone, np.asarray(surfaces.bone_piece).reshape(-1)
@@ -846,6 +870,11 @@ def build_tissue(
     node_layer = np.repeat(np.arange(nl, dtype=np.int32), v)
     springs, rest, kind, slayer = make_springs(nodes, rfaces, v, nl, shear=shear)
     e = int(unique_edges(rfaces).shape[0])
+    n_split = 0
+    if split_lips:
+        cut = lip_split(p, springs, kind, lm, v)
+        n_split = int(cut.sum())
+        springs, rest, kind, slayer = springs[~cut], rest[~cut], kind[~cut], slayer[~cut]
     t_end = time.perf_counter()
 
     info = {
@@ -853,6 +882,7 @@ def build_tissue(
         "region_vertices": v,
         "region_triangles": int(rfaces.shape[0]),
         "region_edges": e,
+        "lip_split_springs": n_split,
         "skin_vertices": int(skin.n_vertices),
         "skin_triangles": int(skin.n_faces),
         "bone_vertices": int(bone.n_vertices),

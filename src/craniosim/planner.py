@@ -1,0 +1,529 @@
+"""Interactive planner: move a bone segment and see the face follow in real time.
+
+Two layers:
+
+* :class:`PlannerSession`, GUI-independent: the current move of every segment of a
+  tissue model (translation in mm along anterior, superior and left, plus a rotation in
+  degrees about the move's axis, by default the condylar axis through the condyles),
+  :meth:`PlannerSession.plan` as a :class:`~craniosim.plan.Plan`, and
+  :meth:`PlannerSession.update`: one stateless MSC solve from the rest state with the
+  current total bone transforms. Everything that does not change between updates (the
+  named points, the segments' face masks, which bone attachment nodes each segment
+  drives, the moved-bone mesh layout, the lattice) is computed once, so an update costs
+  the solve plus a few vertex copies. Its result equals
+  ``simulate(model, session.plan())`` exactly.
+* :class:`PlannerWindow` / :func:`run_planner`: a pyvista window on top, with one
+  slider per degree of freedom of the selected segment, the skin coloured by its
+  displacement (mm), the moved bone translucent, and the plan and solve time as text.
+  Keys: ``n``/``b`` next/previous segment, ``0`` zero the segment's move, ``h``
+  show/hide the bone, ``t`` skin translucent/opaque, ``s`` save the plan file.
+  With ``off_screen=True`` it is built and driven headless (tests, screenshots).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from . import msc
+from .errors import CraniosimError, PlanError
+from .plan import DIRECTIONS, Move, Plan, SegmentSpec, move_matrix, named_points, plan_to_dict, preset, resolve, validate
+from .simulate import boundary_conditions, model_lattice, moved_bone
+from .surface import Mesh, vertex_normals
+from .tissue import TissueModel
+
+#: Degrees of freedom of a segment's move, in slider order.
+DOFS = ("anterior", "superior", "left", "rotation_deg")
+#: Slider ranges (mm for translations, degrees for the rotation); within plan.validate's bounds.
+DOF_RANGES = {"anterior": (-10.0, 10.0), "superior": (-10.0, 10.0), "left": (-10.0, 10.0), "rotation_deg": (-10.0, 30.0)}
+DOF_LABELS = {"anterior": "anterior (mm)", "superior": "superior (mm)", "left": "left (mm)", "rotation_deg": "rotation (deg)"}
+
+
+def _apply(m: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    # the same expression as simulate._apply, so the targets are bit-identical
+    return pts @ m[:3, :3].T + m[:3, 3]
+
+
+@dataclass
+class SegmentMove:
+    """The current move of one segment: translation (mm) and rotation (degrees)."""
+
+    anterior: float = 0.0
+    superior: float = 0.0
+    left: float = 0.0
+    rotation_deg: float = 0.0
+    axis: np.ndarray | str = "condylar"
+    centre: np.ndarray | str = "condyles"
+
+    @property
+    def translation(self) -> np.ndarray:
+        """The translation as an LPS vector (mm)."""
+        return (float(self.anterior) * DIRECTIONS["anterior"] + float(self.superior) * DIRECTIONS["superior"]
+                + float(self.left) * DIRECTIONS["left"])
+
+    @property
+    def is_zero(self) -> bool:
+        return self.anterior == 0 and self.superior == 0 and self.left == 0 and self.rotation_deg == 0
+
+
+def _word_or_list(v: np.ndarray | str) -> str | list[float]:
+    return v if isinstance(v, str) else [float(x) for x in np.asarray(v).reshape(-1)]
+
+
+class PlannerUpdate(NamedTuple):
+    """One planner update: post-operative skin, moved bone, |displacement| (mm), solve seconds."""
+
+    skin: Mesh
+    bone: Mesh
+    displacement: np.ndarray
+    solve_s: float
+
+
+def _segment_specs(segments: Sequence[str | SegmentSpec], plan: Plan | None) -> tuple[SegmentSpec, ...]:
+    specs: list[SegmentSpec] = list(plan.segments) if plan is not None else []
+    for s in segments:
+        extra = preset(s).segments if isinstance(s, str) else (s,)
+        if isinstance(s, str) and not extra:
+            raise PlanError(f"preset {s!r} cuts no extra segment (segments come from lefort1, genioplasty)")
+        specs.extend(extra)
+    out: list[SegmentSpec] = []
+    for spec in specs:
+        if all(spec.name != o.name for o in out):
+            out.append(spec)
+    return tuple(out)
+
+
+class PlannerSession:
+    """The planner's state over a tissue model, updated by stateless MSC solves.
+
+    model: the tissue model. segments: extra segments to cut, as preset names
+    (``"lefort1"`` gives the maxilla, ``"genioplasty"`` the chin) or
+    :class:`~craniosim.plan.SegmentSpec`. plan: an optional starting plan; its segments
+    are added and its moves become the starting state (a move's translation is split
+    into anterior/superior/left; its rotation keeps its own axis and centre). force:
+    allow moves beyond the plan sanity bounds.
+
+    >>> # session = PlannerSession(model, segments=["lefort1"]); session.set_move("maxilla", anterior=4)
+    >>> # skin, bone, disp, solve_s = session.update()
+    """
+
+    def __init__(self, model: TissueModel, *, segments: Sequence[str | SegmentSpec] = (), plan: Plan | None = None,
+                 force: bool = False, name: str | None = None) -> None:
+        self.model = model
+        self.force = force
+        self.name = name or (plan.name if plan is not None else "planner plan")
+        self.specs = _segment_specs(segments, plan)
+        self.points = named_points(model.bone, model.bone_piece, model.landmarks)
+        base = Plan(self.name, self.specs)
+        bc0 = boundary_conditions(model, base, force=True)
+        #: every segment of the model, in boundary-condition order (cut segments first)
+        self.segment_names: tuple[str, ...] = bc0.segment_names
+        # bone attachment nodes each segment drives when it moves (the simulate rules, once)
+        self._seg_nodes: dict[str, np.ndarray] = {}
+        for name_ in self.segment_names:
+            probe = Plan(self.name, self.specs, (Move(name_, np.array([1.0, 0.0, 0.0])),))
+            self._seg_nodes[name_] = boundary_conditions(model, probe, force=True).driven
+        self._seg_rest = {k: model.nodes[v] for k, v in self._seg_nodes.items()}
+        self.face_segment = bc0.face_segment
+        # moved-bone layout (the segments as separate parts, as simulate.moved_bone makes them)
+        self._bone_rest, self.bone_face_segment = moved_bone(model, bc0)
+        vseg = np.full(self._bone_rest.n_vertices, -1, dtype=np.int64)
+        vseg[self._bone_rest.faces.ravel()] = np.repeat(self.bone_face_segment, 3)
+        self._bone_vertex = {n: np.flatnonzero(vseg == i) for i, n in enumerate(self.segment_names)}
+        self._lattice = model_lattice(model)
+        self._skin_rest = model.skin.vertices
+        self._region = np.asarray(model.region_vertices)
+        self._skin_nodes = model.skin_nodes
+        self.moves: dict[str, SegmentMove] = {n: SegmentMove() for n in self.segment_names}
+        if plan is not None:
+            for mv in plan.moves:
+                if mv.segment not in self.moves:
+                    raise PlanError(f"move of unknown segment {mv.segment!r} (segments: {', '.join(self.segment_names)})")
+                t = np.asarray(mv.translation, dtype=np.float64)
+                self.moves[mv.segment] = SegmentMove(float(-t[1]), float(t[2]), float(t[0]), float(mv.rotation_deg),
+                                                     mv.axis, mv.centre)
+        #: (solve seconds, whole update seconds) of every update so far
+        self.timings: list[tuple[float, float]] = []
+
+    # -- state ------------------------------------------------------------------------
+
+    @property
+    def movable(self) -> tuple[str, ...]:
+        """Segments offered for moving: every segment but the skull (unless it is moved)."""
+        names = tuple(n for n in self.segment_names if n != "skull" or not self.moves[n].is_zero)
+        return names or self.segment_names
+
+    def dofs(self, segment: str) -> tuple[str, ...]:
+        """Degrees of freedom of ``segment`` (the mandible, or a rotated segment, also rotates)."""
+        self._check(segment)
+        rotates = segment == "mandible" or self.moves[segment].rotation_deg != 0
+        return DOFS if rotates else DOFS[:3]
+
+    def _check(self, segment: str) -> None:
+        if segment not in self.moves:
+            raise PlanError(f"unknown segment {segment!r} (segments: {', '.join(self.segment_names)})")
+
+    def set_move(self, segment: str, *, anterior: float = 0.0, superior: float = 0.0, left: float = 0.0,
+                 rotation_deg: float = 0.0) -> None:
+        """Set the whole move of ``segment`` (mm along anterior/superior/left, degrees about its axis)."""
+        self._check(segment)
+        old = self.moves[segment]
+        vals = [float(anterior), float(superior), float(left), float(rotation_deg)]
+        if not all(np.isfinite(vals)):
+            raise PlanError(f"move of {segment!r} must be finite numbers, got {vals}")
+        self.moves[segment] = SegmentMove(*vals, old.axis, old.centre)
+
+    def set_dof(self, segment: str, dof: str, value: float) -> None:
+        """Set one degree of freedom (one of :data:`DOFS`) of ``segment``'s move."""
+        self._check(segment)
+        if dof not in DOFS:
+            raise PlanError(f"unknown degree of freedom {dof!r} (known: {', '.join(DOFS)})")
+        cur = {d: getattr(self.moves[segment], d) for d in DOFS}
+        cur[dof] = value
+        self.set_move(segment, **cur)
+
+    def get_move(self, segment: str) -> dict[str, float]:
+        """The current move of ``segment`` as ``{dof: value}``."""
+        self._check(segment)
+        return {d: float(getattr(self.moves[segment], d)) for d in DOFS}
+
+    def reset(self, segment: str | None = None) -> None:
+        """Zero the move of ``segment`` (or of every segment)."""
+        for n in [segment] if segment is not None else list(self.moves):
+            self.set_move(n)
+
+    def plan(self) -> Plan:
+        """The current state as a plan (segments with a zero move are left out of the moves)."""
+        moves = tuple(Move(n, m.translation, float(m.rotation_deg), m.axis, m.centre)
+                      for n, m in self.moves.items() if not m.is_zero)
+        return Plan(self.name, self.specs, moves)
+
+    def describe(self) -> str:
+        """One line per moved segment, e.g. ``mandible: anterior -6.0 mm``."""
+        lines = []
+        for n, m in self.moves.items():
+            if m.is_zero:
+                continue
+            parts = [f"{d} {getattr(m, d):+.1f} mm" for d in DOFS[:3] if getattr(m, d)]
+            if m.rotation_deg:
+                parts.append(f"rotation {m.rotation_deg:+.1f} deg")
+            lines.append(f"{n}: " + ", ".join(parts))
+        return "\n".join(lines) if lines else "no move"
+
+    # -- solving ----------------------------------------------------------------------
+
+    def transforms(self) -> dict[str, np.ndarray]:
+        """The 4 x 4 rigid transform of every moved segment (checked against the sanity bounds)."""
+        resolved = resolve(Plan(self.name, (), self.plan().moves), self.points)
+        validate(resolved, set(self.segment_names), force=self.force)
+        return {m.segment: move_matrix(m, self.points) for m in resolved.moves}
+
+    def boundary(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+        """``(driven, targets, constrained, transforms)`` of the current state (as simulate builds them)."""
+        tr = self.transforms()
+        drv = [self._seg_nodes[n] for n in self.segment_names if n in tr]
+        tgt = [_apply(tr[n], self._seg_rest[n]) for n in self.segment_names if n in tr]
+        con = [self._seg_nodes[n] for n in self.segment_names if n not in tr]
+        driven = np.concatenate(drv) if drv else np.zeros(0, dtype=np.int64)
+        targets = np.concatenate(tgt) if tgt else np.zeros((0, 3))
+        order = np.argsort(driven, kind="stable")
+        constrained = np.sort(np.concatenate(con)) if con else np.zeros(0, dtype=np.int64)
+        return driven[order], targets[order], constrained, tr
+
+    def update(self) -> PlannerUpdate:
+        """Solve the current state: ``(skin, bone, |displacement| (n_skin,), solve seconds)``.
+
+        The skin is the full skin mesh (region vertices at the solved skin nodes), the
+        bone the moved bone with each segment a separate part (as ``moved_bone`` makes it).
+        """
+        t0 = time.perf_counter()
+        driven, targets, constrained, tr = self.boundary()
+        t1 = time.perf_counter()
+        res = msc.solve(self._lattice, driven, targets, constrained)
+        t2 = time.perf_counter()
+        if not np.all(np.isfinite(res.positions)):
+            raise PlanError("the solve produced non-finite positions; check the plan's moves")
+        skin = self._skin_rest.copy()
+        skin[self._region] = res.positions[self._skin_nodes]
+        mag = np.zeros(skin.shape[0])
+        mag[self._region] = np.linalg.norm(skin[self._region] - self._skin_rest[self._region], axis=1)
+        bone = self._bone_rest.vertices.copy()
+        for n, m in tr.items():
+            idx = self._bone_vertex[n]
+            bone[idx] = _apply(m, self._bone_rest.vertices[idx])
+        out = PlannerUpdate(Mesh(skin, self.model.skin.faces), Mesh(bone, self._bone_rest.faces), mag, t2 - t1)
+        self.timings.append((t2 - t1, time.perf_counter() - t0))
+        return out
+
+    # -- files ------------------------------------------------------------------------
+
+    def plan_dict(self) -> dict:
+        """The current plan in the plan-file structure (moves in anatomical words, full precision)."""
+        d = plan_to_dict(self.plan())
+        moves = []
+        for n, m in self.moves.items():
+            if m.is_zero:
+                continue
+            entry: dict = {"segment": n, "translate": {w: float(getattr(m, w)) for w in DOFS[:3] if getattr(m, w)}}
+            if not entry["translate"]:
+                del entry["translate"]
+            if m.rotation_deg:
+                entry["rotate"] = {"degrees": float(m.rotation_deg), "axis": _word_or_list(m.axis), "about": _word_or_list(m.centre)}
+            moves.append(entry)
+        d["moves"] = moves
+        if not d["segments"]:
+            del d["segments"]
+        return d
+
+    def save_plan(self, path: str | Path) -> Path:
+        """Write the current plan as a plan file (``.json``, or ``.yaml``/``.yml``) for ``load_plan``."""
+        p = Path(path)
+        d = self.plan_dict()
+        try:
+            if p.suffix.lower() in (".yaml", ".yml"):
+                import yaml
+
+                p.write_text(yaml.safe_dump(d, sort_keys=False))
+            else:
+                p.write_text(json.dumps(d, indent=2) + "\n")
+        except OSError as exc:
+            raise CraniosimError(f"{p}: cannot write the plan file ({exc.strerror or exc})") from None
+        return p
+
+
+# ---------------------------------------------------------------------------------------
+# The window
+
+
+SELECTED_RGB = (0.85, 0.35, 0.30)
+
+
+def _hex(rgb: tuple[float, float, float]) -> str:
+    return "#" + "".join(f"{int(round(255 * c)):02x}" for c in rgb)
+
+
+def _has_display() -> bool:
+    if sys.platform.startswith("linux"):
+        return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    return True
+
+
+class PlannerWindow:
+    """A pyvista window over a :class:`PlannerSession` (see the module docstring for the keys).
+
+    ``sliders`` maps each degree of freedom of the selected segment to its
+    vtkSliderWidget; ``set_value(dof, v)`` moves a slider as a user would (the widget's
+    callback runs). ``update_s`` lists the seconds of every refresh (solve, mesh copy,
+    normals, render).
+    """
+
+    def __init__(self, session: PlannerSession, *, off_screen: bool = False, window_size: tuple[int, int] = (1200, 900),
+                 plan_path: str | Path = "plan.json", view: str = "profile", skin_opacity: float = 1.0) -> None:
+        import pyvista as pv
+
+        from .render import BONE_RGB, _bounds, _place_camera, _pv
+
+        if not off_screen and not _has_display():
+            raise CraniosimError("no display to open the planner window on (DISPLAY is not set); "
+                                 "use --screenshot PATH for an off-screen picture")
+        if off_screen:
+            _pv()
+        pv.global_theme.multi_samples = 0  # translucent meshes vanish with MSAA + depth peeling
+        self.session = session
+        self.plan_path = Path(plan_path)
+        self.segment = "mandible" if "mandible" in session.movable else session.movable[0]
+        self.message = ""
+        self.update_s: list[float] = []
+        self.skin_opacity = float(skin_opacity)
+        self._building = True
+        p = pv.Plotter(off_screen=off_screen, window_size=list(window_size), title="craniosim planner")
+        p.set_background("white")
+        p.enable_depth_peeling(number_of_peels=8)
+        self.plotter = p
+        up = session.update()
+        self.last = up
+        self.skin_poly = pv.PolyData(up.skin.vertices.copy(), np.hstack([np.full((up.skin.n_faces, 1), 3), up.skin.faces]))
+        self.skin_poly.point_data["displacement (mm)"] = up.displacement
+        self.skin_poly.point_data.set_array(vertex_normals(up.skin), "Normals")
+        self.skin_poly.point_data.active_normals_name = "Normals"
+        self.skin_actor = p.add_mesh(
+            self.skin_poly, scalars="displacement (mm)", cmap="viridis",
+            clim=(0.0, max(1.0, float(up.displacement.max()))), opacity=self.skin_opacity,
+            specular=0.2, scalar_bar_args={"title": "displacement (mm)", "vertical": True, "position_x": 0.80,
+                                           "position_y": 0.3, "color": "black", "fmt": "%.1f", "n_labels": 5},
+        )
+        self.skin_actor.prop.interpolation = "gouraud"  # our own normals, updated in place
+        self.bone_poly = pv.PolyData(up.bone.vertices.copy(), np.hstack([np.full((up.bone.n_faces, 1), 3), up.bone.faces]))
+        self.bone_poly.cell_data["selected"] = np.zeros(up.bone.n_faces)
+        self.bone_actor = p.add_mesh(self.bone_poly, scalars="selected", cmap=[_hex(BONE_RGB), _hex(SELECTED_RGB)], clim=(0, 1),
+                                     opacity=0.35, show_scalar_bar=False)
+        self.text = p.add_text("", position="upper_left", font_size=10, color="black")
+        _place_camera(p, _bounds(up.skin, up.bone), view)
+        self.sliders: dict[str, object] = {}
+        for key, fn in (("n", lambda: self.next_segment(1)), ("b", lambda: self.next_segment(-1)),
+                        ("0", self.reset_segment), ("h", self.toggle_bone), ("t", self.toggle_skin), ("s", self.save)):
+            p.add_key_event(key, fn)
+        self._building = False
+        self.select(self.segment)
+
+    # -- widgets ----------------------------------------------------------------------
+
+    def _make_sliders(self) -> None:
+        p = self.plotter
+        p.clear_slider_widgets()
+        self.sliders = {}
+        self._building = True
+        move = self.session.get_move(self.segment)
+        for i, dof in enumerate(self.session.dofs(self.segment)):
+            lo, hi = DOF_RANGES[dof]
+            y = 0.07 + 0.12 * i
+            self.sliders[dof] = p.add_slider_widget(
+                lambda v, d=dof: self._on_slider(d, v), [lo, hi], value=min(max(move[dof], lo), hi),
+                title=DOF_LABELS[dof], pointa=(0.04, y), pointb=(0.34, y), style="modern", fmt="%.1f",
+                title_height=0.018, interaction_event="always", color="black",
+            )
+        self._building = False
+
+    def _on_slider(self, dof: str, value: float) -> None:
+        if self._building:
+            return
+        self.session.set_dof(self.segment, dof, round(float(value), 1))
+        self.refresh()
+
+    def set_value(self, dof: str, value: float) -> None:
+        """Move the slider of ``dof`` to ``value`` and run its callback, as a drag would."""
+        import vtk
+
+        w = self.sliders[dof]
+        w.GetRepresentation().SetValue(float(value))
+        w.InvokeEvent(vtk.vtkCommand.InteractionEvent)
+
+    def select(self, segment: str) -> None:
+        """Make ``segment`` the one the sliders move (highlighted on the bone)."""
+        self.session._check(segment)
+        self.segment = segment
+        idx = self.session.segment_names.index(segment)
+        self.bone_poly.cell_data["selected"] = (self.session.bone_face_segment == idx).astype(np.float64)
+        self._make_sliders()
+        self._draw_text()
+        self.plotter.render()
+
+    def next_segment(self, step: int = 1) -> None:
+        """Select the next (or previous) movable segment."""
+        names = self.session.movable
+        i = names.index(self.segment) if self.segment in names else 0
+        self.select(names[(i + step) % len(names)])
+
+    def reset_segment(self) -> None:
+        """Zero the selected segment's move."""
+        self.session.reset(self.segment)
+        self._make_sliders()
+        self.refresh()
+
+    def toggle_bone(self) -> None:
+        """Show or hide the moved bone."""
+        self.bone_actor.SetVisibility(not self.bone_actor.GetVisibility())
+        self.plotter.render()
+
+    def toggle_skin(self) -> None:
+        """Make the skin translucent (to see the bone) or opaque."""
+        self.skin_opacity = 0.4 if self.skin_opacity > 0.5 else 1.0
+        self.skin_actor.prop.opacity = self.skin_opacity
+        self.plotter.render()
+
+    def save(self, path: str | Path | None = None) -> Path:
+        """Write the current plan file (default: the window's ``plan_path``)."""
+        try:
+            out = self.session.save_plan(path or self.plan_path)
+            self.message = f"saved {out}"
+        except CraniosimError as exc:
+            out = Path(path or self.plan_path)
+            self.message = str(exc)
+        self._draw_text()
+        self.plotter.render()
+        return out
+
+    # -- drawing ----------------------------------------------------------------------
+
+    def _draw_text(self) -> None:
+        s = self.session
+        solve_ms = 1000 * self.last.solve_s
+        update_ms = 1000 * s.timings[-1][1] if s.timings else float("nan")
+        frame = f", last frame {1000 * self.update_s[-1]:.0f} ms" if self.update_s else ""
+        lines = [
+            f"segment: {self.segment}   (n/b: next/previous segment)",
+            f"plan: {s.name}",
+            s.describe(),
+            f"MSC solve {solve_ms:.2f} ms, update {update_ms:.2f} ms{frame}; max displacement {self.last.displacement.max():.2f} mm",
+            "keys: 0 zero segment, h bone, t translucent skin, s save plan",
+        ]
+        if self.message:
+            lines.append(self.message)
+        self.text.SetText(2, "\n".join(lines))
+
+    def refresh(self) -> None:
+        """Solve the current state and update the meshes in place, then render."""
+        t0 = time.perf_counter()
+        try:
+            up = self.session.update()
+        except CraniosimError as exc:  # e.g. a move beyond the sanity bounds: keep the last picture
+            self.message = str(exc)
+            self._draw_text()
+            self.plotter.render()
+            return
+        self.last = up
+        self.message = ""
+        self.skin_poly.points = up.skin.vertices
+        self.skin_poly.point_data["Normals"] = vertex_normals(up.skin)
+        self.skin_poly.point_data["displacement (mm)"] = up.displacement
+        self.skin_actor.mapper.scalar_range = (0.0, max(1.0, float(up.displacement.max())))
+        self.bone_poly.points = up.bone.vertices
+        self._draw_text()
+        self.plotter.render()
+        self.update_s.append(time.perf_counter() - t0)
+
+    def screenshot(self, path: str | Path | None = None) -> np.ndarray:
+        """Render and return the picture (H, W, 3) uint8; also written to ``path`` when given."""
+        self.plotter.render()
+        return self.plotter.screenshot(None if path is None else str(path), return_img=True)
+
+    def show(self) -> None:
+        """Open the interactive window (blocks until it is closed)."""
+        self.plotter.show()
+
+    def close(self) -> None:
+        self.plotter.close()
+
+
+def run_planner(model: TissueModel, *, segments: Sequence[str | SegmentSpec] = (), plan: Plan | None = None,
+                off_screen: bool = False, window_size: tuple[int, int] = (1200, 900), plan_path: str | Path = "plan.json",
+                screenshot: str | Path | None = None, force: bool = False, view: str = "profile") -> PlannerWindow:
+    """Open the interactive planner on ``model`` (see :class:`PlannerSession` for segments/plan).
+
+    With ``screenshot`` a picture of the starting state is rendered off-screen to that
+    path and the (closed) window returned. With ``off_screen=True`` the window is built
+    headless and returned open, to be driven by code. Otherwise the window opens and
+    this returns when it is closed; without a display this raises CraniosimError.
+    """
+    session = PlannerSession(model, segments=segments, plan=plan, force=force)
+    headless = off_screen or screenshot is not None
+    win = PlannerWindow(session, off_screen=headless, window_size=window_size, plan_path=plan_path, view=view)
+    if screenshot is not None:
+        try:
+            win.screenshot(screenshot)
+        except OSError as exc:
+            raise CraniosimError(f"{screenshot}: cannot write the picture ({exc.strerror or exc})") from None
+        finally:
+            win.close()
+        return win
+    if not off_screen:
+        win.show()
+    return win
