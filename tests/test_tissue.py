@@ -78,11 +78,12 @@ def test_sphere_thickness_and_counts(sphere_model, spheres):
     assert m.hit.all()
     # rays run radially to the common centre: thickness = 100 - 85 up to faceting
     assert np.all(np.abs(m.thickness - 15.0) < 0.25)
-    # the paper's arithmetic: nodes = 3V, springs = 2E + 2V
+    # the paper's arithmetic: nodes = 3V, springs = 2E + 2V (less the springs cut at the mouth)
     e = T.unique_edges(m.region_faces).shape[0]
+    cut = m.info["lip_split_springs"]
     assert m.nodes.shape == (3 * v, 3)
-    assert m.springs.shape == (2 * e + 2 * v, 2)
-    assert m.info["springs"] == 2 * e + 2 * v
+    assert m.springs.shape == (2 * e + 2 * v - cut, 2)
+    assert m.info["springs"] == 2 * e + 2 * v - cut
     assert (m.spring_kind == T.SPRING_VERTICAL).sum() == 2 * v
     assert m.prisms.shape == (2 * m.region_faces.shape[0], 6)
     # bone layer nodes carry no edge springs (bone is rigid)
@@ -135,7 +136,7 @@ def test_shear_and_more_layers(spheres):
     lm = _landmarks()
     m = T.build_tissue(spheres, landmarks=lm, region="whole-head", shear=True)
     v, e = m.n_region, T.unique_edges(m.region_faces).shape[0]
-    assert m.springs.shape[0] == 2 * e + 2 * v + 2 * e
+    assert m.springs.shape[0] == 2 * e + 2 * v + 2 * e - m.info["lip_split_springs"]
     assert (m.spring_kind == T.SPRING_SHEAR).sum() == 2 * e
     # shear springs are unique and connect consecutive node layers
     key = np.sort(m.springs, axis=1)
@@ -354,8 +355,9 @@ def _check_model(m: T.TissueModel) -> None:
     """Invariants every default model satisfies."""
     v = m.n_region
     e = T.unique_edges(m.region_faces).shape[0]
-    assert m.nodes.shape == (3 * v, 3) and m.springs.shape == (2 * e + 2 * v, 2)
-    assert m.info["nodes"] == 3 * v and m.info["springs"] == 2 * e + 2 * v
+    cut = m.info["lip_split_springs"]
+    assert m.nodes.shape == (3 * v, 3) and m.springs.shape == (2 * e + 2 * v - cut, 2)
+    assert m.info["nodes"] == 3 * v and m.info["springs"] == 2 * e + 2 * v - cut
     assert m.info["region_vertices"] == v and m.info["region_triangles"] == m.region_faces.shape[0]
     q = T.prism_quality(m.nodes, m.prisms)
     assert not q["inverted"].any() and m.info["prisms_inverted"] == 0
@@ -473,3 +475,28 @@ def test_model_summary(sphere_model):
     assert s["landmarks"]["source"]["lip_z"] == "user"
     assert [l["name"] for l in s["layers"]] == ["superficial", "deep"]
     assert set(s["rejected"]) == {"miss", "backface", "too_thick", "too_thin"}
+
+
+def test_lip_split_cuts_only_springs_across_the_mouth(phantom_model):
+    """The default model cuts the edge springs across the mouth slit; without the cut the
+    count is exactly the paper's 2E + 2V."""
+    m = phantom_model
+    lm = m.landmarks
+    cut = m.info["lip_split_springs"]
+    assert cut > 0
+    p = m.nodes[: m.n_region]
+    v = m.n_region
+    # no remaining edge spring crosses the lip level inside the mouth
+    mask = T.lip_split(p, m.springs, m.spring_kind, lm, v)
+    assert not mask.any()
+    # every cut spring joins a vertex above the lip level to one below, near the midline
+    e = T.unique_edges(m.region_faces)
+    crossing = (p[e[:, 0], 2] > lm.lip_z) != (p[e[:, 1], 2] > lm.lip_z)
+    near = (np.abs(p[e, 0] - lm.midline_x).max(axis=1) <= 22.0) & (np.abs(p[e, 2] - lm.lip_z).max(axis=1) <= 6.0)
+    assert cut <= 2 * int((crossing & near).sum())
+    from craniosim.surface import Surfaces
+
+    whole = T.build_tissue(Surfaces(m.skin, m.bone, m.bone_piece), landmarks=lm, split_lips=False)
+    assert whole.info["lip_split_springs"] == 0
+    assert whole.springs.shape[0] == 2 * e.shape[0] + 2 * v
+    assert whole.springs.shape[0] - m.springs.shape[0] == cut
