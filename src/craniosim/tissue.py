@@ -66,8 +66,14 @@ Construction (:func:`build_tissue`)
    (the paper: V = 2628, E = 7234 → 7884 nodes and 19724 springs).
 
 A bottom node whose attachment is ``PIECE_NONE`` (a second-pass node with no bone under
-it) is left free when bone moves: it is neither driven nor constrained, and the chain
-moves it like any tissue node.
+it) has no bone of its own. When bone moves (:func:`craniosim.simulate.boundary_conditions`)
+it joins the segment of the nearest attached bottom node within 10 mm (the tissue just
+past a bone's edge is carried by that bone) and is otherwise free: neither driven nor
+constrained, moved by the chain like any tissue node.
+
+``split_lips`` (default on) cuts the edge springs that cross the mouth slit
+(:func:`lip_split`), so that the lips can part when the jaw opens; the spring count is
+then ``2 E + 2 V`` less ``info["lip_split_springs"]``.
 """
 
 from __future__ import annotations
@@ -570,8 +576,8 @@ class TissueModel:
     region_vertices:(V,) indices of the region's vertices in ``skin``.
     region_faces:   (T, 3) the region's skin triangles in region-local indices.
     attachment:     (V,) bone piece under each bottom node (segment.PIECE_*), PIECE_NONE
-                    for a second-pass node with no bone under it (left free when bone
-                    moves: neither driven nor constrained).
+                    for a second-pass node with no bone under it (see the module notes
+                    for what it does when bone moves).
     bone_face:      (V,) index of the bone face hit, -1 for a second-pass node.
     thickness:      (V,) skin-to-attachment distance in mm.
     hit:            (V,) True where the first pass found an accepted bone hit.
