@@ -51,7 +51,7 @@ def _place_camera(p, bounds: np.ndarray, view: str) -> None:
     centre = 0.5 * (lo + hi)
     radius = 0.5 * float(np.linalg.norm(hi - lo))
     direction = np.array([0.0, -1.0, 0.0]) if view == "front" else np.array([-1.0, 0.0, 0.0])
-    p.camera_position = [tuple(centre + 3.2 * radius * direction), tuple(centre), (0.0, 0.0, 1.0)]
+    p.camera_position = [tuple(centre + 3.8 * radius * direction), tuple(centre), (0.0, 0.0, 1.0)]
     p.camera.view_angle = 30.0
     p.reset_camera_clipping_range()
 
