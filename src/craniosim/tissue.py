@@ -134,10 +134,18 @@ class Material:
 DERMIS = Material(alpha=0.7, beta=4.0, d_max=0.15, s_max=0.25, c_max=0.2, youngs_kpa=100.0, poisson=0.49)
 FAT = Material(alpha=0.3, beta=2.0, d_max=0.4, s_max=0.5, c_max=0.4, youngs_kpa=5.0, poisson=0.49)
 MUSCLE = Material(alpha=0.5, beta=3.0, d_max=0.3, s_max=0.4, c_max=0.3, youngs_kpa=15.0, poisson=0.49)
-#: The paper's outer tissue layer (dermis and subcutaneous fat together).
-SUPERFICIAL = Material(alpha=0.5, beta=3.0, d_max=0.3, s_max=0.4, c_max=0.3, youngs_kpa=15.0, poisson=0.49)
-#: The paper's inner tissue layer (SMAS and mimic muscle down to the periosteum).
-DEEP = Material(alpha=0.5, beta=3.0, d_max=0.3, s_max=0.3, c_max=0.3, youngs_kpa=15.0, poisson=0.49)
+#: The paper's outer tissue layer (dermis and subcutaneous fat together): elastic.
+SUPERFICIAL = Material(alpha=0.2, beta=5.0, d_max=0.3, s_max=0.4, c_max=0.3, youngs_kpa=15.0, poisson=0.49)
+#: The paper's inner tissue layer (SMAS and muscle down to the periosteum): attached to
+#: the bone, it follows it nearly rigidly.
+DEEP = Material(alpha=0.9, beta=5.0, d_max=0.3, s_max=0.3, c_max=0.3, youngs_kpa=15.0, poisson=0.49)
+# The three-layer defaults (alpha 0.2 / 0.9, beta 5) were chosen on the phantom and on
+# vhf_head_ct.nrrd under a 6 mm mandibular setback, from a grid over alpha (0.2-0.7 per
+# layer) and beta (1-5): the chin follows the bone by about half the move, the forehead
+# and nose move at most 0.1-0.2 mm, and the fewest prisms invert (5 of ~4700 on vhf,
+# against 18 with alpha 0.5, beta 3 in both layers). Fitting them to the FEM reference
+# instead drives alpha to 1 (the whole lower face moves rigidly) and worsens held-out
+# plans; see ``craniosim calibrate``.
 
 
 @dataclass(frozen=True)
