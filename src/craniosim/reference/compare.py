@@ -1,0 +1,520 @@
+"""MSC against the physically based references on the same model and plan.
+
+``compare(model, plan)`` derives the boundary conditions once
+(:func:`craniosim.simulate.boundary_conditions`), solves them with the mass-spring
+chain (MSC), the classic mass-spring system (MSS, :mod:`.mss`) and finite elements
+(:mod:`.fem`), and measures every method's skin displacement against the FEM
+reference (:func:`displacement_errors`), overall and per facial region.
+``write_comparison`` writes ``comparison.json``, ``comparison.txt`` (the table) and
+pictures of the MSC − FEM difference on the face.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import SolverError
+
+__all__ = [
+    "ComparisonResult",
+    "benchmark_suite",
+    "default_models",
+    "format_benchmark",
+    "format_suite",
+    "compare",
+    "compare_bc",
+    "displacement_errors",
+    "format_table",
+    "write_comparison",
+]
+
+#: Error statistics reported per point set, in mm (``within_*`` are shares in [0, 1]).
+METRICS = ("mean", "median", "p90", "p95", "max", "within_1mm", "within_2mm")
+
+
+def _stats(err: np.ndarray, disp: np.ndarray) -> dict:
+    if err.size == 0:
+        return {"n": 0}
+    return {
+        "n": int(err.size),
+        "mean": float(err.mean()),
+        "median": float(np.median(err)),
+        "p90": float(np.percentile(err, 90)),
+        "p95": float(np.percentile(err, 95)),
+        "max": float(err.max()),
+        "within_1mm": float(np.mean(err <= 1.0 + 1e-9)),
+        "within_2mm": float(np.mean(err <= 2.0 + 1e-9)),
+        "ref_mean_displacement": float(disp.mean()),
+        "ref_max_displacement": float(disp.max()),
+    }
+
+
+def displacement_errors(
+    pos: np.ndarray,
+    ref: np.ndarray,
+    rest: np.ndarray | None = None,
+    regions: dict[str, np.ndarray] | None = None,
+) -> dict:
+    """Point-wise error ``|pos - ref|`` (mm) of predicted positions against a reference.
+
+    ``pos``, ``ref`` (n, 3) predicted and reference positions of the same points (e.g.
+    the skin nodes), ``rest`` (n, 3) their rest positions (for the reference
+    displacement magnitude reported beside the errors; zero if omitted), ``regions``
+    boolean (n,) masks by name. Returns ``{"overall": stats, name: stats, ...}`` with
+    stats ``n, mean, median, p90, p95, max`` (mm), ``within_1mm``, ``within_2mm``
+    (shares of points) and ``ref_mean_displacement``, ``ref_max_displacement`` (mm).
+    """
+    pos = np.asarray(pos, dtype=np.float64).reshape(-1, 3)
+    ref = np.asarray(ref, dtype=np.float64).reshape(-1, 3)
+    if pos.shape != ref.shape:
+        raise SolverError(f"displacement_errors: {pos.shape[0]} points against {ref.shape[0]} reference points")
+    err = np.linalg.norm(pos - ref, axis=1)
+    disp = np.zeros(err.shape) if rest is None else np.linalg.norm(ref - np.asarray(rest, dtype=np.float64).reshape(-1, 3), axis=1)
+    out = {"overall": _stats(err, disp)}
+    for name, mask in (regions or {}).items():
+        m = np.asarray(mask, dtype=bool).reshape(-1)
+        if m.shape[0] != err.shape[0]:
+            raise SolverError(f"displacement_errors: region {name!r} mask has {m.shape[0]} entries, expected {err.shape[0]}")
+        out[name] = _stats(err[m], disp[m])
+    return out
+
+
+@dataclass(eq=False)
+class ComparisonResult:
+    """MSC, MSS and FEM on one model and plan.
+
+    reference: name of the reference method (``"fem"`` linear or ``"fem_nh"`` neo-Hookean).
+    methods:   per method name ``{"time_s", "iterations", "errors"}`` (errors against the
+               reference from :func:`displacement_errors` over the skin nodes; the
+               reference's own entry has ``errors`` None).
+    positions: per method the (N, 3) solved node positions.
+    skin_nodes:(V,) node indices of the skin; ``regions`` boolean (V,) masks over them.
+    info:      model, plan and boundary-condition counts.
+    """
+
+    reference: str
+    methods: dict
+    positions: dict
+    skin_nodes: np.ndarray
+    rest: np.ndarray
+    regions: dict
+    info: dict = field(default_factory=dict)
+    model: object = None
+
+    def to_dict(self) -> dict:
+        """JSON-serialisable summary (no arrays)."""
+        return {"reference": self.reference, "info": self.info, "methods": self.methods}
+
+
+def model_lattice(model):
+    """The MSC lattice of a TissueModel (``simulate.model_lattice``'s cached one when available)."""
+    try:
+        from ..simulate import model_lattice as cached
+    except ImportError:  # pragma: no cover - simulate not importable yet
+        from .. import msc
+
+        return msc.make_lattice(model.nodes, model.springs, rest=model.spring_rest, **model.spring_material_arrays())
+    return cached(model)
+
+
+def _time_msc(lat, bc, repeats: int):
+    from .. import msc
+
+    res = msc.solve(lat, bc.driven, bc.targets, bc.constrained)  # first: may load the kernel
+    times = []
+    for _ in range(max(1, repeats)):
+        t0 = time.perf_counter()
+        res = msc.solve(lat, bc.driven, bc.targets, bc.constrained)
+        times.append(time.perf_counter() - t0)
+    return res, float(np.median(times))
+
+
+def _regions(model) -> dict:
+    """Facial region masks over the skin nodes (``face_regions``), {} if unavailable."""
+    try:
+        from ..tissue import face_regions
+    except ImportError:  # pragma: no cover - the contract's place
+        try:
+            from ..landmarks import face_regions
+        except ImportError:
+            return {}
+    try:
+        return {k: np.asarray(v, dtype=bool) for k, v in face_regions(model).items()}
+    except Exception:  # noqa: BLE001 - regions are an optional breakdown (e.g. a synthetic model)
+        return {}
+
+
+def compare_bc(
+    model,
+    bc,
+    *,
+    reference: str = "fem",
+    lattice=None,
+    methods: tuple[str, ...] = ("msc", "mss", "mss_shear", "fem"),
+    regions: dict | None = None,
+    msc_repeats: int = 5,
+    fem_kwargs: dict | None = None,
+    mss_kwargs: dict | None = None,
+) -> ComparisonResult:
+    """Solve boundary conditions ``bc`` (driven, targets, constrained) on ``model`` with
+    each of ``methods`` (``msc``, ``mss`` the model's springs, ``mss_shear`` the same plus
+    prism side-face diagonals, ``fem`` linear FEM, ``fem_nh`` neo-Hookean FEM) and measure each against ``reference`` on the skin nodes."""
+    from .fem import solve_fem_model
+    from .mss import solve_mss_model
+
+    methods = tuple(dict.fromkeys(tuple(methods) + (reference,)))
+    known = {"msc", "mss", "mss_shear", "fem", "fem_nh"}
+    bad = [m for m in methods if m not in known]
+    if bad:
+        raise SolverError(f"compare: unknown method {bad[0]!r} (known: {', '.join(sorted(known))})")
+    if reference not in ("fem", "fem_nh", "mss"):
+        raise SolverError(f"compare: reference must be fem, fem_nh or mss, got {reference!r}")
+    positions: dict[str, np.ndarray] = {}
+    rows: dict[str, dict] = {}
+    for name in methods:
+        if name == "msc":
+            if lattice is None:
+                lattice = model_lattice(model)
+            res, t = _time_msc(lattice, bc, msc_repeats)
+            positions[name] = res.positions
+            rows[name] = {"time_s": t, "iterations": int(res.steps), "violated_springs": int(np.asarray(res.violated).size)}
+        elif name in ("mss", "mss_shear"):
+            r = solve_mss_model(model, bc, shear=name == "mss_shear", **(mss_kwargs or {}))
+            positions[name] = r.positions
+            rows[name] = {"time_s": r.time_s, "iterations": r.iterations, "residual_mm": r.residual_mm, "converged": r.converged}
+        else:
+            r = solve_fem_model(model, bc, nonlinear=(name == "fem_nh"), **(fem_kwargs or {}))
+            positions[name] = r.positions
+            rows[name] = {
+                "time_s": r.time_s,
+                "iterations": r.iterations,
+                "n_tets": r.n_tets,
+                **{k: v for k, v in r.info.items() if k in ("load_steps", "n_tets_dropped", "n_tets_inverted", "assemble_s", "solve_s", "min_J")},
+            }
+    skin = np.asarray(model.skin_nodes)
+    rest = np.asarray(model.nodes)[skin]
+    regs = _regions(model) if regions is None else regions
+    ref = positions[reference][skin]
+    t_ref = rows[reference]["time_s"]
+    for name in methods:
+        rows[name]["errors"] = None if name == reference else displacement_errors(positions[name][skin], ref, rest, regs)
+        rows[name]["time_ratio_to_reference"] = rows[name]["time_s"] / t_ref if t_ref > 0 else None
+    info = {
+        "nodes": int(np.asarray(model.nodes).shape[0]),
+        "springs": int(np.asarray(model.springs).shape[0]),
+        "prisms": int(np.asarray(model.prisms).shape[0]),
+        "skin_nodes": int(skin.size),
+        "driven": int(np.asarray(bc.driven).size),
+        "constrained": int(np.asarray(bc.constrained).size),
+        "max_bone_move_mm": float(np.linalg.norm(np.asarray(bc.targets) - np.asarray(model.nodes)[np.asarray(bc.driven)], axis=1).max())
+        if np.asarray(bc.driven).size
+        else 0.0,
+        "regions": {k: int(np.count_nonzero(v)) for k, v in regs.items()},
+    }
+    plan = getattr(bc, "plan", None)
+    if plan is not None:
+        info["plan"] = getattr(plan, "name", None)
+    return ComparisonResult(reference, rows, positions, skin, rest, regs, info, model)
+
+
+def compare(
+    model,
+    plan,
+    *,
+    nonlinear: bool = False,
+    reference: str | None = None,
+    force: bool = False,
+    **kwargs,
+) -> ComparisonResult:
+    """MSC, MSS and FEM on ``model`` under ``plan`` (see :func:`compare_bc`).
+
+    The boundary conditions are :func:`craniosim.simulate.boundary_conditions` of the plan.
+    The reference is linear FEM (``"fem"``), or with ``nonlinear=True`` the hyperelastic
+    FEM (``"fem_nh"``; linear FEM is then solved and measured too); ``reference`` names
+    it explicitly.
+    """
+    from ..simulate import boundary_conditions
+
+    if reference is None:
+        reference = "fem_nh" if nonlinear else "fem"
+    bc = boundary_conditions(model, plan, force=force)
+    return compare_bc(model, bc, reference=reference, **kwargs)
+
+
+_LABELS = {"msc": "MSC", "mss": "MSS", "mss_shear": "MSS + shear", "fem": "FEM linear", "fem_nh": "FEM neo-Hookean"}
+
+
+def format_table(result: ComparisonResult) -> str:
+    """A plain-text table: per method its time and skin error against the reference,
+    then the per-region errors of each method."""
+    ref = _LABELS.get(result.reference, result.reference)
+    lines = [
+        f"skin displacement error against {ref} (mm; within = share of {result.skin_nodes.size} skin nodes)",
+        f"{'method':<16}{'time s':>9}{'x ref':>8}{'mean':>7}{'median':>7}{'p90':>7}{'p95':>7}{'max':>7}{'<1mm':>7}{'<2mm':>7}",
+    ]
+    for name, row in result.methods.items():
+        ratio = row.get("time_ratio_to_reference")
+        head = f"{_LABELS.get(name, name):<16}{row['time_s']:>9.4f}{(ratio if ratio is not None else float('nan')):>8.3f}"
+        e = row["errors"]
+        if e is None:
+            lines.append(head + "   (reference)")
+            continue
+        o = e["overall"]
+        lines.append(
+            head
+            + "".join(f"{o[k]:>7.2f}" for k in ("mean", "median", "p90", "p95", "max"))
+            + f"{100 * o['within_1mm']:>6.0f}%{100 * o['within_2mm']:>6.0f}%"
+        )
+    if result.regions:
+        lines.append("")
+        lines.append(f"{'region':<12}{'method':<16}{'n':>6}{'mean':>7}{'p95':>7}{'max':>7}{'<1mm':>7}{'ref disp':>10}")
+        for region in result.regions:
+            for name, row in result.methods.items():
+                e = row["errors"]
+                if e is None or region not in e or e[region].get("n", 0) == 0:
+                    continue
+                s = e[region]
+                lines.append(
+                    f"{region:<12}{_LABELS.get(name, name):<16}{s['n']:>6d}{s['mean']:>7.2f}{s['p95']:>7.2f}{s['max']:>7.2f}"
+                    f"{100 * s['within_1mm']:>6.0f}%{s['ref_mean_displacement']:>10.2f}"
+                )
+    return "\n".join(lines)
+
+
+def render_difference(result: ComparisonResult, path, *, method: str = "msc", view: str = "front", size=(800, 800)) -> Path:
+    """Colour map of ``|method − reference|`` (mm) on the skin at the reference's positions."""
+    import pyvista as pv
+
+    model = result.model
+    pv.OFF_SCREEN = True
+    pv.global_theme.multi_samples = 0
+    err = np.linalg.norm(result.positions[method][result.skin_nodes] - result.positions[result.reference][result.skin_nodes], axis=1)
+    skin = model.skin
+    verts = np.asarray(skin.vertices, dtype=np.float64).copy()
+    verts[np.asarray(model.region_vertices)] = result.positions[result.reference][result.skin_nodes]
+    scal = np.full(verts.shape[0], np.nan)
+    scal[np.asarray(model.region_vertices)] = err
+    faces = np.asarray(skin.faces, dtype=np.int64)
+    poly = pv.PolyData(verts, np.c_[np.full(faces.shape[0], 3), faces].ravel())
+    short = {"msc": "MSC", "mss": "MSS", "mss_shear": "MSS+shear", "fem": "FEM", "fem_nh": "FEM-NH"}
+    title = f"{short.get(method, method)} - {short.get(result.reference, result.reference)} distance (mm)"
+    poly.point_data["difference"] = scal
+    top = float(np.nanmax(scal)) if np.isfinite(scal).any() and np.nanmax(scal) > 0 else 1.0
+    p = pv.Plotter(off_screen=True, window_size=list(size))
+    p.set_background("white")
+    p.add_mesh(
+        poly,
+        scalars="difference",
+        cmap="plasma",
+        clim=(0.0, top),
+        nan_color=(0.8, 0.8, 0.8),
+        smooth_shading=True,
+        scalar_bar_args={"title": title, "vertical": False, "position_x": 0.2, "position_y": 0.03, "width": 0.6,
+                         "height": 0.07, "color": "black", "fmt": "%.1f", "n_labels": 5, "title_font_size": 20,
+                         "label_font_size": 16},
+    )
+    p.add_text(f"{_LABELS.get(method, method)} vs {_LABELS.get(result.reference, result.reference)} ({view})",
+               position="upper_left", font_size=12, color="black")
+    lo, hi = verts.min(axis=0), verts.max(axis=0)
+    centre = 0.5 * (lo + hi)
+    radius = 0.5 * float(np.linalg.norm(hi - lo))
+    d = np.array([0.0, -1.0, 0.0]) if view == "front" else np.array([-1.0, 0.0, 0.0])  # LPS: anterior is -y
+    p.camera_position = [tuple(centre + 3.2 * radius * d), tuple(centre), (0.0, 0.0, 1.0)]
+    p.camera.view_angle = 30.0
+    p.reset_camera_clipping_range()
+    p.render()
+    path = Path(path)
+    p.screenshot(str(path))
+    p.close()
+    return path
+
+
+def write_comparison(result: ComparisonResult, out_dir, *, pictures: bool = True) -> dict[str, Path]:
+    """Write ``comparison.json``, ``comparison.txt`` and (with ``pictures``) the MSC − FEM
+    difference on the face from the front and in profile, atomically into ``out_dir``."""
+    from .._output import atomic_dir
+
+    written = {}
+    with atomic_dir(out_dir) as tmp:
+        (tmp / "comparison.json").write_text(json.dumps(result.to_dict(), indent=2, default=_json_default))
+        (tmp / "comparison.txt").write_text(format_table(result) + "\n")
+        names = ["comparison.json", "comparison.txt"]
+        if pictures and "msc" in result.positions and result.model is not None:
+            for view in ("front", "profile"):
+                name = f"msc_minus_{result.reference}_{view}.png"
+                render_difference(result, tmp / name, view=view)
+                names.append(name)
+    for n in names:
+        written[n] = Path(out_dir) / n
+    return written
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+# ----------------------------------------------------------------------------- benchmark
+
+
+#: skin triangles of the phantom model that give the paper's face size (about 8100 nodes
+#: and 21000 springs against the paper's 7884 and 19724)
+PAPER_SKIN_FACES = 16000
+
+
+def vhf_path() -> Path | None:
+    """``vhf_head_ct.nrrd``: ``$CRANIOSIM_VHF``, else ``shared/data`` beside the checkout."""
+    import os
+
+    env = os.environ.get("CRANIOSIM_VHF")
+    if env:
+        return Path(env) if Path(env).exists() else None
+    here = Path(__file__).resolve()
+    for up in here.parents:
+        cand = up / "shared" / "data" / "vhf_head_ct.nrrd"
+        if cand.exists():
+            return cand
+    return None
+
+
+def default_models(names=("phantom", "vhf")) -> dict:
+    """The benchmark models: ``phantom`` (the built-in head at the paper's face size) and
+    ``vhf`` (the model of ``vhf_head_ct.nrrd`` with default options; left out when the
+    file is not found). Build times in each model's ``info["timing_s"]``."""
+    from ..tissue import build_model
+
+    models = {}
+    for name in names:
+        if name == "phantom":
+            from ..phantom import make_phantom
+
+            models[name] = build_model(make_phantom().volume, skin_faces=PAPER_SKIN_FACES)
+        elif name == "vhf":
+            path = vhf_path()
+            if path is None:
+                continue
+            from ..volume import load_ct
+
+            models[name] = build_model(load_ct(path))
+        else:
+            raise SolverError(f"benchmark: unknown model {name!r} (phantom, vhf)")
+    return models
+
+
+def benchmark_suite(
+    models=None,
+    plans=None,
+    *,
+    methods: tuple[str, ...] = ("msc", "mss", "mss_shear", "fem"),
+    reference: str = "fem",
+    msc_repeats: int = 7,
+) -> list[dict]:
+    """Time MSC, MSS and FEM on the same models and plans, with the accuracy against FEM.
+
+    ``models``: a mapping name -> TissueModel (or (name, model) pairs; default
+    :func:`default_models`); ``plans``: Plans (default: a 6 mm mandibular setback). Returns one row per (model, plan) with
+    ``model, plan, nodes, springs, prisms, tets``, per method ``<m>_s`` (MSC: median of
+    ``msc_repeats`` warm solves), ``mss_iterations``, ``<m>_over_msc`` time ratios and
+    the skin error of each non-reference method against the reference:
+    ``<m>_mean_mm, <m>_p95_mm, <m>_max_mm, <m>_within_1mm, <m>_within_2mm``.
+    """
+    if models is None:
+        models = default_models()
+    if plans is None:
+        from ..plan import preset
+
+        plans = [preset("setback", 6)]
+    items = list(models.items()) if hasattr(models, "items") else list(models)
+    rows = []
+    for name, model in items:
+        for plan in plans:
+            res = compare(model, plan, reference=reference, methods=methods, msc_repeats=msc_repeats)
+            row = {
+                "model": name,
+                "plan": getattr(plan, "name", str(plan)),
+                "reference": _LABELS.get(reference, reference),
+                "nodes": res.info["nodes"],
+                "springs": res.info["springs"],
+                "prisms": res.info["prisms"],
+                "tets": res.methods.get(reference, {}).get("n_tets"),
+                "max_bone_move_mm": res.info["max_bone_move_mm"],
+            }
+            build = getattr(model, "info", {}).get("timing_s", {}).get("total")
+            if build is not None:
+                row["model_build_s"] = float(build)
+            t_msc = res.methods["msc"]["time_s"] if "msc" in res.methods else None
+            for m, r in res.methods.items():
+                row[f"{m}_s"] = r["time_s"]
+                if t_msc and m != "msc":
+                    row[f"{m}_over_msc"] = r["time_s"] / t_msc
+                if m.startswith("mss"):
+                    row[f"{m}_iterations"] = r["iterations"]
+                    row[f"{m}_converged"] = r["converged"]
+                if m.startswith("fem"):
+                    row[f"{m}_iterations"] = r["iterations"]
+                e = r["errors"]
+                if e is not None:
+                    o = e["overall"]
+                    for k in ("mean", "p95", "max"):
+                        row[f"{m}_{k}_mm"] = o[k]
+                    row[f"{m}_within_1mm"] = o["within_1mm"]
+                    row[f"{m}_within_2mm"] = o["within_2mm"]
+            rows.append(row)
+    return rows
+
+
+def format_benchmark(rows: list[dict]) -> str:
+    """The benchmark rows as two plain-text tables: times (and ratios to MSC) and the
+    skin accuracy against the FEM reference."""
+    order = ("msc", "mss", "mss_shear", "fem", "fem_nh")
+    present = [m for m in order if any(f"{m}_s" in r for r in rows)]
+    short = {"msc": "MSC", "mss": "MSS", "mss_shear": "MSS+sh", "fem": "FEM", "fem_nh": "FEM-NH"}
+    head = f"{'model':<10}{'plan':<26}{'nodes':>6}{'springs':>8}{'tets':>7}"
+    head += "".join(f"{short[m] + ' s':>10}" for m in present)
+    head += "".join(f"{short[m] + '/MSC':>11}" for m in present if m != "msc")
+    lines = [head]
+    nan = float("nan")
+    for r in rows:
+        line = f"{r['model'][:9]:<10}{r['plan'][:25]:<26}{r['nodes']:>6d}{r['springs']:>8d}{(r['tets'] or 0):>7d}"
+        line += "".join(f"{r.get(f'{m}_s', nan):>10.4f}" for m in present)
+        line += "".join(f"{r.get(f'{m}_over_msc', nan):>11.0f}" for m in present if m != "msc")
+        lines.append(line)
+    lines.append("")
+    lines.append(f"{'model':<10}{'plan':<26}{'method':<8}{'mean mm':>8}{'p95 mm':>8}{'max mm':>8}{'<1mm':>7}{'<2mm':>7}")
+    for r in rows:
+        for m in present:
+            if f"{m}_mean_mm" in r:
+                lines.append(
+                    f"{r['model'][:9]:<10}{r['plan'][:25]:<26}{short[m]:<8}{r[f'{m}_mean_mm']:>8.2f}{r[f'{m}_p95_mm']:>8.2f}"
+                    f"{r[f'{m}_max_mm']:>8.2f}{100 * r[f'{m}_within_1mm']:>6.0f}%{100 * r[f'{m}_within_2mm']:>6.0f}%"
+                )
+    lines.append(f"(errors against {rows[0].get('reference', 'FEM') if rows else 'FEM'}; machine: {machine()})")
+    return "\n".join(lines)
+
+
+def machine() -> str:
+    """One line naming this machine's CPU, logical cores and Python."""
+    import os
+    import platform
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{cpu}, {os.cpu_count()} logical cores, Python {platform.python_version()}"
+
+
+#: ``craniosim bench`` name of :func:`format_benchmark`.
+format_suite = format_benchmark

@@ -1,0 +1,488 @@
+"""Finite-element reference solver: static elasticity on the tissue prisms (scikit-fem).
+
+Each wedge of the tissue model is split into three linear tetrahedra by the rule of
+Dompierre et al. (1999, "How to subdivide pyramids, prisms and hexahedra into
+tetrahedra"): every quadrilateral side face is cut along the diagonal through its
+vertex of smallest *global* node index, so two prisms sharing a side face always
+cut it the same way and the tetrahedral mesh is conforming. Tetrahedra are then
+oriented to positive volume (those against the majority orientation, from inverted
+prisms, are counted in ``info["n_tets_inverted"]``); (near-)degenerate ones (volume
+below ``1e-9`` of the median) are dropped and counted.
+
+Boundary conditions are pure Dirichlet: driven nodes are moved to their targets,
+constrained nodes stay at rest, every other node is free (traction-free skin and
+side boundaries). There are no body forces, so the solution depends on the ratios of
+the layers' Young's moduli and on their Poisson ratios only.
+
+Materials: per tissue layer, ``craniosim.tissue.Material.youngs_kpa`` / ``poisson``
+of the model. E = 15 kPa is the passive facial soft-tissue value of ArtiSynth's face
+model (Nazari et al. 2010: Yeoh law with C10 = 2.5 kPa, small-strain E = 6 C10 =
+15 kPa, nearly incompressible, ν ≈ 0.49). For linear four-node tetrahedra ν = 0.45
+is the better choice: they lock volumetrically as ν → 0.5 (λ/μ = 2ν/(1 - 2ν) is 49 at
+ν = 0.49 against 9 at 0.45), which stiffens the mesh artificially and slows the
+iterative solver (phantom face, 6 mm setback: 762 CG iterations at ν = 0.49 against
+469 at 0.45). The solver uses whatever the model says; pass ``layer_nu`` to compare.
+
+Two models:
+
+- linear elasticity (small strain), ``K u = 0`` with the Dirichlet values, solved
+  after condensation by conjugate gradients with a Jacobi (diagonal) preconditioner;
+- compressible neo-Hookean hyperelasticity without the logarithmic barrier,
+  ``W = μ/2 (tr FᵀF - 3) - μ (J - 1) + (λ + μ)/2 (J - 1)²`` (the "stable neo-Hookean"
+  energy of Smith, de Goes and Kim, ACM TOG 2018, without its ``log(tr FᵀF + 1)``
+  term: stress-free at rest, it linearises to
+  linear elasticity with the same λ, μ, and stays finite where boundary conditions
+  squash an element through J = 0 — the classic ``-μ ln J + λ/2 (ln J)²`` form cannot
+  be evaluated there, which happens on real models at the edge between a moved and a
+  fixed bone segment). Solved by Newton iterations with load stepping (the Dirichlet
+  values applied in ``load_steps`` equal increments, each step's first Newton update
+  carrying the increment, later updates with a backtracking line search on the
+  energy; where the tangent is indefinite (squashed elements) the update falls back
+  to the rest-state linear stiffness, which always descends; a load step that does
+  not converge in ``max_newton`` iterations is halved, down to 1/64). A step has
+  converged when the largest Newton update is below ``newton_tol_mm`` or the
+  free-node residual norm has fallen below ``newton_rtol`` of the step's force scale
+  (the norm of all nodal forces, reactions included, after its first update).
+
+Linear tetrahedra have constant strain, so one quadrature point per element is exact
+for the linear problem and is used for both models.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import SolverError
+
+log = logging.getLogger("craniosim.reference.fem")
+
+__all__ = [
+    "FEMResult",
+    "lame",
+    "prisms_to_tets",
+    "solve_fem",
+    "solve_fem_model",
+    "tet_volumes",
+]
+
+# Rotations of a wedge (vertices 0,1,2 one triangle, 3,4,5 the other, i joined to i+3)
+# that bring each vertex to position 0 while keeping the orientation (Dompierre et al.).
+_WEDGE_ROT = np.array(
+    [
+        [0, 1, 2, 3, 4, 5],
+        [1, 2, 0, 4, 5, 3],
+        [2, 0, 1, 5, 3, 4],
+        [3, 5, 4, 0, 2, 1],
+        [4, 3, 5, 1, 0, 2],
+        [5, 4, 3, 2, 1, 0],
+    ],
+    dtype=np.int64,
+)
+# After the rotation: tetrahedra for the two ways of cutting the face (1, 2, 5, 4).
+_TETS_15 = np.array([[0, 1, 2, 5], [0, 1, 5, 4], [0, 4, 5, 3]], dtype=np.int64)
+_TETS_24 = np.array([[0, 1, 2, 4], [0, 4, 2, 5], [0, 4, 5, 3]], dtype=np.int64)
+
+
+@dataclass
+class FEMResult:
+    """Result of an FEM solve.
+
+    positions:  (N, 3) deformed node positions (mm); nodes in no tetrahedron keep
+                their rest (or prescribed) position.
+    time_s:     wall time of the whole solve (tetrahedra, assembly, solve).
+    n_tets:     number of tetrahedra used.
+    iterations: conjugate-gradient iterations (linear) or Newton iterations summed
+                over all load steps (neo-Hookean).
+    info:       details: model, load steps, dropped/flipped tetrahedra, timings.
+    """
+
+    positions: np.ndarray
+    time_s: float
+    n_tets: int
+    iterations: int
+    info: dict = field(default_factory=dict)
+
+
+def lame(youngs: np.ndarray | float, poisson: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+    """Lamé parameters (λ, μ) from Young's modulus and Poisson ratio (same units as E)."""
+    e = np.asarray(youngs, dtype=np.float64)
+    nu = np.asarray(poisson, dtype=np.float64)
+    lam = e * nu / ((1.0 + nu) * (1.0 - 2.0 * nu))
+    mu = e / (2.0 * (1.0 + nu))
+    return lam, mu
+
+
+def tet_volumes(nodes: np.ndarray, tets: np.ndarray) -> np.ndarray:
+    """Signed volumes (mm³) of tetrahedra ``tets`` (T, 4); positive for right-handed order."""
+    p = np.asarray(nodes, dtype=np.float64)
+    a, b, c, d = (p[tets[:, i]] for i in range(4))
+    return np.einsum("ij,ij->i", b - a, np.cross(c - a, d - a)) / 6.0
+
+
+def prisms_to_tets(prisms: np.ndarray, nodes: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Split wedges (P, 6) into three tetrahedra each, conformingly (Dompierre's rule).
+
+    Each quadrilateral side face is cut along the diagonal through its smallest global
+    node index, so neighbouring wedges agree. With ``nodes`` given, tetrahedra are
+    oriented to non-negative volume. Returns ``(tets (3P, 4) int64, tet_prism (3P,))``,
+    ``tet_prism`` the wedge each tetrahedron came from.
+    """
+    w = np.asarray(prisms, dtype=np.int64).reshape(-1, 6)
+    n = w.shape[0]
+    if n == 0:
+        return np.zeros((0, 4), np.int64), np.zeros(0, np.int64)
+    rot = _WEDGE_ROT[np.argmin(w, axis=1)]  # (P, 6)
+    r = np.take_along_axis(w, rot, axis=1)  # rotated wedge, r[:, 0] the smallest index
+    cut15 = np.minimum(r[:, 1], r[:, 5]) < np.minimum(r[:, 2], r[:, 4])
+    local = np.where(cut15[:, None, None], _TETS_15[None], _TETS_24[None])  # (P, 3, 4)
+    tets = np.take_along_axis(r[:, None, :].repeat(3, axis=1), local, axis=2).reshape(-1, 4)
+    tet_prism = np.repeat(np.arange(n), 3)
+    if nodes is not None:
+        neg = tet_volumes(nodes, tets) < 0
+        tets[neg] = tets[neg][:, [0, 2, 1, 3]]
+    return tets, tet_prism
+
+
+def _check_bc(n_nodes: int, driven, targets, constrained) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    driven = np.asarray(driven, dtype=np.int64).reshape(-1)
+    targets = np.asarray(targets, dtype=np.float64).reshape(-1, 3)
+    constrained = np.asarray(constrained, dtype=np.int64).reshape(-1)
+    if targets.shape[0] != driven.shape[0]:
+        raise SolverError(f"FEM: {driven.shape[0]} driven nodes but {targets.shape[0]} targets")
+    for name, idx in (("driven", driven), ("constrained", constrained)):
+        if idx.size and (idx.min() < 0 or idx.max() >= n_nodes):
+            raise SolverError(f"FEM: {name} node index out of range 0..{n_nodes - 1}")
+    if not np.all(np.isfinite(targets)):
+        raise SolverError("FEM: targets contain NaN or infinity")
+    return driven, targets, constrained
+
+
+def solve_fem(
+    nodes: np.ndarray,
+    prisms: np.ndarray,
+    prism_layer: np.ndarray,
+    layer_E_kpa,
+    layer_nu,
+    driven: np.ndarray,
+    targets: np.ndarray,
+    constrained: np.ndarray = (),
+    *,
+    nonlinear: bool = False,
+    load_steps: int | None = None,
+    cg_rtol: float = 1e-8,
+    newton_tol_mm: float = 1e-5,
+    newton_rtol: float = 1e-8,
+    max_newton: int = 12,
+) -> FEMResult:
+    """Static elastic equilibrium of the prism model under Dirichlet conditions.
+
+    ``nodes`` (N, 3) rest positions (mm); ``prisms`` (P, 6) wedges; ``prism_layer`` (P,)
+    tissue layer of each wedge; ``layer_E_kpa`` / ``layer_nu`` per-layer Young's modulus
+    (kPa) and Poisson ratio. ``driven`` (K,) nodes go to ``targets`` (K, 3), nodes in
+    ``constrained`` stay at rest, all others are free. ``nonlinear`` selects the
+    hyperelastic neo-Hookean model (Newton with ``load_steps`` increments, default: enough steps
+    that each moves the boundary by at most half the median edge length, at most 20).
+    """
+    from scipy.sparse.linalg import cg
+    from skfem import Basis, BilinearForm, ElementTetP1, ElementVector, LinearForm, MeshTet, asm, condense
+    from skfem.helpers import ddot, grad, transpose
+
+    t0 = time.perf_counter()
+    p = np.asarray(nodes, dtype=np.float64).reshape(-1, 3)
+    n_nodes = p.shape[0]
+    if not np.all(np.isfinite(p)):
+        raise SolverError("FEM: node positions contain NaN or infinity")
+    prisms = np.asarray(prisms, dtype=np.int64).reshape(-1, 6)
+    prism_layer = np.asarray(prism_layer, dtype=np.int64).reshape(-1)
+    if prism_layer.shape[0] != prisms.shape[0]:
+        raise SolverError("FEM: prism_layer must give one layer per prism")
+    if prisms.size and (prisms.min() < 0 or prisms.max() >= n_nodes):
+        raise SolverError("FEM: prism node index out of range")
+    e_layer = np.atleast_1d(np.asarray(layer_E_kpa, dtype=np.float64))
+    nu_layer = np.atleast_1d(np.asarray(layer_nu, dtype=np.float64))
+    if prism_layer.size and prism_layer.max() >= min(e_layer.size, nu_layer.size):
+        raise SolverError("FEM: a prism's layer has no Young's modulus / Poisson ratio")
+    if np.any(e_layer <= 0) or np.any(nu_layer <= -1.0) or np.any(nu_layer >= 0.5):
+        raise SolverError("FEM: need E > 0 and -1 < Poisson ratio < 0.5 for every layer")
+    driven, targets, constrained = _check_bc(n_nodes, driven, targets, constrained)
+
+    tets, tet_prism = prisms_to_tets(prisms)
+    vol = tet_volumes(p, tets)
+    # tetrahedra against the majority orientation come from inverted prisms
+    n_neg = int(np.count_nonzero(vol < 0))
+    n_inverted = min(n_neg, vol.size - n_neg)
+    flip = vol < 0
+    tets[flip] = tets[flip][:, [0, 2, 1, 3]]
+    vol = np.abs(vol)
+    med = float(np.median(vol)) if vol.size else 0.0
+    keep = vol > 1e-9 * med
+    n_dropped = int((~keep).sum())
+    tets, tet_prism = tets[keep], tet_prism[keep]
+    if tets.shape[0] == 0:
+        raise SolverError("FEM: the model has no non-degenerate tetrahedra")
+    lam_l, mu_l = lame(e_layer, nu_layer)
+    tet_layer = prism_layer[tet_prism]
+
+    mesh = MeshTet(p.T.copy(), tets.T.copy())
+    basis = Basis(mesh, ElementVector(ElementTetP1()), intorder=1)
+    nqp = basis.X.shape[1]
+    lam_q = np.repeat(lam_l[tet_layer][:, None], nqp, axis=1)
+    mu_q = np.repeat(mu_l[tet_layer][:, None], nqp, axis=1)
+    nd = basis.nodal_dofs  # (3, N)
+
+    # Dirichlet set: driven, constrained and nodes in no tetrahedron (kept in place)
+    u_bc = np.zeros((n_nodes, 3))
+    fixed = np.zeros(n_nodes, dtype=bool)
+    fixed[constrained] = True
+    fixed[driven] = True
+    u_bc[driven] = targets - p[driven]
+    used = np.zeros(n_nodes, dtype=bool)
+    used[tets.ravel()] = True
+    orphan = ~used & ~fixed
+    fixed |= orphan
+    dofs_d = nd[:, fixed].T.ravel()
+    u_d_full = np.zeros(basis.N)
+    u_d_full[nd] = u_bc.T
+    t_setup = time.perf_counter() - t0
+    info: dict = {
+        "model": "neo-hookean" if nonlinear else "linear",
+        "n_tets_dropped": n_dropped,
+        "n_tets_inverted": n_inverted,
+        "n_orphan_nodes": int(orphan.sum()),
+        "n_free_nodes": int((~fixed).sum()),
+        "setup_s": t_setup,
+    }
+
+    def _cg(a, b):
+        diag = a.diagonal()
+        diag[diag == 0] = 1.0
+        from scipy.sparse import diags
+
+        m = diags(1.0 / diag)
+        its = [0]
+
+        def count(_):
+            its[0] += 1
+
+        x, flag = cg(a, b, rtol=cg_rtol, atol=0.0, M=m, maxiter=20 * a.shape[0], callback=count)
+        if flag != 0 or not np.all(np.isfinite(x)):  # CG failed (e.g. an indefinite tangent)
+            from scipy.sparse.linalg import spsolve
+
+            x = spsolve(a.tocsc(), b)
+            info["direct_solves"] = info.get("direct_solves", 0) + 1
+        return x, its[0]
+
+    @BilinearForm
+    def stiffness(u, v, w):
+        eu = 0.5 * (grad(u) + transpose(grad(u)))
+        ev = 0.5 * (grad(v) + transpose(grad(v)))
+        tr = eu[0, 0] + eu[1, 1] + eu[2, 2]
+        trv = ev[0, 0] + ev[1, 1] + ev[2, 2]
+        return 2.0 * w["mu"] * ddot(eu, ev) + w["lam"] * tr * trv
+
+    if not nonlinear:
+        ta = time.perf_counter()
+        k = asm(stiffness, basis, lam=lam_q, mu=mu_q)
+        info["assemble_s"] = time.perf_counter() - ta
+        u = u_d_full.copy()
+        if fixed.all():
+            iters = 0
+        else:
+            ts = time.perf_counter()
+            a, b, _, idx = condense(k, np.zeros(basis.N), x=u_d_full, D=dofs_d)
+            x, iters = _cg(a.tocsr(), b)
+            u[idx] = x
+            info["solve_s"] = time.perf_counter() - ts
+        disp = u[nd].T
+        return FEMResult(p + disp, time.perf_counter() - t0, int(tets.shape[0]), int(iters), info)
+
+    # ---- hyperelastic (neo-Hookean without log barrier): Newton with load stepping
+    eye3 = np.eye(3)[:, :, None, None]
+    kappa_q = lam_q + mu_q
+    dx = basis.dx  # (nel, nqp) quadrature weights times |det J|
+
+    def _cof(f):
+        """Cofactor matrix (columns f1 x f2, f2 x f0, f0 x f1) and determinant."""
+        c = np.empty_like(f)
+        c[:, 0] = np.cross(f[:, 1], f[:, 2], axis=0)
+        c[:, 1] = np.cross(f[:, 2], f[:, 0], axis=0)
+        c[:, 2] = np.cross(f[:, 0], f[:, 1], axis=0)
+        j = np.einsum("i...,i...->...", f[:, 0], c[:, 0])
+        return c, j
+
+    def _kin(u):
+        """F, cof F, J, the stress factor c = kappa (J - 1) - mu and the first Piola stress."""
+        f = eye3 + np.asarray(basis.interpolate(u).grad)
+        cof, j = _cof(f)
+        c = kappa_q * (j - 1.0) - mu_q
+        return f, cof, j, c, mu_q * f + c * cof
+
+    def _energy(u) -> float:
+        f, _, j, _, _ = _kin(u)
+        ic = np.einsum("ij...,ij...->...", f, f)
+        w = 0.5 * mu_q * (ic - 3.0) - mu_q * (j - 1.0) + 0.5 * kappa_q * (j - 1.0) ** 2
+        return float(np.sum(w * dx))
+
+    @BilinearForm
+    def tangent(du, v, w):
+        # dP[A] : G = mu A:G + kappa (cof:A)(cof:G) + c dcof[A]:G
+        a_ = np.asarray(grad(du))
+        g_ = np.asarray(grad(v))
+        f = np.asarray(w["F"])
+        cof = np.asarray(w["cof"])
+        dcof_g = (
+            np.einsum("i...,i...->...", np.cross(a_[:, 1], f[:, 2], axis=0) + np.cross(f[:, 1], a_[:, 2], axis=0), g_[:, 0])
+            + np.einsum("i...,i...->...", np.cross(a_[:, 2], f[:, 0], axis=0) + np.cross(f[:, 2], a_[:, 0], axis=0), g_[:, 1])
+            + np.einsum("i...,i...->...", np.cross(a_[:, 0], f[:, 1], axis=0) + np.cross(f[:, 0], a_[:, 1], axis=0), g_[:, 2])
+        )
+        return (
+            np.asarray(w["mu"]) * ddot(a_, g_)
+            + np.asarray(w["kappa"]) * ddot(cof, a_) * ddot(cof, g_)
+            + np.asarray(w["c"]) * dcof_g
+        )
+
+    @LinearForm
+    def residual(v, w):
+        return ddot(np.asarray(w["pk"]), np.asarray(grad(v)))
+
+    def _min_j(u):
+        return float(_kin(u)[2].min())
+
+    u_max = float(np.abs(u_bc).max()) if u_bc.size else 0.0
+    if load_steps is None:
+        edges = np.concatenate([tets[:, [0, 1]], tets[:, [1, 2]], tets[:, [2, 3]]])
+        h = float(np.median(np.linalg.norm(p[edges[:, 0]] - p[edges[:, 1]], axis=1)))
+        load_steps = int(min(20, max(1, np.ceil(u_max / (0.5 * h))))) if h > 0 else 1
+    load_steps = max(1, int(load_steps))
+    u = np.zeros(basis.N)
+    total_newton = 0
+    cg_total = 0
+    fallbacks = 0
+    free_dofs = np.setdiff1d(np.arange(basis.N), dofs_d)
+    step_info = []
+    t_asm = 0.0
+    k_lin = None
+
+    def _line_search(u, du, e0, s_min):
+        """Largest s in 1, 1/2, ... >= s_min with E(u + s du) < E(u); None if none."""
+        s = 1.0
+        while s >= s_min:
+            if _energy(u + s * du) < e0:
+                return s
+            s *= 0.5
+        return None
+
+    def _newton(u, target):
+        """Newton iterations from u to the Dirichlet values ``target`` (full vector).
+        Returns (u, converged, iterations, residual, force scale)."""
+        nonlocal cg_total, fallbacks, t_asm, k_lin
+        inc = np.zeros(basis.N)
+        inc[dofs_d] = target[dofs_d] - u[dofs_d]
+        r0, rn, last = None, 0.0, np.inf
+        for it in range(max_newton + 1):
+            ta = time.perf_counter()
+            f, cof, _, c, pk = _kin(u)
+            r = asm(residual, basis, pk=pk)
+            t_asm += time.perf_counter() - ta
+            rn = float(np.linalg.norm(r[free_dofs]))
+            if it == 1:  # load scale: the forces after the step's predictor, reactions included
+                r0 = max(float(np.linalg.norm(r)), 1e-300)
+            if it > 0 and (last <= newton_tol_mm or rn <= newton_rtol * r0):
+                return u, True, it, rn, r0
+            if it == max_newton:
+                break
+            ta = time.perf_counter()
+            k = asm(tangent, basis, F=f, cof=cof, c=c, kappa=kappa_q, mu=mu_q)
+            t_asm += time.perf_counter() - ta
+            a, b, _, idx = condense(k, -r, x=inc, D=dofs_d)
+            x, its = _cg(a.tocsr(), b)
+            cg_total += its
+            du = inc.copy()
+            du[idx] = x
+            s = 1.0
+            if it > 0:  # boundary in place: a descent step on the energy
+                e0 = _energy(u)
+                s = _line_search(u, du, e0, 1.0 / 64) if np.dot(r[free_dofs], du[free_dofs]) < 0 else None
+                if s is None:
+                    # the tangent is indefinite here (squashed elements): use the SPD linear
+                    # stiffness of the rest state, whose direction always descends
+                    if k_lin is None:
+                        k_lin = asm(stiffness, basis, lam=lam_q, mu=mu_q)
+                    a, b, _, idx = condense(k_lin, -r, x=np.zeros(basis.N), D=dofs_d)
+                    x, its = _cg(a.tocsr(), b)
+                    cg_total += its
+                    du = np.zeros(basis.N)
+                    du[idx] = x
+                    fallbacks += 1
+                    s = _line_search(u, du, e0, 1.0 / 1024)
+                    if s is None:
+                        break
+            u = u + s * du
+            inc = np.zeros(basis.N)
+            last = float(np.abs(s * du).max())
+            log.debug("newton %d: residual %.3g, line search %.3g, update %.3g mm, CG %d", it, rn, s, last, its)
+        return u, False, it, rn, r0
+
+    # load stepping with adaptive subdivision: a step that does not converge is halved
+    done, frac = 0.0, 1.0 / load_steps
+    n_steps = 0
+    while done < 1.0 - 1e-12:
+        frac = min(frac, 1.0 - done)
+        u_new, ok, its, rn, r0 = _newton(u, u_d_full * (done + frac))
+        total_newton += its
+        if not ok:
+            frac *= 0.5
+            if frac < 1.0 / (64 * load_steps):
+                raise SolverError(
+                    f"FEM: hyperelastic Newton did not converge at {100 * done:.0f}% of the bone move"
+                    " even with 64-fold load steps"
+                )
+            log.debug("load step at %.3f did not converge: halving to %.4f", done, frac)
+            continue
+        u = u_new
+        done += frac
+        n_steps += 1
+        step_info.append({"step": n_steps, "fraction": done, "newton": its, "residual": rn, "force_scale": r0})
+    load_steps = n_steps
+    info.update(
+        {
+            "load_steps": load_steps,
+            "cg_iterations": int(cg_total),
+            "linear_stiffness_steps": int(fallbacks),
+            "assemble_s": t_asm,
+            "min_J": _min_j(u),
+            "n_inverted_after": int(np.count_nonzero(_kin(u)[2] <= 0)),
+            "steps": step_info,
+        }
+    )
+    disp = u[nd].T
+    return FEMResult(p + disp, time.perf_counter() - t0, int(tets.shape[0]), int(total_newton), info)
+
+
+def model_materials(model) -> tuple[np.ndarray, np.ndarray]:
+    """Per-layer ``(E_kpa (L-1,), nu (L-1,))`` of a TissueModel's layers."""
+    e = np.array([l.material.youngs_kpa for l in model.layers], dtype=np.float64)
+    nu = np.array([l.material.poisson for l in model.layers], dtype=np.float64)
+    return e, nu
+
+
+def solve_fem_model(model, bc, *, nonlinear: bool = False, **kwargs) -> FEMResult:
+    """:func:`solve_fem` on a TissueModel with boundary conditions ``bc``
+    (``driven``, ``targets``, ``constrained``, as from ``simulate.boundary_conditions``)."""
+    e, nu = model_materials(model)
+    return solve_fem(
+        model.nodes,
+        model.prisms,
+        model.prism_layer,
+        e,
+        nu,
+        bc.driven,
+        bc.targets,
+        bc.constrained,
+        nonlinear=nonlinear,
+        **kwargs,
+    )
