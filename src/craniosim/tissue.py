@@ -130,22 +130,27 @@ class Material:
 # they are not calibrated (see the FEM reference for calibration). The elastic constants
 # are order-of-magnitude values: the ArtiSynth face model uses E ~ 15 kPa, nu ~ 0.49 for
 # the bulk facial tissue; dermis is an order of magnitude stiffer than subcutaneous fat;
-# all soft tissue is nearly incompressible.
-DERMIS = Material(alpha=0.7, beta=4.0, d_max=0.15, s_max=0.25, c_max=0.2, youngs_kpa=100.0, poisson=0.49)
-FAT = Material(alpha=0.3, beta=2.0, d_max=0.4, s_max=0.5, c_max=0.4, youngs_kpa=5.0, poisson=0.49)
-MUSCLE = Material(alpha=0.5, beta=3.0, d_max=0.3, s_max=0.4, c_max=0.3, youngs_kpa=15.0, poisson=0.49)
+# all soft tissue is nearly incompressible (nu -> 0.5); we use nu = 0.45 because linear
+# tetrahedra lock as nu approaches 0.5 (and CG needs 2-6x more iterations at 0.49).
+DERMIS = Material(alpha=0.7, beta=4.0, d_max=0.15, s_max=0.25, c_max=0.2, youngs_kpa=100.0, poisson=0.45)
+FAT = Material(alpha=0.3, beta=2.0, d_max=0.4, s_max=0.5, c_max=0.4, youngs_kpa=5.0, poisson=0.45)
+MUSCLE = Material(alpha=0.5, beta=3.0, d_max=0.3, s_max=0.4, c_max=0.3, youngs_kpa=15.0, poisson=0.45)
 #: The paper's outer tissue layer (dermis and subcutaneous fat together): elastic.
-SUPERFICIAL = Material(alpha=0.2, beta=5.0, d_max=0.3, s_max=0.4, c_max=0.3, youngs_kpa=15.0, poisson=0.49)
+SUPERFICIAL = Material(alpha=0.2, beta=5.0, d_max=0.3, s_max=0.4, c_max=0.3, youngs_kpa=15.0, poisson=0.45)
 #: The paper's inner tissue layer (SMAS and muscle down to the periosteum): attached to
 #: the bone, it follows it nearly rigidly.
-DEEP = Material(alpha=0.9, beta=5.0, d_max=0.3, s_max=0.3, c_max=0.3, youngs_kpa=15.0, poisson=0.49)
+DEEP = Material(alpha=0.9, beta=5.0, d_max=0.3, s_max=0.3, c_max=0.3, youngs_kpa=15.0, poisson=0.45)
 # The three-layer defaults (alpha 0.2 / 0.9, beta 5) were chosen on the phantom and on
 # vhf_head_ct.nrrd under a 6 mm mandibular setback, from a grid over alpha (0.2-0.7 per
 # layer) and beta (1-5): the chin follows the bone by about half the move, the forehead
 # and nose move at most 0.1-0.2 mm, and the fewest prisms invert (5 of ~4700 on vhf,
 # against 18 with alpha 0.5, beta 3 in both layers). Fitting them to the FEM reference
-# instead drives alpha to 1 (the whole lower face moves rigidly) and worsens held-out
-# plans; see ``craniosim calibrate``.
+# (``craniosim calibrate``; examples/materials/fem_calibrated.json) lowers the mean skin
+# error against linear FEM by about half on the phantom and on vhf, but it makes the deep
+# layer rigid and the superficial one nearly so, and under a 6 mm setback on vhf moves
+# the nose by 2.9 mm and the forehead by 1.0 mm: the bonded FEM block drags the whole
+# face, which a mandibular setback does not do clinically. So the fitted values ship as
+# a parameter file for ``--materials``, not as the defaults.
 
 
 @dataclass(frozen=True)
