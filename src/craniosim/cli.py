@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import logging
 import sys
 import time
@@ -452,21 +453,29 @@ def _run_calibrate(args: argparse.Namespace) -> int:
 
 def _add_bench(sub) -> None:
     p = sub.add_parser("bench", help="benchmarks: MSC at the paper's sizes and larger; MSS and FEM on the same models")
-    p.add_argument("--quick", action="store_true", help="skip the 100x lattice and the real-CT model")
+    p.add_argument("--quick", action="store_true", help="MSC only, without the 100x lattices (3 repeats)")
+    p.add_argument("--repeats", type=int, default=7, help="timed MSC solves per lattice (median reported; default 7)")
+    p.add_argument("--nonlinear", action="store_true", help="add the hyperelastic FEM to the reference table (slow)")
     p.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
 
 
 def _run_bench(args: argparse.Namespace) -> int:
-    from .msc import benchmark, format_benchmark
+    import platform
 
-    rows = benchmark(quick=args.quick)
-    print(format_benchmark(rows))
-    out = {"msc": rows}
+    from . import msc
+
+    warm = msc.warmup()
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} logical cores; "
+          f"MSC kernel warm-up (compile or load from cache) {warm:.2f} s")
+    rows = msc.benchmark(quick=args.quick) if args.quick else msc.benchmark(repeats=args.repeats)
+    print(msc.format_benchmark(rows))
+    out: dict = {"msc": rows, "msc_warmup_s": warm}
     if not args.quick:
-        from .reference.compare import benchmark_suite, format_suite
+        from .reference.compare import benchmark_suite, format_benchmark
 
-        suite = benchmark_suite()
-        print(format_suite(suite))
+        methods = ("msc", "mss", "mss_shear", "fem") + (("fem_nh",) if args.nonlinear else ())
+        suite = benchmark_suite(methods=methods)
+        print(format_benchmark(suite))
         out["reference"] = suite
     if args.json:
         from pathlib import Path
