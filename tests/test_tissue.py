@@ -304,7 +304,7 @@ def test_save_model_is_atomic(sphere_model, tmp_path, monkeypatch):
     def boom(*a, **k):
         raise RuntimeError("disk full")
 
-    monkeypatch.setattr(T, "_jsonable", boom)
+    monkeypatch.setattr(T, "jsonable", boom)
     with pytest.raises(RuntimeError):
         T.save_model(sphere_model, tmp_path / "m")
     assert not (tmp_path / "m").exists()

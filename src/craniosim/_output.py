@@ -1,6 +1,7 @@
-"""Atomic output: write into a temporary sibling, rename into place only on success.
+"""Output helpers: atomic files and folders, JSON-safe values.
 
-A failed command therefore never leaves partial output files.
+Atomic output writes into a temporary sibling and renames it into place only on
+success, so a failed command never leaves partial output files.
 """
 
 from __future__ import annotations
@@ -11,6 +12,8 @@ import shutil
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
+
+import numpy as np
 
 
 @contextlib.contextmanager
@@ -54,3 +57,22 @@ def atomic_file(path: str | os.PathLike) -> Iterator[Path]:
         tmp.unlink(missing_ok=True)
         raise
     os.replace(tmp, final)
+
+
+def jsonable(obj):
+    """A JSON-safe copy of ``obj`` (numpy scalars and arrays converted; unknown objects as strings)."""
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist())
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.floating):
+        return float(obj)
+    if obj is None or isinstance(obj, (bool, int, float, str)):
+        return obj
+    return str(obj)

@@ -117,17 +117,9 @@ class _Progress:
 
 
 def _write_json(path, data: dict) -> None:
-    path.write_text(json.dumps(data, indent=2, default=_json_default))
+    from ._output import jsonable
 
-
-def _json_default(x):
-    import numpy as np
-
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, np.generic):
-        return x.item()
-    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
+    path.write_text(json.dumps(jsonable(data), indent=2))
 
 
 # ---------------------------------------------------------------------------------------

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from ._output import atomic_dir
+from ._output import atomic_dir, jsonable
 from .plan import plan_to_dict
 from .render import render_animation, render_bone, render_result_views
 from .simulate import Result, animate
@@ -35,26 +35,10 @@ from .surface import Mesh, save_mesh
 MESH_FORMATS = (".stl", ".ply", ".obj", ".vtp")
 
 
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, (np.floating,)):
-        return float(x)
-    if isinstance(x, (np.bool_,)):
-        return bool(x)
-    return x
-
-
 def result_summary(result: Result) -> dict:
     """The machine-readable summary of a prediction (JSON-serialisable)."""
     m = result.model
-    return _jsonable(
+    return jsonable(
         {
             "craniosim_version": __version__,
             "plan": plan_to_dict(result.plan),
@@ -90,7 +74,7 @@ def write_result(result: Result, out_dir: str | Path, *, pictures: bool = True, 
     """
     summary = result_summary(result)
     if extra_summary:
-        summary.update(_jsonable(extra_summary))
+        summary.update(jsonable(extra_summary))
     t0 = time.perf_counter()
     with atomic_dir(out_dir) as tmp:
         mag = np.linalg.norm(result.displacement, axis=1)

@@ -88,6 +88,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ModelError
+from ._output import jsonable
 from .landmarks import Landmarks, check_landmarks, find_landmarks, region_masks, select_region
 from .segment import PIECE_NAMES, PIECE_NONE
 from .surface import Mesh, Surfaces
@@ -695,7 +696,7 @@ def model_summary(model: TissueModel) -> dict:
     out = {k: i[k] for k in keys if k in i}
     out["landmarks"] = model.landmarks.to_dict()
     out["layers"] = [l.to_dict() for l in model.layers]
-    return _jsonable(out)
+    return jsonable(out)
 
 
 def _largest_component(faces: np.ndarray, n: int) -> np.ndarray:
@@ -1001,25 +1002,8 @@ def build_model(volume, **options) -> TissueModel:
     timing = dict(model.info.get("timing_s", {}))
     timing.update({"segment": t1 - t0, "surfaces": t2 - t1, "tissue": t3 - t2, "total": t3 - t0})
     model.info["timing_s"] = timing
-    model.info["segmentation"] = _jsonable(getattr(seg, "info", {}))
+    model.info["segmentation"] = jsonable(getattr(seg, "info", {}))
     return model
-
-
-def _jsonable(obj):
-    """A JSON-safe copy (numpy scalars/arrays converted; unknown objects as strings)."""
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (np.floating,)):
-        return float(obj)
-    if obj is None or isinstance(obj, (bool, int, float, str)):
-        return obj
-    return str(obj)
 
 
 # ---------------------------------------------------------------------------------------
@@ -1099,7 +1083,7 @@ def save_model(model: TissueModel, directory) -> Path:
             "format": MODEL_FORMAT,
             "layers": [l.to_dict() for l in model.layers],
             "landmarks": model.landmarks.to_dict(),
-            "info": _jsonable(model.info),
+            "info": jsonable(model.info),
         }
         arrays["meta"] = np.array(json.dumps(meta))
         with open(tmp / "model.npz", "wb") as fh:

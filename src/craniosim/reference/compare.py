@@ -337,11 +337,11 @@ def render_difference(result: ComparisonResult, path, *, method: str = "msc", vi
 def write_comparison(result: ComparisonResult, out_dir, *, pictures: bool = True) -> dict[str, Path]:
     """Write ``comparison.json``, ``comparison.txt`` and (with ``pictures``) the MSC − FEM
     difference on the face from the front and in profile, atomically into ``out_dir``."""
-    from .._output import atomic_dir
+    from .._output import atomic_dir, jsonable
 
     written = {}
     with atomic_dir(out_dir) as tmp:
-        (tmp / "comparison.json").write_text(json.dumps(result.to_dict(), indent=2, default=_json_default))
+        (tmp / "comparison.json").write_text(json.dumps(jsonable(result.to_dict()), indent=2))
         (tmp / "comparison.txt").write_text(format_table(result) + "\n")
         names = ["comparison.json", "comparison.txt"]
         if pictures and "msc" in result.positions and result.model is not None:
@@ -352,14 +352,6 @@ def write_comparison(result: ComparisonResult, out_dir, *, pictures: bool = True
     for n in names:
         written[n] = Path(out_dir) / n
     return written
-
-
-def _json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    return str(o)
 
 
 # ----------------------------------------------------------------------------- benchmark
