@@ -12,7 +12,7 @@ import pytest
 from craniosim.cli import main
 from craniosim.plan import Move, Plan, preset
 from craniosim.segment import PIECE_MANDIBLE, PIECE_NONE
-from craniosim.simulate import boundary_conditions, simulate
+from craniosim.simulate import FOLLOW_MM, boundary_conditions, simulate
 from craniosim.tissue import face_regions
 
 
@@ -27,7 +27,7 @@ def test_boundary_conditions_of_a_setback(model):
     mand = bottom[np.asarray(model.attachment) == PIECE_MANDIBLE]
     free = bottom[np.asarray(model.attachment) == PIECE_NONE]
     assert set(mand.tolist()) <= set(bc.driven.tolist())
-    # second-pass nodes join the nearest attached node's segment within 10 mm, else stay free
+    # second-pass nodes join the nearest attached node's segment within FOLLOW_MM, else stay free
     followers = set(bc.driven.tolist()) - set(mand.tolist())
     assert followers <= set(free.tolist())
     assert np.allclose(bc.targets - model.nodes[bc.driven], [0.0, 6.0, 0.0])
@@ -36,8 +36,8 @@ def test_boundary_conditions_of_a_setback(model):
     from scipy.spatial import cKDTree
 
     dist, _ = cKDTree(model.nodes[attached]).query(model.nodes[free])
-    assert set(free[dist > 10.0].tolist()).isdisjoint(set(bc.constrained.tolist()) | set(bc.driven.tolist()))
-    assert set(free[dist <= 10.0].tolist()) <= set(bc.constrained.tolist()) | set(bc.driven.tolist())
+    assert set(free[dist > FOLLOW_MM].tolist()).isdisjoint(set(bc.constrained.tolist()) | set(bc.driven.tolist()))
+    assert set(free[dist <= FOLLOW_MM].tolist()) <= set(bc.constrained.tolist()) | set(bc.driven.tolist())
     assert bc.driven.size + bc.constrained.size <= bottom.size
 
 
@@ -186,3 +186,27 @@ def test_outputs_never_carry_identifying_dicom_fields(tmp_path):
             assert needle not in data, f"{needle!r} found in {f.name}"
     summary = json.loads((model_out / "summary.json").read_text()) if (model_out / "summary.json").exists() else {}
     assert "PatientName" not in json.dumps(summary)
+
+
+def test_real_ct_setback_gives_a_plausible_face(vhf_path):
+    """vhf_head_ct.nrrd, 6 mm mandibular setback: the chin and lower lip go back by a
+    sizeable fraction of the move, forehead and nose stay within 0.2 mm, every spring
+    ends within its limits, and no prism inverts except where the osteotomy tears it."""
+    from craniosim.tissue import build_model
+    from craniosim.volume import load_ct
+
+    model = build_model(load_ct(vhf_path))
+    res = simulate(model, preset("setback", 6))
+    regions = face_regions(model)
+    d = res.displacement[model.region_vertices]
+    assert np.median(d[regions["chin"], 1]) > 1.5  # posterior
+    z = model.nodes[: model.n_region, 2]
+    lower_lip = regions["lips"] & (z <= model.landmarks.lip_z)
+    assert np.median(d[lower_lip, 1]) > 1.0
+    for still in ("forehead", "nose"):
+        assert np.linalg.norm(d[regions[still]], axis=1).max() <= 0.2, still
+    p = res.stats["prisms"]
+    assert p["inverted_before"] == 0
+    assert p["inverted_after"] == p["inverted_across_cut"]
+    assert p["inverted_across_cut"] <= 0.1 * p["across_cut"]
+    assert res.stats["springs"]["outside_limits"] == 0

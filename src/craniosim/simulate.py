@@ -6,12 +6,16 @@ Boundary conditions (the contract between the tissue model and the solver):
   its target is the segment's rigid transform applied to its rest position;
 * a bone attachment node on bone that stays is constrained (never repositioned);
 * a second-pass node with no bone under it (``attachment == PIECE_NONE``) within
-  ``follow_mm`` (default 10 mm) of an attached bottom node belongs to that node's
+  ``follow_mm`` (default 15 mm) of an attached bottom node belongs to that node's
   segment (driven or constrained with it): its depth was only estimated, and the tissue
   just beyond a bone's edge (under the chin, at the mandibular border) is carried by
   that bone. Farther second-pass nodes are free and follow the tissue like any inner
-  node. (With every second-pass node free, the bottom triangles at the chin border,
-  half driven and half lagging, invert under a 6 mm setback on the phantom.)
+  node. (Free second-pass nodes next to driven ones lag behind them and turn the
+  prisms between them inside out; on vhf_head_ct.nrrd 15 mm leaves none such.)
+
+``stats["prisms"]["inverted_across_cut"]`` counts the inverted prisms whose bone
+triangle spans two segments that move differently (:func:`across_cut`): the osteotomy
+tears their bone face, which no placement of the tissue nodes can undo.
 
 The solve is stateless: every plan (and every animation frame) is solved from the
 rest state with the total bone transform.
@@ -45,6 +49,7 @@ class BoundaryConditions:
     segment_names: tuple[str, ...]
     face_segment: np.ndarray
     transforms: dict[str, np.ndarray]
+    node_segment: np.ndarray  # (V,) segment index of each bone attachment node, -1 free
 
 
 @dataclass(eq=False)
@@ -85,7 +90,7 @@ def _apply(m: np.ndarray, pts: np.ndarray) -> np.ndarray:
 
 
 #: Second-pass nodes this close (mm) to an attached bottom node follow its segment.
-FOLLOW_MM = 10.0
+FOLLOW_MM = 15.0
 
 
 def boundary_conditions(model: TissueModel, plan: Plan, *, force: bool = False, fraction: float = 1.0,
@@ -127,8 +132,29 @@ def boundary_conditions(model: TissueModel, plan: Plan, *, force: bool = False, 
     targets = np.concatenate(target_parts) if target_parts else np.zeros((0, 3))
     order = np.argsort(driven, kind="stable")
     return BoundaryConditions(
-        driven[order].astype(np.int64), targets[order], np.sort(constrained).astype(np.int64), resolved, names, face_seg, transforms
+        driven[order].astype(np.int64), targets[order], np.sort(constrained).astype(np.int64), resolved, names, face_seg,
+        transforms, node_seg,
     )
+
+
+def across_cut(model: TissueModel, bc: BoundaryConditions) -> np.ndarray:
+    """(P,) True for the prisms of the deepest tissue layer whose bone triangle spans two
+    segments that move differently (a moved one and a fixed one, or two moved ones): the
+    osteotomy itself tears such a prism's bone face."""
+    v = model.n_region
+    seg = bc.node_segment
+    moved = np.array([n in bc.transforms for n in bc.segment_names] + [False])
+    tri = model.prisms[:, 3:] - (model.n_node_layers - 1) * v
+    deep = model.prism_layer == model.n_node_layers - 2
+    tri = np.where(deep[:, None], tri, 0)
+    s = seg[tri]
+    is_moved = moved[s]  # a free node (-1) indexes the trailing False
+    fixed = (s >= 0) & ~is_moved
+    any_moved = is_moved.any(axis=1)
+    first = np.where(is_moved, s, np.iinfo(np.int64).max).min(axis=1)
+    last = np.where(is_moved, s, -1).max(axis=1)
+    two_moved = any_moved & (first != last)
+    return deep & ((any_moved & fixed.any(axis=1)) | two_moved)
 
 
 def moved_bone(model: TissueModel, bc: BoundaryConditions) -> tuple[Mesh, np.ndarray]:
@@ -200,11 +226,14 @@ def simulate(model: TissueModel, plan: Plan, *, force: bool = False) -> Result:
     bone_post, bone_seg = moved_bone(model, bc)
     vol_pre = prism_volumes(model.nodes, model.prisms)
     vol_post = prism_volumes(res.positions, model.prisms)
+    torn = across_cut(model, bc)
     stats = displacement_stats(disp, model)
     stats["prisms"] = {
         "total": int(model.prisms.shape[0]),
         "inverted_before": int(np.count_nonzero(vol_pre <= 0)),
         "inverted_after": int(np.count_nonzero(vol_post <= 0)),
+        "inverted_across_cut": int(np.count_nonzero((vol_post <= 0) & torn)),
+        "across_cut": int(np.count_nonzero(torn)),
         "volume_change_percent": float(100.0 * (vol_post.sum() / vol_pre.sum() - 1.0)) if vol_pre.sum() else 0.0,
     }
     stats["springs"] = {

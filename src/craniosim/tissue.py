@@ -67,7 +67,7 @@ Construction (:func:`build_tissue`)
 
 A bottom node whose attachment is ``PIECE_NONE`` (a second-pass node with no bone under
 it) has no bone of its own. When bone moves (:func:`craniosim.simulate.boundary_conditions`)
-it joins the segment of the nearest attached bottom node within 10 mm (the tissue just
+it joins the segment of the nearest attached bottom node within 15 mm (the tissue just
 past a bone's edge is carried by that bone) and is otherwise free: neither driven nor
 constrained, moved by the chain like any tissue node.
 
