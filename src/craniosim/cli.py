@@ -133,6 +133,8 @@ def _add_segment_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--shoulder-cut-z", type=float, metavar="Z", help="drop everything below this LPS z (mm)")
     g.add_argument("--mandible-plane", nargs=2, type=_triple, action="append", metavar=("POINT", "NORMAL"),
                    help="manual mandible split: bone on the NORMAL side of every such plane is mandible (repeatable)")
+    g.add_argument("--min-bone-mm3", type=float, default=1500.0, help="drop bone components smaller than this (default 1500 mm3)")
+    g.add_argument("--no-auto-mandible", action="store_true", help="do not split the mandible off automatically")
     g.add_argument("--skin-faces", type=int, default=10000, help="skin triangles after decimation (0: full resolution)")
     g.add_argument("--bone-faces", type=int, default=20000, help="bone triangles after decimation (0: full resolution)")
     g.add_argument("--smooth-iterations", type=int, default=20, help="non-shrinking smoothing iterations (default 20)")
@@ -144,6 +146,8 @@ def _segment_kwargs(args: argparse.Namespace) -> dict:
         "bone_hu": args.bone_hu,
         "shoulder_cut_z": args.shoulder_cut_z,
         "mandible_planes": args.mandible_plane,
+        "min_bone_mm3": args.min_bone_mm3,
+        "find_mandible": not args.no_auto_mandible,
     }
 
 
@@ -391,7 +395,8 @@ def _add_compare(sub) -> None:
     _add_plan_args(p)
     p.add_argument("--out", required=True, help="output folder (comparison.json, table, difference picture)")
     p.add_argument("--materials", metavar="FILE", help="override the model's per-layer materials (JSON)")
-    p.add_argument("--nonlinear", action="store_true", help="use the neo-Hookean FEM reference instead of linear elasticity")
+    p.add_argument("--nonlinear", action="store_true", help="use the hyperelastic FEM reference instead of linear elasticity")
+    p.add_argument("--no-pictures", action="store_true", help="skip the difference pictures")
 
 
 def _run_compare(args: argparse.Namespace) -> int:
@@ -402,7 +407,7 @@ def _run_compare(args: argparse.Namespace) -> int:
     prog("solving MSC, MSS and FEM")
     result = compare(model, _plan(args), nonlinear=args.nonlinear, force=args.force)
     prog("writing the comparison")
-    write_comparison(result, args.out)
+    write_comparison(result, args.out, pictures=not args.no_pictures)
     prog.done()
     if not args.quiet:
         print(format_table(result))
@@ -415,6 +420,8 @@ def _add_calibrate(sub) -> None:
     p.add_argument("--out", required=True, help="parameter file to write (JSON; accepted by build/simulate --materials)")
     p.add_argument("--train", nargs="+", default=None, metavar="PRESET[:AMOUNT]", help="training plans (default: a built-in set)")
     p.add_argument("--test", nargs="+", default=None, metavar="PRESET[:AMOUNT]", help="held-out plans (default: a built-in set)")
+    p.add_argument("--params", default="alpha,beta,d_max", help="parameters to fit per layer (of alpha,beta,d_max,s_max,c_max)")
+    p.add_argument("--nonlinear", action="store_true", help="fit to the hyperelastic FEM instead of linear elasticity")
 
 
 def _plans_arg(items):
@@ -435,7 +442,8 @@ def _run_calibrate(args: argparse.Namespace) -> int:
     prog = _Progress(args.quiet)
     model = _load_model_arg(args)
     prog("calibrating against FEM")
-    result = calibrate(model, _plans_arg(args.train), _plans_arg(args.test))
+    params = tuple(p.strip() for p in args.params.split(",") if p.strip())
+    result = calibrate(model, _plans_arg(args.train), _plans_arg(args.test), params=params, nonlinear=args.nonlinear)
     write_calibration(result, args.out)
     prog.done()
     if not args.quiet:

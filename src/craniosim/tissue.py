@@ -972,7 +972,7 @@ def build_tissue(
     )
 
 
-_SEGMENT_KEYS = ("skin_hu", "bone_hu", "shoulder_cut_z", "mandible_planes")
+_SEGMENT_KEYS = ("skin_hu", "bone_hu", "shoulder_cut_z", "mandible_planes", "min_bone_mm3", "find_mandible")
 _SURFACE_KEYS = ("skin_faces", "bone_faces", "smooth_iterations")
 
 
@@ -980,7 +980,7 @@ def build_model(volume, **options) -> TissueModel:
     """The whole pipeline CT volume -> :class:`TissueModel`.
 
     Runs ``segment.segment`` (options ``skin_hu``, ``bone_hu``, ``shoulder_cut_z``,
-    ``mandible_planes``), ``surface.extract_surfaces`` (``skin_faces``, ``bone_faces``,
+    ``mandible_planes``, ``min_bone_mm3``, ``find_mandible``), ``surface.extract_surfaces`` (``skin_faces``, ``bone_faces``,
     ``smooth_iterations``) and :func:`build_tissue` (every other option; ``volume`` is
     passed on for ``patient_layers``). Stage timings in ``info["timing_s"]``.
     """
