@@ -108,6 +108,9 @@ def boundary_conditions(model: TissueModel, plan: Plan, *, force: bool = False, 
     face_seg = np.full(model.bone.n_faces, -1, dtype=np.int64)
     for i, name in enumerate(names):
         face_seg[masks[name]] = i
+    for mv in resolved.moves:
+        if not masks[mv.segment].any():
+            raise PlanError(f"segment {mv.segment!r} has no bone in this model (was the mandible found?)")
     transforms = {m.segment: move_matrix(m, points, fraction) for m in resolved.moves}
     bone_nodes = model.bone_nodes
     bf = np.asarray(model.bone_face)
