@@ -356,17 +356,18 @@ def _run_simulate(args: argparse.Namespace) -> int:
 def _add_demo(sub) -> None:
     p = sub.add_parser("demo", help="phantom -> model -> 6 mm mandibular setback -> pictures and report")
     p.add_argument("--out", default="demo_out", help="output folder (default demo_out)")
-    p.add_argument("--preset", default="setback", help="the operation (default setback)")
+    from .plan import PRESETS
+
+    p.add_argument("--preset", default="setback", choices=PRESETS, help="the operation (default setback)")
     p.add_argument("--amount", type=float, default=6.0, help="size of the move (default 6 mm)")
 
 
 def _run_demo(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from .phantom import make_phantom
     from .plan import preset
     from .tissue import build_model, save_model
-
-    from .phantom import make_phantom
 
     prog = _Progress(args.quiet)
     t0 = time.perf_counter()
