@@ -18,7 +18,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from . import __version__
-from .errors import CraniosimError
+from .errors import CraniosimError, PlanError
 
 log = logging.getLogger("craniosim")
 
@@ -433,7 +433,11 @@ def _plans_arg(items):
     plans = []
     for it in items:
         name, _, amount = it.partition(":")
-        plans.append(preset(name, float(amount) if amount else None))
+        try:
+            size = float(amount) if amount else None
+        except ValueError:
+            raise PlanError(f"plan {it!r}: the amount after ':' must be a number") from None
+        plans.append(preset(name, size))
     return plans
 
 
