@@ -210,3 +210,24 @@ def test_real_ct_setback_gives_a_plausible_face(vhf_path):
     assert p["inverted_after"] == p["inverted_across_cut"]
     assert p["inverted_across_cut"] <= 0.1 * p["across_cut"]
     assert res.stats["springs"]["outside_limits"] == 0
+
+
+def test_skin_outside_the_region_is_blended(model):
+    """Skin just outside the modelled region follows it smoothly (harmonic extension,
+    within BLEND_MM); skin farther away does not move."""
+    from scipy.spatial import cKDTree
+
+    from craniosim.simulate import BLEND_MM
+
+    res = simulate(model, preset("mouth_opening", 10))
+    mag = np.linalg.norm(res.displacement, axis=1)
+    outside = np.ones(model.skin.n_vertices, dtype=bool)
+    outside[model.region_vertices] = False
+    dist, _ = cKDTree(model.skin.vertices[model.region_vertices]).query(model.skin.vertices[outside])
+    near, far = dist <= BLEND_MM, dist > BLEND_MM
+    assert np.all(mag[outside][far] == 0.0)
+    assert mag[outside][near].max() > 0.5
+    # maximum principle: the extension never exceeds the region's largest displacement
+    assert mag[outside].max() <= mag[model.region_vertices].max() + 1e-9
+    # region vertices sit exactly at the solved skin nodes
+    np.testing.assert_allclose(res.skin_post.vertices[model.region_vertices], res.positions[model.skin_nodes], rtol=0, atol=1e-9)

@@ -36,7 +36,7 @@ import numpy as np
 from . import msc
 from .errors import CraniosimError, PlanError
 from .plan import DIRECTIONS, Move, Plan, SegmentSpec, move_matrix, named_points, plan_to_dict, preset, resolve, validate
-from .simulate import boundary_conditions, model_lattice, moved_bone
+from .simulate import boundary_conditions, model_blend, model_lattice, moved_bone
 from .surface import Mesh, vertex_normals
 from .tissue import TissueModel
 
@@ -139,6 +139,7 @@ class PlannerSession:
         vseg[self._bone_rest.faces.ravel()] = np.repeat(self.bone_face_segment, 3)
         self._bone_vertex = {n: np.flatnonzero(vseg == i) for i, n in enumerate(self.segment_names)}
         self._lattice = model_lattice(model)
+        self._blend = model_blend(model)
         self._skin_rest = model.skin.vertices
         self._region = np.asarray(model.region_vertices)
         self._skin_nodes = model.skin_nodes
@@ -241,7 +242,8 @@ class PlannerSession:
     def update(self) -> PlannerUpdate:
         """Solve the current state: ``(skin, bone, |displacement| (n_skin,), solve seconds)``.
 
-        The skin is the full skin mesh (region vertices at the solved skin nodes), the
+        The skin is the full skin mesh as ``simulate.skin_after`` makes it (the region at
+        the solved skin nodes, the skin just outside it blended); the
         bone the moved bone with each segment a separate part (as ``moved_bone`` makes it).
         """
         t0 = time.perf_counter()
@@ -251,10 +253,9 @@ class PlannerSession:
         t2 = time.perf_counter()
         if not np.all(np.isfinite(res.positions)):
             raise PlanError("the solve produced non-finite positions; check the plan's moves")
-        skin = self._skin_rest.copy()
-        skin[self._region] = res.positions[self._skin_nodes]
-        mag = np.zeros(skin.shape[0])
-        mag[self._region] = np.linalg.norm(skin[self._region] - self._skin_rest[self._region], axis=1)
+        disp = self._blend.apply(res.positions[self._skin_nodes] - self._skin_rest[self._region])
+        skin = self._skin_rest + disp
+        mag = np.linalg.norm(disp, axis=1)
         bone = self._bone_rest.vertices.copy()
         for n, m in tr.items():
             idx = self._bone_vertex[n]

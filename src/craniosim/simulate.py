@@ -13,6 +13,10 @@ Boundary conditions (the contract between the tissue model and the solver):
   node. (Free second-pass nodes next to driven ones lag behind them and turn the
   prisms between them inside out; on vhf_head_ct.nrrd 15 mm leaves none such.)
 
+Only the region's skin is modelled; the skin just outside it (within ``BLEND_MM``) is
+carried along smoothly by :class:`SkinBlend` so the face shows no step at the region's
+edge, and the skin beyond does not move.
+
 ``stats["prisms"]["inverted_across_cut"]`` counts the inverted prisms whose bone
 triangle spans two segments that move differently (:func:`across_cut`): the osteotomy
 tears their bone face, which no placement of the tissue nodes can undo.
@@ -182,11 +186,80 @@ def moved_bone(model: TissueModel, bc: BoundaryConditions) -> tuple[Mesh, np.nda
     return mesh, np.concatenate(seg)
 
 
+#: Skin outside the modelled region within this distance (mm) is blended (see SkinBlend).
+BLEND_MM = 20.0
+
+
+@dataclass(eq=False)
+class SkinBlend:
+    """Carry the region's skin displacement smoothly onto the skin just outside it.
+
+    Only the region's skin is modelled; the rest of the skin does not move. Left alone,
+    the skin would step at the region's edge (under the chin after a mouth opening, for
+    instance). The skin vertices outside the region but within ``blend_mm`` of it get
+    the harmonic extension of the displacement (the graph Laplacian of the skin mesh is
+    zero there), with the region's displacement on one side and zero beyond
+    ``blend_mm`` on the other. The factorisation is done once per model; each
+    application is two triangular solves. Displacement statistics use the region only.
+    """
+
+    n_vertices: int
+    region: np.ndarray
+    free: np.ndarray
+    coupling: object  # (F, V) sparse: adjacency from the free vertices to the region
+    lu: object  # splu of the Laplacian restricted to the free vertices
+
+    def apply(self, region_displacement: np.ndarray) -> np.ndarray:
+        """(n, 3) skin displacement from the (V, 3) displacement of the region vertices."""
+        out = np.zeros((self.n_vertices, 3))
+        out[self.region] = region_displacement
+        if self.free.size:
+            out[self.free] = self.lu.solve(np.asarray(self.coupling @ region_displacement))
+        return out
+
+
+def skin_blend(skin: Mesh, region: np.ndarray, blend_mm: float = BLEND_MM) -> SkinBlend:
+    """The :class:`SkinBlend` of a skin mesh and its modelled region (vertex indices)."""
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import splu
+
+    n = skin.n_vertices
+    region = np.asarray(region, dtype=np.int64)
+    outside = np.ones(n, dtype=bool)
+    outside[region] = False
+    free = np.zeros(0, dtype=np.int64)
+    if blend_mm > 0 and region.size and outside.any():
+        dist, _ = cKDTree(skin.vertices[region]).query(skin.vertices[outside], distance_upper_bound=blend_mm)
+        free = np.flatnonzero(outside)[np.isfinite(dist)]
+    if free.size == 0:
+        return SkinBlend(n, region, free, None, None)
+    f = skin.faces
+    i = np.concatenate([f[:, 0], f[:, 1], f[:, 2], f[:, 1], f[:, 2], f[:, 0]])
+    j = np.concatenate([f[:, 1], f[:, 2], f[:, 0], f[:, 0], f[:, 1], f[:, 2]])
+    adj = sp.csr_matrix((np.ones(i.size), (i, j)), shape=(n, n))
+    adj.data[:] = 1.0  # an edge shared by two faces counts once
+    lap = (sp.diags(np.asarray(adj.sum(axis=1)).ravel()) - adj).tocsr()
+    lff = lap[free][:, free] + sp.identity(free.size) * 1e-9
+    return SkinBlend(n, region, free, adj[free][:, region].tocsr(), splu(lff.tocsc()))
+
+
+_BLENDS: "weakref.WeakKeyDictionary[TissueModel, SkinBlend]" = weakref.WeakKeyDictionary()
+
+
+def model_blend(model: TissueModel) -> SkinBlend:
+    """The :class:`SkinBlend` of a model's skin (built once per model object, then reused)."""
+    blend = _BLENDS.get(model)
+    if blend is None:
+        blend = skin_blend(model.skin, model.region_vertices)
+        _BLENDS[model] = blend
+    return blend
+
+
 def skin_after(model: TissueModel, positions: np.ndarray) -> Mesh:
-    """The full skin mesh with the region's vertices moved to the solved skin nodes."""
-    v = model.skin.vertices.copy()
-    v[model.region_vertices] = positions[model.skin_nodes]
-    return Mesh(v, model.skin.faces)
+    """The full skin mesh after a solve: the region's vertices at the solved skin nodes,
+    the skin just outside the region blended (:class:`SkinBlend`), the rest unmoved."""
+    region_disp = positions[model.skin_nodes] - model.skin.vertices[model.region_vertices]
+    return Mesh(model.skin.vertices + model_blend(model).apply(region_disp), model.skin.faces)
 
 
 def displacement_stats(displacement: np.ndarray, model: TissueModel) -> dict:
