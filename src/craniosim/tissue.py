@@ -126,16 +126,17 @@ class Material:
         return {f.name: float(getattr(self, f.name)) for f in dataclasses.fields(self)}
 
 
-# Default materials. The MSC parameters are engineering choices ordering the layers by
-# stiffness (skin stiffest and most rigid-like, fat the softest, muscle/SMAS in between);
-# they are not calibrated (see the FEM reference for calibration). The elastic constants
+# Default materials. The MSC parameters are engineering choices, tuned as described
+# below the layer constants: the layer on the bone (muscle/SMAS) follows it nearly
+# rigidly, the loose layers above it (fat) are elastic, the skin in between. The
+# hard limits s_max/c_max are most generous in fat, tightest in the dermis. The elastic constants
 # are order-of-magnitude values: the ArtiSynth face model uses E ~ 15 kPa, nu ~ 0.49 for
 # the bulk facial tissue; dermis is an order of magnitude stiffer than subcutaneous fat;
 # all soft tissue is nearly incompressible (nu -> 0.5); we use nu = 0.45 because linear
 # tetrahedra lock as nu approaches 0.5 (and CG needs 2-6x more iterations at 0.49).
-DERMIS = Material(alpha=0.7, beta=4.0, d_max=0.15, s_max=0.25, c_max=0.2, youngs_kpa=100.0, poisson=0.45)
-FAT = Material(alpha=0.3, beta=2.0, d_max=0.4, s_max=0.5, c_max=0.4, youngs_kpa=5.0, poisson=0.45)
-MUSCLE = Material(alpha=0.5, beta=3.0, d_max=0.3, s_max=0.4, c_max=0.3, youngs_kpa=15.0, poisson=0.45)
+DERMIS = Material(alpha=0.5, beta=5.0, d_max=0.15, s_max=0.25, c_max=0.2, youngs_kpa=100.0, poisson=0.45)
+FAT = Material(alpha=0.2, beta=5.0, d_max=0.4, s_max=0.5, c_max=0.4, youngs_kpa=5.0, poisson=0.45)
+MUSCLE = Material(alpha=0.9, beta=5.0, d_max=0.3, s_max=0.4, c_max=0.3, youngs_kpa=15.0, poisson=0.45)
 #: The paper's outer tissue layer (dermis and subcutaneous fat together): elastic.
 SUPERFICIAL = Material(alpha=0.2, beta=5.0, d_max=0.3, s_max=0.4, c_max=0.3, youngs_kpa=15.0, poisson=0.45)
 #: The paper's inner tissue layer (SMAS and muscle down to the periosteum): attached to
@@ -151,7 +152,10 @@ DEEP = Material(alpha=0.9, beta=5.0, d_max=0.3, s_max=0.3, c_max=0.3, youngs_kpa
 # layer rigid and the superficial one nearly so, and under a 6 mm setback on vhf moves
 # the nose by 2.9 mm and the forehead by 1.0 mm: the bonded FEM block drags the whole
 # face, which a mandibular setback does not do clinically. So the fitted values ship as
-# a parameter file for ``--materials``, not as the defaults.
+# a parameter file for ``--materials``, not as the defaults. The same rule sets the
+# layers of 4+ node-layer models (dermis alpha 0.5, fat 0.2, muscle 0.9, beta 5): on vhf
+# the 6 mm setback then moves the nose by 0.09 mm (0.37 mm with the earlier alpha 0.7 /
+# 0.3 / 0.5, beta 4 / 2 / 3) and inverts 4 prisms, all across the cut (14 before).
 
 
 @dataclass(frozen=True)
