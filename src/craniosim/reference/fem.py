@@ -147,17 +147,18 @@ def prisms_to_tets(prisms: np.ndarray, nodes: np.ndarray | None = None) -> tuple
     return tets, tet_prism
 
 
-def _check_bc(n_nodes: int, driven, targets, constrained) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def check_boundary(n_nodes: int, driven, targets, constrained, solver: str = "FEM") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Validated (driven, targets, constrained) arrays for a reference solve of ``n_nodes``."""
     driven = np.asarray(driven, dtype=np.int64).reshape(-1)
     targets = np.asarray(targets, dtype=np.float64).reshape(-1, 3)
     constrained = np.asarray(constrained, dtype=np.int64).reshape(-1)
     if targets.shape[0] != driven.shape[0]:
-        raise SolverError(f"FEM: {driven.shape[0]} driven nodes but {targets.shape[0]} targets")
+        raise SolverError(f"{solver}: {driven.shape[0]} driven nodes but {targets.shape[0]} targets")
     for name, idx in (("driven", driven), ("constrained", constrained)):
         if idx.size and (idx.min() < 0 or idx.max() >= n_nodes):
-            raise SolverError(f"FEM: {name} node index out of range 0..{n_nodes - 1}")
+            raise SolverError(f"{solver}: {name} node index out of range 0..{n_nodes - 1}")
     if not np.all(np.isfinite(targets)):
-        raise SolverError("FEM: targets contain NaN or infinity")
+        raise SolverError(f"{solver}: targets contain NaN or infinity")
     return driven, targets, constrained
 
 
@@ -208,7 +209,7 @@ def solve_fem(
         raise SolverError("FEM: a prism's layer has no Young's modulus / Poisson ratio")
     if np.any(e_layer <= 0) or np.any(nu_layer <= -1.0) or np.any(nu_layer >= 0.5):
         raise SolverError("FEM: need E > 0 and -1 < Poisson ratio < 0.5 for every layer")
-    driven, targets, constrained = _check_bc(n_nodes, driven, targets, constrained)
+    driven, targets, constrained = check_boundary(n_nodes, driven, targets, constrained)
 
     tets, tet_prism = prisms_to_tets(prisms)
     vol = tet_volumes(p, tets)

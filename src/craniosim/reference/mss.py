@@ -29,6 +29,7 @@ import numpy as np
 from numba import njit
 
 from ..errors import SolverError
+from .fem import check_boundary
 
 __all__ = ["MSSResult", "shear_springs", "solve_mss", "solve_mss_model", "spring_forces", "spring_stiffness"]
 
@@ -137,16 +138,7 @@ def solve_mss(
         raise SolverError("MSS: spring node index out of range")
     if np.any(k < 0) or not np.all(np.isfinite(k)):
         raise SolverError("MSS: spring stiffness must be finite and non-negative")
-    driven = np.asarray(driven, dtype=np.int64).reshape(-1)
-    targets = np.asarray(targets, dtype=np.float64).reshape(-1, 3)
-    constrained = np.asarray(constrained, dtype=np.int64).reshape(-1)
-    if targets.shape[0] != driven.shape[0]:
-        raise SolverError(f"MSS: {driven.shape[0]} driven nodes but {targets.shape[0]} targets")
-    for name, idx in (("driven", driven), ("constrained", constrained)):
-        if idx.size and (idx.min() < 0 or idx.max() >= n):
-            raise SolverError(f"MSS: {name} node index out of range 0..{n - 1}")
-    if not np.all(np.isfinite(targets)):
-        raise SolverError("MSS: targets contain NaN or infinity")
+    driven, targets, constrained = check_boundary(n, driven, targets, constrained, solver="MSS")
 
     x = x0.copy() if initial is None else np.asarray(initial, dtype=np.float64).reshape(n, 3).copy()
     x[constrained] = x0[constrained]
