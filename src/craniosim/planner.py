@@ -138,7 +138,7 @@ class PlannerSession:
         vseg = np.full(self._bone_rest.n_vertices, -1, dtype=np.int64)
         vseg[self._bone_rest.faces.ravel()] = np.repeat(self.bone_face_segment, 3)
         self._bone_vertex = {n: np.flatnonzero(vseg == i) for i, n in enumerate(self.segment_names)}
-        self._lattice = model_lattice(model)
+        self._lattice = model_lattice(model)  # also loads the compiled kernels
         self._blend = model_blend(model)
         self._skin_rest = model.skin.vertices
         self._region = np.asarray(model.region_vertices)

@@ -81,9 +81,11 @@ _LATTICES: "weakref.WeakKeyDictionary[TissueModel, msc.Lattice]" = weakref.WeakK
 
 
 def model_lattice(model: TissueModel) -> msc.Lattice:
-    """The MSC lattice of a model (built once per model object, then reused)."""
+    """The MSC lattice of a model (built once per model object, then reused; the first
+    call also loads the compiled kernels)."""
     lat = _LATTICES.get(model)
     if lat is None:
+        msc.warmup()  # compile or load the kernels here, so solve timings are warm solves
         lat = msc.make_lattice(model.nodes, model.springs, rest=model.spring_rest, **model.spring_material_arrays())
         _LATTICES[model] = lat
     return lat
