@@ -192,6 +192,11 @@ def rotation_matrix(axis: np.ndarray, degrees: float) -> np.ndarray:
     return np.eye(3) + math.sin(t) * k + (1 - math.cos(t)) * (k @ k)
 
 
+def apply_transform(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Apply a 4 x 4 rigid transform to (n, 3) points."""
+    return points @ matrix[:3, :3].T + matrix[:3, 3]
+
+
 def move_matrix(move: Move, points: dict[str, np.ndarray], fraction: float = 1.0) -> np.ndarray:
     """The 4 x 4 rigid transform of ``move`` (or of the given fraction of it)."""
     r = rotation_matrix(_axis(move.axis, points, f"move of {move.segment!r}"), fraction * move.rotation_deg)

@@ -35,7 +35,7 @@ import numpy as np
 
 from . import msc
 from .errors import CraniosimError, PlanError
-from .plan import DIRECTIONS, Move, Plan, SegmentSpec, move_matrix, named_points, plan_to_dict, preset, resolve, validate
+from .plan import DIRECTIONS, Move, Plan, SegmentSpec, apply_transform, move_matrix, named_points, plan_to_dict, preset, resolve, validate
 from .simulate import boundary_conditions, model_blend, model_lattice, moved_bone
 from .surface import Mesh, vertex_normals
 from .tissue import TissueModel
@@ -45,11 +45,6 @@ DOFS = ("anterior", "superior", "left", "rotation_deg")
 #: Slider ranges (mm for translations, degrees for the rotation); within plan.validate's bounds.
 DOF_RANGES = {"anterior": (-10.0, 10.0), "superior": (-10.0, 10.0), "left": (-10.0, 10.0), "rotation_deg": (-10.0, 30.0)}
 DOF_LABELS = {"anterior": "anterior (mm)", "superior": "superior (mm)", "left": "left (mm)", "rotation_deg": "rotation (deg)"}
-
-
-def _apply(m: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    # the same expression as simulate._apply, so the targets are bit-identical
-    return pts @ m[:3, :3].T + m[:3, 3]
 
 
 @dataclass
@@ -231,7 +226,7 @@ class PlannerSession:
         """``(driven, targets, constrained, transforms)`` of the current state (as simulate builds them)."""
         tr = self.transforms()
         drv = [self._seg_nodes[n] for n in self.segment_names if n in tr]
-        tgt = [_apply(tr[n], self._seg_rest[n]) for n in self.segment_names if n in tr]
+        tgt = [apply_transform(tr[n], self._seg_rest[n]) for n in self.segment_names if n in tr]
         con = [self._seg_nodes[n] for n in self.segment_names if n not in tr]
         driven = np.concatenate(drv) if drv else np.zeros(0, dtype=np.int64)
         targets = np.concatenate(tgt) if tgt else np.zeros((0, 3))
@@ -259,7 +254,7 @@ class PlannerSession:
         bone = self._bone_rest.vertices.copy()
         for n, m in tr.items():
             idx = self._bone_vertex[n]
-            bone[idx] = _apply(m, self._bone_rest.vertices[idx])
+            bone[idx] = apply_transform(m, self._bone_rest.vertices[idx])
         out = PlannerUpdate(Mesh(skin, self.model.skin.faces), Mesh(bone, self._bone_rest.faces), mag, t2 - t1)
         self.timings.append((t2 - t1, time.perf_counter() - t0))
         return out

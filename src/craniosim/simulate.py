@@ -36,7 +36,7 @@ from scipy.spatial import cKDTree
 
 from . import msc
 from .errors import PlanError
-from .plan import Plan, move_matrix, named_points, resolve, segment_faces, validate
+from .plan import Plan, apply_transform, move_matrix, named_points, resolve, segment_faces, validate
 from .segment import PIECE_NONE
 from .surface import Mesh, submesh
 from .tissue import TissueModel, face_regions, prism_volumes
@@ -91,10 +91,6 @@ def model_lattice(model: TissueModel) -> msc.Lattice:
     return lat
 
 
-def _apply(m: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    return pts @ m[:3, :3].T + m[:3, 3]
-
-
 #: Second-pass nodes this close (mm) to an attached bottom node follow its segment.
 FOLLOW_MM = 15.0
 
@@ -127,14 +123,14 @@ def boundary_conditions(model: TissueModel, plan: Plan, *, force: bool = False, 
         dist, near = cKDTree(model.nodes[bone_nodes[held]]).query(model.nodes[bone_nodes[loose]])
         close = dist <= follow_mm
         node_seg[loose[close]] = node_seg[held[near[close]]]
-    driven_parts, target_parts, constrained = [], [], np.zeros(0, dtype=np.int64)
+    driven_parts, target_parts = [], []
     moved = np.zeros(node_seg.shape, dtype=bool)
     for i, name in enumerate(names):
         sel = node_seg == i
         if name in transforms and sel.any():
             nodes = bone_nodes[sel]
             driven_parts.append(nodes)
-            target_parts.append(_apply(transforms[name], model.nodes[nodes]))
+            target_parts.append(apply_transform(transforms[name], model.nodes[nodes]))
             moved |= sel
     constrained = bone_nodes[(node_seg >= 0) & ~moved]
     driven = np.concatenate(driven_parts) if driven_parts else np.zeros(0, dtype=np.int64)
@@ -178,7 +174,7 @@ def moved_bone(model: TissueModel, bc: BoundaryConditions) -> tuple[Mesh, np.nda
             continue
         part = submesh(model.bone, mask)
         if name in bc.transforms:
-            part = Mesh(_apply(bc.transforms[name], part.vertices), part.faces)
+            part = Mesh(apply_transform(bc.transforms[name], part.vertices), part.faces)
         parts.append(part)
         seg.append(np.full(part.n_faces, i, dtype=np.int64))
     if not parts:
@@ -287,8 +283,8 @@ def displacement_stats(displacement: np.ndarray, model: TissueModel) -> dict:
 def simulate(model: TissueModel, plan: Plan, *, force: bool = False) -> Result:
     """Predict the post-operative face for ``plan`` with the mass-spring chain.
 
-    >>> from craniosim.plan import preset
-    >>> # result = simulate(model, preset("setback", 6)); result.stats["overall"]["max"]
+    Example: ``simulate(build_model(make_phantom().volume), preset("setback", 6))``;
+    ``result.stats["chin"]["mean"]`` is then the chin's mean skin displacement in mm.
     """
     t0 = time.perf_counter()
     bc = boundary_conditions(model, plan, force=force)
