@@ -34,7 +34,8 @@ from .errors import ModelError
 from .plan import Plan, preset
 from .tissue import TissueModel
 
-__all__ = ["STANDARD_PLANS", "ValidationRow", "ValidationResult", "citation", "landmark_movements", "standard_plans",
+__all__ = ["STANDARD_PLANS", "LandmarkProbe", "PreparedValidation", "ValidationRow", "ValidationResult", "citation",
+           "landmark_movements", "landmark_probe", "prepare_validation", "standard_plans",
            "validate"]
 
 #: The standard plan set: (operation of the ratio table, preset, amount, preset parameters).
@@ -312,14 +313,15 @@ class ValidationResult:
 # measuring
 
 
-def _predict(model: TissueModel, plan: Plan, engine, force: bool):
-    """(setup, skin displacement (n_skin, 3), stats, seconds) of one plan."""
+def _predict(model: TissueModel, plan: Plan, engine, force: bool, setup=None):
+    """(setup, skin displacement (n_skin, 3), stats, seconds) of one plan (``setup``: already resolved)."""
     from .simulate import simulate, skin_after
     from .surgery import surgery_setup
 
     t0 = time.perf_counter()
     if callable(engine):
-        setup = surgery_setup(model, plan, force=force)
+        if setup is None:
+            setup = surgery_setup(model, plan, force=force)
         positions = np.asarray(engine(model, setup), dtype=np.float64)
         skin = skin_after(model, positions)
         return setup, skin.vertices - model.skin.vertices, {}, time.perf_counter() - t0
@@ -355,6 +357,105 @@ def _hard_moves(setup, points: np.ndarray) -> np.ndarray:
     return out
 
 
+@dataclass(eq=False)
+class LandmarkProbe:
+    """How the landmarks of one plan are measured, found once (what does not depend on the solve).
+
+    Attributes
+    ----------
+    names : list of str
+        The landmarks, in order.
+    tissue : dict of str to str
+        Name -> ``"hard"`` or ``"soft"``.
+    before : dict of str to numpy.ndarray
+        Name -> position before the operation (mm).
+    hard_moves : dict of str to numpy.ndarray
+        Hard landmark -> its rigid movement with the segment of its nearest bone face (mm).
+    soft : list of str
+        The soft landmarks (rows of ``faces``, ``bary``, ``in_region``).
+    faces, bary : numpy.ndarray
+        (S, 3) skin vertices of the nearest skin triangle of each soft landmark and the
+        landmark's barycentric weights on it.
+    in_region : numpy.ndarray
+        (S,) whether that triangle lies on the modelled skin region.
+    anterior, superior : numpy.ndarray
+        The head frame's axes.
+    """
+
+    names: list
+    tissue: dict
+    before: dict
+    hard_moves: dict
+    soft: list
+    faces: np.ndarray
+    bary: np.ndarray
+    in_region: np.ndarray
+    anterior: np.ndarray
+    superior: np.ndarray
+
+    def movements(self, displacement: np.ndarray) -> dict[str, dict]:
+        """Where each landmark goes for a predicted skin displacement (see :func:`landmark_movements`).
+
+        Parameters
+        ----------
+        displacement : numpy.ndarray
+            (n_skin, 3) predicted displacement of every skin vertex (mm).
+
+        Returns
+        -------
+        dict of str to dict
+            As :func:`landmark_movements`.
+        """
+        moves = dict(self.hard_moves)
+        region = {}
+        if self.soft:
+            dv = (np.asarray(displacement)[self.faces] * self.bary[:, :, None]).sum(axis=1)
+            moves.update(zip(self.soft, dv))
+            region = dict(zip(self.soft, self.in_region))
+        out: dict[str, dict] = {}
+        for n in self.names:
+            d = np.asarray(moves[n], dtype=np.float64)
+            out[n] = {"tissue": self.tissue[n], "before": self.before[n], "after": self.before[n] + d, "change": d,
+                      "change_mm": float(np.linalg.norm(d)), "sagittal_mm": float(d @ self.anterior),
+                      "vertical_mm": float(d @ self.superior), "in_region": bool(region.get(n, True))}
+        return out
+
+
+def landmark_probe(model: TissueModel, setup, names=None) -> LandmarkProbe:
+    """The measuring of the landmarks of one plan, prepared once for many predictions.
+
+    Parameters
+    ----------
+    model : TissueModel
+        A model with ``cephalometry``.
+    setup : SurgerySetup
+        The plan resolved on it (:func:`craniosim.surgery.surgery_setup`).
+    names : iterable of str, optional
+        The landmarks (default: every one found).
+
+    Returns
+    -------
+    LandmarkProbe
+        Its :meth:`~LandmarkProbe.movements` equals :func:`landmark_movements` for any displacement.
+    """
+    from .cephalometry import LANDMARKS
+
+    ceph = model.cephalometry
+    pos = ceph.positions()
+    names = [n for n in (pos if names is None else names) if n in pos]
+    hard = [n for n in names if LANDMARKS[n][1] == "hard"]
+    soft = [n for n in names if LANDMARKS[n][1] == "soft"]
+    hard_moves = dict(zip(hard, _hard_moves(setup, np.array([pos[n] for n in hard])))) if hard else {}
+    if soft:
+        faces, bary, in_region = _skin_sampler(model, np.array([pos[n] for n in soft]))
+    else:
+        faces, bary, in_region = np.zeros((0, 3), dtype=np.int64), np.zeros((0, 3)), np.zeros(0, dtype=bool)
+    return LandmarkProbe(names=names, tissue={n: LANDMARKS[n][1] for n in names}, before={n: pos[n] for n in names},
+                         hard_moves=hard_moves, soft=soft, faces=faces, bary=bary, in_region=in_region,
+                         anterior=np.asarray(ceph.frame.anterior, dtype=np.float64),
+                         superior=np.asarray(ceph.frame.superior, dtype=np.float64))
+
+
 def landmark_movements(model: TissueModel, setup, displacement: np.ndarray, names=None) -> dict[str, dict]:
     """Where each cephalometric landmark goes in a prediction.
 
@@ -380,34 +481,80 @@ def landmark_movements(model: TissueModel, setup, displacement: np.ndarray, name
         ``change_mm`` (length), ``sagittal_mm`` / ``vertical_mm`` (along the head frame's
         anterior / superior axes) and ``in_region`` (soft: on the modelled skin).
     """
-    from .cephalometry import LANDMARKS
+    return landmark_probe(model, setup, names).movements(displacement)
 
-    ceph = model.cephalometry
-    pos = ceph.positions()
-    names = [n for n in (pos if names is None else names) if n in pos]
-    hard = [n for n in names if LANDMARKS[n][1] == "hard"]
-    soft = [n for n in names if LANDMARKS[n][1] == "soft"]
-    out: dict[str, dict] = {}
-    moves = {}
-    if hard:
-        moves.update(zip(hard, _hard_moves(setup, np.array([pos[n] for n in hard]))))
-    region = {}
-    if soft:
-        faces, bary, in_region = _skin_sampler(model, np.array([pos[n] for n in soft]))
-        dv = (np.asarray(displacement)[faces] * bary[:, :, None]).sum(axis=1)
-        moves.update(zip(soft, dv))
-        region = dict(zip(soft, in_region))
-    a, s = np.asarray(ceph.frame.anterior), np.asarray(ceph.frame.superior)
-    for n in names:
-        d = np.asarray(moves[n], dtype=np.float64)
-        out[n] = {"tissue": LANDMARKS[n][1], "before": pos[n], "after": pos[n] + d, "change": d,
-                  "change_mm": float(np.linalg.norm(d)), "sagittal_mm": float(d @ a), "vertical_mm": float(d @ s),
-                  "in_region": bool(region.get(n, True))}
-    return out
+
+@dataclass(eq=False)
+class PreparedValidation:
+    """The standard plans resolved on one model and their landmark measuring, found once.
+
+    :func:`validate` with ``prepared=`` and an engine function then costs the engine's
+    solves and a few array operations per plan (the calibration evaluates hundreds of
+    material sets this way). Made by :func:`prepare_validation`.
+
+    Attributes
+    ----------
+    model : TissueModel
+        The model.
+    plans : list of (operation, amount, Plan)
+        The plans.
+    ratios : dict
+        The ratio table.
+    setups : list of SurgerySetup
+        One per plan.
+    probes : list of LandmarkProbe
+        One per plan.
+    """
+
+    model: TissueModel
+    plans: list
+    ratios: dict
+    setups: list
+    probes: list
+
+
+def _wanted_landmarks(table: dict) -> list[str]:
+    return sorted({r[k] for r in table["ratios"] for k in ("soft", "hard")})
+
+
+def prepare_validation(model: TissueModel, *, plans=None, ratios=None, force: bool = False) -> PreparedValidation:
+    """Resolve the standard plans on a model and prepare their landmark measuring once.
+
+    Parameters
+    ----------
+    model : TissueModel
+        A model with cephalometric landmarks.
+    plans : list of (operation, amount, Plan), optional
+        Default :func:`standard_plans`.
+    ratios : dict, optional
+        A ratio table (default: the shipped one).
+    force : bool
+        Allow moves beyond the plan sanity bounds.
+
+    Returns
+    -------
+    PreparedValidation
+
+    Raises
+    ------
+    ModelError
+        For a model without cephalometric landmarks.
+    """
+    from .cephalometry import load_clinical_ratios
+    from .surgery import surgery_setup
+
+    if getattr(model, "cephalometry", None) is None:
+        raise ModelError("the model has no cephalometric landmarks: rebuild it with 'craniosim build' to validate it")
+    table = load_clinical_ratios() if ratios is None else ratios
+    plans = standard_plans() if plans is None else list(plans)
+    wanted = _wanted_landmarks(table)
+    setups = [surgery_setup(model, plan, force=force) for _, _, plan in plans]
+    probes = [landmark_probe(model, s, wanted) for s in setups]
+    return PreparedValidation(model=model, plans=plans, ratios=table, setups=setups, probes=probes)
 
 
 def validate(model: TissueModel, *, engine: str | Callable = DEFAULT_ENGINE, plans=None, ratios=None, force: bool = False,
-             name: str = "") -> ValidationResult:
+             name: str = "", prepared: PreparedValidation | None = None) -> ValidationResult:
     """Run the standard plans and compare the predicted soft/hard ratios with the literature.
 
     Parameters
@@ -427,6 +574,10 @@ def validate(model: TissueModel, *, engine: str | Callable = DEFAULT_ENGINE, pla
         Allow moves beyond the plan sanity bounds.
     name : str
         What is validated (shown in the table).
+    prepared : PreparedValidation, optional
+        The plans, ratio table, setups and landmark measuring found once
+        (:func:`prepare_validation`; replaces ``plans`` and ``ratios``); an engine function
+        then receives the prepared setups.
 
     Returns
     -------
@@ -451,19 +602,24 @@ def validate(model: TissueModel, *, engine: str | Callable = DEFAULT_ENGINE, pla
     ceph = getattr(model, "cephalometry", None)
     if ceph is None:
         raise ModelError("the model has no cephalometric landmarks: rebuild it with 'craniosim build' to validate it")
-    table = load_clinical_ratios() if ratios is None else ratios
-    plans = standard_plans() if plans is None else plans
+    if prepared is not None:
+        table, plans = prepared.ratios, prepared.plans
+    else:
+        table = load_clinical_ratios() if ratios is None else ratios
+        plans = standard_plans() if plans is None else plans
     frame = ceph.frame
     axes = {"anteroposterior": np.asarray(frame.anterior, dtype=np.float64),
             "vertical": np.asarray(frame.superior, dtype=np.float64)}
-    wanted = sorted({r[k] for r in table["ratios"] for k in ("soft", "hard")})
+    wanted = _wanted_landmarks(table)
     rows: list[ValidationRow] = []
     plan_info: list[dict] = []
     warnings: list[str] = []
     eng_name = engine if isinstance(engine, str) else getattr(engine, "__name__", "custom")
-    for operation, amount, plan in plans:
-        setup, disp, stats, secs = _predict(model, plan, engine, force)
-        moved = landmark_movements(model, setup, disp, wanted)
+    for i, (operation, amount, plan) in enumerate(plans):
+        setup, disp, stats, secs = _predict(model, plan, engine, force,
+                                            prepared.setups[i] if prepared is not None and callable(engine) else None)
+        probe = prepared.probes[i] if prepared is not None else landmark_probe(model, setup, wanted)
+        moved = probe.movements(disp)
         info = {"plan": plan.name, "operation": operation, "amount_mm": amount, "solve_s": secs}
         springs = stats.get("springs", {}).get("outside_limits")
         prisms = stats.get("prisms", {})
