@@ -643,18 +643,30 @@ def _run_compare(args: argparse.Namespace) -> int:
 
 
 def _add_calibrate(sub) -> None:
-    p = sub.add_parser("calibrate", help="fit MSC's per-layer parameters to the FEM reference")
-    p.add_argument("model", help="model folder written by 'craniosim build'")
+    p = sub.add_parser("calibrate", help="fit MSC's per-layer materials to the clinical ranges, the FEM reference, or both")
+    p.add_argument("model", help="model folder written by 'craniosim build', or 'phantom'")
     _add_out(p, "parameter file to write (.json, with its report beside it as <name>.calibration.json; accepted by "
-                "build/simulate --materials), or a folder for materials.json and calibration.json", required=True)
-    p.add_argument("--train", nargs="+", default=None, metavar="PRESET[:AMOUNT]", help="training plans (default: a built-in set)")
-    p.add_argument("--test", nargs="+", default=None, metavar="PRESET[:AMOUNT]", help="held-out plans (default: a built-in set)")
+                "build/simulate/validate --materials), or a folder for materials.json and calibration.json", required=True)
+    p.add_argument("--target", choices=("clinic", "fem", "both"), default="fem",
+                   help="clinic: the validation ratios inside their published ranges with the upper face still; fem: the "
+                        "FEM reference's skin; both: clinic + --fem-weight x fem (default fem)")
+    p.add_argument("--layers", type=int, metavar="N", default=None,
+                   help="node layers: the phantom's model is built with N (default 3); a model folder must have N")
+    p.add_argument("--train", nargs="+", default=None, metavar="PRESET[:AMOUNT]",
+                   help="training plans (default: the standard plans at 6 mm, Le Fort I impaction 3 mm, genioplasty 5 mm)")
+    p.add_argument("--test", nargs="+", default=None, metavar="PRESET[:AMOUNT]",
+                   help="held-out plans (default: the standard plans' 3 and 10 mm moves and the bimaxillary plan)")
     p.add_argument("--params", default="alpha,beta,d_max", help="parameters to fit per layer (of alpha,beta,d_max,s_max,c_max)")
+    p.add_argument("--fem-weight", type=float, default=None, metavar="W",
+                   help="--target both: weight of the mean skin error against FEM, per mm (default 1)")
+    p.add_argument("--max-evals", type=int, default=600, metavar="N",
+                   help="evaluations of the local search after the grids (default 600)")
     p.add_argument("--nonlinear", action="store_true", help="fit to the hyperelastic FEM instead of linear elasticity")
+    p.add_argument("--materials", metavar="FILE", help="start from these per-layer materials (JSON)")
 
 
 def _plans_arg(items):
-    from .plan import preset
+    from .reference.calibrate import plan_entry
 
     if items is None:
         return None
@@ -665,32 +677,62 @@ def _plans_arg(items):
             size = float(amount) if amount else None
         except ValueError:
             raise PlanError(f"plan {it!r}: the amount after ':' must be a number") from None
-        plans.append(preset(name, size))
+        plans.append(plan_entry(name, size))
     return plans
 
 
 def _run_calibrate(args: argparse.Namespace) -> int:
-    from .reference.calibrate import calibrate, format_calibration, write_calibration
+    from pathlib import Path
+
+    from .errors import InputError, ModelError
+    from .reference.calibrate import FEM_WEIGHT, calibrate, format_calibration, write_calibration
 
     from .jit import ensure_warm
 
     from .output import output_file
 
+    if args.layers is not None and args.layers < 2:
+        raise InputError(f"--layers must be at least 2 node layers, got {args.layers}")
+    if args.max_evals < 1:
+        raise InputError(f"--max-evals must be at least 1, got {args.max_evals}")
+    if args.fem_weight is not None and (args.target != "both" or not args.fem_weight >= 0):
+        raise InputError("--fem-weight needs --target both" if args.target != "both"
+                             else f"--fem-weight must be >= 0, got {args.fem_weight:g}")
     as_file = str(args.out).lower().endswith(".json")
     _check_out(args, kind="file" if as_file else "folder")
     train, test = _plans_arg(args.train), _plans_arg(args.test)
     prog = _Progress(args.quiet)
-    model = _load_model_arg(args)
+    if args.model == "phantom":
+        prog("building the phantom's model")
+        from .phantom import make_phantom
+        from .pipeline import build_model, phantom_model
+
+        model = phantom_model() if args.layers in (None, 3) else build_model(make_phantom().volume, layers=args.layers)
+        name = "phantom"
+        if args.materials:
+            from .tissue import read_materials
+
+            try:
+                model = model.with_materials(read_materials(args.materials))
+            except CraniosimError as exc:
+                raise type(exc)(f"{args.materials}: {exc}") from None
+    else:
+        model = _load_model_arg(args)
+        name = str(model.info.get("input_name") or Path(args.model).name)
+        if args.layers is not None and args.layers != model.n_node_layers:
+            raise ModelError(f"{args.model}: the model has {model.n_node_layers} node layers, not --layers "
+                                 f"{args.layers} (rebuild it with 'craniosim build --layers {args.layers}')")
     ensure_warm()
-    prog("calibrating against FEM")
+    prog(f"calibrating against {'the clinical ranges' if args.target == 'clinic' else args.target}")
     params = tuple(p.strip() for p in args.params.split(",") if p.strip())
-    result = calibrate(model, train, test, params=params, nonlinear=args.nonlinear)
+    result = calibrate(model, train, test, target=args.target, params=params, nonlinear=args.nonlinear,
+                       fem_weight=FEM_WEIGHT if args.fem_weight is None else args.fem_weight, max_evals=args.max_evals)
     if as_file:
         with output_file(args.out, overwrite=args.overwrite, protect=_inputs(args), option="--out") as tmp:
-            write_calibration(result, tmp)
+            write_calibration(result, tmp, model=name)
     else:
         with _out_dir(args) as tmp:
-            write_calibration(result, tmp)
+            write_calibration(result, tmp, model=name)
     prog.done()
     if not args.quiet:
         print(format_calibration(result))

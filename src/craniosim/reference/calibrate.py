@@ -473,6 +473,8 @@ class MaterialScorer:
         Weight of the FEM term in ``both`` (per mm).
     force : bool
         Allow moves beyond the plan sanity bounds.
+    ratios : dict, optional
+        The ratio table (:func:`craniosim.cephalometry.load_clinical_ratios`; default the shipped one).
 
     Raises
     ------
@@ -483,7 +485,7 @@ class MaterialScorer:
     """
 
     def __init__(self, model, train, test=(), *, target: str = "fem", params: tuple[str, ...] = ("alpha", "beta", "d_max"),
-                 reference: str = "fem", fem_weight: float = FEM_WEIGHT, force: bool = False):
+                 reference: str = "fem", fem_weight: float = FEM_WEIGHT, force: bool = False, ratios: dict | None = None):
         from ..engine import model_lattice, solve
         from ..errors import ModelError
         from ..plan import preset
@@ -512,7 +514,7 @@ class MaterialScorer:
                              "(rebuild it with 'craniosim build')")
         t0 = time.perf_counter()
         if self.clinic:
-            self.prepared = {k: prepare_validation(model, plans=e, force=force) for k, e in self.entries.items()}
+            self.prepared = {k: prepare_validation(model, plans=e, ratios=ratios, force=force) for k, e in self.entries.items()}
             self.setups = {k: pv.setups for k, pv in self.prepared.items()}
         else:
             self.prepared = None
@@ -770,6 +772,7 @@ def calibrate(
     force: bool = False,
     max_evals: int = 600,
     grid: bool = True,
+    ratios: dict | None = None,
 ) -> CalibrationResult:
     """Fit MSC per-layer parameters of a model to the clinic, the FEM reference, or both.
 
@@ -796,6 +799,8 @@ def calibrate(
         Bound on the Nelder-Mead search's evaluations.
     grid : bool
         Start from the best point of the coarse grids.
+    ratios : dict, optional
+        The ratio table of the clinic target (default the shipped one).
 
     Returns
     -------
@@ -808,7 +813,7 @@ def calibrate(
     if reference is None:
         reference = "fem_nh" if nonlinear else "fem"
     scorer = MaterialScorer(model, train, test, target=target, params=params, reference=reference,
-                            fem_weight=fem_weight, force=force)
+                            fem_weight=fem_weight, force=force, ratios=ratios)
     init = scorer.table()
     t0 = time.perf_counter()
     best, _, stages = _search(scorer.objective, init, scorer.lo, scorer.hi, scorer.params, grid=grid, max_evals=max_evals)
