@@ -128,11 +128,16 @@ def test_cli_calibrate_bad_input_is_one_line_exit_2(model_dir, tmp_path, capsys,
 def test_cli_calibrate_clinic_writes_measured_materials(model_dir, tmp_path, capsys):
     out = tmp_path / "fit.json"
     rc = main(["calibrate", str(model_dir), "--target", "clinic", "--train", "setback:6", "--test", "setback:3",
-               "--max-evals", "10", "--out", str(out)])
+               "--max-evals", "10", "--out", str(out), "--check", str(model_dir)])
     assert rc == 0
     text = capsys.readouterr().out
     assert "target clinic" in text and "ratios inside their published range, held-out" in text
     doc = json.loads(out.read_text())
-    assert doc["measured"]["target"] == "clinic" and doc["measured"]["held_out_plans"] == ["BSSO setback 3 mm"]
-    assert np.isfinite(doc["measured"]["setback_6mm"]["these_materials"]["forehead_max_mm"])
+    m = doc["measured"]
+    assert m["target"] == "clinic" and m["held_out_plans"] == ["BSSO setback 3 mm"]
+    assert np.isfinite(m["setback_6mm"]["these_materials"]["forehead_max_mm"])
+    # the fit measured on another copy of the same model gives the same numbers
+    other = m["other_models"][str(model_dir)]
+    for key in ("ratios_inside", "setback_6mm", "msc_vs_elastic_worst_plan_mm"):
+        assert other[key]["these_materials"] == m[key]["these_materials"], key
     assert (tmp_path / "fit.calibration.json").exists()

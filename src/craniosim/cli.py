@@ -663,6 +663,28 @@ def _add_calibrate(sub) -> None:
                    help="evaluations of the local search after the grids (default 600)")
     p.add_argument("--nonlinear", action="store_true", help="fit to the hyperelastic FEM instead of linear elasticity")
     p.add_argument("--materials", metavar="FILE", help="start from these per-layer materials (JSON)")
+    p.add_argument("--check", nargs="+", default=None, metavar="MODEL_DIR|phantom",
+                   help="other models (the same layers) to measure the fit on, on the same plans (a held-out model)")
+
+
+def _calibration_model(source: str, layers):
+    """(model, name) of a calibrate model argument: a model folder, or 'phantom' built with ``layers`` node layers."""
+    from pathlib import Path
+
+    from .errors import ModelError
+
+    if source == "phantom":
+        from .phantom import make_phantom
+        from .pipeline import build_model, phantom_model
+
+        return (phantom_model() if layers in (None, 3) else build_model(make_phantom().volume, layers=layers)), "phantom"
+    from .tissue import load_model
+
+    model = load_model(source)
+    if layers is not None and layers != model.n_node_layers:
+        raise ModelError(f"{source}: the model has {model.n_node_layers} node layers, not --layers "
+                         f"{layers} (rebuild it with 'craniosim build --layers {layers}')")
+    return model, str(model.info.get("input_name") or Path(source).name)
 
 
 def _plans_arg(items):
@@ -682,9 +704,7 @@ def _plans_arg(items):
 
 
 def _run_calibrate(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from .errors import InputError, ModelError
+    from .errors import InputError
     from .reference.calibrate import FEM_WEIGHT, calibrate, format_calibration, write_calibration
 
     from .jit import ensure_warm
@@ -697,36 +717,29 @@ def _run_calibrate(args: argparse.Namespace) -> int:
         raise InputError(f"--max-evals must be at least 1, got {args.max_evals}")
     if args.fem_weight is not None and (args.target != "both" or not args.fem_weight >= 0):
         raise InputError("--fem-weight needs --target both" if args.target != "both"
-                             else f"--fem-weight must be >= 0, got {args.fem_weight:g}")
+                         else f"--fem-weight must be >= 0, got {args.fem_weight:g}")
     as_file = str(args.out).lower().endswith(".json")
     _check_out(args, kind="file" if as_file else "folder")
     train, test = _plans_arg(args.train), _plans_arg(args.test)
     prog = _Progress(args.quiet)
-    if args.model == "phantom":
-        prog("building the phantom's model")
-        from .phantom import make_phantom
-        from .pipeline import build_model, phantom_model
+    model, name = _calibration_model(args.model, args.layers)
+    if args.materials:
+        from .tissue import read_materials
 
-        model = phantom_model() if args.layers in (None, 3) else build_model(make_phantom().volume, layers=args.layers)
-        name = "phantom"
-        if args.materials:
-            from .tissue import read_materials
-
-            try:
-                model = model.with_materials(read_materials(args.materials))
-            except CraniosimError as exc:
-                raise type(exc)(f"{args.materials}: {exc}") from None
-    else:
-        model = _load_model_arg(args)
-        name = str(model.info.get("input_name") or Path(args.model).name)
-        if args.layers is not None and args.layers != model.n_node_layers:
-            raise ModelError(f"{args.model}: the model has {model.n_node_layers} node layers, not --layers "
-                                 f"{args.layers} (rebuild it with 'craniosim build --layers {args.layers}')")
+        try:
+            model = model.with_materials(read_materials(args.materials))
+        except CraniosimError as exc:
+            raise type(exc)(f"{args.materials}: {exc}") from None
+    checks = {}
+    for src in args.check or ():
+        other, other_name = _calibration_model(src, model.n_node_layers)
+        checks[other_name if other_name not in checks and other_name != name else src] = other
     ensure_warm()
     prog(f"calibrating against {'the clinical ranges' if args.target == 'clinic' else args.target}")
     params = tuple(p.strip() for p in args.params.split(",") if p.strip())
     result = calibrate(model, train, test, target=args.target, params=params, nonlinear=args.nonlinear,
-                       fem_weight=FEM_WEIGHT if args.fem_weight is None else args.fem_weight, max_evals=args.max_evals)
+                       fem_weight=FEM_WEIGHT if args.fem_weight is None else args.fem_weight, max_evals=args.max_evals,
+                       check_models=checks)
     if as_file:
         with output_file(args.out, overwrite=args.overwrite, protect=_inputs(args), option="--out") as tmp:
             write_calibration(result, tmp, model=name)

@@ -773,6 +773,7 @@ def calibrate(
     max_evals: int = 600,
     grid: bool = True,
     ratios: dict | None = None,
+    check_models: dict | None = None,
 ) -> CalibrationResult:
     """Fit MSC per-layer parameters of a model to the clinic, the FEM reference, or both.
 
@@ -801,6 +802,9 @@ def calibrate(
         Start from the best point of the coarse grids.
     ratios : dict, optional
         The ratio table of the clinic target (default the shipped one).
+    check_models : dict of str to TissueModel, optional
+        Other models (the same layer names) on which the start and the fit are measured
+        too, on the same plans (a held-out model: ``measured["other_models"]``).
 
     Returns
     -------
@@ -819,10 +823,20 @@ def calibrate(
     best, _, stages = _search(scorer.objective, init, scorer.lo, scorer.hi, scorer.params, grid=grid, max_evals=max_evals)
     t_search = time.perf_counter() - t0
     m0, m1 = scorer.measure(init), scorer.measure(best)
+    measured = {"initial": m0, "calibrated": m1}
+    fitted = scorer.materials(best)
+    for name, other in (check_models or {}).items():
+        names = [l.name for l in other.layers]
+        if names != [l.name for l in model.layers]:
+            raise SolverError(f"calibrate: the model {name!r} has the layers {names}, not {[l.name for l in model.layers]}")
+        sc = MaterialScorer(other, train, test, target=target, params=params, reference=reference,
+                            fem_weight=fem_weight, force=force, ratios=ratios)
+        measured.setdefault("other_models", {})[name] = {"initial": sc.measure(sc.table()),
+                                                         "calibrated": sc.measure(sc.table(fitted))}
     per_plan = [{"plan": a["plan"], "set": a["set"],
                  "initial": a["fem"], "calibrated": b["fem"]} for a, b in zip(m0["plans"], m1["plans"])]
     return CalibrationResult(
-        materials=scorer.materials(best),
+        materials=fitted,
         initial={l.name: l.material for l in model.layers},
         errors={"initial": m0["fem_mean_mm"], "calibrated": m1["fem_mean_mm"]},
         per_plan=per_plan,
@@ -834,7 +848,7 @@ def calibrate(
               "objective": _objective_text(target, fem_weight), "stages": stages},
         target=target,
         scores={"initial": m0["score"], "calibrated": m1["score"]},
-        measured={"initial": m0, "calibrated": m1},
+        measured=measured,
         split={k: [_plan_name(s, i) for i, s in enumerate(v)] for k, v in scorer.setups.items()},
     )
 
@@ -935,18 +949,27 @@ def measured_block(result: CalibrationResult, model: str = "") -> dict:
                  "reference": result.reference, "optimizer": result.info.get("optimizer"),
                  "objective": result.info.get("objective"), "train_plans": result.split.get("train", []),
                  "held_out_plans": result.split.get("test", []),
-                 "score": {start: result.scores.get("initial"), "these_materials": result.scores.get("calibrated")},
                  "mean_skin_error_vs_fem_mm": {start: result.errors["initial"], "these_materials": result.errors["calibrated"]}}
     if result.measured:
-        for key, which in ((start, "initial"), ("these_materials", "calibrated")):
-            m = result.measured[which]
-            if m.get("clinic"):
-                out.setdefault("ratios_inside", {})[key] = {k: f"{v['inside']} / {v['n']}" for k, v in m["clinic"].items()}
-                out.setdefault("ratios_outside_sum", {})[key] = {k: round(v["outside_sum"], 4) for k, v in m["clinic"].items()}
-            out.setdefault("setback_6mm", {})[key] = {k: round(v, 4) if v is not None and math.isfinite(v) else None
-                                                      for k, v in m.get("still", {}).items()}
-            out.setdefault("msc_vs_elastic_worst_plan_mm", {})[key] = {k: round(v, 3) for k, v in m["elastic_worst"].items()}
+        _summary(out, start, result.measured)
+        for name, meas in result.measured.get("other_models", {}).items():
+            _summary(out.setdefault("other_models", {}).setdefault(name, {}), start, meas)
     return _nan_to_none(out)
+
+
+def _summary(out: dict, start: str, measured: dict) -> None:
+    for key, which in ((start, "initial"), ("these_materials", "calibrated")):
+        m = measured[which]
+        if m.get("clinic"):
+            out.setdefault("ratios_inside", {})[key] = {k: f"{v['inside']} / {v['n']}" for k, v in m["clinic"].items()}
+            out.setdefault("ratios_outside_sum", {})[key] = {k: round(v["outside_sum"], 4) for k, v in m["clinic"].items()}
+        out.setdefault("score", {})[key] = {k: None if v is None else round(v, 4) for k, v in m["score"].items()}
+        out.setdefault("mean_skin_error_vs_fem", {})[key] = {k: None if v is None else round(v, 4)
+                                                             for k, v in m["fem_mean_mm"].items()}
+        out.setdefault("setback_6mm", {})[key] = {k: round(v, 4) if v is not None and math.isfinite(v) else None
+                                                  for k, v in m.get("still", {}).items()}
+        out.setdefault("size_trend_max", {})[key] = None if m.get("size_trend_max") is None else round(m["size_trend_max"], 4)
+        out.setdefault("msc_vs_elastic_worst_plan_mm", {})[key] = {k: round(v, 3) for k, v in m["elastic_worst"].items()}
 
 
 def write_calibration(result: CalibrationResult, out, *, model: str = "") -> dict[str, Path]:
@@ -1033,6 +1056,13 @@ def format_calibration(result: CalibrationResult) -> str:
                    if not r["inside"] and r["ratio"] is not None]
         for r in outside:
             lines.append(f"  outside: {r['plan']}: {r['ratio_id']} {r['ratio']:.2f} (published {r['range'][0]:.2f}-{r['range'][1]:.2f})")
+    for other, meas in result.measured.get("other_models", {}).items():
+        a, b = meas["initial"], meas["calibrated"]
+        inside = ", ".join(f"{label} {a['clinic'][w]['inside']}/{a['clinic'][w]['n']} -> {b['clinic'][w]['inside']}/{b['clinic'][w]['n']}"
+                           for w, label in (("train", "train"), ("test", "held-out")) if w in b.get("clinic", {}))
+        lines.append(f"on {other}: ratios inside {inside or '-'}; forehead {b['still']['forehead_max_mm']:.3f} mm, nose tip "
+                     f"{b['still']['nose_tip_mm']:.3f} mm; MSC vs elastic worst plan {b['elastic_worst']['mean']:.2f} / "
+                     f"{b['elastic_worst']['p90']:.2f} mm; FEM error train {b['fem_mean_mm']['train']:.3f} mm")
     width = max((len(n) for n in result.materials), default=0) + 2
     for name, m in result.materials.items():
         m0 = result.initial[name]
