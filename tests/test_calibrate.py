@@ -33,6 +33,16 @@ def _ranges_around(rows, half: float) -> dict:
     return table
 
 
+def test_search_bounds_lie_inside_what_a_materials_file_accepts():
+    from craniosim.reference.calibrate import BOUNDS
+    from craniosim.tissue.materials import MATERIAL_RANGES
+
+    for name, (lo, hi) in BOUNDS.items():
+        rlo, rhi, lo_open, hi_open = MATERIAL_RANGES[name]
+        assert lo > rlo if lo_open else lo >= rlo, name
+        assert rhi is None or (hi < rhi if hi_open else hi <= rhi), name
+
+
 def test_default_split_holds_out_sizes_and_the_bimaxillary_plan():
     train, test = default_split()
     assert {(op, a) for op, a, _ in train} == {("bsso_setback", 6.0), ("bsso_advancement", 6.0),
@@ -141,3 +151,4 @@ def test_cli_calibrate_clinic_writes_measured_materials(model_dir, tmp_path, cap
     for key in ("ratios_inside", "setback_6mm", "msc_vs_elastic_worst_plan_mm"):
         assert other[key]["these_materials"] == m[key]["these_materials"], key
     assert (tmp_path / "fit.calibration.json").exists()
+    assert set(read_materials(out)) == {"superficial", "deep"}  # the fit reads back as a materials file

@@ -82,11 +82,12 @@ __all__ = ["BOUNDS", "TARGETS", "CalibrationResult", "MaterialScorer", "calibrat
            "default_split", "format_calibration", "measured_block", "msc_errors", "plan_entry", "score_materials",
            "write_calibration"]
 
-#: Search bounds of each MSC parameter.
+#: Search bounds of each MSC parameter (inside :data:`craniosim.tissue.materials.MATERIAL_RANGES`, so
+#: every fit can be written and read back: ``d_max`` > 0; 0.01 lets a spring deform by 1 % at most).
 BOUNDS = {
     "alpha": (0.0, 1.0),
     "beta": (0.05, 20.0),
-    "d_max": (0.0, 1.0),
+    "d_max": (0.01, 1.0),
     "s_max": (0.01, 1.0),
     "c_max": (0.01, 0.9),
 }
