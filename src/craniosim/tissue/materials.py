@@ -88,6 +88,15 @@ DEEP = Material(alpha=0.1, beta=2.0, d_max=0.3, s_max=0.3, c_max=0.3, youngs_kpa
 # super-elastic (alpha 0.1) in this law because alpha counts per unit of hold distance:
 # tissue over moved bone, far from still bone, follows it nearly rigidly anyway, and a low
 # alpha lets the tissue next to still bone shear instead of dragging the upper face.
+# Measured again with `craniosim calibrate`'s scorer (craniosim.reference.calibrate.score_materials,
+# its default split: each operation once at its middle size to train, 10 ratios; the 3 and 10 mm
+# moves and the bimaxillary plan held out, 15 ratios; 2026-12-16): ratios inside their ranges
+# phantom 4 + 9 = 13 / 25 and vhf 5 + 9 = 14 / 25, with 3 and with 4 node layers; in the 6 mm
+# BSSO setback the forehead <= 0.002 mm and the nose tip (the validation's pronasale) 0.014-0.077
+# mm; MSC - elastic on the worst plan (BSSO 10 mm) 0.91-1.13 mm mean / 1.97-2.69 mm p90 (3 mm
+# moves: 0.30-0.35 / 0.69-0.99); no ratio changes by more than 0.042 between 3 and 10 mm. No fit
+# of `craniosim calibrate` (clinic, fem or both, either model, 3 or 4 node layers) meets every
+# range on both models (README, "Calibration").
 
 
 @dataclass(frozen=True)
