@@ -94,7 +94,7 @@ DEEP = Material(alpha=0.1, beta=2.0, d_max=0.3, s_max=0.3, c_max=0.3, youngs_kpa
 # phantom 4 + 9 = 13 / 25 and vhf 5 + 9 = 14 / 25, with 3 and with 4 node layers; in the 6 mm
 # BSSO setback the forehead <= 0.002 mm and the nose tip (the validation's pronasale) 0.014-0.077
 # mm; MSC - elastic on the worst plan (BSSO 10 mm) 0.91-1.13 mm mean / 1.97-2.69 mm p90 (3 mm
-# moves: 0.30-0.35 / 0.69-0.99); no ratio changes by more than 0.042 between 3 and 10 mm. No fit
+# moves: 0.23-0.35 / 0.53-0.99); no ratio changes by more than 0.042 between 3 and 10 mm. No fit
 # of `craniosim calibrate` (clinic, fem or both, either model, 3 or 4 node layers) meets every
 # range on both models (README, "Calibration").
 
