@@ -579,7 +579,7 @@ class MaterialScorer:
     def _solve(self, table: np.ndarray, setups) -> list:
         from .. import msc
 
-        per = np.clip(table, self.lo, self.hi)[self.layer_of_spring]
+        per = np.asarray(table, dtype=np.float64)[self.layer_of_spring]
         lat = self.lattice.with_materials(**{p: np.ascontiguousarray(per[:, j]) for j, p in enumerate(self.params)})
         return [msc.solve(lat, s.driven, s.targets, s.constrained) for s in setups]
 
@@ -669,7 +669,7 @@ class MaterialScorer:
         """
         from ..tissue import prism_volumes
 
-        table = np.clip(table, self.lo, self.hi)
+        table = np.asarray(table, dtype=np.float64)  # as given (the search keeps to BOUNDS; a start may not)
         out: dict = {"score": {}, "fem_mean_mm": {}, "clinic": {}, "plans": []}
         still = None
         all_rows: list = []
