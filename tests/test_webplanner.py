@@ -23,6 +23,7 @@ from craniosim.geometry import apply_transform
 from craniosim.plan import DIRECTIONS, Move, Plan, load_plan
 from craniosim.simulate import simulate
 from craniosim.surface import read_mesh
+from craniosim.webplanner import moving_part
 
 REPO = Path(__file__).resolve().parents[1]
 README_IMAGE = REPO / "docs" / "images" / "webplanner.png"
@@ -93,8 +94,18 @@ def frames(page) -> int:
 
 
 def wait_frame(page, n: int) -> None:
-    """Wait until the page has drawn a scene after the ``n``-th."""
+    """Wait until the page has drawn a face or scene after the ``n``-th, and shows the tables of that face."""
     page.wait_for_function(f"window.__csFrames.length > {n} && window.__csFrames[{n}].raf1", timeout=30000)
+    face = page.evaluate(f"window.__csFrames[{n}].frame")
+    if face is not None:  # the tables follow the face in the next message
+        page.wait_for_function(f"trame.state.get('frame') >= {face}", timeout=30000)
+
+
+def drawn_skin(page) -> np.ndarray:
+    """The moving skin's points as the page's vtk.js holds them (what the view draws)."""
+    pts = page.evaluate("window.craniosim_planner.points()")
+    assert pts is not None, "the page has drawn no face of the planner's messages"
+    return np.asarray(pts, dtype=np.float64).reshape(-1, 3)
 
 
 def set_field(page, dof: str, value: float) -> None:
@@ -144,6 +155,8 @@ def test_page_loads(page):
     legend = page.text_content("#legend")
     assert "skin displacement (mm)" in legend and "4+" in legend and "0" in legend
     assert page.locator("#view canvas").count() >= 1
+    # the page's component that draws the face's messages is up: the server sends the face that way
+    assert state(page, "skin_fast") is True
     assert page.errors == []
 
 
@@ -169,6 +182,11 @@ def test_slider_moves_the_face_as_simulate_predicts(page, server, phantom_model,
     skin = read_mesh(out / "skin_post.vtp")
     np.testing.assert_allclose(skin.vertices, expected.skin_post.vertices, atol=1e-9)
     assert np.linalg.norm(skin.vertices - phantom_model.skin.vertices, axis=1).max() > 1.0  # the face really moved
+    # and the face the page draws is that prediction (float32 points of the part that can move)
+    _, moving = moving_part(phantom_model)
+    drawn = drawn_skin(page)
+    np.testing.assert_allclose(drawn, expected.skin_post.vertices[moving], atol=1e-4)
+    assert np.abs(drawn - phantom_model.skin.vertices[moving]).max() > 1.0
     for name in ("summary.json", "plan.json", "report.html", "skin_post.stl", "bone_post.vtp"):
         assert (out / name).is_file()
     # the page's numbers are the prediction's
@@ -213,6 +231,7 @@ def test_save_and_reload_plan(page, server, phantom_model, tmp_path):
     page.click("#load-plan")
     wait_frame(page, n)
     assert state(page, "dof_superior") == pytest.approx(-2.5) and state(page, "dof_yaw") == pytest.approx(2.0)
+    np.testing.assert_allclose(drawn_skin(page), moved[moving_part(phantom_model)[1]], atol=1e-4)  # the page shows it
     out = tmp_path / "again"
     page.fill("#export-dir", str(out))
     page.uncheck("#export-pictures")
@@ -257,7 +276,7 @@ def test_quality_warnings_shown(page):
     assert "no spring outside its limits" in page.text_content("#warnings")
 
 
-def test_screenshot(page, tmp_path):
+def test_screenshot(page, phantom_model, tmp_path):
     """The README's picture: a 6 mm setback in profile, the bone through the translucent skin."""
     zero_all(page)
     set_field(page, "anterior", -6.0)
@@ -265,6 +284,10 @@ def test_screenshot(page, tmp_path):
     n = frames(page)
     page.check("#translucent")
     wait_frame(page, n)
+    # a display change goes by trame-vtk's scene update: the face drawn stays the newest one
+    expected = simulate(phantom_model, Plan("expected", (), (Move("mandible", -6.0 * DIRECTIONS["anterior"]),)),
+                        force=True).skin_post.vertices
+    np.testing.assert_allclose(drawn_skin(page), expected[moving_part(phantom_model)[1]], atol=1e-4)
     n = frames(page)
     page.click("#view-profile")
     page.wait_for_timeout(500)

@@ -4,11 +4,17 @@
 and prints its address. The page:
 
 * a 3-D view rendered **in the browser** by vtk.js (trame-vtk's local view): the server
-  keeps a VTK scene that it never renders, and sends the browser only what changed
-  since the last frame. The skin is split once into the part that can move (the
-  modelled region and the skin blended just outside it) and the part that cannot, so a
-  change sends the moving part's points, normals and displacement values only; the bone
-  segments move by their 4 x 4 transforms (16 numbers each), never by their points;
+  keeps a VTK scene that it never renders; the page gets it once (trame-vtk's scene
+  synchronisation) and then only what changed. The skin is split once into the part
+  that can move (the modelled region and the skin blended just outside it,
+  :func:`moving_part`) and the part that cannot. A change of the plan is answered with
+  one message (:data:`SKIN_TOPIC`): the moving part's float32 points, normals and
+  displacement values and the bone segments' 4 x 4 transforms (the bone moves by its
+  transforms, never by its points); a small component of the page
+  (``data/web/planner.js``) writes them into the view's vtk.js objects and draws at
+  once: no scene description and no array fetched by hash on the way to the picture.
+  The tables (quality, regions, landmarks) follow in the next message. Display changes
+  (see-through skin, colour scale, view) go by trame-vtk's scene updates;
 * controls (trame-vuetify): the segment, its six degrees of freedom in anatomical words
   (slider and number field each; translations in mm, rotations in degrees about the
   segment's pivot, a named point of the model), the engine (mass-spring chain or
@@ -55,6 +61,14 @@ COLOURS = ((0.0, (1.000, 1.000, 0.800)), (0.125, (1.000, 0.929, 0.627)), (0.25, 
 SCALES_MM = (2.0, 4.0, 8.0, 16.0)
 #: Seconds without a change after which the whole scene is put into the shared state.
 FULL_SCENE_IDLE_S = 0.4
+#: The topic of the face's messages (:meth:`WebPlanner.refresh`; read by ``data/web/planner.js``).
+SKIN_TOPIC = "craniosim.skin"
+#: The page's own script (a Vue plugin with the ``craniosim-skin`` component), served by trame.
+WEB_MODULE = {
+    "serve": {"__craniosim_web": str(Path(__file__).with_name("data") / "web")},
+    "scripts": ["__craniosim_web/planner.js"],
+    "vue_use": ["craniosim_planner"],
+}
 SELECTED_RGB = (0.85, 0.55, 0.35)
 LOOPBACK_NAMES = ("localhost",)
 
@@ -204,6 +218,42 @@ def _set_points(pd, vertices: np.ndarray) -> None:
     pd.Modified()
 
 
+def moving_part(model: TissueModel) -> tuple[np.ndarray, np.ndarray]:
+    """The part of the skin a plan can move: the modelled region and the skin blended outside it.
+
+    Parameters
+    ----------
+    model : TissueModel
+        The model.
+
+    Returns
+    -------
+    faces : numpy.ndarray
+        (n_faces,) bool: the skin triangles with a vertex that can move.
+    vertices : numpy.ndarray
+        The vertices of those triangles (sorted skin vertex indices): the points the
+        page receives on every change.
+    """
+    skin = model.skin
+    moving = np.zeros(skin.n_vertices, dtype=bool)
+    moving[np.asarray(model.region_vertices)] = True
+    moving[np.asarray(model_blend(model).free)] = True
+    faces = moving[skin.faces].any(axis=1)
+    return faces, np.unique(skin.faces[faces])
+
+
+def _skin_element():
+    """The page's ``<craniosim-skin>`` (``data/web/planner.js``): draws the face's messages."""
+    from trame_client.widgets.core import AbstractElement
+
+    class CraniosimSkin(AbstractElement):
+        def __init__(self, **kwargs):
+            super().__init__("craniosim-skin", **kwargs)
+            self._attr_names += ["topic"]
+
+    return CraniosimSkin
+
+
 def midline_profile(skin: Mesh, x_mid: float) -> np.ndarray:
     """The mid-sagittal profile of a skin mesh: its cut by the plane ``x = x_mid``.
 
@@ -268,8 +318,10 @@ class WebPlanner:
     ----------
     frames : list of dict
         Timing (ms) of every update: ``solve`` (boundary conditions and solve), ``blend``,
-        ``tables`` (quality, regions, landmarks), ``scene`` (the VTK arrays), ``send``
-        (serialising and publishing the changes), ``total``.
+        ``scene`` (the arrays of the face: normals, float32 points and values), ``send``
+        (publishing the face's message, or serialising the scene's changes where the page
+        cannot take the message), ``total`` (all that, the server's part of the way to the
+        picture), ``tables`` (quality, regions, landmarks; after the face has been sent).
     """
 
     def __init__(self, session: PlannerSession, *, server=None, workdir: str | Path = ".", scale_mm: float = 4.0,
@@ -287,7 +339,12 @@ class WebPlanner:
         self.saved: set[Path] = set()  # plan files this page wrote (saved again without "overwrite")
         self._outline_on = True
         self.view = None
-        self.segment = "mandible" if "mandible" in session.movable else session.movable[0]
+        self._frame = 0  # updates made (the number of the face last made)
+        self._scene_up: tuple[int, object] | None = None  # the newest update, for the VTK scene
+        self._scene_frame = 0  # the update the VTK scene shows
+        self._arrays: tuple | None = None  # (frame, points, normals, values) of the moving skin
+        moved = [m.segment for m in session.plan().moves if m.segment in session.movable]
+        self.segment = moved[0] if moved else "mandible" if "mandible" in session.movable else session.movable[0]
         self._build_scene(scale_mm)
         self._init_state(scale_mm)
         self._build_ui()
@@ -298,18 +355,19 @@ class WebPlanner:
     def _build_scene(self, scale_mm: float) -> None:
         from vtkmodules.vtkRenderingCore import vtkActor, vtkColorTransferFunction, vtkPolyDataMapper, vtkRenderer, vtkRenderWindow
 
+        from trame_vtk.modules.vtk.serializers.utils import reference_id
+
         s = self.session
         model = s.model
         skin = model.skin
         # the skin that can move: the region and the blended skin beyond it
-        moving = np.zeros(skin.n_vertices, dtype=bool)
-        moving[np.asarray(model.region_vertices)] = True
-        moving[np.asarray(model_blend(model).free)] = True
-        fmask = moving[skin.faces].any(axis=1)
+        fmask, _ = moving_part(model)
         self._moving_faces = fmask
         moving_mesh, used = _part(skin, fmask)
         static_mesh, still = _part(skin, ~fmask)
         self._moving_vertices = used
+        # the triangles around the moving part's vertices: their normals, as the whole skin's
+        self._ring_faces = skin.faces[np.isin(skin.faces, used).any(axis=1)]
 
         self.lut = vtkColorTransferFunction()
         for t, rgb in COLOURS:
@@ -350,6 +408,8 @@ class WebPlanner:
         self.skin_actors = [actor(self.skin_moving, scalars="displacement_mm"), actor(self.skin_static, scalars="displacement_mm")]
         for a in self.skin_actors:
             a.GetProperty().SetSpecular(0.15)
+        # the ids the page's vtk.js objects have (trame-vtk's scene ids: a mapper's input is "<mapper>-dataset")
+        self._skin_id = f"{reference_id(self.skin_actors[0].GetMapper())}-dataset"
         # the bone: one actor per segment, moved by its transform
         self.bone_actors: dict[str, object] = {}
         for i, name in enumerate(s.segment_names):
@@ -362,6 +422,7 @@ class WebPlanner:
             _set_point_array(pd, "Normals", vertex_normals(part), normals=True)
             a.SetVisibility(False)  # drawn with a see-through skin only
             self.bone_actors[name] = a
+        self._bone_ids = {name: reference_id(a) for name, a in self.bone_actors.items()}
         # the pre-operative mid-sagittal profile, on the patient's right of the head (seen in profile)
         x_mid = float(s.points.get("pogonion", np.asarray(model.landmarks.lower_centre))[0])
         segs = midline_profile(skin, x_mid)
@@ -443,6 +504,7 @@ class WebPlanner:
             "warnings": [],
             "timing": {},
             "frame": 0,
+            "skin_fast": False,  # set by the page's craniosim-skin component once it can draw the face's messages
             "can_undo": False,
             "can_redo": False,
             "describe": s.describe(),
@@ -646,14 +708,21 @@ class WebPlanner:
 
         The widget's own ``update()`` serialises the scene twice (the changes, then the
         whole scene into the shared state); only the first is on the way to the picture.
+        The changes carry the number of the face the scene shows (``craniosimFrame``), so
+        the page can tell whether the face it drew since is newer.
         """
         if self.view is None or not self.server.protocol:
             return
         from trame_vtk.modules import vtk as vtk_module
 
+        self._sync_scene()
         _register_serializers()
         delta = vtk_module.get_helper(self.server).scene(self.render_window, new_state=False)
+        delta.setdefault("extra", {})["craniosimFrame"] = self._scene_frame
         self.server.protocol.publish("trame.vtk.delta", delta)
+        self._schedule_full_scene()
+
+    def _schedule_full_scene(self) -> None:
         loop = asyncio.get_event_loop()
         if self._full_scene is not None:
             self._full_scene.cancel()
@@ -664,35 +733,33 @@ class WebPlanner:
 
         self._full_scene = None
         if self.server.protocol:
+            self._sync_scene()
             _register_serializers()
             with self.server.state:
                 self.server.state[self._scene_key] = vtk_module.get_helper(self.server).scene(self.render_window,
                                                                                                new_state=True)
 
-    def refresh(self, push: bool = True) -> None:
-        """Solve the current state, update the scene and the tables, send the changes.
+    def _skin_arrays(self, frame: int, up) -> tuple:
+        """The moving skin's float32 points, normals and displacement values of an update (made once)."""
+        if self._arrays is None or self._arrays[0] != frame:
+            mv = self._moving_vertices
+            nrm = vertex_normals(Mesh(up.skin.vertices, self._ring_faces))[mv]
+            self._arrays = (frame, np.ascontiguousarray(up.skin.vertices[mv], dtype=np.float32),
+                            np.ascontiguousarray(nrm, dtype=np.float32),
+                            np.ascontiguousarray(up.displacement[mv], dtype=np.float32))
+        return self._arrays[1:]
 
-        Parameters
-        ----------
-        push : bool, optional
-            Send the updated scene to the page (default True).
-        """
-        s = self.session
-        st = self.server.state
-        t0 = time.perf_counter()
-        try:
-            up = s.update()
-        except CraniosimError as exc:  # e.g. beyond the sanity bounds: keep the last picture
-            self._message(str(exc), "error")
+    def _sync_scene(self) -> None:
+        """Put the newest update into the server's VTK scene (before the scene is serialised)."""
+        if self._scene_up is None or self._scene_up[0] == self._scene_frame:
             return
-        t1 = time.perf_counter()
-        # the face first: its changes go to the page before the tables are made
-        mv = self._moving_vertices
-        _set_points(self.skin_moving, up.skin.vertices[mv])
-        _set_point_array(self.skin_moving, "Normals", vertex_normals(up.skin)[mv], normals=True)
-        _set_point_array(self.skin_moving, "displacement_mm", up.displacement[mv])
         from vtkmodules.vtkCommonMath import vtkMatrix4x4
 
+        frame, up = self._scene_up
+        points, normals, values = self._skin_arrays(frame, up)
+        _set_points(self.skin_moving, points)
+        _set_point_array(self.skin_moving, "Normals", normals, normals=True)
+        _set_point_array(self.skin_moving, "displacement_mm", values)
         for name, a in self.bone_actors.items():
             m = up.transforms.get(name)
             if m is None:
@@ -701,9 +768,81 @@ class WebPlanner:
                 vm = vtkMatrix4x4()
                 vm.DeepCopy(np.asarray(m, dtype=np.float64).ravel())
                 a.SetUserMatrix(vm)
-        t2 = time.perf_counter()
-        if push:
-            self._push()
+        self._scene_frame = frame
+
+    def _skin_message(self, frame: int, up, timing: dict) -> dict:
+        """The face's message: the moving skin's arrays and every bone segment's transform."""
+        points, normals, values = self._skin_arrays(frame, up)
+        eye = np.eye(4)
+        return {
+            "frame": frame,
+            "parts": [{"id": self._skin_id, "name": "displacement_mm", "points": points.tobytes(),
+                       "normals": normals.tobytes(), "values": values.tobytes()}],
+            # column-major, as trame-vtk's actor serialiser sends a user matrix
+            "actors": {self._bone_ids[name]: np.asarray(up.transforms.get(name, eye), dtype=np.float64).T.ravel().tolist()
+                       for name in self.bone_actors},
+            "timing": timing,
+        }
+
+    def refresh(self, push: bool = True) -> None:
+        """Solve the current state, send the face to the page, then update the tables.
+
+        Parameters
+        ----------
+        push : bool, optional
+            Send the updated face to the page (default True). A page whose
+            ``craniosim-skin`` component is up gets one message (:data:`SKIN_TOPIC`) and
+            the tables after it; any other gets the scene's changes.
+        """
+        s = self.session
+        t0 = time.perf_counter()
+        try:
+            up = s.update()
+        except CraniosimError as exc:  # e.g. beyond the sanity bounds: keep the last picture
+            self._message(str(exc), "error")
+            return
+        t1 = time.perf_counter()
+        self._frame += 1
+        frame = self._frame
+        self._scene_up = (frame, up)
+        fast = bool(push and self.view is not None and self.server.protocol and self.server.state.skin_fast)
+        timing = {"solve": 1000 * up.timing_s["boundary"] + 1000 * up.timing_s["solve"],
+                  "blend": 1000 * up.timing_s["blend"], "engine": s.engine, "frame": frame}
+        if fast:
+            self._skin_arrays(frame, up)
+            t2 = time.perf_counter()
+            timing.update(scene=1000 * (t2 - t1), total=1000 * (t2 - t0))  # "send" and "total" finished below
+            msg = self._skin_message(frame, up, timing)
+            self.server.protocol.publish(SKIN_TOPIC, msg)  # goes out when this handler returns
+            t3 = time.perf_counter()
+            timing["send"] = 1000 * (t3 - t2)
+            timing["total"] = 1000 * (t3 - t0)
+            msg["timing"] = dict(timing)  # packed when it is sent, after this handler
+            self._schedule_full_scene()
+            # the tables after the face: the message is sent in the loop's next round (wslink
+            # schedules it with call_later(0)); the tables are queued behind it
+            loop = asyncio.get_event_loop()
+            loop.call_later(0, loop.call_soon, self._show_tables, up, timing, True)
+        else:
+            if push:
+                self._sync_scene()
+            t2 = time.perf_counter()
+            if push:
+                self._push()
+            t3 = time.perf_counter()
+            timing.update(scene=1000 * (t2 - t1), send=1000 * (t3 - t2), total=1000 * (t3 - t0))
+            if not push:
+                self._sync_scene()
+            self._show_tables(up, timing, False)
+
+    def _show_tables(self, up, timing: dict, flush: bool) -> None:
+        """The quality warnings, the region and landmark tables and the controls' flags of an update."""
+        if flush:  # called from the event loop, not from a state change: send the changes when done
+            with self.server.state:
+                self._show_tables(up, timing, False)
+            return
+        s = self.session
+        st = self.server.state
         t3 = time.perf_counter()
         q = s.quality(up)
         st.warnings = q["warnings"]
@@ -721,14 +860,10 @@ class WebPlanner:
         st.can_undo, st.can_redo = s.can_undo, s.can_redo
         if st.message_kind == "error":
             self._message("")
-        t4 = time.perf_counter()
-        timing = {"solve": 1000 * up.timing_s["boundary"] + 1000 * up.timing_s["solve"],
-                  "blend": 1000 * up.timing_s["blend"], "scene": 1000 * (t2 - t1), "send": 1000 * (t3 - t2),
-                  "tables": 1000 * (t4 - t3), "total": 1000 * (t4 - t0),
-                  "engine": s.engine}
+        timing = {**timing, "tables": 1000 * (time.perf_counter() - t3)}
         self.frames.append(timing)
         st.timing = {k: (round(v, 2) if isinstance(v, float) else v) for k, v in timing.items()}
-        st.frame = len(self.frames)
+        st.frame = timing["frame"]
 
     def _build_ui(self) -> None:
         from trame.ui.vuetify3 import SinglePageWithDrawerLayout
@@ -736,6 +871,7 @@ class WebPlanner:
 
         server = self.server
         ctrl = server.controller
+        server.enable_module(WEB_MODULE)
         with SinglePageWithDrawerLayout(server, full_height=True) as layout:
             layout.title.set_text("craniosim planner")
             layout.root.density = "compact"
@@ -809,11 +945,15 @@ class WebPlanner:
                         self.view = vtk_widgets.VtkLocalView(
                             self.render_window, ref="view", id="view",
                             # the first scene of a page: the camera of the starting view; every scene: the
-                            # page's hook (benchmarks and tests time the frames with it)
+                            # newest face again if it is newer than the scene, and the page's hook
+                            # (benchmarks and tests time the frames with it; the face's messages call it too)
                             after_scene_loaded=("(window.__csCamera || ((window.__csCamera = 1), "
                                                 "trame.refs.view.setCamera(camera))), "
+                                                "window.craniosim_planner && window.craniosim_planner.afterScene(), "
                                                 "window.__csLoaded && window.__csLoaded($event)"),
                         )
+                        with self.view:
+                            _skin_element()(topic=SKIN_TOPIC)
                         self._scene_key = "scene_view"  # the state the widget reads its first scene from
                         if f'viewState="{self._scene_key}"' not in self.view.html:
                             raise CraniosimError("trame-vtk's local view keeps its scene elsewhere than expected")

@@ -17,22 +17,36 @@ import threading
 import time
 from pathlib import Path
 
-#: Chromium's command-line switches: software WebGL without a GPU or a display.
+#: Chromium's command-line switches without a GPU or a display: WebGL in software
+#: (SwiftShader, through ANGLE) and the page composited in software, as Chromium itself
+#: composites where it finds no usable GPU.
 CHROMIUM_ARGS = ("--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist",
-                 "--disable-dev-shm-usage")
+                 "--disable-gpu-compositing", "--disable-dev-shm-usage")
+#: The switches before 2026-12-16: the page composited by SwiftShader too (GL compositing
+#: forced through ``--ignore-gpu-blocklist``): each frame a full-window redraw in software,
+#: and SwiftShader's worker threads busy even while the page is still.
+CHROMIUM_ARGS_GL_COMPOSITING = tuple(a for a in CHROMIUM_ARGS if a != "--disable-gpu-compositing")
 
-#: Page script (add it before the page loads): records, for every scene the page receives,
-#: when it was loaded (``afterSceneLoaded``), when vtk.js had drawn it (the render is queued
-#: before the hook runs, so a microtask after the hook runs after it) and the next two
-#: animation frames; and the time of every key press (capture phase, before the page's own
-#: handlers).
+#: Page script (add it before the page loads): records every face or scene the page draws
+#: (``window.__csFrames``) and the time of every key press (``window.__csKeys``; capture
+#: phase, before the page's own handlers). A face that came as the planner's message
+#: (``data/web/planner.js``) is recorded with its frame number, the server's timing, when
+#: it arrived (``loaded``) and when it was drawn (``rendered``: vtk.js has rendered it and,
+#: asked to by ``__csFinish``, the page has waited for WebGL to finish the drawing, by
+#: reading a pixel back); a scene update (trame-vtk's synchronisation) when it was loaded
+#: and, a microtask later, ``rendered`` (the render is only queued by then). Then, for
+#: both, the next two animation frames (``raf1``, ``raf2``).
 PAGE_HOOKS = """
 window.__csFrames = [];
 window.__csKeys = [];
-window.__csLoaded = () => {
-  const f = {loaded: performance.now()};
+window.__csFinish = true;
+window.__csLoaded = (info) => {
+  const now = performance.now();
+  const face = info && info.arrived !== undefined;
+  const f = face ? {loaded: info.arrived, rendered: info.applied, frame: info.frame, timing: info.timing}
+                 : {loaded: now};
   window.__csFrames.push(f);
-  Promise.resolve().then(() => { f.rendered = performance.now(); });
+  if (!face) Promise.resolve().then(() => { f.rendered = performance.now(); });
   requestAnimationFrame(() => { f.raf1 = performance.now();
     requestAnimationFrame(() => { f.raf2 = performance.now(); }); });
 };
@@ -56,7 +70,7 @@ def chromium_path() -> str | None:
 
 
 def start_server(model_dir: str | Path, *args: str, timeout: float = 120.0, cwd: str | Path | None = None,
-                 env: dict | None = None) -> tuple[subprocess.Popen, str]:
+                 env: dict | None = None, python: str | None = None) -> tuple[subprocess.Popen, str]:
     """Start ``craniosim serve MODEL_DIR --port 0 ARGS...`` and wait for its address.
 
     Parameters
@@ -71,6 +85,9 @@ def start_server(model_dir: str | Path, *args: str, timeout: float = 120.0, cwd:
         The server's working folder.
     env : dict, optional
         Its environment (default: this one's, with one BLAS thread).
+    python : str, optional
+        The Python interpreter that runs craniosim (default: this one; another checkout's
+        to compare the two).
 
     Returns
     -------
@@ -85,7 +102,7 @@ def start_server(model_dir: str | Path, *args: str, timeout: float = 120.0, cwd:
     e = dict(os.environ if env is None else env)
     e.setdefault("OMP_NUM_THREADS", "1")
     e.setdefault("OPENBLAS_NUM_THREADS", "1")
-    cmd = [sys.executable, "-m", "craniosim", "serve", str(model_dir), "--port", "0", *args]
+    cmd = [python or sys.executable, "-m", "craniosim", "serve", str(model_dir), "--port", "0", *args]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=cwd, env=e)
     lines: list[str] = []
     found = threading.Event()
