@@ -61,6 +61,9 @@ COLOURS = ((0.0, (1.000, 1.000, 0.800)), (0.125, (1.000, 0.929, 0.627)), (0.25, 
 SCALES_MM = (2.0, 4.0, 8.0, 16.0)
 #: Seconds without a change after which the whole scene is put into the shared state.
 FULL_SCENE_IDLE_S = 0.4
+#: While changes keep coming (a slider dragged), the tables are made at most this often (s);
+#: the first change's and the last change's tables always (the last at most this late).
+TABLES_EVERY_S = 0.25
 #: The topic of the face's messages (:meth:`WebPlanner.refresh`; read by ``data/web/planner.js``).
 SKIN_TOPIC = "craniosim.skin"
 #: The page's own script (a Vue plugin with the ``craniosim-skin`` component), served by trame.
@@ -343,6 +346,9 @@ class WebPlanner:
         self._scene_up: tuple[int, object] | None = None  # the newest update, for the VTK scene
         self._scene_frame = 0  # the update the VTK scene shows
         self._arrays: tuple | None = None  # (frame, points, normals, values) of the moving skin
+        self._tables_next: tuple | None = None  # (update, timing) whose tables are still to be shown
+        self._tables_timer = None
+        self._tables_at = -np.inf  # perf_counter() when the tables were last made
         moved = [m.segment for m in session.plan().moves if m.segment in session.movable]
         self.segment = moved[0] if moved else "mandible" if "mandible" in session.movable else session.movable[0]
         self._build_scene(scale_mm)
@@ -819,10 +825,7 @@ class WebPlanner:
             timing["total"] = 1000 * (t3 - t0)
             msg["timing"] = dict(timing)  # packed when it is sent, after this handler
             self._schedule_full_scene()
-            # the tables after the face: the message is sent in the loop's next round (wslink
-            # schedules it with call_later(0)); the tables are queued behind it
-            loop = asyncio.get_event_loop()
-            loop.call_later(0, loop.call_soon, self._show_tables, up, timing, True)
+            self._queue_tables(up, timing)
         else:
             if push:
                 self._sync_scene()
@@ -833,7 +836,29 @@ class WebPlanner:
             timing.update(scene=1000 * (t2 - t1), send=1000 * (t3 - t2), total=1000 * (t3 - t0))
             if not push:
                 self._sync_scene()
+            self._tables_next = None  # tables queued for an older update are superseded
             self._show_tables(up, timing, False)
+
+    def _queue_tables(self, up, timing: dict) -> None:
+        """Show an update's tables after its face has been sent, at most every :data:`TABLES_EVERY_S`.
+
+        The face's message goes out in the event loop's next round (wslink schedules it with
+        ``call_later(0)``); the tables are queued behind it. While changes keep coming, only
+        the newest update's tables are made, once per :data:`TABLES_EVERY_S`.
+        """
+        self._tables_next = (up, timing)
+        if self._tables_timer is not None:
+            return  # the queued tables will show this update
+        loop = asyncio.get_event_loop()
+        wait = max(0.0, self._tables_at + TABLES_EVERY_S - time.perf_counter())
+        self._tables_timer = loop.call_later(wait, loop.call_soon, self._tables_due)
+
+    def _tables_due(self) -> None:
+        self._tables_timer = None
+        if self._tables_next is not None:
+            up, timing = self._tables_next
+            self._tables_next = None
+            self._show_tables(up, timing, True)
 
     def _show_tables(self, up, timing: dict, flush: bool) -> None:
         """The quality warnings, the region and landmark tables and the controls' flags of an update."""
@@ -843,7 +868,7 @@ class WebPlanner:
             return
         s = self.session
         st = self.server.state
-        t3 = time.perf_counter()
+        t3 = self._tables_at = time.perf_counter()
         q = s.quality(up)
         st.warnings = q["warnings"]
         st.regions = [{"region": r["region"], "max": f"{r['max']:.2f}", "mean": f"{r['mean']:.2f}"} for r in s.region_table(up)]
@@ -979,8 +1004,10 @@ class WebPlanner:
                                      variant="tonal", classes="mb-1 text-caption", style="padding: 2px 8px;")
                             html.Div("quality: no spring outside its limits, no prism turned over",
                                      v_if="warnings.length === 0", classes="text-caption", style="color: #1b5e20;")
+                    # v-memo: the tables are drawn again when they change, not when a slider moves
                     with html.Div(style="flex: 0 0 190px; overflow-y: auto; border-top: 1px solid #ddd; "
-                                        "display: flex; flex-direction: row; font-size: 12px;", id="tables"):
+                                        "display: flex; flex-direction: row; font-size: 12px;", id="tables",
+                                  raw_attrs=['v-memo="[regions, landmarks]"']):
                         with html.Div(style="flex: 0 0 260px; padding: 4px 8px;"):
                             html.Div("skin displacement by region (mm)", classes="font-weight-bold")
                             with v.VTable(density="compact", id="region-table", style="--v-table-row-height: 22px;"):
