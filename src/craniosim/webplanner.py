@@ -324,7 +324,8 @@ class WebPlanner:
         ``scene`` (the arrays of the face: normals, float32 points and values), ``send``
         (publishing the face's message, or serialising the scene's changes where the page
         cannot take the message), ``total`` (all that, the server's part of the way to the
-        picture), ``tables`` (quality, regions, landmarks; after the face has been sent).
+        picture), ``tables`` (quality, regions, landmarks; after the face has been sent, and
+        only for the updates whose tables were shown, :data:`TABLES_EVERY_S`).
     """
 
     def __init__(self, session: PlannerSession, *, server=None, workdir: str | Path = ".", scale_mm: float = 4.0,
@@ -814,6 +815,7 @@ class WebPlanner:
         fast = bool(push and self.view is not None and self.server.protocol and self.server.state.skin_fast)
         timing = {"solve": 1000 * up.timing_s["boundary"] + 1000 * up.timing_s["solve"],
                   "blend": 1000 * up.timing_s["blend"], "engine": s.engine, "frame": frame}
+        self.frames.append(timing)
         if fast:
             self._skin_arrays(frame, up)
             t2 = time.perf_counter()
@@ -885,8 +887,7 @@ class WebPlanner:
         st.can_undo, st.can_redo = s.can_undo, s.can_redo
         if st.message_kind == "error":
             self._message("")
-        timing = {**timing, "tables": 1000 * (time.perf_counter() - t3)}
-        self.frames.append(timing)
+        timing["tables"] = 1000 * (time.perf_counter() - t3)  # the entry of self.frames
         st.timing = {k: (round(v, 2) if isinstance(v, float) else v) for k, v in timing.items()}
         st.frame = timing["frame"]
 
