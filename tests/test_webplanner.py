@@ -205,6 +205,28 @@ def test_slider_moves_the_face_as_simulate_predicts(page, server, phantom_model,
     assert ceph["flag"] == (not 0.80 <= float(ceph["ratio"]) <= 1.33)
 
 
+def test_quick_changes_end_on_the_last_face_and_its_tables(page, phantom_model):
+    """Key presses faster than the page draws: the face and the tables shown at the end are the last state's."""
+    zero_all(page)
+    thumb = page.locator("#slider-anterior ~ .v-slider-thumb")
+    thumb.focus()
+    for _ in range(6):  # without waiting for the faces
+        page.keyboard.press("ArrowRight")
+    page.wait_for_function("Math.abs(trame.state.get('dof_anterior') - 0.6) < 1e-6")
+    # the server's last face is drawn and its tables shown (the tables at most every 0.25 s, the last always)
+    page.wait_for_function("window.craniosim_planner.frame() > 0 && "
+                           "trame.state.get('frame') === window.craniosim_planner.frame()", timeout=30000)
+    page.wait_for_timeout(600)  # nothing newer arrives
+    assert state(page, "frame") == page.evaluate("window.craniosim_planner.frame()")
+    value = state(page, "dof_anterior")
+    expected = simulate(phantom_model, Plan("expected", (), (Move("mandible", value * DIRECTIONS["anterior"]),)),
+                        force=True)
+    np.testing.assert_allclose(drawn_skin(page), expected.skin_post.vertices[moving_part(phantom_model)[1]], atol=1e-4)
+    regions = {r["region"]: r for r in state(page, "regions")}
+    assert regions["chin"]["max"] == f"{expected.stats['chin']['max']:.2f}"
+    assert state(page, "describe") == f"mandible: anterior {value:+.1f} mm"
+
+
 def test_save_and_reload_plan(page, server, phantom_model, tmp_path):
     zero_all(page)
     set_field(page, "superior", -2.5)

@@ -809,6 +809,8 @@ class WebPlanner:
             self._message(str(exc), "error")
             return
         t1 = time.perf_counter()
+        if self.server.state.message_kind == "error":  # this state is solved: the last one's error is gone
+            self._message("")
         self._frame += 1
         frame = self._frame
         self._scene_up = (frame, up)
@@ -885,8 +887,6 @@ class WebPlanner:
         } for r in sorted(s.landmark_table(up), key=lambda r: r["operation"] is None)]  # published ratios first
         st.describe = s.describe()
         st.can_undo, st.can_redo = s.can_undo, s.can_redo
-        if st.message_kind == "error":
-            self._message("")
         timing["tables"] = 1000 * (time.perf_counter() - t3)  # the entry of self.frames
         st.timing = {k: (round(v, 2) if isinstance(v, float) else v) for k, v in timing.items()}
         st.frame = timing["frame"]
