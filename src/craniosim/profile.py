@@ -13,7 +13,7 @@ head frame; picture x grows with ``u``, picture y with ``-v``.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -122,7 +122,8 @@ class _Canvas:
 
 def draw_profile(frame, skin_pre: Mesh, skin_post: Mesh, bone_pre: Mesh, bone_post: Mesh, path: str | Path, *,
                  landmarks: dict | None = None, title: str = "", size: tuple[int, int] = (900, 1000),
-                 box: tuple[float, float, float, float] | None = None, width_mm: float = 0.0) -> Path:
+                 box: tuple[float, float, float, float] | None = None, width_mm: float = 0.0,
+                 save: Callable | None = None) -> Path:
     """Draw the pre-operative and predicted mid-sagittal profile (soft tissue and bone).
 
     Parameters
@@ -148,6 +149,9 @@ def draw_profile(frame, skin_pre: Mesh, skin_post: Mesh, bone_pre: Mesh, bone_po
         nasion to below the chin.
     width_mm : float
         Section plane offset from the mid-sagittal plane (mm).
+    save : callable, optional
+        ``save(image, path, **options)`` writes the picture (e.g. a scene's background
+        :meth:`craniosim.render.Scene.write`); default :func:`craniosim.render.write_png`.
 
     Returns
     -------
@@ -245,34 +249,49 @@ def draw_profile(frame, skin_pre: Mesh, skin_post: Mesh, bone_pre: Mesh, bone_po
         d.text((20, 12), title, fill="black", font=cv.font)
     sub = "mid-sagittal section, face to the right"
     d.text((w - 12 - cv.draw.textlength(sub, font=cv.small), h - 30), sub, fill=(90, 90, 90), font=cv.small)
-    path = Path(path)
-    cv.image.save(path)
-    return path
+    from .render import PNG_DRAWING, write_png
+
+    return (save or write_png)(cv.image, Path(path), **PNG_DRAWING)
 
 
-def side_by_side(images: Sequence[str | Path], captions: Sequence[str], path: str | Path, *,
-                 title: str = "") -> Path:
+def side_by_side(images: Sequence, captions: Sequence[str], path: str | Path, *,
+                 title: str = "", save: Callable | None = None) -> Path:
     """Pictures next to each other, each with a caption above it, and a title.
 
     Parameters
     ----------
-    images : sequence of str or Path
-        PNG files (same height recommended).
+    images : sequence of str, Path or numpy.ndarray
+        PNG files, or (height, width, 3) uint8 RGB pixels (same height recommended).
     captions : sequence of str
         One caption per picture.
     path : str or Path
         The PNG to write.
     title : str
         Written above everything.
+    save : callable, optional
+        ``save(image, path)`` writes the picture (e.g. a scene's background
+        :meth:`craniosim.render.Scene.write`); default :func:`craniosim.render.write_png`.
 
     Returns
     -------
     Path
         ``path``.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> from PIL import Image
+    >>> grey = np.full((40, 30, 3), 128, np.uint8)
+    >>> p = side_by_side([grey, grey], ["a", "b"], pathlib.Path(tempfile.mkdtemp()) / "ab.png")
+    >>> Image.open(p).size
+    (70, 80)
     """
     from PIL import Image, ImageDraw, ImageFont
 
-    ims = [Image.open(p).convert("RGB") for p in images]
+    from .render import write_png
+
+    ims = [Image.fromarray(np.ascontiguousarray(p, dtype=np.uint8)) if isinstance(p, np.ndarray)
+           else Image.open(p).convert("RGB") for p in images]
     h = max(im.height for im in ims)
     try:
         font = ImageFont.load_default(size=max(14, h // 35))
@@ -288,6 +307,4 @@ def side_by_side(images: Sequence[str | Path], captions: Sequence[str], path: st
         out.paste(im, (x, top))
         d.text((x + 12, top - 32), cap, fill="black", font=font)
         x += im.width + 10
-    path = Path(path)
-    out.save(path)
-    return path
+    return (save or write_png)(out, Path(path))

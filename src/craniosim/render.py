@@ -220,6 +220,7 @@ class Scene:
         self._bars: dict[int, object] = {}  # id(actor) -> its scale bar
         self._writes: list = []  # PNG encodings in flight
         self._pool = None
+        self._pictures: dict[Path, np.ndarray] = {}  # saved path -> pixels
         self.size = (0, 0)
         self.resize(size)
 
@@ -443,7 +444,7 @@ class Scene:
         return np.ascontiguousarray(vtk_to_numpy(self._pixels).reshape(h, w, 3)[::-1])
 
     def save(self, path: str | Path) -> Path:
-        """Render and write the picture as PNG.
+        """Render and write the picture as PNG (in the background: see :meth:`write`).
 
         Parameters
         ----------
@@ -453,15 +454,52 @@ class Scene:
         Returns
         -------
         Path
-            ``path``.
+            ``path``; :meth:`picture` gives its pixels at once.
         """
         path = Path(path)
         image = self.snapshot()
+        self._pictures[path] = image
+        return self.write(image, path)
+
+    def picture(self, path: str | Path) -> np.ndarray:
+        """The pixels of a picture this scene saved (without reading the file back).
+
+        Parameters
+        ----------
+        path : str or Path
+            As given to :meth:`save`.
+
+        Returns
+        -------
+        numpy.ndarray
+            (height, width, 3) uint8 RGB.
+        """
+        return self._pictures[Path(path)]
+
+    def write(self, image, path: str | Path, **options) -> Path:
+        """Write a picture as PNG in a background thread (:func:`write_png`; zlib and Pillow
+        run without the GIL, while the next picture renders or draws).
+
+        Parameters
+        ----------
+        image : numpy.ndarray or PIL.Image.Image
+            (height, width, 3) uint8 RGB, or an RGB image.
+        path : str or Path
+            The PNG.
+        **options
+            Passed to :func:`write_png`.
+
+        Returns
+        -------
+        Path
+            ``path``; the file is complete after :meth:`flush` or :meth:`close`.
+        """
+        path = Path(path)
         if self._pool is None:
             from concurrent.futures import ThreadPoolExecutor
 
             self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="craniosim-png")
-        self._writes.append(self._pool.submit(write_png, image, path))  # zlib runs without the GIL
+        self._writes.append(self._pool.submit(write_png, image, path, **options))
         return path
 
     def flush(self) -> None:
@@ -478,31 +516,52 @@ class Scene:
             if self._pool is not None:
                 self._pool.shutdown(wait=True)
                 self._pool = None
+            self._pictures.clear()
             if self.window is not None:
                 self.renderer.RemoveAllViewProps()
                 self.window.Finalize()
                 self.window = None
 
 
-def write_png(image: np.ndarray, path: str | Path) -> Path:
-    """Write an RGB picture as PNG (zlib level 4: within 7 % of the default size at half its time).
+#: Pillow's PNG options for rendered pictures: zlib's run-length strategy (Z_RLE). On the
+#: shaded 800 x 800 renders it writes files 4 % smaller than zlib level 4 in two thirds of
+#: its time (22 vs 33 ms); on the side-by-side pictures a third of level 6's time, 25 % larger.
+PNG_RENDERED = {"compress_type": 3}
+#: For line drawings (the profile tracing): zlib level 4 (within 3 % of level 6's size).
+PNG_DRAWING = {"compress_level": 4}
+
+
+def write_png(image, path: str | Path, **options) -> Path:
+    """Write an RGB picture as PNG.
 
     Parameters
     ----------
-    image : numpy.ndarray
-        (height, width, 3) uint8.
+    image : numpy.ndarray or PIL.Image.Image
+        (height, width, 3) uint8, or an image.
     path : str or Path
         The file.
+    **options
+        Pillow's PNG options (default :data:`PNG_RENDERED`; :data:`PNG_DRAWING` for drawings).
 
     Returns
     -------
     Path
         ``path``.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> from PIL import Image
+    >>> p = write_png(np.full((4, 6, 3), 200, np.uint8), pathlib.Path(tempfile.mkdtemp()) / "a.png")
+    >>> Image.open(p).size, np.asarray(Image.open(p))[0, 0].tolist()
+    ((6, 4), [200, 200, 200])
     """
     from PIL import Image
 
     path = Path(path)
-    Image.fromarray(np.ascontiguousarray(image, dtype=np.uint8)).save(path, format="PNG", compress_level=4)
+    if not isinstance(image, Image.Image):
+        image = Image.fromarray(np.ascontiguousarray(image, dtype=np.uint8))
+    image.save(path, format="PNG", **(options or PNG_RENDERED))
     return path
 
 
@@ -549,8 +608,12 @@ def _scale_bar(lut, title: str):
 
 @contextlib.contextmanager
 def scene_for(scene: Scene | None, size: tuple[int, int]) -> Iterator[Scene]:
-    """The given scene, cleared and sized (kept open, its pictures written at the end), or a
-    new one closed afterwards.
+    """The given scene, cleared and sized (kept open), or a new one closed afterwards.
+
+    With a new scene the pictures are on disk when the block ends; with a given one they
+    are written in the background (complete after its :meth:`Scene.flush` or
+    :meth:`Scene.close`; :meth:`Scene.picture` gives their pixels at once), so the next
+    picture renders while this one is encoded.
 
     Parameters
     ----------
@@ -570,7 +633,6 @@ def scene_for(scene: Scene | None, size: tuple[int, int]) -> Iterator[Scene]:
     scene.clear()
     scene.resize(size)
     yield scene
-    scene.flush()  # the pictures are on disk when the render_* function returns
 
 
 def mesh_bounds(*meshes: Mesh) -> np.ndarray:
@@ -779,7 +841,7 @@ def render_animation(frames: Sequence[Mesh], path: str | Path, *, view: str = "p
             images.append(img)
             if frame_dir is not None:
                 Path(frame_dir).mkdir(parents=True, exist_ok=True)
-                write_png(img, Path(frame_dir) / f"frame_{i:03d}.png")
+                sc.write(img, Path(frame_dir) / f"frame_{i:03d}.png")
     path = Path(path)
     imageio.mimsave(path, images + images[-2:0:-1], duration=1.0 / fps, loop=0)
     return path

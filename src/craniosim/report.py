@@ -150,6 +150,46 @@ def _has_rotation(result: Result) -> bool:
     return any(abs(mv.rotation_deg) > 0 for mv in result.plan.moves)
 
 
+def _write_meshes(result: Result, folder: Path, mag: np.ndarray) -> None:
+    """``skin_post``, ``bone_post`` (every mesh format) and ``skin_pre.vtp`` into ``folder``."""
+    for ext in MESH_FORMATS:
+        data = {"displacement_mm": mag, "displacement": result.displacement} if ext in (".ply", ".vtp") else None
+        save_mesh(result.skin_post, folder / f"skin_post{ext}", point_data=data)
+    save_mesh(result.skin_pre, folder / "skin_pre.vtp")
+    # segments are separate parts of bone_post, so each vertex has one segment
+    vseg = vertex_labels(result.bone_post.faces, result.bone_post_segment, result.bone_post.n_vertices)
+    for ext in MESH_FORMATS:
+        data = {"segment": vseg} if ext in (".ply", ".vtp") else None
+        save_mesh(result.bone_post, folder / f"bone_post{ext}", point_data=data)
+
+
+def _write_pictures(result: Result, folder: Path, scene: Scene, mag: np.ndarray, top: float,
+                    landmarks: list[dict]) -> dict[str, Path]:
+    """The picture set of a prediction, drawn in ``scene`` (written when it is flushed)."""
+    face = result.model.nodes[result.model.skin_nodes]
+    box = np.concatenate([face.min(axis=0) - 8.0, face.max(axis=0) + 8.0])
+    size = scene.size
+    pics = render_result_views(result.skin_pre, result.skin_post, mag, folder, size=size, bounds=box, clim=(0.0, top),
+                               scene=scene)
+    bc = result.setup
+    moved = np.isin(bc.face_segment, [i for i, n in enumerate(bc.segment_names) if n in bc.transforms])
+    pics["bone_profile"] = render_bone(result.model.bone, result.bone_post, result.bone_post_segment,
+                                       folder / "bone_profile.png", size=size, moved_faces=moved,
+                                       segment_names=bc.segment_names, scene=scene)
+    # composed from the rendered pixels (no file read back)
+    for view in ("profile", "front"):
+        pics[f"pre_post_{view}"] = side_by_side(
+            [scene.picture(pics[f"pre_{view}"]), scene.picture(pics[f"post_{view}"])], ["pre-operative", "predicted"],
+            folder / f"pre_post_{view}.png", title=result.plan.name, save=scene.write)
+    ceph = getattr(result.model, "cephalometry", None)
+    if ceph is not None:
+        lms = {r["name"]: {k: np.asarray(v) if k in ("before", "after") else v for k, v in r.items()} for r in landmarks}
+        pics["profile_overlay"] = draw_profile(ceph.frame, result.skin_pre, result.skin_post, result.model.bone,
+                                               result.bone_post, folder / "profile_overlay.png", landmarks=lms,
+                                               title=result.plan.name, save=scene.write)
+    return pics
+
+
 def write_result(result: Result, out_dir: str | Path, *, pictures: bool = True, animation: bool | None = None,
                  n_frames: int = 10, size: tuple[int, int] = (800, 800), extra_summary: dict | None = None,
                  colour_range_mm: float | None = None, validation=None, input_name: str | None = None) -> dict:
@@ -200,7 +240,8 @@ def write_result(result: Result, out_dir: str | Path, *, pictures: bool = True, 
     summary = result_summary(result)
     summary["condyle_shift_mm"] = dict(result.setup.condyle_shift_mm or {})
     summary["input"] = input_name or result.model.info.get("input_name") or ""
-    summary["landmarks"] = jsonable(landmark_table(result))
+    landmarks = landmark_table(result)
+    summary["landmarks"] = jsonable(landmarks)
     summary["warnings"] = quality_warnings(summary)
     if validation is not None:
         summary["validation"] = validation.to_dict()
@@ -213,50 +254,23 @@ def write_result(result: Result, out_dir: str | Path, *, pictures: bool = True, 
     t0 = time.perf_counter()
     with atomic_dir(out_dir) as tmp:
         mag = np.linalg.norm(result.displacement, axis=1)
-        for ext in MESH_FORMATS:
-            data = {"displacement_mm": mag, "displacement": result.displacement} if ext in (".ply", ".vtp") else None
-            save_mesh(result.skin_post, tmp / f"skin_post{ext}", point_data=data)
-        save_mesh(result.skin_pre, tmp / "skin_pre.vtp")
-        # segments are separate parts of bone_post, so each vertex has one segment
-        vseg = vertex_labels(result.bone_post.faces, result.bone_post_segment, result.bone_post.n_vertices)
-        for ext in MESH_FORMATS:
-            data = {"segment": vseg} if ext in (".ply", ".vtp") else None
-            save_mesh(result.bone_post, tmp / f"bone_post{ext}", point_data=data)
         files: dict[str, str] = {}
         if animation is None:
             animation = _has_rotation(result)
         with contextlib.ExitStack() as stack:
-            # one off-screen window draws every picture and the animation
+            # one off-screen window draws every picture and the animation; its PNGs are
+            # encoded in a background thread while the next picture renders and, last,
+            # while the meshes are written
             scene = stack.enter_context(Scene(size)) if pictures or animation else None
             if pictures:
-                face = result.model.nodes[result.model.skin_nodes]
-                box = np.concatenate([face.min(axis=0) - 8.0, face.max(axis=0) + 8.0])
-                pics = render_result_views(result.skin_pre, result.skin_post, mag, tmp / "pictures", size=size,
-                                           bounds=box, clim=(0.0, top), scene=scene)
-                bc = result.setup
-                moved = np.isin(bc.face_segment, [i for i, n in enumerate(bc.segment_names) if n in bc.transforms])
-                pics["bone_profile"] = render_bone(
-                    result.model.bone, result.bone_post, result.bone_post_segment, tmp / "pictures" / "bone_profile.png",
-                    size=size, moved_faces=moved, segment_names=bc.segment_names, scene=scene,
-                )
-                scene.flush()  # the side-by-side pictures read the rendered ones
-                for view in ("profile", "front"):
-                    pics[f"pre_post_{view}"] = side_by_side(
-                        [pics[f"pre_{view}"], pics[f"post_{view}"]], ["pre-operative", "predicted"],
-                        tmp / "pictures" / f"pre_post_{view}.png", title=result.plan.name)
-                ceph = getattr(result.model, "cephalometry", None)
-                if ceph is not None:
-                    lms = {r["name"]: {k: np.asarray(v) if k in ("before", "after") else v for k, v in r.items()}
-                           for r in landmark_table(result)}
-                    pics["profile_overlay"] = draw_profile(
-                        ceph.frame, result.skin_pre, result.skin_post, result.model.bone, result.bone_post,
-                        tmp / "pictures" / "profile_overlay.png", landmarks=lms, title=result.plan.name)
+                pics = _write_pictures(result, tmp / "pictures", scene, mag, top, landmarks)
                 files.update({k: str(v.relative_to(tmp)) for k, v in pics.items()})
             if animation:
                 frames = [result.skin_pre] + animate(result.model, result.plan, n_frames, force=True, engine=result.engine,
                                                     outer=result.setup.outer)
                 render_animation(frames, tmp / "animation.gif", frame_dir=tmp / "frames", scene=scene)
                 files["animation"] = "animation.gif"
+            _write_meshes(result, tmp, mag)
         summary["timing_s"]["write_outputs"] = time.perf_counter() - t0
         summary["files"] = files
         (tmp / "plan.json").write_text(json.dumps(summary["plan"], indent=2))
