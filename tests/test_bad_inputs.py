@@ -647,6 +647,8 @@ def test_bad_input_gives_one_line_exit_2_and_no_output(name, tmp_path, capfd, sm
     ("dicom_damaged_preamble", "IM00007: not a readable DICOM file"),
     ("plan_misspelt_preset_param", "did you mean 'height'?"),
     ("plan_misspelt_key", "moves[1]: unknown key 'translat' (did you mean 'translate'?)"),
+    ("plan_unknown_segment", "plan.yaml: move of unknown segment 'maxila'"),
+    ("plan_too_large_move", "plan.yaml: move of 'mandible': translation 35.0 mm exceeds the sanity bound"),
     ("plan_string_amount", "amount: expected a number"),
     ("plan_moves_mapping_not_list", "moves: expected a list of moves, got a mapping"),
     ("materials_unknown_parameter", "did you mean 'alpha'?"),

@@ -66,3 +66,41 @@ def test_bad_plan_is_refused_before_the_solver_loads(model_dir, tmp_path):
     loaded = _loaded_after(code)
     assert "numba" not in loaded and "vtk" not in loaded and "pyvista" not in loaded, loaded
     assert not out.exists()
+
+
+@pytest.mark.parametrize("what", ["missing CT", "bad option", "missing model", "unparseable plan", "unknown segment",
+                                  "move beyond the sanity bound"])
+def test_refused_inputs_load_no_heavy_library(what, model_dir, tmp_path):
+    """Every refused input is found before VTK, SimpleITK, SciPy or numba load (and before the model is read)."""
+    out = tmp_path / "out"
+    plan = tmp_path / "plan.yaml"
+    plan.write_text({"unparseable plan": "moves: [\n",
+                     "unknown segment": "moves: [{segment: nosuchbone, translate: {posterior: 4}}]\n"}.get(what, ""))
+    argv = {
+        "missing CT": ["build", str(tmp_path / "no_such.nrrd"), "--out", str(out)],
+        "bad option": ["build", "phantom", "--out", str(out), "--skin-faces", "-5"],
+        "missing model": ["simulate", str(tmp_path / "no_model"), "--preset", "setback", "--out", str(out)],
+        "unparseable plan": ["simulate", str(model_dir), "--plan", str(plan), "--out", str(out)],
+        "unknown segment": ["simulate", str(model_dir), "--plan", str(plan), "--out", str(out)],
+        "move beyond the sanity bound": ["simulate", str(model_dir), "--preset", "setback", "--amount", "80",
+                                         "--out", str(out)],
+    }[what]
+    code = "from craniosim.cli import main\n" f"assert main({argv!r}) == 2\n"
+    if what in ("unknown segment", "move beyond the sanity bound"):  # the plan alone says so: no model read
+        code += "assert 'craniosim.tissue' not in sys.modules\n"
+    assert _loaded_after(code) == [], what
+    assert not out.exists()
+
+
+def test_native_library_warnings_are_silenced_when_the_library_loads():
+    """The command line turns off VTK's and ITK's own warnings at their first import, not up front."""
+    code = ("import sys\n"
+            "from craniosim.cli import _quiet_native_libraries\n"
+            "_quiet_native_libraries('build')\n"
+            "assert 'SimpleITK' not in sys.modules and 'vtkmodules' not in sys.modules\n"
+            "import SimpleITK, vtkmodules.vtkIOXML\n"
+            "from vtkmodules.vtkCommonCore import vtkObject\n"
+            "print(SimpleITK.ProcessObject.GetGlobalWarningDisplay(), vtkObject.GetGlobalWarningDisplay())\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["False", "0"]

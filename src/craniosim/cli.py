@@ -445,6 +445,18 @@ def _plan_errors_name_the_file(args: argparse.Namespace):
     return guard()
 
 
+def _check_plan(args: argparse.Namespace, plan) -> None:
+    """What can be checked of a plan without the model (every model has the segments
+    ``skull`` and ``mandible`` and those the plan cuts): known segments, moves within the
+    sanity bounds. A plan refused here loads no model and no solver."""
+    from .plan import validate
+    from .segment import PIECE_MANDIBLE, PIECE_NAMES, PIECE_SKULL
+
+    names = {spec.name for spec in plan.segments} | {PIECE_NAMES[PIECE_SKULL], PIECE_NAMES[PIECE_MANDIBLE]}
+    with _plan_errors_name_the_file(args):
+        validate(plan, names, force=getattr(args, "force", False))
+
+
 def _add_simulate(sub) -> None:
     p = sub.add_parser("simulate", help="apply a surgical plan to a model and predict the face")
     p.add_argument("model", help="model folder written by 'craniosim build'")
@@ -464,7 +476,8 @@ def _simulate_and_write(model, plan, out, args, prog: _Progress, extra: dict | N
     from .jit import ensure_warm
     from .surgery import surgery_setup
 
-    surgery_setup(model, plan, force=args.force)  # a bad plan is refused before the solver's libraries load
+    with _plan_errors_name_the_file(args):
+        surgery_setup(model, plan, force=args.force)  # a bad plan is refused before the solver's libraries load
     ensure_warm()
     from .report import write_result
     from .simulate import simulate
@@ -506,6 +519,7 @@ def _run_simulate(args: argparse.Namespace) -> int:
     _check_out(args)
     prog = _Progress(args.quiet)
     plan = _plan(args)
+    _check_plan(args, plan)
     prog("loading the model")
     model = _load_model_arg(args)
     with _out_dir(args) as tmp:
@@ -587,6 +601,7 @@ def _run_demo(args: argparse.Namespace) -> int:
 
     _check_out(args)
     plan = preset(args.preset, args.amount)
+    _check_plan(args, plan)
     prog = _Progress(args.quiet)
     t0 = time.perf_counter()
     prog("generating the phantom head CT")
@@ -621,14 +636,15 @@ def _add_compare(sub) -> None:
 
 
 def _run_compare(args: argparse.Namespace) -> int:
-    from .reference.compare import compare, format_table, write_comparison
-
     from .jit import ensure_warm
 
     _check_out(args)
     prog = _Progress(args.quiet)
     plan = _plan(args)
+    _check_plan(args, plan)
     model = _load_model_arg(args)
+    from .reference.compare import compare, format_table, write_comparison  # the solvers: after the cheap checks
+
     ensure_warm()
     prog(f"solving {args.engine}, MSS and FEM")
     with _plan_errors_name_the_file(args):
@@ -1036,14 +1052,67 @@ def _cli_words(message: str, names: dict[str, str]) -> str:
 
 
 def _quiet_native_libraries(command: str) -> None:
-    """Silence what VTK and ITK print on their own (warnings of the C++ libraries)."""
+    """Silence what VTK and ITK print on their own (warnings of the C++ libraries), from the
+    moment each is imported: a command refused for a bad input never loads them."""
     if command in ("surfaces", "build", "phantom"):
-        import SimpleITK as sitk
-
-        sitk.ProcessObject.SetGlobalWarningDisplay(False)
+        _when_imported("SimpleITK", lambda sitk: sitk.ProcessObject.SetGlobalWarningDisplay(False))
     if command != "bench":
-        try:
-            from vtkmodules.vtkCommonCore import vtkObject
-        except ImportError:  # pragma: no cover - VTK is a dependency
-            return
-        vtkObject.GlobalWarningDisplayOff()
+        _when_imported("vtkmodules", _quiet_vtk)  # the package: its extension modules come right after
+
+
+def _quiet_vtk(_package=None) -> None:
+    from vtkmodules.vtkCommonCore import vtkObject
+
+    vtkObject.GlobalWarningDisplayOff()
+
+
+class _ImportHook:
+    """A ``sys.meta_path`` finder that calls ``hook(module)`` right after ``name`` is first
+    imported, then steps aside (see :func:`_when_imported`)."""
+
+    def __init__(self, name: str, hook) -> None:
+        self.name, self.hook = name, hook
+
+    def find_spec(self, fullname: str, path=None, target=None):
+        if fullname != self.name:
+            return None
+        import importlib.util
+
+        sys.meta_path.remove(self)
+        spec = importlib.util.find_spec(fullname)  # the other finders' answer
+        if spec is None or spec.loader is None or not hasattr(spec.loader, "exec_module"):
+            return spec
+        spec.loader = _HookedLoader(spec.loader, self.hook)
+        return spec
+
+
+class _HookedLoader:
+    """A module loader that runs a hook on the module once it is executed."""
+
+    def __init__(self, loader, hook) -> None:
+        self.loader, self.hook = loader, hook
+
+    def create_module(self, spec):
+        return self.loader.create_module(spec)
+
+    def exec_module(self, module) -> None:
+        self.loader.exec_module(module)
+        self.hook(module)
+
+
+def _when_imported(name: str, hook) -> None:
+    """Call ``hook(module)`` when module ``name`` is imported: now if it already is, else
+    right after its first import.
+
+    Examples
+    --------
+    >>> seen = []
+    >>> _when_imported("json", lambda m: seen.append(m.__name__))
+    >>> seen
+    ['json']
+    """
+    if name in sys.modules:
+        hook(sys.modules[name])
+        return
+    if not any(isinstance(f, _ImportHook) and f.name == name for f in sys.meta_path):
+        sys.meta_path.insert(0, _ImportHook(name, hook))
