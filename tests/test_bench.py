@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import sys
 
-from craniosim.bench.user import PINNED_THREADS, format_user, pinned_env, time_command
+from craniosim.bench.user import (PINNED_THREADS, TARGETS, format_targets, format_user, issue_targets, pinned_env,
+                                  time_command)
 
 
 def test_children_run_with_pinned_blas_threads():
@@ -14,7 +15,7 @@ def test_children_run_with_pinned_blas_threads():
     assert r["rc"] == 2 and r["wall_s"] > 0 and r["cpu_s"] >= 0
 
 
-def test_table_names_machine_load_and_every_ratio():
+def _user_results() -> dict:
     t = {"wall_s": 1.0, "cpu_s": 0.5, "rc": 0, "n": 3, "err": ""}
     start = {"python -c 'import numpy'": dict(t, ratio=1.0, cpu_ratio=1.0),
              "craniosim --help": dict(t, wall_s=1.5, ratio=1.5, cpu_ratio=1.2)}
@@ -25,8 +26,43 @@ def test_table_names_machine_load_and_every_ratio():
                         "pictures_over_none_cpu": 1.3, "write_outputs_s": {"pictures": 0.9, "no_pictures": 0.2}},
            "demo": t, "build": dict(t, stages_s={"load": 0.2, "segment": 2.0, "surfaces": 1.5, "tissue": 0.3},
                                     segment_s={"head": 1.0, "bone": 0.3, "mandible": 0.7})}
+    return res
+
+
+def test_table_names_machine_load_and_every_ratio():
+    res = _user_results()
     text = format_user(res)
     assert "Some CPU" in text and "before: 1.00 2.00 3.00" in text
     for fragment in ("1.50x / 1.20x", "1.03x / 1.01x", "1.40x / 1.30x", "numpy import", "--no-pictures",
                      "build vhf_head_ct.nrrd", "mandible", "of which pictures"):
         assert fragment in text, fragment
+
+
+def test_children_use_bytecode_caches(monkeypatch):
+    monkeypatch.setenv("PYTHONDONTWRITEBYTECODE", "1")
+    assert "PYTHONDONTWRITEBYTECODE" not in pinned_env()
+
+
+def test_issue_table_has_every_row_of_the_issue_with_its_target():
+    """One row per refused input and one per other line of issue 15's table, each judged against its target."""
+    from craniosim.msc import DEFAULT_LAW
+
+    cols = ["baseline", "new paper", f"new {DEFAULT_LAW}", "new paper/base", f"new {DEFAULT_LAW}/base"]
+    head = f"{'lattice':<9} {'nodes':>7} {'springs':>8} " + " ".join(f"{c[:13]:>13}" for c in cols)
+    row = lambda name, vals: f"{name:<9} {7884:>7} {19758:>8} " + " ".join(f"{v:>13.3f}" for v in vals)  # noqa: E731
+    kernel = "\n".join(["CPU: x", head, "-" * len(head), row("moon", (0.2, 0.5, 0.24, 2.5, 1.2)),
+                        row("face", (0.3, 0.9, 0.6, 3.0, 2.0)), "load average after: 1 1 1"])
+    suite = [{"model": "vhf", "repeats": 3, "fem_spread": 1.1, "mss_spread": 1.8, "msc_spread": 9.0}]
+    rows = issue_targets(_user_results(), kernel, suite)
+    by = {r["what"]: r for r in rows}
+    assert {r["target"] for r in rows} == {v[1] for v in TARGETS.values()}
+    assert by["craniosim --help / import numpy"]["met"] is True  # 1.5x against 2x
+    pics = by[TARGETS["pictures_s"][0]]
+    assert abs(pics["measured"] - 0.7) < 1e-9 and pics["met"]
+    assert by[TARGETS["pictures_ratio"][0]]["measured"] == 1.4
+    k = by[TARGETS["kernel"][0]]
+    assert abs(k["measured"] - 2.0) < 1e-9 and not k["met"] and "moon 1.20x" in k["detail"]  # the worst lattice
+    ref = by[TARGETS["reference"][0]]
+    assert ref["measured"] == 1.8 and not ref["met"] and "vhf mss" in ref["detail"]  # MSC is not a reference
+    text = format_targets(rows)
+    assert "load average" in text and "NOT met" in text and "<= 2.00 x" in text

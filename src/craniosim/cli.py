@@ -774,6 +774,13 @@ def _run_bench(args: argparse.Namespace) -> int:
         print("Reference solvers on the same models (6 mm setback)")
         print(format_suite(suite))
         out["reference"] = suite
+        from .bench.user import format_targets, issue_targets
+
+        targets = issue_targets(out.get("user"), base, suite)
+        print()
+        print("Issue 15 in one table: each row measured above, in this run, against its target")
+        print(format_targets(targets))
+        out["targets"] = targets
     if args.json:
         from .output import output_file
 

@@ -91,7 +91,8 @@ def benchmark_suite(
     :func:`default_models`); ``plans``: Plans (default: a 6 mm mandibular setback). Returns one row per (model, plan) with
     ``model, plan, nodes, springs, prisms, tets``, per method ``<m>_s`` (MSC and the
     elastic engine: median of ``msc_repeats`` warm solves), ``elastic_prepare_s`` (the
-    elastic engine's stiffness assembly and factorisation), ``mss_iterations``, ``<m>_over_msc`` time ratios and
+    elastic engine's stiffness assembly and factorisation), ``mss_iterations``, ``<m>_over_msc`` time ratios,
+    ``<m>_spread`` (the slowest of the ``repeats`` over the fastest) and
     the skin error of each non-reference method against the reference:
     ``<m>_mean_mm, <m>_p95_mm, <m>_max_mm, <m>_within_1mm, <m>_within_2mm``.
     Every time is the median of ``repeats`` comparisons, run with the BLAS / OpenMP
@@ -138,7 +139,8 @@ def _suite(models, plans, methods, reference, msc_repeats, repeats) -> list[dict
             runs = [compare(model, plan, reference=reference, methods=methods, msc_repeats=msc_repeats)
                     for _ in range(max(1, repeats))]
             res = runs[-1]
-            median_s = {m: float(np.median([r.methods[m]["time_s"] for r in runs])) for m in res.methods}
+            times = {m: [r.methods[m]["time_s"] for r in runs] for m in res.methods}
+            median_s = {m: float(np.median(v)) for m, v in times.items()}
             row = {
                 "model": name,
                 "plan": getattr(plan, "name", str(plan)),
@@ -156,6 +158,8 @@ def _suite(models, plans, methods, reference, msc_repeats, repeats) -> list[dict
             t_msc = median_s.get("msc")
             for m, r in res.methods.items():
                 row[f"{m}_s"] = median_s[m]
+                if min(times[m]) > 0:
+                    row[f"{m}_spread"] = max(times[m]) / min(times[m])  # slowest / fastest repeat
                 if t_msc and m != "msc":
                     row[f"{m}_over_msc"] = median_s[m] / t_msc
                 if m == "elastic":
@@ -218,6 +222,9 @@ def format_suite(rows: list[dict]) -> str:
     import os
 
     reps = rows[0].get("repeats", 1) if rows else 1
+    spread = [r[f"{m}_spread"] for r in rows for m in present if f"{m}_spread" in r and m != "msc"]
+    if spread:
+        lines.append(f"(slowest / fastest of the {reps} runs of each reference solve: {min(spread):.2f}-{max(spread):.2f}x)")
     lines.append(f"(errors against {rows[0].get('reference', 'FEM') if rows else 'FEM'}; times: medians of {reps} runs, "
                  f"BLAS threads pinned to 1; machine: {machine()}; load average "
                  f"{' '.join(f'{x:.2f}' for x in os.getloadavg())})")

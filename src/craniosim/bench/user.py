@@ -28,14 +28,17 @@ import numpy as np
 from ..errors import CraniosimError
 from .machine import machine
 
-__all__ = ["PINNED_THREADS", "format_user", "kernel_baseline", "pinned_env", "time_command", "user_benchmark"]
+__all__ = ["PINNED_THREADS", "TARGETS", "format_targets", "format_user", "issue_targets", "kernel_ratios", "kernel_baseline",
+           "pictures_s", "pinned_env", "time_command", "user_benchmark"]
 
 #: Environment variables that pin BLAS / OpenMP thread pools to one thread.
 PINNED_THREADS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
 
 
 def pinned_env(**extra: str) -> dict[str, str]:
-    """This process's environment with the BLAS / OpenMP threads pinned to one.
+    """This process's environment with the BLAS / OpenMP threads pinned to one, and Python's
+    bytecode caches on (``PYTHONDONTWRITEBYTECODE`` dropped: an installed package runs from
+    its ``.pyc`` files, not by compiling its sources at every start).
 
     Parameters
     ----------
@@ -52,6 +55,7 @@ def pinned_env(**extra: str) -> dict[str, str]:
     ('1', '1')
     """
     env = dict(os.environ)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     env.update({k: "1" for k in PINNED_THREADS})
     env.update(extra)
     return env
@@ -165,6 +169,10 @@ def user_benchmark(ct: str | Path | None = None, *, repeats: int = 3, workdir: s
     tmp = Path(workdir) if workdir else Path(tempfile.mkdtemp(prefix="craniosim-bench-"))
     tmp.mkdir(parents=True, exist_ok=True)
     cs = _craniosim()
+    # the package's bytecode, as an installation has it (a checkout run with
+    # PYTHONDONTWRITEBYTECODE would compile every module at every start)
+    subprocess.run([sys.executable, "-m", "compileall", "-q", str(Path(__file__).resolve().parents[1])],
+                   env=pinned_env(), capture_output=True)
     ct = str(ct or vhf_path() or "phantom")
     res: dict = {"machine": machine(), "load_before": os.getloadavg(), "ct": ct, "repeats": repeats}
     try:
@@ -210,13 +218,18 @@ def user_benchmark(ct: str | Path | None = None, *, repeats: int = 3, workdir: s
         warmup = _succeeded([time_command(cs + ["-q", "warmup"], fresh_env)], "warmup")[0]
         first = _succeeded([time_command(sim + ["--out", str(tmp / "s_first"), "--no-pictures"], fresh_env)],
                            "simulate")[0]
-        # --overwrite: each repeat replaces the previous run's results (the output rule refuses otherwise)
-        both = _interleaved({"no_pictures": sim + ["--out", str(tmp / "s_np"), "--no-pictures", "--overwrite"],
-                             "pictures": sim + ["--out", str(tmp / "s_p"), "--overwrite"]}, repeats, fresh_env)
-        for name, row in both.items():
-            _succeeded([row], f"simulate ({name})")
-        pics = json.loads((tmp / "s_p" / "summary.json").read_text())["timing_s"]
-        nopics = json.loads((tmp / "s_np" / "summary.json").read_text())["timing_s"]
+        # interleaved; --overwrite: each repeat replaces the previous run's results (the output
+        # rule refuses otherwise); each run's own write_outputs time from its summary
+        pair = {"no_pictures": sim + ["--out", str(tmp / "s_np"), "--no-pictures", "--overwrite"],
+                "pictures": sim + ["--out", str(tmp / "s_p"), "--overwrite"]}
+        runs: dict[str, list[dict]] = {k: [] for k in pair}
+        writes: dict[str, list[float]] = {k: [] for k in pair}
+        for _ in range(max(1, repeats)):
+            for name, argv in pair.items():
+                runs[name] += _succeeded([time_command(argv, fresh_env)], f"simulate ({name})")
+                folder = tmp / ("s_np" if name == "no_pictures" else "s_p")
+                writes[name].append(json.loads((folder / "summary.json").read_text())["timing_s"]["write_outputs"])
+        both = {k: _median_runs(v) for k, v in runs.items()}
         res["simulate"] = {
             "cold_cache": cold, "warmup": warmup, "first_after_warmup": first,
             "warm": both["no_pictures"], "pictures": both["pictures"],
@@ -224,7 +237,7 @@ def user_benchmark(ct: str | Path | None = None, *, repeats: int = 3, workdir: s
             "first_over_warm_cpu": first["cpu_s"] / both["no_pictures"]["cpu_s"],
             "pictures_over_none": both["pictures"]["wall_s"] / both["no_pictures"]["wall_s"],
             "pictures_over_none_cpu": both["pictures"]["cpu_s"] / both["no_pictures"]["cpu_s"],
-            "write_outputs_s": {"pictures": pics.get("write_outputs"), "no_pictures": nopics.get("write_outputs")},
+            "write_outputs_s": {k: float(np.median(v)) for k, v in writes.items()},
         }
         res["demo"] = _median_runs(_succeeded([time_command(cs + ["-q", "demo", "--out", str(tmp / "demo"), "--overwrite"],
                                                             fresh_env) for _ in range(max(1, repeats))], "demo"))
@@ -278,7 +291,7 @@ def format_user(res: dict) -> str:
         f"{s['pictures_over_none']:.2f}x / {s['pictures_over_none_cpu']:.2f}x", "--no-pictures")
     w = s["write_outputs_s"]
     if w.get("pictures") is not None and w.get("no_pictures") is not None:
-        lines.append(f"{'  of which pictures (write_outputs difference)':<44}{w['pictures'] - w['no_pictures']:>8.2f}")
+        lines.append(f"{'  of which pictures (write_outputs difference)':<44}{pictures_s(res):>8.2f}")
     row("demo, warm", res["demo"])
     b = res["build"]
     row(f"build {Path(res['ct']).name}, warm", b)
@@ -293,4 +306,169 @@ def format_user(res: dict) -> str:
                     lines.append(f"{'    ' + k:<44}{sg[k]:>8.2f}")
     rest = b["wall_s"] - sum(st.get(k, 0.0) for k in ("load", "segment", "surfaces", "tissue"))
     lines.append(f"{'  start-up and writing model.vtu/.npz':<44}{rest:>8.2f}")
+    return "\n".join(lines)
+
+
+def pictures_s(res: dict) -> float:
+    """The pictures' own time in a ``simulate``: the median ``write_outputs`` time with
+    pictures less the median without (s).
+
+    Parameters
+    ----------
+    res : dict
+        As :func:`user_benchmark` returns it.
+
+    Returns
+    -------
+    float
+
+    Examples
+    --------
+    >>> pictures_s({"simulate": {"write_outputs_s": {"pictures": 0.9, "no_pictures": 0.2}}})
+    0.7
+    """
+    w = res["simulate"]["write_outputs_s"]
+    return round(float(w["pictures"]) - float(w["no_pictures"]), 12)
+
+
+def kernel_ratios(text: str | None, law: str | None = None) -> dict[str, float]:
+    """MSC ``solve()`` over the one-pass baseline per lattice, from the table of
+    :func:`kernel_baseline` (the default law's column).
+
+    Parameters
+    ----------
+    text : str or None
+        The table printed by ``benchmarks/bench_kernel.py``.
+    law : str, optional
+        The MSC law (default :data:`craniosim.msc.DEFAULT_LAW`).
+
+    Returns
+    -------
+    dict of str to float
+        Lattice -> time ratio (empty when the table has no such columns).
+
+    Examples
+    --------
+    >>> cols = ["baseline", "new paper", "new consistent", "new paper/base", "new consistent/base"]
+    >>> head = f"{'lattice':<9} {'nodes':>7} {'springs':>8} " + " ".join(f"{c[:13]:>13}" for c in cols)
+    >>> row = f"{'face':<9} {7884:>7} {19758:>8} " + " ".join(f"{v:>13.3f}" for v in (0.3, 1.0, 1.2, 3.333, 4.0))
+    >>> {k: round(v, 3) for k, v in kernel_ratios(head + "\\n" + row, "consistent").items()}
+    {'face': 4.0}
+    """
+    if not text:
+        return {}
+    if law is None:
+        from ..msc import DEFAULT_LAW as law
+    lines = text.splitlines()
+    head = next((ln for ln in lines if ln.startswith("lattice")), None)
+    if head is None:
+        return {}
+    width, start = 14, 27  # the script's columns: 27 characters of lattice, nodes, springs; then 13 + a space each
+    names = [head[i:i + 13].strip() for i in range(start, len(head), width)]
+    key = f"new {law}"[:13]
+    if "baseline" not in names or key not in names:
+        return {}
+    b, k = names.index("baseline"), names.index(key)
+    out = {}
+    for ln in lines:
+        parts = ln.split()
+        if len(parts) >= 3 + len(names) and parts[1].isdigit():
+            try:
+                vals = [float(x) for x in parts[3:3 + len(names)]]
+            except ValueError:
+                continue
+            if vals[b] > 0:
+                out[parts[0]] = vals[k] / vals[b]
+    return out
+
+
+#: Issue 15's targets: key -> (what, target, unit). Ratios are "x" (the measured value over
+#: the row's reference, at most the target), times "s" (at most the target).
+TARGETS = {
+    "startup": ("craniosim --help and every refused input / python -c 'import numpy'", 2.0, "x"),
+    "first_run": ("first simulate after craniosim warmup / a warm one", 1.10, "x"),
+    "pictures_s": ("the whole picture set of a vhf simulate", 1.0, "s"),
+    "pictures_ratio": ("simulate with pictures / --no-pictures", 1.5, "x"),
+    "demo": ("craniosim demo, warm", 5.0, "s"),
+    "build": ("craniosim build vhf, warm", 5.0, "s"),
+    "kernel": ("MSC solve() / the one-pass wavefront baseline", 1.3, "x"),
+    "reference": ("FEM and mass-spring timings, slowest / fastest of the repeats", 1.5, "x"),
+}
+
+
+def issue_targets(user: dict | None = None, kernel: str | None = None, suite: list[dict] | None = None) -> list[dict]:
+    """Issue 15's rows measured in one ``craniosim bench`` run, against their targets.
+
+    Parameters
+    ----------
+    user : dict, optional
+        :func:`user_benchmark` results.
+    kernel : str, optional
+        :func:`kernel_baseline`'s table.
+    suite : list of dict, optional
+        :func:`craniosim.bench.suite.benchmark_suite` rows (with ``<m>_spread``).
+
+    Returns
+    -------
+    list of dict
+        ``what``, ``measured`` (the number), ``unit`` (``x`` or ``s``), ``target``,
+        ``met`` and ``detail`` (the worst case or the cases), for what was measured.
+    """
+    rows = []
+
+    def add(key: str, value: float, detail: str = "", what: str | None = None) -> None:
+        name, target, unit = TARGETS[key]
+        rows.append({"what": what or name, "measured": float(value), "unit": unit, "target": target,
+                     "met": bool(value <= target), "detail": detail})
+
+    if user:
+        start = {k: v for k, v in user["startup"].items() if not k.startswith("python")}
+        for name, r in start.items():
+            add("startup", r["ratio"], f"cpu {r['cpu_ratio']:.2f}x; {r['wall_s']:.2f} s",
+                what=f"{name} / import numpy")
+        s = user["simulate"]
+        add("first_run", s["first_over_warm"], f"{s['first_after_warmup']['wall_s']:.2f} vs {s['warm']['wall_s']:.2f} s")
+        add("pictures_s", pictures_s(user), "write_outputs with pictures less without (medians)")
+        add("pictures_ratio", s["pictures_over_none"],
+            f"{s['pictures']['wall_s']:.2f} vs {s['warm']['wall_s']:.2f} s; cpu {s['pictures_over_none_cpu']:.2f}x")
+        add("demo", user["demo"]["wall_s"], f"cpu {user['demo']['cpu_s']:.2f} s")
+        add("build", user["build"]["wall_s"], f"{Path(user['ct']).name}; cpu {user['build']['cpu_s']:.2f} s")
+    ratios = kernel_ratios(kernel)
+    if ratios:
+        worst = max(ratios, key=ratios.get)
+        add("kernel", ratios[worst], "worst of " + ", ".join(f"{k} {v:.2f}x" for k, v in ratios.items()))
+    if suite:
+        spreads = {f"{r['model']} {m}": r[f"{m}_spread"] for r in suite for m in ("fem", "mss", "mss_shear")
+                   if f"{m}_spread" in r}
+        if spreads:
+            worst = max(spreads, key=spreads.get)
+            add("reference", spreads[worst], f"worst: {worst}; medians of {suite[0].get('repeats', 1)}, BLAS pinned")
+    return rows
+
+
+def format_targets(rows: list[dict]) -> str:
+    """:func:`issue_targets` rows as one plain-text table, with the machine and the load.
+
+    Parameters
+    ----------
+    rows : list of dict
+        As :func:`issue_targets` returns them.
+
+    Returns
+    -------
+    str
+
+    Examples
+    --------
+    >>> print(format_targets([{"what": "demo", "measured": 4.2, "unit": "s", "target": 5.0, "met": True,
+    ...                        "detail": ""}]).splitlines()[-1])
+    demo                                                        4.20 s   <= 5.00 s  met
+    """
+    lines = [f"machine: {machine()}; load average {_load(os.getloadavg())}",
+             f"{'what':<56}{'measured':>10}  {'target':>10}  {'':<7}detail",
+             "-" * 110]
+    for r in rows:
+        u = r["unit"]
+        lines.append(f"{r['what'][:55]:<56}{r['measured']:>8.2f} {u}  {'<= ' + format(r['target'], '.2f') + ' ' + u:>10}  "
+                     f"{'met' if r['met'] else 'NOT met':<7}{r['detail']}".rstrip())
     return "\n".join(lines)
