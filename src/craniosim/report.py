@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import base64
 import contextlib
+import gc
 import html
 import json
 import time
@@ -150,6 +151,19 @@ def _has_rotation(result: Result) -> bool:
     return any(abs(mv.rotation_deg) > 0 for mv in result.plan.moves)
 
 
+@contextlib.contextmanager
+def _collector_off_old_objects():
+    """Keep Python's cyclic garbage collector off the objects alive now (the model, the
+    loaded libraries) while the outputs are written: the rendering modules' imports would
+    otherwise set off full collections over all of them (about 0.1 s of CPU on vhf).
+    They are collected as before afterwards."""
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+
+
 def _write_meshes(result: Result, folder: Path, mag: np.ndarray) -> None:
     """``skin_post``, ``bone_post`` (every mesh format) and ``skin_pre.vtp`` into ``folder``."""
     for ext in MESH_FORMATS:
@@ -252,7 +266,7 @@ def write_result(result: Result, out_dir: str | Path, *, pictures: bool = True, 
     if extra_summary:
         summary.update(jsonable(extra_summary))
     t0 = time.perf_counter()
-    with atomic_dir(out_dir) as tmp:
+    with _collector_off_old_objects(), atomic_dir(out_dir) as tmp:
         mag = np.linalg.norm(result.displacement, axis=1)
         files: dict[str, str] = {}
         if animation is None:
