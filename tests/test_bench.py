@@ -65,4 +65,6 @@ def test_issue_table_has_every_row_of_the_issue_with_its_target():
     ref = by[TARGETS["reference"][0]]
     assert ref["measured"] == 1.8 and not ref["met"] and "vhf mss" in ref["detail"]  # MSC is not a reference
     text = format_targets(rows)
-    assert "load average" in text and "NOT met" in text and "<= 2.00 x" in text
+    assert "load average" in text and "NOT met " in text and "<= 2.00 x" in text
+    one = issue_targets(None, None, [dict(suite[0], repeats=1)])  # one run has no spread to judge
+    assert len(one) == 1 and not one[0]["met"] and "--runs" in one[0]["detail"]

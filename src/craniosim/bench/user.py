@@ -392,7 +392,7 @@ TARGETS = {
     "demo": ("craniosim demo, warm", 5.0, "s"),
     "build": ("craniosim build vhf, warm", 5.0, "s"),
     "kernel": ("MSC solve() / the one-pass wavefront baseline", 1.3, "x"),
-    "reference": ("FEM and mass-spring timings, slowest / fastest of the repeats", 1.5, "x"),
+    "reference": ("FEM and mass-spring timings, slowest / fastest run", 1.5, "x"),
 }
 
 
@@ -419,7 +419,7 @@ def issue_targets(user: dict | None = None, kernel: str | None = None, suite: li
     def add(key: str, value: float, detail: str = "", what: str | None = None) -> None:
         name, target, unit = TARGETS[key]
         rows.append({"what": what or name, "measured": float(value), "unit": unit, "target": target,
-                     "met": bool(value <= target), "detail": detail})
+                     "met": bool(value <= target), "detail": detail})  # NaN (not measured): not met
 
     if user:
         start = {k: v for k, v in user["startup"].items() if not k.startswith("python")}
@@ -440,9 +440,12 @@ def issue_targets(user: dict | None = None, kernel: str | None = None, suite: li
     if suite:
         spreads = {f"{r['model']} {m}": r[f"{m}_spread"] for r in suite for m in ("fem", "mss", "mss_shear")
                    if f"{m}_spread" in r}
-        if spreads:
+        runs = suite[0].get("repeats", 1)
+        if spreads and runs >= 2:
             worst = max(spreads, key=spreads.get)
-            add("reference", spreads[worst], f"worst: {worst}; medians of {suite[0].get('repeats', 1)}, BLAS pinned")
+            add("reference", spreads[worst], f"worst: {worst}; medians of {runs}, BLAS pinned")
+        elif spreads:  # one run has no spread
+            add("reference", float("nan"), "one run: measure with --runs 2 or more")
     return rows
 
 
@@ -465,10 +468,10 @@ def format_targets(rows: list[dict]) -> str:
     demo                                                        4.20 s   <= 5.00 s  met
     """
     lines = [f"machine: {machine()}; load average {_load(os.getloadavg())}",
-             f"{'what':<56}{'measured':>10}  {'target':>10}  {'':<7}detail",
+             f"{'what':<56}{'measured':>10}  {'target':>10}  {'':<8}detail",
              "-" * 110]
     for r in rows:
         u = r["unit"]
         lines.append(f"{r['what'][:55]:<56}{r['measured']:>8.2f} {u}  {'<= ' + format(r['target'], '.2f') + ' ' + u:>10}  "
-                     f"{'met' if r['met'] else 'NOT met':<7}{r['detail']}".rstrip())
+                     f"{'met' if r['met'] else 'NOT met':<8}{r['detail']}".rstrip())
     return "\n".join(lines)
