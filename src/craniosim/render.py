@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .geometry import Mesh, submesh, vertex_normals
+from .geometry import Mesh, face_components, submesh, unique_edges, vertex_normals
 
 SKIN_RGB = (0.93, 0.78, 0.68)
 PRE_RGB = (0.25, 0.45, 0.85)
@@ -220,6 +220,7 @@ class Scene:
         self._bars: dict[int, object] = {}  # id(actor) -> its scale bar
         self._writes: list = []  # PNG encodings in flight
         self._pool = None
+        self._pictures: dict[Path, np.ndarray] = {}  # saved path -> pixels
         self.size = (0, 0)
         self.resize(size)
 
@@ -242,7 +243,7 @@ class Scene:
 
     def add_mesh(self, mesh: Mesh, *, color=SKIN_RGB, opacity: float = 1.0, specular: float = 0.0,
                  smooth: bool = True, scalars: np.ndarray | None = None, clim: tuple[float, float] | None = None,
-                 scalar_bar: str | None = None, visible: bool = True):
+                 scalar_bar: str | None = None, visible: bool = True, cull_back: bool = False):
         """Add a mesh as an actor.
 
         Parameters
@@ -265,6 +266,10 @@ class Scene:
             Title of a vertical scale bar for ``scalars`` (shown with the actor).
         visible : bool
             Shown in the next pictures.
+        cull_back : bool
+            Do not draw the faces turned away from the camera: for a closed, outward-facing
+            surface (see :func:`closed_surface`) they lie behind its front and are never
+            seen, and skipping them saves a third of the drawing.
 
         Returns
         -------
@@ -286,6 +291,7 @@ class Scene:
         prop.SetSpecular(float(specular))
         prop.SetSpecularPower(100.0)
         prop.SetOpacity(float(opacity))
+        prop.SetBackfaceCulling(int(bool(cull_back)))
         if smooth:
             prop.SetInterpolationToPhong()
         else:
@@ -443,7 +449,7 @@ class Scene:
         return np.ascontiguousarray(vtk_to_numpy(self._pixels).reshape(h, w, 3)[::-1])
 
     def save(self, path: str | Path) -> Path:
-        """Render and write the picture as PNG.
+        """Render and write the picture as PNG (in the background: see :meth:`write`).
 
         Parameters
         ----------
@@ -453,15 +459,52 @@ class Scene:
         Returns
         -------
         Path
-            ``path``.
+            ``path``; :meth:`picture` gives its pixels at once.
         """
         path = Path(path)
         image = self.snapshot()
+        self._pictures[path] = image
+        return self.write(image, path)
+
+    def picture(self, path: str | Path) -> np.ndarray:
+        """The pixels of a picture this scene saved (without reading the file back).
+
+        Parameters
+        ----------
+        path : str or Path
+            As given to :meth:`save`.
+
+        Returns
+        -------
+        numpy.ndarray
+            (height, width, 3) uint8 RGB.
+        """
+        return self._pictures[Path(path)]
+
+    def write(self, image, path: str | Path, **options) -> Path:
+        """Write a picture as PNG in a background thread (:func:`write_png`; zlib and Pillow
+        run without the GIL, while the next picture renders or draws).
+
+        Parameters
+        ----------
+        image : numpy.ndarray or PIL.Image.Image
+            (height, width, 3) uint8 RGB, or an RGB image.
+        path : str or Path
+            The PNG.
+        **options
+            Passed to :func:`write_png`.
+
+        Returns
+        -------
+        Path
+            ``path``; the file is complete after :meth:`flush` or :meth:`close`.
+        """
+        path = Path(path)
         if self._pool is None:
             from concurrent.futures import ThreadPoolExecutor
 
             self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="craniosim-png")
-        self._writes.append(self._pool.submit(write_png, image, path))  # zlib runs without the GIL
+        self._writes.append(self._pool.submit(write_png, image, path, **options))
         return path
 
     def flush(self) -> None:
@@ -478,31 +521,52 @@ class Scene:
             if self._pool is not None:
                 self._pool.shutdown(wait=True)
                 self._pool = None
+            self._pictures.clear()
             if self.window is not None:
                 self.renderer.RemoveAllViewProps()
                 self.window.Finalize()
                 self.window = None
 
 
-def write_png(image: np.ndarray, path: str | Path) -> Path:
-    """Write an RGB picture as PNG (zlib level 4: within 7 % of the default size at half its time).
+#: Pillow's PNG options for rendered pictures: zlib's run-length strategy (Z_RLE). On the
+#: shaded 800 x 800 renders it writes files 4 % smaller than zlib level 4 in two thirds of
+#: its time (22 vs 33 ms); on the side-by-side pictures a third of level 6's time, 25 % larger.
+PNG_RENDERED = {"compress_type": 3}
+#: For line drawings (the profile tracing): zlib level 4 (within 3 % of level 6's size).
+PNG_DRAWING = {"compress_level": 4}
+
+
+def write_png(image, path: str | Path, **options) -> Path:
+    """Write an RGB picture as PNG.
 
     Parameters
     ----------
-    image : numpy.ndarray
-        (height, width, 3) uint8.
+    image : numpy.ndarray or PIL.Image.Image
+        (height, width, 3) uint8, or an image.
     path : str or Path
         The file.
+    **options
+        Pillow's PNG options (default :data:`PNG_RENDERED`; :data:`PNG_DRAWING` for drawings).
 
     Returns
     -------
     Path
         ``path``.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> from PIL import Image
+    >>> p = write_png(np.full((4, 6, 3), 200, np.uint8), pathlib.Path(tempfile.mkdtemp()) / "a.png")
+    >>> Image.open(p).size, np.asarray(Image.open(p))[0, 0].tolist()
+    ((6, 4), [200, 200, 200])
     """
     from PIL import Image
 
     path = Path(path)
-    Image.fromarray(np.ascontiguousarray(image, dtype=np.uint8)).save(path, format="PNG", compress_level=4)
+    if not isinstance(image, Image.Image):
+        image = Image.fromarray(np.ascontiguousarray(image, dtype=np.uint8))
+    image.save(path, format="PNG", **(options or PNG_RENDERED))
     return path
 
 
@@ -549,8 +613,12 @@ def _scale_bar(lut, title: str):
 
 @contextlib.contextmanager
 def scene_for(scene: Scene | None, size: tuple[int, int]) -> Iterator[Scene]:
-    """The given scene, cleared and sized (kept open, its pictures written at the end), or a
-    new one closed afterwards.
+    """The given scene, cleared and sized (kept open), or a new one closed afterwards.
+
+    With a new scene the pictures are on disk when the block ends; with a given one they
+    are written in the background (complete after its :meth:`Scene.flush` or
+    :meth:`Scene.close`; :meth:`Scene.picture` gives their pixels at once), so the next
+    picture renders while this one is encoded.
 
     Parameters
     ----------
@@ -570,7 +638,6 @@ def scene_for(scene: Scene | None, size: tuple[int, int]) -> Iterator[Scene]:
     scene.clear()
     scene.resize(size)
     yield scene
-    scene.flush()  # the pictures are on disk when the render_* function returns
 
 
 def mesh_bounds(*meshes: Mesh) -> np.ndarray:
@@ -593,6 +660,39 @@ def mesh_bounds(*meshes: Mesh) -> np.ndarray:
     """
     v = np.concatenate([m.vertices for m in meshes if m.n_vertices])
     return np.concatenate([v.min(axis=0), v.max(axis=0)])
+
+
+def closed_surface(mesh: Mesh) -> bool:
+    """Whether a mesh is closed and faces outward, so its back faces are never seen.
+
+    Every edge is shared by exactly two faces and every connected part encloses a positive
+    volume (its faces wind counter-clockwise seen from outside, as craniosim's skin and
+    bone surfaces do).
+
+    Parameters
+    ----------
+    mesh : Mesh
+        A triangle mesh.
+
+    Returns
+    -------
+    bool
+
+    Examples
+    --------
+    >>> tet = Mesh([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    >>> closed_surface(tet), closed_surface(Mesh(tet.vertices, tet.faces[:, ::-1])), closed_surface(Mesh(tet.vertices, tet.faces[:3]))
+    (True, False, False)
+    """
+    if not mesh.n_faces:
+        return False
+    _, counts = unique_edges(mesh.faces, mesh.n_vertices, return_counts=True)
+    if not np.all(counts == 2):
+        return False
+    n, label = face_components(mesh)
+    a, b, c = (mesh.vertices[mesh.faces[:, k]] for k in range(3))
+    volume = np.bincount(label, weights=np.einsum("ij,ij->i", a, np.cross(b, c)), minlength=n) / 6.0
+    return bool(np.all(volume > 0))
 
 
 def render_mesh(mesh: Mesh, path: str | Path, *, view: str = "front", size: tuple[int, int] = (800, 800),
@@ -622,7 +722,7 @@ def render_mesh(mesh: Mesh, path: str | Path, *, view: str = "front", size: tupl
         ``path``.
     """
     with scene_for(scene, size) as sc:
-        sc.add_mesh(mesh, color=SKIN_RGB, specular=0.2)
+        sc.add_mesh(mesh, color=SKIN_RGB, specular=0.2, cull_back=closed_surface(mesh))
         if overlay is not None and overlay.n_faces:
             sc.add_mesh(overlay, color=PRE_RGB, opacity=0.45)
         sc.look_at(mesh_bounds(mesh) if bounds is None else bounds, view)
@@ -673,7 +773,8 @@ def render_displacement(mesh: Mesh, displacement_mm: np.ndarray, path: str | Pat
     """
     mag = _magnitude(displacement_mm)
     with scene_for(scene, size) as sc:
-        sc.add_mesh(mesh, scalars=mag, clim=_colour_range(mag, clim), scalar_bar=DISPLACEMENT_TITLE)
+        sc.add_mesh(mesh, scalars=mag, clim=_colour_range(mag, clim), scalar_bar=DISPLACEMENT_TITLE,
+                    cull_back=closed_surface(mesh))
         sc.look_at(mesh_bounds(mesh) if bounds is None else bounds, view)
         return sc.save(path)
 
@@ -770,7 +871,7 @@ def render_animation(frames: Sequence[Mesh], path: str | Path, *, view: str = "p
     bounds = mesh_bounds(*frames)
     images = []
     with scene_for(scene, size) as sc:
-        actor = sc.add_mesh(frames[0], color=SKIN_RGB, specular=0.2)
+        actor = sc.add_mesh(frames[0], color=SKIN_RGB, specular=0.2, cull_back=closed_surface(frames[0]))
         sc.look_at(bounds, view)
         for i, fr in enumerate(frames):
             if i:
@@ -779,7 +880,7 @@ def render_animation(frames: Sequence[Mesh], path: str | Path, *, view: str = "p
             images.append(img)
             if frame_dir is not None:
                 Path(frame_dir).mkdir(parents=True, exist_ok=True)
-                write_png(img, Path(frame_dir) / f"frame_{i:03d}.png")
+                sc.write(img, Path(frame_dir) / f"frame_{i:03d}.png")
     path = Path(path)
     imageio.mimsave(path, images + images[-2:0:-1], duration=1.0 / fps, loop=0)
     return path
@@ -827,10 +928,14 @@ def render_result_views(skin_pre: Mesh, skin_post: Mesh, displacement: np.ndarra
     moved = Mesh(skin_pre.vertices, skin_pre.faces[(mag[skin_pre.faces] > moved_mm).any(axis=1)])
     pics: dict[str, Path] = {}
     with scene_for(scene, size) as sc:
-        pre = sc.add_mesh(skin_pre, color=SKIN_RGB, specular=0.2)
-        post = sc.add_mesh(skin_post, color=SKIN_RGB, specular=0.2)
+        # the opaque skin, a closed surface, is drawn without its back faces (never seen);
+        # the translucent overlay with them
+        cull = closed_surface(skin_pre) and closed_surface(skin_post)
+        pre = sc.add_mesh(skin_pre, color=SKIN_RGB, specular=0.2, cull_back=cull)
+        post = sc.add_mesh(skin_post, color=SKIN_RGB, specular=0.2, cull_back=cull)
         overlay = [sc.add_mesh(moved, color=PRE_RGB, opacity=0.45)] if moved.n_faces else []
-        colour = sc.add_mesh(skin_post, scalars=mag, clim=_colour_range(mag, clim), scalar_bar=DISPLACEMENT_TITLE)
+        colour = sc.add_mesh(skin_post, scalars=mag, clim=_colour_range(mag, clim), scalar_bar=DISPLACEMENT_TITLE,
+                             cull_back=cull)
         shown = {"pre": [pre], "post": [post], "superimposed": [post] + overlay, "displacement": [colour]}
         for view in VIEWS:
             sc.look_at(box, view)
