@@ -28,7 +28,7 @@ from .landmarks import REGIONS, Landmarks, find_landmarks
 from .output import jsonable
 from .segment import BONE_HU, SKIN_HU, segment
 from .surface import extract_surfaces
-from .tissue import Material, TissueModel, build_tissue
+from .tissue import BONE_MARGIN_MM, Material, TissueModel, build_tissue
 
 __all__ = ["BuildOptions", "CephalometryOptions", "SegmentOptions", "SurfaceOptions", "TissueOptions", "build_model", "phantom_model"]
 
@@ -198,7 +198,7 @@ class TissueOptions:
     drop_inverted: bool = True
     split_lips: bool = True
     retry: bool = True
-    bone_margin: float | None = 10.0
+    bone_margin: float | None = BONE_MARGIN_MM
 
     def validate(self) -> None:
         """Raise :class:`~craniosim.errors.ModelError` for an impossible option."""

@@ -131,7 +131,7 @@ from .model import (
     to_pyvista,
 )
 
-_LAZY = {"Rays": "build", "build_tissue": "build"}  # CT -> model: loaded when a model is built
+_LAZY = {"BONE_MARGIN_MM": "build", "Rays": "build", "build_tissue": "build"}  # CT -> model: loaded when a model is built
 
 
 def __getattr__(name: str):
@@ -145,6 +145,7 @@ def __getattr__(name: str):
 
 
 __all__ = [
+    "BONE_MARGIN_MM",
     "DEEP",
     "DERMIS",
     "FAT",

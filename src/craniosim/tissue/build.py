@@ -26,6 +26,10 @@ from .model import TissueModel
 VIA_CENTRE, VIA_NORMAL, VIA_NEAREST, VIA_NONE = 0, 1, 2, 255
 #: Retries toward the nearest bone vertex must run within this angle of the inward skin normal (degrees).
 NEAREST_MAX_ANGLE_DEG = 60.0
+#: The free margin (mm) kept beyond the skin with real bone beneath (``build_tissue(bone_margin=...)``):
+#: about one edge of the default 10 000-triangle skin mesh, so that the region's rim rays
+#: without bone are one ring deep.
+BONE_MARGIN_MM = 5.0
 
 
 @dataclass(eq=False)
@@ -282,6 +286,156 @@ def _retry(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, scene: RayScen
     return counts
 
 
+def _columns_inverted(origin: np.ndarray, direction: np.ndarray, thickness: np.ndarray, levels: int = 9) -> np.ndarray:
+    """(T,) bool: the skin-to-bone columns of triangles that turn inside out.
+
+    ``origin``, ``direction`` are (T, 3, 3) (triangle, corner, xyz; corners in the
+    outward order), ``thickness`` (T, 3); the column is checked between ``levels``
+    evenly spaced depths (rays crossing mid-way count)."""
+    t = origin.shape[0]
+    f = np.linspace(0.0, 1.0, levels)
+    nodes = (origin[None] + direction[None] * (f[:, None, None] * thickness[None])[..., None]).reshape(-1, 3)
+    prisms, _ = make_prisms(np.arange(3 * t, dtype=np.int64).reshape(t, 3), 3 * t, levels)
+    return prism_quality(nodes, prisms)["inverted"].reshape(levels - 1, t).any(axis=0)
+
+
+def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_faces: np.ndarray, lm: Landmarks,
+                 scene: RayScene, max_thickness: float, min_thickness: float, rounds: int = 40) -> dict[str, int]:
+    """Step 3b, the retries: give every ray the direction that reaches real bone without
+    turning its neighbours' prisms inside out.
+
+    Each ray has a few candidate directions, each cast once and its hit judged by the
+    first pass's rule (:func:`_judge`), by one more (a retry runs within 90° of the
+    first-pass direction) and by the jaw rule (within 30 mm of the midline a retry above
+    the lip level never lands on the mandible, one below never on the skull: the upper
+    lip hangs from the maxilla, the lower lip from the mandible):
+
+    0. toward the centre (the first pass);
+    1. along the inward skin normal; 2. along the inward normal smoothed over the region
+       (three rounds of one-ring averaging); 3. halfway between 0 and 2;
+    4. toward the nearest bone vertex within ``max_thickness`` (when that runs within
+       :data:`NEAREST_MAX_ANGLE_DEG` of the inward normal); 5. the same toward the nearest
+       vertex of the ray's own jaw (skull above the lip level, mandible below);
+    6., 7. no bone: the fill depth (the mean first-pass thickness) along 0 or 2.
+
+    A ray's cost is ``1000 × (its triangles whose skin-to-bone column inverts, checked
+    at nine depths, with the neighbours as they stand) + 100 × (no bone) + the
+    candidate's number``: no inverted column first, then real bone, then the first pass.
+    Starting from the first pass (fills along 0), rounds of local improvement move the
+    rays whose best candidate is cheaper than their current one, an independent set of
+    them per round (a ray moves when its gain, ties broken by index, beats every moving
+    neighbour's), until no ray gains or after ``rounds`` rounds. Every step lowers the
+    total cost, so it ends; the result is deterministic.
+
+    Returns the counts of rays on bone found by a retry, by kind (``normal``:
+    1-3, ``nearest``: 4-5)."""
+    import scipy.sparse as sp
+
+    v = rays.n
+    normals = vertex_normals(skin)[rays.vertex]
+    inward = -normals if np.einsum("ij,ij->", normals, rays.direction) < 0 else normals
+    e = unique_edges(region_faces, v)
+    adj = sp.coo_matrix((np.ones(2 * e.shape[0]), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(v, v)).tocsr()
+
+    def unit(x: np.ndarray) -> np.ndarray:
+        return x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-12)
+
+    smooth = inward.copy()
+    for _ in range(3):
+        smooth = unit(smooth + adj @ smooth)
+    c = rays.centre_direction
+    from scipy.spatial import cKDTree
+    from ..segment import PIECE_MANDIBLE, PIECE_SKULL
+
+    def toward_nearest(points: np.ndarray, sel: np.ndarray) -> np.ndarray:
+        """(V, 3) unit directions toward the nearest of ``points`` (NaN: none near or off the normal)."""
+        out = np.full((v, 3), np.nan)
+        sel = np.flatnonzero(sel)
+        if points.shape[0] == 0 or sel.size == 0:
+            return out
+        dist, near = cKDTree(points).query(rays.origin[sel], distance_upper_bound=max_thickness)
+        found = np.isfinite(dist) & (dist > 0)
+        sel, dist, near = sel[found], dist[found], near[found]
+        nd = (points[near] - rays.origin[sel]) / dist[:, None]
+        good = np.einsum("ij,ij->i", nd, inward[sel]) >= np.cos(np.radians(NEAREST_MAX_ANGLE_DEG))
+        out[sel[good]] = nd[good]
+        return out
+
+    vpiece = np.zeros(bone.n_vertices, dtype=np.uint8)
+    vpiece[bone.faces.ravel()] = np.repeat(piece, 3)
+    own = np.where(rays.upper, PIECE_SKULL, PIECE_MANDIBLE)
+    nearest = toward_nearest(bone.vertices, np.ones(v, dtype=bool))
+    own_jaw = toward_nearest(bone.vertices[vpiece == PIECE_SKULL], own == PIECE_SKULL)
+    lower = toward_nearest(bone.vertices[vpiece == PIECE_MANDIBLE], own == PIECE_MANDIBLE)
+    own_jaw[own == PIECE_MANDIBLE] = lower[own == PIECE_MANDIBLE]
+    dirs = [c, inward, smooth, unit(c + smooth), nearest, own_jaw, c, smooth]
+    k_all = len(dirs)
+    dirs = np.stack(dirs, axis=1)  # (V, K, 3)
+    valid = np.isfinite(dirs).all(axis=2)
+    dirs = np.nan_to_num(dirs)
+    ok = np.zeros((v, k_all), dtype=bool)
+    t = np.zeros((v, k_all))
+    face = np.full((v, k_all), -1, dtype=np.int64)
+    ok[:, 0], t[:, 0], face[:, 0] = rays.hit, rays.thickness, rays.bone_face
+    mid = lm.midline_x if np.isfinite(lm.midline_x) else float(np.median(rays.origin[:, 0]))
+    near_mid = np.abs(rays.origin[:, 0] - mid) < 30.0
+    wrong_jaw = np.where(rays.upper, PIECE_MANDIBLE, PIECE_SKULL)
+    for k in range(1, 6):
+        idx = np.flatnonzero(valid[:, k])
+        if idx.size == 0:
+            continue
+        tk, fk = scene.cast(rays.origin[idx], dirs[idx, k], max_dist=np.full(idx.size, max_thickness))
+        okk = _judge(bone, tk, fk, dirs[idx, k], max_thickness, min_thickness)[0]
+        okk &= np.einsum("ij,ij->i", dirs[idx, k], c[idx]) > 0
+        okk &= ~(near_mid[idx] & (piece[np.maximum(fk, 0)] == wrong_jaw[idx]))
+        ok[idx, k], t[idx, k], face[idx, k] = okk, np.where(okk, tk, 0.0), np.where(okk, fk, -1)
+    mean_t = float(rays.thickness[rays.hit].mean())
+    t[:, 6] = t[:, 7] = np.minimum(mean_t, 0.9 * rays.reach)
+    valid &= ok | (np.arange(k_all) >= 6)[None, :]
+    base = np.where(valid, 100.0 * ~ok + np.arange(k_all)[None, :], np.inf)
+    choice = np.argmin(base, axis=1)  # start on bone wherever a candidate finds it
+    # each triangle corner against the two other corners as they stand
+    tri = region_faces
+    corner = np.repeat(np.arange(3)[None, :], tri.shape[0], axis=0).ravel()
+    owner = tri.ravel()
+    tri_of = np.repeat(np.arange(tri.shape[0]), 3)
+    ranks = np.arange(v) / max(v, 1)
+    for _ in range(rounds):
+        cur_d = dirs[np.arange(v), choice]
+        cur_t = t[np.arange(v), choice]
+        cnt = np.zeros((v, k_all))
+        for k in range(k_all):
+            o = rays.origin[tri][tri_of].copy()
+            d = cur_d[tri][tri_of].copy()
+            th = cur_t[tri][tri_of].copy()
+            j = np.arange(owner.size)
+            d[j, corner] = dirs[owner, k]
+            th[j, corner] = t[owner, k]
+            np.add.at(cnt[:, k], owner, _columns_inverted(o, d, th))
+        cost = 1000.0 * cnt + base
+        best = np.argmin(cost, axis=1)
+        gain = cost[np.arange(v), choice] - cost[np.arange(v), best]
+        moving = gain > 0
+        if not moving.any():
+            break
+        prio = np.where(moving, gain + ranks, -1.0)
+        beat = np.full(v, -1.0)
+        np.maximum.at(beat, e[:, 0], prio[e[:, 1]])
+        np.maximum.at(beat, e[:, 1], prio[e[:, 0]])
+        go = moving & (prio > beat)
+        choice[go] = best[go]
+    r = np.arange(v)
+    rays.direction = dirs[r, choice].copy()
+    rays.thickness = np.where(ok[r, choice], t[r, choice], 0.0)
+    rays.hit = ok[r, choice].copy()
+    rays.bone_face = np.where(rays.hit, face[r, choice], -1).astype(np.int64)
+    rays.attachment = np.where(rays.hit, piece[np.maximum(rays.bone_face, 0)], PIECE_NONE).astype(np.uint8)
+    via = np.array([VIA_CENTRE, VIA_NORMAL, VIA_NORMAL, VIA_NORMAL, VIA_NEAREST, VIA_NEAREST, VIA_NONE, VIA_NONE], dtype=np.uint8)
+    rays.via = np.where(rays.hit, via[choice], VIA_NONE).astype(np.uint8)
+    return {"normal": int((rays.via == VIA_NORMAL).sum()), "nearest": int((rays.via == VIA_NEAREST).sum()),
+            "rounds": _ + 1}
+
+
 def _inverted_triangles(rays: Rays, region_faces: np.ndarray, thickness: np.ndarray) -> np.ndarray:
     """(T,) bool: skin triangles whose skin-to-bone prism inverts with these depths
     (checked between eight evenly spaced depths, so rays crossing mid-way count)."""
@@ -442,7 +596,7 @@ def build_tissue(
     drop_inverted: bool = True,
     split_lips: bool = True,
     retry: bool = True,
-    bone_margin: float | None = 10.0,
+    bone_margin: float | None = BONE_MARGIN_MM,
 ) -> TissueModel:
     """Build the layered prism model from skin and bone surfaces (paper section 2).
 
@@ -520,12 +674,13 @@ def build_tissue(
     rays, t_ray = _cast(skin, bone, piece, region_vertices, lm, max_thickness, min_thickness, region, scene)
     first_hits = int(rays.hit.sum())
     t0r = time.perf_counter()
-    retries = _retry(skin, bone, piece, rays, scene, max_thickness, min_thickness) if retry else {"normal": 0, "nearest": 0}
+    rfaces, flipped = _orient(rays, rfaces)
+    retries = (_choose_rays(skin, bone, piece, rays, rfaces, lm, scene, max_thickness, min_thickness) if retry
+               else {"normal": 0, "nearest": 0})
     n_before = rays.n
     rays, rfaces, n_no_bone = _limit_to_bone(rays, rfaces, bone_margin, region)
     t_ray += time.perf_counter() - t0r
-    rfaces, flipped = _orient(rays, rfaces)
-    n_undone = _keep_valid_retries(rays, rfaces, bone, piece, scene, max_thickness, min_thickness) if retry else 0
+    n_undone = 0
     mean_t = _fill(rays, fill, fill_radius)
     _place_layers(rays, lay, patient_layers, volume)
     nl = len(lay) + 1
