@@ -137,8 +137,9 @@ def test_report_shows_profile_landmarks_validation_and_warnings(model, tmp_path)
 
 
 #: The ratios of the standard plans inside their published ranges on the phantom with the
-#: default engine and materials (measured 2026-12-16: 13 of 25 with MSC, 18 with the
-#: elastic engine). A change that moves one of them out of its range fails here; the
+#: default engine and materials (measured 2026-12-16: 15 of 25 with MSC, 18 with the
+#: elastic engine; MSC gained the Le Fort I pronasale when the tissue was attached to
+#: bone found in the CT instead of filled points). A change that moves one of them out of its range fails here; the
 #: others (setback soft chin and soft B, Le Fort I subnasale and pronasale, impaction,
 #: genioplasty) are still outside and listed in the README as what is wrong.
 INSIDE_ON_THE_PHANTOM = {
@@ -154,6 +155,8 @@ INSIDE_ON_THE_PHANTOM = {
         ("bsso_advancement", 10.0, "bsso_advancement_soft_b"),
         ("lefort1_advancement", 3.0, "lefort1_advancement_labrale_superius"),
         ("lefort1_advancement", 6.0, "lefort1_advancement_labrale_superius"),
+        ("lefort1_advancement", 3.0, "lefort1_advancement_pronasale"),
+        ("lefort1_advancement", 6.0, "lefort1_advancement_pronasale"),
         ("bimaxillary", 4.0, "bimaxillary_soft_pogonion"),
         ("bimaxillary", 4.0, "bimaxillary_labrale_superius"),
     },

@@ -139,6 +139,10 @@ def quality_warnings(summary: dict) -> list[str]:
     extra = pr.get("inverted_after", 0) - pr.get("inverted_before", 0) - pr.get("inverted_across_cut", 0)
     if extra > 0:
         out.append(f"{extra} prisms turned inside out away from the osteotomy: the predicted surface folds there")
+    share = ((summary.get("model") or {}).get("info") or {}).get("attachment_share") or {}
+    low = [f"{k} {100 * v:.0f} %" for k, v in share.items() if k in ("chin", "lips", "cheeks", "nose") and v is not None and v < 0.9]
+    if low:
+        out.append("tissue columns standing on bone found in the CT: only " + ", ".join(low) + " (the rest has no bone found beneath it)")
     for side, mm in (summary.get("condyle_shift_mm") or {}).items():
         if mm > 1.0:
             out.append(f"the {'left' if side.endswith('l') else 'right'} condyle moves {mm:.1f} mm (forced): "
@@ -417,6 +421,10 @@ def report_html(summary: dict, folder: Path) -> str:
         rows = "".join(f"<tr><td>{html.escape(str(c.get('name')))}</td><td>{html.escape(str(c.get('status')))}</td>"
                        f"<td style='text-align:left'>{html.escape(str(c.get('message')))}</td></tr>" for c in checks)
         parts.append("<h2>Anatomy checks</h2><table><tr><th>check</th><th>result</th><th>detail</th></tr>" + rows + "</table>")
+    share = ((summary.get("model") or {}).get("info") or {}).get("attachment_share") or {}
+    if share:  # how much of the modelled tissue stands on bone found in the CT (the rest: the free margin)
+        parts.append("<h2>Tissue on bone found in the CT</h2><table><tr>" + "".join(f"<th>{html.escape(k)}</th>" for k in share)
+                     + "</tr><tr>" + "".join(f"<td>{'–' if v is None else f'{100 * v:.0f} %'}</td>" for v in share.values()) + "</tr></table>")
     nums = {k: summary.get(k) for k in ("model", "prisms", "springs", "nodes", "condyle_shift_mm", "timing_s")}
     nums["model"] = {k: v for k, v in (nums["model"] or {}).items() if k != "info"}
     parts.append("<h2>Numbers</h2><pre>" + html.escape(json.dumps(nums, indent=2)) + "</pre>")

@@ -7,13 +7,14 @@ segment's rigid transform, and from those the boundary conditions (paper section
 * a bone attachment node whose bone triangle belongs to a *moved* segment is driven:
   its target is the segment's rigid transform applied to its rest position;
 * a bone attachment node on bone that stays is constrained (never repositioned);
-* a second-pass node with no bone under it (``attachment == PIECE_NONE``) within
-  ``follow_mm`` (default :data:`FOLLOW_MM`, 15 mm) of an attached bottom node belongs to
-  that node's segment (driven or constrained with it): its depth was only estimated, and
-  the tissue just beyond a bone's edge (under the chin, at the mandibular border) is
-  carried by that bone. Farther second-pass nodes are free and follow the tissue like any
-  inner node. (Free second-pass nodes next to driven ones lag behind them and turn the
-  prisms between them inside out; on vhf_head_ct.nrrd 15 mm leaves none such.)
+* a second-pass node with no bone under it (``attachment == PIECE_NONE``: the thin free
+  margin the tissue model keeps beyond the skin with bone beneath,
+  :data:`craniosim.tissue.BONE_MARGIN_MM`) is free by default (``follow_mm`` =
+  :data:`FOLLOW_MM` = 0): its point was only estimated, so nothing is tied to it and it
+  follows the tissue like any inner node; where it lies on the region's rim the
+  outer-boundary rule below holds it or leaves it free. ``follow_mm > 0`` restores the
+  earlier rule (such a node within ``follow_mm`` of an attached bottom node is driven or
+  constrained with that node's segment), for comparison.
 * the tissue block's outer boundary (``outer``, default :data:`OUTER_DEFAULT`
   ``"still"``): the block is cut out of the face along the region's rim, and its side
   walls are the rays of the rim vertices. A rim ray whose bone node is not driven and
@@ -44,8 +45,9 @@ from .tissue import TissueModel
 __all__ = ["FOLLOW_MM", "OUTER_DEFAULT", "OUTER_MARGIN_MM", "OUTER_RULES", "SurgerySetup", "across_cut", "held_nodes", "moved_bone",
            "outer_nodes", "rim_vertices", "surgery_setup"]
 
-#: Second-pass nodes this close (mm) to an attached bottom node follow its segment.
-FOLLOW_MM = 15.0
+#: Second-pass nodes this close (mm) to an attached bottom node follow its segment
+#: (0: none does; they are free, see the module notes).
+FOLLOW_MM = 0.0
 
 
 #: Outer-boundary rules of the tissue block (see :func:`outer_nodes`).
@@ -358,7 +360,8 @@ def surgery_setup(model: TissueModel, plan: Plan, *, force: bool = False, fracti
     fraction : float
         Share of every move (0 rest, 1 the whole plan), for animations.
     follow_mm : float
-        Reach of the second-pass rule (mm; see the module notes).
+        Reach of the second-pass rule (mm; 0, the default: second-pass nodes are free;
+        see the module notes).
     outer : {"still", "free", "fixed"}
         The tissue block's outer-boundary rule (:func:`outer_nodes`).
     outer_margin_mm : float

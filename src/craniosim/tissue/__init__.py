@@ -30,17 +30,20 @@ Construction (:func:`build_tissue`)
    * ``too_thin``: thinner than ``min_thickness`` (0.5 mm; skin lying on bone that thin is
      a segmentation artefact and would give a degenerate prism).
 
-   Retries (``retry=True``, default): a ray without an accepted hit is cast again,
-   first along the inward skin normal, then toward the nearest bone vertex (only if
-   that direction is within 60° of the inward normal), each hit judged by the same
-   rule and required to run within 90° of the first-pass direction (``info["retried_hits"]``).
-   A retry whose prisms would invert (skin to bone, checked at eight depths) is bent
-   halfway back toward its first-pass direction and cast again, up to six times, else
-   undone (``info["retries_undone"]``): no retry costs a skin triangle.
-   Region limit (``bone_margin``, default 10 mm): skin without bone farther than the
-   margin from every vertex with bone is dropped (``info["dropped_no_bone"]``); the
-   share of bottom nodes on bone found in the CT is reported per facial region
-   (``info["attachment_share"]``). The ``rejected`` counts are the first pass's.
+   Retries (``retry=True``, default; :func:`~craniosim.tissue.build._choose_rays`): every
+   ray chooses among candidate directions (toward its centre, the inward skin normal, the
+   normal smoothed over the region, halfway between, toward the nearest bone vertex and
+   toward the nearest vertex of its own jaw, within 60° of the inward normal), each hit
+   judged by the same rule, required to run within 90° of the first-pass direction and,
+   within 30 mm of the midline, to land on its own jaw (skull above the lip level,
+   mandible below). Rounds of local improvement pick for every ray the candidate that
+   turns none of its triangles' skin-to-bone columns inside out (checked at nine depths),
+   then one on real bone, then the first pass (``info["retried_hits"]``).
+   Region limit (``bone_margin``, default :data:`BONE_MARGIN_MM` = 5 mm, about one skin
+   edge): skin without bone farther than the margin from every vertex with bone is
+   dropped (``info["dropped_no_bone"]``); the share of bottom nodes on bone found in the
+   CT is reported per facial region (``info["attachment_share"]``; on
+   ``vhf_head_ct.nrrd`` 0.97 of the face). The ``rejected`` counts are the first pass's.
 4. Rays, second pass (the paper's rule, ``fill="average"``): every vertex still without an
    accepted hit (the free margin) gets the point on its own ray at the mean accepted thickness;
    ``fill="local"`` uses the mean of the accepted hits within ``fill_radius`` mm on the skin

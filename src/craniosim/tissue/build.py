@@ -237,55 +237,6 @@ def _cast(skin: Mesh, bone: Mesh, piece: np.ndarray, region_vertices: np.ndarray
     return rays, t_ray
 
 
-def _retry(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, scene: RayScene, max_thickness: float,
-           min_thickness: float) -> dict[str, int]:
-    """Step 3b, the retries: every ray without an accepted hit is cast again, first along
-    the inward skin normal, then toward the nearest bone vertex (only if that direction
-    is within :data:`NEAREST_MAX_ANGLE_DEG` of the inward normal), each hit judged by the
-    first pass's rule (:func:`_judge`) and by one more: the retried ray runs within 90°
-    of its first-pass direction. Accepted retries replace the ray's direction.
-
-    Returns the counts of accepted retries by kind."""
-    counts = {"normal": 0, "nearest": 0}
-    need = np.flatnonzero(~rays.hit)
-    if need.size == 0:
-        return counts
-    normals = vertex_normals(skin)[rays.vertex]
-    inward = -normals if np.einsum("ij,ij->", normals, rays.direction) < 0 else normals
-    p = rays.origin
-
-    def accept(idx: np.ndarray, d: np.ndarray, limit: np.ndarray, via: int) -> np.ndarray:
-        t, hitf = scene.cast(p[idx], d, max_dist=limit)
-        ok = _judge(bone, t, hitf, d, max_thickness, min_thickness)[0]
-        ok &= np.einsum("ij,ij->i", d, rays.centre_direction[idx]) > 0  # never away from the centre
-        k = idx[ok]
-        rays.direction[k] = d[ok]
-        rays.thickness[k] = t[ok]
-        rays.hit[k] = True
-        rays.attachment[k] = piece[hitf[ok]]
-        rays.bone_face[k] = hitf[ok]
-        rays.via[k] = via
-        return ok
-
-    # 1. along the inward skin normal, as deep as max_thickness
-    d = inward[need]
-    counts["normal"] = int(accept(need, d, np.full(need.size, max_thickness), VIA_NORMAL).sum())
-    # 2. toward the nearest bone vertex within max_thickness, if that runs into the tissue
-    need = np.flatnonzero(~rays.hit)
-    if need.size and bone.n_vertices:
-        from scipy.spatial import cKDTree
-
-        dist, near = cKDTree(bone.vertices).query(p[need], distance_upper_bound=max_thickness)
-        found = np.isfinite(dist) & (dist > 0)
-        need, dist, near = need[found], dist[found], near[found]
-        d = (bone.vertices[near] - p[need]) / dist[:, None]
-        inside = np.einsum("ij,ij->i", d, inward[need]) >= np.cos(np.radians(NEAREST_MAX_ANGLE_DEG))
-        need, dist, d = need[inside], dist[inside], d[inside]
-        if need.size:
-            counts["nearest"] = int(accept(need, d, dist + 1.0, VIA_NEAREST).sum())
-    return counts
-
-
 def _columns_inverted(origin: np.ndarray, direction: np.ndarray, thickness: np.ndarray, levels: int = 9) -> np.ndarray:
     """(T,) bool: the skin-to-bone columns of triangles that turn inside out.
 
@@ -324,8 +275,12 @@ def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_f
     Starting from the first pass (fills along 0), rounds of local improvement move the
     rays whose best candidate is cheaper than their current one, an independent set of
     them per round (a ray moves when its gain, ties broken by index, beats every moving
-    neighbour's), until no ray gains or after ``rounds`` rounds. Every step lowers the
-    total cost, so it ends; the result is deterministic.
+    neighbour's), until no ray gains or after ``rounds`` rounds (every step lowers the
+    total cost, so it ends); the result is deterministic. A column still inverted then
+    (a tangle no single ray's move undoes) drops its skin triangle in step 6: on
+    ``vhf_head_ct.nrrd`` 67 of about 2 050 triangles, against 29 for the first pass alone
+    (sending the rays of those columns back to the first pass instead drops 258 vertices
+    more, half the cheeks, for want of bone).
 
     Returns the counts of rays on bone found by a retry, by kind (``normal``:
     1-3, ``nearest``: 4-5)."""
@@ -436,56 +391,6 @@ def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_f
             "rounds": _ + 1}
 
 
-def _inverted_triangles(rays: Rays, region_faces: np.ndarray, thickness: np.ndarray) -> np.ndarray:
-    """(T,) bool: skin triangles whose skin-to-bone prism inverts with these depths
-    (checked between eight evenly spaced depths, so rays crossing mid-way count)."""
-    levels = np.linspace(0.0, 1.0, 9)
-    nodes = np.concatenate([rays.origin + rays.direction * (f * thickness)[:, None] for f in levels])
-    prisms, _ = make_prisms(region_faces, rays.n, levels.size)
-    return prism_quality(nodes, prisms)["inverted"].reshape(levels.size - 1, -1).any(axis=0)
-
-
-def _keep_valid_retries(rays: Rays, region_faces: np.ndarray, bone: Mesh, piece: np.ndarray, scene: RayScene,
-                        max_thickness: float, min_thickness: float, rounds: int = 6) -> int:
-    """Step 3d: a retried ray bends away from its neighbours' direction and can turn the
-    prisms between them inside out. A retry with an inverted triangle (skin to bone) is
-    bent halfway back toward its first-pass direction
-    and cast again (the hit judged by the first pass's rule); after ``rounds`` rounds, or
-    when the bent ray finds no acceptable bone, the retry is undone (the ray is then
-    filled like any ray without bone). Returns the retries undone."""
-    undone = 0
-    for k in range(rounds + 1):
-        retried = (rays.via == VIA_NORMAL) | (rays.via == VIA_NEAREST)
-        if not retried.any():
-            break
-        mean_t = float(rays.thickness[rays.hit].mean())
-        bad = _inverted_triangles(rays, region_faces, np.where(rays.hit, rays.thickness, mean_t))
-        culprit = np.zeros(rays.n, dtype=bool)
-        culprit[region_faces[bad].ravel()] = True
-        culprit &= retried
-        if not culprit.any():
-            break
-        idx = np.flatnonzero(culprit)
-        ok = np.zeros(idx.size, dtype=bool)
-        if k < rounds:  # bend halfway back and cast again
-            d = rays.direction[idx] + rays.centre_direction[idx]
-            d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
-            t, hitf = scene.cast(rays.origin[idx], d, max_dist=max_thickness)
-            ok = _judge(bone, t, hitf, d, max_thickness, min_thickness)[0]
-            j = idx[ok]
-            rays.direction[j], rays.thickness[j] = d[ok], t[ok]
-            rays.attachment[j], rays.bone_face[j] = piece[hitf[ok]], hitf[ok]
-        j = idx[~ok]
-        rays.direction[j] = rays.centre_direction[j]
-        rays.hit[j] = False
-        rays.thickness[j] = 0.0
-        rays.attachment[j] = PIECE_NONE
-        rays.bone_face[j] = -1
-        rays.via[j] = VIA_NONE
-        undone += int(j.size)
-    return undone
-
-
 def _limit_to_bone(rays: Rays, region_faces: np.ndarray, bone_margin: float | None,
                    region: str) -> tuple[Rays, np.ndarray, int]:
     """Step 3c: keep the skin with real bone beneath plus a free margin: a vertex without
@@ -509,7 +414,8 @@ def _limit_to_bone(rays: Rays, region_faces: np.ndarray, bone_margin: float | No
 
 
 def _fill(rays: Rays, fill: str, fill_radius: float) -> float:
-    """Step 4, the second pass (after the retries, only the free margin is left): rays without an accepted hit get the mean accepted
+    """Step 4, the second pass (after the retries, only the free margin is left): rays
+    without an accepted hit get, along their direction, the mean accepted
     thickness (``"average"``) or the mean of the accepted hits within ``fill_radius`` mm
     (``"local"``), never more than 90 % of the way to the centre. Returns the mean."""
     ok = rays.hit
@@ -637,11 +543,12 @@ def build_tissue(
     split_lips : bool
         Cut the edge springs across the mouth slit (:func:`~craniosim.tissue.lip_split`).
     retry : bool
-        Cast the rays without an accepted hit again (along the inward skin normal, then
-        toward the nearest bone vertex) before any fill.
+        Let every ray choose among candidate directions (inward skin normal, smoothed
+        normal, nearest bone; :func:`_choose_rays`) before any fill.
     bone_margin : float or None
-        Keep only the skin with real bone beneath plus this free margin (mm); None keeps
-        the whole region (the paper: every vertex without bone gets the fill).
+        Keep only the skin with real bone beneath plus this free margin (mm; default
+        :data:`BONE_MARGIN_MM`); None keeps the whole region (the paper: every vertex
+        without bone gets the fill).
 
     Returns
     -------
@@ -680,7 +587,6 @@ def build_tissue(
     n_before = rays.n
     rays, rfaces, n_no_bone = _limit_to_bone(rays, rfaces, bone_margin, region)
     t_ray += time.perf_counter() - t0r
-    n_undone = 0
     mean_t = _fill(rays, fill, fill_radius)
     _place_layers(rays, lay, patient_layers, volume)
     nl = len(lay) + 1
@@ -696,6 +602,7 @@ def build_tissue(
     t_end = time.perf_counter()
 
     ok, thickness = rays.hit, rays.thickness
+    first_ok = ~(rays.miss | rays.backface | rays.too_thick | rays.too_thin)
     share = {"overall": float(ok.mean())}
     for name, mask in region_masks(rays.origin, lm).items():
         mask = np.asarray(mask, dtype=bool)
@@ -729,9 +636,11 @@ def build_tissue(
         "hits": int(ok.sum()),
         "first_pass_hits": first_hits,
         "retried_hits": {**retries, "kept": {"normal": int((rays.via == VIA_NORMAL).sum()),
-                                              "nearest": int((rays.via == VIA_NEAREST).sum())}},
+                                              "nearest": int((rays.via == VIA_NEAREST).sum())},
+                         # first-pass hits that took another direction (to untangle a column) or a fill
+                         "from_first_pass_hits": {"retry": int((first_ok & ok & (rays.via != VIA_CENTRE)).sum()),
+                                                  "fill": int((first_ok & ~ok).sum())}},
         "retry": bool(retry),
-        "retries_undone": n_undone,
         "bone_margin_mm": None if bone_margin is None else float(bone_margin),
         "dropped_no_bone": n_no_bone,
         "region_vertices_cast": n_before,

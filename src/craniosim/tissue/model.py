@@ -202,7 +202,7 @@ def model_summary(model: TissueModel) -> dict:
         "region", "region_vertices", "region_triangles", "region_edges", "skin_vertices", "skin_triangles",
         "bone_vertices", "bone_triangles", "nodes", "node_layers", "springs", "springs_by_kind", "prisms",
         "prisms_degenerate", "prisms_inverted", "prisms_overlapping", "triangles_dropped_inverted",
-        "rays_upper", "rays_lower", "hits", "hit_fraction", "first_pass_hits", "retried_hits", "retry", "retries_undone",
+        "rays_upper", "rays_lower", "hits", "hit_fraction", "first_pass_hits", "retried_hits", "retry",
         "bone_margin_mm", "dropped_no_bone", "region_vertices_cast", "attachment_share", "rejected", "fills", "fill", "fill_thickness_mm",
         "max_thickness_mm", "thickness_hits_mm", "thickness_mm", "attachment", "shear", "patient_layers",
         "patient_layers_found", "timing_s", "input", "segmentation", "anatomy_checks",
