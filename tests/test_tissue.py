@@ -406,10 +406,11 @@ def _check_model(m: T.TissueModel) -> None:
     up = p[:, 2] > m.landmarks.lip_z
     want = np.where(up[:, None], m.landmarks.upper_centre, m.landmarks.lower_centre) - p
     want /= np.linalg.norm(want, axis=1, keepdims=True)
-    # rays point to their centre, except the accepted retries (which point into the tissue)
+    # rays on bone point to their centre, except the accepted retries (which point into
+    # the tissue); a fill runs toward its centre or along the smoothed inward normal
     same = np.isclose(np.einsum("ij,ij->i", m.ray_dir, want), 1.0)
     kept = m.info.get("retried_hits", {}).get("kept", {"normal": 0, "nearest": 0})
-    assert (~same).sum() <= kept["normal"] + kept["nearest"]
+    assert (~same & m.hit).sum() == kept["normal"] + kept["nearest"]
     assert np.all(np.einsum("ij,ij->i", m.ray_dir, want) > 0.0)
     regions = T.face_regions(m)
     for name in ("lips", "chin", "cheeks", "nose", "forehead"):

@@ -272,15 +272,22 @@ def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_f
     A ray's cost is ``1000 × (its triangles whose skin-to-bone column inverts, checked
     at nine depths, with the neighbours as they stand) + 100 × (no bone) + the
     candidate's number``: no inverted column first, then real bone, then the first pass.
-    Starting from the first pass (fills along 0), rounds of local improvement move the
-    rays whose best candidate is cheaper than their current one, an independent set of
-    them per round (a ray moves when its gain, ties broken by index, beats every moving
-    neighbour's), until no ray gains or after ``rounds`` rounds (every step lowers the
-    total cost, so it ends); the result is deterministic. A column still inverted then
-    (a tangle no single ray's move undoes) drops its skin triangle in step 6: on
-    ``vhf_head_ct.nrrd`` 67 of about 2 050 triangles, against 29 for the first pass alone
-    (sending the rays of those columns back to the first pass instead drops 258 vertices
-    more, half the cheeks, for want of bone).
+    Every ray starts on its cheapest candidate with bone (the first pass where it hit);
+    rounds of local improvement then move the rays whose best candidate is cheaper than
+    their current one, an independent set of them per round (a ray moves when its gain,
+    ties broken by index, beats every moving neighbour's), until no ray gains or after
+    ``rounds`` rounds. A move never adds an inverted column (one costs more than any
+    change of the rest), so every round lowers the total cost and the search ends; the
+    result is deterministic. A column still inverted then (a tangle no single ray's move
+    undoes) drops its skin triangle in step 6: on ``vhf_head_ct.nrrd`` 67 of about 2 050
+    triangles, against 29 for the first pass alone (starting from the first pass instead
+    ends with 10, but the 5 mm margin then drops 240 vertices for want of bone, the
+    cheeks keeping 134 of their 248).
+
+    More candidates are not better: adding five blends (0 + 1, 2 × 0 + 2, 0 + 2 × 2,
+    2 + 4, 0 + 5) lifted vhf to 97.3 % and dropped 10 triangles fewer, but reached the
+    maxilla from the phantom's cartilaginous nasal tip, so that a Le Fort I carried the
+    tip (pronasale / A point 0.19 → 0.49, published 0.17-0.25).
 
     Returns the counts of rays on bone found by a retry, by kind (``normal``:
     1-3, ``nearest``: 4-5)."""
@@ -347,6 +354,7 @@ def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_f
     mean_t = float(rays.thickness[rays.hit].mean())
     t[:, 6] = t[:, 7] = np.minimum(mean_t, 0.9 * rays.reach)
     valid &= ok | (np.arange(k_all) >= 6)[None, :]
+    valid[:, 7] &= np.einsum("ij,ij->i", smooth, c) > 0  # a fill, too, never runs away from its centre
     base = np.where(valid, 100.0 * ~ok + np.arange(k_all)[None, :], np.inf)
     choice = np.argmin(base, axis=1)  # start on bone wherever a candidate finds it
     # each triangle corner against the two other corners as they stand
