@@ -26,6 +26,10 @@ from .model import TissueModel
 VIA_CENTRE, VIA_NORMAL, VIA_NEAREST, VIA_NONE = 0, 1, 2, 255
 #: Retries toward the nearest bone vertex must run within this angle of the inward skin normal (degrees).
 NEAREST_MAX_ANGLE_DEG = 60.0
+#: The free margin (mm) kept beyond the skin with real bone beneath (``build_tissue(bone_margin=...)``):
+#: about one edge of the default 10 000-triangle skin mesh, so that the region's rim rays
+#: without bone are one ring deep.
+BONE_MARGIN_MM = 5.0
 
 
 @dataclass(eq=False)
@@ -233,103 +237,166 @@ def _cast(skin: Mesh, bone: Mesh, piece: np.ndarray, region_vertices: np.ndarray
     return rays, t_ray
 
 
-def _retry(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, scene: RayScene, max_thickness: float,
-           min_thickness: float) -> dict[str, int]:
-    """Step 3b, the retries: every ray without an accepted hit is cast again, first along
-    the inward skin normal, then toward the nearest bone vertex (only if that direction
-    is within :data:`NEAREST_MAX_ANGLE_DEG` of the inward normal), each hit judged by the
-    first pass's rule (:func:`_judge`) and by one more: the retried ray runs within 90°
-    of its first-pass direction. Accepted retries replace the ray's direction.
+def _columns_inverted(origin: np.ndarray, direction: np.ndarray, thickness: np.ndarray, levels: int = 9) -> np.ndarray:
+    """(T,) bool: the skin-to-bone columns of triangles that turn inside out.
 
-    Returns the counts of accepted retries by kind."""
-    counts = {"normal": 0, "nearest": 0}
-    need = np.flatnonzero(~rays.hit)
-    if need.size == 0:
-        return counts
+    ``origin``, ``direction`` are (T, 3, 3) (triangle, corner, xyz; corners in the
+    outward order), ``thickness`` (T, 3); the column is checked between ``levels``
+    evenly spaced depths (rays crossing mid-way count)."""
+    t = origin.shape[0]
+    f = np.linspace(0.0, 1.0, levels)
+    nodes = (origin[None] + direction[None] * (f[:, None, None] * thickness[None])[..., None]).reshape(-1, 3)
+    prisms, _ = make_prisms(np.arange(3 * t, dtype=np.int64).reshape(t, 3), 3 * t, levels)
+    return prism_quality(nodes, prisms)["inverted"].reshape(levels - 1, t).any(axis=0)
+
+
+def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_faces: np.ndarray, lm: Landmarks,
+                 scene: RayScene, max_thickness: float, min_thickness: float, rounds: int = 40) -> dict[str, int]:
+    """Step 3b, the retries: give every ray the direction that reaches real bone without
+    turning its neighbours' prisms inside out.
+
+    Each ray has a few candidate directions, each cast once and its hit judged by the
+    first pass's rule (:func:`_judge`), by one more (a retry runs within 90° of the
+    first-pass direction) and by the jaw rule (within 30 mm of the midline a retry above
+    the lip level never lands on the mandible, one below never on the skull: the upper
+    lip hangs from the maxilla, the lower lip from the mandible):
+
+    0. toward the centre (the first pass);
+    1. along the inward skin normal; 2. along the inward normal smoothed over the region
+       (three rounds of one-ring averaging); 3. halfway between 0 and 2;
+    4. toward the nearest bone vertex within ``max_thickness`` (when that runs within
+       :data:`NEAREST_MAX_ANGLE_DEG` of the inward normal); 5. the same toward the nearest
+       vertex of the ray's own jaw (skull above the lip level, mandible below);
+    6., 7. no bone: the fill depth (the mean first-pass thickness) along 0 or 2.
+
+    A ray's cost is ``1000 × (its triangles whose skin-to-bone column inverts, checked
+    at nine depths, with the neighbours as they stand) + 100 × (no bone) + the
+    candidate's number``: no inverted column first, then real bone, then the first pass.
+    Every ray starts on its cheapest candidate with bone (the first pass where it hit);
+    rounds of local improvement then move the rays whose best candidate is cheaper than
+    their current one, an independent set of them per round (a ray moves when its gain,
+    ties broken by index, beats every moving neighbour's), until no ray gains or after
+    ``rounds`` rounds. A move never adds an inverted column (one costs more than any
+    change of the rest), so every round lowers the total cost and the search ends; the
+    result is deterministic. A column still inverted then (a tangle no single ray's move
+    undoes) drops its skin triangle in step 6: on ``vhf_head_ct.nrrd`` 68 of about 2 050
+    triangles, against 29 for the first pass alone (starting from the first pass instead
+    ends with 10, but the 5 mm margin then drops 240 vertices for want of bone, the
+    cheeks keeping 134 of their 248).
+
+    More candidates are not better: adding five blends (0 + 1, 2 × 0 + 2, 0 + 2 × 2,
+    2 + 4, 0 + 5) lifted vhf to 97.3 % and dropped 10 triangles fewer, but reached the
+    maxilla from the phantom's cartilaginous nasal tip, so that a Le Fort I carried the
+    tip (pronasale / A point 0.19 → 0.49, published 0.17-0.25).
+
+    Returns the counts of rays on bone found by a retry, by kind (``normal``:
+    1-3, ``nearest``: 4-5)."""
+    import scipy.sparse as sp
+
+    v = rays.n
     normals = vertex_normals(skin)[rays.vertex]
     inward = -normals if np.einsum("ij,ij->", normals, rays.direction) < 0 else normals
-    p = rays.origin
+    e = unique_edges(region_faces, v)
+    adj = sp.coo_matrix((np.ones(2 * e.shape[0]), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])), shape=(v, v)).tocsr()
 
-    def accept(idx: np.ndarray, d: np.ndarray, limit: np.ndarray, via: int) -> np.ndarray:
-        t, hitf = scene.cast(p[idx], d, max_dist=limit)
-        ok = _judge(bone, t, hitf, d, max_thickness, min_thickness)[0]
-        ok &= np.einsum("ij,ij->i", d, rays.centre_direction[idx]) > 0  # never away from the centre
-        k = idx[ok]
-        rays.direction[k] = d[ok]
-        rays.thickness[k] = t[ok]
-        rays.hit[k] = True
-        rays.attachment[k] = piece[hitf[ok]]
-        rays.bone_face[k] = hitf[ok]
-        rays.via[k] = via
-        return ok
+    def unit(x: np.ndarray) -> np.ndarray:
+        return x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-12)
 
-    # 1. along the inward skin normal, as deep as max_thickness
-    d = inward[need]
-    counts["normal"] = int(accept(need, d, np.full(need.size, max_thickness), VIA_NORMAL).sum())
-    # 2. toward the nearest bone vertex within max_thickness, if that runs into the tissue
-    need = np.flatnonzero(~rays.hit)
-    if need.size and bone.n_vertices:
-        from scipy.spatial import cKDTree
+    smooth = inward.copy()
+    for _ in range(3):
+        smooth = unit(smooth + adj @ smooth)
+    c = rays.centre_direction
+    from scipy.spatial import cKDTree
+    from ..segment import PIECE_MANDIBLE, PIECE_SKULL
 
-        dist, near = cKDTree(bone.vertices).query(p[need], distance_upper_bound=max_thickness)
+    def toward_nearest(points: np.ndarray, sel: np.ndarray) -> np.ndarray:
+        """(V, 3) unit directions toward the nearest of ``points`` (NaN: none near or off the normal)."""
+        out = np.full((v, 3), np.nan)
+        sel = np.flatnonzero(sel)
+        if points.shape[0] == 0 or sel.size == 0:
+            return out
+        dist, near = cKDTree(points).query(rays.origin[sel], distance_upper_bound=max_thickness)
         found = np.isfinite(dist) & (dist > 0)
-        need, dist, near = need[found], dist[found], near[found]
-        d = (bone.vertices[near] - p[need]) / dist[:, None]
-        inside = np.einsum("ij,ij->i", d, inward[need]) >= np.cos(np.radians(NEAREST_MAX_ANGLE_DEG))
-        need, dist, d = need[inside], dist[inside], d[inside]
-        if need.size:
-            counts["nearest"] = int(accept(need, d, dist + 1.0, VIA_NEAREST).sum())
-    return counts
+        sel, dist, near = sel[found], dist[found], near[found]
+        nd = (points[near] - rays.origin[sel]) / dist[:, None]
+        good = np.einsum("ij,ij->i", nd, inward[sel]) >= np.cos(np.radians(NEAREST_MAX_ANGLE_DEG))
+        out[sel[good]] = nd[good]
+        return out
 
-
-def _inverted_triangles(rays: Rays, region_faces: np.ndarray, thickness: np.ndarray) -> np.ndarray:
-    """(T,) bool: skin triangles whose skin-to-bone prism inverts with these depths
-    (checked between eight evenly spaced depths, so rays crossing mid-way count)."""
-    levels = np.linspace(0.0, 1.0, 9)
-    nodes = np.concatenate([rays.origin + rays.direction * (f * thickness)[:, None] for f in levels])
-    prisms, _ = make_prisms(region_faces, rays.n, levels.size)
-    return prism_quality(nodes, prisms)["inverted"].reshape(levels.size - 1, -1).any(axis=0)
-
-
-def _keep_valid_retries(rays: Rays, region_faces: np.ndarray, bone: Mesh, piece: np.ndarray, scene: RayScene,
-                        max_thickness: float, min_thickness: float, rounds: int = 6) -> int:
-    """Step 3d: a retried ray bends away from its neighbours' direction and can turn the
-    prisms between them inside out. A retry with an inverted triangle (skin to bone) is
-    bent halfway back toward its first-pass direction
-    and cast again (the hit judged by the first pass's rule); after ``rounds`` rounds, or
-    when the bent ray finds no acceptable bone, the retry is undone (the ray is then
-    filled like any ray without bone). Returns the retries undone."""
-    undone = 0
-    for k in range(rounds + 1):
-        retried = (rays.via == VIA_NORMAL) | (rays.via == VIA_NEAREST)
-        if not retried.any():
+    vpiece = np.zeros(bone.n_vertices, dtype=np.uint8)
+    vpiece[bone.faces.ravel()] = np.repeat(piece, 3)
+    own = np.where(rays.upper, PIECE_SKULL, PIECE_MANDIBLE)
+    nearest = toward_nearest(bone.vertices, np.ones(v, dtype=bool))
+    own_jaw = toward_nearest(bone.vertices[vpiece == PIECE_SKULL], own == PIECE_SKULL)
+    lower = toward_nearest(bone.vertices[vpiece == PIECE_MANDIBLE], own == PIECE_MANDIBLE)
+    own_jaw[own == PIECE_MANDIBLE] = lower[own == PIECE_MANDIBLE]
+    dirs = [c, inward, smooth, unit(c + smooth), nearest, own_jaw, c, smooth]
+    k_all = len(dirs)
+    dirs = np.stack(dirs, axis=1)  # (V, K, 3)
+    valid = np.isfinite(dirs).all(axis=2)
+    dirs = np.nan_to_num(dirs)
+    ok = np.zeros((v, k_all), dtype=bool)
+    t = np.zeros((v, k_all))
+    face = np.full((v, k_all), -1, dtype=np.int64)
+    ok[:, 0], t[:, 0], face[:, 0] = rays.hit, rays.thickness, rays.bone_face
+    mid = lm.midline_x if np.isfinite(lm.midline_x) else float(np.median(rays.origin[:, 0]))
+    near_mid = np.abs(rays.origin[:, 0] - mid) < 30.0
+    wrong_jaw = np.where(rays.upper, PIECE_MANDIBLE, PIECE_SKULL)
+    for k in range(1, 6):
+        idx = np.flatnonzero(valid[:, k])
+        if idx.size == 0:
+            continue
+        tk, fk = scene.cast(rays.origin[idx], dirs[idx, k], max_dist=np.full(idx.size, max_thickness))
+        okk = _judge(bone, tk, fk, dirs[idx, k], max_thickness, min_thickness)[0]
+        okk &= np.einsum("ij,ij->i", dirs[idx, k], c[idx]) > 0
+        okk &= ~(near_mid[idx] & (piece[np.maximum(fk, 0)] == wrong_jaw[idx]))
+        ok[idx, k], t[idx, k], face[idx, k] = okk, np.where(okk, tk, 0.0), np.where(okk, fk, -1)
+    mean_t = float(rays.thickness[rays.hit].mean())
+    t[:, 6] = t[:, 7] = np.minimum(mean_t, 0.9 * rays.reach)
+    valid &= ok | (np.arange(k_all) >= 6)[None, :]
+    valid[:, 7] &= np.einsum("ij,ij->i", smooth, c) > 0  # a fill, too, never runs away from its centre
+    base = np.where(valid, 100.0 * ~ok + np.arange(k_all)[None, :], np.inf)
+    choice = np.argmin(base, axis=1)  # start on bone wherever a candidate finds it
+    # each triangle corner against the two other corners as they stand
+    tri = region_faces
+    corner = np.repeat(np.arange(3)[None, :], tri.shape[0], axis=0).ravel()
+    owner = tri.ravel()
+    tri_of = np.repeat(np.arange(tri.shape[0]), 3)
+    ranks = np.arange(v) / max(v, 1)
+    for _ in range(rounds):
+        cur_d = dirs[np.arange(v), choice]
+        cur_t = t[np.arange(v), choice]
+        cnt = np.zeros((v, k_all))
+        for k in range(k_all):
+            o = rays.origin[tri][tri_of].copy()
+            d = cur_d[tri][tri_of].copy()
+            th = cur_t[tri][tri_of].copy()
+            j = np.arange(owner.size)
+            d[j, corner] = dirs[owner, k]
+            th[j, corner] = t[owner, k]
+            np.add.at(cnt[:, k], owner, _columns_inverted(o, d, th))
+        cost = 1000.0 * cnt + base
+        best = np.argmin(cost, axis=1)
+        gain = cost[np.arange(v), choice] - cost[np.arange(v), best]
+        moving = gain > 0
+        if not moving.any():
             break
-        mean_t = float(rays.thickness[rays.hit].mean())
-        bad = _inverted_triangles(rays, region_faces, np.where(rays.hit, rays.thickness, mean_t))
-        culprit = np.zeros(rays.n, dtype=bool)
-        culprit[region_faces[bad].ravel()] = True
-        culprit &= retried
-        if not culprit.any():
-            break
-        idx = np.flatnonzero(culprit)
-        ok = np.zeros(idx.size, dtype=bool)
-        if k < rounds:  # bend halfway back and cast again
-            d = rays.direction[idx] + rays.centre_direction[idx]
-            d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
-            t, hitf = scene.cast(rays.origin[idx], d, max_dist=max_thickness)
-            ok = _judge(bone, t, hitf, d, max_thickness, min_thickness)[0]
-            j = idx[ok]
-            rays.direction[j], rays.thickness[j] = d[ok], t[ok]
-            rays.attachment[j], rays.bone_face[j] = piece[hitf[ok]], hitf[ok]
-        j = idx[~ok]
-        rays.direction[j] = rays.centre_direction[j]
-        rays.hit[j] = False
-        rays.thickness[j] = 0.0
-        rays.attachment[j] = PIECE_NONE
-        rays.bone_face[j] = -1
-        rays.via[j] = VIA_NONE
-        undone += int(j.size)
-    return undone
+        prio = np.where(moving, gain + ranks, -1.0)
+        beat = np.full(v, -1.0)
+        np.maximum.at(beat, e[:, 0], prio[e[:, 1]])
+        np.maximum.at(beat, e[:, 1], prio[e[:, 0]])
+        go = moving & (prio > beat)
+        choice[go] = best[go]
+    r = np.arange(v)
+    rays.direction = dirs[r, choice].copy()
+    rays.thickness = np.where(ok[r, choice], t[r, choice], 0.0)
+    rays.hit = ok[r, choice].copy()
+    rays.bone_face = np.where(rays.hit, face[r, choice], -1).astype(np.int64)
+    rays.attachment = np.where(rays.hit, piece[np.maximum(rays.bone_face, 0)], PIECE_NONE).astype(np.uint8)
+    via = np.array([VIA_CENTRE, VIA_NORMAL, VIA_NORMAL, VIA_NORMAL, VIA_NEAREST, VIA_NEAREST, VIA_NONE, VIA_NONE], dtype=np.uint8)
+    rays.via = np.where(rays.hit, via[choice], VIA_NONE).astype(np.uint8)
+    return {"normal": int((rays.via == VIA_NORMAL).sum()), "nearest": int((rays.via == VIA_NEAREST).sum()),
+            "rounds": _ + 1}
 
 
 def _limit_to_bone(rays: Rays, region_faces: np.ndarray, bone_margin: float | None,
@@ -355,7 +422,8 @@ def _limit_to_bone(rays: Rays, region_faces: np.ndarray, bone_margin: float | No
 
 
 def _fill(rays: Rays, fill: str, fill_radius: float) -> float:
-    """Step 4, the second pass (after the retries, only the free margin is left): rays without an accepted hit get the mean accepted
+    """Step 4, the second pass (after the retries, only the free margin is left): rays
+    without an accepted hit get, along their direction, the mean accepted
     thickness (``"average"``) or the mean of the accepted hits within ``fill_radius`` mm
     (``"local"``), never more than 90 % of the way to the centre. Returns the mean."""
     ok = rays.hit
@@ -442,7 +510,7 @@ def build_tissue(
     drop_inverted: bool = True,
     split_lips: bool = True,
     retry: bool = True,
-    bone_margin: float | None = 10.0,
+    bone_margin: float | None = BONE_MARGIN_MM,
 ) -> TissueModel:
     """Build the layered prism model from skin and bone surfaces (paper section 2).
 
@@ -483,11 +551,12 @@ def build_tissue(
     split_lips : bool
         Cut the edge springs across the mouth slit (:func:`~craniosim.tissue.lip_split`).
     retry : bool
-        Cast the rays without an accepted hit again (along the inward skin normal, then
-        toward the nearest bone vertex) before any fill.
+        Let every ray choose among candidate directions (inward skin normal, smoothed
+        normal, nearest bone; :func:`_choose_rays`) before any fill.
     bone_margin : float or None
-        Keep only the skin with real bone beneath plus this free margin (mm); None keeps
-        the whole region (the paper: every vertex without bone gets the fill).
+        Keep only the skin with real bone beneath plus this free margin (mm; default
+        :data:`BONE_MARGIN_MM`); None keeps the whole region (the paper: every vertex
+        without bone gets the fill).
 
     Returns
     -------
@@ -520,12 +589,12 @@ def build_tissue(
     rays, t_ray = _cast(skin, bone, piece, region_vertices, lm, max_thickness, min_thickness, region, scene)
     first_hits = int(rays.hit.sum())
     t0r = time.perf_counter()
-    retries = _retry(skin, bone, piece, rays, scene, max_thickness, min_thickness) if retry else {"normal": 0, "nearest": 0}
+    rfaces, flipped = _orient(rays, rfaces)
+    retries = (_choose_rays(skin, bone, piece, rays, rfaces, lm, scene, max_thickness, min_thickness) if retry
+               else {"normal": 0, "nearest": 0})
     n_before = rays.n
     rays, rfaces, n_no_bone = _limit_to_bone(rays, rfaces, bone_margin, region)
     t_ray += time.perf_counter() - t0r
-    rfaces, flipped = _orient(rays, rfaces)
-    n_undone = _keep_valid_retries(rays, rfaces, bone, piece, scene, max_thickness, min_thickness) if retry else 0
     mean_t = _fill(rays, fill, fill_radius)
     _place_layers(rays, lay, patient_layers, volume)
     nl = len(lay) + 1
@@ -541,6 +610,7 @@ def build_tissue(
     t_end = time.perf_counter()
 
     ok, thickness = rays.hit, rays.thickness
+    first_ok = ~(rays.miss | rays.backface | rays.too_thick | rays.too_thin)
     share = {"overall": float(ok.mean())}
     for name, mask in region_masks(rays.origin, lm).items():
         mask = np.asarray(mask, dtype=bool)
@@ -574,9 +644,11 @@ def build_tissue(
         "hits": int(ok.sum()),
         "first_pass_hits": first_hits,
         "retried_hits": {**retries, "kept": {"normal": int((rays.via == VIA_NORMAL).sum()),
-                                              "nearest": int((rays.via == VIA_NEAREST).sum())}},
+                                              "nearest": int((rays.via == VIA_NEAREST).sum())},
+                         # first-pass hits that took another direction (to untangle a column) or a fill
+                         "from_first_pass_hits": {"retry": int((first_ok & ok & (rays.via != VIA_CENTRE)).sum()),
+                                                  "fill": int((first_ok & ~ok).sum())}},
         "retry": bool(retry),
-        "retries_undone": n_undone,
         "bone_margin_mm": None if bone_margin is None else float(bone_margin),
         "dropped_no_bone": n_no_bone,
         "region_vertices_cast": n_before,
