@@ -27,7 +27,7 @@ from .errors import ModelError
 from .landmarks import REGIONS, Landmarks, find_landmarks
 from .output import jsonable
 from .segment import BONE_HU, SKIN_HU, segment
-from .surface import extract_surfaces
+from .surface import extract_surfaces, start_skin_surface
 from .tissue import Material, TissueModel, build_tissue
 
 __all__ = ["BuildOptions", "CephalometryOptions", "SegmentOptions", "SurfaceOptions", "TissueOptions", "build_model", "phantom_model"]
@@ -320,10 +320,23 @@ def build_model(volume, options: BuildOptions | None = None, *, segmentation=Non
     else:
         upright = anatomy.Check("orientation", "skipped", "segmentation given: not judged")
     anatomy.enforce([upright], accept_anatomy)
-    seg = segment(volume, **_kwargs(options.segment)) if segmentation is None else segmentation
-    t1 = time.perf_counter()
-    if surfaces is None:
-        surfaces = extract_surfaces(volume, seg, **_kwargs(options.surfaces))
+    skin = []  # the skin surface needs only the head mask: made in a child while the bone is segmented
+
+    def start_skin(head, start_kji) -> None:
+        skin.append(start_skin_surface(volume, head, start_kji, skin_faces=options.surfaces.skin_faces,
+                                       smooth_iterations=options.surfaces.smooth_iterations))
+
+    try:
+        if segmentation is None:
+            seg = segment(volume, **_kwargs(options.segment), on_head=start_skin if surfaces is None else None)
+        else:
+            seg = segmentation
+        t1 = time.perf_counter()
+        if surfaces is None:
+            surfaces = extract_surfaces(volume, seg, **_kwargs(options.surfaces), skin=skin[0] if skin else None)
+    finally:
+        for job in skin:
+            job.cancel()  # collected already, or an error: no child left behind
     t2 = time.perf_counter()
     checks = [upright] + anatomy.check_surfaces(volume, seg, surfaces, find_mandible=options.segment.find_mandible)
     anatomy.enforce(checks, accept_anatomy)

@@ -474,7 +474,7 @@ def _mandible_from_planes(volume, box, bone: np.ndarray, planes) -> tuple[np.nda
 
 def segment(volume, *, skin_hu: float = SKIN_HU, bone_hu: float = BONE_HU,
             shoulder_cut_z: float | None = None, mandible_planes=None,
-            min_bone_mm3: float = 1500.0, find_mandible: bool = True) -> Segmentation:
+            min_bone_mm3: float = 1500.0, find_mandible: bool = True, on_head=None) -> Segmentation:
     """Segment a head CT into head (inside the skin), bone and bone pieces.
 
     * head: HU > ``skin_hu`` (default -300), optionally only at LPS z >=
@@ -508,6 +508,11 @@ def segment(volume, *, skin_hu: float = SKIN_HU, bone_hu: float = BONE_HU,
         Smallest bone component kept (mm³).
     find_mandible : bool
         Split the mandible off automatically.
+    on_head : callable, optional
+        Called as ``on_head(head, start_kji)`` as soon as the head mask is made (its crop
+        holding all of it, and the voxel (k, j, i) of the crop's first voxel), before the
+        bone is segmented: work that needs only the head (the skin surface) can start.
+        ``head`` must not be changed.
 
     Returns
     -------
@@ -536,6 +541,8 @@ def segment(volume, *, skin_hu: float = SKIN_HU, bone_hu: float = BONE_HU,
     planes = _parse_planes(mandible_planes) if mandible_planes is not None else []
     t0 = time.perf_counter()
     head_sub, box, head_info = head_mask(volume, skin_hu, shoulder_cut_z)
+    if on_head is not None:
+        on_head(head_sub, tuple(s.start for s in box))
     t1 = time.perf_counter()
     hu_sub = hu[box]
     bone_sub = (hu_sub > np.float32(bone_hu)) & head_sub

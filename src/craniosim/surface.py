@@ -1071,9 +1071,85 @@ def _surface(sub: np.ndarray, start, volume, target_faces: int | None, smooth_it
     return mesh, {"contour_faces": raw_faces, "contour_s": t1 - t0, "decimate_s": dec_s, "smooth_s": smooth_s}
 
 
+def skin_surface(volume, head: np.ndarray, start_kji, *, skin_faces: int | None = 10000,
+                 smooth_iterations: int = 20) -> tuple[Mesh, dict]:
+    """The skin surface of a head mask (the skin half of :func:`extract_surfaces`).
+
+    Parameters
+    ----------
+    volume : Volume
+        The CT the mask was made from.
+    head : numpy.ndarray
+        A crop of the [k, j, i] head mask holding all of it.
+    start_kji : sequence of int
+        Voxel (k, j, i) of ``volume`` that is ``head[0, 0, 0]``.
+    skin_faces : int or None
+        Triangle target after decimation (0 or None: full resolution).
+    smooth_iterations : int
+        Non-shrinking smoothing iterations.
+
+    Returns
+    -------
+    tuple of (Mesh, dict)
+        The closed skin surface (LPS mm, outward faces) and its timings.
+
+    Raises
+    ------
+    ModelError
+        For an empty head mask.
+
+    Examples
+    --------
+    >>> from craniosim import make_phantom, segment
+    >>> vol = make_phantom(spacing=4.0).volume
+    >>> skin, timing = skin_surface(vol, segment(vol).head, (0, 0, 0), skin_faces=1000)
+    >>> mesh_quality(skin)["closed"], timing["contour_faces"] > skin.n_faces
+    (True, True)
+    """
+    from .errors import ModelError
+
+    box = bounding_box(head, pad=1)
+    if box is None:
+        raise ModelError("segmentation has an empty head mask: no skin surface")
+    start = [int(o) + s.start for o, s in zip(start_kji, box)]
+    return _surface(head[box], start, volume, skin_faces, smooth_iterations)
+
+
+def start_skin_surface(volume, head: np.ndarray, start_kji, *, skin_faces: int | None = 10000,
+                       smooth_iterations: int = 20):
+    """:func:`skin_surface` in a forked child (:mod:`craniosim.forked`), so that the bone
+    can be segmented and contoured meanwhile; pass the job to :func:`extract_surfaces`.
+
+    Parameters
+    ----------
+    volume, head, start_kji, skin_faces, smooth_iterations
+        As :func:`skin_surface` (the child sees ``head`` as it is now).
+
+    Returns
+    -------
+    craniosim.forked.Job
+        Its ``result()`` is what :func:`skin_surface` returns (bit-identical).
+
+    Examples
+    --------
+    >>> from craniosim import make_phantom, segment
+    >>> vol = make_phantom(spacing=4.0).volume
+    >>> head = segment(vol).head
+    >>> job = start_skin_surface(vol, head, (0, 0, 0), skin_faces=1000)
+    >>> bool((job.result()[0].vertices == skin_surface(vol, head, (0, 0, 0), skin_faces=1000)[0].vertices).all())
+    True
+    """
+    import functools
+
+    from . import forked
+
+    return forked.start(functools.partial(skin_surface, volume, head, tuple(int(v) for v in start_kji),
+                                          skin_faces=skin_faces, smooth_iterations=smooth_iterations))
+
+
 def extract_surfaces(volume, segmentation, *, skin_faces: int | None = 10000, bone_faces: int | None = 20000,
                      smooth_iterations: int = 20, fill_bone: bool = True,
-                     min_mandible_share: float = 0.15) -> Surfaces:
+                     min_mandible_share: float = 0.15, skin=None) -> Surfaces:
     """Skin and bone surfaces of a :class:`~craniosim.segment.Segmentation`.
 
     Each mask is contoured (:func:`contour`) and reduced to its largest component;
@@ -1103,6 +1179,11 @@ def extract_surfaces(volume, segmentation, *, skin_faces: int | None = 10000, bo
         Fill the cavities of the bone in axial slices (outer bone surfaces).
     min_mandible_share : float
         Smallest share of ``bone_faces`` given to the mandible.
+    skin : Job or tuple, optional
+        The skin surface of this segmentation's head mask, made or being made with the
+        same ``skin_faces`` and ``smooth_iterations``: a :func:`start_skin_surface` job
+        (collected after the bone surfaces, which are made meanwhile) or what
+        :func:`skin_surface` returned. Default: made here.
 
     Returns
     -------
@@ -1124,17 +1205,12 @@ def extract_surfaces(volume, segmentation, *, skin_faces: int | None = 10000, bo
     """
     import time
 
-    from .errors import ModelError
-
     t0 = time.perf_counter()
     outer = segmentation.info.get("bbox_kji")  # everything lies in this box
     outer = tuple(slice(a, b) for a, b in outer) if outer else tuple(slice(0, n) for n in segmentation.head.shape)
-    head = segmentation.head[outer]
-    box = bounding_box(head, pad=1)
-    if box is None:
-        raise ModelError("segmentation has an empty head mask: no skin surface")
-    start = [o.start + s.start for o, s in zip(outer, box)]
-    skin, skin_t = _surface(head[box], start, volume, skin_faces, smooth_iterations)
+    if skin is None:
+        skin = skin_surface(volume, segmentation.head[outer], [o.start for o in outer], skin_faces=skin_faces,
+                            smooth_iterations=smooth_iterations)
     t1 = time.perf_counter()
     raw: list[tuple[int, Mesh, tuple]] = []  # bone piece contours in frame mm
     frame = index_frame(volume)
@@ -1168,6 +1244,8 @@ def extract_surfaces(volume, segmentation, *, skin_faces: int | None = 10000, bo
         meshes.append(mesh)
         labels.append(np.full(mesh.n_faces, piece, dtype=np.uint8))
     t2 = time.perf_counter()
+    skin, skin_t = skin.result() if hasattr(skin, "result") else skin  # a job made it meanwhile
+    skin_t = dict(skin_t, wait_s=time.perf_counter() - t2)
     if meshes:
         offsets = np.cumsum([0] + [m.n_vertices for m in meshes[:-1]])
         bone = Mesh(np.vstack([m.vertices for m in meshes]),

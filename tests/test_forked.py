@@ -1,0 +1,89 @@
+"""craniosim.forked: a computation in a forked child, the same answer as in the caller."""
+
+import os
+import time
+
+import numpy as np
+import pytest
+
+from craniosim import forked
+
+PARENT = os.getpid()
+
+
+def _heavy(n: int) -> np.ndarray:
+    rng = np.random.default_rng(n)
+    a = rng.standard_normal((200, 200))
+    return np.linalg.eigvalsh(a @ a.T)
+
+
+def _crash_in_child(x: float) -> float:
+    if os.getpid() != PARENT:
+        os._exit(3)
+    return 2.0 * x
+
+
+def _hang_in_child(x: float) -> float:
+    if os.getpid() != PARENT:
+        time.sleep(60)
+    return x + 1.0
+
+
+def _fails(x: float) -> float:
+    raise ValueError(f"bad {x}")
+
+
+def _pid() -> int:
+    return os.getpid()
+
+
+needs_fork = pytest.mark.skipif(not forked.fork_enabled(), reason="no fork here")
+
+
+@needs_fork
+def test_child_computes_and_matches_the_caller_bit_for_bit():
+    job = forked.start(_heavy, 7)
+    assert job.forked
+    assert np.array_equal(job.result(), _heavy(7))
+    assert job.result() is job.result()  # collected once
+
+
+@needs_fork
+def test_the_child_is_another_process():
+    assert forked.start(_pid).result() != os.getpid()
+
+
+@needs_fork
+def test_a_crashed_child_is_recomputed_in_the_caller():
+    job = forked.start(_crash_in_child, 4.0)
+    assert job.forked and job.result() == 8.0
+
+
+@needs_fork
+def test_a_hung_child_is_killed_and_recomputed():
+    t = time.perf_counter()
+    job = forked.start(_hang_in_child, 1.0, timeout_s=0.5)
+    assert job.result() == 2.0
+    assert time.perf_counter() - t < 10.0
+
+
+def test_an_error_is_raised_in_the_caller_with_its_message():
+    job = forked.start(_fails, 3)
+    with pytest.raises(ValueError, match="bad 3"):
+        job.result()
+
+
+@needs_fork
+def test_cancel_leaves_no_child(monkeypatch):
+    job = forked.start(_hang_in_child, 1.0)
+    pid = job._pid
+    job.cancel()
+    with pytest.raises(ChildProcessError):
+        os.waitpid(pid, os.WNOHANG)  # reaped: not our child any more
+
+
+def test_switched_off_computes_in_the_caller(monkeypatch):
+    monkeypatch.setenv("CRANIOSIM_FORK", "0")
+    assert not forked.fork_enabled()
+    job = forked.start(_pid)
+    assert not job.forked and job.result() == os.getpid()
