@@ -369,3 +369,25 @@ def test_real_ct_surfaces(case, request):
     # skin encloses the bone
     assert skin.vertices[:, 2].min() <= surf.bone.vertices[:, 2].min() + 1
     assert seg.info["mandible"]["method"] == "auto" and seg.info["mandible"]["voxels"] > 0
+
+
+
+def test_skin_surface_made_in_a_child_is_bit_identical(phantom, phantom_seg, phantom_surfaces, phantom_model):
+    """build_model makes the skin surface in a forked child (start_skin_surface) while the
+    bone is segmented; the session's fixtures made it in this process."""
+    from craniosim import forked
+    from craniosim.pipeline import phantom_model as pipeline_phantom_model
+    from craniosim.surface import start_skin_surface
+
+    box = tuple(slice(a, b) for a, b in phantom_seg.info["bbox_kji"])
+    job = start_skin_surface(phantom.volume, phantom_seg.head[box], [s.start for s in box])
+    assert job.forked == forked.fork_enabled()
+    skin, timing = job.result()
+    assert np.array_equal(skin.vertices, phantom_surfaces.skin.vertices)
+    assert np.array_equal(skin.faces, phantom_surfaces.skin.faces)
+    assert timing["contour_faces"] == phantom_surfaces.info["timing_s"]["skin_detail"]["contour_faces"]
+    built = pipeline_phantom_model()  # build_model from the CT: the forked path
+    for a, b in ((built.skin, phantom_model.skin), (built.bone, phantom_model.bone)):
+        assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces)
+    assert np.array_equal(built.nodes, phantom_model.nodes)
+    assert np.array_equal(built.springs, phantom_model.springs)

@@ -309,7 +309,7 @@ def fit_midsagittal_plane(
             src, dst, res = [], [], []
             for p, tree in zip(sets, trees):
                 m = (p @ mirror.T + shift) @ rot.T + tr
-                dist, j = tree.query(m)
+                dist, j = tree.query(m, workers=-1)  # exact: the same answer with any thread count
                 sel = dist <= np.quantile(dist, keep)
                 src.append(m[sel])
                 dst.append(p[j[sel]])
@@ -806,9 +806,16 @@ def _surface_voxels(volume, mask: np.ndarray, box) -> np.ndarray:
     """(n, 3) LPS centres of the voxels of ``mask`` (cropped to ``box``) on its surface."""
     from scipy import ndimage as ndi
 
+    from .segment import bounding_box
+
+    crop = bounding_box(mask, pad=1)  # the same erosion and voxel order on the mask's own box
+    if crop is None:
+        return np.zeros((0, 3))
+    mask = mask[crop]
     edge = mask & ~ndi.binary_erosion(mask)
     k, j, i = np.nonzero(edge)
-    ijk = np.stack([i + box[2].start, j + box[1].start, k + box[0].start], axis=1)
+    ijk = np.stack([i + box[2].start + crop[2].start, j + box[1].start + crop[1].start,
+                    k + box[0].start + crop[0].start], axis=1)
     return volume.index_to_lps(ijk)
 
 
@@ -1120,7 +1127,7 @@ def find_cephalometry(volume, segmentation, surfaces, *, overrides=None, step: f
     dentate = {"upper": bool(dent_up), "lower": bool(dent_lo)}
 
     # --- the rami and the mental foramina, from the mandible's surface voxels
-    cloud = frame.to_frame(_surface_voxels(volume, pieces == PIECE_MANDIBLE, box))
+    cloud = frame.to_frame(_surface_voxels(volume, masks["mandible"].view(bool), box))
     for s, suffix in ((1.0, "_l"), (-1.0, "_r")):
         side = cloud[s * cloud[:, 0] > 15.0]
         got = _ramus_landmarks(side, me, max(0.3, 0.5 * vox)) if side.shape[0] > 50 else {}
