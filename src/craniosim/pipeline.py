@@ -333,7 +333,8 @@ def build_model(volume, options: BuildOptions | None = None, *, segmentation=Non
             seg = segmentation
         t1 = time.perf_counter()
         if surfaces is None:
-            surfaces = extract_surfaces(volume, seg, **_kwargs(options.surfaces), skin=skin[0] if skin else None)
+            surfaces = extract_surfaces(volume, seg, **_kwargs(options.surfaces), skin=skin[0] if skin else None,
+                                        meanwhile=_load_later_stages)
     finally:
         for job in skin:
             job.cancel()  # collected already, or an error: no child left behind
@@ -363,6 +364,17 @@ def build_model(volume, options: BuildOptions | None = None, *, segmentation=Non
     model.info["timing_s"] = timing
     model.info["segmentation"] = jsonable(getattr(seg, "info", {}))
     return model
+
+
+def _load_later_stages() -> None:
+    """Load what the cephalometry and tissue stages use (scipy's k-d tree, the prisms'
+    compiled kernel from numba's cache) while a child decimates the skull."""
+    import numpy as np
+    import scipy.spatial  # noqa: F401
+
+    from .tissue.elements import prism_volumes
+
+    prism_volumes(np.zeros((6, 3)), np.arange(6).reshape(1, 6))
 
 
 @functools.lru_cache(maxsize=1)

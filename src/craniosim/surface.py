@@ -1149,7 +1149,7 @@ def start_skin_surface(volume, head: np.ndarray, start_kji, *, skin_faces: int |
 
 def extract_surfaces(volume, segmentation, *, skin_faces: int | None = 10000, bone_faces: int | None = 20000,
                      smooth_iterations: int = 20, fill_bone: bool = True,
-                     min_mandible_share: float = 0.15, skin=None) -> Surfaces:
+                     min_mandible_share: float = 0.15, skin=None, meanwhile=None) -> Surfaces:
     """Skin and bone surfaces of a :class:`~craniosim.segment.Segmentation`.
 
     Each mask is contoured (:func:`contour`) and reduced to its largest component;
@@ -1184,6 +1184,9 @@ def extract_surfaces(volume, segmentation, *, skin_faces: int | None = 10000, bo
         same ``skin_faces`` and ``smooth_iterations``: a :func:`start_skin_surface` job
         (collected after the bone surfaces, which are made meanwhile) or what
         :func:`skin_surface` returned. Default: made here.
+    meanwhile : callable, optional
+        Called with no arguments while a forked child decimates the skull (work for the
+        later stages, such as loading their libraries, can use the wait).
 
     Returns
     -------
@@ -1233,14 +1236,23 @@ def extract_surfaces(volume, segmentation, *, skin_faces: int | None = 10000, bo
         if share[im] < min_mandible_share:
             share = share * (1.0 - min_mandible_share) / (1.0 - share[im])
             share[im] = min_mandible_share
-    meshes, labels, bone_t = [], [], {}
-    for (piece, mesh, _), frac in zip(raw, share):
+    from . import forked
+
+    finished = []
+    for n, ((piece, mesh, _), frac) in enumerate(zip(raw, share)):
         target = None
         if bone_faces:
             target = max(int(round(bone_faces * frac)), 200)
-        ta = time.perf_counter()
-        mesh, _, _ = _finish(mesh, frame, target, smooth_iterations)
-        bone_t[PIECE_NAMES[piece]] = time.perf_counter() - ta
+        if n == 0 and len(raw) > 1 and forked.fork_enabled():  # the skull in a child, the mandible here meanwhile
+            finished.append(forked.start(_finish, mesh, frame, target, smooth_iterations))
+        else:
+            finished.append(_finish(mesh, frame, target, smooth_iterations))
+    if meanwhile is not None:
+        meanwhile()
+    meshes, labels, bone_t = [], [], {}
+    for (piece, _, _), done in zip(raw, finished):
+        mesh, dec_s, smooth_s = done.result() if isinstance(done, forked.Job) else done
+        bone_t[PIECE_NAMES[piece]] = dec_s + smooth_s
         meshes.append(mesh)
         labels.append(np.full(mesh.n_faces, piece, dtype=np.uint8))
     t2 = time.perf_counter()
