@@ -367,9 +367,10 @@ def build_model(volume, options: BuildOptions | None = None, *, segmentation=Non
 
 
 def _load_later_stages() -> None:
-    """Load what the cephalometry and tissue stages use (scipy's k-d tree, the prisms'
-    compiled kernel from numba's cache) while a child decimates the skull."""
+    """Load what the cephalometry and tissue stages use (scipy's k-d tree and image
+    filters, the prisms' compiled kernel from numba's cache) while a child decimates the skull."""
     import numpy as np
+    import scipy.ndimage  # noqa: F401
     import scipy.spatial  # noqa: F401
 
     from .tissue.elements import prism_volumes

@@ -175,9 +175,9 @@ def _components(mask: np.ndarray, keep: int = 254) -> tuple[np.ndarray, np.ndarr
 def fill_holes_slices(mask: np.ndarray, axis: int) -> np.ndarray:
     """Fill the holes of every 2-D slice of a mask across one array axis.
 
-    The slices, each framed by one background pixel, are tiled side by side into one 2-D
-    image so one 4-connected labelling finds the background connected to the frames;
-    everything else is inside.
+    The slices, each framed by one background pixel, are tiled into one 2-D image (one
+    below the other, or side by side for the last array axis) so one 4-connected labelling
+    finds the background connected to the frames; everything else is inside.
 
     Parameters
     ----------
@@ -201,12 +201,23 @@ def fill_holes_slices(mask: np.ndarray, axis: int) -> np.ndarray:
 
     m = np.moveaxis(mask, axis, 0)  # (n, r, c)
     n, r, c = m.shape
-    tiled = np.ones((r + 2, n, c + 2), dtype=np.uint8)  # 1 = background
-    tiled[1:-1, :, 1:-1] = ~m.transpose(1, 0, 2)
-    img = sitk.GetImageFromArray(tiled.reshape(r + 2, n * (c + 2)))
-    lab = sitk.GetArrayFromImage(sitk.ConnectedComponent(img, False))
-    outside = (lab == lab[0, 0]).reshape(r + 2, n, c + 2)[1:-1, :, 1:-1].transpose(1, 0, 2)
-    return np.moveaxis(~outside, 0, axis)
+    if axis < 2:  # the framed slices one below the other (a 2-D image of n (r + 2) rows)
+        tiled = np.ones((n, r + 2, c + 2), dtype=bool)  # True = background
+        np.logical_not(m, out=tiled[:, 1:-1, 1:-1])
+        img = sitk.GetImageFromArray(tiled.view(np.uint8).reshape(n * (r + 2), c + 2))
+    else:  # side by side (the rows of the array's last axis stay contiguous)
+        tiled = np.ones((r + 2, n, c + 2), dtype=bool)
+        np.logical_not(m.transpose(1, 0, 2), out=tiled[1:-1, :, 1:-1])
+        img = sitk.GetImageFromArray(tiled.view(np.uint8).reshape(r + 2, n * (c + 2)))
+    del tiled
+    labels = sitk.ConnectedComponent(img, False)
+    lab = sitk.GetArrayViewFromImage(labels)  # no copy: ``labels`` lives until the end
+    inside = lab != lab[0, 0]  # the frames' component is outside, everything else inside
+    if axis < 2:
+        inside = inside.reshape(n, r + 2, c + 2)[:, 1:-1, 1:-1]
+    else:
+        inside = inside.reshape(r + 2, n, c + 2)[1:-1, :, 1:-1].transpose(1, 0, 2)
+    return np.moveaxis(inside, 0, axis)
 
 
 def z_axis(volume) -> int:
@@ -374,8 +385,6 @@ def _grow_pieces(bone: np.ndarray, core_m: np.ndarray, core_s: np.ndarray, n_ite
     alternately, one 6-connected voxel layer at a time inside ``bone``; voxels not
     reached after ``n_iter`` layers go to the nearest labelled voxel; finally only
     the mandible part connected to its core is kept."""
-    from scipy import ndimage as ndi
-
     lab = np.zeros(bone.shape, dtype=np.uint8)
     lab[core_s & bone] = 1
     lab[core_m & bone] = 2
@@ -391,6 +400,8 @@ def _grow_pieces(bone: np.ndarray, core_m: np.ndarray, core_s: np.ndarray, n_ite
         if not changed:
             break
     if free.any() and (lab > 0).any():
+        from scipy import ndimage as ndi  # only here: a slow import the phantom does not need
+
         nearest = ndi.distance_transform_edt(lab == 0, return_distances=False, return_indices=True)
         lab[free] = lab[tuple(n[free] for n in nearest)]
         del nearest
