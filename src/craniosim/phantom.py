@@ -58,6 +58,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import forked
 from .errors import InputError
 from .volume import Volume
 
@@ -740,16 +741,11 @@ def make_phantom(spacing: float = 1.0, variant: int = 0) -> Phantom:
     an = _anatomy(pv.variant)
     mat = np.empty((n[2], n[1], n[0]), np.uint8)
     b = max(8, int(round(_BLOCK_MM / spacing)))
-    xs = (ax[0] / s).astype(np.float32)  # the shapes are sampled in the unscaled frame
-    for k0 in range(0, n[2], b):
-        zs = (ax[2][k0 : k0 + b] / s).astype(np.float32)
-        for j0 in range(0, n[1], b):
-            ys = (ax[1][j0 : j0 + b] / s).astype(np.float32)
-            for i0 in range(0, n[0], b):
-                xx = xs[i0 : i0 + b]
-                Z, Y, X = np.meshgrid(zs, ys, xx, indexing="ij")
-                m = an.materials(X.ravel(), Y.ravel(), Z.ravel())
-                mat[k0 : k0 + b, j0 : j0 + b, i0 : i0 + b] = m.reshape(Z.shape)
+    # the upper half of the blocks in a forked child meanwhile (the same blocks, the same codes)
+    half = b * (((n[2] + b - 1) // b) // 2)
+    upper = forked.start(_sample_blocks, an, ax, s, b, half, int(n[2]))
+    mat[:half] = _sample_blocks(an, ax, s, b, 0, half)
+    mat[half:] = upper.result()
     labels = _MAT_LABEL[mat]
     hu = _MAT_HU.astype(np.float32)[mat]
     origin = bounds[:, 0].copy()
@@ -776,6 +772,23 @@ def make_phantom(spacing: float = 1.0, variant: int = 0) -> Phantom:
         lower_centre=np.array([0.0, -75.0 + pv.mandible_mm, -85.0]) * s,
         variant=pv.variant,
     )
+
+
+def _sample_blocks(an: _Anatomy, ax: list, s: float, b: int, k_start: int, k_stop: int) -> np.ndarray:
+    """Material codes of the grid slices ``k_start:k_stop`` ([k, j, i]), sampled in
+    blocks of ``b`` voxels (``k_start`` a multiple of ``b``), in the unscaled frame."""
+    out = np.empty((k_stop - k_start, ax[1].size, ax[0].size), np.uint8)
+    xs = (ax[0] / s).astype(np.float32)  # the shapes are sampled in the unscaled frame
+    for k0 in range(k_start, k_stop, b):
+        zs = (ax[2][k0 : min(k0 + b, k_stop)] / s).astype(np.float32)
+        for j0 in range(0, ax[1].size, b):
+            ys = (ax[1][j0 : j0 + b] / s).astype(np.float32)
+            for i0 in range(0, ax[0].size, b):
+                xx = xs[i0 : i0 + b]
+                Z, Y, X = np.meshgrid(zs, ys, xx, indexing="ij")
+                m = an.materials(X.ravel(), Y.ravel(), Z.ravel())
+                out[k0 - k_start : k0 - k_start + b, j0 : j0 + b, i0 : i0 + b] = m.reshape(Z.shape)
+    return out
 
 
 def _surface_y(an: _Anatomy, x: float, z: float) -> float:
