@@ -241,3 +241,14 @@ def test_variant_mandible_is_separate_and_segmented():
     mand = seg.pieces == PIECE_MANDIBLE
     dice = 2 * np.count_nonzero(mand & ph.mandible_mask) / (mand.sum() + ph.mandible_mask.sum())
     assert dice > 0.97
+
+
+@pytest.mark.parametrize("spacing,variant", [(4.0, 0), (2.5, 2)])
+def test_sampling_half_in_a_child_gives_the_same_volume(monkeypatch, spacing, variant):
+    """make_phantom samples the upper half of its blocks in a forked child: bit for bit
+    the volume sampled all in this process."""
+    forked = make_phantom(spacing, variant)
+    monkeypatch.setenv("CRANIOSIM_FORK", "0")
+    here = make_phantom(spacing, variant)
+    assert np.array_equal(forked.volume.hu, here.volume.hu)
+    assert np.array_equal(forked.labels, here.labels)

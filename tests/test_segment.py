@@ -196,3 +196,25 @@ def test_cross_erosion_and_dilation_equal_scipys():
             for it in (1, 2):
                 assert np.array_equal(erode6(m, it), ndi.binary_erosion(m, cross, iterations=it)), (shape, p, it)
             assert np.array_equal(dilate6(m), ndi.binary_dilation(m, cross)), (shape, p)
+
+
+
+def test_on_head_gets_the_head_mask_crop(phantom, phantom_seg):
+    """segment(on_head=...) hands out the head mask crop (and its first voxel) once."""
+    seen = []
+    seg = segment(phantom.volume, on_head=lambda head, start: seen.append((head.copy(), start)))
+    (head, start), = seen
+    box = tuple(slice(a, b) for a, b in seg.info["bbox_kji"])
+    assert start == tuple(s.start for s in box)
+    assert np.array_equal(head, seg.head[box]) and np.array_equal(seg.head, phantom_seg.head)
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_fill_holes_slices_matches_scipy_per_slice(axis):
+    """Every slice filled as scipy's 2-D binary_fill_holes fills it (4-connected background)."""
+    from scipy import ndimage as ndi
+
+    rng = np.random.default_rng(axis)
+    m = ndi.binary_opening(rng.random((9, 23, 31)) < 0.55)
+    expect = np.stack([ndi.binary_fill_holes(s) for s in np.moveaxis(m, axis, 0)], axis=0)
+    assert np.array_equal(fill_holes_slices(m, axis), np.moveaxis(expect, 0, axis))
