@@ -1141,6 +1141,12 @@ def start_skin_surface(volume, head: np.ndarray, start_kji, *, skin_faces: int |
     """
     import functools
 
+    import fast_simplification  # noqa: F401 - the child's libraries, imported here once for both
+    import scipy.sparse.csgraph  # noqa: F401
+    import vtkmodules.vtkCommonDataModel  # noqa: F401
+    import vtkmodules.vtkFiltersCore  # noqa: F401
+    from vtkmodules.util import numpy_support  # noqa: F401
+
     from . import forked
 
     return forked.start(functools.partial(skin_surface, volume, head, tuple(int(v) for v in start_kji),
