@@ -175,9 +175,9 @@ def _components(mask: np.ndarray, keep: int = 254) -> tuple[np.ndarray, np.ndarr
 def fill_holes_slices(mask: np.ndarray, axis: int) -> np.ndarray:
     """Fill the holes of every 2-D slice of a mask across one array axis.
 
-    The slices, each framed by one background pixel, are tiled side by side into one 2-D
-    image so one 4-connected labelling finds the background connected to the frames;
-    everything else is inside.
+    The slices, each framed by one background pixel, are tiled into one 2-D image (one
+    below the other, or side by side for the last array axis) so one 4-connected labelling
+    finds the background connected to the frames; everything else is inside.
 
     Parameters
     ----------
@@ -201,12 +201,23 @@ def fill_holes_slices(mask: np.ndarray, axis: int) -> np.ndarray:
 
     m = np.moveaxis(mask, axis, 0)  # (n, r, c)
     n, r, c = m.shape
-    tiled = np.ones((r + 2, n, c + 2), dtype=np.uint8)  # 1 = background
-    tiled[1:-1, :, 1:-1] = ~m.transpose(1, 0, 2)
-    img = sitk.GetImageFromArray(tiled.reshape(r + 2, n * (c + 2)))
-    lab = sitk.GetArrayFromImage(sitk.ConnectedComponent(img, False))
-    outside = (lab == lab[0, 0]).reshape(r + 2, n, c + 2)[1:-1, :, 1:-1].transpose(1, 0, 2)
-    return np.moveaxis(~outside, 0, axis)
+    if axis < 2:  # the framed slices one below the other (a 2-D image of n (r + 2) rows)
+        tiled = np.ones((n, r + 2, c + 2), dtype=bool)  # True = background
+        np.logical_not(m, out=tiled[:, 1:-1, 1:-1])
+        img = sitk.GetImageFromArray(tiled.view(np.uint8).reshape(n * (r + 2), c + 2))
+    else:  # side by side (the rows of the array's last axis stay contiguous)
+        tiled = np.ones((r + 2, n, c + 2), dtype=bool)
+        np.logical_not(m.transpose(1, 0, 2), out=tiled[1:-1, :, 1:-1])
+        img = sitk.GetImageFromArray(tiled.view(np.uint8).reshape(r + 2, n * (c + 2)))
+    del tiled
+    labels = sitk.ConnectedComponent(img, False)
+    lab = sitk.GetArrayViewFromImage(labels)  # no copy: ``labels`` lives until the end
+    inside = lab != lab[0, 0]  # the frames' component is outside, everything else inside
+    if axis < 2:
+        inside = inside.reshape(n, r + 2, c + 2)[:, 1:-1, 1:-1]
+    else:
+        inside = inside.reshape(r + 2, n, c + 2)[1:-1, :, 1:-1].transpose(1, 0, 2)
+    return np.moveaxis(inside, 0, axis)
 
 
 def z_axis(volume) -> int:
@@ -374,8 +385,6 @@ def _grow_pieces(bone: np.ndarray, core_m: np.ndarray, core_s: np.ndarray, n_ite
     alternately, one 6-connected voxel layer at a time inside ``bone``; voxels not
     reached after ``n_iter`` layers go to the nearest labelled voxel; finally only
     the mandible part connected to its core is kept."""
-    from scipy import ndimage as ndi
-
     lab = np.zeros(bone.shape, dtype=np.uint8)
     lab[core_s & bone] = 1
     lab[core_m & bone] = 2
@@ -391,6 +400,8 @@ def _grow_pieces(bone: np.ndarray, core_m: np.ndarray, core_s: np.ndarray, n_ite
         if not changed:
             break
     if free.any() and (lab > 0).any():
+        from scipy import ndimage as ndi  # only here: a slow import the phantom does not need
+
         nearest = ndi.distance_transform_edt(lab == 0, return_distances=False, return_indices=True)
         lab[free] = lab[tuple(n[free] for n in nearest)]
         del nearest
@@ -474,7 +485,7 @@ def _mandible_from_planes(volume, box, bone: np.ndarray, planes) -> tuple[np.nda
 
 def segment(volume, *, skin_hu: float = SKIN_HU, bone_hu: float = BONE_HU,
             shoulder_cut_z: float | None = None, mandible_planes=None,
-            min_bone_mm3: float = 1500.0, find_mandible: bool = True) -> Segmentation:
+            min_bone_mm3: float = 1500.0, find_mandible: bool = True, on_head=None) -> Segmentation:
     """Segment a head CT into head (inside the skin), bone and bone pieces.
 
     * head: HU > ``skin_hu`` (default -300), optionally only at LPS z >=
@@ -508,6 +519,11 @@ def segment(volume, *, skin_hu: float = SKIN_HU, bone_hu: float = BONE_HU,
         Smallest bone component kept (mm³).
     find_mandible : bool
         Split the mandible off automatically.
+    on_head : callable, optional
+        Called as ``on_head(head, start_kji)`` as soon as the head mask is made (its crop
+        holding all of it, and the voxel (k, j, i) of the crop's first voxel), before the
+        bone is segmented: work that needs only the head (the skin surface) can start.
+        ``head`` must not be changed.
 
     Returns
     -------
@@ -536,6 +552,8 @@ def segment(volume, *, skin_hu: float = SKIN_HU, bone_hu: float = BONE_HU,
     planes = _parse_planes(mandible_planes) if mandible_planes is not None else []
     t0 = time.perf_counter()
     head_sub, box, head_info = head_mask(volume, skin_hu, shoulder_cut_z)
+    if on_head is not None:
+        on_head(head_sub, tuple(s.start for s in box))
     t1 = time.perf_counter()
     hu_sub = hu[box]
     bone_sub = (hu_sub > np.float32(bone_hu)) & head_sub
