@@ -116,3 +116,9 @@ def headsq_model(headsq_ct):
     from craniosim.pipeline import build_model
 
     return build_model(headsq_ct["volume"], segmentation=headsq_ct["seg"], surfaces=headsq_ct["surfaces"])
+
+
+def pytest_collection_modifyitems(session, config, items):
+    """Run the fork tests first: a thread that an earlier test leaves alive (a Dask
+    cluster's offload pool) switches forking off by design (craniosim.forked)."""
+    items.sort(key=lambda item: 0 if item.nodeid.startswith("tests/test_forked.py") else 1)

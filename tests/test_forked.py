@@ -1,6 +1,7 @@
 """craniosim.forked: a computation in a forked child, the same answer as in the caller."""
 
 import os
+import threading
 import time
 
 import numpy as np
@@ -38,6 +39,14 @@ def _pid() -> int:
 
 
 needs_fork = pytest.mark.skipif(not forked.fork_enabled(), reason="no fork here")
+
+
+@pytest.fixture(autouse=True)
+def _single_threaded():
+    """The fork tests need the caller alone: a thread left by an earlier test (a Dask
+    cluster's) switches forking off by design (:func:`craniosim.forked.fork_enabled`)."""
+    if threading.active_count() > 1:
+        pytest.skip(f"{threading.active_count() - 1} other thread(s) alive: forking is off by design")
 
 
 @needs_fork
@@ -87,3 +96,19 @@ def test_switched_off_computes_in_the_caller(monkeypatch):
     assert not forked.fork_enabled()
     job = forked.start(_pid)
     assert not job.forked and job.result() == os.getpid()
+
+
+@pytest.mark.skipif(not forked.fork_enabled(), reason="no fork here")
+def test_no_fork_while_another_thread_is_alive():
+    """A forked child could need a lock another thread holds: with one alive, compute here."""
+    stop = threading.Event()
+    t = threading.Thread(target=stop.wait)
+    t.start()
+    try:
+        assert not forked.fork_enabled()
+        job = forked.start(_pid)
+        assert not job.forked and job.result() == os.getpid()
+    finally:
+        stop.set()
+        t.join()
+    assert forked.fork_enabled()

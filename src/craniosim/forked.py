@@ -11,8 +11,9 @@ bit-identical to computing it in the caller.
 Anything going wrong in the child (an exception, a crash, a child that does not answer
 within ``timeout_s``) makes :meth:`Job.result` compute ``fn(*args)`` in the caller
 instead, so errors are raised there, as without the child. Where forking is not safe or
-not available (not Linux, or ``CRANIOSIM_FORK=0`` in the environment) :func:`start`
-computes in the caller right away. The child must only run code that starts no threads
+not available (not Linux, ``CRANIOSIM_FORK=0`` in the environment, or another Python
+thread alive in the caller -- a Dask worker, a server -- which could hold a lock the child
+would need) :func:`start` computes in the caller right away. The child must only run code that starts no threads
 of its own and needs no lock another thread of the caller may hold: numpy, VTK (its
 SMP backend here is sequential), fast-simplification and scipy's sparse graphs qualify;
 import them before forking (the child then imports nothing). It writes no files and
@@ -25,6 +26,7 @@ import os
 import pickle
 import select
 import sys
+import threading
 import time
 import warnings
 from typing import Any, Callable
@@ -33,7 +35,7 @@ __all__ = ["Job", "fork_enabled", "start"]
 
 
 def fork_enabled() -> bool:
-    """Whether :func:`start` forks (Linux, and ``CRANIOSIM_FORK`` is not ``0``).
+    """Whether :func:`start` forks (Linux, ``CRANIOSIM_FORK`` is not ``0``, no other Python thread).
 
     Returns
     -------
@@ -44,7 +46,8 @@ def fork_enabled() -> bool:
     >>> isinstance(fork_enabled(), bool)
     True
     """
-    return sys.platform.startswith("linux") and hasattr(os, "fork") and os.environ.get("CRANIOSIM_FORK", "1") != "0"
+    return (sys.platform.startswith("linux") and hasattr(os, "fork") and os.environ.get("CRANIOSIM_FORK", "1") != "0"
+            and threading.active_count() == 1)
 
 
 class Job:
