@@ -132,13 +132,12 @@ def cases(names, phantom: bool):
                      {k: getattr(ex.lattice, k) for k in ("alpha", "beta", "d_max", "s_max", "c_max")}), \
             ex.driven, ex.targets, ex.constrained
     if phantom:
-        from craniosim.phantom import make_phantom
+        from craniosim.pipeline import phantom_model
         from craniosim.plan import preset
-        from craniosim.simulate import boundary_conditions
-        from craniosim.tissue import build_model
+        from craniosim.surgery import surgery_setup
 
-        model = build_model(make_phantom().volume)
-        bc = boundary_conditions(model, preset("setback", 6.0))
+        model = phantom_model()
+        bc = surgery_setup(model, preset("setback", 6.0))
         yield "phantom", (model.nodes, model.springs, model.spring_rest,
                           model.spring_material_arrays()), bc.driven, bc.targets, bc.constrained
 

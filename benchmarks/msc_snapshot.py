@@ -10,7 +10,9 @@ push), the face with ``anchor=False`` and with ``sweeps=3``, a face mouth-openin
 animation, and the 6 mm mandibular setback on the phantom model (and on
 ``vhf_head_ct.nrrd`` when ``--vhf`` is given). Compared: positions, displacement, level,
 strain, violated, steps, sweeps. Where :func:`craniosim.msc.solve` has a ``law`` argument
-the paper's law is used (the law these snapshots were taken with).
+every case runs with each law of ``--law`` (default: both): the paper's law under the case's
+plain name (the law the first snapshots were taken with, so they still compare), the
+consistent law as ``NAME@consistent``.
 """
 
 from __future__ import annotations
@@ -27,8 +29,12 @@ FIELDS = ("positions", "displacement", "level", "strain", "violated", "steps", "
 
 
 
-def _law_kw(fn) -> dict:
-    return {"law": "paper"} if "law" in inspect.signature(fn).parameters else {}
+def _law_kw(fn, law: str) -> dict:
+    return {"law": law} if "law" in inspect.signature(fn).parameters else {}
+
+
+def _key(name: str, law: str) -> str:
+    return name if law == "paper" else f"{name}@{law}"
 
 
 def cases(vhf: bool):
@@ -48,10 +54,11 @@ def cases(vhf: bool):
     yield "figure7_push", push.lattice, push.driven, push.targets, push.constrained, {}
     pull = lattices.figure7(move=(6.0, 0.0, 0.0))
     yield "figure7_overpull", pull.lattice, pull.driven, pull.targets, pull.constrained, {}
+    from craniosim.engine import model_lattice
     from craniosim.phantom import make_phantom
+    from craniosim.pipeline import build_model
     from craniosim.plan import preset
-    from craniosim.simulate import boundary_conditions, model_lattice
-    from craniosim.tissue import build_model
+    from craniosim.surgery import surgery_setup
 
     vols = [("phantom", make_phantom().volume)]
     if vhf:
@@ -63,17 +70,17 @@ def cases(vhf: bool):
         model = build_model(vol)
         lat = model_lattice(model)
         for plan_name, amount in (("setback", 6.0), ("mouth_opening", 15.0)):
-            bc = boundary_conditions(model, preset(plan_name, amount))
+            bc = surgery_setup(model, preset(plan_name, amount), force=True)
             yield f"{vname}_{plan_name}", lat, bc.driven, bc.targets, bc.constrained, {}
 
 
-def run(name, lat, d, t, c, kw) -> dict:
+def run(name, lat, d, t, c, kw, law: str = "paper") -> dict:
     from craniosim import msc
 
     kw = dict(kw)
     if kw.pop("animate", False):
-        return {"positions": msc.animate(lat, d, t, c, **kw, **_law_kw(msc.animate))}
-    res = msc.solve(lat, d, t, c, **kw, **_law_kw(msc.solve))
+        return {"positions": msc.animate(lat, d, t, c, **kw, **_law_kw(msc.animate, law))}
+    res = msc.solve(lat, d, t, c, **kw, **_law_kw(msc.solve, law))
     return {f: np.asarray(getattr(res, f)) for f in FIELDS}
 
 
@@ -82,14 +89,19 @@ def main(argv=None) -> int:
     ap.add_argument("mode", choices=("save", "compare"))
     ap.add_argument("path")
     ap.add_argument("--vhf", action="store_true", help="also the vhf_head_ct.nrrd setback")
+    ap.add_argument("--law", choices=("paper", "consistent", "both"), default="both",
+                    help="the law(s) to solve with (default both)")
     args = ap.parse_args(argv)
+    laws = ("paper", "consistent") if args.law == "both" else (args.law,)
     out: dict[str, np.ndarray] = {}
     for name, lat, d, t, c, kw in cases(args.vhf):
-        for f, v in run(name, lat, d, t, c, kw).items():
-            out[f"{name}/{f}"] = v
-        # the inputs too, so a changed pipeline is told apart from a changed solver
-        out[f"{name}/in_positions"] = lat.positions
-        out[f"{name}/in_targets"] = np.asarray(t)
+        for law in laws:
+            key = _key(name, law)
+            for f, v in run(name, lat, d, t, c, kw, law).items():
+                out[f"{key}/{f}"] = v
+            # the inputs too, so a changed pipeline is told apart from a changed solver
+            out[f"{key}/in_positions"] = lat.positions
+            out[f"{key}/in_targets"] = np.asarray(t)
         print(f"{name}: {lat.n_nodes} nodes, {lat.n_springs} springs", flush=True)
     if args.mode == "save":
         np.savez_compressed(args.path, **out)
