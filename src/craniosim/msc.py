@@ -624,7 +624,7 @@ def _correct(k, nchk, max_sweeps, rest, indptr, nbr, hrest, hmat, mtab, level, d
     return sweeps, stamp_id
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven, targets,
                constrained, max_sweeps, anchor, law, level, disp, queue, corr, chk, moved, stamp,
                placed, hold, hop, pos_e, level_e):
@@ -633,7 +633,10 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
     Inputs in the user's numbering (driven, targets, constrained, rest_e); the lattice in
     the internal one. Writes ``disp``/``level`` (internal) and ``pos_e``/``level_e`` (user).
     Returns (code, a, b): code < 0 is an input error at item a; code == 0 is success with
-    a = wavefront steps, b = correction sweeps run.
+    a = wavefront steps, b = correction sweeps run. ``law`` is a compile-time constant:
+    the kernel is compiled once per law (:func:`_propagate_paper`,
+    :func:`_propagate_consistent`), so the paper's law pays nothing for the consistent
+    law's rules and neither pays for a branch between them.
     """
     code, item, qn = _start(node_rank, driven, targets, constrained, rest, level, disp,
                             placed, stamp, queue)
@@ -680,6 +683,30 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
         for c in range(3):
             pos_e[i, c] = rest_e[i, c] + disp[ii, c]
     return 0, k, sweeps
+
+
+@njit(cache=True)
+def _propagate_paper(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
+                     targets, constrained, max_sweeps, anchor, level, disp, queue, corr, chk,
+                     moved, stamp, placed, hold, hop, pos_e, level_e):
+    """:func:`_propagate` with the paper's law (``law == 0``)."""
+    return _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
+                      targets, constrained, max_sweeps, anchor, 0, level, disp, queue, corr, chk,
+                      moved, stamp, placed, hold, hop, pos_e, level_e)
+
+
+@njit(cache=True)
+def _propagate_consistent(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
+                          targets, constrained, max_sweeps, anchor, level, disp, queue, corr,
+                          chk, moved, stamp, placed, hold, hop, pos_e, level_e):
+    """:func:`_propagate` with the consistent law (``law == 1``)."""
+    return _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
+                      targets, constrained, max_sweeps, anchor, 1, level, disp, queue, corr, chk,
+                      moved, stamp, placed, hold, hop, pos_e, level_e)
+
+
+#: The kernel of each law, indexed like :data:`LAWS`.
+_KERNELS = (_propagate_paper, _propagate_consistent)
 
 
 @njit(cache=True)
@@ -1183,10 +1210,10 @@ def _run(lattice: Lattice, d, t, c, sweeps: int, anchor: bool, law: int, disp, p
     ws = _workspace(lattice)
     try:
         lev_i, queue, corr, chk, moved, stamp, placed, hold, hop = ws
-        code, a, b = _propagate(lattice._pos, lattice.indptr, lattice.nbr, lattice._hrest,
-                                lattice._hmat, lattice._mtab, lattice._gap, lattice._node_rank,
-                                lattice.positions, d, t, c, sweeps, anchor, law, lev_i, disp,
-                                queue, corr, chk, moved, stamp, placed, hold, hop, pos, level)
+        code, a, b = _KERNELS[law](lattice._pos, lattice.indptr, lattice.nbr, lattice._hrest,
+                                   lattice._hmat, lattice._mtab, lattice._gap, lattice._node_rank,
+                                   lattice.positions, d, t, c, sweeps, anchor, lev_i, disp,
+                                   queue, corr, chk, moved, stamp, placed, hold, hop, pos, level)
     finally:
         _release(lattice, ws)
     if code < 0:
@@ -1349,5 +1376,6 @@ def warmup() -> float:
     t0 = time.perf_counter()
     pos = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0]])
     lat = make_lattice(pos, np.array([[0, 1], [1, 2], [2, 0]]))
-    solve(lat, np.array([0]), np.array([[0.1, 0.0, 0.0]]), np.array([2]))
+    for law in LAWS:  # one compiled kernel per law
+        solve(lat, np.array([0]), np.array([[0.1, 0.0, 0.0]]), np.array([2]), law=law)
     return time.perf_counter() - t0
