@@ -35,7 +35,7 @@ import numpy as np  # noqa: E402
 from numba import njit  # noqa: E402
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")  # compiled as the kernel is
 def one_pass(rest, indptr, nbr, hrest, hmat, mtab, driven, targets, constrained,
              level, disp, queue):
     """The baseline: discovery + one proposal per active spring + the mean."""

@@ -235,9 +235,17 @@ _OMA, _BETA, _DMAX, _CLO, _SHI = range(5)
 # per wavefront step that calls them. All arithmetic runs in a fixed order (see the
 # module notes on numbering independence), so the helpers give bit-identical results
 # whatever the processing order of the nodes within a step.
+#
+# Every kernel is compiled with ``error_model="numpy"``: numba then does not test each
+# float division for a zero divisor (the default "python" model does, at the cost of a
+# branch per division, about 20 % of the placement). No division in the kernel can have
+# a zero divisor (rest lengths are > 0; |w| and current lengths are divided by only
+# where they exceed 1e-12 rest; a semi-active node has at least one active spring; a
+# correction is divided by its count only where it is > 0), and the results of the
+# divisions are the same IEEE values either way.
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _limits(mtab, mid, r):
     """§3.3 length limits of a spring of rest length ``r``: (lo, hi, lo - tol, hi + tol)."""
     lo = r * mtab[mid, _CLO]
@@ -246,7 +254,7 @@ def _limits(mtab, mid, r):
     return lo, hi, lo - tol, hi + tol
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _orientation(ux, uy, uz, dx, dy, dz, oma):
     """§3.2 orientation vector ``w = alpha u + (1 - alpha) v`` of an active spring A -> S.
 
@@ -257,7 +265,7 @@ def _orientation(ux, uy, uz, dx, dy, dz, oma):
     return ux - oma * dx, uy - oma * dy, uz - oma * dz
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _deformed_length(wl, r, beta, d_max, lo, hi, capped):
     """§3.3 the new length of a spring whose orientation vector has length ``wl``.
 
@@ -283,7 +291,7 @@ def _deformed_length(wl, r, beta, d_max, lo, hi, capped):
     return ln
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _proposal(rest, disp, s, t, r, mtab, mid, oma, capped):
     """§3.2-3.3 the displacement of S proposed by the active spring from A = ``t``: S is
     placed at ``A + L w / |w|`` (along ``u`` where ``|w|`` vanishes); ``oma`` is the
@@ -305,7 +313,7 @@ def _proposal(rest, disp, s, t, r, mtab, mid, oma, capped):
     return dtx + (ux * sc - ux), dty + (uy * sc - uy), dtz + (uz * sc - uz)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _spring_vector(rest, disp, s, t):
     """The current vector t -> s of a spring, ``u + (d_s - d_t)``, and the rest vector ``u``."""
     ux = rest[s, 0] - rest[t, 0]
@@ -317,7 +325,7 @@ def _spring_vector(rest, disp, s, t):
     return ex, ey, ez, ux, uy, uz
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _violates(ex, ey, ez, r, mtab, mid):
     """§3.3 limit check: is the spring vector ``e`` outside ``[rest (1 - c_max), rest
     (1 + s_max)]`` (with the tolerance)? Squared tests: no square root when it is not."""
@@ -326,7 +334,7 @@ def _violates(ex, ey, ez, r, mtab, mid):
     return l2 > hic * hic or l2 < loc * loc
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _limit_correction(ex, ey, ez, ux, uy, uz, r, mtab, mid, share):
     """§3.3 limit correction of a spring: the move of its end S that brings the spring back
     to the nearest limit along its current direction, times ``share`` (1/2 when both ends
@@ -348,7 +356,7 @@ def _limit_correction(ex, ey, ez, ux, uy, uz, r, mtab, mid, share):
     return True, f * ux, f * uy, f * uz
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _lengths(pos, springs):
     m = springs.shape[0]
     out = np.empty(m)
@@ -362,7 +370,7 @@ def _lengths(pos, springs):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _start(node_rank, driven, targets, constrained, rest, level, disp, placed, stamp, queue):
     """Check the boundary condition (user numbering) and set up wavefront 0.
 
@@ -409,13 +417,13 @@ def _start(node_rank, driven, targets, constrained, rest, level, disp, placed, s
     return 0, 0, nd
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _move(disp, s):
     """|d_s|, the length of node s's displacement."""
     return np.sqrt(disp[s, 0] ** 2 + disp[s, 1] ** 2 + disp[s, 2] ** 2)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _largest_move(queue, a, b, disp):
     """The largest displacement among the nodes ``queue[a:b]``."""
     out = 0.0
@@ -424,7 +432,7 @@ def _largest_move(queue, a, b, disp):
     return out
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _discover(s, lev, indptr, nbr, level, queue, qn):
     """§3.1 the passive neighbours of ``s`` become semi-active (level ``lev``)."""
     for h in range(indptr[s], indptr[s + 1]):
@@ -436,7 +444,7 @@ def _discover(s, lev, indptr, nbr, level, queue, qn):
     return qn
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _hold_distances(constrained, node_rank, indptr, nbr, hrest, hold, hop, queue):
     """The consistent law's hold: for every node, its distance (mm, along the springs) to
     the nearest constrained node, by a wavefront from the constrained nodes (inf where
@@ -470,7 +478,7 @@ def _hold_distances(constrained, node_rank, indptr, nbr, hrest, hold, hop, queue
                     hold[t] = x
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _place(s, k, anchor, law, hold, rest, indptr, nbr, hrest, hmat, mtab, level, disp, queue,
            qn):
     """One semi-active node S of wavefront ``k + 1``: §3.1 discovery of its passive
@@ -523,7 +531,7 @@ def _place(s, k, anchor, law, hold, rest, indptr, nbr, hrest, hmat, mtab, level,
     return qn
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _flag(s, k, rest, indptr, nbr, hrest, hmat, mtab, level, disp, placed, stamp, stamp_id,
           chk, nchk):
     """§3.3 first limit check, folded into the placement: each spring of the newly placed S
@@ -552,7 +560,7 @@ def _flag(s, k, rest, indptr, nbr, hrest, hmat, mtab, level, disp, placed, stamp
     return nchk
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _node_correction(s, k, rest, indptr, nbr, hrest, hmat, mtab, level, disp):
     """§3.3 the correction of one semi-active node S: the mean of the limit corrections of
     its violating springs (semi-active: S moves half; into a placed node: all of it)."""
@@ -580,7 +588,7 @@ def _node_correction(s, k, rest, indptr, nbr, hrest, hmat, mtab, level, disp):
     return cx, cy, cz, nv
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _correct(k, nchk, max_sweeps, rest, indptr, nbr, hrest, hmat, mtab, level, disp,
              corr, chk, moved, stamp, stamp_id):
     """§3.3 Jacobi correction sweeps over wavefront ``k + 1``, starting from the nodes in
@@ -624,7 +632,7 @@ def _correct(k, nchk, max_sweeps, rest, indptr, nbr, hrest, hmat, mtab, level, d
     return sweeps, stamp_id
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven, targets,
                constrained, max_sweeps, anchor, law, level, disp, queue, corr, chk, moved, stamp,
                placed, hold, hop, pos_e, level_e):
@@ -685,7 +693,7 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
     return 0, k, sweeps
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _propagate_paper(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
                      targets, constrained, max_sweeps, anchor, level, disp, queue, corr, chk,
                      moved, stamp, placed, hold, hop, pos_e, level_e):
@@ -695,7 +703,7 @@ def _propagate_paper(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_
                       moved, stamp, placed, hold, hop, pos_e, level_e)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _propagate_consistent(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
                           targets, constrained, max_sweeps, anchor, level, disp, queue, corr,
                           chk, moved, stamp, placed, hold, hop, pos_e, level_e):
@@ -709,7 +717,7 @@ def _propagate_consistent(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, 
 _KERNELS = (_propagate_paper, _propagate_consistent)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _strain(pos_e, springs_e, srest_e, smat_e, mtab, strain_e, bad):
     """Strain of every spring (user numbering) and its limit check (bad = 1); returns the
     number of springs outside their limits."""
@@ -732,7 +740,7 @@ def _strain(pos_e, springs_e, srest_e, smat_e, mtab, strain_e, bad):
     return nbad
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _gather(disp_i, node_rank, out):
     """``out[i] = disp_i[node_rank[i]]``: internal -> user numbering."""
     for i in range(out.shape[0]):
