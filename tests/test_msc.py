@@ -598,6 +598,55 @@ def test_skipped_limit_checks_change_nothing():  # noqa: D103
         np.testing.assert_allclose(res.positions, ref_pos, rtol=0, atol=1e-10)
 
 
+def _check_every_spring(lat):
+    """The same lattice with the limit-check skip test disabled (every check runs)."""
+    import dataclasses
+
+    return dataclasses.replace(lat, _gap=np.full(lat.n_nodes, -np.inf), _scratch={})
+
+
+@pytest.mark.parametrize("law", LAWS)
+def test_skip_test_is_bit_identical_to_checking_every_spring(face, moon, law):
+    """The skip test only leaves out checks that cannot fail: bit-identical results to
+    testing every spring, on the examples, a mouth opening (a rotation), and a pre-stressed
+    lattice whose springs across the wavefront start outside their limits (given rest
+    lengths; the skip test once measured room from the rest length and missed them)."""
+    cases = [(face.lattice, face.driven, face.targets, face.constrained),
+             (moon.lattice, moon.driven, moon.targets, moon.constrained)]
+    frames = lattices.mouth_opening_frames(face, [12.0])
+    cases.append((face.lattice, face.driven, frames[0], face.constrained))
+    pos, springs, idx = grid(7, 6, 2)
+    geo = np.linalg.norm(pos[springs[:, 0]] - pos[springs[:, 1]], axis=1)
+    across = pos[springs[:, 0], 0] == pos[springs[:, 1], 0]  # springs within a wavefront
+    for scale in (0.6, 1.5):  # those start 67 % stretched or 33 % compressed
+        lat = make_lattice(pos, springs, rest=np.where(across, geo * scale, geo), **MAT)
+        cases.append((lat, idx[0].ravel(), pos[idx[0].ravel()] + [0.01, 0.0, 0.0],
+                      idx[-1, :3].ravel()))
+    for lat, d, t, c in cases:
+        fast = solve(lat, d, t, c, law=law)
+        slow = solve(_check_every_spring(lat), d, t, c, law=law)
+        assert np.array_equal(fast.positions, slow.positions)
+        assert np.array_equal(fast.level, slow.level)
+        assert (fast.steps, fast.sweeps) == (slow.steps, slow.sweeps)
+
+
+def test_hold_distances_kept_per_constrained_set(face):
+    """The consistent law's hold distances are kept for the last constrained set: solving
+    with other constrained nodes, then the first ones again, equals solves on fresh
+    lattices, bit for bit."""
+    ex = face
+    sets = [ex.constrained, ex.constrained[: len(ex.constrained) // 3], ex.constrained]
+    lat = ex.lattice.with_materials()  # own caches
+    for c in sets:
+        got = solve(lat, ex.driven, ex.targets, c, law="consistent")
+        fresh = solve(ex.lattice.with_materials(), ex.driven, ex.targets, c, law="consistent")
+        assert np.array_equal(got.positions, fresh.positions)
+    # a changed set changes the answer (the cache is not stale)
+    a = solve(lat, ex.driven, ex.targets, sets[1]).positions
+    b = solve(lat, ex.driven, ex.targets, sets[0]).positions
+    assert not np.array_equal(a, b)
+
+
 # ----------------------------------------------------------------------------- the consistent law
 
 #: The default superficial material (alpha 0.2, beta 5, d_max 0.3): beta d_max (1 - alpha)

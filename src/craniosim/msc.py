@@ -227,6 +227,16 @@ DEFAULT_LAW = "consistent"
 # Columns of the material table ``Lattice._mtab`` (one row per distinct material).
 _OMA, _BETA, _DMAX, _CLO, _SHI = range(5)
 
+# Node states in the kernel's ``level`` array: a placed node holds its wavefront level
+# (>= 0; active, done or placed semi-active), the others one of these codes.
+#: Passive: not reached (yet). Also the final level of a node never reached.
+PASSIVE = -1
+#: Constrained: never moves, never reached.
+CONSTRAINED = -2
+#: Semi-active, not yet placed: discovered by the wavefront, waiting for its proposals
+#: (in the current step or the next); it takes its level when it is placed.
+WAITING = -3
+
 
 # --------------------------------------------------------------------------- kernel
 #
@@ -371,23 +381,20 @@ def _lengths(pos, springs):
 
 
 @njit(cache=True, error_model="numpy")
-def _start(node_rank, driven, targets, constrained, rest, level, disp, placed, stamp, queue):
+def _start(node_rank, driven, targets, constrained, rest, level, disp, queue):
     """Check the boundary condition (user numbering) and set up wavefront 0.
 
     Returns (code, item, K): code < 0 is an input error at item ``item`` (see _ERRORS);
-    else wavefront 0 (the driven nodes at their targets, in memory order) fills
-    ``queue[:K]``.
+    else wavefront 0 (the driven nodes at their targets, in memory order: a wavefront
+    then touches nearby memory) fills ``queue[:K]``.
     """
-    for i in range(rest.shape[0]):
-        level[i] = -1
+    n = rest.shape[0]
+    for i in range(n):
+        level[i] = PASSIVE
         disp[i, 0] = 0.0
         disp[i, 1] = 0.0
         disp[i, 2] = 0.0
-        placed[i] = -1
-        stamp[i] = 0
-    n = rest.shape[0]
     nd = driven.shape[0]
-    di = np.empty(nd, dtype=np.int64)
     for i in range(nd):
         if driven[i] < 0 or driven[i] >= n:
             return -1, i, 0
@@ -395,50 +402,84 @@ def _start(node_rank, driven, targets, constrained, rest, level, disp, placed, s
         if level[d] == 0:
             return -2, i, 0
         level[d] = 0
-        di[i] = d
         for c in range(3):
             x = targets[i, c]
             if not (x - x == 0.0):
                 return -3, i, 0
+            disp[d, c] = x - rest[d, c]
     for i in range(constrained.shape[0]):
         if constrained[i] < 0 or constrained[i] >= n:
             return -4, i, 0
         c = node_rank[constrained[i]]
         if level[c] == 0:
             return -5, i, 0
-        level[c] = -2
-    order = np.argsort(di, kind="mergesort")  # memory order: a wavefront touches nearby memory
-    for q in range(nd):
-        i = order[q]
-        d = di[i]
-        for c in range(3):
-            disp[d, c] = targets[i, c] - rest[d, c]
-        queue[q] = d
+        level[c] = CONSTRAINED
+    if 16 * nd >= n:  # many driven nodes: a scan of the levels is cheaper than a sort
+        q = 0
+        for i in range(n):
+            if level[i] == 0:
+                queue[q] = i
+                q += 1
+    else:
+        di = np.empty(nd, dtype=np.int64)
+        for i in range(nd):
+            di[i] = node_rank[driven[i]]
+        di.sort()
+        for q in range(nd):
+            queue[q] = di[q]
     return 0, 0, nd
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _move(disp, s):
-    """|d_s|, the length of node s's displacement."""
-    return np.sqrt(disp[s, 0] ** 2 + disp[s, 1] ** 2 + disp[s, 2] ** 2)
+def _moves(disp, s, cx, cy, cz):
+    """(|d_s|, |d_s - c|): node s's move, and its distance from the reference move ``c``."""
+    dx = disp[s, 0]
+    dy = disp[s, 1]
+    dz = disp[s, 2]
+    ex = dx - cx
+    ey = dy - cy
+    ez = dz - cz
+    return np.sqrt(dx * dx + dy * dy + dz * dz), np.sqrt(ex * ex + ey * ey + ez * ez)
 
 
 @njit(cache=True, error_model="numpy")
-def _largest_move(queue, a, b, disp):
-    """The largest displacement among the nodes ``queue[a:b]``."""
-    out = 0.0
+def _wavefront_moves(queue, a, b, disp):
+    """Moves of the wavefront ``queue[a:b]`` for the skip test of the limit check: the
+    reference move ``c`` (the centre of the box around their displacements), the largest
+    ``|d|`` and the largest ``|d - c|``, as (r0, cx, cy, cz, rc)."""
+    if b <= a:
+        return 0.0, 0.0, 0.0, 0.0, 0.0
+    s = queue[a]
+    lox = hix = disp[s, 0]
+    loy = hiy = disp[s, 1]
+    loz = hiz = disp[s, 2]
+    for qi in range(a + 1, b):
+        s = queue[qi]
+        lox = min(lox, disp[s, 0])
+        hix = max(hix, disp[s, 0])
+        loy = min(loy, disp[s, 1])
+        hiy = max(hiy, disp[s, 1])
+        loz = min(loz, disp[s, 2])
+        hiz = max(hiz, disp[s, 2])
+    cx = 0.5 * (lox + hix)
+    cy = 0.5 * (loy + hiy)
+    cz = 0.5 * (loz + hiz)
+    r0 = 0.0
+    rc = 0.0
     for qi in range(a, b):
-        out = max(out, _move(disp, queue[qi]))
-    return out
+        m0, mc = _moves(disp, queue[qi], cx, cy, cz)
+        r0 = max(r0, m0)
+        rc = max(rc, mc)
+    return r0, cx, cy, cz, rc
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _discover(s, lev, indptr, nbr, level, queue, qn):
-    """§3.1 the passive neighbours of ``s`` become semi-active (level ``lev``)."""
+def _discover(s, indptr, nbr, level, queue, qn):
+    """§3.1 the passive neighbours of ``s`` become semi-active (WAITING)."""
     for h in range(indptr[s], indptr[s + 1]):
         t = nbr[h]
-        if level[t] == -1:
-            level[t] = lev
+        if level[t] == PASSIVE:
+            level[t] = WAITING
             queue[qn] = t
             qn += 1
     return qn
@@ -483,15 +524,17 @@ def _place(s, k, anchor, law, hold, rest, indptr, nbr, hrest, hmat, mtab, level,
            qn):
     """One semi-active node S of wavefront ``k + 1``: §3.1 discovery of its passive
     neighbours (wavefront ``k + 2``); §3.2-3.3 one proposal per active spring (and a
-    "stay at rest" proposal per anchoring constrained neighbour); S takes their mean.
-    In the consistent law (``law == 1``) a spring's ``1 - alpha`` is scaled by
-    ``min(1, rest / hold[S])``, its deformation capped at ``|dr|``, and the mean weighted
-    by ``1 / rest``."""
+    "stay at rest" proposal per anchoring constrained neighbour); S takes their mean and
+    its level. In the consistent law (``law == 1``) a spring's ``1 - alpha`` is scaled
+    by ``min(1, rest / hold[S])``, its deformation capped at ``|dr|``, and the mean
+    weighted by ``1 / rest``. Returns (queue length, whether S has a constrained
+    neighbour)."""
     ax = 0.0
     ay = 0.0
     az = 0.0
     cnt = 0
     wsum = 0.0
+    held = False
     for h in range(indptr[s], indptr[s + 1]):
         t = nbr[h]
         lt = level[t]
@@ -513,13 +556,15 @@ def _place(s, k, anchor, law, hold, rest, indptr, nbr, hrest, hmat, mtab, level,
                 ay += py
                 az += pz
             cnt += 1
-        elif lt == -1:
-            level[t] = k + 2
+        elif lt == PASSIVE:
+            level[t] = WAITING
             queue[qn] = t
             qn += 1
-        elif lt == -2 and anchor:
-            cnt += 1
-            wsum += 1.0 / hrest[h]
+        elif lt == CONSTRAINED:
+            held = True
+            if anchor:
+                cnt += 1
+                wsum += 1.0 / hrest[h]
     if law == 1:
         disp[s, 0] = ax / wsum
         disp[s, 1] = ay / wsum
@@ -528,24 +573,28 @@ def _place(s, k, anchor, law, hold, rest, indptr, nbr, hrest, hmat, mtab, level,
         disp[s, 0] = ax / cnt
         disp[s, 1] = ay / cnt
         disp[s, 2] = az / cnt
-    return qn
+    level[s] = k + 1
+    return qn, held
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _flag(s, k, rest, indptr, nbr, hrest, hmat, mtab, level, disp, placed, stamp, stamp_id,
-          chk, nchk):
+def _placed(lt, k):
+    """Whether a node of level ``lt`` is placed during step ``k``: active, done, placed
+    semi-active (level ``k + 1``) or constrained (never moves)."""
+    return lt >= 0 or lt == CONSTRAINED
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _flag(s, k, rest, indptr, nbr, hrest, hmat, mtab, level, disp, stamp, stamp_id, chk, nchk):
     """§3.3 first limit check, folded into the placement: each spring of the newly placed S
-    whose far end is placed too (active, done, constrained, or semi-active and placed
-    earlier in this step) is checked once; both ends of a violating spring that the
-    correction may move are put on the check list ``chk``."""
+    whose far end is placed too (active, constrained, or semi-active and placed earlier in
+    this step) is checked once; both ends of a violating spring that the correction may
+    move are put on the check list ``chk``."""
     kk = k + 1
     for h in range(indptr[s], indptr[s + 1]):
         t = nbr[h]
         lt = level[t]
-        if lt == kk:
-            if placed[t] != kk:
-                continue
-        elif not (lt == -2 or (lt >= 0 and lt <= k)):
+        if not _placed(lt, k):
             continue
         ex, ey, ez, _ux, _uy, _uz = _spring_vector(rest, disp, s, t)
         if _violates(ex, ey, ez, hrest[h], mtab, hmat[h]):
@@ -574,7 +623,7 @@ def _node_correction(s, k, rest, indptr, nbr, hrest, hmat, mtab, level, disp):
         lt = level[t]
         if lt == kk:
             share = 0.5
-        elif lt == -2 or (lt >= 0 and lt <= k):
+        elif _placed(lt, k):
             share = 1.0
         else:
             continue
@@ -634,31 +683,34 @@ def _correct(k, nchk, max_sweeps, rest, indptr, nbr, hrest, hmat, mtab, level, d
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven, targets,
-               constrained, max_sweeps, anchor, law, level, disp, queue, corr, chk, moved, stamp,
-               placed, hold, hop, pos_e, level_e):
+               constrained, max_sweeps, anchor, law, have_hold, level, disp, queue, corr, chk,
+               moved, stamp, clock, hold, hop, pos_e, level_e):
     """One MSC solve (paper §3) from the rest state; see the module docstring.
 
     Inputs in the user's numbering (driven, targets, constrained, rest_e); the lattice in
-    the internal one. Writes ``disp``/``level`` (internal) and ``pos_e``/``level_e`` (user).
+    the internal one. Writes ``disp``/``level`` (internal) and ``pos_e``/``level_e`` (user);
+    in the consistent law also ``hold`` unless ``have_hold`` (it holds the distances for
+    these constrained nodes already). ``stamp`` marks list membership with ids drawn from
+    ``clock[0]``, which only grows, so ``stamp`` is never reset.
     Returns (code, a, b): code < 0 is an input error at item a; code == 0 is success with
     a = wavefront steps, b = correction sweeps run. ``law`` is a compile-time constant:
     the kernel is compiled once per law (:func:`_propagate_paper`,
     :func:`_propagate_consistent`), so the paper's law pays nothing for the consistent
     law's rules and neither pays for a branch between them.
     """
-    code, item, qn = _start(node_rank, driven, targets, constrained, rest, level, disp,
-                            placed, stamp, queue)
+    code, item, qn = _start(node_rank, driven, targets, constrained, rest, level, disp, queue)
     if code < 0:
         return code, item, 0
-    if law == 1:  # the consistent law: each node's distance to the fixed nodes
+    if law == 1 and not have_hold:  # the consistent law: each node's distance to the fixed nodes
         _hold_distances(constrained, node_rank, indptr, nbr, hrest, hold, hop, chk)
     end = qn  # §3.1 wavefront 0: the driven nodes (active); their neighbours: semi-active
     for qi in range(end):
-        qn = _discover(queue[qi], 1, indptr, nbr, level, queue, qn)
+        qn = _discover(queue[qi], indptr, nbr, level, queue, qn)
     k = 0
     sweeps = 0
-    stamp_id = 0
-    reach = _largest_move(queue, 0, end, disp)
+    stamp_id = clock[0]
+    r0, cx, cy, cz, rc = _wavefront_moves(queue, 0, end, disp)
+    rcc = np.sqrt(cx * cx + cy * cy + cz * cz)  # |c|: how far a constrained node is from c
     while qn > end:  # queue[end:nxt]: wavefront k + 1, the semi-active nodes
         nxt = qn
         stamp_id += 1
@@ -666,25 +718,28 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
         for qi in range(end, nxt):
             s = queue[qi]
             # §3.1 discovery of wavefront k + 2; §3.2-3.3 proposals; S takes their mean
-            qn = _place(s, k, anchor, law, hold, rest, indptr, nbr, hrest, hmat, mtab, level, disp,
-                        queue, qn)
-            placed[s] = k + 1
+            qn, held = _place(s, k, anchor, law, hold, rest, indptr, nbr, hrest, hmat, mtab,
+                              level, disp, queue, qn)
             # §3.3 limit check of S's springs whose far end is placed, skipped where it
-            # cannot fail: lengths stay within rest +- (|d_S| + reach), reach = the largest
-            # move of the active and the placed semi-active nodes (module notes, "Speed")
-            ds = _move(disp, s)
-            if ds + reach > gap[s]:
-                nchk = _flag(s, k, rest, indptr, nbr, hrest, hmat, mtab, level, disp, placed,
-                             stamp, stamp_id, chk, nchk)
-            reach = max(reach, ds)
+            # cannot fail (module notes, "Speed"): a spring S-T changes its length by at
+            # most |d_S - d_T| <= |d_S| + r0 and <= |d_S - c| + rc (+ |c| for a constrained T)
+            m0, mc = _moves(disp, s, cx, cy, cz)
+            bound = min(m0 + r0, mc + (max(rc, rcc) if held else rc))
+            if bound > gap[s]:
+                nchk = _flag(s, k, rest, indptr, nbr, hrest, hmat, mtab, level, disp, stamp,
+                             stamp_id, chk, nchk)
+            r0 = max(r0, m0)
+            rc = max(rc, mc)
         if nchk > 0 and max_sweeps > 0:
             # §3.3 springs outside their limits are corrected (Jacobi sweeps)
             nsw, stamp_id = _correct(k, nchk, max_sweeps, rest, indptr, nbr, hrest, hmat, mtab,
                                      level, disp, corr, chk, moved, stamp, stamp_id)
             sweeps += nsw
-        reach = _largest_move(queue, end, nxt, disp)
+        r0, cx, cy, cz, rc = _wavefront_moves(queue, end, nxt, disp)
+        rcc = np.sqrt(cx * cx + cy * cy + cz * cz)
         end = nxt  # §3.1 the semi-active nodes become active, the active ones done
         k += 1
+    clock[0] = stamp_id
     for i in range(rest_e.shape[0]):  # back to the user's numbering
         ii = node_rank[i]
         level_e[i] = level[ii]
@@ -695,22 +750,22 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
 
 @njit(cache=True, error_model="numpy")
 def _propagate_paper(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
-                     targets, constrained, max_sweeps, anchor, level, disp, queue, corr, chk,
-                     moved, stamp, placed, hold, hop, pos_e, level_e):
+                     targets, constrained, max_sweeps, anchor, have_hold, level, disp, queue,
+                     corr, chk, moved, stamp, clock, hold, hop, pos_e, level_e):
     """:func:`_propagate` with the paper's law (``law == 0``)."""
     return _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
-                      targets, constrained, max_sweeps, anchor, 0, level, disp, queue, corr, chk,
-                      moved, stamp, placed, hold, hop, pos_e, level_e)
+                      targets, constrained, max_sweeps, anchor, 0, have_hold, level, disp, queue,
+                      corr, chk, moved, stamp, clock, hold, hop, pos_e, level_e)
 
 
 @njit(cache=True, error_model="numpy")
 def _propagate_consistent(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
-                          targets, constrained, max_sweeps, anchor, level, disp, queue, corr,
-                          chk, moved, stamp, placed, hold, hop, pos_e, level_e):
+                          targets, constrained, max_sweeps, anchor, have_hold, level, disp,
+                          queue, corr, chk, moved, stamp, clock, hold, hop, pos_e, level_e):
     """:func:`_propagate` with the consistent law (``law == 1``)."""
     return _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
-                      targets, constrained, max_sweeps, anchor, 1, level, disp, queue, corr, chk,
-                      moved, stamp, placed, hold, hop, pos_e, level_e)
+                      targets, constrained, max_sweeps, anchor, 1, have_hold, level, disp, queue,
+                      corr, chk, moved, stamp, clock, hold, hop, pos_e, level_e)
 
 
 #: The kernel of each law, indexed like :data:`LAWS`.
@@ -838,7 +893,8 @@ class Lattice:
         mtab, mid = _material_table(**new)
         hmat = np.ascontiguousarray(mid[self.hsp], dtype=np.int32)
         return replace(self, **new, _mtab=mtab, _smat_e=mid.astype(np.int32), _hmat=hmat,
-                       _gap=_node_gap(self.indptr, self._hrest, hmat, mtab), _scratch={})
+                       _gap=_node_gap(self.indptr, self.nbr, self._pos, self._hrest, hmat, mtab),
+                       _scratch={})
 
 
 class MSCResult:
@@ -1122,22 +1178,25 @@ def make_lattice(positions: np.ndarray, springs: np.ndarray, *, rest: np.ndarray
         _pos=ip, _node_order=node_order, _node_rank=node_rank,
         _hrest=hrest,
         _mtab=mtab, _smat_e=mid.astype(np.int32),
-        _hmat=hmat, _gap=_node_gap(indptr, hrest, hmat, mtab),
+        _hmat=hmat, _gap=_node_gap(indptr, far[order], ip, hrest, hmat, mtab),
     )
 
 
-def _node_gap(indptr: np.ndarray, hrest: np.ndarray, hmat: np.ndarray,
-              mtab: np.ndarray) -> np.ndarray:
-    """(N,) for each node the least distance (mm) from rest length to a length limit among
-    its springs, slightly shrunk: a node that moves by less than this relative to all its
-    neighbours together cannot put any of its springs outside their limits (the kernel
-    then skips its limit check; see :func:`_propagate`)."""
+def _node_gap(indptr: np.ndarray, nbr: np.ndarray, pos: np.ndarray, hrest: np.ndarray,
+              hmat: np.ndarray, mtab: np.ndarray) -> np.ndarray:
+    """(N,) for each node the least distance (mm) from a spring's length in the rest
+    positions ``pos`` (internal order) to its length limits among its springs, slightly
+    shrunk: a node that moves by less than this relative to all its neighbours together
+    cannot put any of its springs outside their limits (the kernel then skips its limit
+    check; see :func:`_propagate`). Negative where a spring is outside its limits at rest
+    (given rest lengths far from the geometric ones): that node is always checked."""
+    n = indptr.shape[0] - 1
+    owner = np.repeat(np.arange(n), np.diff(indptr))
+    ln = np.sqrt(((pos[nbr] - pos[owner]) ** 2).sum(axis=1))
     lo = hrest * mtab[hmat, _CLO]
     hi = hrest * mtab[hmat, _SHI]
-    g = np.minimum(hi - hrest, hrest - lo) * (1.0 - 1e-6)
-    n = indptr.shape[0] - 1
+    g = np.minimum(hi - ln, ln - lo) * (1.0 - 1e-6)
     out = np.full(n, np.inf)
-    owner = np.repeat(np.arange(n), np.diff(indptr))
     np.minimum.at(out, owner, g)
     return out
 
@@ -1195,15 +1254,16 @@ def _workspace(lattice: Lattice) -> tuple:
     """The kernel's scratch arrays (internal numbering), cached on the lattice.
 
     A solve takes them (so a concurrent solve of the same lattice allocates its own) and
-    gives them back with :func:`_release`; no result refers to them.
+    gives them back with :func:`_release`; no result refers to them. ``stamp`` and
+    ``clock`` keep their contents from solve to solve (see :func:`_propagate`).
     """
     ws = lattice._scratch.pop("ws", None)
     if ws is None:
         n = lattice.n_nodes
         itype = lattice.nbr.dtype
-        ws = (np.empty(n, dtype=np.int32), np.empty(n, dtype=np.int64), np.empty((n, 3)),
-              np.empty(n, dtype=itype), np.empty(n, dtype=itype), np.empty(n, dtype=np.int64),
-              np.empty(n, dtype=np.int32), np.empty(n), np.empty(n, dtype=np.int32))
+        ws = (np.empty(n, dtype=np.int32), np.empty(n, dtype=itype), np.empty((n, 3)),
+              np.empty(n, dtype=itype), np.empty(n, dtype=itype), np.zeros(n, dtype=np.int64),
+              np.zeros(1, dtype=np.int64), np.empty(n, dtype=np.int32))
     return ws
 
 
@@ -1211,22 +1271,47 @@ def _release(lattice: Lattice, ws: tuple) -> None:
     lattice._scratch["ws"] = ws
 
 
+def _hold_for(lattice: Lattice, constrained: np.ndarray) -> tuple[np.ndarray, bool]:
+    """The consistent law's hold distances for this constrained set: (array, ready).
+
+    They depend only on the lattice and the constrained nodes, so the last set's are kept
+    on the lattice (an interactive drag, the frames of :func:`animate` and repeated plans
+    on one model keep their constrained nodes); ``ready`` is False for a new set, whose
+    array the kernel fills and :func:`_keep_hold` then keeps.
+    """
+    kept = lattice._scratch.get("hold")
+    if kept is not None and kept[0] == constrained.tobytes():
+        return kept[1], True
+    return np.empty(lattice.n_nodes), False
+
+
+def _keep_hold(lattice: Lattice, constrained: np.ndarray, hold: np.ndarray) -> None:
+    lattice._scratch["hold"] = (constrained.tobytes(), hold)
+
+
 def _run(lattice: Lattice, d, t, c, sweeps: int, anchor: bool, law: int, disp, pos,
          level) -> tuple[int, int]:
     """One kernel run: ``disp`` (internal numbering), ``pos`` and ``level`` (user's) are
     written; returns (steps, sweeps)."""
+    if law == 1:
+        hold, ready = _hold_for(lattice, c)
+    else:
+        hold, ready = lattice._scratch.setdefault("no_hold", np.zeros(0)), True
     ws = _workspace(lattice)
     try:
-        lev_i, queue, corr, chk, moved, stamp, placed, hold, hop = ws
+        lev_i, queue, corr, chk, moved, stamp, clock, hop = ws
         code, a, b = _KERNELS[law](lattice._pos, lattice.indptr, lattice.nbr, lattice._hrest,
                                    lattice._hmat, lattice._mtab, lattice._gap, lattice._node_rank,
-                                   lattice.positions, d, t, c, sweeps, anchor, lev_i, disp,
-                                   queue, corr, chk, moved, stamp, placed, hold, hop, pos, level)
+                                   lattice.positions, d, t, c, sweeps, anchor, ready, lev_i,
+                                   disp, queue, corr, chk, moved, stamp, clock, hold, hop, pos,
+                                   level)
     finally:
         _release(lattice, ws)
     if code < 0:
         arr = c if code in (-4, -5) else d
         raise SolverError(_ERRORS[code].format(i=a, v=int(arr[a]), n1=lattice.n_nodes - 1))
+    if not ready:
+        _keep_hold(lattice, c, hold)
     return a, b
 
 
