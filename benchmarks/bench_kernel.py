@@ -4,13 +4,23 @@ Usage::
 
     python benchmarks/bench_kernel.py [--repeats N] [--old PATH/TO/old_msc.py] [--phantom] [NAME ...]
 
-The *baseline* is the least any MSC wavefront solve must do: reset the node states, place
-the driven nodes, then per step discover the next wavefront and give each semi-active
-node the mean of one proposal per active spring (the same proposal arithmetic, CSR
-arrays, node numbering and material table as the real kernel) -- no correction sweeps,
-no constrained-node anchoring, no map-back to the user's numbering, no input checks.
-``solve`` does all of that as well; its time over the baseline's is the price of the
+The *baseline* is the least any MSC wavefront solve must do for the same output: from the
+user's driven nodes, targets and constrained nodes (user numbering) to the positions of
+all nodes in the user's numbering, in a new array per call as :func:`solve` returns them.
+It resets the node states, places the driven nodes, then per step discovers the next
+wavefront and gives each semi-active node the mean of one proposal per active spring
+(the paper's rule: the same proposal arithmetic, CSR arrays, internal node numbering and
+material table as the real kernel, compiled with the same numba options), and maps the
+positions back. It does not check input, anchor to constrained nodes, check limits,
+correct (the sweeps), or return levels, strains or a result object. ``solve`` does all of
+that as well; its time over the baseline's is the price of the limit checks, the
 correction sweeps and the bookkeeping.
+
+Columns: ``new paper`` and ``new consistent`` are repeated solves of the same problem
+(as an interactive drag or an animation does); ``consistent, new set`` solves with the
+consistent law's hold distances recomputed every time (as for a new constrained set: a
+new model or a new plan). ``--phases`` adds an estimate of where the time goes (see
+:func:`phases`).
 
 ``--old`` loads a second copy of the msc module from a file (e.g. ``git show
 0fb1573:src/craniosim/msc.py > /tmp/msc_old.py``) and times its ``solve`` in the same
@@ -36,9 +46,10 @@ from numba import njit  # noqa: E402
 
 
 @njit(cache=True, error_model="numpy")  # compiled as the kernel is
-def one_pass(rest, indptr, nbr, hrest, hmat, mtab, driven, targets, constrained,
-             level, disp, queue):
-    """The baseline: discovery + one proposal per active spring + the mean."""
+def one_pass(rest, indptr, nbr, hrest, hmat, mtab, node_rank, rest_e, driven, targets,
+             constrained, level, disp, queue, pos_e):
+    """The baseline: discovery + one proposal per active spring + the mean, from the
+    user's boundary condition to the positions in the user's numbering."""
     n = rest.shape[0]
     for i in range(n):
         level[i] = -1
@@ -46,10 +57,10 @@ def one_pass(rest, indptr, nbr, hrest, hmat, mtab, driven, targets, constrained,
         disp[i, 1] = 0.0
         disp[i, 2] = 0.0
     for i in range(constrained.shape[0]):
-        level[constrained[i]] = -2
+        level[node_rank[constrained[i]]] = -2
     qn = 0
     for i in range(driven.shape[0]):
-        d = driven[i]
+        d = node_rank[driven[i]]
         level[d] = 0
         for c in range(3):
             disp[d, c] = targets[i, c] - rest[d, c]
@@ -99,9 +110,11 @@ def one_pass(rest, indptr, nbr, hrest, hmat, mtab, driven, targets, constrained,
                 disp[s, 2] = az / cnt
         end = nxt
         k += 1
+    for i in range(rest_e.shape[0]):  # the output: positions in the user's numbering
+        ii = node_rank[i]
+        for c in range(3):
+            pos_e[i, c] = rest_e[i, c] + disp[ii, c]
     return k
-
-
 
 
 def load_module(path: str, name: str = "craniosim._bench_old_msc"):
@@ -142,12 +155,87 @@ def cases(names, phantom: bool):
                           model.spring_material_arrays()), bc.driven, bc.targets, bc.constrained
 
 
+def _timed(runs: dict, repeats: int) -> dict:
+    """Median seconds of each callable, ``repeats`` rounds, interleaved, after one warm call."""
+    for f in runs.values():  # warm: compile / load caches, allocate workspaces
+        f()
+    times = {k: [] for k in runs}
+    for _ in range(repeats):
+        for k, f in runs.items():
+            t0 = time.perf_counter()
+            f()
+            times[k].append(time.perf_counter() - t0)
+    return {k: float(np.median(v)) for k, v in times.items()}
+
+
+@njit(cache=True, error_model="numpy")
+def _map_back(rest_e, node_rank, level, disp, pos_e, level_e):
+    """The kernel's last loop alone (internal -> user numbering)."""
+    for i in range(rest_e.shape[0]):
+        ii = node_rank[i]
+        level_e[i] = level[ii]
+        for c in range(3):
+            pos_e[i, c] = rest_e[i, c] + disp[ii, c]
+
+
+def phases(msc, lat, d, t, c, law: str, repeats: int) -> dict:
+    """Where a solve's time goes, in ms (medians, interleaved), estimated by running the
+    kernel's parts alone and the kernel with parts switched off:
+
+    ``start`` (:func:`_start`: reset, boundary checks, wavefront 0), ``hold`` (the
+    consistent law's hold distances, kept between solves with the same constrained set),
+    ``place`` (discovery, proposals, means, the skip test: the kernel with every limit
+    check skipped and no sweeps, less start and map-back), ``check`` (the first limit
+    check: the kernel without sweeps less the one without checks), ``sweeps`` (the
+    kernel less the one without sweeps), ``map_back`` and ``wrapper`` (``solve`` less
+    the kernel: input checks, result arrays and object). Runs with parts switched off
+    give other positions, so ``check`` and ``sweeps`` are estimates (the later steps'
+    work differs a little)."""
+    n = lat.n_nodes
+    code = msc.LAWS.index(law)
+    d = np.ascontiguousarray(d, dtype=np.int64)
+    c = np.ascontiguousarray(c, dtype=np.int64)
+    t = np.ascontiguousarray(t, dtype=np.float64)
+    lev_i, queue, corr, chk, moved, stamp, clock, hop = msc._workspace(lat)
+    hold = np.empty(n)
+    disp = np.empty((n, 3))
+    pos = np.empty((n, 3))
+    level = np.empty(n, dtype=np.int32)
+    never = np.full(n, np.inf)  # no node may violate: every check skipped
+
+    def kernel(gap=lat._gap, sweeps=100, ready=True):
+        return msc._KERNELS[code](lat._pos, lat.indptr, lat.nbr, lat._hrest, lat._hmat,
+                                  lat._mtab, gap, lat._node_rank, lat.positions, d, t, c,
+                                  sweeps, True, ready, lev_i, disp, queue, corr, chk, moved,
+                                  stamp, clock, hold, hop, pos, level)
+
+    kernel(ready=False)  # fills hold
+    runs = {
+        "solve": lambda: msc.solve(lat, d, t, c, law=law),
+        "kernel": kernel,
+        "no_sweeps": lambda: kernel(sweeps=0),
+        "no_checks": lambda: kernel(gap=never, sweeps=0),
+        "start": lambda: msc._start(lat._node_rank, d, t, c, lat._pos, lev_i, disp, queue),
+        "hold": lambda: msc._hold_distances(c, lat._node_rank, lat.indptr, lat.nbr, lat._hrest,
+                                            hold, hop, chk),
+        "map_back": lambda: _map_back(lat.positions, lat._node_rank, lev_i, disp, pos, level),
+    }
+    m = {k: v * 1e3 for k, v in _timed(runs, repeats).items()}
+    msc._release(lat, (lev_i, queue, corr, chk, moved, stamp, clock, hop))
+    return {"solve": m["solve"], "start": m["start"],
+            "hold": m["hold"] if law == "consistent" else 0.0,
+            "place": m["no_checks"] - m["start"] - m["map_back"],
+            "check": m["no_sweeps"] - m["no_checks"], "sweeps": m["kernel"] - m["no_sweeps"],
+            "map_back": m["map_back"], "wrapper": m["solve"] - m["kernel"]}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("names", nargs="*")
     ap.add_argument("--repeats", type=int, default=31)
     ap.add_argument("--old", default=None, help="path of an older msc.py to time as well")
     ap.add_argument("--phantom", action="store_true", help="also the phantom model's 6 mm setback")
+    ap.add_argument("--phases", action="store_true", help="also where the time goes")
     args = ap.parse_args(argv)
     from craniosim import msc
     from craniosim.bench import lattices
@@ -159,49 +247,55 @@ def main(argv=None) -> int:
     print(f"CPU: {cpu_model()}  cores: {os.cpu_count()}  load average: "
           f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}  python {platform.python_version()}")
     print(f"threads pinned to 1; median of {args.repeats} repeats (interleaved); times in ms")
-    keys = [f"{k} solve" for k in mods if not (k == "new" and hasattr(msc, "LAWS"))]
-    keys += [f"new {law}" for law in getattr(msc, "LAWS", ())]
+    keys = [f"{k} {law}" for k, m in mods.items() for law in m.LAWS]
+    keys.append("new set")  # the consistent law with its hold distances recomputed
     cols = ["baseline"] + keys + [f"{k}/base" for k in keys]
     if "old" in mods:
-        cols += [f"{k}/old" for k in keys if k.startswith("new")]
-    head = f"{'lattice':<9} {'nodes':>7} {'springs':>8} " + " ".join(f"{c[:13]:>13}" for c in cols)
+        cols += [f"new {law}/old" for law in msc.LAWS]
+    head = f"{'lattice':<9} {'nodes':>7} {'springs':>8} " + " ".join(f"{c[:14]:>14}" for c in cols)
     print(head)
     print("-" * len(head))
+    rows = []
     for name, (pos, springs, rest, mats), d, t, c in cases(names, args.phantom):
         lats = {k: m.make_lattice(pos, springs, rest=rest, **mats) for k, m in mods.items()}
         lat = lats["new"]
         n = lat.n_nodes
         # the baseline on the new lattice's own arrays (same numbering and material table)
-        di = lat._node_rank[np.asarray(d, dtype=np.int64)]
-        order = np.argsort(di, kind="stable")
-        di = np.ascontiguousarray(di[order])
-        ti = np.ascontiguousarray(np.asarray(t, dtype=np.float64)[order])
-        ci = np.ascontiguousarray(lat._node_rank[np.asarray(c, dtype=np.int64)])
+        di = np.ascontiguousarray(d, dtype=np.int64)
+        ti = np.ascontiguousarray(t, dtype=np.float64)
+        ci = np.ascontiguousarray(c, dtype=np.int64)
         ws = (np.empty(n, dtype=np.int32), np.empty((n, 3)), np.empty(n, dtype=lat.nbr.dtype))
         base = lambda: one_pass(lat._pos, lat.indptr, lat.nbr, lat._hrest, lat._hmat, lat._mtab,  # noqa: E731
-                                di, ti, ci, *ws)
+                                lat._node_rank, lat.positions, di, ti, ci, *ws, np.empty((n, 3)))
         runs = {"baseline": base}
         for k, m in mods.items():
-            if k == "new" and hasattr(m, "LAWS"):
-                for law in m.LAWS:
-                    runs[f"{k} {law}"] = (lambda m=m, L=lats[k], law=law: m.solve(L, d, t, c, law=law))
-            else:
-                runs[f"{k} solve"] = (lambda m=m, L=lats[k]: m.solve(L, d, t, c))
-        for f in runs.values():  # warm: compile / load caches, allocate workspaces
-            f()
-        times = {k: [] for k in runs}
-        for _ in range(args.repeats):
-            for k, f in runs.items():
-                t0 = time.perf_counter()
-                f()
-                times[k].append(time.perf_counter() - t0)
-        med = {k: float(np.median(v)) for k, v in times.items()}
+            for law in m.LAWS:
+                runs[f"{k} {law}"] = (lambda m=m, L=lats[k], law=law: m.solve(L, d, t, c, law=law))
+
+        def new_set(L=lat):
+            L._scratch.pop("hold", None)
+            return msc.solve(L, d, t, c, law="consistent")
+
+        runs["new set"] = new_set
+        med = _timed(runs, args.repeats)
         vals = [med["baseline"] * 1e3] + [med[k] * 1e3 for k in keys]
         vals += [med[k] / med["baseline"] for k in keys]
         if "old" in mods:
-            vals += [med[k] / med["old solve"] for k in keys if k.startswith("new")]
-        print(f"{name:<9} {n:>7} {lat.n_springs:>8} " + " ".join(f"{v:>13.3f}" for v in vals),
+            vals += [med[f"new {law}"] / med[f"old {law}"] for law in msc.LAWS]
+        print(f"{name:<9} {n:>7} {lat.n_springs:>8} " + " ".join(f"{v:>14.3f}" for v in vals),
               flush=True)
+        if args.phases:
+            rows.append((name, med["baseline"] * 1e3,
+                         {law: phases(msc, lat, d, t, c, law, args.repeats) for law in msc.LAWS}))
+    if rows:
+        print("\nwhere the time goes (ms; bench_kernel.phases: estimates by subtraction)")
+        parts = ("start", "hold", "place", "check", "sweeps", "map_back", "wrapper")
+        print(f"{'lattice':<9} {'law':<11} {'baseline':>8} {'solve':>8} "
+              + " ".join(f"{p:>8}" for p in parts))
+        for name, b, per in rows:
+            for law, ph in per.items():
+                print(f"{name:<9} {law:<11} {b:>8.3f} {ph['solve']:>8.3f} "
+                      + " ".join(f"{ph[p]:>8.3f}" for p in parts))
     print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     return 0
 

@@ -169,27 +169,55 @@ node (discovery of the next wavefront, the proposals, the mean), check its sprin
 far end is already placed (``_flag``), then ``_correct`` (the sweeps) starting from the
 nodes that have a violating spring.
 
+Node states are kept in one ``level`` array: a placed node holds its wavefront level,
+a passive node ``PASSIVE`` (-1), a constrained one ``CONSTRAINED`` (-2), and a discovered
+semi-active node that has not been placed yet ``WAITING`` (-3) until ``_place`` gives it
+its level; so "is the far end placed?" is one test on ``level``.
+
 Speed: a solve costs O(N + M) and runs on one core; it touches each spring a bounded
 number of times (discovery, one proposal, one check, one more per sweep that reaches it).
-The first check is folded into the placement: a spring is tested once, when its second
-end is placed (its far end done, constrained, or placed earlier in the same step), and a
-node's test is skipped where it cannot fail -- its springs' lengths stay within
-``rest +- (|d_S| + max |d_T|)`` of the rest length, and when that is less than the room
-to the nearest limit of every spring of S (precomputed per node) no test could find a
-violation, so the results are bit-identical to testing every spring. The first sweep
-then starts from the nodes found, which equals sweeping the whole wavefront. Only the
-positions and levels are mapped back to the user's node numbering in the kernel;
-``MSCResult.displacement``, ``strain`` and ``violated`` are computed on first access.
+None of the following changes a result bit (``benchmarks/msc_snapshot.py`` compares
+every array of the examples, the phantom and vhf models with both laws):
+
+* **One kernel per law.** ``law`` is a compile-time constant (:func:`_propagate_paper`,
+  :func:`_propagate_consistent`); a runtime branch between the laws inside the
+  proposal loop made the placement twice as slow.
+* **No zero-divisor tests** (``error_model="numpy"``; see the note above the kernel).
+* **The first limit check folded into the placement**: a spring is tested once, when
+  its second end is placed (its far end constrained, active, or placed earlier in the
+  same step), and a node's test is skipped where it cannot fail. A spring S-T changes
+  its length from its rest geometry by at most ``|d_S - d_T|``, which is at most
+  ``|d_S| + max |d_T|`` and at most ``|d_S - c| + max |d_T - c|`` for the step's
+  reference move ``c`` (the centre of the box around the active nodes' displacements;
+  ``|c|`` for a constrained T), the maxima over the active and already placed nodes;
+  when the smaller bound is less than the room from every spring's rest geometry to its
+  nearest limit (precomputed per node) no test could find a violation. The first bound
+  alone left every node of a lattice that follows its driven nodes nearly rigidly (the
+  consistent law) to be tested. The first sweep then starts from the nodes found, which
+  equals sweeping the whole wavefront.
+* **Nothing reset that need not be**: the start resets only the levels and
+  displacements; list marks (``stamp``) are ids from a counter kept with the workspace
+  that only grows; the driven nodes are put in memory order by a scan of the levels
+  (a sort where they are few).
+* **The consistent law's hold distances** depend only on the lattice and the constrained
+  nodes, so the last constrained set's are kept on the lattice (an interactive drag, the
+  frames of :func:`animate` and repeated plans on one model reuse them; a new set
+  costs one more wavefront over the lattice).
+* Only the positions and levels are mapped back to the user's node numbering in the
+  kernel; ``MSCResult.displacement``, ``strain`` and ``violated`` are computed on first
+  access.
+
 Everything that depends only on the lattice is built once by :func:`make_lattice`: an
 internal node numbering along a Morton (Z-order) curve of the rest positions (a
 wavefront then touches nearby memory; results are unchanged, see numbering
 independence), the CSR adjacency with each half-edge's rest length, a table of the
 distinct materials (so the kernel reads a small table instead of five arrays per
 spring) and each node's room to its springs' limits. :meth:`Lattice.with_materials`
-swaps materials without rebuilding the adjacency. Repeated solves (an interactive drag,
-the frames of :func:`animate`) pay only the propagation. ``benchmarks/bench_kernel.py``
-times :func:`solve` against a one-pass wavefront baseline (discovery, one proposal per
-active spring, the mean; nothing else) on the same arrays.
+swaps materials without rebuilding the adjacency. ``benchmarks/bench_kernel.py`` times
+:func:`solve` against a one-pass wavefront baseline on the same arrays (from the user's
+boundary condition to the positions in the user's numbering: discovery, one proposal per
+active spring, the mean, the map-back; nothing else) and, with ``--phases``, estimates
+where the rest of the time goes.
 """
 
 from __future__ import annotations
