@@ -61,7 +61,7 @@ spring deforms by more than the change imposed on it, so the far node moves agai
 push. On the tissue model the chin then follows a 6 mm setback by 0.24-0.45 of the bone
 (clinically about 1:1) and the ratio changes with the move size and the number of layers.
 The consistent law keeps the paper's algorithm (one wavefront pass, local rules, O(N + M))
-and changes three rules:
+and changes three rules (a fourth, for rotating drivers, applies when rotations are given):
 
 1. **No overshoot (§3.3).** The deformation is capped at the imposed change:
    ``def = min(d_max rest (1 - exp(-beta |dr| / rest)), |dr|)``. The new length then lies
@@ -86,6 +86,20 @@ and changes three rules:
    springs takes the mean of their proposals weighted by the springs' stiffness ``1 /
    rest`` (springs in parallel), the "stay at rest" proposals of anchoring constrained
    neighbours (``anchor=True``) included, each weighted by ``1 / rest`` of its spring.
+
+4. **The rigid vector turns with a rotating driver (§3.2), when rotations are given.**
+   The paper's rigid vector is the spring translated with A ("a rigid movement without
+   any rotation"), so tissue over a rotated bone (a mouth opening) keeps its rest
+   orientation while the bone surface under it turns, and thin prisms whose rays meet
+   the bone obliquely are sheared flat or inside out. With ``rotations=`` (the
+   rotation vector of each driven node's bone; :meth:`craniosim.surgery.SurgerySetup.rotations`)
+   the rigid vector is ``R_A u``: ``w = alpha' R_A u + (1 - alpha') (u - d)``, and S
+   turns with the stiffness-weighted mean of ``alpha' omega_A`` over its active springs
+   (anchors count with zero rotation), so the turn fades toward fixed bone as the move
+   does. A free body turned rigidly then moves rigidly (tested); a translation
+   (``rotations`` zero or None) and the paper's law are unchanged bit for bit.
+   Measured (20 degree mouth opening, default models): inverted prisms 69 -> 55 on the
+   phantom, 107 -> 92 on vhf_head_ct.nrrd.
 
 What it does not fix: the profile ``(T / T0)^(1 - alpha)`` is steep next to the fixed
 nodes, so strain gathers in the springs that touch them (the moon example pulled 6.7 mm
@@ -284,16 +298,50 @@ def _deformed_length(wl, r, beta, d_max, lo, hi, capped):
 
 
 @njit(cache=True, inline="always")
-def _proposal(rest, disp, s, t, r, mtab, mid, oma, capped):
+def _rotated(ux, uy, uz, rx, ry, rz):
+    """The vector ``u`` turned by the rotation vector ``r`` (axis times angle, radians):
+    Rodrigues' formula; ``u`` itself, bit for bit, when ``r`` is zero."""
+    th = np.sqrt(rx * rx + ry * ry + rz * rz)
+    if th == 0.0:
+        return ux, uy, uz
+    kx = rx / th
+    ky = ry / th
+    kz = rz / th
+    c = np.cos(th)
+    sn = np.sin(th)
+    kd = (kx * ux + ky * uy + kz * uz) * (1.0 - c)
+    return (ux * c + (ky * uz - kz * uy) * sn + kx * kd,
+            uy * c + (kz * ux - kx * uz) * sn + ky * kd,
+            uz * c + (kx * uy - ky * ux) * sn + kz * kd)
+
+
+@njit(cache=True, inline="always")
+def _proposal(rest, disp, s, t, r, mtab, mid, oma, capped, rot):
     """§3.2-3.3 the displacement of S proposed by the active spring from A = ``t``: S is
     placed at ``A + L w / |w|`` (along ``u`` where ``|w|`` vanishes); ``oma`` is the
-    spring's ``1 - alpha`` (scaled by the hold in the consistent law)."""
+    spring's ``1 - alpha`` (scaled by the hold in the consistent law). With ``rot`` (the
+    consistent law's rotations, (N, 3) rotation vectors, or an empty array) the rigid
+    vector is the rest vector turned with A: ``w = (1 - oma) R_A u + oma (u - d)``."""
     ux = rest[s, 0] - rest[t, 0]
     uy = rest[s, 1] - rest[t, 1]
     uz = rest[s, 2] - rest[t, 2]
     dtx = disp[t, 0]
     dty = disp[t, 1]
     dtz = disp[t, 2]
+    if rot.shape[0] > 0 and (rot[t, 0] != 0.0 or rot[t, 1] != 0.0 or rot[t, 2] != 0.0):
+        qx, qy, qz = _rotated(ux, uy, uz, rot[t, 0], rot[t, 1], rot[t, 2])
+        a = 1.0 - oma
+        wx = a * qx + oma * (ux - dtx)
+        wy = a * qy + oma * (uy - dty)
+        wz = a * qz + oma * (uz - dtz)
+        wl = np.sqrt(wx * wx + wy * wy + wz * wz)
+        lo, hi, _loc, _hic = _limits(mtab, mid, r)
+        ln = _deformed_length(wl, r, mtab[mid, _BETA], mtab[mid, _DMAX], lo, hi, capped)
+        if wl > 1e-12 * r:
+            sc = ln / wl
+            return dtx + (wx * sc - ux), dty + (wy * sc - uy), dtz + (wz * sc - uz)
+        sc = ln / r
+        return dtx + (qx * sc - ux), dty + (qy * sc - uy), dtz + (qz * sc - uz)
     wx, wy, wz = _orientation(ux, uy, uz, dtx, dty, dtz, oma)
     wl = np.sqrt(wx * wx + wy * wy + wz * wz)
     lo, hi, _loc, _hic = _limits(mtab, mid, r)
@@ -472,18 +520,24 @@ def _hold_distances(constrained, node_rank, indptr, nbr, hrest, hold, hop, queue
 
 @njit(cache=True, inline="always")
 def _place(s, k, anchor, law, hold, rest, indptr, nbr, hrest, hmat, mtab, level, disp, queue,
-           qn):
+           qn, rot):
     """One semi-active node S of wavefront ``k + 1``: §3.1 discovery of its passive
     neighbours (wavefront ``k + 2``); §3.2-3.3 one proposal per active spring (and a
     "stay at rest" proposal per anchoring constrained neighbour); S takes their mean.
     In the consistent law (``law == 1``) a spring's ``1 - alpha`` is scaled by
     ``min(1, rest / hold[S])``, its deformation capped at ``|dr|``, and the mean weighted
-    by ``1 / rest``."""
+    by ``1 / rest``; with rotations (``rot`` not empty) S turns by the same weighted mean
+    of its drivers' rotations, each times the spring's ``alpha`` (the anchors' rotation
+    is zero)."""
     ax = 0.0
     ay = 0.0
     az = 0.0
+    bx = 0.0
+    by = 0.0
+    bz = 0.0
     cnt = 0
     wsum = 0.0
+    turn = rot.shape[0] > 0
     for h in range(indptr[s], indptr[s + 1]):
         t = nbr[h]
         lt = level[t]
@@ -493,13 +547,18 @@ def _place(s, k, anchor, law, hold, rest, indptr, nbr, hrest, hmat, mtab, level,
             oma = mtab[mid, _OMA]
             if law == 1:  # rigidity per unit length: 1 - alpha scaled by rest / hold
                 oma *= min(1.0, r / hold[s])
-            px, py, pz = _proposal(rest, disp, s, t, r, mtab, mid, oma, law == 1)
+            px, py, pz = _proposal(rest, disp, s, t, r, mtab, mid, oma, law == 1, rot)
             if law == 1:  # stiffness-weighted mean: a spring of rest length r weighs 1 / r
                 wt = 1.0 / r
                 ax += wt * px
                 ay += wt * py
                 az += wt * pz
                 wsum += wt
+                if turn:
+                    f = wt * (1.0 - oma)
+                    bx += f * rot[t, 0]
+                    by += f * rot[t, 1]
+                    bz += f * rot[t, 2]
             else:
                 ax += px
                 ay += py
@@ -516,6 +575,10 @@ def _place(s, k, anchor, law, hold, rest, indptr, nbr, hrest, hmat, mtab, level,
         disp[s, 0] = ax / wsum
         disp[s, 1] = ay / wsum
         disp[s, 2] = az / wsum
+        if turn:
+            rot[s, 0] = bx / wsum
+            rot[s, 1] = by / wsum
+            rot[s, 2] = bz / wsum
     else:
         disp[s, 0] = ax / cnt
         disp[s, 1] = ay / cnt
@@ -627,7 +690,7 @@ def _correct(k, nchk, max_sweeps, rest, indptr, nbr, hrest, hmat, mtab, level, d
 @njit(cache=True)
 def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven, targets,
                constrained, max_sweeps, anchor, law, level, disp, queue, corr, chk, moved, stamp,
-               placed, hold, hop, pos_e, level_e):
+               placed, hold, hop, pos_e, level_e, rot_in, rot):
     """One MSC solve (paper §3) from the rest state; see the module docstring.
 
     Inputs in the user's numbering (driven, targets, constrained, rest_e); the lattice in
@@ -639,6 +702,15 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
                             placed, stamp, queue)
     if code < 0:
         return code, item, 0
+    if rot.shape[0] > 0:  # the consistent law with rotations: the driven nodes' rotations
+        for i in range(rot.shape[0]):
+            rot[i, 0] = 0.0
+            rot[i, 1] = 0.0
+            rot[i, 2] = 0.0
+        for i in range(driven.shape[0]):
+            d = node_rank[driven[i]]
+            for c in range(3):
+                rot[d, c] = rot_in[i, c]
     if law == 1:  # the consistent law: each node's distance to the fixed nodes
         _hold_distances(constrained, node_rank, indptr, nbr, hrest, hold, hop, chk)
     end = qn  # §3.1 wavefront 0: the driven nodes (active); their neighbours: semi-active
@@ -656,7 +728,7 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
             s = queue[qi]
             # §3.1 discovery of wavefront k + 2; §3.2-3.3 proposals; S takes their mean
             qn = _place(s, k, anchor, law, hold, rest, indptr, nbr, hrest, hmat, mtab, level, disp,
-                        queue, qn)
+                        queue, qn, rot)
             placed[s] = k + 1
             # §3.3 limit check of S's springs whose far end is placed, skipped where it
             # cannot fail: lengths stay within rest +- (|d_S| + reach), reach = the largest
@@ -1176,17 +1248,24 @@ def _release(lattice: Lattice, ws: tuple) -> None:
     lattice._scratch["ws"] = ws
 
 
+_NO_ROT = np.zeros((0, 3))
+
+
 def _run(lattice: Lattice, d, t, c, sweeps: int, anchor: bool, law: int, disp, pos,
-         level) -> tuple[int, int]:
+         level, rot_in=None) -> tuple[int, int]:
     """One kernel run: ``disp`` (internal numbering), ``pos`` and ``level`` (user's) are
-    written; returns (steps, sweeps)."""
+    written; returns (steps, sweeps). ``rot_in``: (K, 3) rotation vectors of the driven
+    nodes (the consistent law only), or None."""
     ws = _workspace(lattice)
+    turn = rot_in is not None and law == 1
+    rot = np.empty((lattice.n_nodes, 3)) if turn else _NO_ROT
     try:
         lev_i, queue, corr, chk, moved, stamp, placed, hold, hop = ws
         code, a, b = _propagate(lattice._pos, lattice.indptr, lattice.nbr, lattice._hrest,
                                 lattice._hmat, lattice._mtab, lattice._gap, lattice._node_rank,
                                 lattice.positions, d, t, c, sweeps, anchor, law, lev_i, disp,
-                                queue, corr, chk, moved, stamp, placed, hold, hop, pos, level)
+                                queue, corr, chk, moved, stamp, placed, hold, hop, pos, level,
+                                rot_in if turn else _NO_ROT, rot)
     finally:
         _release(lattice, ws)
     if code < 0:
@@ -1213,8 +1292,21 @@ def _check_sweeps(sweeps: int) -> int:
     return int(sweeps)
 
 
+def _rotations(rotations, k: int, name: str = "rotations"):
+    """(K, 3) float64 rotation vectors, checked, or None."""
+    if rotations is None:
+        return None
+    r = _floats(rotations, name)
+    if r.shape != (k, 3):
+        raise SolverError(f"{name} must have shape ({k}, 3), got {r.shape}")
+    if not np.isfinite(r).all():
+        raise SolverError(f"{name} must be finite")
+    return np.ascontiguousarray(r)
+
+
 def solve(lattice: Lattice, driven, targets, constrained=(), *,
-          sweeps: int = DEFAULT_SWEEPS, anchor: bool = True, law: str = DEFAULT_LAW) -> MSCResult:
+          sweeps: int = DEFAULT_SWEEPS, anchor: bool = True, law: str = DEFAULT_LAW,
+          rotations=None) -> MSCResult:
     """Solve the lattice from its rest state with the ``driven`` nodes moved to ``targets``.
 
     Parameters
@@ -1238,6 +1330,11 @@ def solve(lattice: Lattice, driven, targets, constrained=(), *,
         The propagation law (module notes): ``"consistent"`` (the default: no overshoot,
         rigidity per unit of distance to the fixed nodes, stiffness-weighted mean) or
         ``"paper"`` (the paper's literal rule).
+    rotations : (K, 3) array of float, optional
+        The rotation of the body each driven node moves with, as a rotation vector (unit
+        axis times angle, radians; e.g. the bone segment's rotation). The consistent law
+        then turns the rigid vector with it (module notes, rule 4); the paper's law
+        ignores it. None (the default) is the translation-only rigid vector.
 
     Returns
     -------
@@ -1276,18 +1373,19 @@ def solve(lattice: Lattice, driven, targets, constrained=(), *,
     """
     d, c = _boundary(driven, constrained)
     t = _targets(targets, (d.shape[0], 3))
+    rot = _rotations(rotations, d.shape[0])
     sweeps = _check_sweeps(sweeps)
     n = lattice.n_nodes
     disp = np.empty((n, 3))
     pos = np.empty((n, 3))
     level = np.empty(n, dtype=np.int32)
-    steps, nsw = _run(lattice, d, t, c, sweeps, bool(anchor), _law(law), disp, pos, level)
+    steps, nsw = _run(lattice, d, t, c, sweeps, bool(anchor), _law(law), disp, pos, level, rot)
     return MSCResult(lattice, pos, level, disp, steps, nsw)
 
 
 def animate(lattice: Lattice, driven, target_frames, constrained=(), *,
             sweeps: int = DEFAULT_SWEEPS, anchor: bool = True,
-            law: str = DEFAULT_LAW) -> np.ndarray:
+            law: str = DEFAULT_LAW, rotation_frames=None) -> np.ndarray:
     """Solve one frame per driver pose (each frame from the rest state).
 
     Parameters
@@ -1302,6 +1400,8 @@ def animate(lattice: Lattice, driven, target_frames, constrained=(), *,
         Node indices that never move.
     sweeps, anchor, law
         As for :func:`solve`.
+    rotation_frames : (F, K, 3) array of float, optional
+        The driven nodes' rotation vectors per frame (``rotations`` of :func:`solve`).
 
     Returns
     -------
@@ -1325,13 +1425,19 @@ def animate(lattice: Lattice, driven, target_frames, constrained=(), *,
         raise SolverError(f"target_frames[{f}] is not finite")
     sweeps = _check_sweeps(sweeps)
     code = _law(law)
+    rf = None
+    if rotation_frames is not None:
+        rf = _floats(rotation_frames, "rotation_frames")
+        if rf.shape != tf.shape:
+            raise SolverError(f"rotation_frames must have shape {tf.shape}, got {rf.shape}")
     n = lattice.n_nodes
     out = np.empty((tf.shape[0], n, 3))
     disp = np.empty((n, 3))
     level = np.empty(n, dtype=np.int32)
     for f in range(tf.shape[0]):  # a loop over frames, not nodes
+        rot = None if rf is None else _rotations(rf[f], d.shape[0], "rotation_frames")
         _run(lattice, d, np.ascontiguousarray(tf[f]), c, sweeps, bool(anchor), code, disp, out[f],
-             level)
+             level, rot)
     return out
 
 
