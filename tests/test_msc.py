@@ -722,3 +722,31 @@ def test_paper_law_is_unchanged_and_bad_law_raises(face):
     assert np.array_equal(a.positions, b[0])
     with pytest.raises(SolverError, match="law must be one of"):
         solve(face.lattice, face.driven, face.targets, face.constrained, law="clinic")
+
+
+def test_rotations_turn_a_free_body_rigidly():
+    """Consistent law, rule 4: a free lattice whose driven node turns with a rotation moves
+    as a rigid body (every spring keeps its length, positions are the rotated ones); zero
+    rotations equal none bit for bit, and the paper's law ignores rotations."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(3)
+    pos = rng.uniform(-10, 10, size=(30, 3))
+    from scipy.spatial import Delaunay
+
+    tets = Delaunay(pos).simplices
+    springs = np.unique(np.sort(np.concatenate([tets[:, [i, j]] for i in range(4) for j in range(i + 1, 4)]), axis=1), axis=0)
+    lat = make_lattice(pos, springs, alpha=0.3, beta=2.0, d_max=0.3, s_max=0.3, c_max=0.3)
+    rv = np.array([0.0, 0.0, np.radians(20.0)])
+    R = Rotation.from_rotvec(rv).as_matrix()
+    centre = np.array([5.0, -3.0, 2.0])
+    moved = (pos - centre) @ R.T + centre
+    res = solve(lat, [0], moved[[0]], rotations=[rv])
+    np.testing.assert_allclose(res.positions, moved, atol=1e-9)
+    assert res.violated.size == 0
+    plain = solve(lat, [0], [pos[0] + 1.0])
+    zero = solve(lat, [0], [pos[0] + 1.0], rotations=np.zeros((1, 3)))
+    assert np.array_equal(plain.positions, zero.positions)
+    p1 = solve(lat, [0], moved[[0]], law="paper")
+    p2 = solve(lat, [0], moved[[0]], law="paper", rotations=[rv])
+    assert np.array_equal(p1.positions, p2.positions)

@@ -259,3 +259,67 @@ def test_skin_outside_the_region_is_blended(model):
     assert mag[outside].max() <= mag[model.region_vertices].max() + 1e-9
     # region vertices sit exactly at the solved skin nodes
     np.testing.assert_allclose(res.skin_post.vertices[model.region_vertices], res.positions[model.skin_nodes], rtol=0, atol=1e-9)
+
+
+# --------------------------------------------------------------------------- mouth opening quality
+
+
+def test_straddling_rule_splits_the_quality_counts(model):
+    """A prism straddles the osteotomy when its column stands on bone that moves differently
+    (:func:`craniosim.surgery.straddling`); the counts inside and outside add up, and in a
+    mouth opening exactly the columns over both mandible and skull bone straddle."""
+    from craniosim.surgery import motion_groups, straddling
+
+    setup = surgery_setup(model, preset("mouth_opening", 20), force=True)
+    prisms, springs = straddling(setup)
+    g = motion_groups(setup)
+    rays = model.prisms[:, :3] % model.n_region
+    both = ((g[rays] == 0).any(axis=1)) & ((g[rays] == 1).any(axis=1))
+    np.testing.assert_array_equal(prisms, both)
+    a, b = g[model.springs[:, 0] % model.n_region], g[model.springs[:, 1] % model.n_region]
+    np.testing.assert_array_equal(springs, ((a == 0) & (b == 1)) | ((a == 1) & (b == 0)))
+    assert 0 < prisms.sum() < 0.1 * prisms.size
+    res = simulate(model, preset("mouth_opening", 20), force=True)
+    p, s = res.stats["prisms"], res.stats["springs"]
+    assert p["inverted_straddling"] + p["inverted_outside_osteotomy"] == p["inverted_after"]
+    assert s["outside_limits_straddling"] + s["outside_limits_outside_osteotomy"] == s["outside_limits"]
+    assert p["straddling"] == int(prisms.sum()) and s["straddling"] == int(springs.sum())
+    # a plan that moves nothing has nothing to straddle
+    none = straddling(surgery_setup(model, preset("none")))
+    assert not none[0].any() and not none[1].any()
+
+
+def test_mouth_opening_tissue_turns_with_the_jaw(model):
+    """The consistent law turns the tissue's rigid vectors with the rotated mandible
+    (``rotations``, msc rule 4): in a 20 degree opening fewer prisms turn inside out than
+    with translation-only rigid vectors (measured on the phantom: 55 against 69), and a
+    plan without rotation is solved exactly as before (bit for bit)."""
+    from craniosim import msc
+    from craniosim.engine import model_lattice
+
+    setup = surgery_setup(model, preset("mouth_opening", 20), force=True)
+    lat = model_lattice(model)
+    from craniosim.tissue import prism_volumes
+
+    turned = msc.solve(lat, setup.driven, setup.targets, setup.constrained, rotations=setup.rotations(setup.driven))
+    still = msc.solve(lat, setup.driven, setup.targets, setup.constrained)
+    n_turned = int((prism_volumes(turned.positions, model.prisms) <= 0).sum())
+    n_still = int((prism_volumes(still.positions, model.prisms) <= 0).sum())
+    assert n_turned < 0.9 * n_still
+    back = surgery_setup(model, preset("setback", 6))
+    rot = back.rotations(back.driven)
+    assert not rot.any()
+    a = msc.solve(lat, back.driven, back.targets, back.constrained, rotations=rot)
+    b = msc.solve(lat, back.driven, back.targets, back.constrained)
+    assert np.array_equal(a.positions, b.positions)
+
+
+@pytest.mark.xfail(strict=True, reason="issue 11 item 1, open: a 20 degree mouth opening on the phantom still inverts "
+                   "48 prisms outside the osteotomy and leaves 397 springs beyond their limits (MSC, default model; "
+                   "see README 'Mouth opening')")
+def test_mouth_opening_20_degrees_is_clean_outside_the_osteotomy(model):
+    """The goal: a 20 degree mouth opening inverts no prism outside the osteotomy and leaves
+    no spring beyond its limits."""
+    res = simulate(model, preset("mouth_opening", 20), force=True)
+    assert res.stats["prisms"]["inverted_outside_osteotomy"] == 0
+    assert res.stats["springs"]["outside_limits"] == 0

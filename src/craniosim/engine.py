@@ -214,7 +214,8 @@ def _spring_state(model, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return strain, np.flatnonzero(bad).astype(np.int64)
 
 
-def solve(model, driven, targets, constrained=(), engine: str = DEFAULT_ENGINE) -> EngineSolve:
+def solve(model, driven, targets, constrained=(), engine: str = DEFAULT_ENGINE, *,
+          rotations=None) -> EngineSolve:
     """Solve the model with ``driven`` nodes at ``targets`` and ``constrained`` nodes at rest.
 
     Parameters
@@ -229,6 +230,10 @@ def solve(model, driven, targets, constrained=(), engine: str = DEFAULT_ENGINE) 
         Nodes held at rest.
     engine : str
         ``"msc"`` or ``"elastic"``.
+    rotations : (K, 3) array_like, optional
+        Rotation vector of the bone each driven node moves with
+        (:meth:`craniosim.surgery.SurgerySetup.rotations`): MSC turns the tissue's rigid
+        vectors with it; the elastic engine needs only the targets.
 
     Returns
     -------
@@ -257,7 +262,7 @@ def solve(model, driven, targets, constrained=(), engine: str = DEFAULT_ENGINE) 
 
         lat = model_lattice(model)
         t1 = time.perf_counter()
-        res = msc.solve(lat, driven, targets, constrained)
+        res = msc.solve(lat, driven, targets, constrained, rotations=rotations)
         t2 = time.perf_counter()
         reached = int(np.count_nonzero(np.asarray(res.level) >= 0))
         return EngineSolve(name, res.positions, res.strain, np.asarray(res.violated, dtype=np.int64), reached,
@@ -272,7 +277,8 @@ def solve(model, driven, targets, constrained=(), engine: str = DEFAULT_ENGINE) 
                        float(res.info["solve_s"]), res)
 
 
-def solve_frames(model, driven, target_frames, constrained=(), engine: str = DEFAULT_ENGINE) -> np.ndarray:
+def solve_frames(model, driven, target_frames, constrained=(), engine: str = DEFAULT_ENGINE, *,
+                 rotation_frames=None) -> np.ndarray:
     """One stateless solve per frame of targets (animations).
 
     Parameters
@@ -297,6 +303,6 @@ def solve_frames(model, driven, target_frames, constrained=(), engine: str = DEF
     if name == "msc":
         from . import msc
 
-        return msc.animate(model_lattice(model), driven, target_frames, constrained)
+        return msc.animate(model_lattice(model), driven, target_frames, constrained, rotation_frames=rotation_frames)
     el = model_elastic(model)  # one boundary pattern: one factorisation, then a back-substitution per frame
     return np.stack([el.solve(driven, t, constrained).positions for t in np.asarray(target_frames)])

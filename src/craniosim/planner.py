@@ -661,7 +661,8 @@ class PlannerSession:
         t0 = time.perf_counter()
         driven, targets, constrained, tr = self.boundary()
         t1 = time.perf_counter()
-        res = engine_solve(self.model, driven, targets, constrained, self.engine)
+        res = engine_solve(self.model, driven, targets, constrained, self.engine,
+                           rotations=self.setup.rotations(driven, tr))
         positions, violated = res.positions, res.violated
         t2 = time.perf_counter()
         if not np.all(np.isfinite(positions)):

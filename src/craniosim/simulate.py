@@ -9,7 +9,12 @@ edge, and the skin beyond does not move.
 
 ``stats["prisms"]["inverted_across_cut"]`` counts the inverted prisms whose bone
 triangle spans two segments that move differently (:func:`craniosim.surgery.across_cut`): the osteotomy
-tears their bone face, which no placement of the tissue nodes can undo.
+tears their bone face, which no placement of the tissue nodes can undo. The rule for
+"inside the osteotomy" is :func:`craniosim.surgery.straddling`: a prism whose column
+stands on bone that moves differently (every layer of it), a spring whose two rays do;
+``inverted_straddling`` / ``inverted_outside_osteotomy`` and
+``outside_limits_straddling`` / ``outside_limits_outside_osteotomy`` split the counts by
+it (a good prediction has zero outside).
 
 The solve is stateless: every plan (and every animation frame) is solved from the
 rest state with the total bone transform, by the engine named (``engine="msc"``, the
@@ -32,8 +37,8 @@ from .engine import model_lattice  # noqa: F401 - re-exported (planner, referenc
 from .engine import solve as engine_solve
 from .errors import PlanError
 from .geometry import Mesh
-from .plan import Plan
-from .surgery import OUTER_DEFAULT, SurgerySetup, across_cut, moved_bone, surgery_setup
+from .plan import Plan, move_matrix
+from .surgery import OUTER_DEFAULT, SurgerySetup, across_cut, moved_bone, straddling, surgery_setup
 from .tissue import TissueModel, face_regions, prism_volumes
 
 
@@ -268,7 +273,8 @@ def simulate(model: TissueModel, plan: Plan, *, force: bool = False, engine: str
     t0 = time.perf_counter()
     setup = surgery_setup(model, plan, force=force, outer=outer)
     t1 = time.perf_counter()
-    res = engine_solve(model, setup.driven, setup.targets, setup.constrained, engine)
+    res = engine_solve(model, setup.driven, setup.targets, setup.constrained, engine,
+                       rotations=setup.rotations(setup.driven))
     t3 = time.perf_counter()
     if not np.all(np.isfinite(res.positions)):
         raise PlanError("the solve produced non-finite positions; check the plan's moves")
@@ -278,6 +284,9 @@ def simulate(model: TissueModel, plan: Plan, *, force: bool = False, engine: str
     vol_pre = prism_volumes(model.nodes, model.prisms)
     vol_post = prism_volumes(res.positions, model.prisms)
     torn = across_cut(setup)
+    cut_prisms, cut_springs = straddling(setup)
+    inverted = vol_post <= 0
+    violated = np.asarray(res.violated, dtype=np.int64)
     stats = displacement_stats(disp, model)
     stats["prisms"] = {
         "total": int(model.prisms.shape[0]),
@@ -285,11 +294,17 @@ def simulate(model: TissueModel, plan: Plan, *, force: bool = False, engine: str
         "inverted_after": int(np.count_nonzero(vol_post <= 0)),
         "inverted_across_cut": int(np.count_nonzero((vol_post <= 0) & torn)),
         "across_cut": int(np.count_nonzero(torn)),
+        "straddling": int(np.count_nonzero(cut_prisms)),
+        "inverted_straddling": int(np.count_nonzero(inverted & cut_prisms)),
+        "inverted_outside_osteotomy": int(np.count_nonzero(inverted & ~cut_prisms)),
         "volume_change_percent": float(100.0 * (vol_post.sum() / vol_pre.sum() - 1.0)) if vol_pre.sum() else 0.0,
     }
     stats["springs"] = {
         "total": int(model.springs.shape[0]),
-        "outside_limits": int(np.asarray(res.violated).size),
+        "outside_limits": int(violated.size),
+        "straddling": int(np.count_nonzero(cut_springs)),
+        "outside_limits_straddling": int(np.count_nonzero(cut_springs[violated])),
+        "outside_limits_outside_osteotomy": int(np.count_nonzero(~cut_springs[violated])),
         "max_stretch_percent": float(100.0 * max(0.0, float(np.max(res.strain, initial=0.0)))),
         "max_compression_percent": float(100.0 * max(0.0, -float(np.min(res.strain, initial=0.0)))),
     }
@@ -348,5 +363,7 @@ def animate(model: TissueModel, plan: Plan, n_frames: int = 12, *, force: bool =
     bcs = [setup.at_fraction(float(f)) for f in fractions]
     driven, constrained = bcs[0][0], bcs[0][2]
     frames = np.stack([targets for _, targets, _ in bcs])
-    pos = solve_frames(model, driven, frames, constrained, engine)
+    turns = np.stack([setup.rotations(driven, {m.segment: move_matrix(m, setup.points, float(f)) for m in setup.plan.moves})
+                      for f in fractions])
+    pos = solve_frames(model, driven, frames, constrained, engine, rotation_frames=turns)
     return [skin_after(model, p) for p in pos]

@@ -42,7 +42,7 @@ from .segment import PIECE_NONE
 from .tissue import TissueModel
 
 __all__ = ["FOLLOW_MM", "OUTER_DEFAULT", "OUTER_MARGIN_MM", "OUTER_RULES", "SurgerySetup", "across_cut", "held_nodes", "moved_bone",
-           "outer_nodes", "rim_vertices", "surgery_setup"]
+           "motion_groups", "outer_nodes", "rim_vertices", "straddling", "surgery_setup"]
 
 #: Second-pass nodes this close (mm) to an attached bottom node follow its segment.
 FOLLOW_MM = 15.0
@@ -308,6 +308,48 @@ class SurgerySetup:
         constrained = np.union1d(constrained, held) if held.size else constrained
         return driven, targets[order], constrained.astype(np.int64)
 
+    def rotations(self, driven: np.ndarray, transforms: dict[str, np.ndarray] | None = None) -> np.ndarray:
+        """The rotation each driven node turns with: its segment's, as a rotation vector.
+
+        The mass-spring chain's consistent law turns the tissue's rigid vectors with the
+        bone under them (:func:`craniosim.msc.solve`, ``rotations``), so tissue over a
+        rotated segment (a mouth opening) rotates with it instead of only translating.
+
+        Parameters
+        ----------
+        driven : numpy.ndarray
+            (K,) driven node indices (bone attachment nodes of moved segments).
+        transforms : dict of str to numpy.ndarray, optional
+            (4, 4) rigid transform per moved segment (default: the plan's).
+
+        Returns
+        -------
+        numpy.ndarray
+            (K, 3) rotation vectors (unit axis times angle, radians); zero for a
+            translation.
+
+        Examples
+        --------
+        >>> from craniosim.pipeline import phantom_model
+        >>> from craniosim.plan import preset
+        >>> setup = surgery_setup(phantom_model(), preset("mouth_opening", 10))
+        >>> r = setup.rotations(setup.driven)
+        >>> r.shape == (setup.driven.size, 3), round(float(np.degrees(np.linalg.norm(r[0]))), 6)
+        (True, 10.0)
+        """
+        from scipy.spatial.transform import Rotation
+
+        transforms = self.transforms if transforms is None else transforms
+        driven = np.asarray(driven, dtype=np.int64).reshape(-1)
+        seg = self.node_segment[driven % self.model.n_region]
+        out = np.zeros((driven.size, 3))
+        for i, name in enumerate(self.segment_names):
+            if name in transforms:
+                sel = seg == i
+                if sel.any():
+                    out[sel] = Rotation.from_matrix(np.asarray(transforms[name])[:3, :3]).as_rotvec()
+        return out
+
     def held_for(self, driven: np.ndarray) -> np.ndarray:
         """The rim nodes the outer-boundary rule holds when ``driven`` are driven.
 
@@ -458,6 +500,87 @@ def across_cut(setup: SurgerySetup) -> np.ndarray:
     last = np.where(is_moved, s, -1).max(axis=1)
     two_moved = any_moved & (first != last)
     return deep & ((any_moved & fixed.any(axis=1)) | two_moved)
+
+
+def motion_groups(setup: SurgerySetup) -> np.ndarray:
+    """Which rigid motion the bone under each ray follows.
+
+    Parameters
+    ----------
+    setup : SurgerySetup
+        Model and plan.
+
+    Returns
+    -------
+    numpy.ndarray
+        (V,) int64 per region vertex (ray): 0 for bone that stays, ``1 + i`` for the
+        ``i``-th distinct transform of the moved segments (segments moved alike share
+        one), -1 for a ray with no segment (a free second-pass node).
+
+    Examples
+    --------
+    >>> from craniosim.pipeline import phantom_model
+    >>> from craniosim.plan import preset
+    >>> sorted(set(motion_groups(surgery_setup(phantom_model(), preset("mouth_opening", 10))).tolist()))
+    [-1, 0, 1]
+    """
+    key = np.zeros(len(setup.segment_names) + 1, dtype=np.int64)
+    key[-1] = -1  # node_segment -1 (free) indexes the trailing entry
+    distinct: list[np.ndarray] = []
+    for i, name in enumerate(setup.segment_names):
+        if name not in setup.transforms:
+            continue
+        t = np.asarray(setup.transforms[name], dtype=np.float64)
+        same = [j for j, u in enumerate(distinct) if np.allclose(u, t, rtol=0.0, atol=1e-9)]
+        if not same:
+            distinct.append(t)
+            same = [len(distinct) - 1]
+        key[i] = 1 + same[0]
+    return key[setup.node_segment]
+
+
+def straddling(setup: SurgerySetup) -> tuple[np.ndarray, np.ndarray]:
+    """The prisms and springs that straddle the osteotomy (the rule for "inside the cut").
+
+    A prism *straddles* the osteotomy when the bone under its column (the three rays of
+    its region triangle) belongs to segments that move differently
+    (:func:`motion_groups`: a moved and a still one, or two moved ones); every layer of
+    the column straddles, since the torn bone face below it prescribes its shear. A
+    spring straddles when its two ends lie on rays over bone that moves differently.
+    Rays with no bone (free second-pass nodes) take part in no straddle: they are tissue
+    that must follow smoothly. Quality counts report inverted prisms and springs beyond
+    their limits inside (straddling) and outside the osteotomy separately.
+
+    Parameters
+    ----------
+    setup : SurgerySetup
+        Model and plan.
+
+    Returns
+    -------
+    prisms : numpy.ndarray
+        (P,) bool over ``model.prisms``.
+    springs : numpy.ndarray
+        (M,) bool over ``model.springs``.
+
+    Examples
+    --------
+    >>> from craniosim.pipeline import phantom_model
+    >>> from craniosim.plan import preset
+    >>> p, s = straddling(surgery_setup(phantom_model(), preset("none")))
+    >>> int(p.sum()), int(s.sum())
+    (0, 0)
+    """
+    model = setup.model
+    v = model.n_region
+    g = motion_groups(setup)
+    tri = g[np.asarray(model.prisms, dtype=np.int64)[:, :3] % v]  # (P, 3): the column's rays
+    hi = tri.max(axis=1)
+    lo = np.where(tri >= 0, tri, np.iinfo(np.int64).max).min(axis=1)
+    prisms = (hi >= 0) & (lo != hi)
+    sp = np.asarray(model.springs, dtype=np.int64).reshape(-1, 2) % v
+    a, b = g[sp[:, 0]], g[sp[:, 1]]
+    return prisms, (a >= 0) & (b >= 0) & (a != b)
 
 
 def moved_bone(setup: SurgerySetup, transforms: dict[str, np.ndarray] | None = None) -> tuple[Mesh, np.ndarray]:
