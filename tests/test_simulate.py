@@ -292,7 +292,7 @@ def test_straddling_rule_splits_the_quality_counts(model):
 def test_mouth_opening_tissue_turns_with_the_jaw(model):
     """The consistent law turns the tissue's rigid vectors with the rotated mandible
     (``rotations``, msc rule 4): in a 20 degree opening fewer prisms turn inside out than
-    with translation-only rigid vectors (measured on the phantom: 55 against 69), and a
+    with translation-only rigid vectors (measured on the phantom: 53 against 70), and a
     plan without rotation is solved exactly as before (bit for bit)."""
     from craniosim import msc
     from craniosim.engine import model_lattice
@@ -315,7 +315,7 @@ def test_mouth_opening_tissue_turns_with_the_jaw(model):
 
 
 @pytest.mark.xfail(strict=True, reason="issue 11 item 1, open: a 20 degree mouth opening on the phantom still inverts "
-                   "48 prisms outside the osteotomy and leaves 397 springs beyond their limits (MSC, default model; "
+                   "46 prisms outside the osteotomy and leaves 214 springs beyond their limits (185 outside it; MSC, default model; "
                    "see README 'Mouth opening')")
 def test_mouth_opening_20_degrees_is_clean_outside_the_osteotomy(model):
     """The goal: a 20 degree mouth opening inverts no prism outside the osteotomy and leaves
@@ -323,3 +323,26 @@ def test_mouth_opening_20_degrees_is_clean_outside_the_osteotomy(model):
     res = simulate(model, preset("mouth_opening", 20), force=True)
     assert res.stats["prisms"]["inverted_outside_osteotomy"] == 0
     assert res.stats["springs"]["outside_limits"] == 0
+
+
+def test_outer_rule_frees_the_rim_as_far_as_the_move(model):
+    """Outer-boundary rule ``"still"``: a rim ray is held only when its bone node lies farther
+    than max(10 mm, the move) from every driven node (brute force over all pairs); moves of
+    at most 10 mm keep the 10 mm margin (the standard plans' boundary conditions do not change)."""
+    from craniosim.surgery import OUTER_MARGIN_MM, OUTER_STRAIN, held_nodes, rim_vertices
+
+    setup = surgery_setup(model, preset("mouth_opening", 20), force=True)
+    v, nl = model.n_region, model.n_node_layers
+    rim = rim_vertices(model.region_faces, v)
+    bone = (nl - 1) * v + rim
+    move = np.linalg.norm(setup.targets - model.nodes[setup.driven], axis=1)
+    reach = np.maximum(OUTER_MARGIN_MM, move / OUTER_STRAIN)
+    dist = np.linalg.norm(model.nodes[bone][:, None, :] - model.nodes[setup.driven][None, :, :], axis=2)
+    free = np.isin(bone, setup.driven) | (dist <= reach[None, :]).any(axis=1)
+    expect = np.setdiff1d((np.arange(nl)[:, None] * v + rim[~free][None, :]).ravel(), setup.driven)
+    np.testing.assert_array_equal(setup.held, expect)
+    assert move.max() > 2 * OUTER_MARGIN_MM
+    fixed_margin = held_nodes(rim, v, nl, "still", setup.driven, nodes=model.nodes)
+    assert setup.held.size < fixed_margin.size  # the large move frees more of the rim
+    small = surgery_setup(model, preset("setback", 10))
+    np.testing.assert_array_equal(small.held, held_nodes(rim, v, nl, "still", small.driven, nodes=model.nodes))

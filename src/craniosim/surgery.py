@@ -17,9 +17,10 @@ segment's rigid transform, and from those the boundary conditions (paper section
 * the tissue block's outer boundary (``outer``, default :data:`OUTER_DEFAULT`
   ``"still"``): the block is cut out of the face along the region's rim, and its side
   walls are the rays of the rim vertices. A rim ray whose bone node is not driven and
-  lies farther than :data:`OUTER_MARGIN_MM` (10 mm) from every driven bone node is held
-  at rest (all its nodes are constrained); rim rays over driven bone, or over still bone
-  next to it, are free (:func:`outer_nodes`). ``"free"`` (traction-free side walls) and ``"fixed"`` (every
+  lies farther than :data:`OUTER_MARGIN_MM` (10 mm), and farther than that node's move
+  (:data:`OUTER_STRAIN`), from every driven bone node is held at rest (all its nodes are
+  constrained); rim rays over driven bone, or over still bone next to it, are free
+  (:func:`outer_nodes`). ``"free"`` (traction-free side walls) and ``"fixed"`` (every
   rim ray held) are there for comparison. The rule is applied here, so every engine
   (MSC, the elastic engine, the FEM and MSS references) gets the same held nodes.
 
@@ -42,7 +43,7 @@ from .segment import PIECE_NONE
 from .tissue import TissueModel
 
 __all__ = ["FOLLOW_MM", "OUTER_DEFAULT", "OUTER_MARGIN_MM", "OUTER_RULES", "SurgerySetup", "across_cut", "held_nodes", "moved_bone",
-           "motion_groups", "outer_nodes", "rim_vertices", "straddling", "surgery_setup"]
+           "motion_groups", "OUTER_STRAIN", "outer_nodes", "rim_vertices", "straddling", "surgery_setup"]
 
 #: Second-pass nodes this close (mm) to an attached bottom node follow its segment.
 FOLLOW_MM = 15.0
@@ -59,6 +60,18 @@ OUTER_DEFAULT = "still"
 #: 5 and 4 with free side walls); beyond about 10 mm the tissue barely moves, so holding
 #: it there costs nothing (see benchmarks/choose_materials.py).
 OUTER_MARGIN_MM = 10.0
+#: ... and, for a larger move, within ``move / OUTER_STRAIN`` of the driven node: the tissue
+#: between a held rim and bone that moves by ``D`` must take the move up by stretching, and
+#: a path shorter than ``D / strain`` cannot without exceeding that strain. With 1 (a path
+#: shorter than the move would have to more than double its length, beyond every
+#: material's limit) the rule changes only moves beyond 10 mm: in a 20 degree mouth opening
+#: (chin moved about 30 mm) the rim held beside the jaw left 359 springs beyond their limits
+#: outside the osteotomy on the phantom and 115 on vhf_head_ct.nrrd (MSC), 185 and 88 with
+#: it, and 91 -> 52 inverted prisms on vhf. The tissue's own largest ``s_max`` (0.4) would
+#: be the stricter bound; it also changes 6 and 10 mm plans (the phantom's elastic Le Fort I
+#: pronasale ratio 0.171 -> 0.164, out of its range, with materials chosen under the 10 mm
+#: rule), so it is not the default.
+OUTER_STRAIN = 1.0
 
 
 def rim_vertices(region_faces: np.ndarray, n_region: int) -> np.ndarray:
@@ -90,7 +103,8 @@ def rim_vertices(region_faces: np.ndarray, n_region: int) -> np.ndarray:
 
 
 def held_nodes(rim: np.ndarray, n_region: int, n_node_layers: int, outer: str, driven=(), *,
-               nodes: np.ndarray | None = None, margin_mm: float = OUTER_MARGIN_MM) -> np.ndarray:
+               nodes: np.ndarray | None = None, margin_mm: float = OUTER_MARGIN_MM, moves=None,
+               stretch: float | None = None) -> np.ndarray:
     """Nodes held at rest by an outer-boundary rule (see :func:`outer_nodes`).
 
     Parameters
@@ -108,6 +122,13 @@ def held_nodes(rim: np.ndarray, n_region: int, n_node_layers: int, outer: str, d
         rays whose bone node lies within ``margin_mm`` of a driven node.
     margin_mm : float
         That distance (mm; default :data:`OUTER_MARGIN_MM`).
+    moves : (K,) array_like, optional
+        How far each driven node moves (mm). With ``stretch``, the free margin around
+        driven node ``i`` is ``max(margin_mm, moves[i] / stretch)``: the tissue between a
+        held rim and a bone that moves by ``D`` must take the move up by stretching, and
+        a tissue path shorter than ``D / stretch`` cannot without exceeding that strain.
+    stretch : float, optional
+        The strain the tissue path may take (a fraction; :data:`OUTER_STRAIN`).
 
     Returns
     -------
@@ -130,20 +151,31 @@ def held_nodes(rim: np.ndarray, n_region: int, n_node_layers: int, outer: str, d
             pos = np.asarray(nodes, dtype=np.float64)
             dist, _ = cKDTree(pos[driven]).query(pos[bone])
             free |= dist <= margin_mm
+            if moves is not None and stretch is not None and stretch > 0:
+                reach = np.maximum(margin_mm, np.asarray(moves, dtype=np.float64).reshape(-1) / stretch)
+                far = reach.max()
+                rest_rim = np.flatnonzero(~free)
+                if far > margin_mm and rest_rim.size:
+                    pairs = cKDTree(pos[bone[rest_rim]]).sparse_distance_matrix(
+                        cKDTree(pos[driven]), far, output_type="ndarray")
+                    hit = pairs["v"] <= reach[pairs["j"]]
+                    free[rest_rim[np.unique(pairs["i"][hit])]] = True
         rim = rim[~free]
     nodes = (np.arange(nl)[:, None] * v + rim[None, :]).reshape(-1)
     return np.setdiff1d(nodes, driven)
 
 
-def outer_nodes(model, outer: str = OUTER_DEFAULT, driven=(), *, margin_mm: float = OUTER_MARGIN_MM) -> np.ndarray:
+def outer_nodes(model, outer: str = OUTER_DEFAULT, driven=(), *, margin_mm: float = OUTER_MARGIN_MM,
+                targets=None) -> np.ndarray:
     """Model nodes held at rest by the outer-boundary rule of the tissue block.
 
     The tissue block is cut out of the face along the region's rim; its side walls
     are the rays (all node layers) of the rim vertices. The rules:
 
     * ``"still"`` (default): a rim ray whose bone node is not driven and lies farther
-      than ``margin_mm`` (:data:`OUTER_MARGIN_MM`) from every driven node is held at
-      rest (all its nodes); rim rays over driven bone and over still bone next to it
+      than ``margin_mm`` (:data:`OUTER_MARGIN_MM`), and, with ``targets``, farther than
+      the move of the driven node divided by :data:`OUTER_STRAIN`, from every driven
+      node is held at rest (all its nodes); rim rays over driven bone and over still bone next to it
       are free. The tissue beyond the region lies on bone that does not move and does
       not move either, which is what the skin outside the region does (``simulate``
       keeps it still beyond the skin blend); where the rim crosses moved bone (under
@@ -167,6 +199,9 @@ def outer_nodes(model, outer: str = OUTER_DEFAULT, driven=(), *, margin_mm: floa
         The plan's driven nodes (only ``"still"`` uses them).
     margin_mm : float
         Reach of ``"still"``'s free margin beside driven bone (mm).
+    targets : (K, 3) array_like, optional
+        The driven nodes' targets (mm): the margin beside each then grows to its move
+        divided by :data:`OUTER_STRAIN` where that is larger.
 
     Returns
     -------
@@ -179,7 +214,12 @@ def outer_nodes(model, outer: str = OUTER_DEFAULT, driven=(), *, margin_mm: floa
         For an unknown rule.
     """
     rim = rim_vertices(model.region_faces, model.n_region)
-    return held_nodes(rim, model.n_region, model.n_node_layers, outer, driven, nodes=model.nodes, margin_mm=margin_mm)
+    moves = None
+    if targets is not None:
+        d = np.asarray(driven, dtype=np.int64).reshape(-1)
+        moves = np.linalg.norm(np.asarray(targets, dtype=np.float64).reshape(-1, 3) - model.nodes[d], axis=1)
+    return held_nodes(rim, model.n_region, model.n_node_layers, outer, driven, nodes=model.nodes, margin_mm=margin_mm,
+                      moves=moves, stretch=OUTER_STRAIN)
 
 
 @dataclass(eq=False)
@@ -304,9 +344,10 @@ class SurgerySetup:
         order = np.argsort(driven, kind="stable")
         driven = driven[order].astype(np.int64)
         constrained = np.sort(np.concatenate(con)) if con else np.zeros(0, dtype=np.int64)
-        held = self.held_for(driven)
+        targets = targets[order]
+        held = self.held_for(driven, targets)
         constrained = np.union1d(constrained, held) if held.size else constrained
-        return driven, targets[order], constrained.astype(np.int64)
+        return driven, targets, constrained.astype(np.int64)
 
     def rotations(self, driven: np.ndarray, transforms: dict[str, np.ndarray] | None = None) -> np.ndarray:
         """The rotation each driven node turns with: its segment's, as a rotation vector.
@@ -350,13 +391,17 @@ class SurgerySetup:
                     out[sel] = Rotation.from_matrix(np.asarray(transforms[name])[:3, :3]).as_rotvec()
         return out
 
-    def held_for(self, driven: np.ndarray) -> np.ndarray:
+    def held_for(self, driven: np.ndarray, targets: np.ndarray | None = None) -> np.ndarray:
         """The rim nodes the outer-boundary rule holds when ``driven`` are driven.
 
         Parameters
         ----------
         driven : numpy.ndarray
             (K,) driven node indices.
+        targets : numpy.ndarray, optional
+            (K, 3) their targets (mm): the free margin beside each driven node grows with
+            its move (:func:`held_nodes`, ``moves`` and ``stretch``:
+            :data:`OUTER_STRAIN`).
 
         Returns
         -------
@@ -364,8 +409,13 @@ class SurgerySetup:
             (H,) sorted node indices (:func:`held_nodes`).
         """
         rim = rim_vertices(self.model.region_faces, self.model.n_region) if self.rim is None else self.rim
+        moves = None
+        if targets is not None:
+            driven = np.asarray(driven, dtype=np.int64).reshape(-1)
+            moves = np.linalg.norm(np.asarray(targets, dtype=np.float64).reshape(-1, 3) - self.model.nodes[driven], axis=1)
         return held_nodes(rim, self.model.n_region, self.model.n_node_layers, self.outer, driven,
-                          nodes=self.model.nodes, margin_mm=self.outer_margin_mm)
+                          nodes=self.model.nodes, margin_mm=self.outer_margin_mm, moves=moves,
+                          stretch=OUTER_STRAIN)
 
     def at_fraction(self, fraction: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Boundary conditions with every move scaled (for animations).
@@ -460,7 +510,7 @@ def surgery_setup(model: TissueModel, plan: Plan, *, force: bool = False, fracti
                          condyle_shift_mm=shifts, outer=outer, rim=rim_vertices(model.region_faces, model.n_region),
                          outer_margin_mm=float(outer_margin_mm))
     setup.driven, setup.targets, setup.constrained = setup.boundary(transforms)
-    setup.held = setup.held_for(setup.driven)
+    setup.held = setup.held_for(setup.driven, setup.targets)
     return setup
 
 
