@@ -133,10 +133,15 @@ def quality_warnings(summary: dict) -> list[str]:
     out = []
     sp = summary.get("springs") or {}
     if sp.get("outside_limits"):
-        out.append(f"{sp['outside_limits']} of {sp.get('total', '?')} springs end outside their length limits: "
+        across = sp.get("outside_limits_straddling")
+        note = f" ({across} of them straddle the osteotomy)" if across else ""
+        out.append(f"{sp['outside_limits']} of {sp.get('total', '?')} springs end outside their length limits{note}: "
                    "the tissue there is deformed beyond what the model allows")
     pr = summary.get("prisms") or {}
-    extra = pr.get("inverted_after", 0) - pr.get("inverted_before", 0) - pr.get("inverted_across_cut", 0)
+    if "inverted_outside_osteotomy" in pr:  # the straddling rule (craniosim.surgery.straddling)
+        extra = pr["inverted_outside_osteotomy"]
+    else:
+        extra = pr.get("inverted_after", 0) - pr.get("inverted_before", 0) - pr.get("inverted_across_cut", 0)
     if extra > 0:
         out.append(f"{extra} prisms turned inside out away from the osteotomy: the predicted surface folds there")
     for side, mm in (summary.get("condyle_shift_mm") or {}).items():
