@@ -14,8 +14,13 @@ checkout), builds the tissue model with the default materials at 3/5/9 node laye
 * soft/hard ratios at 3 and 10 mm setbacks: chin-region mean displacement / move, and
   soft pogonion (the skin vertex nearest the bony pogonion) displacement along the bone's
   move / move;
-* a 20 degree mouth opening: prisms inverted outside the osteotomy (inverted after the
-  solve and not across the cut) and springs left outside their limits.
+* 15 and 20 degree mouth openings: prisms inverted outside / inside the osteotomy
+  (:func:`craniosim.surgery.straddling`: columns over bone that moves differently) and
+  springs left outside their limits (all, and those straddling the osteotomy);
+* a 6 mm setback: springs outside their limits and prisms inverted outside the osteotomy.
+
+It prints the machine (CPU, cores) and the load average before and after: compare only
+numbers from one run.
 """
 
 from __future__ import annotations
@@ -60,18 +65,20 @@ def measure(model, law: str, anchor: bool = True) -> dict:
         pog_soft = int(reg[np.argmin(np.linalg.norm(skin[reg] - pts["pogonion"], axis=1))])
         for mm in (3.0, 10.0):
             r = sim.simulate(model, preset("setback", mm))
-            move = (r.bc.targets - model.nodes[r.bc.driven]).mean(axis=0)
+            move = (r.setup.targets - model.nodes[r.setup.driven]).mean(axis=0)
             unit = move / np.linalg.norm(move)
             out[f"chin_ratio_{mm:g}"] = r.stats["chin"]["mean"] / mm
             out[f"pog_ratio_{mm:g}"] = float(r.displacement[pog_soft] @ unit) / np.linalg.norm(move)
-        ro = sim.simulate(model, preset("mouth_opening", 20.0), force=True)
-        p = ro.stats["prisms"]
-        out["open20_inverted_outside_cut"] = p["inverted_after"] - p["inverted_across_cut"]
-        out["open20_inverted_before"] = p["inverted_before"]
-        out["open20_outside_limits"] = ro.stats["springs"]["outside_limits"]
+        for deg in (15, 20):
+            ro = sim.simulate(model, preset("mouth_opening", float(deg)), force=True)
+            p, sp = ro.stats["prisms"], ro.stats["springs"]
+            out[f"open{deg}_inverted_outside_cut"] = p["inverted_outside_osteotomy"]
+            out[f"open{deg}_inverted_straddling"] = p["inverted_straddling"]
+            out[f"open{deg}_inverted_before"] = p["inverted_before"]
+            out[f"open{deg}_outside_limits"] = sp["outside_limits"]
+            out[f"open{deg}_outside_limits_straddling"] = sp["outside_limits_straddling"]
         out["setback6_outside_limits"] = r6.stats["springs"]["outside_limits"]
-        out["setback6_inverted_outside_cut"] = (r6.stats["prisms"]["inverted_after"]
-                                                - r6.stats["prisms"]["inverted_across_cut"])
+        out["setback6_inverted_outside_cut"] = r6.stats["prisms"]["inverted_outside_osteotomy"]
     finally:
         msc.solve = orig
     return out
@@ -89,7 +96,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     from craniosim import msc
     from craniosim.phantom import make_phantom
-    from craniosim.tissue import build_model
+    from craniosim.pipeline import build_model
     from craniosim.volume import load_ct
 
     laws = args.laws.split(",") if args.laws else list(msc.LAWS)
@@ -98,7 +105,9 @@ def main(argv=None) -> int:
         vols.append(("vhf", lambda: load_ct(args.vhf)))
     configs = CONFIGS[:1] if args.quick else CONFIGS
     rows = []
-    print(f"load average {os.getloadavg()}", flush=True)
+    from craniosim.bench.machine import machine
+
+    print(f"machine: {machine()}; load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}", flush=True)
     for vname, load in vols:
         vol = load()
         for layers, faces in configs:
@@ -115,6 +124,7 @@ def main(argv=None) -> int:
                                   for k, v in row.items()}), flush=True)
     print()
     print(table(rows))
+    print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
     return 0
@@ -123,15 +133,21 @@ def main(argv=None) -> int:
 def table(rows: list[dict]) -> str:
     head = (f"{'volume':<8} {'law':<10} {'layers':>6} {'faces':>6} {'chin6':>6} {'lips6':>6} "
             f"{'nose6':>6} {'fore6':>6} {'chinR3':>6} {'chinR10':>7} {'pogR3':>6} {'pogR10':>6} "
-            f"{'inv20':>5} {'lim20':>5} {'lim6':>4}")
+            f"{'inv15':>9} {'lim15':>9} {'inv20':>9} {'lim20':>9} {'inv6':>4} {'lim6':>4}")
     lines = [head, "-" * len(head)]
     for r in rows:
         lines.append(
             f"{r['volume']:<8} {r['law']:<10} {r['layers']:>6} {r['skin_faces']:>6} "
             f"{r['chin_6']:>6.2f} {r['lips_6']:>6.2f} {r['nose_6']:>6.2f} {r['forehead_6']:>6.2f} "
             f"{r['chin_ratio_3']:>6.2f} {r['chin_ratio_10']:>7.2f} {r['pog_ratio_3']:>6.2f} "
-            f"{r['pog_ratio_10']:>6.2f} {r['open20_inverted_outside_cut']:>5} "
-            f"{r['open20_outside_limits']:>5} {r['setback6_outside_limits']:>4}")
+            f"{r['pog_ratio_10']:>6.2f} "
+            + " ".join(f"{str(r[f'open{d}_inverted_outside_cut']) + '+' + str(r[f'open{d}_inverted_straddling']):>9} "
+                       f"{str(r[f'open{d}_outside_limits'] - r[f'open{d}_outside_limits_straddling']) + '+' + str(r[f'open{d}_outside_limits_straddling']):>9}"
+                       for d in (15, 20))
+            + f" {r['setback6_inverted_outside_cut']:>4} {r['setback6_outside_limits']:>4}")
+    lines.append("(inv15/20: prisms inverted outside+inside the osteotomy in a 15/20 degree mouth opening; "
+                 "lim15/20: springs beyond their limits outside+straddling; inv6/lim6: the same for a 6 mm setback, "
+                 "outside the osteotomy / all)")
     lines.append("")
     for v in sorted({r["volume"] for r in rows}):
         for law in sorted({r["law"] for r in rows}):
