@@ -316,7 +316,7 @@ def test_mouth_opening_tissue_turns_with_the_jaw(model):
 
 @pytest.mark.xfail(strict=True, reason="issue 11 item 1, open: a 20 degree mouth opening on the phantom still inverts "
                    "46 prisms outside the osteotomy and leaves 214 springs beyond their limits (185 outside it; MSC, default model; "
-                   "see README 'Mouth opening')")
+                   "see README 'Convergence, move size and the mouth opening')")
 def test_mouth_opening_20_degrees_is_clean_outside_the_osteotomy(model):
     """The goal: a 20 degree mouth opening inverts no prism outside the osteotomy and leaves
     no spring beyond its limits."""
@@ -346,3 +346,18 @@ def test_outer_rule_frees_the_rim_as_far_as_the_move(model):
     assert setup.held.size < fixed_margin.size  # the large move frees more of the rim
     small = surgery_setup(model, preset("setback", 10))
     np.testing.assert_array_equal(small.held, held_nodes(rim, v, nl, "still", small.driven, nodes=model.nodes))
+
+
+def test_chin_and_lips_converge_with_layers(model, phantom):
+    """Refinement (issue 11 item 1): the chin and lips of a 6 mm BSSO setback move by the same
+    mean to within 0.3 mm with 3 and 5 node layers (measured 5.12 / 5.15 mm chin, 2.56 / 2.59 mm
+    lips; benchmarks/msc_law_study.py has 9 layers and 20k / 40k skin triangles too)."""
+    from craniosim.pipeline import build_model
+
+    five = build_model(phantom.volume, layers=5)
+    assert five.n_node_layers == 5 and model.n_node_layers == 3
+    a = simulate(model, preset("setback", 6)).stats
+    b = simulate(five, preset("setback", 6)).stats
+    for region in ("chin", "lips"):
+        assert a[region]["mean"] > 1.0
+        assert abs(a[region]["mean"] - b[region]["mean"]) <= 0.3, region
