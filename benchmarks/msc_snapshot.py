@@ -13,6 +13,13 @@ strain, violated, steps, sweeps. Where :func:`craniosim.msc.solve` has a ``law``
 every case runs with each law of ``--law`` (default: both): the paper's law under the case's
 plain name (the law the first snapshots were taken with, so they still compare), the
 consistent law as ``NAME@consistent``.
+
+The boundary conditions (driven, targets, constrained) are saved with the results and
+``compare`` replays the saved ones, so a changed surgery rule (which nodes are driven or
+fixed) does not hide whether the solver changed; cases whose current inputs differ from
+the saved ones are named. ``--rotations`` adds the model mouth openings solved with the
+consistent law and each driven node's rotation (``NAME@consistent+rot``; save those with
+a branch that has ``rotations=``).
 """
 
 from __future__ import annotations
@@ -34,10 +41,12 @@ def _law_kw(fn, law: str) -> dict:
 
 
 def _key(name: str, law: str) -> str:
+    if name.endswith("+rot"):
+        return f"{name[:-4]}@{law}+rot"
     return name if law == "paper" else f"{name}@{law}"
 
 
-def cases(vhf: bool):
+def cases(vhf: bool, rotations: bool = False):
     """Yield (name, lattice, driven, targets, constrained, solve kwargs)."""
     from craniosim.bench import lattices
 
@@ -72,6 +81,10 @@ def cases(vhf: bool):
         for plan_name, amount in (("setback", 6.0), ("mouth_opening", 15.0)):
             bc = surgery_setup(model, preset(plan_name, amount), force=True)
             yield f"{vname}_{plan_name}", lat, bc.driven, bc.targets, bc.constrained, {}
+            if rotations and plan_name == "mouth_opening":
+                rot = bc.rotations(bc.driven)
+                yield (f"{vname}_{plan_name}+rot", lat, bc.driven, bc.targets, bc.constrained,
+                       {"rotations": rot})
 
 
 def run(name, lat, d, t, c, kw, law: str = "paper") -> dict:
@@ -89,25 +102,45 @@ def main(argv=None) -> int:
     ap.add_argument("mode", choices=("save", "compare"))
     ap.add_argument("path")
     ap.add_argument("--vhf", action="store_true", help="also the vhf_head_ct.nrrd setback")
+    ap.add_argument("--rotations", action="store_true",
+                    help="also the model mouth openings with rotations (consistent law)")
     ap.add_argument("--law", choices=("paper", "consistent", "both"), default="both",
                     help="the law(s) to solve with (default both)")
     args = ap.parse_args(argv)
     laws = ("paper", "consistent") if args.law == "both" else (args.law,)
     out: dict[str, np.ndarray] = {}
-    for name, lat, d, t, c, kw in cases(args.vhf):
-        for law in laws:
+    ref = np.load(args.path) if args.mode == "compare" else None
+    replayed = []
+    for name, lat, d, t, c, kw in cases(args.vhf, args.rotations):
+        case_laws = ("consistent",) if "rotations" in kw else laws
+        for law in case_laws:
             key = _key(name, law)
-            for f, v in run(name, lat, d, t, c, kw, law).items():
+            dd, tt, cc = d, t, c
+            if ref is not None and f"{key}/in_driven" in ref.files:
+                dd, tt, cc = (ref[f"{key}/in_driven"], ref[f"{key}/in_targets"],
+                              ref[f"{key}/in_constrained"])
+                same = (np.array_equal(dd, np.asarray(d)) and np.array_equal(tt, np.asarray(t))
+                        and np.array_equal(cc, np.asarray(c)))
+                if not same:
+                    replayed.append(key)
+                if "rotations" in kw:
+                    kw = dict(kw, rotations=ref[f"{key}/in_rotations"])
+            for f, v in run(name, lat, dd, tt, cc, kw, law).items():
                 out[f"{key}/{f}"] = v
             # the inputs too, so a changed pipeline is told apart from a changed solver
             out[f"{key}/in_positions"] = lat.positions
-            out[f"{key}/in_targets"] = np.asarray(t)
+            out[f"{key}/in_targets"] = np.asarray(tt)
+            out[f"{key}/in_driven"] = np.asarray(dd)
+            out[f"{key}/in_constrained"] = np.asarray(cc)
+            if "rotations" in kw:
+                out[f"{key}/in_rotations"] = np.asarray(kw["rotations"])
         print(f"{name}: {lat.n_nodes} nodes, {lat.n_springs} springs", flush=True)
+    for key in replayed:
+        print(f"inputs replayed from the snapshot (today's surgery setup differs): {key}")
     if args.mode == "save":
         np.savez_compressed(args.path, **out)
         print(f"saved {len(out)} arrays to {args.path}")
         return 0
-    ref = np.load(args.path)
     run_cases = {k.split("/")[0] for k in out}
     checked = [k for k in ref.files if k.split("/")[0] in run_cases]
     bad = [k for k in checked if k not in out or not np.array_equal(ref[k], out[k])]
