@@ -261,3 +261,105 @@ def test_skin_outside_the_region_is_blended(model):
     assert mag[outside].max() <= mag[model.region_vertices].max() + 1e-9
     # region vertices sit exactly at the solved skin nodes
     np.testing.assert_allclose(res.skin_post.vertices[model.region_vertices], res.positions[model.skin_nodes], rtol=0, atol=1e-9)
+
+
+# --------------------------------------------------------------------------- mouth opening quality
+
+
+def test_straddling_rule_splits_the_quality_counts(model):
+    """A prism straddles the osteotomy when its column stands on bone that moves differently
+    (:func:`craniosim.surgery.straddling`); the counts inside and outside add up, and in a
+    mouth opening exactly the columns over both mandible and skull bone straddle."""
+    from craniosim.surgery import motion_groups, straddling
+
+    setup = surgery_setup(model, preset("mouth_opening", 20), force=True)
+    prisms, springs = straddling(setup)
+    g = motion_groups(setup)
+    rays = model.prisms[:, :3] % model.n_region
+    both = ((g[rays] == 0).any(axis=1)) & ((g[rays] == 1).any(axis=1))
+    np.testing.assert_array_equal(prisms, both)
+    a, b = g[model.springs[:, 0] % model.n_region], g[model.springs[:, 1] % model.n_region]
+    np.testing.assert_array_equal(springs, ((a == 0) & (b == 1)) | ((a == 1) & (b == 0)))
+    assert 0 < prisms.sum() < 0.1 * prisms.size
+    res = simulate(model, preset("mouth_opening", 20), force=True)
+    p, s = res.stats["prisms"], res.stats["springs"]
+    assert p["inverted_straddling"] + p["inverted_outside_osteotomy"] == p["inverted_after"]
+    assert s["outside_limits_straddling"] + s["outside_limits_outside_osteotomy"] == s["outside_limits"]
+    assert p["straddling"] == int(prisms.sum()) and s["straddling"] == int(springs.sum())
+    # a plan that moves nothing has nothing to straddle
+    none = straddling(surgery_setup(model, preset("none")))
+    assert not none[0].any() and not none[1].any()
+
+
+def test_mouth_opening_tissue_turns_with_the_jaw(model):
+    """The consistent law turns the tissue's rigid vectors with the rotated mandible
+    (``rotations``, msc rule 4): in a 20 degree opening fewer prisms turn inside out than
+    with translation-only rigid vectors (measured on the phantom: 53 against 70), and a
+    plan without rotation is solved exactly as before (bit for bit)."""
+    from craniosim import msc
+    from craniosim.engine import model_lattice
+
+    setup = surgery_setup(model, preset("mouth_opening", 20), force=True)
+    lat = model_lattice(model)
+    from craniosim.tissue import prism_volumes
+
+    turned = msc.solve(lat, setup.driven, setup.targets, setup.constrained, rotations=setup.rotations(setup.driven))
+    still = msc.solve(lat, setup.driven, setup.targets, setup.constrained)
+    n_turned = int((prism_volumes(turned.positions, model.prisms) <= 0).sum())
+    n_still = int((prism_volumes(still.positions, model.prisms) <= 0).sum())
+    assert n_turned < 0.9 * n_still
+    back = surgery_setup(model, preset("setback", 6))
+    rot = back.rotations(back.driven)
+    assert not rot.any()
+    a = msc.solve(lat, back.driven, back.targets, back.constrained, rotations=rot)
+    b = msc.solve(lat, back.driven, back.targets, back.constrained)
+    assert np.array_equal(a.positions, b.positions)
+
+
+@pytest.mark.xfail(strict=True, reason="issue 11 item 1, open: a 20 degree mouth opening on the phantom still inverts "
+                   "46 prisms outside the osteotomy and leaves 214 springs beyond their limits (185 outside it; MSC, default model; "
+                   "see README 'Convergence, move size and the mouth opening')")
+def test_mouth_opening_20_degrees_is_clean_outside_the_osteotomy(model):
+    """The goal: a 20 degree mouth opening inverts no prism outside the osteotomy and leaves
+    no spring beyond its limits."""
+    res = simulate(model, preset("mouth_opening", 20), force=True)
+    assert res.stats["prisms"]["inverted_outside_osteotomy"] == 0
+    assert res.stats["springs"]["outside_limits"] == 0
+
+
+def test_outer_rule_frees_the_rim_as_far_as_the_move(model):
+    """Outer-boundary rule ``"still"``: a rim ray is held only when its bone node lies farther
+    than max(10 mm, the move) from every driven node (brute force over all pairs); moves of
+    at most 10 mm keep the 10 mm margin (the standard plans' boundary conditions do not change)."""
+    from craniosim.surgery import OUTER_MARGIN_MM, OUTER_STRAIN, held_nodes, rim_vertices
+
+    setup = surgery_setup(model, preset("mouth_opening", 20), force=True)
+    v, nl = model.n_region, model.n_node_layers
+    rim = rim_vertices(model.region_faces, v)
+    bone = (nl - 1) * v + rim
+    move = np.linalg.norm(setup.targets - model.nodes[setup.driven], axis=1)
+    reach = np.maximum(OUTER_MARGIN_MM, move / OUTER_STRAIN)
+    dist = np.linalg.norm(model.nodes[bone][:, None, :] - model.nodes[setup.driven][None, :, :], axis=2)
+    free = np.isin(bone, setup.driven) | (dist <= reach[None, :]).any(axis=1)
+    expect = np.setdiff1d((np.arange(nl)[:, None] * v + rim[~free][None, :]).ravel(), setup.driven)
+    np.testing.assert_array_equal(setup.held, expect)
+    assert move.max() > 2 * OUTER_MARGIN_MM
+    fixed_margin = held_nodes(rim, v, nl, "still", setup.driven, nodes=model.nodes)
+    assert setup.held.size < fixed_margin.size  # the large move frees more of the rim
+    small = surgery_setup(model, preset("setback", 10))
+    np.testing.assert_array_equal(small.held, held_nodes(rim, v, nl, "still", small.driven, nodes=model.nodes))
+
+
+def test_chin_and_lips_converge_with_layers(model, phantom):
+    """Refinement (issue 11 item 1): the chin and lips of a 6 mm BSSO setback move by the same
+    mean to within 0.3 mm with 3 and 5 node layers (measured 5.12 / 5.15 mm chin, 2.56 / 2.59 mm
+    lips; benchmarks/msc_law_study.py has 9 layers and 20k / 40k skin triangles too)."""
+    from craniosim.pipeline import build_model
+
+    five = build_model(phantom.volume, layers=5)
+    assert five.n_node_layers == 5 and model.n_node_layers == 3
+    a = simulate(model, preset("setback", 6)).stats
+    b = simulate(five, preset("setback", 6)).stats
+    for region in ("chin", "lips"):
+        assert a[region]["mean"] > 1.0
+        assert abs(a[region]["mean"] - b[region]["mean"]) <= 0.3, region

@@ -61,7 +61,7 @@ spring deforms by more than the change imposed on it, so the far node moves agai
 push. On the tissue model the chin then follows a 6 mm setback by 0.24-0.45 of the bone
 (clinically about 1:1) and the ratio changes with the move size and the number of layers.
 The consistent law keeps the paper's algorithm (one wavefront pass, local rules, O(N + M))
-and changes three rules:
+and changes three rules (a fourth, for rotating drivers, applies when rotations are given):
 
 1. **No overshoot (§3.3).** The deformation is capped at the imposed change:
    ``def = min(d_max rest (1 - exp(-beta |dr| / rest)), |dr|)``. The new length then lies
@@ -86,6 +86,20 @@ and changes three rules:
    springs takes the mean of their proposals weighted by the springs' stiffness ``1 /
    rest`` (springs in parallel), the "stay at rest" proposals of anchoring constrained
    neighbours (``anchor=True``) included, each weighted by ``1 / rest`` of its spring.
+
+4. **The rigid vector turns with a rotating driver (§3.2), when rotations are given.**
+   The paper's rigid vector is the spring translated with A ("a rigid movement without
+   any rotation"), so tissue over a rotated bone (a mouth opening) keeps its rest
+   orientation while the bone surface under it turns, and thin prisms whose rays meet
+   the bone obliquely are sheared flat or inside out. With ``rotations=`` (the
+   rotation vector of each driven node's bone; :meth:`craniosim.surgery.SurgerySetup.rotations`)
+   the rigid vector is ``R_A u``: ``w = alpha' R_A u + (1 - alpha') (u - d)``, and S
+   turns with the stiffness-weighted mean of ``alpha' omega_A`` over its active springs
+   (anchors count with zero rotation), so the turn fades toward fixed bone as the move
+   does. A free body turned rigidly then moves rigidly (tested); a translation
+   (``rotations`` zero or None) and the paper's law are unchanged bit for bit.
+   Measured (20 degree mouth opening, default models): inverted prisms 69 -> 55 on the
+   phantom, 107 -> 92 on vhf_head_ct.nrrd.
 
 What it does not fix: the profile ``(T / T0)^(1 - alpha)`` is steep next to the fixed
 nodes, so strain gathers in the springs that touch them (the moon example pulled 6.7 mm
@@ -169,27 +183,58 @@ node (discovery of the next wavefront, the proposals, the mean), check its sprin
 far end is already placed (``_flag``), then ``_correct`` (the sweeps) starting from the
 nodes that have a violating spring.
 
+Node states are kept in one ``level`` array: a placed node holds its wavefront level,
+a passive node ``PASSIVE`` (-1), a constrained one ``CONSTRAINED`` (-2), and a discovered
+semi-active node that has not been placed yet ``WAITING`` (-3) until ``_place`` gives it
+its level; so "is the far end placed?" is one test on ``level``.
+
 Speed: a solve costs O(N + M) and runs on one core; it touches each spring a bounded
 number of times (discovery, one proposal, one check, one more per sweep that reaches it).
-The first check is folded into the placement: a spring is tested once, when its second
-end is placed (its far end done, constrained, or placed earlier in the same step), and a
-node's test is skipped where it cannot fail -- its springs' lengths stay within
-``rest +- (|d_S| + max |d_T|)`` of the rest length, and when that is less than the room
-to the nearest limit of every spring of S (precomputed per node) no test could find a
-violation, so the results are bit-identical to testing every spring. The first sweep
-then starts from the nodes found, which equals sweeping the whole wavefront. Only the
-positions and levels are mapped back to the user's node numbering in the kernel;
-``MSCResult.displacement``, ``strain`` and ``violated`` are computed on first access.
+None of the following changes a result bit (``benchmarks/msc_snapshot.py`` compares
+every array of the examples, the phantom and vhf models with both laws):
+
+* **One kernel per law.** ``law`` is a compile-time constant (:func:`_propagate_paper`,
+  :func:`_propagate_consistent`); a runtime branch between the laws inside the
+  proposal loop made the placement twice as slow. Rule 4 (rotations) is a third
+  compiled kernel (:func:`_propagate_turning`, the consistent law with ``turn`` a
+  compile-time constant), so a solve without ``rotations`` runs exactly the code it ran
+  before rule 4 existed.
+* **No zero-divisor tests** (``error_model="numpy"``; see the note above the kernel).
+* **The first limit check folded into the placement**: a spring is tested once, when
+  its second end is placed (its far end constrained, active, or placed earlier in the
+  same step), and a node's test is skipped where it cannot fail. A spring S-T changes
+  its length from its rest geometry by at most ``|d_S - d_T|``, which is at most
+  ``|d_S| + max |d_T|`` and at most ``|d_S - c| + max |d_T - c|`` for the step's
+  reference move ``c`` (the centre of the box around the active nodes' displacements;
+  ``|c|`` for a constrained T), the maxima over the active and already placed nodes;
+  when the smaller bound is less than the room from every spring's rest geometry to its
+  nearest limit (precomputed per node) no test could find a violation. The first bound
+  alone left every node of a lattice that follows its driven nodes nearly rigidly (the
+  consistent law) to be tested. The first sweep then starts from the nodes found, which
+  equals sweeping the whole wavefront.
+* **Nothing reset that need not be**: the start resets only the levels and
+  displacements; list marks (``stamp``) are ids from a counter kept with the workspace
+  that only grows; the driven nodes are put in memory order by a scan of the levels
+  (a sort where they are few).
+* **The consistent law's hold distances** depend only on the lattice and the constrained
+  nodes, so the last constrained set's are kept on the lattice (an interactive drag, the
+  frames of :func:`animate` and repeated plans on one model reuse them; a new set
+  costs one more wavefront over the lattice).
+* Only the positions and levels are mapped back to the user's node numbering in the
+  kernel; ``MSCResult.displacement``, ``strain`` and ``violated`` are computed on first
+  access.
+
 Everything that depends only on the lattice is built once by :func:`make_lattice`: an
 internal node numbering along a Morton (Z-order) curve of the rest positions (a
 wavefront then touches nearby memory; results are unchanged, see numbering
 independence), the CSR adjacency with each half-edge's rest length, a table of the
 distinct materials (so the kernel reads a small table instead of five arrays per
 spring) and each node's room to its springs' limits. :meth:`Lattice.with_materials`
-swaps materials without rebuilding the adjacency. Repeated solves (an interactive drag,
-the frames of :func:`animate`) pay only the propagation. ``benchmarks/bench_kernel.py``
-times :func:`solve` against a one-pass wavefront baseline (discovery, one proposal per
-active spring, the mean; nothing else) on the same arrays.
+swaps materials without rebuilding the adjacency. ``benchmarks/bench_kernel.py`` times
+:func:`solve` against a one-pass wavefront baseline on the same arrays (from the user's
+boundary condition to the positions in the user's numbering: discovery, one proposal per
+active spring, the mean, the map-back; nothing else) and, with ``--phases``, estimates
+where the rest of the time goes.
 """
 
 from __future__ import annotations
@@ -227,6 +272,20 @@ DEFAULT_LAW = "consistent"
 # Columns of the material table ``Lattice._mtab`` (one row per distinct material).
 _OMA, _BETA, _DMAX, _CLO, _SHI = range(5)
 
+#: The kernel's law code of the consistent law with rule 4 (rotations); 0 and 1 are the
+#: indices of :data:`LAWS`.
+_TURNING = 2
+
+# Node states in the kernel's ``level`` array: a placed node holds its wavefront level
+# (>= 0; active, done or placed semi-active), the others one of these codes.
+#: Passive: not reached (yet). Also the final level of a node never reached.
+PASSIVE = -1
+#: Constrained: never moves, never reached.
+CONSTRAINED = -2
+#: Semi-active, not yet placed: discovered by the wavefront, waiting for its proposals
+#: (in the current step or the next); it takes its level when it is placed.
+WAITING = -3
+
 
 # --------------------------------------------------------------------------- kernel
 #
@@ -235,9 +294,17 @@ _OMA, _BETA, _DMAX, _CLO, _SHI = range(5)
 # per wavefront step that calls them. All arithmetic runs in a fixed order (see the
 # module notes on numbering independence), so the helpers give bit-identical results
 # whatever the processing order of the nodes within a step.
+#
+# Every kernel is compiled with ``error_model="numpy"``: numba then does not test each
+# float division for a zero divisor (the default "python" model does, at the cost of a
+# branch per division, about 20 % of the placement). No division in the kernel can have
+# a zero divisor (rest lengths are > 0; |w| and current lengths are divided by only
+# where they exceed 1e-12 rest; a semi-active node has at least one active spring; a
+# correction is divided by its count only where it is > 0), and the results of the
+# divisions are the same IEEE values either way.
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _limits(mtab, mid, r):
     """§3.3 length limits of a spring of rest length ``r``: (lo, hi, lo - tol, hi + tol)."""
     lo = r * mtab[mid, _CLO]
@@ -246,7 +313,7 @@ def _limits(mtab, mid, r):
     return lo, hi, lo - tol, hi + tol
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _orientation(ux, uy, uz, dx, dy, dz, oma):
     """§3.2 orientation vector ``w = alpha u + (1 - alpha) v`` of an active spring A -> S.
 
@@ -257,7 +324,7 @@ def _orientation(ux, uy, uz, dx, dy, dz, oma):
     return ux - oma * dx, uy - oma * dy, uz - oma * dz
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _deformed_length(wl, r, beta, d_max, lo, hi, capped):
     """§3.3 the new length of a spring whose orientation vector has length ``wl``.
 
@@ -283,17 +350,52 @@ def _deformed_length(wl, r, beta, d_max, lo, hi, capped):
     return ln
 
 
-@njit(cache=True, inline="always")
-def _proposal(rest, disp, s, t, r, mtab, mid, oma, capped):
+@njit(cache=True, error_model="numpy", inline="always")
+def _rotated(ux, uy, uz, rx, ry, rz):
+    """The vector ``u`` turned by the rotation vector ``r`` (axis times angle, radians):
+    Rodrigues' formula; ``u`` itself, bit for bit, when ``r`` is zero."""
+    th = np.sqrt(rx * rx + ry * ry + rz * rz)
+    if th == 0.0:
+        return ux, uy, uz
+    kx = rx / th
+    ky = ry / th
+    kz = rz / th
+    c = np.cos(th)
+    sn = np.sin(th)
+    kd = (kx * ux + ky * uy + kz * uz) * (1.0 - c)
+    return (ux * c + (ky * uz - kz * uy) * sn + kx * kd,
+            uy * c + (kz * ux - kx * uz) * sn + ky * kd,
+            uz * c + (kx * uy - ky * ux) * sn + kz * kd)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _proposal(rest, disp, s, t, r, mtab, mid, oma, capped, turn, rot):
     """§3.2-3.3 the displacement of S proposed by the active spring from A = ``t``: S is
     placed at ``A + L w / |w|`` (along ``u`` where ``|w|`` vanishes); ``oma`` is the
-    spring's ``1 - alpha`` (scaled by the hold in the consistent law)."""
+    spring's ``1 - alpha`` (scaled by the hold in the consistent law). With ``turn`` (a
+    compile-time constant: the consistent law with rotations; ``rot`` the (N, 3) rotation
+    vectors) the rigid vector is the rest vector turned with A: ``w = (1 - oma) R_A u +
+    oma (u - d)``; a zero rotation takes the translation's arithmetic, bit for bit."""
     ux = rest[s, 0] - rest[t, 0]
     uy = rest[s, 1] - rest[t, 1]
     uz = rest[s, 2] - rest[t, 2]
     dtx = disp[t, 0]
     dty = disp[t, 1]
     dtz = disp[t, 2]
+    if turn and (rot[t, 0] != 0.0 or rot[t, 1] != 0.0 or rot[t, 2] != 0.0):
+        qx, qy, qz = _rotated(ux, uy, uz, rot[t, 0], rot[t, 1], rot[t, 2])
+        a = 1.0 - oma
+        wx = a * qx + oma * (ux - dtx)
+        wy = a * qy + oma * (uy - dty)
+        wz = a * qz + oma * (uz - dtz)
+        wl = np.sqrt(wx * wx + wy * wy + wz * wz)
+        lo, hi, _loc, _hic = _limits(mtab, mid, r)
+        ln = _deformed_length(wl, r, mtab[mid, _BETA], mtab[mid, _DMAX], lo, hi, capped)
+        if wl > 1e-12 * r:
+            sc = ln / wl
+            return dtx + (wx * sc - ux), dty + (wy * sc - uy), dtz + (wz * sc - uz)
+        sc = ln / r
+        return dtx + (qx * sc - ux), dty + (qy * sc - uy), dtz + (qz * sc - uz)
     wx, wy, wz = _orientation(ux, uy, uz, dtx, dty, dtz, oma)
     wl = np.sqrt(wx * wx + wy * wy + wz * wz)
     lo, hi, _loc, _hic = _limits(mtab, mid, r)
@@ -305,7 +407,7 @@ def _proposal(rest, disp, s, t, r, mtab, mid, oma, capped):
     return dtx + (ux * sc - ux), dty + (uy * sc - uy), dtz + (uz * sc - uz)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _spring_vector(rest, disp, s, t):
     """The current vector t -> s of a spring, ``u + (d_s - d_t)``, and the rest vector ``u``."""
     ux = rest[s, 0] - rest[t, 0]
@@ -317,7 +419,7 @@ def _spring_vector(rest, disp, s, t):
     return ex, ey, ez, ux, uy, uz
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _violates(ex, ey, ez, r, mtab, mid):
     """§3.3 limit check: is the spring vector ``e`` outside ``[rest (1 - c_max), rest
     (1 + s_max)]`` (with the tolerance)? Squared tests: no square root when it is not."""
@@ -326,7 +428,7 @@ def _violates(ex, ey, ez, r, mtab, mid):
     return l2 > hic * hic or l2 < loc * loc
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _limit_correction(ex, ey, ez, ux, uy, uz, r, mtab, mid, share):
     """§3.3 limit correction of a spring: the move of its end S that brings the spring back
     to the nearest limit along its current direction, times ``share`` (1/2 when both ends
@@ -348,7 +450,7 @@ def _limit_correction(ex, ey, ez, ux, uy, uz, r, mtab, mid, share):
     return True, f * ux, f * uy, f * uz
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _lengths(pos, springs):
     m = springs.shape[0]
     out = np.empty(m)
@@ -362,24 +464,21 @@ def _lengths(pos, springs):
     return out
 
 
-@njit(cache=True)
-def _start(node_rank, driven, targets, constrained, rest, level, disp, placed, stamp, queue):
+@njit(cache=True, error_model="numpy")
+def _start(node_rank, driven, targets, constrained, rest, level, disp, queue):
     """Check the boundary condition (user numbering) and set up wavefront 0.
 
     Returns (code, item, K): code < 0 is an input error at item ``item`` (see _ERRORS);
-    else wavefront 0 (the driven nodes at their targets, in memory order) fills
-    ``queue[:K]``.
+    else wavefront 0 (the driven nodes at their targets, in memory order: a wavefront
+    then touches nearby memory) fills ``queue[:K]``.
     """
-    for i in range(rest.shape[0]):
-        level[i] = -1
+    n = rest.shape[0]
+    for i in range(n):
+        level[i] = PASSIVE
         disp[i, 0] = 0.0
         disp[i, 1] = 0.0
         disp[i, 2] = 0.0
-        placed[i] = -1
-        stamp[i] = 0
-    n = rest.shape[0]
     nd = driven.shape[0]
-    di = np.empty(nd, dtype=np.int64)
     for i in range(nd):
         if driven[i] < 0 or driven[i] >= n:
             return -1, i, 0
@@ -387,56 +486,90 @@ def _start(node_rank, driven, targets, constrained, rest, level, disp, placed, s
         if level[d] == 0:
             return -2, i, 0
         level[d] = 0
-        di[i] = d
         for c in range(3):
             x = targets[i, c]
             if not (x - x == 0.0):
                 return -3, i, 0
+            disp[d, c] = x - rest[d, c]
     for i in range(constrained.shape[0]):
         if constrained[i] < 0 or constrained[i] >= n:
             return -4, i, 0
         c = node_rank[constrained[i]]
         if level[c] == 0:
             return -5, i, 0
-        level[c] = -2
-    order = np.argsort(di, kind="mergesort")  # memory order: a wavefront touches nearby memory
-    for q in range(nd):
-        i = order[q]
-        d = di[i]
-        for c in range(3):
-            disp[d, c] = targets[i, c] - rest[d, c]
-        queue[q] = d
+        level[c] = CONSTRAINED
+    if 16 * nd >= n:  # many driven nodes: a scan of the levels is cheaper than a sort
+        q = 0
+        for i in range(n):
+            if level[i] == 0:
+                queue[q] = i
+                q += 1
+    else:
+        di = np.empty(nd, dtype=np.int64)
+        for i in range(nd):
+            di[i] = node_rank[driven[i]]
+        di.sort()
+        for q in range(nd):
+            queue[q] = di[q]
     return 0, 0, nd
 
 
-@njit(cache=True, inline="always")
-def _move(disp, s):
-    """|d_s|, the length of node s's displacement."""
-    return np.sqrt(disp[s, 0] ** 2 + disp[s, 1] ** 2 + disp[s, 2] ** 2)
+@njit(cache=True, error_model="numpy", inline="always")
+def _moves(disp, s, cx, cy, cz):
+    """(|d_s|, |d_s - c|): node s's move, and its distance from the reference move ``c``."""
+    dx = disp[s, 0]
+    dy = disp[s, 1]
+    dz = disp[s, 2]
+    ex = dx - cx
+    ey = dy - cy
+    ez = dz - cz
+    return np.sqrt(dx * dx + dy * dy + dz * dz), np.sqrt(ex * ex + ey * ey + ez * ez)
 
 
-@njit(cache=True)
-def _largest_move(queue, a, b, disp):
-    """The largest displacement among the nodes ``queue[a:b]``."""
-    out = 0.0
+@njit(cache=True, error_model="numpy")
+def _wavefront_moves(queue, a, b, disp):
+    """Moves of the wavefront ``queue[a:b]`` for the skip test of the limit check: the
+    reference move ``c`` (the centre of the box around their displacements), the largest
+    ``|d|`` and the largest ``|d - c|``, as (r0, cx, cy, cz, rc)."""
+    if b <= a:
+        return 0.0, 0.0, 0.0, 0.0, 0.0
+    s = queue[a]
+    lox = hix = disp[s, 0]
+    loy = hiy = disp[s, 1]
+    loz = hiz = disp[s, 2]
+    for qi in range(a + 1, b):
+        s = queue[qi]
+        lox = min(lox, disp[s, 0])
+        hix = max(hix, disp[s, 0])
+        loy = min(loy, disp[s, 1])
+        hiy = max(hiy, disp[s, 1])
+        loz = min(loz, disp[s, 2])
+        hiz = max(hiz, disp[s, 2])
+    cx = 0.5 * (lox + hix)
+    cy = 0.5 * (loy + hiy)
+    cz = 0.5 * (loz + hiz)
+    r0 = 0.0
+    rc = 0.0
     for qi in range(a, b):
-        out = max(out, _move(disp, queue[qi]))
-    return out
+        m0, mc = _moves(disp, queue[qi], cx, cy, cz)
+        r0 = max(r0, m0)
+        rc = max(rc, mc)
+    return r0, cx, cy, cz, rc
 
 
-@njit(cache=True, inline="always")
-def _discover(s, lev, indptr, nbr, level, queue, qn):
-    """§3.1 the passive neighbours of ``s`` become semi-active (level ``lev``)."""
+@njit(cache=True, error_model="numpy", inline="always")
+def _discover(s, indptr, nbr, level, queue, qn):
+    """§3.1 the passive neighbours of ``s`` become semi-active (WAITING)."""
     for h in range(indptr[s], indptr[s + 1]):
         t = nbr[h]
-        if level[t] == -1:
-            level[t] = lev
+        if level[t] == PASSIVE:
+            level[t] = WAITING
             queue[qn] = t
             qn += 1
     return qn
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _hold_distances(constrained, node_rank, indptr, nbr, hrest, hold, hop, queue):
     """The consistent law's hold: for every node, its distance (mm, along the springs) to
     the nearest constrained node, by a wavefront from the constrained nodes (inf where
@@ -470,20 +603,27 @@ def _hold_distances(constrained, node_rank, indptr, nbr, hrest, hold, hop, queue
                     hold[t] = x
 
 
-@njit(cache=True, inline="always")
-def _place(s, k, anchor, law, hold, rest, indptr, nbr, hrest, hmat, mtab, level, disp, queue,
-           qn):
+@njit(cache=True, error_model="numpy", inline="always")
+def _place(s, k, anchor, consistent, turn, hold, rest, indptr, nbr, hrest, hmat, mtab, level, disp,
+           queue, qn, rot):
     """One semi-active node S of wavefront ``k + 1``: §3.1 discovery of its passive
     neighbours (wavefront ``k + 2``); §3.2-3.3 one proposal per active spring (and a
-    "stay at rest" proposal per anchoring constrained neighbour); S takes their mean.
-    In the consistent law (``law == 1``) a spring's ``1 - alpha`` is scaled by
-    ``min(1, rest / hold[S])``, its deformation capped at ``|dr|``, and the mean weighted
-    by ``1 / rest``."""
+    "stay at rest" proposal per anchoring constrained neighbour); S takes their mean and
+    its level. In the consistent law (``consistent``) a spring's ``1 - alpha`` is scaled
+    by ``min(1, rest / hold[S])``, its deformation capped at ``|dr|``, and the mean
+    weighted by ``1 / rest``; with rotations (``turn``, a compile-time constant) S turns
+    by the same weighted mean of its drivers' rotations ``rot``, each times the spring's
+    ``alpha`` (the anchors' rotation is zero). Returns (queue length, whether S has a
+    constrained neighbour)."""
     ax = 0.0
     ay = 0.0
     az = 0.0
+    bx = 0.0
+    by = 0.0
+    bz = 0.0
     cnt = 0
     wsum = 0.0
+    held = False
     for h in range(indptr[s], indptr[s + 1]):
         t = nbr[h]
         lt = level[t]
@@ -491,53 +631,68 @@ def _place(s, k, anchor, law, hold, rest, indptr, nbr, hrest, hmat, mtab, level,
             r = hrest[h]
             mid = hmat[h]
             oma = mtab[mid, _OMA]
-            if law == 1:  # rigidity per unit length: 1 - alpha scaled by rest / hold
+            if consistent:  # rigidity per unit length: 1 - alpha scaled by rest / hold
                 oma *= min(1.0, r / hold[s])
-            px, py, pz = _proposal(rest, disp, s, t, r, mtab, mid, oma, law == 1)
-            if law == 1:  # stiffness-weighted mean: a spring of rest length r weighs 1 / r
+            px, py, pz = _proposal(rest, disp, s, t, r, mtab, mid, oma, consistent, turn, rot)
+            if consistent:  # stiffness-weighted mean: a spring of rest length r weighs 1 / r
                 wt = 1.0 / r
                 ax += wt * px
                 ay += wt * py
                 az += wt * pz
                 wsum += wt
+                if turn:
+                    f = wt * (1.0 - oma)
+                    bx += f * rot[t, 0]
+                    by += f * rot[t, 1]
+                    bz += f * rot[t, 2]
             else:
                 ax += px
                 ay += py
                 az += pz
             cnt += 1
-        elif lt == -1:
-            level[t] = k + 2
+        elif lt == PASSIVE:
+            level[t] = WAITING
             queue[qn] = t
             qn += 1
-        elif lt == -2 and anchor:
-            cnt += 1
-            wsum += 1.0 / hrest[h]
-    if law == 1:
+        elif lt == CONSTRAINED:
+            held = True
+            if anchor:
+                cnt += 1
+                wsum += 1.0 / hrest[h]
+    if consistent:
         disp[s, 0] = ax / wsum
         disp[s, 1] = ay / wsum
         disp[s, 2] = az / wsum
+        if turn:
+            rot[s, 0] = bx / wsum
+            rot[s, 1] = by / wsum
+            rot[s, 2] = bz / wsum
     else:
         disp[s, 0] = ax / cnt
         disp[s, 1] = ay / cnt
         disp[s, 2] = az / cnt
-    return qn
+    level[s] = k + 1
+    return qn, held
 
 
-@njit(cache=True, inline="always")
-def _flag(s, k, rest, indptr, nbr, hrest, hmat, mtab, level, disp, placed, stamp, stamp_id,
-          chk, nchk):
+@njit(cache=True, error_model="numpy", inline="always")
+def _placed(lt, k):
+    """Whether a node of level ``lt`` is placed during step ``k``: active, done, placed
+    semi-active (level ``k + 1``) or constrained (never moves)."""
+    return lt >= 0 or lt == CONSTRAINED
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _flag(s, k, rest, indptr, nbr, hrest, hmat, mtab, level, disp, stamp, stamp_id, chk, nchk):
     """§3.3 first limit check, folded into the placement: each spring of the newly placed S
-    whose far end is placed too (active, done, constrained, or semi-active and placed
-    earlier in this step) is checked once; both ends of a violating spring that the
-    correction may move are put on the check list ``chk``."""
+    whose far end is placed too (active, constrained, or semi-active and placed earlier in
+    this step) is checked once; both ends of a violating spring that the correction may
+    move are put on the check list ``chk``."""
     kk = k + 1
     for h in range(indptr[s], indptr[s + 1]):
         t = nbr[h]
         lt = level[t]
-        if lt == kk:
-            if placed[t] != kk:
-                continue
-        elif not (lt == -2 or (lt >= 0 and lt <= k)):
+        if not _placed(lt, k):
             continue
         ex, ey, ez, _ux, _uy, _uz = _spring_vector(rest, disp, s, t)
         if _violates(ex, ey, ez, hrest[h], mtab, hmat[h]):
@@ -552,7 +707,7 @@ def _flag(s, k, rest, indptr, nbr, hrest, hmat, mtab, level, disp, placed, stamp
     return nchk
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _node_correction(s, k, rest, indptr, nbr, hrest, hmat, mtab, level, disp):
     """§3.3 the correction of one semi-active node S: the mean of the limit corrections of
     its violating springs (semi-active: S moves half; into a placed node: all of it)."""
@@ -566,7 +721,7 @@ def _node_correction(s, k, rest, indptr, nbr, hrest, hmat, mtab, level, disp):
         lt = level[t]
         if lt == kk:
             share = 0.5
-        elif lt == -2 or (lt >= 0 and lt <= k):
+        elif _placed(lt, k):
             share = 1.0
         else:
             continue
@@ -580,7 +735,7 @@ def _node_correction(s, k, rest, indptr, nbr, hrest, hmat, mtab, level, disp):
     return cx, cy, cz, nv
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _correct(k, nchk, max_sweeps, rest, indptr, nbr, hrest, hmat, mtab, level, disp,
              corr, chk, moved, stamp, stamp_id):
     """§3.3 Jacobi correction sweeps over wavefront ``k + 1``, starting from the nodes in
@@ -624,30 +779,48 @@ def _correct(k, nchk, max_sweeps, rest, indptr, nbr, hrest, hmat, mtab, level, d
     return sweeps, stamp_id
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy", inline="always")
 def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven, targets,
-               constrained, max_sweeps, anchor, law, level, disp, queue, corr, chk, moved, stamp,
-               placed, hold, hop, pos_e, level_e):
+               constrained, max_sweeps, anchor, law, have_hold, level, disp, queue, corr, chk,
+               moved, stamp, clock, hold, hop, pos_e, level_e, rot_in, rot):
     """One MSC solve (paper §3) from the rest state; see the module docstring.
 
     Inputs in the user's numbering (driven, targets, constrained, rest_e); the lattice in
-    the internal one. Writes ``disp``/``level`` (internal) and ``pos_e``/``level_e`` (user).
+    the internal one. Writes ``disp``/``level`` (internal) and ``pos_e``/``level_e`` (user);
+    in the consistent law also ``hold`` unless ``have_hold`` (it holds the distances for
+    these constrained nodes already). ``stamp`` marks list membership with ids drawn from
+    ``clock[0]``, which only grows, so ``stamp`` is never reset.
     Returns (code, a, b): code < 0 is an input error at item a; code == 0 is success with
-    a = wavefront steps, b = correction sweeps run.
+    a = wavefront steps, b = correction sweeps run. ``law`` is a compile-time constant:
+    0 the paper's law, 1 the consistent law, 2 (``_TURNING``) the consistent law with
+    rule 4 (``rot_in`` the (K, 3) rotation vectors of the driven nodes, ``rot`` an (N, 3)
+    workspace; other laws never read them). The kernel is compiled once per code
+    (:func:`_propagate_paper`, :func:`_propagate_consistent`, :func:`_propagate_turning`),
+    so the paper's law pays nothing for the consistent law's rules, a translation
+    nothing for rule 4, and none for a branch between them. (At most 30 parameters: a
+    longer call is compiled by CPython as ``f(*args)``, which numba cannot inline.)
     """
-    code, item, qn = _start(node_rank, driven, targets, constrained, rest, level, disp,
-                            placed, stamp, queue)
+    consistent = law >= 1
+    turn = law == _TURNING
+    code, item, qn = _start(node_rank, driven, targets, constrained, rest, level, disp, queue)
     if code < 0:
         return code, item, 0
-    if law == 1:  # the consistent law: each node's distance to the fixed nodes
+    if turn:  # rule 4: the driven nodes' rotations (a placed node's is written by _place
+        # before any spring reads it, so nothing else needs a reset)
+        for i in range(driven.shape[0]):
+            d = node_rank[driven[i]]
+            for c in range(3):
+                rot[d, c] = rot_in[i, c]
+    if consistent and not have_hold:  # the consistent law: each node's distance to the fixed nodes
         _hold_distances(constrained, node_rank, indptr, nbr, hrest, hold, hop, chk)
     end = qn  # §3.1 wavefront 0: the driven nodes (active); their neighbours: semi-active
     for qi in range(end):
-        qn = _discover(queue[qi], 1, indptr, nbr, level, queue, qn)
+        qn = _discover(queue[qi], indptr, nbr, level, queue, qn)
     k = 0
     sweeps = 0
-    stamp_id = 0
-    reach = _largest_move(queue, 0, end, disp)
+    stamp_id = clock[0]
+    r0, cx, cy, cz, rc = _wavefront_moves(queue, 0, end, disp)
+    rcc = np.sqrt(cx * cx + cy * cy + cz * cz)  # |c|: how far a constrained node is from c
     while qn > end:  # queue[end:nxt]: wavefront k + 1, the semi-active nodes
         nxt = qn
         stamp_id += 1
@@ -655,25 +828,28 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
         for qi in range(end, nxt):
             s = queue[qi]
             # §3.1 discovery of wavefront k + 2; §3.2-3.3 proposals; S takes their mean
-            qn = _place(s, k, anchor, law, hold, rest, indptr, nbr, hrest, hmat, mtab, level, disp,
-                        queue, qn)
-            placed[s] = k + 1
+            qn, held = _place(s, k, anchor, consistent, turn, hold, rest, indptr, nbr, hrest,
+                              hmat, mtab, level, disp, queue, qn, rot)
             # §3.3 limit check of S's springs whose far end is placed, skipped where it
-            # cannot fail: lengths stay within rest +- (|d_S| + reach), reach = the largest
-            # move of the active and the placed semi-active nodes (module notes, "Speed")
-            ds = _move(disp, s)
-            if ds + reach > gap[s]:
-                nchk = _flag(s, k, rest, indptr, nbr, hrest, hmat, mtab, level, disp, placed,
-                             stamp, stamp_id, chk, nchk)
-            reach = max(reach, ds)
+            # cannot fail (module notes, "Speed"): a spring S-T changes its length by at
+            # most |d_S - d_T| <= |d_S| + r0 and <= |d_S - c| + rc (+ |c| for a constrained T)
+            m0, mc = _moves(disp, s, cx, cy, cz)
+            bound = min(m0 + r0, mc + (max(rc, rcc) if held else rc))
+            if bound > gap[s]:
+                nchk = _flag(s, k, rest, indptr, nbr, hrest, hmat, mtab, level, disp, stamp,
+                             stamp_id, chk, nchk)
+            r0 = max(r0, m0)
+            rc = max(rc, mc)
         if nchk > 0 and max_sweeps > 0:
             # §3.3 springs outside their limits are corrected (Jacobi sweeps)
             nsw, stamp_id = _correct(k, nchk, max_sweeps, rest, indptr, nbr, hrest, hmat, mtab,
                                      level, disp, corr, chk, moved, stamp, stamp_id)
             sweeps += nsw
-        reach = _largest_move(queue, end, nxt, disp)
+        r0, cx, cy, cz, rc = _wavefront_moves(queue, end, nxt, disp)
+        rcc = np.sqrt(cx * cx + cy * cy + cz * cz)
         end = nxt  # §3.1 the semi-active nodes become active, the active ones done
         k += 1
+    clock[0] = stamp_id
     for i in range(rest_e.shape[0]):  # back to the user's numbering
         ii = node_rank[i]
         level_e[i] = level[ii]
@@ -682,7 +858,47 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
     return 0, k, sweeps
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def _propagate_paper(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
+                     targets, constrained, max_sweeps, anchor, have_hold, level, disp, queue,
+                     corr, chk, moved, stamp, clock, hold, hop, pos_e, level_e):
+    """:func:`_propagate` with the paper's law (``law == 0``; rotations do not apply, so
+    ``rot_in``/``rot`` get placeholders that the compiled code never reads)."""
+    return _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
+                      targets, constrained, max_sweeps, anchor, 0, have_hold, level, disp,
+                      queue, corr, chk, moved, stamp, clock, hold, hop, pos_e, level_e, targets,
+                      disp)
+
+
+@njit(cache=True, error_model="numpy")
+def _propagate_consistent(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
+                          targets, constrained, max_sweeps, anchor, have_hold, level, disp,
+                          queue, corr, chk, moved, stamp, clock, hold, hop, pos_e, level_e):
+    """:func:`_propagate` with the consistent law (``law == 1``), translations only (no
+    rotations: ``rot_in``/``rot`` get placeholders that the compiled code never reads)."""
+    return _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
+                      targets, constrained, max_sweeps, anchor, 1, have_hold, level, disp,
+                      queue, corr, chk, moved, stamp, clock, hold, hop, pos_e, level_e, targets,
+                      disp)
+
+
+@njit(cache=True, error_model="numpy")
+def _propagate_turning(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
+                       targets, constrained, max_sweeps, anchor, have_hold, level, disp, queue,
+                       corr, chk, moved, stamp, clock, hold, hop, pos_e, level_e, rot_in, rot):
+    """:func:`_propagate` with the consistent law and rule 4 (``_TURNING``): ``rot_in`` the
+    (K, 3) rotation vectors of the driven nodes, ``rot`` an (N, 3) workspace."""
+    return _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
+                      targets, constrained, max_sweeps, anchor, _TURNING, have_hold, level, disp,
+                      queue, corr, chk, moved, stamp, clock, hold, hop, pos_e, level_e, rot_in,
+                      rot)
+
+
+#: The kernel of each law, indexed like :data:`LAWS` (translations only).
+_KERNELS = (_propagate_paper, _propagate_consistent)
+
+
+@njit(cache=True, error_model="numpy")
 def _strain(pos_e, springs_e, srest_e, smat_e, mtab, strain_e, bad):
     """Strain of every spring (user numbering) and its limit check (bad = 1); returns the
     number of springs outside their limits."""
@@ -705,7 +921,7 @@ def _strain(pos_e, springs_e, srest_e, smat_e, mtab, strain_e, bad):
     return nbad
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _gather(disp_i, node_rank, out):
     """``out[i] = disp_i[node_rank[i]]``: internal -> user numbering."""
     for i in range(out.shape[0]):
@@ -803,7 +1019,8 @@ class Lattice:
         mtab, mid = _material_table(**new)
         hmat = np.ascontiguousarray(mid[self.hsp], dtype=np.int32)
         return replace(self, **new, _mtab=mtab, _smat_e=mid.astype(np.int32), _hmat=hmat,
-                       _gap=_node_gap(self.indptr, self._hrest, hmat, mtab), _scratch={})
+                       _gap=_node_gap(self.indptr, self.nbr, self._pos, self._hrest, hmat, mtab),
+                       _scratch={})
 
 
 class MSCResult:
@@ -1087,22 +1304,25 @@ def make_lattice(positions: np.ndarray, springs: np.ndarray, *, rest: np.ndarray
         _pos=ip, _node_order=node_order, _node_rank=node_rank,
         _hrest=hrest,
         _mtab=mtab, _smat_e=mid.astype(np.int32),
-        _hmat=hmat, _gap=_node_gap(indptr, hrest, hmat, mtab),
+        _hmat=hmat, _gap=_node_gap(indptr, far[order], ip, hrest, hmat, mtab),
     )
 
 
-def _node_gap(indptr: np.ndarray, hrest: np.ndarray, hmat: np.ndarray,
-              mtab: np.ndarray) -> np.ndarray:
-    """(N,) for each node the least distance (mm) from rest length to a length limit among
-    its springs, slightly shrunk: a node that moves by less than this relative to all its
-    neighbours together cannot put any of its springs outside their limits (the kernel
-    then skips its limit check; see :func:`_propagate`)."""
+def _node_gap(indptr: np.ndarray, nbr: np.ndarray, pos: np.ndarray, hrest: np.ndarray,
+              hmat: np.ndarray, mtab: np.ndarray) -> np.ndarray:
+    """(N,) for each node the least distance (mm) from a spring's length in the rest
+    positions ``pos`` (internal order) to its length limits among its springs, slightly
+    shrunk: a node that moves by less than this relative to all its neighbours together
+    cannot put any of its springs outside their limits (the kernel then skips its limit
+    check; see :func:`_propagate`). Negative where a spring is outside its limits at rest
+    (given rest lengths far from the geometric ones): that node is always checked."""
+    n = indptr.shape[0] - 1
+    owner = np.repeat(np.arange(n), np.diff(indptr))
+    ln = np.sqrt(((pos[nbr] - pos[owner]) ** 2).sum(axis=1))
     lo = hrest * mtab[hmat, _CLO]
     hi = hrest * mtab[hmat, _SHI]
-    g = np.minimum(hi - hrest, hrest - lo) * (1.0 - 1e-6)
-    n = indptr.shape[0] - 1
+    g = np.minimum(hi - ln, ln - lo) * (1.0 - 1e-6)
     out = np.full(n, np.inf)
-    owner = np.repeat(np.arange(n), np.diff(indptr))
     np.minimum.at(out, owner, g)
     return out
 
@@ -1160,15 +1380,16 @@ def _workspace(lattice: Lattice) -> tuple:
     """The kernel's scratch arrays (internal numbering), cached on the lattice.
 
     A solve takes them (so a concurrent solve of the same lattice allocates its own) and
-    gives them back with :func:`_release`; no result refers to them.
+    gives them back with :func:`_release`; no result refers to them. ``stamp`` and
+    ``clock`` keep their contents from solve to solve (see :func:`_propagate`).
     """
     ws = lattice._scratch.pop("ws", None)
     if ws is None:
         n = lattice.n_nodes
         itype = lattice.nbr.dtype
-        ws = (np.empty(n, dtype=np.int32), np.empty(n, dtype=np.int64), np.empty((n, 3)),
-              np.empty(n, dtype=itype), np.empty(n, dtype=itype), np.empty(n, dtype=np.int64),
-              np.empty(n, dtype=np.int32), np.empty(n), np.empty(n, dtype=np.int32))
+        ws = (np.empty(n, dtype=np.int32), np.empty(n, dtype=itype), np.empty((n, 3)),
+              np.empty(n, dtype=itype), np.empty(n, dtype=itype), np.zeros(n, dtype=np.int64),
+              np.zeros(1, dtype=np.int64), np.empty(n, dtype=np.int32))
     return ws
 
 
@@ -1176,22 +1397,52 @@ def _release(lattice: Lattice, ws: tuple) -> None:
     lattice._scratch["ws"] = ws
 
 
+def _hold_for(lattice: Lattice, constrained: np.ndarray) -> tuple[np.ndarray, bool]:
+    """The consistent law's hold distances for this constrained set: (array, ready).
+
+    They depend only on the lattice and the constrained nodes, so the last set's are kept
+    on the lattice (an interactive drag, the frames of :func:`animate` and repeated plans
+    on one model keep their constrained nodes); ``ready`` is False for a new set, whose
+    array the kernel fills and :func:`_keep_hold` then keeps.
+    """
+    kept = lattice._scratch.get("hold")
+    if kept is not None and kept[0] == constrained.tobytes():
+        return kept[1], True
+    return np.empty(lattice.n_nodes), False
+
+
+def _keep_hold(lattice: Lattice, constrained: np.ndarray, hold: np.ndarray) -> None:
+    lattice._scratch["hold"] = (constrained.tobytes(), hold)
+
+
 def _run(lattice: Lattice, d, t, c, sweeps: int, anchor: bool, law: int, disp, pos,
-         level) -> tuple[int, int]:
+         level, rot_in=None) -> tuple[int, int]:
     """One kernel run: ``disp`` (internal numbering), ``pos`` and ``level`` (user's) are
-    written; returns (steps, sweeps)."""
+    written; returns (steps, sweeps). ``rot_in``: (K, 3) rotation vectors of the driven
+    nodes, or None; only the consistent law reads them (rule 4, its own compiled kernel),
+    so a translation runs the same kernel as before."""
+    if law == 1:
+        hold, ready = _hold_for(lattice, c)
+    else:
+        hold, ready = lattice._scratch.setdefault("no_hold", np.zeros(0)), True
     ws = _workspace(lattice)
     try:
-        lev_i, queue, corr, chk, moved, stamp, placed, hold, hop = ws
-        code, a, b = _propagate(lattice._pos, lattice.indptr, lattice.nbr, lattice._hrest,
-                                lattice._hmat, lattice._mtab, lattice._gap, lattice._node_rank,
-                                lattice.positions, d, t, c, sweeps, anchor, law, lev_i, disp,
-                                queue, corr, chk, moved, stamp, placed, hold, hop, pos, level)
+        lev_i, queue, corr, chk, moved, stamp, clock, hop = ws
+        args = (lattice._pos, lattice.indptr, lattice.nbr, lattice._hrest, lattice._hmat,
+                lattice._mtab, lattice._gap, lattice._node_rank, lattice.positions, d, t, c,
+                sweeps, anchor, ready, lev_i, disp, queue, corr, chk, moved, stamp, clock, hold,
+                hop, pos, level)
+        if rot_in is not None and law == 1:
+            code, a, b = _propagate_turning(*args, rot_in, np.empty((lattice.n_nodes, 3)))
+        else:
+            code, a, b = _KERNELS[law](*args)
     finally:
         _release(lattice, ws)
     if code < 0:
         arr = c if code in (-4, -5) else d
         raise SolverError(_ERRORS[code].format(i=a, v=int(arr[a]), n1=lattice.n_nodes - 1))
+    if not ready:
+        _keep_hold(lattice, c, hold)
     return a, b
 
 
@@ -1213,8 +1464,21 @@ def _check_sweeps(sweeps: int) -> int:
     return int(sweeps)
 
 
+def _rotations(rotations, k: int, name: str = "rotations"):
+    """(K, 3) float64 rotation vectors, checked, or None."""
+    if rotations is None:
+        return None
+    r = _floats(rotations, name)
+    if r.shape != (k, 3):
+        raise SolverError(f"{name} must have shape ({k}, 3), got {r.shape}")
+    if not np.isfinite(r).all():
+        raise SolverError(f"{name} must be finite")
+    return np.ascontiguousarray(r)
+
+
 def solve(lattice: Lattice, driven, targets, constrained=(), *,
-          sweeps: int = DEFAULT_SWEEPS, anchor: bool = True, law: str = DEFAULT_LAW) -> MSCResult:
+          sweeps: int = DEFAULT_SWEEPS, anchor: bool = True, law: str = DEFAULT_LAW,
+          rotations=None) -> MSCResult:
     """Solve the lattice from its rest state with the ``driven`` nodes moved to ``targets``.
 
     Parameters
@@ -1238,6 +1502,11 @@ def solve(lattice: Lattice, driven, targets, constrained=(), *,
         The propagation law (module notes): ``"consistent"`` (the default: no overshoot,
         rigidity per unit of distance to the fixed nodes, stiffness-weighted mean) or
         ``"paper"`` (the paper's literal rule).
+    rotations : (K, 3) array of float, optional
+        The rotation of the body each driven node moves with, as a rotation vector (unit
+        axis times angle, radians; e.g. the bone segment's rotation). The consistent law
+        then turns the rigid vector with it (module notes, rule 4); the paper's law
+        ignores it. None (the default) is the translation-only rigid vector.
 
     Returns
     -------
@@ -1276,18 +1545,19 @@ def solve(lattice: Lattice, driven, targets, constrained=(), *,
     """
     d, c = _boundary(driven, constrained)
     t = _targets(targets, (d.shape[0], 3))
+    rot = _rotations(rotations, d.shape[0])
     sweeps = _check_sweeps(sweeps)
     n = lattice.n_nodes
     disp = np.empty((n, 3))
     pos = np.empty((n, 3))
     level = np.empty(n, dtype=np.int32)
-    steps, nsw = _run(lattice, d, t, c, sweeps, bool(anchor), _law(law), disp, pos, level)
+    steps, nsw = _run(lattice, d, t, c, sweeps, bool(anchor), _law(law), disp, pos, level, rot)
     return MSCResult(lattice, pos, level, disp, steps, nsw)
 
 
 def animate(lattice: Lattice, driven, target_frames, constrained=(), *,
             sweeps: int = DEFAULT_SWEEPS, anchor: bool = True,
-            law: str = DEFAULT_LAW) -> np.ndarray:
+            law: str = DEFAULT_LAW, rotation_frames=None) -> np.ndarray:
     """Solve one frame per driver pose (each frame from the rest state).
 
     Parameters
@@ -1302,6 +1572,8 @@ def animate(lattice: Lattice, driven, target_frames, constrained=(), *,
         Node indices that never move.
     sweeps, anchor, law
         As for :func:`solve`.
+    rotation_frames : (F, K, 3) array of float, optional
+        The driven nodes' rotation vectors per frame (``rotations`` of :func:`solve`).
 
     Returns
     -------
@@ -1325,13 +1597,19 @@ def animate(lattice: Lattice, driven, target_frames, constrained=(), *,
         raise SolverError(f"target_frames[{f}] is not finite")
     sweeps = _check_sweeps(sweeps)
     code = _law(law)
+    rf = None
+    if rotation_frames is not None:
+        rf = _floats(rotation_frames, "rotation_frames")
+        if rf.shape != tf.shape:
+            raise SolverError(f"rotation_frames must have shape {tf.shape}, got {rf.shape}")
     n = lattice.n_nodes
     out = np.empty((tf.shape[0], n, 3))
     disp = np.empty((n, 3))
     level = np.empty(n, dtype=np.int32)
     for f in range(tf.shape[0]):  # a loop over frames, not nodes
+        rot = None if rf is None else _rotations(rf[f], d.shape[0], "rotation_frames")
         _run(lattice, d, np.ascontiguousarray(tf[f]), c, sweeps, bool(anchor), code, disp, out[f],
-             level)
+             level, rot)
     return out
 
 
@@ -1349,5 +1627,9 @@ def warmup() -> float:
     t0 = time.perf_counter()
     pos = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0]])
     lat = make_lattice(pos, np.array([[0, 1], [1, 2], [2, 0]]))
-    solve(lat, np.array([0]), np.array([[0.1, 0.0, 0.0]]), np.array([2]))
+    for law in LAWS:  # one compiled kernel per law
+        solve(lat, np.array([0]), np.array([[0.1, 0.0, 0.0]]), np.array([2]), law=law)
+    # and the consistent law's kernel with rule 4 (rotating drivers)
+    solve(lat, np.array([0]), np.array([[0.1, 0.0, 0.0]]), np.array([2]),
+          rotations=np.array([[0.0, 0.0, 0.1]]))
     return time.perf_counter() - t0
