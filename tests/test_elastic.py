@@ -268,6 +268,32 @@ def test_lip_crack_rule_on_the_phantom(phantom_model):
     np.testing.assert_array_equal(mesh.nodes[n:], phantom_model.nodes[ghost_of])
 
 
+def test_lip_crack_follows_the_msc_split(vhf_model):
+    """The elastic crack runs along the edges MSC's springs were cut at (the model's mouth,
+    commissure to commissure): each cut region edge is one spring per tissue layer, and a
+    prism spans the slit exactly when its outer triangle has such an edge."""
+    from craniosim.geometry import unique_edges
+    from craniosim.tissue import Mouth, SPRING_EDGE, lip_split
+
+    m = vhf_model
+    v = m.n_region
+    e = unique_edges(m.region_faces)
+    mouth = Mouth.from_dict(m.info["mouth"])
+    assert mouth.found
+    cut = lip_split(m.nodes[:v], e, np.full(e.shape[0], SPRING_EDGE), m.landmarks, v, mouth=mouth)
+    assert m.info["lip_split_springs"] == (m.n_node_layers - 1) * int(cut.sum()) > 0
+    keys = set((np.sort(e[cut], axis=1) @ np.array([v, 1])).tolist())
+    rv = m.prisms[:, :3] % v
+    span = np.zeros(m.prisms.shape[0], bool)
+    for i, j in ((0, 1), (1, 2), (0, 2)):
+        span |= np.isin(np.minimum(rv[:, i], rv[:, j]) * v + np.maximum(rv[:, i], rv[:, j]), list(keys))
+    _, _, info = lip_crack(m)
+    assert info["lip_crack_prisms"] == int(span.sum())
+    # the crack reaches the corners: spanning prisms within 8 mm (one edge) of each commissure
+    xs = m.nodes[:v][rv[span], 0]
+    assert xs.min() <= mouth.right[0] + 8.0 and xs.max() >= mouth.left[0] - 8.0
+
+
 def test_lips_part_when_the_mouth_opens(phantom_model, phantom_engine):
     """Mouth opening 15°: with the slit cracked the lower lip leaves the upper one
     (FEM and elastic agree); welded lips drag each other and the gap barely grows."""

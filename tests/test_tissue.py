@@ -511,14 +511,20 @@ def test_lip_split_cuts_only_springs_across_the_mouth(phantom_model):
     assert cut > 0
     p = m.nodes[: m.n_region]
     v = m.n_region
+    mouth = T.Mouth.from_dict(m.info["mouth"])
+    assert mouth.found
     # no remaining edge spring crosses the lip level inside the mouth
-    mask = T.lip_split(p, m.springs, m.spring_kind, lm, v)
+    mask = T.lip_split(p, m.springs, m.spring_kind, lm, v, mouth=mouth)
     assert not mask.any()
-    # every cut spring joins a vertex above the lip level to one below, near the midline
+    # every cut spring joins a vertex above the lip level to one below, the skin edge
+    # crossing the lip level between the commissures (one cut per tissue layer's edge)
     e = unique_edges(m.region_faces)
-    crossing = (p[e[:, 0], 2] > lm.lip_z) != (p[e[:, 1], 2] > lm.lip_z)
-    near = (np.abs(p[e, 0] - lm.midline_x).max(axis=1) <= 22.0) & (np.abs(p[e, 2] - lm.lip_z).max(axis=1) <= 6.0)
-    assert cut <= 2 * int((crossing & near).sum())
+    a, b = p[e[:, 0]], p[e[:, 1]]
+    crossing = (a[:, 2] > lm.lip_z) != (b[:, 2] > lm.lip_z)
+    t = (lm.lip_z - a[:, 2]) / np.where(crossing, b[:, 2] - a[:, 2], 1.0)
+    xc = a[:, 0] + t * (b[:, 0] - a[:, 0])
+    between = crossing & (xc >= mouth.right[0]) & (xc <= mouth.left[0])
+    assert cut == (m.n_node_layers - 1) * int(between.sum())
     from craniosim.surface import Surfaces
 
     whole = T.build_tissue(Surfaces(m.skin, m.bone, m.bone_piece), landmarks=lm, split_lips=False)
@@ -576,3 +582,45 @@ def test_materials_file_carries_what_it_measured(tmp_path):
     err = doc["measured"]["mean_skin_error_vs_fem_mm"]
     assert err["these_materials"]["test"] < err["default_materials"]["test"]
     assert set(read_materials(shipped)) == {"superficial", "deep"}
+
+
+def test_phantom_mouth_is_found_at_its_commissures(phantom_model, caplog):
+    """The phantom's mouth slit (air at the lip level within SLIT_HALF_WIDTH_MM of the
+    midline) is found from its CT: commissures within 1.5 mm of the truth, at the lip
+    level, the slit's depth the phantom's (lips' front to ``slit_y``, 6-9 mm); without a
+    CT the fixed box, with a warning, and it cuts what the old box cut."""
+    from craniosim.phantom import LIP_Z, SLIT_HALF_WIDTH_MM
+
+    m = phantom_model
+    mouth = T.Mouth.from_dict(m.info["mouth"])
+    assert mouth.found and mouth.source == "ct"
+    assert abs(mouth.right[0] - (-SLIT_HALF_WIDTH_MM)) <= 1.5 and abs(mouth.left[0] - SLIT_HALF_WIDTH_MM) <= 1.5
+    assert abs(mouth.right[2] - LIP_Z) <= 1.0 and abs(mouth.left[2] - LIP_Z) <= 1.0
+    assert 6.0 <= mouth.depth <= 9.0
+    s = T.model_summary(m)["mouth"]
+    assert s["found"] and abs(s["width_mm"] - 2 * SLIT_HALF_WIDTH_MM) <= 3.0
+    with caplog.at_level("WARNING", logger="craniosim"):
+        box = T.find_mouth(m.landmarks, None)
+    assert not box.found and "no CT" in box.reason and "fixed box" in caplog.text
+    p, v = m.nodes[: m.n_region], m.n_region
+    e = unique_edges(m.region_faces)
+    k = np.zeros(e.shape[0], np.int8)
+    old = T.lip_split(p, e, k, m.landmarks, v)
+    assert np.array_equal(T.lip_split(p, e, k, m.landmarks, v, mouth=box), old) and old.any()
+    assert T.Mouth.from_dict(None).found is False  # a model file from before the mouth: the box
+
+
+def test_vhf_mouth_reaches_the_corners(vhf_model):
+    """On vhf_head_ct.nrrd (closed lips) the lip crease is found and runs to commissures
+    28 and 38 mm either side of the mandible's midline (the nose is centred 5 mm to the
+    left of it): beyond the old box's 22 mm, so more springs are cut than by the box."""
+    m = vhf_model
+    lm = m.landmarks
+    mouth = T.Mouth.from_dict(m.info["mouth"])
+    assert mouth.found
+    assert 24.0 <= lm.midline_x - mouth.right[0] <= 34.0 and 32.0 <= mouth.left[0] - lm.midline_x <= 44.0
+    assert np.all(np.abs(mouth.z - lm.lip_z) <= 8.0) and 0.5 <= mouth.depth <= 5.0
+    p, v = m.nodes[: m.n_region], m.n_region
+    e = unique_edges(m.region_faces)
+    k = np.zeros(e.shape[0], np.int8)
+    assert T.lip_split(p, e, k, lm, v, mouth=mouth).sum() > T.lip_split(p, e, k, lm, v).sum()

@@ -30,7 +30,8 @@ which uses the same helpers):
 The tissue, the same for every engine (:func:`tissue_mesh`):
 
 * **Lips split.** The mass-spring chain cuts the edge springs across the mouth slit
-  (:func:`craniosim.tissue.lip_split`) so that the lips can part. Here the same edges
+  (:func:`craniosim.tissue.lip_split`, along the model's ``info["mouth"]``, commissure to
+  commissure) so that the lips can part. Here the same edges
   define a crack: a prism whose region triangle has such an edge *spans* the slit;
   it is given to the side (above / below the lip level) of the majority of its three
   vertices, and its minority vertex, on every node layer, is replaced by a *ghost*
@@ -65,7 +66,7 @@ import numpy as np
 
 from .errors import SolverError
 from .geometry import unique_edges
-from .tissue import SPRING_EDGE, lip_split
+from .tissue import SPRING_EDGE, Mouth, lip_split
 
 __all__ = [
     "ElasticEngine",
@@ -441,7 +442,8 @@ def lip_crack(model, *, split_lips: bool | None = None) -> tuple[np.ndarray, np.
     n = model.nodes.shape[0]
     skin = np.asarray(model.nodes[:v], dtype=np.float64)
     edges = unique_edges(np.asarray(model.region_faces, dtype=np.int64))
-    cut = lip_split(skin, edges, np.full(edges.shape[0], SPRING_EDGE), model.landmarks, v)
+    mouth = Mouth.from_dict(model.info.get("mouth"))  # the slit the MSC springs were cut along
+    cut = lip_split(skin, edges, np.full(edges.shape[0], SPRING_EDGE), model.landmarks, v, mouth=mouth)
     if not cut.any():
         return none
     cut_keys = np.sort(edges[cut], axis=1) @ np.array([v, 1], dtype=np.int64)

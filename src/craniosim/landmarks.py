@@ -191,17 +191,45 @@ def skin_profile(skin: Mesh, midline_x: float, *, z_range: tuple[float, float] |
     return zc, prof
 
 
+def notch_score(zc: np.ndarray, prof: np.ndarray, radii: tuple[float, ...] = (2.0, 4.0, 6.0)) -> np.ndarray:
+    """How deep each point of a profile lies behind the chords ``radii`` mm above and below it.
+
+    Parameters
+    ----------
+    zc : numpy.ndarray
+        (n,) increasing heights (mm).
+    prof : numpy.ndarray
+        (..., n) the profile's depth (y, mm; larger is further back) at each height.
+    radii : tuple of float
+        Chord half-lengths (mm); beyond the ends the end values are used.
+
+    Returns
+    -------
+    numpy.ndarray
+        (..., n) the summed depth behind the chords (mm): positive in a groove.
+
+    Examples
+    --------
+    >>> z = np.arange(0.0, 20.0, 0.5)
+    >>> float(notch_score(z, (z == 10.0) * 1.0)[20])   # a 1 mm pit at z = 10
+    3.0
+    """
+    prof = np.asarray(prof, dtype=np.float64)
+    score = np.zeros_like(prof)
+    for r in radii:
+        up = np.apply_along_axis(lambda p: np.interp(zc + r, zc, p), -1, prof)
+        dn = np.apply_along_axis(lambda p: np.interp(zc - r, zc, p), -1, prof)
+        score += prof - 0.5 * (up + dn)
+    return score
+
+
 def _stomion_on_profile(zc: np.ndarray, prof: np.ndarray, lo: float, hi: float, min_score: float = 1.5) -> int | None:
     """Index of the deepest notch of the profile in [lo, hi]: the point that lies most
     posterior to the chords of the profile 2, 4 and 6 mm above and below it (summed, mm).
 
     None when there is no clear notch (best score below ``min_score`` mm, or the best
     point on the window's edge, i.e. a slope rather than a groove)."""
-    score = np.zeros_like(prof)
-    for r in (2.0, 4.0, 6.0):
-        y_up = np.interp(zc + r, zc, prof)
-        y_dn = np.interp(zc - r, zc, prof)
-        score += prof - 0.5 * (y_up + y_dn)
+    score = notch_score(zc, prof)
     idx = np.flatnonzero((zc >= lo) & (zc <= hi))
     if idx.size < 3:
         return None

@@ -68,6 +68,8 @@ OCCLUSAL_GAP_MM = 2.0
 #: Height (LPS z, mm) of the occlusal plane and of the stomion.
 Z_OCCLUSAL = -62.0
 LIP_Z = Z_OCCLUSAL
+#: Half width (mm, before the variant's scale) of the mouth slit: the commissures lie at x = ±this.
+SLIT_HALF_WIDTH_MM = 20.0
 #: Grid extent (mm) of the phantom, voxel centres at the bounds.
 BOUNDS = np.array([[-85.0, 85.0], [-125.0, 110.0], [-135.0, 105.0]])
 
@@ -490,7 +492,7 @@ class _Anatomy:
         if lt is not None:
             mat[lt < 0] = _M_TEETH
         # the mouth slit (stomion groove), open to the air
-        slit = (np.abs(z - LIP_Z) < 0.8) & (y < self.slit_y) & (np.abs(x) < 20.0) & inside
+        slit = (np.abs(z - LIP_Z) < 0.8) & (y < self.slit_y) & (np.abs(x) < SLIT_HALF_WIDTH_MM) & inside
         mat[slit] = _AIR
         mat[~inside] = _AIR
         return mat

@@ -89,7 +89,9 @@ constrained, moved by the chain like any tissue node.
 
 ``split_lips`` (default on) cuts the edge springs that cross the mouth slit
 (:func:`lip_split`), so that the lips can part when the jaw opens; the spring count is
-then ``2 E + 2 V`` less ``info["lip_split_springs"]``.
+then ``2 E + 2 V`` less ``info["lip_split_springs"]``. The slit runs from commissure to
+commissure as found on the CT (:func:`find_mouth`, :class:`Mouth`, ``info["mouth"]``),
+or along a fixed box where it is not found.
 """
 
 from __future__ import annotations
@@ -98,6 +100,8 @@ from .elements import (
     SPRING_EDGE,
     SPRING_SHEAR,
     SPRING_VERTICAL,
+    Mouth,
+    find_mouth,
     lip_split,
     make_prisms,
     make_springs,
@@ -157,12 +161,14 @@ __all__ = [
     "SUPERFICIAL",
     "Layer",
     "Material",
+    "Mouth",
     "Rays",
     "TissueModel",
     "as_layers",
     "build_tissue",
     "default_layers",
     "face_regions",
+    "find_mouth",
     "layer_fractions",
     "lip_split",
     "load_model",

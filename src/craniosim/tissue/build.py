@@ -17,7 +17,8 @@ from ..geometry import Mesh, RayScene, face_normals, largest_component_mask, uni
 from ..landmarks import Landmarks, check_landmarks, find_landmarks, region_masks, select_region
 from ..segment import PIECE_NAMES, PIECE_NONE
 from ..surface import Surfaces
-from .elements import SPRING_EDGE, SPRING_SHEAR, SPRING_VERTICAL, lip_split, make_prisms, make_springs, prism_quality
+from .elements import (SPRING_EDGE, SPRING_SHEAR, SPRING_VERTICAL, find_mouth, lip_split, make_prisms, make_springs,
+                       prism_quality)
 from .materials import Layer, Material, as_layers, layer_fractions, patient_layer_fractions
 from .model import TissueModel
 
@@ -481,7 +482,10 @@ def build_tissue(
     drop_inverted : bool
         Drop the skin triangles whose prisms invert (counted in ``info``).
     split_lips : bool
-        Cut the edge springs across the mouth slit (:func:`~craniosim.tissue.lip_split`).
+        Cut the edge springs across the mouth slit (:func:`~craniosim.tissue.lip_split`), found
+        on the CT ``volume`` from commissure to commissure (:func:`~craniosim.tissue.find_mouth`;
+        without ``volume`` or a crease: the fixed box, with a warning); ``info["mouth"]``
+        holds the commissures.
     retry : bool
         Cast the rays without an accepted hit again (along the inward skin normal, then
         toward the nearest bone vertex) before any fill.
@@ -534,8 +538,9 @@ def build_tissue(
     node_layer = np.repeat(np.arange(nl, dtype=np.int32), v)
     springs, rest, kind, slayer = make_springs(nodes, rfaces, v, nl, shear=shear)
     n_split = 0
+    mouth = find_mouth(lm, volume) if split_lips else None
     if split_lips:
-        cut = lip_split(rays.origin, springs, kind, lm, v)
+        cut = lip_split(rays.origin, springs, kind, lm, v, mouth=mouth)
         n_split = int(cut.sum())
         springs, rest, kind, slayer = springs[~cut], rest[~cut], kind[~cut], slayer[~cut]
     t_end = time.perf_counter()
@@ -551,6 +556,7 @@ def build_tissue(
         "region_triangles": int(rfaces.shape[0]),
         "region_edges": int(unique_edges(rfaces).shape[0]),
         "lip_split_springs": n_split,
+        "mouth": None if mouth is None else mouth.to_dict(),
         "skin_vertices": int(skin.n_vertices),
         "skin_triangles": int(skin.n_faces),
         "bone_vertices": int(bone.n_vertices),

@@ -1,15 +1,47 @@
-"""Elements of the layered model: prisms (VTK wedges), springs, the lip split (paper section 2).
+"""Elements of the layered model: prisms (VTK wedges), springs, the mouth and the lip split
+(paper section 2).
 
 Node numbering: node ``l * V + r`` lies on the ray of region vertex ``r`` in node layer
 ``l`` (``V`` region vertices, ``L`` node layers, layer 0 the skin).
+
+The mouth (:func:`find_mouth`) is read from the patient's skin surface at the CT's
+resolution (the skin threshold's first crossing along anterior-posterior rays; the
+decimated skin mesh, with edges of about 5 mm at the lips, cannot show a lip crease):
+
+* the **crease** between the lips is a groove in each sagittal section, measured by
+  :func:`craniosim.landmarks.notch_score` (depth behind the chords 2, 4 and 6 mm above
+  and below); at the midline it is the deepest groove within 3 mm of the lip level;
+* it is followed outward on each side, 1 mm at a time, the groove's height moving at most
+  1 mm per mm; it goes on while the groove is at least half as deep as at the midline
+  (and at least 1.5 mm); one column may fall short. The last column on each side is the
+  **commissure** (cheilion), the skin point at the groove's height;
+* the slit's **back** at each column is the deeper of the skin at the lip level and at
+  the groove (the slit's floor on a CT with parted lips, the crease's bottom on closed
+  lips) plus :data:`SLIT_MARGIN_MM` for the decimated mesh's departure from the CT surface.
+
+No CT, no groove at the midline, or a crease that runs off the searched width: the fixed
+box of :func:`lip_split` (half width 22 mm, depth 15 mm, band 6 mm) with a warning.
 """
 
 from __future__ import annotations
 
+import logging
+import math
+from dataclasses import dataclass
+
 import numpy as np
 
 from ..geometry import unique_edges
-from ..landmarks import Landmarks
+from ..landmarks import Landmarks, notch_score
+
+log = logging.getLogger("craniosim")
+
+#: Depth (mm) added behind the slit's back for the decimated mesh's departure from the CT.
+SLIT_MARGIN_MM = 2.0
+#: Half width (mm) of the search for the mouth's corners about the midline.
+MOUTH_SEARCH_MM = 60.0
+#: The fixed mouth box used when the mouth is not found (mm).
+BOX_HALF_WIDTH_MM, BOX_DEPTH_MM, BOX_BAND_MM = 22.0, 15.0, 6.0
 
 #: Spring kinds.
 SPRING_EDGE = 0  # an edge of one node layer's triangle mesh
@@ -134,15 +166,211 @@ def make_prisms(region_faces: np.ndarray, n_region: int, n_node_layers: int) -> 
     return prisms, layer
 
 
+@dataclass(eq=False)
+class Mouth:
+    """The mouth slit of one patient (LPS mm; see the module notes).
+
+    ``found`` False: the fixed box (``reason`` says why). Otherwise ``right`` / ``left``
+    are the commissures (cheilion, the patient's right has the smaller x), ``x`` (n,) the
+    crease's columns from right to left, ``z`` (n,) its height there and ``back`` (n,) the
+    slit's back (largest y an edge may cross the lip level at and be cut).
+    """
+
+    found: bool
+    source: str
+    right: np.ndarray
+    left: np.ndarray
+    x: np.ndarray
+    z: np.ndarray
+    back: np.ndarray
+    depth: float = math.nan
+    groove: float = math.nan
+    reason: str = ""
+
+    @classmethod
+    def box(cls, reason: str) -> "Mouth":
+        """The fallback: the fixed box of :func:`lip_split`.
+
+        Parameters
+        ----------
+        reason : str
+            Why the mouth was not found.
+
+        Returns
+        -------
+        Mouth
+        """
+        nan3 = np.full(3, math.nan)
+        e = np.zeros(0)
+        return cls(False, "box", nan3, nan3.copy(), e, e.copy(), e.copy(), reason=reason)
+
+    def to_dict(self) -> dict:
+        """JSON form (model files, summary).
+
+        Returns
+        -------
+        dict
+            The fields; NaN as None. ``width_mm``: commissure to commissure.
+        """
+        f = lambda v: None if not math.isfinite(float(v)) else round(float(v), 3)  # noqa: E731
+        return {
+            "found": bool(self.found),
+            "source": self.source,
+            "right_commissure": [f(v) for v in self.right],
+            "left_commissure": [f(v) for v in self.left],
+            "width_mm": f(np.linalg.norm(self.left - self.right)) if self.found else None,
+            "depth_mm": f(self.depth),
+            "groove_mm": f(self.groove),
+            "x": [round(float(v), 3) for v in self.x],
+            "z": [round(float(v), 3) for v in self.z],
+            "back": [round(float(v), 3) for v in self.back],
+            "reason": self.reason,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> "Mouth":
+        """Inverse of :meth:`to_dict`; None (a model from before the mouth): the box.
+
+        Parameters
+        ----------
+        d : dict or None
+
+        Returns
+        -------
+        Mouth
+        """
+        if not d or not d.get("found"):
+            return cls.box((d or {}).get("reason", "model file without a mouth"))
+        a = lambda k: np.asarray([math.nan if v is None else v for v in d[k]], dtype=np.float64)  # noqa: E731
+        nan = lambda v: math.nan if v is None else float(v)  # noqa: E731
+        return cls(True, d.get("source", "ct"), a("right_commissure"), a("left_commissure"), a("x"), a("z"),
+                   a("back"), nan(d.get("depth_mm")), nan(d.get("groove_mm")), d.get("reason", ""))
+
+
+def _ct_profile(volume, xs: np.ndarray, zs: np.ndarray, y0: float, y1: float, skin_hu: float,
+                step: float = 0.5, run_mm: float = 2.0) -> np.ndarray:
+    """(len(xs), len(zs)) first y from the front (``y0``) where the CT stays above ``skin_hu``
+    for ``run_mm`` (a thin foreign object in front of the face is skipped); NaN: none."""
+    from scipy.ndimage import map_coordinates
+
+    ys = np.arange(y0, y1, step)
+    # the LPS -> index map is affine: map the origin and the three axes once
+    a = volume.lps_to_index(np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]]))
+    ax, ay, az = a[1] - a[0], a[2] - a[0], a[3] - a[0]
+    ijk = (a[0] + xs[:, None, None, None] * ax + zs[None, :, None, None] * az
+           + ys[None, None, :, None] * ay).reshape(-1, 3)
+    shape = (xs.size, zs.size, ys.size)
+    hu = map_coordinates(np.asarray(volume.hu, dtype=np.float32), [ijk[:, 2], ijk[:, 1], ijk[:, 0]], order=1,
+                         cval=-1000.0).reshape(shape)
+    above = hu > skin_hu
+    n = max(1, int(round(run_mm / step)))
+    c = np.cumsum(np.concatenate([np.zeros(shape[:2] + (1,)), above], axis=2), axis=2)
+    run = (c[..., n:] - c[..., :-n]) >= n  # a run of n samples above the threshold starts here
+    first = np.argmax(run, axis=2)
+    ok = run.any(axis=2)
+    k = np.clip(first, 1, ys.size - 1)
+    h0 = np.take_along_axis(hu, (k - 1)[..., None], 2)[..., 0]
+    h1 = np.take_along_axis(hu, k[..., None], 2)[..., 0]
+    frac = np.clip((skin_hu - h0) / np.where(h1 != h0, h1 - h0, 1.0), 0.0, 1.0)
+    y = ys[k - 1] + frac * step
+    y[first == 0] = ys[0]
+    return np.where(ok, y, np.nan)
+
+
+def find_mouth(landmarks: Landmarks, volume=None, *, skin_hu: float | None = None,
+               min_groove: float = 1.5, half_depth: float = 0.5) -> Mouth:
+    """The mouth slit from the skin surface of the CT (rule in the module notes).
+
+    Parameters
+    ----------
+    landmarks : Landmarks
+        Midline, lip level and stomion.
+    volume : craniosim.volume.Volume, optional
+        The CT; None gives the fixed box (the decimated skin mesh shows no crease).
+    skin_hu : float, optional
+        Skin threshold (HU; default :data:`craniosim.segment.SKIN_HU`).
+    min_groove : float
+        The smallest groove (mm of :func:`~craniosim.landmarks.notch_score`) that counts
+        as the lip crease.
+    half_depth : float
+        The crease ends where its groove is shallower than this share of the midline's.
+
+    Returns
+    -------
+    Mouth
+        Found, or the box with the reason (also logged as a warning).
+
+    Examples
+    --------
+    >>> from craniosim.phantom import make_phantom, SLIT_HALF_WIDTH_MM
+    >>> from craniosim.pipeline import phantom_model
+    >>> mouth = find_mouth(phantom_model().landmarks, make_phantom().volume)
+    >>> bool(abs(mouth.left[0] - SLIT_HALF_WIDTH_MM) <= 1.5 and abs(mouth.right[0] + SLIT_HALF_WIDTH_MM) <= 1.5)
+    True
+    """
+    def fallback(reason: str) -> Mouth:
+        log.warning("mouth slit: %s; the lips are split along the fixed box (half width %g mm, depth %g mm)",
+                    reason, BOX_HALF_WIDTH_MM, BOX_DEPTH_MM)
+        return Mouth.box(reason)
+
+    if volume is None:
+        return fallback("no CT to read the lip crease from")
+    if skin_hu is None:
+        from ..segment import SKIN_HU as skin_hu
+    lm = landmarks
+    mid = lm.midline_x if math.isfinite(lm.midline_x) else float(lm.stomion[0])
+    lip, ys = float(lm.lip_z), float(lm.stomion[1])
+    xs = mid + np.arange(-MOUTH_SEARCH_MM, MOUTH_SEARCH_MM + 0.5, 1.0)
+    zs = lip + np.arange(-14.0, 14.01, 0.5)
+    prof = _ct_profile(volume, xs, zs, ys - 25.0, ys + 70.0, float(skin_hu))
+    good = np.isfinite(prof).all(axis=1)
+    score = np.where(good[:, None], notch_score(zs, np.nan_to_num(prof, nan=0.0)), -np.inf)
+    i0 = int(np.argmin(np.abs(xs - mid)))
+    win = np.abs(zs - lip) <= 3.0
+    k0 = int(np.flatnonzero(win)[np.argmax(score[i0, win])])
+    s0 = float(score[i0, k0])
+    if not s0 >= min_groove:
+        return fallback(f"no lip crease at the stomion (groove {s0:.1f} mm < {min_groove:g} mm)")
+    thr = max(min_groove, half_depth * s0)
+    cols = {i0: k0}
+    ends = []
+    for sgn in (-1, 1):
+        i, k, miss, last = i0, k0, 0, i0
+        while True:
+            i += sgn
+            if i < 0 or i >= xs.size:
+                return fallback(f"the lip crease runs past {MOUTH_SEARCH_MM:g} mm from the midline")
+            near = np.flatnonzero((np.abs(zs - zs[k]) <= 1.0) & (np.abs(zs - lip) <= 10.0))
+            kk = int(near[np.argmax(score[i, near])])
+            if score[i, kk] >= thr:
+                cols[i], k, miss, last = kk, kk, 0, i
+            else:
+                miss += 1
+                if miss > 1:
+                    break
+        ends.append(last)
+    idx = np.array(sorted(i for i in cols if ends[0] <= i <= ends[1]))
+    kz = np.array([cols[i] for i in idx])
+    k_lip = int(np.argmin(np.abs(zs - lip)))
+    back = np.fmax(prof[idx, k_lip], prof[idx, kz]) + SLIT_MARGIN_MM
+    point = lambda i: np.array([xs[i], prof[i, cols[i]], zs[cols[i]]])  # noqa: E731
+    return Mouth(True, "ct", point(ends[0]), point(ends[1]), xs[idx], zs[kz], back,
+                 depth=float(back[idx == i0][0] - SLIT_MARGIN_MM - ys), groove=s0)
+
+
 def lip_split(skin_points: np.ndarray, springs: np.ndarray, kind: np.ndarray, landmarks: Landmarks, n_region: int,
-              *, half_width: float = 22.0, depth: float = 15.0, band: float = 6.0) -> np.ndarray:
+              *, mouth: Mouth | None = None, half_width: float = BOX_HALF_WIDTH_MM, depth: float = BOX_DEPTH_MM,
+              band: float = BOX_BAND_MM) -> np.ndarray:
     """Which edge springs cross the mouth slit.
 
     A closed mouth's skin surface runs straight across the lips, so without a cut the
-    lower lip drags the upper one when the jaw opens. The mouth is the box of region
-    vertices within ``half_width`` mm of the midline, within ``depth`` mm behind the
-    stomion and ``band`` mm of the lip level; an edge spring (any node layer) whose two
-    ends lie in the box on opposite sides of the lip level is cut.
+    lower lip drags the upper one when the jaw opens. Only edge springs (any node layer,
+    judged by their rays' skin points) whose two ends lie on opposite sides of the lip
+    level are candidates. With a found ``mouth`` (:func:`find_mouth`) such a spring is cut
+    where its skin edge crosses the lip level between the two commissures, no further
+    back than the slit's back there. Without one, the fixed box: both ends within
+    ``half_width`` mm of the midline, ``depth`` mm behind the stomion and ``band`` mm of
+    the lip level.
 
     Parameters
     ----------
@@ -156,24 +384,47 @@ def lip_split(skin_points: np.ndarray, springs: np.ndarray, kind: np.ndarray, la
         Lip level, stomion and midline.
     n_region : int
         V.
+    mouth : Mouth, optional
+        The patient's mouth; None or not found: the box.
     half_width, depth, band : float
-        The mouth box (mm).
+        The fallback box (mm).
 
     Returns
     -------
     numpy.ndarray
         (M,) bool, True for the springs to cut.
+
+    Examples
+    --------
+    >>> lm = Landmarks(0.0, np.array([0.0, -90.0, 0.0]), np.zeros(3), np.zeros(3), {}, midline_x=0.0)
+    >>> p = np.array([[-25, -88, 2], [-25, -88, -2], [0, -90, 2], [0, -90, -2]], float)
+    >>> e, k = np.array([[0, 1], [2, 3]]), np.zeros(2, np.int8)
+    >>> lip_split(p, e, k, lm, 4).tolist()      # the box stops at 22 mm
+    [False, True]
+    >>> m = Mouth(True, "ct", np.array([-30.0, -87, 0]), np.array([30.0, -87, 0]), np.array([-30.0, 0, 30]),
+    ...           np.zeros(3), np.array([-85.0, -88, -85]))
+    >>> lip_split(p, e, k, lm, 4, mouth=m).tolist()
+    [True, True]
     """
     p = np.asarray(skin_points, dtype=np.float64)
+    above = p[:, 2] > landmarks.lip_z
+    a, b = springs[:, 0] % n_region, springs[:, 1] % n_region
+    cand = (np.asarray(kind) == SPRING_EDGE) & (above[a] != above[b])
+    if mouth is not None and mouth.found:
+        pa, pb = p[a], p[b]
+        dz = pb[:, 2] - pa[:, 2]
+        t = np.where(cand, (landmarks.lip_z - pa[:, 2]) / np.where(dz != 0, dz, 1.0), 0.0)
+        c = pa + t[:, None] * (pb - pa)  # where the skin edge crosses the lip level
+        inside = (c[:, 0] >= mouth.right[0]) & (c[:, 0] <= mouth.left[0])
+        inside &= c[:, 1] <= np.interp(c[:, 0], mouth.x, mouth.back)
+        return cand & inside
     mid = landmarks.midline_x if np.isfinite(landmarks.midline_x) else landmarks.stomion[0]
-    inside = (
+    box = (
         (np.abs(p[:, 0] - mid) <= half_width)
         & (p[:, 1] <= landmarks.stomion[1] + depth)
         & (np.abs(p[:, 2] - landmarks.lip_z) <= band)
     )
-    above = p[:, 2] > landmarks.lip_z
-    a, b = springs[:, 0] % n_region, springs[:, 1] % n_region
-    return (np.asarray(kind) == SPRING_EDGE) & inside[a] & inside[b] & (above[a] != above[b])
+    return cand & box[a] & box[b]
 
 
 def make_springs(

@@ -188,8 +188,9 @@ def model_summary(model: TissueModel) -> dict:
         JSON-serialisable: counts, prism quality, rays (hits, first-pass rejections by
         reason, retried hits, skin dropped for want of bone, fills, thickness),
         attachments, ``attachment_share`` (per facial region, the share of bottom nodes
-        on bone found in the CT), landmarks (with their source, auto or user), layers and
-        materials, timings.
+        on bone found in the CT), landmarks (with their source, auto or user), the mouth slit
+        (commissures, width, depth, or why the fixed box was used), layers and materials,
+        timings.
 
     Examples
     --------
@@ -209,6 +210,9 @@ def model_summary(model: TissueModel) -> dict:
     )  # fmt: skip
     out = {k: i[k] for k in keys if k in i}
     out["landmarks"] = model.landmarks.to_dict()
+    if i.get("mouth"):  # the mouth slit: commissures, width, depth (not the crease's columns)
+        out["mouth"] = {k: v for k, v in i["mouth"].items() if k not in ("x", "z", "back")}
+        out["lip_split_springs"] = i.get("lip_split_springs")
     if model.cephalometry is not None:
         out["cephalometry"] = model.cephalometry.to_dict()
     out["layers"] = [l.to_dict() for l in model.layers]
