@@ -584,7 +584,7 @@ def test_materials_file_carries_what_it_measured(tmp_path):
     assert set(read_materials(shipped)) == {"superficial", "deep"}
 
 
-def test_phantom_mouth_is_found_at_its_commissures(phantom_model, caplog):
+def test_phantom_mouth_is_found_at_its_commissures(phantom_model, caplog, tmp_path):
     """The phantom's mouth slit (air at the lip level within SLIT_HALF_WIDTH_MM of the
     midline) is found from its CT: commissures within 1.5 mm of the truth, at the lip
     level, the slit's depth the phantom's (lips' front to ``slit_y``, 6-9 mm); without a
@@ -608,6 +608,8 @@ def test_phantom_mouth_is_found_at_its_commissures(phantom_model, caplog):
     old = T.lip_split(p, e, k, m.landmarks, v)
     assert np.array_equal(T.lip_split(p, e, k, m.landmarks, v, mouth=box), old) and old.any()
     assert T.Mouth.from_dict(None).found is False  # a model file from before the mouth: the box
+    back = T.load_model(T.save_model(m, tmp_path / "model"))  # the slit travels with the model file
+    assert back.info["mouth"] == m.info["mouth"]
 
 
 def test_vhf_mouth_reaches_the_corners(vhf_model):

@@ -33,6 +33,7 @@ import numpy as np
 
 from ..geometry import unique_edges
 from ..landmarks import Landmarks, notch_score
+from ..segment import SKIN_HU
 
 log = logging.getLogger("craniosim")
 
@@ -302,11 +303,13 @@ def find_mouth(landmarks: Landmarks, volume=None, *, skin_hu: float | None = Non
 
     Examples
     --------
-    >>> from craniosim.phantom import make_phantom, SLIT_HALF_WIDTH_MM
+    >>> from craniosim.phantom import SLIT_HALF_WIDTH_MM
     >>> from craniosim.pipeline import phantom_model
-    >>> mouth = find_mouth(phantom_model().landmarks, make_phantom().volume)
-    >>> bool(abs(mouth.left[0] - SLIT_HALF_WIDTH_MM) <= 1.5 and abs(mouth.right[0] + SLIT_HALF_WIDTH_MM) <= 1.5)
-    True
+    >>> mouth = Mouth.from_dict(phantom_model().info["mouth"])  # find_mouth on the phantom's CT
+    >>> float(mouth.left[0] - mouth.right[0]), 2 * SLIT_HALF_WIDTH_MM  # 1 mm columns, the slit |x| < 20
+    (38.0, 40.0)
+    >>> find_mouth(phantom_model().landmarks).reason
+    'no CT to read the lip crease from'
     """
     def fallback(reason: str) -> Mouth:
         log.warning("mouth slit: %s; the lips are split along the fixed box (half width %g mm, depth %g mm)",
@@ -316,7 +319,7 @@ def find_mouth(landmarks: Landmarks, volume=None, *, skin_hu: float | None = Non
     if volume is None:
         return fallback("no CT to read the lip crease from")
     if skin_hu is None:
-        from ..segment import SKIN_HU as skin_hu
+        skin_hu = SKIN_HU
     lm = landmarks
     mid = lm.midline_x if math.isfinite(lm.midline_x) else float(lm.stomion[0])
     lip, ys = float(lm.lip_z), float(lm.stomion[1])
