@@ -13,6 +13,7 @@ from craniosim.errors import PlanError, SolverError
 from craniosim.landmarks import Landmarks
 from craniosim.plan import Move, Plan, named_points, preset
 from craniosim.reference.fem import solve_fem_model
+from craniosim.simulate import simulate
 from craniosim.surgery import outer_nodes, surgery_setup
 from craniosim.surface import Mesh, Surfaces
 from craniosim.tissue import DEEP, SUPERFICIAL, Layer, Material, TissueModel, build_tissue
@@ -313,3 +314,21 @@ def test_lips_part_when_the_mouth_opens(phantom_model, phantom_engine):
     for weld in (welded, welded_fem):
         assert lip_gap(weld, upper, lower) - rest < 0.2 * drop
     assert np.abs(el - fem).max() < 1e-6
+
+
+def test_each_lip_holds_on_to_its_own_jaw_only(phantom_model, phantom_engine):
+    """A ghost on the bone layer is the bone corner of a prism given to the other lip: it
+    is free (holding it with its original tied the upper lip's spanning prisms to the
+    mandible: a 4 mm setback pulled labrale superius back 1.26 mm)."""
+    from craniosim.validate import landmark_movements
+
+    mesh = phantom_engine.mesh
+    setup = surgery_setup(phantom_model, preset("setback", 4.0))
+    d, t, c = mesh.boundary(setup.driven, setup.targets, setup.constrained)
+    bottom = mesh.ghost_of >= (mesh.n_node_layers - 1) * mesh.n_region
+    ghosts = mesh.n_model + np.arange(mesh.ghost_of.size)
+    assert bottom.any() and not np.isin(ghosts[bottom], np.concatenate([d, c])).any()
+    res = simulate(phantom_model, preset("setback", 4.0), engine="elastic")
+    lm = landmark_movements(phantom_model, res.setup, res.displacement, ["labrale_superius", "labrale_inferius"])
+    assert abs(lm["labrale_superius"]["sagittal_mm"]) < 0.6
+    assert lm["labrale_inferius"]["sagittal_mm"] < -2.5

@@ -40,7 +40,11 @@ The tissue, the same for every engine (:func:`tissue_mesh`):
   along the side faces between spanning prisms given to different sides, from the
   skin down to the bone, and no tissue is removed. A vertex whose every prism is
   given to the other side gets no ghost (it simply belongs to that side). A ghost of
-  a driven or constrained node is prescribed like its original; ghosts' positions
+  a driven or constrained node above the bone layer (a held side wall) is prescribed
+  like its original; a ghost on the bone layer is free: its original sits on the other
+  lip's jaw, and a prism given to this lip has no bone of its own jaw there, so each
+  lip stays attached to its own jaw only, as with MSC's cut springs (holding it tied
+  every spanning prism of the upper lip to the mandible). Ghosts' positions
   are returned separately. ``split_lips=None`` follows the model (split when its
   MSC springs were split, ``info["lip_split_springs"] > 0``).
 * **Outer boundary**: the boundary conditions come with the rim nodes the
@@ -514,21 +518,26 @@ class TissueMesh:
         Returns
         -------
         driven, targets, constrained : numpy.ndarray
-            Ghosts are prescribed like their originals.
+            Ghosts above the bone layer are prescribed like their originals (a held
+            side wall holds both sides); a ghost on the bone layer is free: it is the
+            bone corner of a prism given to the *other* lip, which has no bone of its own
+            jaw there (the original sits on the opposite jaw), so the crack leaves each
+            lip attached to its own jaw only, as the cut springs do in MSC.
         """
         driven, targets, constrained = check_boundary(self.n_model, driven, targets, constrained, solver)
         n = self.n_model
         if self.ghost_of.size:
             ghost = n + np.arange(self.ghost_of.size)
+            above_bone = self.ghost_of < (self.n_node_layers - 1) * self.n_region
             where = np.full(n, -1, dtype=np.int64)
             where[driven] = np.arange(driven.size)
             gd = where[self.ghost_of]
-            dm = gd >= 0
+            dm = (gd >= 0) & above_bone
             driven = np.concatenate([driven, ghost[dm]])
             targets = np.concatenate([targets, targets[gd[dm]]])
             is_c = np.zeros(n, dtype=bool)
             is_c[constrained] = True
-            constrained = np.concatenate([constrained, ghost[~dm & is_c[self.ghost_of]]])
+            constrained = np.concatenate([constrained, ghost[(gd < 0) & above_bone & is_c[self.ghost_of]]])
         return driven, targets, constrained
 
 
