@@ -739,10 +739,14 @@ def _node_correction(s, k, rest, indptr, nbr, hrest, hmat, mtab, level, disp):
 def _correct(k, nchk, max_sweeps, rest, indptr, nbr, hrest, hmat, mtab, level, disp,
              corr, chk, moved, stamp, stamp_id):
     """§3.3 Jacobi correction sweeps over wavefront ``k + 1``, starting from the nodes in
-    ``chk[:nchk]`` (those with a violating spring). A sweep computes every listed node's
-    correction from the same state, then applies them; the next sweep lists the nodes that
-    moved and their semi-active neighbours (no other spring changed). Returns (sweeps run,
-    stamp_id)."""
+    ``chk[:nchk]`` (every node with a violating spring). A sweep computes every listed
+    node's correction from the same state, then applies them. The next sweep lists the
+    nodes that moved and those of their semi-active neighbours whose spring to a moved
+    node now violates its limits: a node that did not move, with no violating spring to
+    a moved node, has only springs that were within their limits in the last sweep and
+    did not change, so its correction would be zero (the list holds every node with a
+    violating spring, sweep after sweep; the sweeps give what listing all the moved
+    nodes' semi-active neighbours gave, bit for bit). Returns (sweeps run, stamp_id)."""
     kk = k + 1
     sweeps = 0
     for _sw in range(max_sweeps):
@@ -760,22 +764,24 @@ def _correct(k, nchk, max_sweeps, rest, indptr, nbr, hrest, hmat, mtab, level, d
             break
         sweeps += 1
         stamp_id += 1
-        nchk = 0
-        for mi in range(nmv):
+        for mi in range(nmv):  # apply the sweep; the moved nodes are listed again
             s = moved[mi]
             disp[s, 0] += corr[s, 0]
             disp[s, 1] += corr[s, 1]
             disp[s, 2] += corr[s, 2]
-            if stamp[s] != stamp_id:
-                stamp[s] = stamp_id
-                chk[nchk] = s
-                nchk += 1
+            stamp[s] = stamp_id
+            chk[mi] = s
+        nchk = nmv
+        for mi in range(nmv):  # their unmoved neighbours with a spring to them now violated
+            s = moved[mi]
             for h in range(indptr[s], indptr[s + 1]):
                 t = nbr[h]
                 if level[t] == kk and stamp[t] != stamp_id:
-                    stamp[t] = stamp_id
-                    chk[nchk] = t
-                    nchk += 1
+                    ex, ey, ez, _ux, _uy, _uz = _spring_vector(rest, disp, s, t)
+                    if _violates(ex, ey, ez, hrest[h], mtab, hmat[h]):
+                        stamp[t] = stamp_id
+                        chk[nchk] = t
+                        nchk += 1
     return sweeps, stamp_id
 
 
