@@ -158,8 +158,9 @@ Choices the paper leaves open, and why
   (the face and moon examples of :mod:`craniosim.bench.lattices` end with no violated spring
   after 69 and 219 sweeps over all their steps; a cap of 10 per step leaves a few
   springs 1-5 % past their limits). Sweeps after the
-  first only revisit the nodes that moved and their wavefront neighbours, so they
-  cost little. Where the limits cannot all hold (e.g. a pull longer than the lattice
+  first only revisit the nodes that moved and those of their wavefront neighbours whose
+  spring to a moved node now violates its limits (any other node's correction is zero:
+  its springs did not change and were within their limits), so they cost little. Where the limits cannot all hold (e.g. a pull longer than the lattice
   can stretch) the springs that still violate them after the solve, including springs
   between two driven or a driven and a constrained node that no sweep may move, are
   reported in ``MSCResult.violated`` rather than hidden. Limits are tested with a
