@@ -16,13 +16,24 @@ segment's rigid transform, and from those the boundary conditions (paper section
   prisms between them inside out; on vhf_head_ct.nrrd 15 mm leaves none such.)
 * the tissue block's outer boundary (``outer``, default :data:`OUTER_DEFAULT`
   ``"still"``): the block is cut out of the face along the region's rim, and its side
-  walls are the rays of the rim vertices. A rim ray whose bone node is not driven and
-  lies farther than :data:`OUTER_MARGIN_MM` (10 mm), and farther than that node's move
-  (:data:`OUTER_STRAIN`), from every driven bone node is held at rest (all its nodes are
-  constrained); rim rays over driven bone, or over still bone next to it, are free
-  (:func:`outer_nodes`). ``"free"`` (traction-free side walls) and ``"fixed"`` (every
-  rim ray held) are there for comparison. The rule is applied here, so every engine
-  (MSC, the elastic engine, the FEM and MSS references) gets the same held nodes.
+  walls are the rays of the rim vertices. The tissue beyond the wall lies on the same
+  bone, so the wall goes where the tissue beyond it goes: it **follows its bone**. Each
+  rim ray's nodes are prescribed (:func:`outer_targets`): a ray over bone of one segment,
+  farther than the taper width ``h`` from every other segment, moves rigidly with its
+  segment (at rest over still bone, with the segment's transform over moved bone);
+  within ``h`` of other segments it moves with the weighted mean of the segments'
+  motions, weight ``(1 - d / h)^2`` for a segment whose nearest bone node lies ``d``
+  away (1 for its own bone), so the step a moved bone makes at its osteotomy is spread
+  over ``2 h`` of side wall instead of tearing it. ``h`` is the larger of
+  :data:`OUTER_MARGIN_MM` (10 mm) and the largest bone move divided by
+  :data:`OUTER_STRAIN`. The rim nodes whose prescribed motion is zero are held at rest
+  (``held``), the others are driven. Every prescription is a continuous function of the
+  segments' transforms (a segment with no transform moves like one with the identity),
+  so a move of size ``eps`` changes the side walls by at most about ``eps``: no rim node
+  is switched between free and held by the size of a move. ``"free"`` (traction-free
+  side walls) and ``"fixed"`` (every rim ray held at rest) are there for comparison. The
+  rule is applied here, so every engine (MSC, the elastic engine, the FEM and MSS
+  references) gets the same boundary conditions.
 
 :func:`craniosim.simulate.simulate`, the planner (:mod:`craniosim.planner`, which
 re-solves for new transforms with :meth:`SurgerySetup.boundary`) and the reference
@@ -43,7 +54,8 @@ from .segment import PIECE_NONE
 from .tissue import TissueModel
 
 __all__ = ["FOLLOW_MM", "OUTER_DEFAULT", "OUTER_MARGIN_MM", "OUTER_RULES", "SurgerySetup", "across_cut", "held_nodes", "moved_bone",
-           "motion_groups", "OUTER_STRAIN", "outer_nodes", "rim_vertices", "straddling", "surgery_setup"]
+           "motion_groups", "OUTER_STRAIN", "outer_nodes", "outer_reach", "outer_targets", "rim_segment_distance", "rim_vertices", "straddling",
+           "surgery_setup"]
 
 #: Second-pass nodes this close (mm) to an attached bottom node follow its segment.
 FOLLOW_MM = 15.0
@@ -51,27 +63,49 @@ FOLLOW_MM = 15.0
 
 #: Outer-boundary rules of the tissue block (see :func:`outer_nodes`).
 OUTER_RULES = ("still", "free", "fixed")
-#: The default outer-boundary rule: tissue beyond the operated region does not move.
+#: The default outer-boundary rule: the side walls follow their bone (see :func:`outer_targets`).
 OUTER_DEFAULT = "still"
-#: ``"still"`` frees the rim rays whose bone node lies within this distance (mm) of a
-#: driven bone node. Holding the rim right beside moved bone pins tissue the moving bone
-#: drags along and turns prisms there over (6 mm setback, paper law, rim held wherever
-#: the bone is still: 19 prisms inverted on the phantom, 13 on vhf_head_ct.nrrd, against
-#: 5 and 4 with free side walls); beyond about 10 mm the tissue barely moves, so holding
-#: it there costs nothing (see benchmarks/choose_materials.py).
+#: ``"still"``'s taper width (mm) for moves up to 10 mm: a rim ray within this distance of
+#: bone of another segment shares that segment's motion (weight ``(1 - d / h)^2``). Holding
+#: the rim at rest right beside moved bone pins tissue the moving bone drags along and turns
+#: prisms over (6 mm setback, paper law, rim held wherever the bone is still: 19 prisms
+#: inverted on the phantom, 13 on vhf_head_ct.nrrd, against 5 and 4 with free side walls);
+#: beyond about 10 mm the tissue barely moves (see benchmarks/choose_materials.py).
 OUTER_MARGIN_MM = 10.0
-#: ... and, for a larger move, within ``move / OUTER_STRAIN`` of the driven node: the tissue
-#: between a held rim and bone that moves by ``D`` must take the move up by stretching, and
-#: a path shorter than ``D / strain`` cannot without exceeding that strain. With 1 (a path
-#: shorter than the move would have to more than double its length, beyond every
-#: material's limit) the rule changes only moves beyond 10 mm: in a 20 degree mouth opening
-#: (chin moved about 30 mm) the rim held beside the jaw left 359 springs beyond their limits
-#: outside the osteotomy on the phantom and 115 on vhf_head_ct.nrrd (MSC), 185 and 88 with
-#: it, and 91 -> 52 inverted prisms on vhf. The tissue's own largest ``s_max`` (0.4) would
-#: be the stricter bound; it also changes 6 and 10 mm plans (the phantom's elastic Le Fort I
-#: pronasale ratio 0.171 -> 0.164, out of its range, with materials chosen under the 10 mm
-#: rule), so it is not the default.
+#: ... and for a larger move the taper is ``move / OUTER_STRAIN`` wide (the largest bone
+#: move): a side wall that takes up a bone move ``D`` over a shorter length would be
+#: stretched beyond that strain. With 1 only moves beyond 10 mm are concerned (a 20 degree
+#: mouth opening moves the chin about 30 mm: a 10 mm margin beside the jaw left 359 springs
+#: beyond their limits outside the osteotomy on the phantom and 115 on vhf_head_ct.nrrd
+#: (MSC, rim then free within the margin), 185 and 88 with the wider one).
 OUTER_STRAIN = 1.0
+
+
+def outer_reach(moves, margin_mm: float = OUTER_MARGIN_MM, strain: float = OUTER_STRAIN) -> float:
+    """The taper width ``h`` of the ``"still"`` rule (mm).
+
+    Parameters
+    ----------
+    moves : array_like
+        How far the driven bone nodes move (mm).
+    margin_mm : float
+        The width for small moves (mm; :data:`OUTER_MARGIN_MM`).
+    strain : float
+        The strain a side wall may take over the taper (:data:`OUTER_STRAIN`).
+
+    Returns
+    -------
+    float
+        ``max(margin_mm, max(moves) / strain)``: continuous in the moves.
+
+    Examples
+    --------
+    >>> outer_reach([6.0]), outer_reach([30.0])
+    (10.0, 30.0)
+    """
+    m = np.asarray(moves, dtype=np.float64).reshape(-1)
+    big = float(m.max()) / strain if m.size and strain > 0 else 0.0
+    return max(float(margin_mm), big)
 
 
 def rim_vertices(region_faces: np.ndarray, n_region: int) -> np.ndarray:
@@ -116,24 +150,28 @@ def held_nodes(rim: np.ndarray, n_region: int, n_node_layers: int, outer: str, d
     outer : {"still", "free", "fixed"}
         The rule.
     driven : (K,) int array_like
-        Driven nodes (``"still"`` frees the rays whose bone node is driven).
+        Driven bone nodes (the bone nodes of the moved segments).
     nodes : (N, 3) array_like, optional
-        Rest positions of the model's nodes (mm); with them ``"still"`` also frees the rim
-        rays whose bone node lies within ``margin_mm`` of a driven node.
+        Rest positions of the model's nodes (mm); with them ``"still"`` holds the rim rays
+        whose bone node lies at least the taper width :func:`outer_reach` from every
+        driven node (their prescribed motion is zero); without them only the rays over
+        driven bone are not held.
     margin_mm : float
-        That distance (mm; default :data:`OUTER_MARGIN_MM`).
+        The taper width for small moves (mm; default :data:`OUTER_MARGIN_MM`).
     moves : (K,) array_like, optional
-        How far each driven node moves (mm). With ``stretch``, the free margin around
-        driven node ``i`` is ``max(margin_mm, moves[i] / stretch)``: the tissue between a
-        held rim and a bone that moves by ``D`` must take the move up by stretching, and
-        a tissue path shorter than ``D / stretch`` cannot without exceeding that strain.
+        How far each driven node moves (mm): the taper widens to ``max(moves) / stretch``.
     stretch : float, optional
-        The strain the tissue path may take (a fraction; :data:`OUTER_STRAIN`).
+        The strain a side wall may take (:data:`OUTER_STRAIN`; default: that).
 
     Returns
     -------
     (H,) int64 array
         Sorted node indices, none of them driven.
+
+    Examples
+    --------
+    >>> held_nodes(np.array([0, 1]), 2, 2, "fixed").tolist()
+    [0, 1, 2, 3]
     """
     if outer not in OUTER_RULES:
         raise PlanError(f"unknown outer-boundary rule {outer!r} (known: {', '.join(OUTER_RULES)})")
@@ -145,24 +183,94 @@ def held_nodes(rim: np.ndarray, n_region: int, n_node_layers: int, outer: str, d
     if outer == "still":
         bone = (nl - 1) * v + rim
         free = np.isin(bone, driven)
-        if nodes is not None and margin_mm > 0 and driven.size:
+        if nodes is not None and driven.size:
             from scipy.spatial import cKDTree
 
             pos = np.asarray(nodes, dtype=np.float64)
+            reach = outer_reach(() if moves is None else moves, margin_mm,
+                                OUTER_STRAIN if stretch is None else stretch)
             dist, _ = cKDTree(pos[driven]).query(pos[bone])
-            free |= dist <= margin_mm
-            if moves is not None and stretch is not None and stretch > 0:
-                reach = np.maximum(margin_mm, np.asarray(moves, dtype=np.float64).reshape(-1) / stretch)
-                far = reach.max()
-                rest_rim = np.flatnonzero(~free)
-                if far > margin_mm and rest_rim.size:
-                    pairs = cKDTree(pos[bone[rest_rim]]).sparse_distance_matrix(
-                        cKDTree(pos[driven]), far, output_type="ndarray")
-                    hit = pairs["v"] <= reach[pairs["j"]]
-                    free[rest_rim[np.unique(pairs["i"][hit])]] = True
+            free |= dist < reach
         rim = rim[~free]
     nodes = (np.arange(nl)[:, None] * v + rim[None, :]).reshape(-1)
     return np.setdiff1d(nodes, driven)
+
+
+def outer_targets(nodes: np.ndarray, rim: np.ndarray, n_region: int, n_node_layers: int, distance: np.ndarray,
+                  transforms, owned: np.ndarray, reach_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """The ``"still"`` rule: where each rim ray's nodes go (the side walls follow their bone).
+
+    A rim ray whose bone node lies ``d_s`` from the nearest bone node of segment ``s``
+    moves every node ``x`` of its ray to ``x + sum_s w_s (T_s x - x) / max(1, sum_s w_s)``
+    with ``w_s = (1 - d_s / h)^2`` for ``d_s < h`` (else 0) and ``T_s`` the segment's
+    rigid transform (the identity for a segment that stays). Over bone of one segment,
+    farther than ``h`` from the others, the ray moves rigidly with its bone; near an
+    osteotomy the move is shared, about half each side of the cut, fading to the bone's
+    own over ``h``. Linear in the segments' displacements with weights fixed by the
+    geometry and by ``h`` (continuous in the moves), so the side walls are a continuous
+    function of the transforms.
+
+    Parameters
+    ----------
+    nodes : (N, 3) array_like
+        Rest positions of the model's nodes (mm).
+    rim : (R,) int array
+        Rim region vertices (:func:`rim_vertices`).
+    n_region, n_node_layers : int
+        V and L of the model (node ``l V + r`` on the ray of region vertex ``r``).
+    distance : (R, S) array_like
+        Distance (mm) from each rim ray's bone node to the nearest bone node of each segment
+        (``inf`` for a segment with none).
+    transforms : sequence of S (4, 4) arrays or None
+        Each segment's rigid transform (None: it stays).
+    owned : (R,) bool array_like
+        Rays whose bone node belongs to a segment: that node follows its segment as a bone
+        node, so only the ray's other nodes are returned; a ray with no bone (a free
+        second-pass node) returns all its nodes.
+    reach_mm : float
+        The taper width ``h`` (mm; :func:`outer_reach`), > 0.
+
+    Returns
+    -------
+    index : (P,) int64 array
+        The rim rays' nodes, sorted.
+    targets : (P, 3) float array
+        Where they go (mm); exactly their rest positions where no moved segment lies
+        within ``h`` (or every moved segment's transform is the identity).
+
+    Examples
+    --------
+    A two-ray rim over one segment moved 1 mm: the upper node of the ray over it moves
+    1 mm, the other ray, 5 mm from it with a still segment of its own, by a share.
+
+    >>> x = np.array([[0., 0, 1], [5, 0, 1], [0, 0, 0], [5, 0, 0]])
+    >>> t = np.eye(4); t[0, 3] = 1.0
+    >>> d = np.array([[0.0, 5.0], [5.0, 0.0]])
+    >>> i, tg = outer_targets(x, np.array([0, 1]), 2, 2, d, [t, None], np.array([True, True]), 10.0)
+    >>> i.tolist(), np.round(tg[:, 0] - x[i, 0], 3).tolist()
+    ([0, 1], [0.8, 0.2])
+    """
+    pos = np.asarray(nodes, dtype=np.float64)
+    rim = np.asarray(rim, dtype=np.int64).reshape(-1)
+    v, nl = int(n_region), int(n_node_layers)
+    layers = np.arange(nl)[:, None] * v + rim[None, :]  # (L, R)
+    keep = np.ones(layers.shape, dtype=bool)
+    keep[nl - 1] = ~np.asarray(owned, dtype=bool).reshape(-1)
+    if rim.size == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 3))
+    t = np.asarray(distance, dtype=np.float64).reshape(rim.size, -1) / float(reach_mm)
+    w = np.where(t < 1.0, (1.0 - np.minimum(t, 1.0)) ** 2, 0.0)  # (R, S)
+    share = w / np.maximum(1.0, w.sum(axis=1))[:, None]
+    x = pos[layers]  # (L, R, 3)
+    disp = np.zeros_like(x)
+    for s, tr in enumerate(transforms):
+        if tr is None or not share[:, s].any():
+            continue
+        moved = apply_transform(np.asarray(tr, dtype=np.float64), x.reshape(-1, 3)).reshape(x.shape)
+        disp += share[None, :, s, None] * (moved - x)
+    index = layers[keep]
+    order = np.argsort(index, kind="stable")
+    return index[order], (x + disp)[keep][order]
 
 
 def outer_nodes(model, outer: str = OUTER_DEFAULT, driven=(), *, margin_mm: float = OUTER_MARGIN_MM,
@@ -172,18 +280,19 @@ def outer_nodes(model, outer: str = OUTER_DEFAULT, driven=(), *, margin_mm: floa
     The tissue block is cut out of the face along the region's rim; its side walls
     are the rays (all node layers) of the rim vertices. The rules:
 
-    * ``"still"`` (default): a rim ray whose bone node is not driven and lies farther
-      than ``margin_mm`` (:data:`OUTER_MARGIN_MM`), and, with ``targets``, farther than
-      the move of the driven node divided by :data:`OUTER_STRAIN`, from every driven
-      node is held at rest (all its nodes); rim rays over driven bone and over still bone next to it
-      are free. The tissue beyond the region lies on bone that does not move and does
-      not move either, which is what the skin outside the region does (``simulate``
-      keeps it still beyond the skin blend); where the rim crosses moved bone (under
-      the chin, along the jaw line in a mandible move) the side wall goes with the
-      tissue, and so does it for the first centimetre beyond (a wall held right beside
-      the moving bone would pin tissue the bone drags along and turn prisms over). A
-      rim ray with no bone under it (a second-pass node left free) is held unless it is
-      that close to driven bone: nothing beyond it is moved.
+    * ``"still"`` (default): the side walls follow their bone (:func:`outer_targets`;
+      :meth:`SurgerySetup.boundary` prescribes them). The rays whose bone node lies at
+      least the taper width (:func:`outer_reach`: ``margin_mm``, or with ``targets`` the
+      largest move divided by :data:`OUTER_STRAIN` where that is larger) from every
+      driven node are held at rest -- the nodes this function returns; the others move
+      with their bone and the bone beside it. The tissue beyond the region lies on bone
+      that does not move and does not move either, which is what the skin outside the
+      region does (``simulate`` keeps it still beyond the skin blend); where the rim
+      crosses moved bone (under the chin, along the jaw line in a mandible move) the
+      side wall goes with that bone, and beside it the move fades over the taper (a wall
+      held right beside the moving bone would pin tissue the bone drags along and turn
+      prisms over). A rim ray with no bone under it (a free second-pass node) takes the
+      motion of the bone near it, and is held where there is none within the taper.
     * ``"free"``: traction-free side walls (the block floats at its rim; over still
       bone the rim then moves up to the full bone move).
     * ``"fixed"``: every rim ray held, over moved bone too (for comparison: it pins
@@ -196,12 +305,12 @@ def outer_nodes(model, outer: str = OUTER_DEFAULT, driven=(), *, margin_mm: floa
     outer : {"still", "free", "fixed"}
         The rule.
     driven : (K,) int array_like
-        The plan's driven nodes (only ``"still"`` uses them).
+        The plan's driven bone nodes (only ``"still"`` uses them).
     margin_mm : float
-        Reach of ``"still"``'s free margin beside driven bone (mm).
+        ``"still"``'s taper width for small moves (mm).
     targets : (K, 3) array_like, optional
-        The driven nodes' targets (mm): the margin beside each then grows to its move
-        divided by :data:`OUTER_STRAIN` where that is larger.
+        The driven nodes' targets (mm): the taper widens to the largest move divided by
+        :data:`OUTER_STRAIN` where that is larger.
 
     Returns
     -------
@@ -245,7 +354,9 @@ class SurgerySetup:
     transforms : dict of str to numpy.ndarray
         (4, 4) rigid transform of every moved segment.
     driven : numpy.ndarray
-        (K,) sorted node indices moved to ``targets``.
+        (K,) sorted node indices moved to ``targets``: the bone attachment nodes of the
+        moved segments and (rule ``"still"``) the rim nodes the side walls move
+        (:func:`outer_targets`).
     targets : numpy.ndarray
         (K, 3) their target positions (mm).
     constrained : numpy.ndarray
@@ -261,10 +372,14 @@ class SurgerySetup:
     rim : numpy.ndarray
         (R,) region vertices on the region's rim (:func:`rim_vertices`).
     held : numpy.ndarray
-        (H,) sorted nodes the outer-boundary rule holds for ``driven`` (part of
+        (H,) sorted rim nodes the outer-boundary rule holds at rest for the plan (part of
         ``constrained``).
     outer_margin_mm : float
-        ``"still"``'s free margin beside driven bone (mm; :func:`outer_nodes`).
+        ``"still"``'s taper width for small moves (mm; :func:`outer_reach`).
+    rim_distance : numpy.ndarray
+        (R, S) distance (mm) from each rim ray's bone node to the nearest bone attachment
+        node of each segment (``inf`` where a segment has none): the ``"still"`` rule's
+        geometry, fixed for the setup (:func:`outer_targets`).
     """
 
     model: TissueModel
@@ -284,6 +399,7 @@ class SurgerySetup:
     rim: np.ndarray | None = None
     held: np.ndarray | None = None
     outer_margin_mm: float = OUTER_MARGIN_MM
+    rim_distance: np.ndarray | None = None
 
     def transforms_of(self, moves: Iterable[Move], *, fraction: float = 1.0,
                       force: bool | None = None) -> dict[str, np.ndarray]:
@@ -315,6 +431,10 @@ class SurgerySetup:
     def boundary(self, transforms: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Boundary conditions for other transforms of the same segments.
 
+        Continuous in ``transforms``: a segment with no transform gives the same targets
+        as one with the identity, and the side walls (:meth:`outer_boundary`) move by
+        about as much as the transforms change.
+
         Parameters
         ----------
         transforms : dict of str to numpy.ndarray
@@ -323,14 +443,37 @@ class SurgerySetup:
         Returns
         -------
         driven : numpy.ndarray
-            (K,) sorted node indices (int64).
+            (K,) sorted node indices (int64): the moved segments' bone attachment nodes and
+            the rim nodes the side walls move.
         targets : numpy.ndarray
             (K, 3) their targets (mm).
         constrained : numpy.ndarray
             (C,) sorted node indices of the segments that stay, with the rim nodes the
-            outer-boundary rule holds (:func:`held_nodes`).
+            outer-boundary rule holds at rest.
         """
-        rest = self.model.nodes
+        driven, targets, constrained, _ = self.outer_boundary(transforms)
+        return driven, targets, constrained
+
+    def outer_boundary(self, transforms: dict[str, np.ndarray]
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`boundary` with the rim nodes held at rest (``held``) as well.
+
+        Parameters
+        ----------
+        transforms : dict of str to numpy.ndarray
+            (4, 4) rigid transform per moved segment.
+
+        Returns
+        -------
+        driven, targets, constrained : numpy.ndarray
+            As :meth:`boundary`.
+        held : numpy.ndarray
+            (H,) sorted rim nodes held at rest (part of ``constrained``): with ``"still"``
+            those whose prescribed motion is zero, with ``"fixed"`` every rim node not
+            driven, with ``"free"`` none.
+        """
+        model = self.model
+        rest = model.nodes
         drv, tgt, con = [], [], []
         for name in self.segment_names:
             nodes = self.segment_nodes[name]
@@ -339,15 +482,31 @@ class SurgerySetup:
                 tgt.append(apply_transform(transforms[name], rest[nodes]))
             elif name not in transforms:
                 con.append(nodes)
-        driven = np.concatenate(drv) if drv else np.zeros(0, dtype=np.int64)
+        driven = np.concatenate(drv).astype(np.int64) if drv else np.zeros(0, dtype=np.int64)
         targets = np.concatenate(tgt) if tgt else np.zeros((0, 3))
+        constrained = np.concatenate(con).astype(np.int64) if con else np.zeros(0, dtype=np.int64)
+        rim = rim_vertices(model.region_faces, model.n_region) if self.rim is None else self.rim
+        v, nl = model.n_region, model.n_node_layers
+        if self.outer == "still" and rim.size:
+            if self.rim_distance is None:
+                self.rim_distance = rim_segment_distance(self)
+            moves = np.linalg.norm(targets - rest[driven], axis=1)
+            reach = outer_reach(moves, self.outer_margin_mm, OUTER_STRAIN)
+            owned = self.node_segment[rim] >= 0
+            mats = [np.asarray(transforms[n], dtype=np.float64) if n in transforms else None for n in self.segment_names]
+            idx, at = outer_targets(rest, rim, v, nl, self.rim_distance, mats, owned, reach)
+            still = np.all(at == rest[idx], axis=1)
+            held = idx[still]
+            driven = np.concatenate([driven, idx[~still]])
+            targets = np.concatenate([targets, at[~still]])
+            constrained = np.concatenate([constrained, held])
+        else:
+            held = held_nodes(rim, v, nl, self.outer, driven)
+            constrained = np.concatenate([constrained, held])
         order = np.argsort(driven, kind="stable")
-        driven = driven[order].astype(np.int64)
-        constrained = np.sort(np.concatenate(con)) if con else np.zeros(0, dtype=np.int64)
-        targets = targets[order]
-        held = self.held_for(driven, targets)
-        constrained = np.union1d(constrained, held) if held.size else constrained
-        return driven, targets, constrained.astype(np.int64)
+        driven, targets = driven[order], targets[order]
+        constrained = np.unique(constrained)
+        return driven, targets, constrained.astype(np.int64), np.unique(held).astype(np.int64)
 
     def rotations(self, driven: np.ndarray, transforms: dict[str, np.ndarray] | None = None) -> np.ndarray:
         """The rotation each driven node turns with: its segment's, as a rotation vector.
@@ -375,8 +534,9 @@ class SurgerySetup:
         >>> from craniosim.plan import preset
         >>> setup = surgery_setup(phantom_model(), preset("mouth_opening", 10))
         >>> r = setup.rotations(setup.driven)
-        >>> r.shape == (setup.driven.size, 3), round(float(np.degrees(np.linalg.norm(r[0]))), 6)
-        (True, 10.0)
+        >>> jaw = np.isin(setup.driven, setup.segment_nodes["mandible"])
+        >>> r.shape == (setup.driven.size, 3), np.round(np.degrees(np.linalg.norm(r[jaw], axis=1)), 6).tolist()[:2]
+        (True, [10.0, 10.0])
         """
         from scipy.spatial.transform import Rotation
 
@@ -392,16 +552,21 @@ class SurgerySetup:
         return out
 
     def held_for(self, driven: np.ndarray, targets: np.ndarray | None = None) -> np.ndarray:
-        """The rim nodes the outer-boundary rule holds when ``driven`` are driven.
+        """The rim nodes the outer-boundary rule holds at rest when ``driven`` are driven.
+
+        With ``"still"``: the rim rays whose bone node lies at least the taper width
+        (:func:`outer_reach`) from every driven node -- beyond the reach of every moved
+        bone, so their prescribed motion is zero (:func:`outer_targets`);
+        :meth:`outer_boundary` also holds the rays near segments whose transform is the
+        identity.
 
         Parameters
         ----------
         driven : numpy.ndarray
-            (K,) driven node indices.
+            (K,) driven bone node indices.
         targets : numpy.ndarray, optional
-            (K, 3) their targets (mm): the free margin beside each driven node grows with
-            its move (:func:`held_nodes`, ``moves`` and ``stretch``:
-            :data:`OUTER_STRAIN`).
+            (K, 3) their targets (mm): the taper widens with the largest move
+            (:data:`OUTER_STRAIN`).
 
         Returns
         -------
@@ -509,9 +674,35 @@ def surgery_setup(model: TissueModel, plan: Plan, *, force: bool = False, fracti
                          np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros(0, dtype=np.int64), force=force,
                          condyle_shift_mm=shifts, outer=outer, rim=rim_vertices(model.region_faces, model.n_region),
                          outer_margin_mm=float(outer_margin_mm))
-    setup.driven, setup.targets, setup.constrained = setup.boundary(transforms)
-    setup.held = setup.held_for(setup.driven, setup.targets)
+    setup.rim_distance = rim_segment_distance(setup)
+    setup.driven, setup.targets, setup.constrained, setup.held = setup.outer_boundary(transforms)
     return setup
+
+
+def rim_segment_distance(setup: SurgerySetup) -> np.ndarray:
+    """Distance from each rim ray's bone node to the nearest bone node of each segment.
+
+    Parameters
+    ----------
+    setup : SurgerySetup
+        Model and plan (its ``rim``, ``segment_names`` and ``segment_nodes``).
+
+    Returns
+    -------
+    numpy.ndarray
+        (R, S) distances (mm; ``inf`` for a segment with no bone attachment node).
+    """
+    from scipy.spatial import cKDTree
+
+    model = setup.model
+    rim = rim_vertices(model.region_faces, model.n_region) if setup.rim is None else setup.rim
+    at = model.nodes[(model.n_node_layers - 1) * model.n_region + rim]
+    out = np.full((rim.size, len(setup.segment_names)), np.inf)
+    for s, name in enumerate(setup.segment_names):
+        nodes = setup.segment_nodes[name]
+        if nodes.size and rim.size:
+            out[:, s] = cKDTree(model.nodes[nodes]).query(at)[0]
+    return out
 
 
 def across_cut(setup: SurgerySetup) -> np.ndarray:
