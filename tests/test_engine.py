@@ -129,7 +129,7 @@ def test_every_engine_holds_the_rim_over_bone_that_stays(phantom_model, engine):
 
     over_moved = np.isin((nl - 1) * v + rim_v, setup.driven)
     x = phantom_model.nodes
-    far = cKDTree(x[setup.driven]).query(x[(nl - 1) * v + rim_v])[0] > OUTER_MARGIN_MM
+    far = cKDTree(x[setup.segment_nodes["distal"]]).query(x[(nl - 1) * v + rim_v])[0] > OUTER_MARGIN_MM
     assert over_moved.any() and far.any() and (~over_moved & ~far).any()
     assert np.isin(setup.held, setup.constrained).all() and not np.isin(setup.held, setup.driven).any()
     assert res.stats["nodes"]["held_rim"] == setup.held.size == nl * far.sum()

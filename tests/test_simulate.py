@@ -40,22 +40,25 @@ def test_boundary_conditions_of_a_setback(model):
     # every mandible node is on the distal or a proximal segment
     assert set(mand.tolist()) <= set(distal.tolist()) | set(proximal.tolist())
     # second-pass nodes join the nearest attached node's segment within FOLLOW_MM, else stay free
-    followers = set(bc.driven.tolist()) - set(distal.tolist())
+    # (the driven nodes also hold the rim nodes the side walls move: upper nodes, and the
+    # bottom nodes of rim rays with no segment)
+    on_bone = np.isin(bc.driven, bottom[seg >= 0])
+    followers = set(bc.driven[on_bone].tolist()) - set(distal.tolist())
     assert followers <= set(free.tolist())
-    assert np.allclose(bc.targets - model.nodes[bc.driven], [0.0, 6.0, 0.0])
+    assert np.allclose(bc.targets[on_bone] - model.nodes[bc.driven[on_bone]], [0.0, 6.0, 0.0])
     assert not set(bc.constrained.tolist()) & set(bc.driven.tolist())
     attached_nodes = bottom[attached]
     from scipy.spatial import cKDTree
 
     dist, _ = cKDTree(model.nodes[attached_nodes]).query(model.nodes[free])
-    # (beyond FOLLOW_MM a free node is neither driven nor constrained, unless the
-    # outer-boundary rule holds it on the rim)
-    beyond = set(free[dist > FOLLOW_MM].tolist()) - set(bc.held.tolist())
+    # (beyond FOLLOW_MM a free node is neither driven nor constrained, unless it is on the
+    # rim, whose side walls the outer-boundary rule prescribes)
+    beyond = set(free[dist > FOLLOW_MM].tolist()) - set(((model.n_node_layers - 1) * model.n_region + bc.rim).tolist())
     assert beyond.isdisjoint(set(bc.constrained.tolist()) | set(bc.driven.tolist()))
     assert set(bc.held.tolist()) <= set(bc.constrained.tolist())
     assert set(free[dist <= FOLLOW_MM].tolist()) <= set(bc.constrained.tolist()) | set(bc.driven.tolist())
     # (the held rim rays' upper nodes are constrained too, but are not bone nodes)
-    assert bc.driven.size + np.intersect1d(bc.constrained, bottom).size <= bottom.size
+    assert on_bone.sum() + np.intersect1d(bc.constrained, bottom).size <= bottom.size
 
 
 def test_setback_moves_chin_back_and_leaves_upper_face(model):
@@ -323,29 +326,6 @@ def test_mouth_opening_20_degrees_is_clean_outside_the_osteotomy(model):
     res = simulate(model, preset("mouth_opening", 20), force=True)
     assert res.stats["prisms"]["inverted_outside_osteotomy"] == 0
     assert res.stats["springs"]["outside_limits"] == 0
-
-
-def test_outer_rule_frees_the_rim_as_far_as_the_move(model):
-    """Outer-boundary rule ``"still"``: a rim ray is held only when its bone node lies farther
-    than max(10 mm, the move) from every driven node (brute force over all pairs); moves of
-    at most 10 mm keep the 10 mm margin (the standard plans' boundary conditions do not change)."""
-    from craniosim.surgery import OUTER_MARGIN_MM, OUTER_STRAIN, held_nodes, rim_vertices
-
-    setup = surgery_setup(model, preset("mouth_opening", 20), force=True)
-    v, nl = model.n_region, model.n_node_layers
-    rim = rim_vertices(model.region_faces, v)
-    bone = (nl - 1) * v + rim
-    move = np.linalg.norm(setup.targets - model.nodes[setup.driven], axis=1)
-    reach = np.maximum(OUTER_MARGIN_MM, move / OUTER_STRAIN)
-    dist = np.linalg.norm(model.nodes[bone][:, None, :] - model.nodes[setup.driven][None, :, :], axis=2)
-    free = np.isin(bone, setup.driven) | (dist <= reach[None, :]).any(axis=1)
-    expect = np.setdiff1d((np.arange(nl)[:, None] * v + rim[~free][None, :]).ravel(), setup.driven)
-    np.testing.assert_array_equal(setup.held, expect)
-    assert move.max() > 2 * OUTER_MARGIN_MM
-    fixed_margin = held_nodes(rim, v, nl, "still", setup.driven, nodes=model.nodes)
-    assert setup.held.size < fixed_margin.size  # the large move frees more of the rim
-    small = surgery_setup(model, preset("setback", 10))
-    np.testing.assert_array_equal(small.held, held_nodes(rim, v, nl, "still", small.driven, nodes=model.nodes))
 
 
 def test_chin_and_lips_converge_with_layers(model, phantom):

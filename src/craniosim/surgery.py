@@ -54,7 +54,7 @@ from .segment import PIECE_NONE
 from .tissue import TissueModel
 
 __all__ = ["FOLLOW_MM", "OUTER_DEFAULT", "OUTER_MARGIN_MM", "OUTER_RULES", "SurgerySetup", "across_cut", "held_nodes", "moved_bone",
-           "motion_groups", "OUTER_STRAIN", "outer_nodes", "outer_reach", "outer_targets", "rim_segment_distance", "rim_vertices", "straddling",
+           "motion_groups", "OUTER_STRAIN", "outer_nodes", "outer_reach", "outer_targets", "operated_rim", "rim_segment_distance", "rim_vertices", "straddling",
            "surgery_setup"]
 
 #: Second-pass nodes this close (mm) to an attached bottom node follow its segment.
@@ -153,7 +153,7 @@ def held_nodes(rim: np.ndarray, n_region: int, n_node_layers: int, outer: str, d
         Driven bone nodes (the bone nodes of the moved segments).
     nodes : (N, 3) array_like, optional
         Rest positions of the model's nodes (mm); with them ``"still"`` holds the rim rays
-        whose bone node lies at least the taper width :func:`outer_reach` from every
+        whose bone node lies farther than the taper width :func:`outer_reach` from every
         driven node (their prescribed motion is zero); without them only the rays over
         driven bone are not held.
     margin_mm : float
@@ -190,7 +190,7 @@ def held_nodes(rim: np.ndarray, n_region: int, n_node_layers: int, outer: str, d
             reach = outer_reach(() if moves is None else moves, margin_mm,
                                 OUTER_STRAIN if stretch is None else stretch)
             dist, _ = cKDTree(pos[driven]).query(pos[bone])
-            free |= dist < reach
+            free |= dist <= reach
         rim = rim[~free]
     nodes = (np.arange(nl)[:, None] * v + rim[None, :]).reshape(-1)
     return np.setdiff1d(nodes, driven)
@@ -281,8 +281,8 @@ def outer_nodes(model, outer: str = OUTER_DEFAULT, driven=(), *, margin_mm: floa
     are the rays (all node layers) of the rim vertices. The rules:
 
     * ``"still"`` (default): the side walls follow their bone (:func:`outer_targets`;
-      :meth:`SurgerySetup.boundary` prescribes them). The rays whose bone node lies at
-      least the taper width (:func:`outer_reach`: ``margin_mm``, or with ``targets`` the
+      :meth:`SurgerySetup.boundary` prescribes them). The rays whose bone node lies
+      farther than the taper width (:func:`outer_reach`: ``margin_mm``, or with ``targets`` the
       largest move divided by :data:`OUTER_STRAIN` where that is larger) from every
       driven node are held at rest -- the nodes this function returns; the others move
       with their bone and the bone beside it. The tissue beyond the region lies on bone
@@ -380,6 +380,10 @@ class SurgerySetup:
         (R, S) distance (mm) from each rim ray's bone node to the nearest bone attachment
         node of each segment (``inf`` where a segment has none): the ``"still"`` rule's
         geometry, fixed for the setup (:func:`outer_targets`).
+    rim_free : numpy.ndarray
+        (R,) bool: rim rays whose side wall is free under ``"still"`` (bone node within
+        ``outer_margin_mm`` of bone of an operated segment: one the plan cuts or moves);
+        fixed for the setup, whatever the transforms.
     """
 
     model: TissueModel
@@ -400,6 +404,7 @@ class SurgerySetup:
     held: np.ndarray | None = None
     outer_margin_mm: float = OUTER_MARGIN_MM
     rim_distance: np.ndarray | None = None
+    rim_free: np.ndarray | None = None
 
     def transforms_of(self, moves: Iterable[Move], *, fraction: float = 1.0,
                       force: bool | None = None) -> dict[str, np.ndarray]:
@@ -492,11 +497,17 @@ class SurgerySetup:
                 self.rim_distance = rim_segment_distance(self)
             moves = np.linalg.norm(targets - rest[driven], axis=1)
             reach = outer_reach(moves, self.outer_margin_mm, OUTER_STRAIN)
-            owned = self.node_segment[rim] >= 0
+            if self.rim_free is None:
+                self.rim_free = operated_rim(self)
+            walls = ~self.rim_free
+            owned = self.node_segment[rim[walls]] >= 0
             mats = [np.asarray(transforms[n], dtype=np.float64) if n in transforms else None for n in self.segment_names]
-            idx, at = outer_targets(rest, rim, v, nl, self.rim_distance, mats, owned, reach)
+            idx, at = outer_targets(rest, rim[walls], v, nl, self.rim_distance[walls], mats, owned, reach)
             still = np.all(at == rest[idx], axis=1)
-            held = idx[still]
+            ray_moves = np.zeros(v, dtype=bool)
+            ray_moves[idx[~still] % v] = True
+            bone = (nl - 1) * v + rim[walls & ~ray_moves[rim]]  # a ray held whole: its bone node with it
+            held = np.setdiff1d(np.union1d(idx[still], bone), driven)
             driven = np.concatenate([driven, idx[~still]])
             targets = np.concatenate([targets, at[~still]])
             constrained = np.concatenate([constrained, held])
@@ -554,7 +565,7 @@ class SurgerySetup:
     def held_for(self, driven: np.ndarray, targets: np.ndarray | None = None) -> np.ndarray:
         """The rim nodes the outer-boundary rule holds at rest when ``driven`` are driven.
 
-        With ``"still"``: the rim rays whose bone node lies at least the taper width
+        With ``"still"``: the rim rays whose bone node lies farther than the taper width
         (:func:`outer_reach`) from every driven node -- beyond the reach of every moved
         bone, so their prescribed motion is zero (:func:`outer_targets`);
         :meth:`outer_boundary` also holds the rays near segments whose transform is the
@@ -675,8 +686,37 @@ def surgery_setup(model: TissueModel, plan: Plan, *, force: bool = False, fracti
                          condyle_shift_mm=shifts, outer=outer, rim=rim_vertices(model.region_faces, model.n_region),
                          outer_margin_mm=float(outer_margin_mm))
     setup.rim_distance = rim_segment_distance(setup)
+    setup.rim_free = operated_rim(setup)
     setup.driven, setup.targets, setup.constrained, setup.held = setup.outer_boundary(transforms)
     return setup
+
+
+def operated_rim(setup: SurgerySetup) -> np.ndarray:
+    """The rim rays whose side wall ``"still"`` leaves free: beside the operated bone.
+
+    A segment is *operated* when the plan cuts it (its osteotomy segments: ``distal``,
+    ``proximal_l``, ``maxilla``, ...) or moves it (``mandible`` in a mouth opening). A rim
+    ray whose bone node lies within ``setup.outer_margin_mm`` of an operated segment's
+    bone node has a traction-free side wall, whether or not that segment moves in the
+    transforms solved for: the choice belongs to the plan's osteotomies, not to the size
+    of a move, so a segment that starts to move does not switch its walls.
+
+    Parameters
+    ----------
+    setup : SurgerySetup
+        Model and plan (its ``rim_distance``, the plan's segments and transforms).
+
+    Returns
+    -------
+    numpy.ndarray
+        (R,) bool over ``setup.rim``.
+    """
+    dist = rim_segment_distance(setup) if setup.rim_distance is None else setup.rim_distance
+    operated = {s.name for s in setup.plan.segments} | set(setup.transforms)
+    cols = [i for i, n in enumerate(setup.segment_names) if n in operated]
+    if not cols:
+        return np.zeros(dist.shape[0], dtype=bool)
+    return (dist[:, cols] <= setup.outer_margin_mm).any(axis=1)
 
 
 def rim_segment_distance(setup: SurgerySetup) -> np.ndarray:

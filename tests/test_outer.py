@@ -1,0 +1,144 @@
+"""The tissue block's outer boundary: the side walls follow their bone, continuously in the moves."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from craniosim.engine import solve as engine_solve
+from craniosim.geometry import apply_transform
+from craniosim.plan import DIRECTIONS, Move, preset
+from craniosim.simulate import skin_after
+from craniosim.surgery import OUTER_MARGIN_MM, outer_reach, outer_targets, rim_vertices, surgery_setup
+
+EPS = (1e-3, 0.01, 0.1)
+#: A move eps may change the skin by at most C eps (plus float noise).
+C = 5.0
+
+
+def _moves_plus(plan, segment, eps):
+    """The plan's moves with ``segment`` moved anterior by ``eps`` more (eps 0: the plan itself)."""
+    ant = DIRECTIONS["anterior"]
+    out, done = [], False
+    for m in plan.moves:
+        if m.segment == segment:
+            m = Move(m.segment, np.asarray(m.translation, float) + eps * ant, m.rotation_deg, m.axis, m.centre)
+            done = True
+        out.append(m)
+    if not done and eps:
+        out.append(Move(segment, eps * ant))
+    return tuple(out)
+
+
+def _skin(model, setup, moves, engine):
+    tr = setup.transforms_of(moves, force=True)
+    d, t, c = setup.boundary(tr)
+    return skin_after(model, engine_solve(model, d, t, c, engine, rotations=setup.rotations(d, tr)).positions).vertices
+
+
+def _sweep(model, plan, engine, segments=None):
+    setup = surgery_setup(model, plan)
+    worst = []
+    for seg in segments or setup.segment_names:
+        if setup.segment_nodes[seg].size == 0:
+            continue
+        base = _skin(model, setup, _moves_plus(plan, seg, 0.0), engine)
+        for eps in EPS:
+            change = float(np.linalg.norm(_skin(model, setup, _moves_plus(plan, seg, eps), engine) - base, axis=1).max())
+            worst.append((change - C * eps, seg, eps, change))
+    return max(worst)
+
+
+@pytest.mark.parametrize("plan", [preset("setback", 6), preset("lefort1", 4), preset("bimaxillary")],
+                         ids=["setback", "lefort1", "bimaxillary"])
+def test_elastic_skin_is_continuous_in_every_segments_move(phantom_model, plan):
+    """Moving any segment by eps (0.001, 0.01, 0.1 mm; from no transform at all for a
+    segment the plan keeps still) changes the skin by at most 5 eps. Before the side walls
+    followed their bone, 0 -> 0.001 mm of proximal_l in the 6 mm setback freed its rim
+    rays and moved the skin by 2.0 mm."""
+    excess, seg, eps, change = _sweep(phantom_model, plan, "elastic")
+    assert excess <= 1e-6, f"{seg} moved {eps} mm changed the skin by {change:.4f} mm"
+
+
+@pytest.mark.xfail(strict=True, reason="MSC kernel: a bone node driven by 0.001 mm is a wavefront source and no "
+                   "hold, a constrained one is a hold that is never reached; the switch moves the skin ~2.5 mm")
+def test_msc_skin_is_continuous_when_a_still_segment_starts_to_move(phantom_model):
+    plan = preset("setback", 6)
+    excess, seg, eps, change = _sweep(phantom_model, plan, "msc", segments=("proximal_l",))
+    assert excess <= 1e-6, f"{seg} moved {eps} mm changed the skin by {change:.4f} mm"
+
+
+def test_side_walls_follow_their_bone(phantom_model):
+    """6 mm setback: every rim node is prescribed (driven or held, none free); a rim ray over
+    the distal segment farther than the taper from the other segments moves rigidly with
+    it; rays farther than the taper from moved bone stay at rest; in between the move is a
+    share of the bone's, never more."""
+    model = phantom_model
+    setup = surgery_setup(model, preset("setback", 6))
+    v, nl = model.n_region, model.n_node_layers
+    rim = rim_vertices(model.region_faces, v)
+    ray_nodes = (np.arange(nl)[:, None] * v + rim[None, :]).ravel()
+    assert np.isin(ray_nodes, np.union1d(setup.driven, setup.constrained)).all()
+    assert np.isin(setup.held, setup.constrained).all() and not np.isin(setup.held, setup.driven).any()
+    h = outer_reach([6.0])
+    assert h == OUTER_MARGIN_MM
+    names = list(setup.segment_names)
+    dist = setup.rim_distance
+    own = setup.node_segment[rim]
+    distal = names.index("distal")
+    others = np.delete(dist, distal, axis=1).min(axis=1)
+    rigid = (own == distal) & (others >= h)
+    far = (dist[:, distal] > h) & (own != distal)
+    assert rigid.any() and far.any()
+    target = dict(zip(setup.driven.tolist(), setup.targets))
+    up = (np.arange(nl - 1)[:, None] * v + rim[rigid][None, :]).ravel()
+    want = apply_transform(setup.transforms["distal"], model.nodes[up])
+    np.testing.assert_allclose(np.array([target[i] for i in up]), want, atol=1e-12)
+    held_rays = (np.arange(nl)[:, None] * v + rim[far][None, :]).ravel()
+    assert np.isin(held_rays, setup.held).all()
+    moved = np.isin(np.arange(model.nodes.shape[0]), setup.driven)
+    shared = rim[(own != distal) & (dist[:, distal] < h)]
+    some = np.array([target[i] for i in shared if moved[i]]) - model.nodes[[i for i in shared if moved[i]]]
+    mag = np.linalg.norm(some, axis=1)
+    assert some.size and mag.max() < 6.0 and mag.min() > 0.0
+
+
+def test_outer_targets_share_the_move_continuously():
+    """Two rays 5 mm apart on two segments: the shares follow (1 - d/h)^2 normalised; the
+    identity moves like no transform; the prescription scales with the move."""
+    x = np.array([[0.0, 0, 1], [5, 0, 1], [0, 0, 0], [5, 0, 0]])
+    d = np.array([[0.0, 5.0], [5.0, 0.0]])
+    owned = np.array([True, True])
+
+    def moved(a, h=10.0, other=None):
+        t = np.eye(4)
+        t[0, 3] = a
+        idx, tg = outer_targets(x, np.array([0, 1]), 2, 2, d, [t, other], owned, h)
+        return idx, tg - x[idx]
+
+    idx, u = moved(1.0)
+    assert idx.tolist() == [0, 1]  # the bone layer (2, 3) follows its segment as bone nodes
+    w = 0.25  # (1 - 5 / 10)^2
+    np.testing.assert_allclose(u[:, 0], [1 / (1 + w), w / (1 + w)])
+    np.testing.assert_allclose(moved(1e-3)[1], 1e-3 * u)  # linear in the move
+    np.testing.assert_array_equal(moved(1.0, other=np.eye(4))[1], u)  # identity == no transform
+    np.testing.assert_array_equal(moved(1.0, h=5.0)[1][:, 0], [1.0, 0.0])  # beyond the taper: its own bone only
+    idx, tg = outer_targets(x, np.array([0, 1]), 2, 2, d, [None, None], np.array([False, True]), 10.0)
+    assert idx.tolist() == [0, 1, 2] and np.array_equal(tg, x[idx])  # a ray with no bone: all its nodes
+
+
+def test_mouth_opening_widens_the_taper_with_the_move(phantom_model):
+    """20 degree mouth opening (chin about 30 mm): the taper is the largest bone move wide,
+    so the rim held at rest lies farther than that move from the jaw (brute force)."""
+    model = phantom_model
+    setup = surgery_setup(model, preset("mouth_opening", 20), force=True)
+    v, nl = model.n_region, model.n_node_layers
+    move = np.linalg.norm(setup.targets - model.nodes[setup.driven], axis=1)
+    jaw = setup.segment_nodes["mandible"]
+    h = outer_reach(np.linalg.norm(apply_transform(setup.transforms["mandible"], model.nodes[jaw]) - model.nodes[jaw], axis=1))
+    assert h > 2 * OUTER_MARGIN_MM and move.max() <= h + 1e-9
+    rim = rim_vertices(model.region_faces, v)
+    bone = model.nodes[(nl - 1) * v + rim]
+    gap = np.linalg.norm(bone[:, None, :] - model.nodes[jaw][None, :, :], axis=2).min(axis=1)
+    expect = np.setdiff1d((np.arange(nl)[:, None] * v + rim[gap > h][None, :]).ravel(), setup.driven)
+    np.testing.assert_array_equal(setup.held, expect)
