@@ -95,13 +95,10 @@ def test_factorisation_is_cached_by_boundary_pattern(phantom_model, phantom_engi
     d3 = again.positions - phantom_model.nodes
     d6 = first.positions - phantom_model.nodes
     np.testing.assert_allclose(d3, 0.5 * d6, atol=1e-9)
-    # another segment moved: bone and side walls are prescribed in every plan, the same pattern
+    # another segment operated: the side walls beside it are free, a new pattern, factorised once
     chin = phantom_engine.solve_bc(surgery_setup(phantom_model, preset("genioplasty", 5)))
-    assert not chin.factorised
-    # free side walls: a new pattern, factorised once
-    free = phantom_engine.solve_bc(surgery_setup(phantom_model, preset("genioplasty", 5), outer="free"))
-    assert free.factorised
-    assert not phantom_engine.solve_bc(surgery_setup(phantom_model, preset("genioplasty", 2), outer="free")).factorised
+    assert chin.factorised
+    assert not phantom_engine.solve_bc(surgery_setup(phantom_model, preset("genioplasty", 2))).factorised
     assert not phantom_engine.solve_bc(setback).factorised  # still cached
     # fewer prescribed nodes: a new pattern, factorised once
     fewer = SimpleNamespace(driven=setback.driven, targets=setback.targets, constrained=setback.constrained[::2])
@@ -195,7 +192,8 @@ def test_tissue_beyond_the_operated_region_does_not_move(phantom_model, phantom_
     rim = outer_nodes(phantom_model, "fixed")
     rim_v = rim[rim < v]
     over_moved = np.isin((nl - 1) * v + rim_v, bc.driven)
-    gap = cKDTree(x[bc.segment_nodes["distal"]]).query(x[(nl - 1) * v + rim_v])[0]  # from the moved bone
+    operated = np.concatenate([bc.segment_nodes[n] for n in ("distal", "proximal_l", "proximal_r")])
+    gap = cKDTree(x[operated]).query(x[(nl - 1) * v + rim_v])[0]  # from the operated bone
     far = gap > OUTER_MARGIN_MM
     assert over_moved.any() and far.any() and (~over_moved & ~far).any()
     np.testing.assert_array_equal(np.intersect1d(bc.held, np.arange(v)), np.sort(rim_v[far]))

@@ -69,38 +69,39 @@ def test_msc_skin_is_continuous_when_a_still_segment_starts_to_move(phantom_mode
 
 
 def test_side_walls_follow_their_bone(phantom_model):
-    """6 mm setback: every rim node is prescribed (driven or held, none free); a rim ray over
-    the distal segment farther than the taper from the other segments moves rigidly with
-    it; rays farther than the taper from moved bone stay at rest; in between the move is a
-    share of the bone's, never more."""
+    """6 mm setback: the side walls within 10 mm of the operated segments (distal, proximal_l,
+    proximal_r) are free, the others are prescribed (held at rest over the still skull);
+    with the skull moved 1 mm as well, the prescribed walls over it far from the other
+    segments move rigidly with it, and a free wall stays free."""
     model = phantom_model
-    setup = surgery_setup(model, preset("setback", 6))
+    plan = preset("setback", 6)
+    setup = surgery_setup(model, plan)
     v, nl = model.n_region, model.n_node_layers
     rim = rim_vertices(model.region_faces, v)
-    ray_nodes = (np.arange(nl)[:, None] * v + rim[None, :]).ravel()
-    assert np.isin(ray_nodes, np.union1d(setup.driven, setup.constrained)).all()
-    assert np.isin(setup.held, setup.constrained).all() and not np.isin(setup.held, setup.driven).any()
-    h = outer_reach([6.0])
-    assert h == OUTER_MARGIN_MM
+    np.testing.assert_array_equal(rim, setup.rim)
     names = list(setup.segment_names)
     dist = setup.rim_distance
-    own = setup.node_segment[rim]
-    distal = names.index("distal")
-    others = np.delete(dist, distal, axis=1).min(axis=1)
-    rigid = (own == distal) & (others >= h)
-    far = (dist[:, distal] > h) & (own != distal)
-    assert rigid.any() and far.any()
-    target = dict(zip(setup.driven.tolist(), setup.targets))
-    up = (np.arange(nl - 1)[:, None] * v + rim[rigid][None, :]).ravel()
-    want = apply_transform(setup.transforms["distal"], model.nodes[up])
-    np.testing.assert_allclose(np.array([target[i] for i in up]), want, atol=1e-12)
-    held_rays = (np.arange(nl)[:, None] * v + rim[far][None, :]).ravel()
-    assert np.isin(held_rays, setup.held).all()
-    moved = np.isin(np.arange(model.nodes.shape[0]), setup.driven)
-    shared = rim[(own != distal) & (dist[:, distal] < h)]
-    some = np.array([target[i] for i in shared if moved[i]]) - model.nodes[[i for i in shared if moved[i]]]
-    mag = np.linalg.norm(some, axis=1)
-    assert some.size and mag.max() < 6.0 and mag.min() > 0.0
+    operated = [names.index(n) for n in ("distal", "proximal_l", "proximal_r")]
+    free = (dist[:, operated] <= OUTER_MARGIN_MM).any(axis=1)
+    np.testing.assert_array_equal(setup.rim_free, free)
+    assert free.any() and (~free).any()
+    up = lambda rays: (np.arange(nl - 1)[:, None] * v + rays[None, :]).ravel()  # noqa: E731
+    fixed = np.union1d(setup.driven, setup.constrained)
+    assert not np.isin(up(rim[free]), fixed).any()  # free walls: neither driven nor held
+    assert np.isin(up(rim[~free]), setup.held).all()  # the others, beyond the taper: at rest
+    assert np.isin(setup.held, setup.constrained).all() and not np.isin(setup.held, setup.driven).any()
+    t = np.eye(4)
+    t[:3, 3] = DIRECTIONS["anterior"]
+    tr = dict(setup.transforms, skull=t)
+    d, tg, c = setup.boundary(tr)
+    skull = names.index("skull")
+    others = np.delete(dist, skull, axis=1).min(axis=1)
+    rigid = ~free & (setup.node_segment[rim] == skull) & (others >= OUTER_MARGIN_MM)
+    assert rigid.any()
+    at = dict(zip(d.tolist(), tg))
+    nodes = up(rim[rigid])
+    np.testing.assert_allclose(np.array([at[i] for i in nodes]), model.nodes[nodes] + DIRECTIONS["anterior"], atol=1e-12)
+    assert not np.isin(up(rim[free]), np.union1d(d, c)).any()
 
 
 def test_outer_targets_share_the_move_continuously():
@@ -127,18 +128,40 @@ def test_outer_targets_share_the_move_continuously():
     assert idx.tolist() == [0, 1, 2] and np.array_equal(tg, x[idx])  # a ray with no bone: all its nodes
 
 
-def test_mouth_opening_widens_the_taper_with_the_move(phantom_model):
-    """20 degree mouth opening (chin about 30 mm): the taper is the largest bone move wide,
-    so the rim held at rest lies farther than that move from the jaw (brute force)."""
+def test_mouth_opening_frees_the_walls_as_far_as_the_move(phantom_model):
+    """20 degree mouth opening (chin about 30 mm): the walls within the largest bone move of
+    the jaw are free, the rest held at rest (brute force)."""
     model = phantom_model
     setup = surgery_setup(model, preset("mouth_opening", 20), force=True)
     v, nl = model.n_region, model.n_node_layers
-    move = np.linalg.norm(setup.targets - model.nodes[setup.driven], axis=1)
     jaw = setup.segment_nodes["mandible"]
-    h = outer_reach(np.linalg.norm(apply_transform(setup.transforms["mandible"], model.nodes[jaw]) - model.nodes[jaw], axis=1))
-    assert h > 2 * OUTER_MARGIN_MM and move.max() <= h + 1e-9
+    move = np.linalg.norm(apply_transform(setup.transforms["mandible"], model.nodes[jaw]) - model.nodes[jaw], axis=1)
+    h = outer_reach(move)
+    assert h == move.max() > 2 * OUTER_MARGIN_MM
     rim = rim_vertices(model.region_faces, v)
     bone = model.nodes[(nl - 1) * v + rim]
     gap = np.linalg.norm(bone[:, None, :] - model.nodes[jaw][None, :, :], axis=2).min(axis=1)
+    np.testing.assert_array_equal(setup.rim_free, gap <= h)
     expect = np.setdiff1d((np.arange(nl)[:, None] * v + rim[gap > h][None, :]).ravel(), setup.driven)
     np.testing.assert_array_equal(setup.held, expect)
+
+
+def test_a_move_beyond_the_plan_tapers_onto_the_walls(phantom_model):
+    """A setup for a 6 mm setback solved with the distal segment moved 20 mm (a planner
+    slider): the free walls stay those of the plan; the walls beyond them and within 20 mm
+    of the distal bone take a share of its move, less than the move, more than nothing."""
+    model = phantom_model
+    setup = surgery_setup(model, preset("setback", 6))
+    t = np.eye(4)
+    t[:3, 3] = -20.0 * DIRECTIONS["anterior"]
+    d, tg, c = setup.boundary({"distal": t})
+    v = model.n_region
+    dist = setup.rim_distance[:, list(setup.segment_names).index("distal")]
+    mid = ~setup.rim_free & (dist < 19.0)
+    skin = setup.rim[mid]
+    assert mid.any() and np.isin(skin, d).all()
+    at = dict(zip(d.tolist(), tg))
+    share = np.linalg.norm(np.array([at[i] for i in skin]) - model.nodes[skin], axis=1)
+    assert 0.0 < share.min() and share.max() < 20.0
+    assert not np.isin(setup.rim[setup.rim_free], np.union1d(d, c)).any()
+    assert skin.max() < v

@@ -16,24 +16,28 @@ segment's rigid transform, and from those the boundary conditions (paper section
   prisms between them inside out; on vhf_head_ct.nrrd 15 mm leaves none such.)
 * the tissue block's outer boundary (``outer``, default :data:`OUTER_DEFAULT`
   ``"still"``): the block is cut out of the face along the region's rim, and its side
-  walls are the rays of the rim vertices. The tissue beyond the wall lies on the same
-  bone, so the wall goes where the tissue beyond it goes: it **follows its bone**. Each
-  rim ray's nodes are prescribed (:func:`outer_targets`): a ray over bone of one segment,
-  farther than the taper width ``h`` from every other segment, moves rigidly with its
-  segment (at rest over still bone, with the segment's transform over moved bone);
-  within ``h`` of other segments it moves with the weighted mean of the segments'
-  motions, weight ``(1 - d / h)^2`` for a segment whose nearest bone node lies ``d``
-  away (1 for its own bone), so the step a moved bone makes at its osteotomy is spread
-  over ``2 h`` of side wall instead of tearing it. ``h`` is the larger of
-  :data:`OUTER_MARGIN_MM` (10 mm) and the largest bone move divided by
-  :data:`OUTER_STRAIN`. The rim nodes whose prescribed motion is zero are held at rest
-  (``held``), the others are driven. Every prescription is a continuous function of the
-  segments' transforms (a segment with no transform moves like one with the identity),
-  so a move of size ``eps`` changes the side walls by at most about ``eps``: no rim node
-  is switched between free and held by the size of a move. ``"free"`` (traction-free
-  side walls) and ``"fixed"`` (every rim ray held at rest) are there for comparison. The
-  rule is applied here, so every engine (MSC, the elastic engine, the FEM and MSS
-  references) gets the same boundary conditions.
+  walls are the rays of the rim vertices. Beside the operated bone -- a rim ray whose
+  bone node lies within the plan's reach of a segment the plan cuts or moves
+  (:func:`operated_rim`; the reach is :data:`OUTER_MARGIN_MM`, 10 mm, or the plan's
+  largest bone move divided by :data:`OUTER_STRAIN` where that is larger) -- the wall is
+  free: the tissue there goes where the tissue beside it goes, and a wall held there
+  would pin tissue the bone drags along. Every other wall **follows its bone**
+  (:func:`outer_targets`): its nodes are prescribed, at rest over still bone and moved
+  with the segment's transform over a moved one; within the taper width ``h`` of a
+  moved segment's bone (the same reach, from the transforms solved for) it takes a
+  share of that segment's motion, weight ``(1 - d / h)^2`` against 1 for its own bone;
+  for the plan itself the walls beyond the free ones are then at rest. Which walls are
+  free is fixed by the plan when it is set up, not by the transforms, and every
+  prescription is a continuous function of the transforms (a segment with no transform
+  moves like one with the identity): for one setup (:meth:`SurgerySetup.boundary`, the
+  planner) a move of size ``eps`` changes the boundary conditions by at most about
+  ``eps``, and the elastic prediction by O(``eps``). (Two plans whose largest bone
+  move differs, beyond 10 mm, free slightly different walls. The MSC kernel is not yet
+  continuous where a segment starts to move: its bone nodes switch from constrained to
+  driven; see tests/test_outer.py.) ``"free"`` (traction-free side walls) and
+  ``"fixed"`` (every rim ray held at rest) are there for comparison. The rule is
+  applied here, so every engine (MSC, the elastic engine, the FEM and MSS references)
+  gets the same boundary conditions.
 
 :func:`craniosim.simulate.simulate`, the planner (:mod:`craniosim.planner`, which
 re-solves for new transforms with :meth:`SurgerySetup.boundary`) and the reference
@@ -65,8 +69,9 @@ FOLLOW_MM = 15.0
 OUTER_RULES = ("still", "free", "fixed")
 #: The default outer-boundary rule: the side walls follow their bone (see :func:`outer_targets`).
 OUTER_DEFAULT = "still"
-#: ``"still"``'s taper width (mm) for moves up to 10 mm: a rim ray within this distance of
-#: bone of another segment shares that segment's motion (weight ``(1 - d / h)^2``). Holding
+#: ``"still"`` leaves the side walls within this distance (mm) of an operated segment's bone
+#: free, and its taper (a prescribed share of a moved segment's motion, weight
+#: ``(1 - d / h)^2``) is at least this wide. Holding
 #: the rim at rest right beside moved bone pins tissue the moving bone drags along and turns
 #: prisms over (6 mm setback, paper law, rim held wherever the bone is still: 19 prisms
 #: inverted on the phantom, 13 on vhf_head_ct.nrrd, against 5 and 4 with free side walls);
@@ -75,9 +80,9 @@ OUTER_MARGIN_MM = 10.0
 #: ... and for a larger move the taper is ``move / OUTER_STRAIN`` wide (the largest bone
 #: move): a side wall that takes up a bone move ``D`` over a shorter length would be
 #: stretched beyond that strain. With 1 only moves beyond 10 mm are concerned (a 20 degree
-#: mouth opening moves the chin about 30 mm: a 10 mm margin beside the jaw left 359 springs
-#: beyond their limits outside the osteotomy on the phantom and 115 on vhf_head_ct.nrrd
-#: (MSC, rim then free within the margin), 185 and 88 with the wider one).
+#: mouth opening moves the chin about 30 mm: walls held at rest 10 mm beside the jaw left
+#: 359 springs beyond their limits outside the osteotomy on the phantom and 115 on
+#: vhf_head_ct.nrrd (MSC), walls free as far as the move 185 and 88).
 OUTER_STRAIN = 1.0
 
 
@@ -280,19 +285,15 @@ def outer_nodes(model, outer: str = OUTER_DEFAULT, driven=(), *, margin_mm: floa
     The tissue block is cut out of the face along the region's rim; its side walls
     are the rays (all node layers) of the rim vertices. The rules:
 
-    * ``"still"`` (default): the side walls follow their bone (:func:`outer_targets`;
-      :meth:`SurgerySetup.boundary` prescribes them). The rays whose bone node lies
-      farther than the taper width (:func:`outer_reach`: ``margin_mm``, or with ``targets`` the
-      largest move divided by :data:`OUTER_STRAIN` where that is larger) from every
-      driven node are held at rest -- the nodes this function returns; the others move
-      with their bone and the bone beside it. The tissue beyond the region lies on bone
-      that does not move and does not move either, which is what the skin outside the
-      region does (``simulate`` keeps it still beyond the skin blend); where the rim
-      crosses moved bone (under the chin, along the jaw line in a mandible move) the
-      side wall goes with that bone, and beside it the move fades over the taper (a wall
-      held right beside the moving bone would pin tissue the bone drags along and turn
-      prisms over). A rim ray with no bone under it (a free second-pass node) takes the
-      motion of the bone near it, and is held where there is none within the taper.
+    * ``"still"`` (default): walls beside the operated bone free, the others follow
+      their bone (module notes; :meth:`SurgerySetup.boundary` applies it with the plan's
+      segments). Without a plan the driven nodes stand for the operated bone: the walls
+      within the taper width (:func:`outer_reach`: ``margin_mm``, or with ``targets``
+      the largest move divided by :data:`OUTER_STRAIN` where that is larger) of a
+      driven node are not held, the others are held at rest -- the nodes this function
+      returns. The tissue beyond the region lies on bone that does not move and does
+      not move either, which is what the skin outside the region does (``simulate``
+      keeps it still beyond the skin blend).
     * ``"free"``: traction-free side walls (the block floats at its rim; over still
       bone the rim then moves up to the full bone move).
     * ``"fixed"``: every rim ray held, over moved bone too (for comparison: it pins
@@ -565,11 +566,11 @@ class SurgerySetup:
     def held_for(self, driven: np.ndarray, targets: np.ndarray | None = None) -> np.ndarray:
         """The rim nodes the outer-boundary rule holds at rest when ``driven`` are driven.
 
-        With ``"still"``: the rim rays whose bone node lies farther than the taper width
-        (:func:`outer_reach`) from every driven node -- beyond the reach of every moved
-        bone, so their prescribed motion is zero (:func:`outer_targets`);
-        :meth:`outer_boundary` also holds the rays near segments whose transform is the
-        identity.
+        With ``"still"``: the rim rays outside the free walls (:func:`operated_rim`)
+        whose bone node lies farther than the taper width (:func:`outer_reach`) from
+        every driven node -- beyond the reach of every moved bone, so their prescribed
+        motion is zero (:func:`outer_targets`); :meth:`outer_boundary` also holds the
+        rays near segments whose transform is the identity.
 
         Parameters
         ----------
@@ -585,6 +586,10 @@ class SurgerySetup:
             (H,) sorted node indices (:func:`held_nodes`).
         """
         rim = rim_vertices(self.model.region_faces, self.model.n_region) if self.rim is None else self.rim
+        if self.outer == "still":
+            if self.rim_free is None:
+                self.rim_free = operated_rim(self)
+            rim = rim[~self.rim_free]
         moves = None
         if targets is not None:
             driven = np.asarray(driven, dtype=np.int64).reshape(-1)
@@ -696,10 +701,12 @@ def operated_rim(setup: SurgerySetup) -> np.ndarray:
 
     A segment is *operated* when the plan cuts it (its osteotomy segments: ``distal``,
     ``proximal_l``, ``maxilla``, ...) or moves it (``mandible`` in a mouth opening). A rim
-    ray whose bone node lies within ``setup.outer_margin_mm`` of an operated segment's
-    bone node has a traction-free side wall, whether or not that segment moves in the
-    transforms solved for: the choice belongs to the plan's osteotomies, not to the size
-    of a move, so a segment that starts to move does not switch its walls.
+    ray whose bone node lies within the plan's taper width (:func:`outer_reach` of the
+    plan's own bone moves: ``setup.outer_margin_mm``, wider for a plan moving bone
+    farther than that) of an operated segment's bone node has a traction-free side
+    wall, whether or not that segment moves in the transforms solved for: the choice
+    belongs to the plan, fixed when it is set up, not to the transforms, so a segment
+    that starts to move (a planner slider) does not switch its walls.
 
     Parameters
     ----------
@@ -716,7 +723,11 @@ def operated_rim(setup: SurgerySetup) -> np.ndarray:
     cols = [i for i, n in enumerate(setup.segment_names) if n in operated]
     if not cols:
         return np.zeros(dist.shape[0], dtype=bool)
-    return (dist[:, cols] <= setup.outer_margin_mm).any(axis=1)
+    rest = setup.model.nodes
+    moves = [np.linalg.norm(apply_transform(t, rest[setup.segment_nodes[n]]) - rest[setup.segment_nodes[n]], axis=1)
+             for n, t in setup.transforms.items() if setup.segment_nodes[n].size]
+    reach = outer_reach(np.concatenate(moves) if moves else (), setup.outer_margin_mm, OUTER_STRAIN)
+    return (dist[:, cols] <= reach).any(axis=1)
 
 
 def rim_segment_distance(setup: SurgerySetup) -> np.ndarray:
