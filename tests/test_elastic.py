@@ -192,7 +192,7 @@ def test_tissue_beyond_the_operated_region_does_not_move(phantom_model, phantom_
     rim = outer_nodes(phantom_model, "fixed")
     rim_v = rim[rim < v]
     over_moved = np.isin((nl - 1) * v + rim_v, bc.driven)
-    operated = np.concatenate([bc.segment_nodes[n] for n in ("distal", "proximal_l", "proximal_r")])
+    operated = np.concatenate([bc.segment_nodes[n] for n in bc.segment_names if n != "skull"])
     gap = cKDTree(x[operated]).query(x[(nl - 1) * v + rim_v])[0]  # from the operated bone
     far = gap > OUTER_MARGIN_MM
     assert over_moved.any() and far.any() and (~over_moved & ~far).any()

@@ -129,7 +129,7 @@ def test_every_engine_holds_the_rim_over_bone_that_stays(phantom_model, engine):
 
     over_moved = np.isin((nl - 1) * v + rim_v, setup.driven)
     x = phantom_model.nodes
-    operated = np.concatenate([setup.segment_nodes[n] for n in ("distal", "proximal_l", "proximal_r")])
+    operated = np.concatenate([setup.segment_nodes[n] for n in setup.segment_names if n != "skull"])
     far = cKDTree(x[operated]).query(x[(nl - 1) * v + rim_v])[0] > OUTER_MARGIN_MM
     assert over_moved.any() and far.any() and (~over_moved & ~far).any()
     assert np.isin(setup.held, setup.constrained).all() and not np.isin(setup.held, setup.driven).any()

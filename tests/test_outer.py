@@ -61,7 +61,7 @@ def test_elastic_skin_is_continuous_in_every_segments_move(phantom_model, plan):
 
 
 @pytest.mark.xfail(strict=True, reason="MSC kernel: a bone node driven by 0.001 mm is a wavefront source and no "
-                   "hold, a constrained one is a hold that is never reached; the switch moves the skin ~2.5 mm")
+                   "hold, a constrained one is a hold that is never reached; the switch moves the skin 3.8 mm")
 def test_msc_skin_is_continuous_when_a_still_segment_starts_to_move(phantom_model):
     plan = preset("setback", 6)
     excess, seg, eps, change = _sweep(phantom_model, plan, "msc", segments=("proximal_l",))
@@ -69,8 +69,8 @@ def test_msc_skin_is_continuous_when_a_still_segment_starts_to_move(phantom_mode
 
 
 def test_side_walls_follow_their_bone(phantom_model):
-    """6 mm setback: the side walls within 10 mm of the operated segments (distal, proximal_l,
-    proximal_r) are free, the others are prescribed (held at rest over the still skull);
+    """6 mm setback: the side walls within 10 mm of the operated segments (every segment but
+    the skull) are free, the others are prescribed (held at rest over the still skull);
     with the skull moved 1 mm as well, the prescribed walls over it far from the other
     segments move rigidly with it, and a free wall stays free."""
     model = phantom_model
@@ -81,7 +81,7 @@ def test_side_walls_follow_their_bone(phantom_model):
     np.testing.assert_array_equal(rim, setup.rim)
     names = list(setup.segment_names)
     dist = setup.rim_distance
-    operated = [names.index(n) for n in ("distal", "proximal_l", "proximal_r")]
+    operated = [i for i, n in enumerate(names) if n != "skull"]
     free = (dist[:, operated] <= OUTER_MARGIN_MM).any(axis=1)
     np.testing.assert_array_equal(setup.rim_free, free)
     assert free.any() and (~free).any()
@@ -128,9 +128,10 @@ def test_outer_targets_share_the_move_continuously():
     assert idx.tolist() == [0, 1, 2] and np.array_equal(tg, x[idx])  # a ray with no bone: all its nodes
 
 
-def test_mouth_opening_frees_the_walls_as_far_as_the_move(phantom_model):
-    """20 degree mouth opening (chin about 30 mm): the walls within the largest bone move of
-    the jaw are free, the rest held at rest (brute force)."""
+def test_mouth_opening_tapers_the_walls_as_far_as_the_move(phantom_model):
+    """20 degree mouth opening (chin about 30 mm): the walls within 10 mm of the jaw are free,
+    those within the largest bone move take a share of it, the rest are held at rest
+    (brute force)."""
     model = phantom_model
     setup = surgery_setup(model, preset("mouth_opening", 20), force=True)
     v, nl = model.n_region, model.n_node_layers
@@ -141,9 +142,15 @@ def test_mouth_opening_frees_the_walls_as_far_as_the_move(phantom_model):
     rim = rim_vertices(model.region_faces, v)
     bone = model.nodes[(nl - 1) * v + rim]
     gap = np.linalg.norm(bone[:, None, :] - model.nodes[jaw][None, :, :], axis=2).min(axis=1)
-    np.testing.assert_array_equal(setup.rim_free, gap <= h)
+    np.testing.assert_array_equal(setup.rim_free, gap <= OUTER_MARGIN_MM)
     expect = np.setdiff1d((np.arange(nl)[:, None] * v + rim[gap > h][None, :]).ravel(), setup.driven)
     np.testing.assert_array_equal(setup.held, expect)
+    mid = (gap > OUTER_MARGIN_MM) & (gap < h - 1.0)
+    skin = rim[mid]
+    assert mid.any() and np.isin(skin, setup.driven).all()
+    at = dict(zip(setup.driven.tolist(), setup.targets))
+    share = np.linalg.norm(np.array([at[i] for i in skin]) - model.nodes[skin], axis=1)
+    assert 0.0 < share.min() and share.max() < move.max()
 
 
 def test_a_move_beyond_the_plan_tapers_onto_the_walls(phantom_model):

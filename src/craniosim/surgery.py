@@ -17,27 +17,24 @@ segment's rigid transform, and from those the boundary conditions (paper section
 * the tissue block's outer boundary (``outer``, default :data:`OUTER_DEFAULT`
   ``"still"``): the block is cut out of the face along the region's rim, and its side
   walls are the rays of the rim vertices. Beside the operated bone -- a rim ray whose
-  bone node lies within the plan's reach of a segment the plan cuts or moves
-  (:func:`operated_rim`; the reach is :data:`OUTER_MARGIN_MM`, 10 mm, or the plan's
-  largest bone move divided by :data:`OUTER_STRAIN` where that is larger) -- the wall is
-  free: the tissue there goes where the tissue beside it goes, and a wall held there
-  would pin tissue the bone drags along. Every other wall **follows its bone**
-  (:func:`outer_targets`): its nodes are prescribed, at rest over still bone and moved
-  with the segment's transform over a moved one; within the taper width ``h`` of a
-  moved segment's bone (the same reach, from the transforms solved for) it takes a
-  share of that segment's motion, weight ``(1 - d / h)^2`` against 1 for its own bone;
-  for the plan itself the walls beyond the free ones are then at rest. Which walls are
-  free is fixed by the plan when it is set up, not by the transforms, and every
-  prescription is a continuous function of the transforms (a segment with no transform
-  moves like one with the identity): for one setup (:meth:`SurgerySetup.boundary`, the
-  planner) a move of size ``eps`` changes the boundary conditions by at most about
-  ``eps``, and the elastic prediction by O(``eps``). (Two plans whose largest bone
-  move differs, beyond 10 mm, free slightly different walls. The MSC kernel is not yet
-  continuous where a segment starts to move: its bone nodes switch from constrained to
-  driven; see tests/test_outer.py.) ``"free"`` (traction-free side walls) and
-  ``"fixed"`` (every rim ray held at rest) are there for comparison. The rule is
-  applied here, so every engine (MSC, the elastic engine, the FEM and MSS references)
-  gets the same boundary conditions.
+  bone node lies within :data:`OUTER_MARGIN_MM` (10 mm) of any segment but the skull
+  (:func:`operated_rim`) -- the wall is free: the tissue there goes where the tissue
+  beside it goes, and a wall held there would pin tissue the bone drags along. Every
+  other wall **follows its bone** (:func:`outer_targets`): its nodes are prescribed, at
+  rest over still bone and moved with the segment's transform over a moved one; within
+  the taper width ``h`` of a moved segment's bone (:func:`outer_reach`: 10 mm, or the
+  largest bone move divided by :data:`OUTER_STRAIN` where that is larger) it takes a
+  share of that segment's motion, weight ``(1 - d / h)^2`` against 1 for its own bone,
+  so for moves up to 10 mm the walls beyond the free ones are at rest. Which walls are
+  free depends on the osteotomies only, not on the moves, and every prescription is a
+  continuous function of the transforms (a segment with no transform moves like one
+  with the identity): a move of size ``eps`` changes the boundary conditions by at most
+  about ``eps`` and the elastic prediction by O(``eps``), in ``simulate`` and in the
+  planner alike. (The MSC kernel is not yet continuous where a segment starts to move:
+  its bone nodes switch from constrained to driven; see tests/test_outer.py.)
+  ``"free"`` (traction-free side walls) and ``"fixed"`` (every rim ray held at rest)
+  are there for comparison. The rule is applied here, so every engine (MSC, the
+  elastic engine, the FEM and MSS references) gets the same boundary conditions.
 
 :func:`craniosim.simulate.simulate`, the planner (:mod:`craniosim.planner`, which
 re-solves for new transforms with :meth:`SurgerySetup.boundary`) and the reference
@@ -79,7 +76,8 @@ OUTER_DEFAULT = "still"
 OUTER_MARGIN_MM = 10.0
 #: ... and for a larger move the taper is ``move / OUTER_STRAIN`` wide (the largest bone
 #: move): a side wall that takes up a bone move ``D`` over a shorter length would be
-#: stretched beyond that strain. With 1 only moves beyond 10 mm are concerned (a 20 degree
+#: stretched beyond that strain (the walls beyond the free 10 mm then take a share of the
+#: move rather than hold still). With 1 only moves beyond 10 mm are concerned (a 20 degree
 #: mouth opening moves the chin about 30 mm: walls held at rest 10 mm beside the jaw left
 #: 359 springs beyond their limits outside the osteotomy on the phantom and 115 on
 #: vhf_head_ct.nrrd (MSC), walls free as far as the move 185 and 88).
@@ -699,19 +697,19 @@ def surgery_setup(model: TissueModel, plan: Plan, *, force: bool = False, fracti
 def operated_rim(setup: SurgerySetup) -> np.ndarray:
     """The rim rays whose side wall ``"still"`` leaves free: beside the operated bone.
 
-    A segment is *operated* when the plan cuts it (its osteotomy segments: ``distal``,
-    ``proximal_l``, ``maxilla``, ...) or moves it (``mandible`` in a mouth opening). A rim
-    ray whose bone node lies within the plan's taper width (:func:`outer_reach` of the
-    plan's own bone moves: ``setup.outer_margin_mm``, wider for a plan moving bone
-    farther than that) of an operated segment's bone node has a traction-free side
-    wall, whether or not that segment moves in the transforms solved for: the choice
-    belongs to the plan, fixed when it is set up, not to the transforms, so a segment
-    that starts to move (a planner slider) does not switch its walls.
+    Every segment but the skull (the cranium, the fixed frame) is *operated*: one the
+    plan cuts (``distal``, ``proximal_l``, ``maxilla``, ...) or a piece that may move
+    (``mandible``; :attr:`craniosim.planner.PlannerSession.movable` offers the same). A rim
+    ray whose bone node lies within ``setup.outer_margin_mm`` of an operated segment's
+    bone node has a traction-free side wall, whether or not that segment moves in the
+    transforms solved for: the choice belongs to the osteotomies, not to the moves, so a
+    segment that starts to move does not switch its walls, and a planner session
+    (one setup for every slider position) predicts what ``simulate`` predicts.
 
     Parameters
     ----------
     setup : SurgerySetup
-        Model and plan (its ``rim_distance``, the plan's segments and transforms).
+        Model and plan (its ``rim_distance`` and ``outer_margin_mm``).
 
     Returns
     -------
@@ -719,15 +717,10 @@ def operated_rim(setup: SurgerySetup) -> np.ndarray:
         (R,) bool over ``setup.rim``.
     """
     dist = rim_segment_distance(setup) if setup.rim_distance is None else setup.rim_distance
-    operated = {s.name for s in setup.plan.segments} | set(setup.transforms)
-    cols = [i for i, n in enumerate(setup.segment_names) if n in operated]
+    cols = [i for i, n in enumerate(setup.segment_names) if n != "skull"]
     if not cols:
         return np.zeros(dist.shape[0], dtype=bool)
-    rest = setup.model.nodes
-    moves = [np.linalg.norm(apply_transform(t, rest[setup.segment_nodes[n]]) - rest[setup.segment_nodes[n]], axis=1)
-             for n, t in setup.transforms.items() if setup.segment_nodes[n].size]
-    reach = outer_reach(np.concatenate(moves) if moves else (), setup.outer_margin_mm, OUTER_STRAIN)
-    return (dist[:, cols] <= reach).any(axis=1)
+    return (dist[:, cols] <= setup.outer_margin_mm).any(axis=1)
 
 
 def rim_segment_distance(setup: SurgerySetup) -> np.ndarray:
