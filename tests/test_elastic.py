@@ -95,10 +95,14 @@ def test_factorisation_is_cached_by_boundary_pattern(phantom_model, phantom_engi
     d3 = again.positions - phantom_model.nodes
     d6 = first.positions - phantom_model.nodes
     np.testing.assert_allclose(d3, 0.5 * d6, atol=1e-9)
-    # another segment operated: the side walls beside it are free, a new pattern, factorised once
+    # another segment moved: the free side walls lie beside every segment but the skull
+    # (the osteotomies, not the moves, choose them), the same pattern
     chin = phantom_engine.solve_bc(surgery_setup(phantom_model, preset("genioplasty", 5)))
-    assert chin.factorised
-    assert not phantom_engine.solve_bc(surgery_setup(phantom_model, preset("genioplasty", 2))).factorised
+    assert not chin.factorised
+    # free side walls everywhere: a new pattern, factorised once
+    free = phantom_engine.solve_bc(surgery_setup(phantom_model, preset("genioplasty", 5), outer="free"))
+    assert free.factorised
+    assert not phantom_engine.solve_bc(surgery_setup(phantom_model, preset("genioplasty", 2), outer="free")).factorised
     assert not phantom_engine.solve_bc(setback).factorised  # still cached
     # fewer prescribed nodes: a new pattern, factorised once
     fewer = SimpleNamespace(driven=setback.driven, targets=setback.targets, constrained=setback.constrained[::2])

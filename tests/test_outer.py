@@ -128,47 +128,19 @@ def test_outer_targets_share_the_move_continuously():
     assert idx.tolist() == [0, 1, 2] and np.array_equal(tg, x[idx])  # a ray with no bone: all its nodes
 
 
-def test_mouth_opening_tapers_the_walls_as_far_as_the_move(phantom_model):
+def test_mouth_opening_frees_the_walls_beside_the_jaw(phantom_model):
     """20 degree mouth opening (chin about 30 mm): the walls within 10 mm of the jaw are free,
-    those within the largest bone move take a share of it, the rest are held at rest
-    (brute force)."""
+    the others lie over the skull and are held at rest (brute force); the driven nodes are
+    the jaw's bone nodes only, at every fraction of the move."""
     model = phantom_model
     setup = surgery_setup(model, preset("mouth_opening", 20), force=True)
     v, nl = model.n_region, model.n_node_layers
     jaw = setup.segment_nodes["mandible"]
-    move = np.linalg.norm(apply_transform(setup.transforms["mandible"], model.nodes[jaw]) - model.nodes[jaw], axis=1)
-    h = outer_reach(move)
-    assert h == move.max() > 2 * OUTER_MARGIN_MM
     rim = rim_vertices(model.region_faces, v)
     bone = model.nodes[(nl - 1) * v + rim]
     gap = np.linalg.norm(bone[:, None, :] - model.nodes[jaw][None, :, :], axis=2).min(axis=1)
     np.testing.assert_array_equal(setup.rim_free, gap <= OUTER_MARGIN_MM)
-    expect = np.setdiff1d((np.arange(nl)[:, None] * v + rim[gap > h][None, :]).ravel(), setup.driven)
+    expect = np.setdiff1d((np.arange(nl)[:, None] * v + rim[gap > OUTER_MARGIN_MM][None, :]).ravel(), setup.driven)
     np.testing.assert_array_equal(setup.held, expect)
-    mid = (gap > OUTER_MARGIN_MM) & (gap < h - 1.0)
-    skin = rim[mid]
-    assert mid.any() and np.isin(skin, setup.driven).all()
-    at = dict(zip(setup.driven.tolist(), setup.targets))
-    share = np.linalg.norm(np.array([at[i] for i in skin]) - model.nodes[skin], axis=1)
-    assert 0.0 < share.min() and share.max() < move.max()
-
-
-def test_a_move_beyond_the_plan_tapers_onto_the_walls(phantom_model):
-    """A setup for a 6 mm setback solved with the distal segment moved 20 mm (a planner
-    slider): the free walls stay those of the plan; the walls beyond them and within 20 mm
-    of the distal bone take a share of its move, less than the move, more than nothing."""
-    model = phantom_model
-    setup = surgery_setup(model, preset("setback", 6))
-    t = np.eye(4)
-    t[:3, 3] = -20.0 * DIRECTIONS["anterior"]
-    d, tg, c = setup.boundary({"distal": t})
-    v = model.n_region
-    dist = setup.rim_distance[:, list(setup.segment_names).index("distal")]
-    mid = ~setup.rim_free & (dist < 19.0)
-    skin = setup.rim[mid]
-    assert mid.any() and np.isin(skin, d).all()
-    at = dict(zip(d.tolist(), tg))
-    share = np.linalg.norm(np.array([at[i] for i in skin]) - model.nodes[skin], axis=1)
-    assert 0.0 < share.min() and share.max() < 20.0
-    assert not np.isin(setup.rim[setup.rim_free], np.union1d(d, c)).any()
-    assert skin.max() < v
+    np.testing.assert_array_equal(setup.driven, np.sort(jaw))
+    np.testing.assert_array_equal(setup.at_fraction(0.3)[0], setup.driven)

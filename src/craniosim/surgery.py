@@ -494,8 +494,9 @@ class SurgerySetup:
         if self.outer == "still" and rim.size:
             if self.rim_distance is None:
                 self.rim_distance = rim_segment_distance(self)
-            moves = np.linalg.norm(targets - rest[driven], axis=1)
-            reach = outer_reach(moves, self.outer_margin_mm, OUTER_STRAIN)
+            # the taper is as wide as the free walls: fixed, so the driven set does not
+            # change with the size of a move (animations keep one set of driven nodes)
+            reach = float(self.outer_margin_mm)
             if self.rim_free is None:
                 self.rim_free = operated_rim(self)
             walls = ~self.rim_free
