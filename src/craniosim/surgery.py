@@ -20,21 +20,19 @@ segment's rigid transform, and from those the boundary conditions (paper section
   bone node lies within :data:`OUTER_MARGIN_MM` (10 mm) of any segment but the skull
   (:func:`operated_rim`) -- the wall is free: the tissue there goes where the tissue
   beside it goes, and a wall held there would pin tissue the bone drags along. Every
-  other wall **follows its bone** (:func:`outer_targets`): its nodes are prescribed, at
-  rest over still bone and moved with the segment's transform over a moved one; within
-  the taper width ``h`` of a moved segment's bone (:func:`outer_reach`: 10 mm, or the
-  largest bone move divided by :data:`OUTER_STRAIN` where that is larger) it takes a
-  share of that segment's motion, weight ``(1 - d / h)^2`` against 1 for its own bone,
-  so for moves up to 10 mm the walls beyond the free ones are at rest. Which walls are
-  free depends on the osteotomies only, not on the moves, and every prescription is a
-  continuous function of the transforms (a segment with no transform moves like one
-  with the identity): a move of size ``eps`` changes the boundary conditions by at most
-  about ``eps`` and the elastic prediction by O(``eps``), in ``simulate`` and in the
-  planner alike. (The MSC kernel is not yet continuous where a segment starts to move:
-  its bone nodes switch from constrained to driven; see tests/test_outer.py.)
-  ``"free"`` (traction-free side walls) and ``"fixed"`` (every rim ray held at rest)
-  are there for comparison. The rule is applied here, so every engine (MSC, the
-  elastic engine, the FEM and MSS references) gets the same boundary conditions.
+  other wall **follows its bone** (:func:`outer_targets`, taper width 10 mm): its nodes
+  are prescribed, at rest over still bone, moved with the segment's transform over a
+  moved one (the skull, if a plan moves it). Which walls are free depends on the
+  osteotomies only, not on the moves, and every prescription is a continuous function
+  of the transforms (a segment with no transform moves like one with the identity): a
+  move of size ``eps`` changes the boundary conditions by at most ``eps`` and the
+  elastic prediction by O(``eps``), in ``simulate`` and in the planner alike, and the
+  driven nodes do not change with the size of a move. (The MSC kernel is not yet
+  continuous where a segment starts to move: its bone nodes switch from constrained to
+  driven; see tests/test_outer.py.) ``"free"`` (traction-free side walls) and
+  ``"fixed"`` (every rim ray held at rest) are there for comparison. The rule is
+  applied here, so every engine (MSC, the elastic engine, the FEM and MSS references)
+  gets the same boundary conditions.
 
 :func:`craniosim.simulate.simulate`, the planner (:mod:`craniosim.planner`, which
 re-solves for new transforms with :meth:`SurgerySetup.boundary`) and the reference
@@ -55,7 +53,8 @@ from .segment import PIECE_NONE
 from .tissue import TissueModel
 
 __all__ = ["FOLLOW_MM", "OUTER_DEFAULT", "OUTER_MARGIN_MM", "OUTER_RULES", "SurgerySetup", "across_cut", "held_nodes", "moved_bone",
-           "motion_groups", "OUTER_STRAIN", "outer_nodes", "outer_reach", "outer_targets", "operated_rim", "rim_segment_distance", "rim_vertices", "straddling",
+           "motion_groups", "OUTER_STRAIN", "outer_nodes", "outer_reach", "outer_targets", "operated_rim",
+           "rim_segment_distance", "rim_vertices", "straddling",
            "surgery_setup"]
 
 #: Second-pass nodes this close (mm) to an attached bottom node follow its segment.
@@ -74,13 +73,14 @@ OUTER_DEFAULT = "still"
 #: inverted on the phantom, 13 on vhf_head_ct.nrrd, against 5 and 4 with free side walls);
 #: beyond about 10 mm the tissue barely moves (see benchmarks/choose_materials.py).
 OUTER_MARGIN_MM = 10.0
-#: ... and for a larger move the taper is ``move / OUTER_STRAIN`` wide (the largest bone
-#: move): a side wall that takes up a bone move ``D`` over a shorter length would be
-#: stretched beyond that strain (the walls beyond the free 10 mm then take a share of the
-#: move rather than hold still). With 1 only moves beyond 10 mm are concerned (a 20 degree
-#: mouth opening moves the chin about 30 mm: walls held at rest 10 mm beside the jaw left
-#: 359 springs beyond their limits outside the osteotomy on the phantom and 115 on
-#: vhf_head_ct.nrrd (MSC), walls free as far as the move 185 and 88).
+#: Used by :func:`held_nodes` / :func:`outer_nodes` (the rule without a plan, from driven
+#: nodes only): the walls not held reach ``move / OUTER_STRAIN`` from a driven node where
+#: that is more than the margin. :class:`SurgerySetup` keeps the walls free within the
+#: margin of the operated bone whatever the move: a margin that grows with the move
+#: switches walls between free and held as the move changes (a jump in the prediction),
+#: and changes the driven set between the frames of an animation. (b11mouth measured the
+#: growing margin at 20 degrees of mouth opening: springs beyond their limits outside the
+#: osteotomy 359 -> 185 on the phantom, 115 -> 88 on vhf_head_ct.nrrd; MSC.)
 OUTER_STRAIN = 1.0
 
 
@@ -381,7 +381,7 @@ class SurgerySetup:
         geometry, fixed for the setup (:func:`outer_targets`).
     rim_free : numpy.ndarray
         (R,) bool: rim rays whose side wall is free under ``"still"`` (bone node within
-        ``outer_margin_mm`` of bone of an operated segment: one the plan cuts or moves);
+        ``outer_margin_mm`` of bone of any segment but the skull: :func:`operated_rim`);
         fixed for the setup, whatever the transforms.
     """
 
@@ -566,18 +566,17 @@ class SurgerySetup:
         """The rim nodes the outer-boundary rule holds at rest when ``driven`` are driven.
 
         With ``"still"``: the rim rays outside the free walls (:func:`operated_rim`)
-        whose bone node lies farther than the taper width (:func:`outer_reach`) from
-        every driven node -- beyond the reach of every moved bone, so their prescribed
-        motion is zero (:func:`outer_targets`); :meth:`outer_boundary` also holds the
-        rays near segments whose transform is the identity.
+        whose bone node lies farther than ``outer_margin_mm`` from every driven node, so
+        their prescribed motion is zero (:func:`outer_targets`); :meth:`outer_boundary`
+        also holds the rays over a segment whose transform is the identity.
 
         Parameters
         ----------
         driven : numpy.ndarray
             (K,) driven bone node indices.
         targets : numpy.ndarray, optional
-            (K, 3) their targets (mm): the taper widens with the largest move
-            (:data:`OUTER_STRAIN`).
+            (K, 3) their targets (mm); not used (the free walls and the taper do not
+            depend on the move's size).
 
         Returns
         -------
@@ -589,13 +588,8 @@ class SurgerySetup:
             if self.rim_free is None:
                 self.rim_free = operated_rim(self)
             rim = rim[~self.rim_free]
-        moves = None
-        if targets is not None:
-            driven = np.asarray(driven, dtype=np.int64).reshape(-1)
-            moves = np.linalg.norm(np.asarray(targets, dtype=np.float64).reshape(-1, 3) - self.model.nodes[driven], axis=1)
         return held_nodes(rim, self.model.n_region, self.model.n_node_layers, self.outer, driven,
-                          nodes=self.model.nodes, margin_mm=self.outer_margin_mm, moves=moves,
-                          stretch=OUTER_STRAIN)
+                          nodes=self.model.nodes, margin_mm=self.outer_margin_mm)
 
     def at_fraction(self, fraction: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Boundary conditions with every move scaled (for animations).
