@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
+
+from craniosim.segment import PIECE_NONE
 import pytest
 
 from craniosim.engine import solve as engine_solve
@@ -139,6 +141,11 @@ def test_mouth_opening_frees_the_walls_beside_the_jaw(phantom_model):
     rim = rim_vertices(model.region_faces, v)
     bone = model.nodes[(nl - 1) * v + rim]
     gap = np.linalg.norm(bone[:, None, :] - model.nodes[jaw][None, :, :], axis=2).min(axis=1)
+    # a ray with no bone (a free margin node) is measured on the skin
+    no_bone = np.asarray(model.attachment)[rim] == PIECE_NONE
+    assert no_bone.any()
+    skin_gap = np.linalg.norm(model.nodes[rim][:, None, :] - model.nodes[jaw % v][None, :, :], axis=2).min(axis=1)
+    gap[no_bone] = skin_gap[no_bone]
     np.testing.assert_array_equal(setup.rim_free, gap <= OUTER_MARGIN_MM)
     expect = np.setdiff1d((np.arange(nl)[:, None] * v + rim[gap > OUTER_MARGIN_MM][None, :]).ravel(), setup.driven)
     np.testing.assert_array_equal(setup.held, expect)

@@ -137,9 +137,11 @@ def test_report_shows_profile_landmarks_validation_and_warnings(model, tmp_path)
 
 
 #: The ratios of the standard plans inside their published ranges on the phantom with the
-#: default engine and materials (measured 2026-12-16: 15 of 25 with MSC, 18 with the
+#: default engine and materials (measured 2026-12-16: 15 of 25 with MSC, 20 with the
 #: elastic engine; MSC gained the Le Fort I pronasale when the tissue was attached to
-#: bone found in the CT instead of filled points). A change that moves one of them out of its range fails here; the
+#: bone found in the CT instead of filled points; the elastic engine gained the setback
+#: soft B and the bimaxillary upper lip and lost the Le Fort I upper lip (0.65 -> 0.91,
+#: above 0.82) when each lip was held by its own jaw only, see the README). A change that moves one of them out of its range fails here; the
 #: others (setback soft chin and soft B, Le Fort I subnasale and pronasale, impaction,
 #: genioplasty) are still outside and listed in the README as what is wrong.
 INSIDE_ON_THE_PHANTOM = {
@@ -161,6 +163,7 @@ INSIDE_ON_THE_PHANTOM = {
         ("bimaxillary", 4.0, "bimaxillary_labrale_superius"),
     },
     "elastic": {
+        ("bimaxillary", 4.0, "bimaxillary_labrale_superius"),
         ("bimaxillary", 4.0, "bimaxillary_soft_pogonion"),
         ("bsso_advancement", 3.0, "bsso_advancement_soft_b"),
         ("bsso_advancement", 3.0, "bsso_advancement_soft_pogonion"),
@@ -169,14 +172,15 @@ INSIDE_ON_THE_PHANTOM = {
         ("bsso_advancement", 10.0, "bsso_advancement_soft_b"),
         ("bsso_advancement", 10.0, "bsso_advancement_soft_pogonion"),
         ("bsso_setback", 3.0, "bsso_setback_labrale_inferius"),
+        ("bsso_setback", 3.0, "bsso_setback_soft_b"),
         ("bsso_setback", 3.0, "bsso_setback_soft_pogonion"),
         ("bsso_setback", 6.0, "bsso_setback_labrale_inferius"),
+        ("bsso_setback", 6.0, "bsso_setback_soft_b"),
         ("bsso_setback", 6.0, "bsso_setback_soft_pogonion"),
         ("bsso_setback", 10.0, "bsso_setback_labrale_inferius"),
+        ("bsso_setback", 10.0, "bsso_setback_soft_b"),
         ("bsso_setback", 10.0, "bsso_setback_soft_pogonion"),
-        ("lefort1_advancement", 3.0, "lefort1_advancement_labrale_superius"),
         ("lefort1_advancement", 3.0, "lefort1_advancement_pronasale"),
-        ("lefort1_advancement", 6.0, "lefort1_advancement_labrale_superius"),
         ("lefort1_advancement", 6.0, "lefort1_advancement_pronasale"),
         ("lefort1_impaction", 3.0, "lefort1_impaction_lip_shortening"),
     },

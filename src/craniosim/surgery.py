@@ -9,12 +9,13 @@ segment's rigid transform, and from those the boundary conditions (paper section
 * a bone attachment node on bone that stays is constrained (never repositioned);
 * a second-pass node with no bone under it (``attachment == PIECE_NONE``: the thin free
   margin the tissue model keeps beyond the skin with bone beneath,
-  :data:`craniosim.tissue.BONE_MARGIN_MM`) is free by default (``follow_mm`` =
-  :data:`FOLLOW_MM` = 0): its point was only estimated, so nothing is tied to it and it
-  follows the tissue like any inner node; where it lies on the region's rim the
-  outer-boundary rule below holds it or leaves it free. ``follow_mm > 0`` restores the
-  earlier rule (such a node within ``follow_mm`` of an attached bottom node is driven or
-  constrained with that node's segment), for comparison.
+  :data:`craniosim.tissue.BONE_MARGIN_MM`) within ``follow_mm`` (default
+  :data:`FOLLOW_MM`, 15 mm) of an attached bottom node belongs to that node's segment
+  (driven or constrained with it): the tissue just beyond a bone's edge is carried by
+  that bone. ``follow_mm = 0`` leaves every such node free, for comparison: free margin
+  nodes beside driven ones lag behind them and turn the prisms between them inside out
+  (phantom, 15 degree mouth opening: 140 prisms outside the osteotomy against 21 with
+  15 mm; the standard plans' ratios move by at most 0.1, the vhf chin's most).
 * the tissue block's outer boundary (``outer``, default :data:`OUTER_DEFAULT`
   ``"still"``): the block is cut out of the face along the region's rim, and its side
   walls are the rays of the rim vertices. Beside the operated bone -- a rim ray whose
@@ -59,8 +60,8 @@ __all__ = ["FOLLOW_MM", "OUTER_DEFAULT", "OUTER_MARGIN_MM", "OUTER_RULES", "Surg
            "surgery_setup"]
 
 #: Second-pass nodes this close (mm) to an attached bottom node follow its segment
-#: (0: none does; they are free, see the module notes).
-FOLLOW_MM = 0.0
+#: (0: none does, they are free; see the module notes).
+FOLLOW_MM = 15.0
 
 
 #: Outer-boundary rules of the tissue block (see :func:`outer_nodes`).
