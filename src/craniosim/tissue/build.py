@@ -18,7 +18,7 @@ from ..landmarks import Landmarks, check_landmarks, find_landmarks, region_masks
 from ..segment import PIECE_NAMES, PIECE_NONE
 from ..surface import Surfaces
 from .elements import (SPRING_EDGE, SPRING_SHEAR, SPRING_VERTICAL, find_mouth, lip_split, make_prisms, make_springs,
-                       prism_quality)
+                       prism_quality, prism_volumes)
 from .materials import Layer, Material, as_layers, layer_fractions, patient_layer_fractions
 from .model import TissueModel
 
@@ -248,7 +248,7 @@ def _columns_inverted(origin: np.ndarray, direction: np.ndarray, thickness: np.n
     f = np.linspace(0.0, 1.0, levels)
     nodes = (origin[None] + direction[None] * (f[:, None, None] * thickness[None])[..., None]).reshape(-1, 3)
     prisms, _ = make_prisms(np.arange(3 * t, dtype=np.int64).reshape(t, 3), 3 * t, levels)
-    return prism_quality(nodes, prisms)["inverted"].reshape(levels - 1, t).any(axis=0)
+    return (prism_volumes(nodes, prisms) < 0).reshape(levels - 1, t).any(axis=0)  # prism_quality's "inverted"
 
 
 def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_faces: np.ndarray, lm: Landmarks,
@@ -364,18 +364,24 @@ def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_f
     owner = tri.ravel()
     tri_of = np.repeat(np.arange(tri.shape[0]), 3)
     ranks = np.arange(v) / max(v, 1)
+    # a ray's counts depend only on the choices of its triangles' other corners: after the
+    # first round only the rays sharing a triangle with a ray that moved are counted again
+    cnt = np.zeros((v, k_all))
+    dirty = np.ones(v, dtype=bool)
     for _ in range(rounds):
         cur_d = dirs[np.arange(v), choice]
         cur_t = t[np.arange(v), choice]
-        cnt = np.zeros((v, k_all))
+        sel = np.flatnonzero(dirty[owner])
+        cnt[dirty] = 0.0
+        own, cor, tris = owner[sel], corner[sel], tri[tri_of[sel]]
+        j = np.arange(sel.size)
         for k in range(k_all):
-            o = rays.origin[tri][tri_of].copy()
-            d = cur_d[tri][tri_of].copy()
-            th = cur_t[tri][tri_of].copy()
-            j = np.arange(owner.size)
-            d[j, corner] = dirs[owner, k]
-            th[j, corner] = t[owner, k]
-            np.add.at(cnt[:, k], owner, _columns_inverted(o, d, th))
+            o = rays.origin[tris]
+            d = cur_d[tris]
+            th = cur_t[tris]
+            d[j, cor] = dirs[own, k]
+            th[j, cor] = t[own, k]
+            np.add.at(cnt[:, k], own, _columns_inverted(o, d, th))
         cost = 1000.0 * cnt + base
         best = np.argmin(cost, axis=1)
         gain = cost[np.arange(v), choice] - cost[np.arange(v), best]
@@ -388,6 +394,8 @@ def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_f
         np.maximum.at(beat, e[:, 1], prio[e[:, 0]])
         go = moving & (prio > beat)
         choice[go] = best[go]
+        dirty = np.zeros(v, dtype=bool)
+        dirty[tri[go[tri].any(axis=1)].ravel()] = True
     r = np.arange(v)
     rays.direction = dirs[r, choice].copy()
     rays.thickness = np.where(ok[r, choice], t[r, choice], 0.0)
