@@ -627,8 +627,8 @@ def surgery_setup(model: TissueModel, plan: Plan, *, force: bool = False, fracti
     fraction : float
         Share of every move (0 rest, 1 the whole plan), for animations.
     follow_mm : float
-        Reach of the second-pass rule (mm; 0, the default: second-pass nodes are free;
-        see the module notes).
+        Reach of the second-pass rule (mm; default :data:`FOLLOW_MM`; 0 leaves
+        second-pass nodes free; see the module notes).
     outer : {"still", "free", "fixed"}
         The tissue block's outer-boundary rule (:func:`outer_nodes`).
     outer_margin_mm : float
