@@ -7,13 +7,17 @@ Usage::
 For the phantom and ``vhf_head_ct.nrrd`` (default path ``../shared/data`` beside the
 checkout), builds the tissue model with the default materials at 3/5/9 node layers
 (10k skin triangles) and at 10k/20k/40k skin triangles (3 layers), and for each MSC law
-(:data:`craniosim.msc.LAWS`) reports:
+(:data:`craniosim.msc.LAWS`; ``--laws consistent,elastic`` adds the linear-elastic engine
+on the same models, the reference for what the mesh alone changes) reports:
 
 * chin and lips: mean skin displacement (mm) under a 6 mm mandibular setback
-  (``simulate(...).stats[region]["mean"]``), and their spread over the refinements;
+  (``simulate(...).stats[region]["mean"]``, a per-vertex mean), the same as area-weighted
+  means (``*_6_area``: independent of where the decimation puts the vertices), the
+  displacement at the soft landmarks labrale inferius, soft B and soft pogonion, and the
+  spread of each over the refinements;
 * soft/hard ratios at 3 and 10 mm setbacks: chin-region mean displacement / move, and
-  soft pogonion (the skin vertex nearest the bony pogonion) displacement along the bone's
-  move / move;
+  soft pogonion (the tissue region's skin vertex nearest the cephalometric soft pogonion)
+  displacement along the bone's move / move;
 * 15 and 20 degree mouth openings: prisms inverted outside / inside the osteotomy
   (:func:`craniosim.surgery.straddling`: columns over bone that moves differently) and
   springs left outside their limits (all, and those straddling the osteotomy);
@@ -40,6 +44,8 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 
 CONFIGS = [(3, 10000), (5, 10000), (9, 10000), (3, 20000), (3, 40000)]
+LANDMARKS = ("labrale_inferius", "soft_b", "soft_pogonion")
+LANDMARK_KEYS = tuple(f"{n}_6" for n in LANDMARKS)
 
 
 def measure(model, law: str, anchor: bool = True) -> dict:
@@ -51,26 +57,32 @@ def measure(model, law: str, anchor: bool = True) -> dict:
     sim = importlib.import_module("craniosim.simulate")  # the module (the package exports the function)
 
     orig = msc.solve
-    msc.solve = functools.partial(orig, law=law, anchor=anchor)  # simulate() looks msc.solve up per call
+    engine = "elastic" if law == "elastic" else "msc"  # "elastic": the linear-elastic engine, for comparison
+    if engine == "msc":
+        msc.solve = functools.partial(orig, law=law, anchor=anchor)  # simulate() looks msc.solve up per call
     try:
         out = {}
-        r6 = sim.simulate(model, preset("setback", 6.0))
+        r6 = sim.simulate(model, preset("setback", 6.0), engine=engine)
         out["chin_6"] = r6.stats["chin"]["mean"]
         out["lips_6"] = r6.stats["lips"]["mean"]
+        out.update(area_means(model, r6.displacement, ("chin", "lips")))
+        out.update(landmark_moves(model, r6.displacement, LANDMARKS))
         for reg in ("upper_face", "nose", "forehead", "cheeks"):
             out[f"{reg}_6"] = r6.stats[reg]["mean"] if r6.stats[reg].get("n") else float("nan")
-        pts = named_points(model.bone, model.bone_piece, model.landmarks)
+        # the model's cephalometric landmarks: without them named_points falls back to the most
+        # anterior point of the mandible's lower part, which on vhf is the lower incisors
+        pts = named_points(model.bone, model.bone_piece, model.landmarks, model.cephalometry)
         skin = model.skin.vertices
         reg = np.asarray(model.region_vertices)  # skin vertices of the tissue model
-        pog_soft = int(reg[np.argmin(np.linalg.norm(skin[reg] - pts["pogonion"], axis=1))])
+        pog_soft = int(reg[np.argmin(np.linalg.norm(skin[reg] - pts["soft_pogonion"], axis=1))])
         for mm in (3.0, 10.0):
-            r = sim.simulate(model, preset("setback", mm))
+            r = sim.simulate(model, preset("setback", mm), engine=engine)
             move = (r.setup.targets - model.nodes[r.setup.driven]).mean(axis=0)
             unit = move / np.linalg.norm(move)
             out[f"chin_ratio_{mm:g}"] = r.stats["chin"]["mean"] / mm
             out[f"pog_ratio_{mm:g}"] = float(r.displacement[pog_soft] @ unit) / np.linalg.norm(move)
         for deg in (15, 20):
-            ro = sim.simulate(model, preset("mouth_opening", float(deg)), force=True)
+            ro = sim.simulate(model, preset("mouth_opening", float(deg)), force=True, engine=engine)
             p, sp = ro.stats["prisms"], ro.stats["springs"]
             out[f"open{deg}_inverted_outside_cut"] = p["inverted_outside_osteotomy"]
             out[f"open{deg}_inverted_straddling"] = p["inverted_straddling"]
@@ -84,13 +96,45 @@ def measure(model, law: str, anchor: bool = True) -> dict:
     return out
 
 
+def area_means(model, displacement: np.ndarray, regions) -> dict:
+    """Area-weighted mean displacement (mm) of each region: the surface integral of the
+    displacement magnitude over the region's skin divided by its area (each vertex weighted
+    by a third of its triangles' area), which, unlike the per-vertex mean of
+    ``stats[region]["mean"]``, does not depend on where the decimation puts the vertices
+    (a region such as the lips mixes a still upper and a moving lower lip)."""
+    from craniosim.tissue import face_regions
+
+    v, f = model.skin.vertices, model.skin.faces
+    area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    w = np.zeros(len(v))
+    np.add.at(w, f.ravel(), np.repeat(area / 3.0, 3))
+    reg = np.asarray(model.region_vertices)
+    mag = np.linalg.norm(displacement[reg], axis=1)
+    masks = face_regions(model)
+    return {f"{name}_6_area": float(np.average(mag[masks[name]], weights=w[reg][masks[name]])) for name in regions}
+
+
+def landmark_moves(model, displacement: np.ndarray, names) -> dict:
+    """Displacement magnitude (mm) of the tissue region's skin vertex nearest each
+    cephalometric soft-tissue landmark."""
+    pos = model.cephalometry.positions()
+    skin = model.skin.vertices
+    reg = np.asarray(model.region_vertices)
+    out = {}
+    for name in names:
+        i = int(reg[np.argmin(np.linalg.norm(skin[reg] - pos[name], axis=1))])
+        out[f"{name}_6"] = float(np.linalg.norm(displacement[i]))
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--vhf", default=str(Path(__file__).resolve().parents[1] / ".." / "shared"
                                          / "data" / "vhf_head_ct.nrrd"))
     ap.add_argument("--json", default=None)
     ap.add_argument("--quick", action="store_true", help="default configuration only")
-    ap.add_argument("--laws", default=None, help="comma-separated laws (default: all)")
+    ap.add_argument("--laws", default=None,
+                    help="comma-separated MSC laws, and 'elastic' for the linear-elastic engine (default: every MSC law)")
     ap.add_argument("--no-anchor", action="store_true", help="solve with anchor=False")
     ap.add_argument("--phantom-only", action="store_true")
     args = ap.parse_args(argv)
@@ -160,6 +204,10 @@ def table(rows: list[dict]) -> str:
             lines.append(f"{v} {law}: spread over refinements chin {spread['chin_6']:.2f} mm, lips "
                          f"{spread['lips_6']:.2f} mm; |ratio(10) - ratio(3)| chin <= {max(dr):.2f}, "
                          f"pogonion <= {max(dp):.2f}")
+            keys = [k for k in sel[0] if k.endswith("_6_area") or k in LANDMARK_KEYS]
+            lines.append(f"{v} {law}: spread over refinements, area-weighted means and landmarks (mm): "
+                         + ", ".join(f"{k} {max(r[k] for r in sel) - min(r[k] for r in sel):.2f}"
+                                     f" ({min(r[k] for r in sel):.2f}-{max(r[k] for r in sel):.2f})" for k in keys))
     return "\n".join(lines)
 
 
