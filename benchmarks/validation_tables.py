@@ -6,7 +6,8 @@ Usage::
     python benchmarks/validation_tables.py V/phantom_msc V/phantom_elastic V/vhf_msc V/vhf_elastic
 
 Prints one markdown table: a row per plan and soft/hard landmark pair, a column per
-validation folder (its ratio, with ``✗`` where it falls outside the published range), the
+validation folder (its ratio, with ``✗`` where it falls outside the published range,
+``(scan edge)`` where its landmark lies at the edge of the scan's field of view), the
 published range and the number of ratios inside per column.
 """
 
@@ -39,10 +40,12 @@ def main(folders: list[str]) -> int:
             if r is None or r["ratio"] is None:
                 cells.append("–")
                 continue
-            cells.append(f"{r['ratio']:.2f}" + ("" if r["inside"] else " ✗"))
+            cells.append(f"{r['ratio']:.2f}" + ("" if r["inside"] else " ✗" if r.get("measurable", True) else " (scan edge)"))
             rng = f"{r['low']:.2f}–{r['high']:.2f}"
         print(f"| {key[0]} | {key[1]} | " + " | ".join(cells) + f" | {rng} |")
-    inside = [f"{sum(bool(r['inside']) for r in d['rows'])} / {len(d['rows'])}" for _, d in runs]
+    inside = [f"{sum(bool(r['inside']) for r in d['rows'])} / {len(d['rows'])}"
+              + (f" ({n} not measurable)" if (n := sum(not r.get("measurable", True) for r in d["rows"])) else "")
+              for _, d in runs]
     print("| **inside the range** | | " + " | ".join(inside) + " | |")
     return 0
 

@@ -12,6 +12,7 @@ from craniosim.cephalometry import (
     apply_overrides,
     find_cephalometry,
     fit_midsagittal_plane,
+    in_field_of_view,
     load_clinical_ratios,
     read_markups,
     write_markups,
@@ -174,6 +175,47 @@ def test_headsq_nose_outside_the_scan_is_not_invented(headsq_ceph):
     # the nose tip is cut by the scan's front edge: what remains is flagged
     lm = headsq_ceph.landmarks["pronasale"]
     assert lm.status == "approximated" and "edge of the field of view" in lm.note
+
+
+def _disc_volume(air_noise: bool):
+    """A 40 x 40 x 3 image: a disc of radius 15 voxels (air, noisy or not) in -1024 padding,
+    a tissue block in it."""
+    from craniosim.volume import Volume
+
+    j, i = np.mgrid[0:40, 0:40]
+    disc = (j - 20) ** 2 + (i - 20) ** 2 <= 15 ** 2
+    rng = np.random.default_rng(0)
+    hu = np.full((3, 40, 40), -1024.0)
+    air = -1000.0 + (np.clip(rng.normal(0.0, 10.0, hu.shape), -20.0, 20.0) if air_noise else -24.0)
+    hu[:, disc] = np.broadcast_to(air, hu.shape)[:, disc]
+    hu[:, 12:28, 12:28] = 40.0
+    return Volume(hu, np.ones(3), np.zeros(3), np.eye(3))
+
+
+def test_the_field_of_view_is_the_reconstruction_disc_not_the_air():
+    """Padding (constant, below the noisy air) outside the scanner's disc is outside the
+    field of view; a noise-free image whose lowest value is its air has no padding."""
+    pts = np.array([[20.0, 20, 1], [20, 6, 1], [20, 4, 1], [2, 2, 1], [20, 36, 1], [20, 20, 5]])  # (x=i, y=j, z=k)
+    assert in_field_of_view(_disc_volume(True), pts).tolist() == [True, True, False, False, False, False]
+    assert in_field_of_view(_disc_volume(False), pts).tolist() == [True, True, True, True, True, False]
+
+
+def test_vhf_nose_tip_lies_outside_the_scan(vhf_ceph, vhf_path):
+    """vhf_head_ct.nrrd's reconstruction disc cuts the nose: its front is a flat wall at
+    y = 124.75 mm from z = 84 to 106 mm, -1024 HU padding in front of it (air in the
+    disc reads -1008 to -976 HU). The pronasale found there is the scan's edge, and says
+    so; the landmarks of the lips and the chin, 2-6 mm behind the disc's edge, are found."""
+    from craniosim.volume import load_ct
+
+    vol = load_ct(vhf_path)
+    assert in_field_of_view(vol, np.array([[240.5, 126.0, 95.0], [240.5, 123.5, 95.0]])).tolist() == [True, False]
+    prn = vhf_ceph.landmarks["pronasale"]
+    assert prn.status == "approximated" and prn.at_scan_edge
+    assert 124.0 < prn.position[1] < 127.0
+    for name in ("subnasale", "labrale_superius", "labrale_inferius", "soft_pogonion"):
+        lm = vhf_ceph.landmarks[name]
+        assert lm.status == "detected" and not lm.at_scan_edge, name
+        assert in_field_of_view(vol, (lm.position - [0.0, 2.0, 0.0])[None, :])[0], name  # air in front of it
 
 
 # --- overrides and markups -------------------------------------------------------------

@@ -11,6 +11,7 @@ import pytest
 
 from craniosim.cli import main
 from craniosim.geometry import apply_transform
+from craniosim.cephalometry import AT_SCAN_EDGE
 from craniosim.validate import STANDARD_PLANS, landmark_movements, standard_plans, validate
 
 
@@ -195,3 +196,28 @@ def test_ratios_inside_their_published_ranges_stay_inside(model, engine):
     # and the move size does not change what the chin does (the consistent law)
     chin = [r.ratio for r in res.rows if r.ratio_id == "bsso_setback_soft_pogonion"]
     assert len(chin) == 3 and max(chin) - min(chin) <= 0.1
+
+
+def test_a_landmark_at_the_edge_of_the_scan_is_not_measured(model):
+    """A ratio whose landmark the scan's field of view cuts (vhf's nasal tip) measures the
+    scan's edge: it is marked not measurable, never inside, and the table says so."""
+    import copy
+    import dataclasses
+
+    le_fort = [p for p in standard_plans() if p[0] == "lefort1_advancement"][:1]
+    res = validate(model, plans=le_fort)
+    prn = [r for r in res.rows if r.soft == "pronasale"]
+    assert len(prn) == 1 and prn[0].measurable and prn[0].inside  # 0.19 on the phantom
+    cut = copy.copy(model)
+    cut.cephalometry = copy.copy(model.cephalometry)
+    lm = model.cephalometry.landmarks["pronasale"]
+    cut.cephalometry.landmarks = {**model.cephalometry.landmarks,
+                                  "pronasale": dataclasses.replace(lm, status="approximated", note=f"{lm.note}; {AT_SCAN_EDGE}")}
+    res2 = validate(cut, plans=le_fort)
+    rows = {r.soft: r for r in res2.rows}
+    assert not rows["pronasale"].measurable and not rows["pronasale"].inside
+    assert rows["pronasale"].ratio == pytest.approx(prn[0].ratio)  # still computed, shown
+    assert "pronasale" in rows["pronasale"].note and rows["pronasale"] in res2.not_measurable
+    assert all(r.measurable for r in res2.rows if r.soft != "pronasale")
+    assert not res2.all_inside and res2.to_dict()["n_not_measurable"] == 1
+    assert "not measurable" in res2.format_table()

@@ -355,9 +355,76 @@ class _Section:
     inside: np.ndarray  # 1 inside the scanned volume
 
 
-def _sample(volume, frame: HeadFrame, masks: dict[str, np.ndarray], box, u: np.ndarray, v: np.ndarray, w: float = 0.0):
+def in_field_of_view(volume, points: np.ndarray) -> np.ndarray:
+    """Whether points lie inside the scanner's reconstruction field of view.
+
+    A CT scanner reconstructs a disc (the display field of view) in each slice; the image
+    outside it holds one constant padding value (often the lowest value the file can
+    hold), while air inside the field is noisy. The padding is the volume's lowest value
+    -- provided the volume also holds air above it (at least 0.1 % of the voxels between
+    it and :data:`AIR_HU`; otherwise, as in a noise-free phantom, the lowest value is the
+    air itself and every point inside the image counts as inside the field). A point is
+    inside when, in its slice, voxels other than padding lie on both sides of it along
+    its line of constant i (the field is convex: that is the chord through it). On
+    ``vhf_head_ct.nrrd`` the padding is -1024 HU against air at -1008 to -976 HU, and
+    the disc's edge passes 124.5 mm from the array's anterior face at the midline, through
+    the nose: the scan cuts off the nasal tip (the nose's front is a flat wall 24 mm high).
+
+    Parameters
+    ----------
+    volume : Volume
+        The CT (``hu`` indexed k, j, i).
+    points : numpy.ndarray
+        (n, 3) LPS positions (mm).
+
+    Returns
+    -------
+    numpy.ndarray
+        (n,) bool, True inside the image and its field of view (nearest voxel).
+
+    Examples
+    --------
+    >>> from craniosim.volume import Volume
+    >>> hu = np.full((1, 5, 5), -1024.0); hu[0, 1:4, 1:4] = -990.0; hu[0, 2, 2] = 40.0
+    >>> vol = Volume(hu, np.ones(3), np.zeros(3), np.eye(3))
+    >>> in_field_of_view(vol, np.array([[2.0, 2, 0], [1, 3, 0], [0, 2, 0], [2, 4, 0]])).tolist()
+    [True, True, False, False]
+    """
+    kji = volume.lps_to_index(np.asarray(points, dtype=np.float64).reshape(-1, 3))[:, ::-1]
+    return _in_field(volume, kji)
+
+
+def _in_field(volume, kji: np.ndarray) -> np.ndarray:
+    """:func:`in_field_of_view` of (n, 3) fractional voxel indices (k, j, i)."""
+    hu = np.asarray(volume.hu)
+    shape = np.array(hu.shape)
+    kji = np.rint(kji).astype(np.int64)
+    inside = np.all((kji >= 0) & (kji < shape[None, :]), axis=1)
+    lo = np.float32(hu.min())
+    step = max(1, int(round((hu.size / 2e6) ** (1 / 3))))  # a sample of the voxels tells air from padding
+    sub = hu[::step, ::step, ::step]
+    if np.count_nonzero((sub > lo) & (sub < AIR_HU)) < 1e-3 * sub.size:
+        return inside
+    k, j, i = (np.clip(kji[:, a], 0, shape[a] - 1) for a in range(3))
+
+    # the field is convex (a disc): a point lies in it when it lies between the first and
+    # the last voxel that is not padding on its line along j (the chord through it)
+    nb = int(shape[2])
+    keys, inv = np.unique(k * nb + i, return_inverse=True)
+    real = hu[keys // nb, :, keys % nb] != lo  # (pairs, J)
+    first = real.argmax(axis=1)
+    last = real.shape[1] - 1 - real[:, ::-1].argmax(axis=1)
+    inv = inv.ravel()
+    ok = inside & real.any(axis=1)[inv] & (first[inv] <= j) & (j <= last[inv])
+    return ok
+
+
+def _sample(volume, frame: HeadFrame, masks: dict[str, np.ndarray], box, u: np.ndarray, v: np.ndarray, w: float = 0.0,
+            field: bool = False):
     """Sample boolean masks (cropped to ``box``, k, j, i slices) on the plane ``w`` (mm
-    from the mid-sagittal plane) at rows ``v`` x columns ``u``: linear interpolation."""
+    from the mid-sagittal plane) at rows ``v`` x columns ``u``: linear interpolation.
+    ``inside`` is 1 within the image and, with ``field``, within the scanner's field of
+    view (:func:`in_field_of_view`)."""
     from scipy import ndimage as ndi
 
     vv, uu = np.meshgrid(v, u, indexing="ij")
@@ -369,7 +436,10 @@ def _sample(volume, frame: HeadFrame, masks: dict[str, np.ndarray], box, u: np.n
         out[name] = ndi.map_coordinates(m, coords, order=1, output=np.float32, mode="constant", cval=0.0).reshape(vv.shape)
     shape = np.array(volume.hu.shape)
     kji = np.stack([ijk[:, 2], ijk[:, 1], ijk[:, 0]])
-    inside = np.all((kji >= -0.5) & (kji <= shape[:, None] - 0.5), axis=0).reshape(vv.shape)
+    inside = np.all((kji >= -0.5) & (kji <= shape[:, None] - 0.5), axis=0)
+    if field:
+        inside &= _in_field(volume, kji.T)
+    inside = inside.reshape(vv.shape)
     out["inside"] = inside.astype(np.float32)
     return out
 
@@ -597,6 +667,19 @@ class Landmark:
     status: str
     note: str = ""
 
+    @property
+    def at_scan_edge(self) -> bool:
+        """Whether the scan's field of view cuts the skin next to this landmark (the point
+        found is the edge of the scan, not the structure: the note says
+        :data:`AT_SCAN_EDGE`).
+
+        Returns
+        -------
+        bool
+            True for an approximated landmark at the edge of the field of view.
+        """
+        return self.status == "approximated" and AT_SCAN_EDGE in self.note
+
     def to_dict(self) -> dict:
         """JSON-serialisable form of the landmark.
 
@@ -779,6 +862,11 @@ MENTAL_FORAMEN_HEIGHT_MM = 12.0
 #: HU above which a voxel near an incisor site counts as tooth (enamel, dentin) rather
 #: than bone (cortical bone stays below about 1800 HU).
 TOOTH_HU = 1800.0
+#: The note's words for a soft landmark where the scan's field of view cuts the skin
+#: (:attr:`Landmark.at_scan_edge`).
+AT_SCAN_EDGE = "at the edge of the field of view (the true point may lie outside)"
+#: HU below which a voxel is air (:func:`in_field_of_view` tells padding from air by it).
+AIR_HU = -900.0
 
 
 def _missing(name: str, note: str) -> Landmark:
@@ -1020,7 +1108,7 @@ def find_cephalometry(volume, segmentation, surfaces, *, overrides=None, step: f
     fsk = frame.to_frame(sk)
     u = np.arange(fsk[:, 1].min() - 3.0, fsk[:, 1].max() + 3.0, step)
     v = np.arange(fsk[:, 2].min() - 3.0, fsk[:, 2].max() + 3.0, step)
-    sec = _sample(volume, frame, masks, box, u, v)
+    sec = _sample(volume, frame, masks, box, u, v, field=True)
     # round the voxel staircase of the masks (0.4 voxel: a one-voxel plate survives)
     from scipy.ndimage import gaussian_filter
 
@@ -1193,7 +1281,7 @@ def find_cephalometry(volume, segmentation, surfaces, *, overrides=None, step: f
                      else "; the profile shows no prominence: the end of its search window" if name == "soft_pogonion"
                      else "; the concavity is shallower than 0.5 mm")
         if cut[max(i - edge_rows, 0) : i + edge_rows + 1].any():  # the scan cuts the skin next to it
-            status, note = "approximated", note + "; at the edge of the field of view (the true point may lie outside)"
+            status, note = "approximated", note + "; " + AT_SCAN_EDGE
         lm[name] = Landmark(name, frame.to_lps([[0.0, f_skin_ok[i], v[i]]])[0], status, note)
     if "stomion" in soft:
         i = soft["stomion"][0]

@@ -142,6 +142,13 @@ class ValidationRow:
         What was checked of the published numbers (``abstract`` or ``issue``).
     soft_in_region : bool
         Whether the soft landmark lies on the modelled skin region.
+    measurable : bool
+        False where the scan's field of view cuts the skin at one of the landmarks
+        (:attr:`craniosim.cephalometry.Landmark.at_scan_edge`): the point found is the
+        edge of the scan, not the structure, and the ratio says nothing about it (never
+        ``inside``; tables mark it "not measurable").
+    note : str
+        Why a ratio is not measurable.
     """
 
     plan: str
@@ -161,6 +168,8 @@ class ValidationRow:
     sources: list = field(default_factory=list)
     verified: str = ""
     soft_in_region: bool = True
+    measurable: bool = True
+    note: str = ""
 
     def to_dict(self) -> dict:
         """JSON-serialisable form of the row.
@@ -203,13 +212,18 @@ class ValidationResult:
 
     @property
     def all_inside(self) -> bool:
-        """Whether every ratio lies inside its published range."""
-        return all(r.inside for r in self.rows)
+        """Whether every ratio lies inside its published range (one not measurable does not)."""
+        return not self.outside
 
     @property
     def outside(self) -> list:
-        """The rows outside their published range."""
+        """The rows not inside their published range (the not measurable ones too: nothing shows them inside)."""
         return [r for r in self.rows if not r.inside]
+
+    @property
+    def not_measurable(self) -> list:
+        """The rows whose landmark the scan's field of view cuts (:attr:`ValidationRow.measurable`)."""
+        return [r for r in self.rows if not r.measurable]
 
     def trend(self) -> list[dict]:
         """How each ratio changes with the move size, for operations run at several sizes.
@@ -252,6 +266,7 @@ class ValidationResult:
             "all_inside": self.all_inside,
             "n_rows": len(self.rows),
             "n_outside": len(self.outside),
+            "n_not_measurable": len(self.not_measurable),
             "rows": [r.to_dict() for r in self.rows],
             "trend": trend,
             "plans": self.plans,
@@ -278,7 +293,7 @@ class ValidationResult:
         body = []
         for r in self.rows:
             ratio = f"{r.ratio:.2f}" if math.isfinite(r.ratio) else "–"
-            mark = "inside" if r.inside else "OUTSIDE"
+            mark = "inside" if r.inside else "OUTSIDE" if r.measurable else "not measurable"
             src = r.sources[0] if r.sources else ""
             if markdown:
                 src = src.split(",")[0] + (" et al." if "et al." in src and "et al." not in src.split(",")[0] else "")
@@ -294,9 +309,12 @@ class ValidationResult:
             widths[-1] = 0
             lines.append("  ".join(h.ljust(w) for h, w in zip(head, widths)).rstrip())
             lines += ["  ".join(str(c).ljust(w) for c, w in zip(row, widths)).rstrip() for row in body]
-        n_out = len(self.outside)
+        n_out, n_nm = len(self.outside), len(self.not_measurable)
         lines.append(f"{len(self.rows) - n_out} of {len(self.rows)} ratios inside their published range "
-                     f"({self.engine} engine{', ' + self.model if self.model else ''})")
+                     f"({self.engine} engine{', ' + self.model if self.model else ''})"
+                     + (f"; {n_nm} of the others not measurable" if n_nm else ""))
+        for r in self.not_measurable:
+            lines.append(f"not measurable: {r.plan}, {r.soft} / {r.hard}: {r.note}")
         trend = self.trend()
         if trend:
             lines.append("change with the move size:")
@@ -640,12 +658,15 @@ def validate(model: TissueModel, *, engine: str | Callable = DEFAULT_ENGINE, pla
             h = float(moved[r["hard"]]["change"] @ d)
             s = float(moved[r["soft"]]["change"] @ d)
             ratio = s / h if abs(h) >= MIN_HARD_MOVE_MM else float("nan")
+            edge = [n for n in (r["soft"], r["hard"]) if n in ceph.landmarks and ceph.landmarks[n].at_scan_edge]
             rows.append(ValidationRow(
                 plan=plan.name, operation=operation, amount_mm=float(amount), ratio_id=r["id"], soft=r["soft"],
                 hard=r["hard"], direction=r["direction"], hard_move_mm=h, soft_move_mm=s, ratio=ratio,
                 low=float(lo), high=float(hi), typical=float(r["typical"]),
-                inside=bool(math.isfinite(ratio) and lo <= ratio <= hi),
+                inside=bool(not edge and math.isfinite(ratio) and lo <= ratio <= hi),
                 sources=[citation(k2, table["sources"]) for k2 in r["sources"]], verified=str(r.get("verified", "")),
-                soft_in_region=moved[r["soft"]]["in_region"],
+                soft_in_region=moved[r["soft"]]["in_region"], measurable=not edge,
+                note=(f"{' and '.join(edge)} at the edge of the scan's field of view: the point found is the "
+                      "scan's edge, not the structure") if edge else "",
             ))
     return ValidationResult(rows=rows, engine=str(eng_name), model=name, plans=plan_info, warnings=warnings)
