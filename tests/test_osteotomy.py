@@ -289,3 +289,34 @@ def test_vhf_lip_level_is_the_cephalometric_stomion(vhf_model):
     setup = surgery_setup(vhf_model, preset("setback", 6))
     assert max(setup.condyle_shift_mm.values()) == 0.0
     assert setup.segment_nodes["proximal_l"].size and setup.segment_nodes["distal"].size
+
+
+@pytest.mark.parametrize("which", ["phantom_model", "vhf_model"])
+def test_genioplasty_cuts_below_the_foramina_and_the_soft_chin_rides_on_the_chin(which, request):
+    """The genioplasty cut runs where surgeons cut: above pogonion and menton (the chin
+    segment holds both), below B point and 3-5 mm below the mental foramina. The soft
+    tissue in front of pogonion stands on the chin segment it covers: its columns run
+    perpendicular to the chin (from the soft pogonion's 5 mm neighbourhood, within 2 mm of
+    the skin node's height), not up toward the lower centre, which on vhf_head_ct.nrrd
+    tied 4 of the 5 nearest columns to the still mandible 3-5 mm above the pogonion."""
+    m = request.getfixturevalue(which)
+    ceph = m.cephalometry
+    setup = surgery_setup(m, preset("genioplasty", 5))
+    p0, n = setup.points["genioplasty"], setup.points["genioplasty_normal"]
+
+    def depth(name):  # mm on the chin's side of the cut
+        return float((ceph[name] - p0) @ n)
+
+    assert 3.0 <= depth("pogonion") < depth("menton")
+    assert depth("b_point") <= -2.0
+    for side in "lr":
+        assert -5.0 < depth(f"mental_foramen_{side}") < -3.0
+    chin = setup.segment_names.index("chin")
+    skin = m.nodes[: m.n_region]
+    near = np.flatnonzero(np.linalg.norm(skin - ceph["soft_pogonion"], axis=1) < 5.0)
+    assert near.size >= 3
+    bf = np.asarray(m.bone_face)[near]
+    assert (bf >= 0).all() and (setup.face_segment[bf] == chin).all()
+    assert (setup.node_segment[near] == chin).all()
+    rise = (m.nodes[np.asarray(m.bone_nodes)[near]] - skin[near]) @ np.asarray(ceph.frame.superior)
+    assert np.abs(rise).max() < 2.0

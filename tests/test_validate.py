@@ -142,9 +142,11 @@ def test_report_shows_profile_landmarks_validation_and_warnings(model, tmp_path)
 #: elastic engine; MSC gained the Le Fort I pronasale when the tissue was attached to
 #: bone found in the CT instead of filled points; the elastic engine gained the setback
 #: soft B and the bimaxillary upper lip and lost the Le Fort I upper lip (0.65 -> 0.91,
-#: above 0.82) when each lip was held by its own jaw only, see the README). A change that moves one of them out of its range fails here; the
+#: above 0.82) when each lip was held by its own jaw only, see the README; it gained the
+#: genioplasty chin, 0.94 -> 0.80, when the chin's columns stood on the bone beneath them
+#: instead of climbing toward the lower centre). A change that moves one of them out of its range fails here; the
 #: others (setback soft chin and soft B, Le Fort I subnasale and pronasale, impaction,
-#: genioplasty) are still outside and listed in the README as what is wrong.
+#: genioplasty with MSC) are still outside and listed in the README as what is wrong.
 INSIDE_ON_THE_PHANTOM = {
     "msc": {
         ("bsso_setback", 3.0, "bsso_setback_labrale_inferius"),
@@ -184,6 +186,7 @@ INSIDE_ON_THE_PHANTOM = {
         ("lefort1_advancement", 3.0, "lefort1_advancement_pronasale"),
         ("lefort1_advancement", 6.0, "lefort1_advancement_pronasale"),
         ("lefort1_impaction", 3.0, "lefort1_impaction_lip_shortening"),
+        ("genioplasty_advancement", 5.0, "genioplasty_advancement_soft_pogonion"),
     },
 }
 

@@ -38,7 +38,11 @@ Construction (:func:`build_tissue`)
    within 30 mm of the midline, to land on its own jaw (skull above the lip level,
    mandible below). Rounds of local improvement pick for every ray the candidate that
    turns none of its triangles' skin-to-bone columns inside out (checked at nine depths),
-   then one on real bone, then the first pass (``info["retried_hits"]``).
+   then one on real bone, then the first pass -- except over the chin (below the lip
+   level within 30 mm of the midline), where the normal smoothed over the region comes
+   first: the chin's tissue stands on the bone beneath it, not on the symphysis 4-5 mm
+   higher where the rays toward the lower centre land, above the genioplasty cut
+   (:data:`~craniosim.tissue.build.CANDIDATE_ORDER_CHIN`; ``info["retried_hits"]``).
    Region limit (``bone_margin``, default :data:`BONE_MARGIN_MM` = 5 mm, about one skin
    edge): skin without bone farther than the margin from every vertex with bone is
    dropped (``info["dropped_no_bone"]``); the share of bottom nodes on bone found in the

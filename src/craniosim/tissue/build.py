@@ -31,6 +31,36 @@ NEAREST_MAX_ANGLE_DEG = 60.0
 #: about one edge of the default 10 000-triangle skin mesh, so that the region's rim rays
 #: without bone are one ring deep.
 BONE_MARGIN_MM = 5.0
+#: Half width (mm) of the band about the midline where the jaw rule of :func:`_choose_rays`
+#: applies, and below the lip level the chin's order of candidates.
+MIDLINE_BAND_MM = 30.0
+#: The order in which :func:`_choose_rays` prefers a ray's candidate directions (their
+#: numbers 0-7, most preferred first): the first pass (toward the centre) first.
+CANDIDATE_ORDER = (0, 1, 2, 3, 4, 5, 6, 7)
+#: The order below the lip level within :data:`MIDLINE_BAND_MM` of the midline (the lower
+#: lip and the chin, over the symphysis and the front of the mandibular body): the inward
+#: skin normal smoothed over the region (2), then the inward normal (1), then the centre
+#: (0). The soft tissue's column stands on the bone beneath it, perpendicular to the
+#: tissue layers, as the chin's soft-tissue thickness is measured (pogonion to soft
+#: pogonion, along the normal of the chin's profile). The lower centre sits halfway
+#: between menton and the lips, above the bony chin, so a ray toward it climbs some 15
+#: degrees: on ``vhf_head_ct.nrrd`` the columns under the soft pogonion (z 30.3 mm,
+#: pogonion 30.4 mm) reached the symphysis at z 33.8-37.2 mm, 4 of the 5 nearest above
+#: the genioplasty cut (z 34.5 mm), on the still mandible, and the chin followed its
+#: advancement by 0.25 (MSC) / 0.59 (elastic); along the normal the 7 nearest stand on
+#: the chin segment, 1.5-6.4 mm below the cut (0.69 / 0.75). Tried and not taken: the
+#: nearest bone vertex first gathered neighbouring columns on one vertex of the convex
+#: chin (549 bottom triangles under 0.5 mm^2 against 178); this order over the whole lower
+#: face (the sides of the jaw too) cost 45 skin triangles over the lateral mandible (their
+#: columns tangle with the cheeks'), 105 dropped against 68.
+CANDIDATE_ORDER_CHIN = (2, 1, 0, 3, 5, 4, 6, 7)
+
+
+def _ranks(order: tuple[int, ...]) -> np.ndarray:
+    """(8,) preference rank of each candidate number (0 the most preferred)."""
+    r = np.empty(len(order))
+    r[list(order)] = np.arange(len(order))
+    return r
 
 
 @dataclass(eq=False)
@@ -272,7 +302,10 @@ def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_f
 
     A ray's cost is ``1000 × (its triangles whose skin-to-bone column inverts, checked
     at nine depths, with the neighbours as they stand) + 100 × (no bone) + the
-    candidate's number``: no inverted column first, then real bone, then the first pass.
+    candidate's rank``: no inverted column first, then real bone, then the preferred
+    direction -- the first pass, but over the chin (below the lip level, within
+    :data:`MIDLINE_BAND_MM` of the midline) the smoothed inward normal (the orders:
+    :data:`CANDIDATE_ORDER`, :data:`CANDIDATE_ORDER_CHIN`).
     Every ray starts on its cheapest candidate with bone (the first pass where it hit);
     rounds of local improvement then move the rays whose best candidate is cheaper than
     their current one, an independent set of them per round (a ray moves when its gain,
@@ -341,7 +374,7 @@ def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_f
     face = np.full((v, k_all), -1, dtype=np.int64)
     ok[:, 0], t[:, 0], face[:, 0] = rays.hit, rays.thickness, rays.bone_face
     mid = lm.midline_x if np.isfinite(lm.midline_x) else float(np.median(rays.origin[:, 0]))
-    near_mid = np.abs(rays.origin[:, 0] - mid) < 30.0
+    near_mid = np.abs(rays.origin[:, 0] - mid) < MIDLINE_BAND_MM
     wrong_jaw = np.where(rays.upper, PIECE_MANDIBLE, PIECE_SKULL)
     for k in range(1, 6):
         idx = np.flatnonzero(valid[:, k])
@@ -356,7 +389,9 @@ def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_f
     t[:, 6] = t[:, 7] = np.minimum(mean_t, 0.9 * rays.reach)
     valid &= ok | (np.arange(k_all) >= 6)[None, :]
     valid[:, 7] &= np.einsum("ij,ij->i", smooth, c) > 0  # a fill, too, never runs away from its centre
-    base = np.where(valid, 100.0 * ~ok + np.arange(k_all)[None, :], np.inf)
+    chin = ~rays.upper & near_mid
+    rank = np.where(chin[:, None], _ranks(CANDIDATE_ORDER_CHIN)[None, :k_all], _ranks(CANDIDATE_ORDER)[None, :k_all])
+    base = np.where(valid, 100.0 * ~ok + rank, np.inf)
     choice = np.argmin(base, axis=1)  # start on bone wherever a candidate finds it
     # each triangle corner against the two other corners as they stand
     tri = region_faces
