@@ -542,11 +542,11 @@ def test_lip_split_cuts_only_springs_across_the_mouth(phantom_model):
 
 def test_vhf_attachments_are_real_bone(vhf_model):
     """vhf_head_ct.nrrd: the issue's goal, at least 90 % of the face's bottom nodes on
-    bone found in the CT, is met (measured 0.969; the first pass alone 0.65 of the
+    bone found in the CT, is met (measured 0.968; the first pass alone 0.65 of the
     region it casts; before the per-ray choice of directions 0.730), with the region
     kept (measured 1120 of the 1149 vertices cast: the chin, lips and cheeks keep their
     tissue; the 5 mm free margin drops 28) and the share reported per facial region
-    (measured: lips 0.98, chin 1.00, nose 1.00, cheeks 0.96, forehead 0.99)."""
+    (measured: lips 0.96, chin 1.00, nose 1.00, cheeks 0.96, forehead 0.99)."""
     m = vhf_model
     i = m.info
     share = i["attachment_share"]
@@ -565,7 +565,7 @@ def test_vhf_attachments_are_real_bone(vhf_model):
     for name in ("soft_pogonion", "soft_b", "labrale_superius", "labrale_inferius", "subnasale", "stomion_superius"):
         d, k = cKDTree(skin).query(np.asarray(m.cephalometry[name], dtype=float))
         assert d < 5.0 and m.hit[k], name
-    # the tangles no single ray's choice undoes cost skin triangles: measured 68 of about
+    # the tangles no single ray's choice undoes cost skin triangles: measured 69 of about
     # 2 050 against 29 for the first pass alone; none of the prisms left inverts
     assert i["triangles_dropped_inverted"] <= paper.info["triangles_dropped_inverted"] + 0.025 * m.region_faces.shape[0]
     assert i["prisms_inverted"] == 0

@@ -9,9 +9,9 @@ import math
 import numpy as np
 import pytest
 
+from craniosim.cephalometry import AT_SCAN_EDGE
 from craniosim.cli import main
 from craniosim.geometry import apply_transform
-from craniosim.cephalometry import AT_SCAN_EDGE
 from craniosim.validate import STANDARD_PLANS, landmark_movements, standard_plans, validate
 
 

@@ -313,7 +313,7 @@ def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_f
     ``rounds`` rounds. A move never adds an inverted column (one costs more than any
     change of the rest), so every round lowers the total cost and the search ends; the
     result is deterministic. A column still inverted then (a tangle no single ray's move
-    undoes) drops its skin triangle in step 6: on ``vhf_head_ct.nrrd`` 68 of about 2 050
+    undoes) drops its skin triangle in step 6: on ``vhf_head_ct.nrrd`` 69 of about 2 050
     triangles, against 29 for the first pass alone (starting from the first pass instead
     ends with 10, but the 5 mm margin then drops 240 vertices for want of bone, the
     cheeks keeping 134 of their 248).
