@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 
+from craniosim.cephalometry import AT_SCAN_EDGE
 from craniosim.cli import main
 from craniosim.geometry import apply_transform
 from craniosim.validate import STANDARD_PLANS, landmark_movements, standard_plans, validate
@@ -141,9 +142,11 @@ def test_report_shows_profile_landmarks_validation_and_warnings(model, tmp_path)
 #: elastic engine; MSC gained the Le Fort I pronasale when the tissue was attached to
 #: bone found in the CT instead of filled points; the elastic engine gained the setback
 #: soft B and the bimaxillary upper lip and lost the Le Fort I upper lip (0.65 -> 0.91,
-#: above 0.82) when each lip was held by its own jaw only, see the README). A change that moves one of them out of its range fails here; the
+#: above 0.82) when each lip was held by its own jaw only, see the README; it gained the
+#: genioplasty chin, 0.94 -> 0.80, when the chin's columns stood on the bone beneath them
+#: instead of climbing toward the lower centre). A change that moves one of them out of its range fails here; the
 #: others (setback soft chin and soft B, Le Fort I subnasale and pronasale, impaction,
-#: genioplasty) are still outside and listed in the README as what is wrong.
+#: genioplasty with MSC) are still outside and listed in the README as what is wrong.
 INSIDE_ON_THE_PHANTOM = {
     "msc": {
         ("bsso_setback", 3.0, "bsso_setback_labrale_inferius"),
@@ -183,6 +186,7 @@ INSIDE_ON_THE_PHANTOM = {
         ("lefort1_advancement", 3.0, "lefort1_advancement_pronasale"),
         ("lefort1_advancement", 6.0, "lefort1_advancement_pronasale"),
         ("lefort1_impaction", 3.0, "lefort1_impaction_lip_shortening"),
+        ("genioplasty_advancement", 5.0, "genioplasty_advancement_soft_pogonion"),
     },
 }
 
@@ -195,3 +199,28 @@ def test_ratios_inside_their_published_ranges_stay_inside(model, engine):
     # and the move size does not change what the chin does (the consistent law)
     chin = [r.ratio for r in res.rows if r.ratio_id == "bsso_setback_soft_pogonion"]
     assert len(chin) == 3 and max(chin) - min(chin) <= 0.1
+
+
+def test_a_landmark_at_the_edge_of_the_scan_is_not_measured(model):
+    """A ratio whose landmark the scan's field of view cuts (vhf's nasal tip) measures the
+    scan's edge: it is marked not measurable, never inside, and the table says so."""
+    import copy
+    import dataclasses
+
+    le_fort = [p for p in standard_plans() if p[0] == "lefort1_advancement"][:1]
+    res = validate(model, plans=le_fort)
+    prn = [r for r in res.rows if r.soft == "pronasale"]
+    assert len(prn) == 1 and prn[0].measurable and prn[0].inside  # 0.19 on the phantom
+    cut = copy.copy(model)
+    cut.cephalometry = copy.copy(model.cephalometry)
+    lm = model.cephalometry.landmarks["pronasale"]
+    cut.cephalometry.landmarks = {**model.cephalometry.landmarks,
+                                  "pronasale": dataclasses.replace(lm, status="approximated", note=f"{lm.note}; {AT_SCAN_EDGE}")}
+    res2 = validate(cut, plans=le_fort)
+    rows = {r.soft: r for r in res2.rows}
+    assert not rows["pronasale"].measurable and not rows["pronasale"].inside
+    assert rows["pronasale"].ratio == pytest.approx(prn[0].ratio)  # still computed, shown
+    assert "pronasale" in rows["pronasale"].note and rows["pronasale"] in res2.not_measurable
+    assert all(r.measurable for r in res2.rows if r.soft != "pronasale")
+    assert not res2.all_inside and res2.to_dict()["n_not_measurable"] == 1
+    assert "not measurable" in res2.format_table()
