@@ -15,6 +15,18 @@ held by the outer-boundary rule), the lips parted along the same slit
 (:func:`craniosim.tissue.lip_split`: MSC cuts the springs across it, the elastic engine
 cracks the prisms). Each engine's per-model state is built once per model object and
 reused. :func:`solve` returns an :class:`EngineSolve` of the same form for both.
+
+Bodies (MSC): the boundary conditions say which nodes move and which stay, not which
+bone each belongs to, and MSC needs that to be continuous in every segment's move
+(:mod:`craniosim.msc`, rule 5). ``bodies`` ((N,) over the model's nodes: the operated
+bone segment of each bone attachment node, -1 elsewhere;
+:attr:`craniosim.surgery.SurgerySetup.bodies`) gives it: every node of a body is then a
+wavefront source (the constrained ones at rest) and holds the tissue over the other
+bodies. Without ``bodies`` the engine uses the bodies the surgery setup that made these
+boundary conditions registered for them (:func:`register_bodies`, called by
+:meth:`craniosim.surgery.SurgerySetup.boundary`), so ``simulate``, ``validate`` and the
+planner need not pass them; boundary conditions no setup made are solved as given. The
+elastic engine needs none: a node driven to its rest position is a node held at rest.
 """
 
 from __future__ import annotations
@@ -27,8 +39,8 @@ import numpy as np
 
 from .errors import SolverError
 
-__all__ = ["DEFAULT_ENGINE", "ENGINES", "EngineSolve", "check_engine", "model_elastic", "model_lattice", "prepare",
-           "solve", "solve_frames"]
+__all__ = ["DEFAULT_ENGINE", "ENGINES", "EngineSolve", "check_engine", "model_elastic", "model_lattice", "msc_boundary",
+           "prepare", "register_bodies", "registered_bodies", "solve", "solve_frames"]
 
 #: The engines by name.
 ENGINES = ("msc", "elastic")
@@ -70,6 +82,110 @@ def check_engine(engine: str) -> str:
 
 _LATTICES: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 _ELASTIC: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+_BODIES: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+#: Boundary patterns whose bodies are kept per model (the most recent ones).
+BODIES_KEPT = 16
+
+
+def _pattern(driven, constrained) -> tuple[bytes, bytes]:
+    return (np.ascontiguousarray(driven, dtype=np.int64).tobytes(),
+            np.ascontiguousarray(constrained, dtype=np.int64).tobytes())
+
+
+def register_bodies(model, driven, constrained, bodies: np.ndarray) -> None:
+    """Remember which body each node of ``model`` belongs to for these boundary conditions.
+
+    :meth:`craniosim.surgery.SurgerySetup.boundary` calls it for every boundary it makes,
+    so :func:`solve` finds the bodies of boundary conditions passed without them (the
+    latest registration of a pattern wins; :data:`BODIES_KEPT` patterns per model).
+
+    Parameters
+    ----------
+    model : TissueModel
+        The model.
+    driven, constrained : (K,) and (C,) int array_like
+        The boundary pattern (node indices).
+    bodies : (N,) int array
+        Body of every node (-1: none; :attr:`craniosim.surgery.SurgerySetup.bodies`).
+    """
+    kept = _BODIES.setdefault(model, {})
+    key = _pattern(driven, constrained)
+    kept.pop(key, None)
+    kept[key] = bodies
+    while len(kept) > BODIES_KEPT:
+        kept.pop(next(iter(kept)))
+
+
+def registered_bodies(model, driven, constrained) -> np.ndarray | None:
+    """The bodies :func:`register_bodies` kept for this boundary pattern, or None.
+
+    Parameters
+    ----------
+    model : TissueModel
+        The model.
+    driven, constrained : (K,) and (C,) int array_like
+        The boundary pattern.
+
+    Returns
+    -------
+    (N,) int array or None
+    """
+    try:
+        kept = _BODIES.get(model)
+    except TypeError:
+        return None
+    return None if kept is None else kept.get(_pattern(driven, constrained))
+
+
+def msc_boundary(driven, targets, constrained, bodies, rest, rotations=None):
+    """The boundary conditions MSC solves with ``bodies`` (rule 5 of :mod:`craniosim.msc`).
+
+    Every constrained node of a body (``bodies >= 0``) becomes a driven node at its rest
+    position, so the wavefront starts from every body whether it moves or not, and the
+    constrained nodes left (the skull, the rim nodes the outer rule holds) are the same
+    for every move of the bodies.
+
+    Parameters
+    ----------
+    driven : (K,) int array_like
+        Driven nodes.
+    targets : (K, 3) array_like
+        Their targets (mm).
+    constrained : (C,) int array_like
+        Constrained nodes.
+    bodies : (N,) int array
+        Body of every node (-1: none).
+    rest : (N, 3) array
+        Rest positions (mm).
+    rotations : (K, 3) array_like, optional
+        Rotation vectors of the driven nodes (zero for the promoted ones).
+
+    Returns
+    -------
+    driven, targets, constrained, rotations
+        For :func:`craniosim.msc.solve` (the promoted nodes appended to ``driven``);
+        ``rotations`` None if none was given.
+
+    Examples
+    --------
+    Node 0 is driven; node 1 is constrained but of a body, node 2 of none:
+
+    >>> d, t, c, r = msc_boundary([0], [[1.0, 0, 0]], [1, 2], np.array([0, 1, -1]), np.zeros((3, 3)))
+    >>> d.tolist(), t.tolist(), c.tolist(), r
+    ([0, 1], [[1.0, 0.0, 0.0], [0.0, 0.0, 0.0]], [2], None)
+    """
+    d = np.asarray(driven, dtype=np.int64).reshape(-1)
+    c = np.asarray(constrained, dtype=np.int64).reshape(-1)
+    t = np.asarray(targets, dtype=np.float64).reshape(-1, 3)
+    b = np.asarray(bodies, dtype=np.int64)
+    promote = b[c] >= 0
+    pc = c[promote]
+    d2 = np.concatenate([d, pc])
+    t2 = np.concatenate([t, np.asarray(rest, dtype=np.float64)[pc]])
+    rot = None
+    if rotations is not None:
+        rot = np.concatenate([np.asarray(rotations, dtype=np.float64).reshape(-1, 3), np.zeros((pc.size, 3))])
+    return d2, t2, c[~promote], rot
 
 
 def model_lattice(model):
@@ -214,8 +330,25 @@ def _spring_state(model, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return strain, np.flatnonzero(bad).astype(np.int64)
 
 
+def _checked_bodies(model, driven, constrained, bodies):
+    """``bodies`` (or the registered ones), if they fit the model and the indices are valid."""
+    if bodies is None:
+        bodies = registered_bodies(model, driven, constrained)
+    if bodies is None:
+        return None
+    n = int(np.asarray(model.nodes).shape[0])
+    b = np.asarray(bodies)
+    if b.shape != (n,):
+        raise SolverError(f"bodies must have shape ({n},), got {b.shape}")
+    for arr in (driven, constrained):
+        a = np.asarray(arr)
+        if a.size and (a.dtype.kind not in "iu" or a.min() < 0 or a.max() >= n):
+            return None  # msc.solve reports the bad index
+    return b
+
+
 def solve(model, driven, targets, constrained=(), engine: str = DEFAULT_ENGINE, *,
-          rotations=None) -> EngineSolve:
+          rotations=None, bodies=None) -> EngineSolve:
     """Solve the model with ``driven`` nodes at ``targets`` and ``constrained`` nodes at rest.
 
     Parameters
@@ -234,6 +367,11 @@ def solve(model, driven, targets, constrained=(), engine: str = DEFAULT_ENGINE, 
         Rotation vector of the bone each driven node moves with
         (:meth:`craniosim.surgery.SurgerySetup.rotations`): MSC turns the tissue's rigid
         vectors with it; the elastic engine needs only the targets.
+    bodies : (N,) int array_like, optional
+        The body (bone segment) of every node, -1 for none (module notes): MSC starts
+        its wavefront from every body and holds the tissue over each by the others
+        (:func:`msc_boundary`). Default: the bodies registered for this boundary pattern
+        (:func:`register_bodies`), if any. The elastic engine ignores them.
 
     Returns
     -------
@@ -261,10 +399,14 @@ def solve(model, driven, targets, constrained=(), engine: str = DEFAULT_ENGINE, 
         from . import msc
 
         lat = model_lattice(model)
+        b = _checked_bodies(model, driven, constrained, bodies)
+        if b is not None:
+            driven, targets, constrained, rotations = msc_boundary(driven, targets, constrained, b, model.nodes,
+                                                                   rotations)
         t1 = time.perf_counter()
         res = msc.solve(lat, driven, targets, constrained, rotations=rotations)
         t2 = time.perf_counter()
-        reached = int(np.count_nonzero(np.asarray(res.level) >= 0))
+        reached = int(np.count_nonzero(np.asarray(res.level) >= 0))  # driven at rest included
         return EngineSolve(name, res.positions, res.strain, np.asarray(res.violated, dtype=np.int64), reached,
                            int(res.steps), t1 - t0, t2 - t1, res)
     el = model_elastic(model)
@@ -278,7 +420,7 @@ def solve(model, driven, targets, constrained=(), engine: str = DEFAULT_ENGINE, 
 
 
 def solve_frames(model, driven, target_frames, constrained=(), engine: str = DEFAULT_ENGINE, *,
-                 rotation_frames=None) -> np.ndarray:
+                 rotation_frames=None, bodies=None) -> np.ndarray:
     """One stateless solve per frame of targets (animations).
 
     Parameters
@@ -293,6 +435,10 @@ def solve_frames(model, driven, target_frames, constrained=(), engine: str = DEF
         Nodes held at rest.
     engine : str
         ``"msc"`` or ``"elastic"``.
+    rotation_frames : (F, K, 3) array_like, optional
+        The driven nodes' rotation vectors per frame.
+    bodies : (N,) int array_like, optional
+        As for :func:`solve`.
 
     Returns
     -------
@@ -303,6 +449,18 @@ def solve_frames(model, driven, target_frames, constrained=(), engine: str = DEF
     if name == "msc":
         from . import msc
 
-        return msc.animate(model_lattice(model), driven, target_frames, constrained, rotation_frames=rotation_frames)
+        b = _checked_bodies(model, driven, constrained, bodies)
+        tf = np.asarray(target_frames, dtype=np.float64)
+        if b is not None and tf.ndim == 3 and tf.shape[0]:
+            d0 = np.asarray(driven, dtype=np.int64).reshape(-1)
+            frames, rots = [], []
+            for f in range(tf.shape[0]):  # a loop over frames, not nodes
+                rf = None if rotation_frames is None else np.asarray(rotation_frames)[f]
+                d2, t2, c2, r2 = msc_boundary(d0, tf[f], constrained, b, model.nodes, rf)
+                frames.append(t2)
+                rots.append(r2)
+            driven, constrained, tf = d2, c2, np.stack(frames)
+            rotation_frames = None if rotation_frames is None else np.stack(rots)
+        return msc.animate(model_lattice(model), driven, tf, constrained, rotation_frames=rotation_frames)
     el = model_elastic(model)  # one boundary pattern: one factorisation, then a back-substitution per frame
     return np.stack([el.solve(driven, t, constrained).positions for t in np.asarray(target_frames)])

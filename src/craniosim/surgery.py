@@ -29,12 +29,19 @@ segment's rigid transform, and from those the boundary conditions (paper section
   of the transforms (a segment with no transform moves like one with the identity): a
   move of size ``eps`` changes the boundary conditions by at most ``eps`` and the
   elastic prediction by O(``eps``), in ``simulate`` and in the planner alike, and the
-  driven nodes do not change with the size of a move. (The MSC kernel is not yet
-  continuous where a segment starts to move: its bone nodes switch from constrained to
-  driven; see tests/test_outer.py.) ``"free"`` (traction-free side walls) and
+  driven nodes do not change with the size of a move. ``"free"`` (traction-free side walls) and
   ``"fixed"`` (every rim ray held at rest) are there for comparison. The rule is
   applied here, so every engine (MSC, the elastic engine, the FEM and MSS references)
   gets the same boundary conditions.
+
+* the *bodies* (:attr:`SurgerySetup.bodies`): every operated segment (all but the skull)
+  is a rigid body whether or not the plan moves it. The boundary conditions above do not
+  say which bone a node belongs to; MSC needs it to be continuous where a segment starts
+  to move (a still segment's nodes are constrained, a moved one's driven): it starts its
+  wavefront from every body, the still ones at rest, and holds the tissue over each body
+  by the others (:mod:`craniosim.msc`, rule 5). :meth:`SurgerySetup.boundary` registers
+  the bodies with the boundary conditions it makes (:func:`craniosim.engine.register_bodies`),
+  so every engine call with them solves the same way.
 
 :func:`craniosim.simulate.simulate`, the planner (:mod:`craniosim.planner`, which
 re-solves for new transforms with :meth:`SurgerySetup.boundary`) and the reference
@@ -48,6 +55,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .engine import register_bodies
 from .errors import PlanError
 from .geometry import Mesh, apply_transform, empty_mesh, submesh
 from .plan import Move, Plan, check_condyles, move_matrix, named_points, resolve, segment_faces, validate
@@ -386,6 +394,11 @@ class SurgerySetup:
         (R,) bool: rim rays whose side wall is free under ``"still"`` (bone node within
         ``outer_margin_mm`` of bone of any segment but the skull: :func:`operated_rim`);
         fixed for the setup, whatever the transforms.
+    bodies : numpy.ndarray
+        (N,) int64 over the model's nodes: the segment index of every bone attachment
+        node of an operated segment (every segment but the skull, moved or not), -1
+        elsewhere (the skull, the tissue, free nodes). Fixed by the osteotomies, not by
+        the moves; MSC's rule 5 (:func:`craniosim.engine.msc_boundary`).
     """
 
     model: TissueModel
@@ -407,6 +420,7 @@ class SurgerySetup:
     outer_margin_mm: float = OUTER_MARGIN_MM
     rim_distance: np.ndarray | None = None
     rim_free: np.ndarray | None = None
+    bodies: np.ndarray | None = None
 
     def transforms_of(self, moves: Iterable[Move], *, fraction: float = 1.0,
                       force: bool | None = None) -> dict[str, np.ndarray]:
@@ -519,8 +533,10 @@ class SurgerySetup:
             constrained = np.concatenate([constrained, held])
         order = np.argsort(driven, kind="stable")
         driven, targets = driven[order], targets[order]
-        constrained = np.unique(constrained)
-        return driven, targets, constrained.astype(np.int64), np.unique(held).astype(np.int64)
+        constrained = np.unique(constrained).astype(np.int64)
+        if self.bodies is not None:
+            register_bodies(model, driven, constrained, self.bodies)
+        return driven, targets, constrained, np.unique(held).astype(np.int64)
 
     def rotations(self, driven: np.ndarray, transforms: dict[str, np.ndarray] | None = None) -> np.ndarray:
         """The rotation each driven node turns with: its segment's, as a rotation vector.
@@ -683,10 +699,14 @@ def surgery_setup(model: TissueModel, plan: Plan, *, force: bool = False, fracti
         close = dist <= follow_mm
         node_seg[loose[close]] = node_seg[held[near[close]]]
     seg_nodes = {name: bone_nodes[node_seg == i] for i, name in enumerate(names)}
+    bodies = np.full(model.nodes.shape[0], -1, dtype=np.int64)
+    for i, name in enumerate(names):
+        if name != "skull":  # every operated segment is a body, moved or not
+            bodies[seg_nodes[name]] = i
     setup = SurgerySetup(model, resolved, points, names, face_seg, node_seg, seg_nodes, transforms,
                          np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros(0, dtype=np.int64), force=force,
                          condyle_shift_mm=shifts, outer=outer, rim=rim_vertices(model.region_faces, model.n_region),
-                         outer_margin_mm=float(outer_margin_mm))
+                         outer_margin_mm=float(outer_margin_mm), bodies=bodies)
     setup.rim_distance = rim_segment_distance(setup)
     setup.rim_free = operated_rim(setup)
     setup.driven, setup.targets, setup.constrained, setup.held = setup.outer_boundary(transforms)
