@@ -1,4 +1,4 @@
-"""The tissue block's outer boundary: the side walls follow their bone, continuously in the moves."""
+"""The tissue block's outer boundary and the MSC sources: the prediction is continuous in the moves."""
 
 from __future__ import annotations
 
@@ -62,12 +62,58 @@ def test_elastic_skin_is_continuous_in_every_segments_move(phantom_model, plan):
     assert excess <= 1e-6, f"{seg} moved {eps} mm changed the skin by {change:.4f} mm"
 
 
-@pytest.mark.xfail(strict=True, reason="MSC kernel: a bone node driven by 0.001 mm is a wavefront source and no "
-                   "hold, a constrained one is a hold that is never reached; the switch moves the skin 3.8 mm")
-def test_msc_skin_is_continuous_when_a_still_segment_starts_to_move(phantom_model):
-    plan = preset("setback", 6)
-    excess, seg, eps, change = _sweep(phantom_model, plan, "msc", segments=("proximal_l",))
+PLANS = [preset("setback", 6), preset("lefort1", 4), preset("bimaxillary")]
+OPERATED = lambda setup: tuple(n for n in setup.segment_names if n != "skull")  # noqa: E731
+
+
+@pytest.mark.parametrize("plan", PLANS, ids=["setback", "lefort1", "bimaxillary"])
+def test_msc_skin_is_continuous_in_every_operated_segments_move(phantom_model, plan):
+    """Moving any segment but the skull by eps (0.001, 0.01, 0.1 mm; from no transform at
+    all for a segment the plan keeps still: proximal_l/_r in the setback, the mandible in
+    the Le Fort I) changes the MSC skin by at most 5 eps. Before every operated segment
+    was a wavefront source whether it moved or not (engine.msc_boundary), 0 -> 0.001 mm of
+    proximal_l in the 6 mm setback moved the skin by 3.8 mm."""
+    excess, seg, eps, change = _sweep(phantom_model, plan, "msc", OPERATED(surgery_setup(phantom_model, plan)))
     assert excess <= 1e-6, f"{seg} moved {eps} mm changed the skin by {change:.4f} mm"
+
+
+def test_msc_skin_is_continuous_on_vhf(vhf_model):
+    """The same on vhf_head_ct.nrrd, 6 mm setback, every segment but the skull (before:
+    1.8 mm for proximal_l 0 -> 0.001 mm)."""
+    plan = preset("setback", 6)
+    excess, seg, eps, change = _sweep(vhf_model, plan, "msc", OPERATED(surgery_setup(vhf_model, plan)))
+    assert excess <= 1e-6, f"{seg} moved {eps} mm changed the skin by {change:.4f} mm"
+
+
+@pytest.mark.xfail(strict=True, reason="MSC: the skull (the fixed frame) is constrained while still and "
+                   "driven once it moves (a hold becomes a wavefront source); the switch moves the skin 3.9 mm. "
+                   "The planner does not offer the skull unless a plan moves it.")
+def test_msc_skin_is_continuous_when_the_skull_starts_to_move(phantom_model):
+    excess, seg, eps, change = _sweep(phantom_model, preset("setback", 6), "msc", ("skull",))
+    assert excess <= 1e-6, f"{seg} moved {eps} mm changed the skin by {change:.4f} mm"
+
+
+def test_msc_still_segments_are_wavefront_sources(phantom_model):
+    """6 mm setback: the still proximal segments' bone nodes are constrained in the boundary
+    conditions every engine gets, and MSC starts its wavefront from them at rest (level 0,
+    not moved); the skull's stay constrained (level -2). Segments moved alike predict what
+    one segment so moved predicts (the BSSO's three segments moved 2 mm anterior equal the
+    unsplit mandible moved 2 mm anterior, bit for bit)."""
+    model = phantom_model
+    setup = surgery_setup(model, preset("setback", 6))
+    prox = np.concatenate([setup.segment_nodes["proximal_l"], setup.segment_nodes["proximal_r"]])
+    assert np.isin(prox, setup.constrained).all()
+    assert (setup.bodies[prox] >= 0).all() and (setup.bodies[setup.segment_nodes["skull"]] == -1).all()
+    res = engine_solve(model, setup.driven, setup.targets, setup.constrained, "msc")
+    assert (res.native.level[prox] == 0).all()
+    np.testing.assert_array_equal(res.positions[prox], model.nodes[prox])
+    assert (res.native.level[setup.segment_nodes["skull"]] == -2).all()
+    ant = 2.0 * DIRECTIONS["anterior"]
+    moves = tuple(Move(s, ant) for s in OPERATED(setup) if setup.segment_nodes[s].size)
+    split = _skin(model, setup, moves, "msc")
+    whole = surgery_setup(model, preset("none"))
+    assert set(OPERATED(whole)) == {"mandible"}
+    np.testing.assert_array_equal(split, _skin(model, whole, (Move("mandible", ant),), "msc"))
 
 
 def test_side_walls_follow_their_bone(phantom_model):

@@ -143,7 +143,8 @@ def msc_boundary(driven, targets, constrained, bodies, rest, rotations=None):
     Every constrained node of a body (``bodies >= 0``) becomes a driven node at its rest
     position, so the wavefront starts from every body whether it moves or not, and the
     constrained nodes left (the skull, the rim nodes the outer rule holds) are the same
-    for every move of the bodies.
+    for every move of the bodies. Each driven node gets its body (``groups``; driven nodes
+    of no body, e.g. rim nodes the outer rule moves with a moved skull, share one more).
 
     Parameters
     ----------
@@ -162,17 +163,17 @@ def msc_boundary(driven, targets, constrained, bodies, rest, rotations=None):
 
     Returns
     -------
-    driven, targets, constrained, rotations
+    driven, targets, constrained, groups, rotations
         For :func:`craniosim.msc.solve` (the promoted nodes appended to ``driven``);
         ``rotations`` None if none was given.
 
     Examples
     --------
-    Node 0 is driven; node 1 is constrained but of a body, node 2 of none:
+    Node 0 is driven (body 0); node 1 is constrained but of body 1, node 2 of none:
 
-    >>> d, t, c, r = msc_boundary([0], [[1.0, 0, 0]], [1, 2], np.array([0, 1, -1]), np.zeros((3, 3)))
-    >>> d.tolist(), t.tolist(), c.tolist(), r
-    ([0, 1], [[1.0, 0.0, 0.0], [0.0, 0.0, 0.0]], [2], None)
+    >>> d, t, c, g, r = msc_boundary([0], [[1.0, 0, 0]], [1, 2], np.array([0, 1, -1]), np.zeros((3, 3)))
+    >>> d.tolist(), t.tolist(), c.tolist(), g.tolist(), r
+    ([0, 1], [[1.0, 0.0, 0.0], [0.0, 0.0, 0.0]], [2], [0, 1], None)
     """
     d = np.asarray(driven, dtype=np.int64).reshape(-1)
     c = np.asarray(constrained, dtype=np.int64).reshape(-1)
@@ -182,10 +183,12 @@ def msc_boundary(driven, targets, constrained, bodies, rest, rotations=None):
     pc = c[promote]
     d2 = np.concatenate([d, pc])
     t2 = np.concatenate([t, np.asarray(rest, dtype=np.float64)[pc]])
+    g = b[d2]
+    g = np.where(g >= 0, g, int(b.max(initial=-1)) + 1)
     rot = None
     if rotations is not None:
         rot = np.concatenate([np.asarray(rotations, dtype=np.float64).reshape(-1, 3), np.zeros((pc.size, 3))])
-    return d2, t2, c[~promote], rot
+    return d2, t2, c[~promote], g, rot
 
 
 def model_lattice(model):
@@ -400,11 +403,12 @@ def solve(model, driven, targets, constrained=(), engine: str = DEFAULT_ENGINE, 
 
         lat = model_lattice(model)
         b = _checked_bodies(model, driven, constrained, bodies)
+        groups = None
         if b is not None:
-            driven, targets, constrained, rotations = msc_boundary(driven, targets, constrained, b, model.nodes,
-                                                                   rotations)
+            driven, targets, constrained, groups, rotations = msc_boundary(driven, targets, constrained, b,
+                                                                           model.nodes, rotations)
         t1 = time.perf_counter()
-        res = msc.solve(lat, driven, targets, constrained, rotations=rotations)
+        res = msc.solve(lat, driven, targets, constrained, rotations=rotations, groups=groups)
         t2 = time.perf_counter()
         reached = int(np.count_nonzero(np.asarray(res.level) >= 0))  # driven at rest included
         return EngineSolve(name, res.positions, res.strain, np.asarray(res.violated, dtype=np.int64), reached,
@@ -450,17 +454,19 @@ def solve_frames(model, driven, target_frames, constrained=(), engine: str = DEF
         from . import msc
 
         b = _checked_bodies(model, driven, constrained, bodies)
+        groups = None
         tf = np.asarray(target_frames, dtype=np.float64)
         if b is not None and tf.ndim == 3 and tf.shape[0]:
             d0 = np.asarray(driven, dtype=np.int64).reshape(-1)
             frames, rots = [], []
             for f in range(tf.shape[0]):  # a loop over frames, not nodes
                 rf = None if rotation_frames is None else np.asarray(rotation_frames)[f]
-                d2, t2, c2, r2 = msc_boundary(d0, tf[f], constrained, b, model.nodes, rf)
+                d2, t2, c2, groups, r2 = msc_boundary(d0, tf[f], constrained, b, model.nodes, rf)
                 frames.append(t2)
                 rots.append(r2)
             driven, constrained, tf = d2, c2, np.stack(frames)
             rotation_frames = None if rotation_frames is None else np.stack(rots)
-        return msc.animate(model_lattice(model), driven, tf, constrained, rotation_frames=rotation_frames)
+        return msc.animate(model_lattice(model), driven, tf, constrained, rotation_frames=rotation_frames,
+                           groups=groups)
     el = model_elastic(model)  # one boundary pattern: one factorisation, then a back-substitution per frame
     return np.stack([el.solve(driven, t, constrained).positions for t in np.asarray(target_frames)])

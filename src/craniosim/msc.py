@@ -571,47 +571,132 @@ def _discover(s, indptr, nbr, level, queue, qn):
 
 
 @njit(cache=True, error_model="numpy")
-def _hold_distances(constrained, node_rank, indptr, nbr, hrest, hold, hop, queue):
-    """The consistent law's hold: for every node, its distance (mm, along the springs) to
-    the nearest constrained node, by a wavefront from the constrained nodes (inf where
-    none is reached). A node's distance is the least ``hold[t] + rest`` over its
-    neighbours of the previous hop, so it does not depend on the node numbering."""
-    n = hold.shape[0]
+def _group_holds(seeds, seed_group, ngroups, constrained, indptr, nbr, hrest, hold, info,
+                 dist, src, hop, queue):
+    """The consistent law's holds (rules 2 and 5), for ``ngroups`` bodies of driven nodes
+    (``seeds``, internal numbers, with their body ``seed_group`` in ``0..ngroups - 1``)
+    and the ``constrained`` nodes (internal numbers; "body" ``ngroups``, the fixed bone).
+
+    One hold wavefront per body and one from the constrained nodes (:func:`_hold_wave`);
+    with ``G = ngroups + 1`` and ``n`` nodes it writes, for every node ``i`` and body
+    ``g``: ``hold[i G + g]`` the distance (mm, along the springs) from ``i`` to the nearest
+    node of ``g`` and ``info[2n + i G + g]`` that node (``inf``, -1 where none is reached);
+    ``info[i]`` the body nearest to ``i`` (its own body; the lower number on a tie, -1 if
+    no driven node is reached) and ``info[n + i]`` its nearest node of that body. With
+    one body (``ngroups == 1``) every node's own body is 0 and the body's own wavefront
+    is not needed (only the constrained nodes hold it, rule 2)."""
+    n = queue.shape[0]
+    gg = ngroups + 1
     for i in range(n):
-        hold[i] = np.inf
-        hop[i] = -1
-    qn = 0
-    for i in range(constrained.shape[0]):
-        c = node_rank[constrained[i]]
-        if hop[c] < 0:
-            hop[c] = 0
-            hold[c] = 0.0
-            queue[qn] = c
-            qn += 1
-    qi = 0
-    while qi < qn:
-        a = queue[qi]
-        qi += 1
-        for h in range(indptr[a], indptr[a + 1]):
-            t = nbr[h]
-            if hop[t] < 0:
-                hop[t] = hop[a] + 1
-                queue[qn] = t
-                qn += 1
-            if hop[t] == hop[a] + 1:
-                x = hold[a] + hrest[h]
-                if x < hold[t]:
-                    hold[t] = x
+        info[i] = -1
+        info[n + i] = -1
+        dist[i] = np.inf
+    if ngroups == 1:
+        for i in range(n):
+            info[i] = 0
+    for g in range(1 if ngroups == 1 else 0, gg):
+        for i in range(n):
+            hold[i * gg + g] = np.inf
+            src[i] = -1
+            hop[i] = -1
+        qn = 0
+        if g < ngroups:
+            for j in range(seeds.shape[0]):
+                c = seeds[j]
+                if seed_group[j] == g and hop[c] < 0:
+                    hop[c] = 0
+                    hold[c * gg + g] = 0.0
+                    src[c] = c
+                    queue[qn] = c
+                    qn += 1
+        else:
+            for j in range(constrained.shape[0]):
+                c = constrained[j]
+                if hop[c] < 0:
+                    hop[c] = 0
+                    hold[c * gg + g] = 0.0
+                    src[c] = c
+                    queue[qn] = c
+                    qn += 1
+        qi = 0  # the hold wavefront of body g (a node's distance: the least over the previous hop)
+        while qi < qn:
+            a = queue[qi]
+            qi += 1
+            for h in range(indptr[a], indptr[a + 1]):
+                t = nbr[h]
+                if hop[t] < 0:
+                    hop[t] = hop[a] + 1
+                    queue[qn] = t
+                    qn += 1
+                if hop[t] == hop[a] + 1:
+                    x = hold[a * gg + g] + hrest[h]
+                    if x < hold[t * gg + g]:
+                        hold[t * gg + g] = x
+                        src[t] = src[a]
+        for i in range(n):
+            info[2 * n + i * gg + g] = src[i]
+            if g < ngroups and hold[i * gg + g] < dist[i]:
+                dist[i] = hold[i * gg + g]
+                info[i] = g
+                info[n + i] = src[i]
+    if ngroups == 1:
+        for i in range(n):
+            hold[i * gg] = np.inf
+            info[2 * n + i * gg] = -1
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _place(s, k, anchor, consistent, turn, hold, rest, indptr, nbr, hrest, hmat, mtab, level, disp,
-           queue, qn, rot):
+def _hold_share(s, t, r, hold, info, disp, n):
+    """Rules 2 and 5: the factor ``min(1, r phi_H / hold_H)`` (the largest over the bodies H
+    but A's own, and the constrained nodes) that scales ``1 - alpha`` of the active spring
+    A = ``t`` -> S = ``s`` of rest length ``r``. ``hold_H`` is the distance from S to H's
+    nearest node, ``phi_H`` how differently H moves from A's body: 1 for the constrained
+    nodes, else ``min(1, |d_H - d_B| / |d_A|)`` with ``d_H`` the displacement of that node
+    and ``d_B`` that of A's nearest node of its own body (0 where both bodies move alike;
+    1 for a body at rest under a moving A). 0 where nothing holds S."""
+    gg = hold.shape[0] // n
+    own = info[t]
+    bo = info[n + t]
+    ax = disp[t, 0]
+    ay = disp[t, 1]
+    az = disp[t, 2]
+    da2 = ax * ax + ay * ay + az * az
+    bphi = 0.0
+    bh = np.inf
+    for g in range(gg):
+        if g == own:
+            continue
+        hh = hold[s * gg + g]
+        if hh == np.inf:
+            continue
+        phi = 1.0
+        if g < gg - 1 and bo >= 0:  # another body: it holds by as much as it moves differently
+            hn = info[2 * n + s * gg + g]
+            ex = disp[hn, 0] - disp[bo, 0]
+            ey = disp[hn, 1] - disp[bo, 1]
+            ez = disp[hn, 2] - disp[bo, 2]
+            de2 = ex * ex + ey * ey + ez * ez
+            if de2 < da2:
+                phi = np.sqrt(de2 / da2)
+        if phi * bh > bphi * hh:  # phi / hh > bphi / bh
+            bphi = phi
+            bh = hh
+    if bphi == 0.0:
+        return 0.0
+    return min(1.0, (r * bphi) / bh)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _place(s, k, anchor, consistent, turn, hold, info, rest, indptr, nbr, hrest, hmat, mtab, level,
+           disp, queue, qn, rot):
     """One semi-active node S of wavefront ``k + 1``: §3.1 discovery of its passive
     neighbours (wavefront ``k + 2``); §3.2-3.3 one proposal per active spring (and a
     "stay at rest" proposal per anchoring constrained neighbour); S takes their mean and
     its level. In the consistent law (``consistent``) a spring's ``1 - alpha`` is scaled
-    by ``min(1, rest / hold[S])``, its deformation capped at ``|dr|``, and the mean
+    by ``min(1, rest / hold)``, with ``hold`` the distance from S to the node H that holds
+    it against A (rules 2 and 5: the nearest node of another body than A's own, or
+    constrained; :func:`_group_holds` wrote ``hold`` and ``info``), the super-elastic
+    vector keeps S with H (``d_A - d_H``), its deformation is capped at ``|dr|``, and the mean
     weighted by ``1 / rest``; with rotations (``turn``, a compile-time constant) S turns
     by the same weighted mean of its drivers' rotations ``rot``, each times the spring's
     ``alpha`` (the anchors' rotation is zero). Returns (queue length, whether S has a
@@ -625,6 +710,7 @@ def _place(s, k, anchor, consistent, turn, hold, rest, indptr, nbr, hrest, hmat,
     cnt = 0
     wsum = 0.0
     held = False
+    n = level.shape[0]
     for h in range(indptr[s], indptr[s + 1]):
         t = nbr[h]
         lt = level[t]
@@ -633,7 +719,7 @@ def _place(s, k, anchor, consistent, turn, hold, rest, indptr, nbr, hrest, hmat,
             mid = hmat[h]
             oma = mtab[mid, _OMA]
             if consistent:  # rigidity per unit length: 1 - alpha scaled by rest / hold
-                oma *= min(1.0, r / hold[s])
+                oma *= _hold_share(s, t, r, hold, info, disp, n)
             px, py, pz = _proposal(rest, disp, s, t, r, mtab, mid, oma, consistent, turn, rot)
             if consistent:  # stiffness-weighted mean: a spring of rest length r weighs 1 / r
                 wt = 1.0 / r
@@ -788,14 +874,14 @@ def _correct(k, nchk, max_sweeps, rest, indptr, nbr, hrest, hmat, mtab, level, d
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven, targets,
-               constrained, max_sweeps, anchor, law, have_hold, level, disp, queue, corr, chk,
-               moved, stamp, clock, hold, hop, pos_e, level_e, rot_in, rot):
+               constrained, max_sweeps, anchor, law, level, disp, queue, corr, chk,
+               moved, stamp, clock, hold, info, pos_e, level_e, rot_in, rot):
     """One MSC solve (paper §3) from the rest state; see the module docstring.
 
     Inputs in the user's numbering (driven, targets, constrained, rest_e); the lattice in
-    the internal one. Writes ``disp``/``level`` (internal) and ``pos_e``/``level_e`` (user);
-    in the consistent law also ``hold`` unless ``have_hold`` (it holds the distances for
-    these constrained nodes already). ``stamp`` marks list membership with ids drawn from
+    the internal one. Writes ``disp``/``level`` (internal) and ``pos_e``/``level_e`` (user).
+    The consistent law reads the holds ``hold``/``info`` (:func:`_group_holds`, computed
+    before the kernel for this boundary pattern). ``stamp`` marks list membership with ids drawn from
     ``clock[0]``, which only grows, so ``stamp`` is never reset.
     Returns (code, a, b): code < 0 is an input error at item a; code == 0 is success with
     a = wavefront steps, b = correction sweeps run. ``law`` is a compile-time constant:
@@ -818,8 +904,6 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
             d = node_rank[driven[i]]
             for c in range(3):
                 rot[d, c] = rot_in[i, c]
-    if consistent and not have_hold:  # the consistent law: each node's distance to the fixed nodes
-        _hold_distances(constrained, node_rank, indptr, nbr, hrest, hold, hop, chk)
     end = qn  # §3.1 wavefront 0: the driven nodes (active); their neighbours: semi-active
     for qi in range(end):
         qn = _discover(queue[qi], indptr, nbr, level, queue, qn)
@@ -835,8 +919,8 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
         for qi in range(end, nxt):
             s = queue[qi]
             # §3.1 discovery of wavefront k + 2; §3.2-3.3 proposals; S takes their mean
-            qn, held = _place(s, k, anchor, consistent, turn, hold, rest, indptr, nbr, hrest,
-                              hmat, mtab, level, disp, queue, qn, rot)
+            qn, held = _place(s, k, anchor, consistent, turn, hold, info, rest, indptr, nbr,
+                              hrest, hmat, mtab, level, disp, queue, qn, rot)
             # §3.3 limit check of S's springs whose far end is placed, skipped where it
             # cannot fail (module notes, "Speed"): a spring S-T changes its length by at
             # most |d_S - d_T| <= |d_S| + r0 and <= |d_S - c| + rc (+ |c| for a constrained T)
@@ -867,37 +951,37 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
 
 @njit(cache=True, error_model="numpy")
 def _propagate_paper(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
-                     targets, constrained, max_sweeps, anchor, have_hold, level, disp, queue,
-                     corr, chk, moved, stamp, clock, hold, hop, pos_e, level_e):
+                     targets, constrained, max_sweeps, anchor, level, disp, queue,
+                     corr, chk, moved, stamp, clock, hold, info, pos_e, level_e):
     """:func:`_propagate` with the paper's law (``law == 0``; rotations do not apply, so
     ``rot_in``/``rot`` get placeholders that the compiled code never reads)."""
     return _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
-                      targets, constrained, max_sweeps, anchor, 0, have_hold, level, disp,
-                      queue, corr, chk, moved, stamp, clock, hold, hop, pos_e, level_e, targets,
+                      targets, constrained, max_sweeps, anchor, 0, level, disp,
+                      queue, corr, chk, moved, stamp, clock, hold, info, pos_e, level_e, targets,
                       disp)
 
 
 @njit(cache=True, error_model="numpy")
 def _propagate_consistent(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
-                          targets, constrained, max_sweeps, anchor, have_hold, level, disp,
-                          queue, corr, chk, moved, stamp, clock, hold, hop, pos_e, level_e):
+                          targets, constrained, max_sweeps, anchor, level, disp,
+                          queue, corr, chk, moved, stamp, clock, hold, info, pos_e, level_e):
     """:func:`_propagate` with the consistent law (``law == 1``), translations only (no
     rotations: ``rot_in``/``rot`` get placeholders that the compiled code never reads)."""
     return _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
-                      targets, constrained, max_sweeps, anchor, 1, have_hold, level, disp,
-                      queue, corr, chk, moved, stamp, clock, hold, hop, pos_e, level_e, targets,
+                      targets, constrained, max_sweeps, anchor, 1, level, disp,
+                      queue, corr, chk, moved, stamp, clock, hold, info, pos_e, level_e, targets,
                       disp)
 
 
 @njit(cache=True, error_model="numpy")
 def _propagate_turning(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
-                       targets, constrained, max_sweeps, anchor, have_hold, level, disp, queue,
-                       corr, chk, moved, stamp, clock, hold, hop, pos_e, level_e, rot_in, rot):
+                       targets, constrained, max_sweeps, anchor, level, disp, queue,
+                       corr, chk, moved, stamp, clock, hold, info, pos_e, level_e, rot_in, rot):
     """:func:`_propagate` with the consistent law and rule 4 (``_TURNING``): ``rot_in`` the
     (K, 3) rotation vectors of the driven nodes, ``rot`` an (N, 3) workspace."""
     return _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
-                      targets, constrained, max_sweeps, anchor, _TURNING, have_hold, level, disp,
-                      queue, corr, chk, moved, stamp, clock, hold, hop, pos_e, level_e, rot_in,
+                      targets, constrained, max_sweeps, anchor, _TURNING, level, disp,
+                      queue, corr, chk, moved, stamp, clock, hold, info, pos_e, level_e, rot_in,
                       rot)
 
 
@@ -1404,41 +1488,61 @@ def _release(lattice: Lattice, ws: tuple) -> None:
     lattice._scratch["ws"] = ws
 
 
-def _hold_for(lattice: Lattice, constrained: np.ndarray) -> tuple[np.ndarray, bool]:
-    """The consistent law's hold distances for this constrained set: (array, ready).
+def _hold_for(lattice: Lattice, d: np.ndarray, c: np.ndarray, groups) -> tuple[np.ndarray, np.ndarray]:
+    """The consistent law's holds for this boundary pattern: (``hold``, ``info``) of
+    :func:`_group_holds` (internal numbering).
 
-    They depend only on the lattice and the constrained nodes, so the last set's are kept
+    They depend only on the lattice, the constrained nodes and (with ``groups``, rule 5)
+    the driven nodes and their bodies, not on the targets, so the last pattern's are kept
     on the lattice (an interactive drag, the frames of :func:`animate` and repeated plans
-    on one model keep their constrained nodes); ``ready`` is False for a new set, whose
-    array the kernel fills and :func:`_keep_hold` then keeps.
+    on one model keep their pattern). Without ``groups`` every driven node is one body and
+    only the constrained nodes hold (rule 2), whatever the driven nodes: the key is the
+    constrained set alone. Indices out of range give placeholders (the kernel reports them).
     """
+    n = lattice.n_nodes
+    key = (c.tobytes(),) if groups is None else (c.tobytes(), d.tobytes(), groups.tobytes())
     kept = lattice._scratch.get("hold")
-    if kept is not None and kept[0] == constrained.tobytes():
-        return kept[1], True
-    return np.empty(lattice.n_nodes), False
-
-
-def _keep_hold(lattice: Lattice, constrained: np.ndarray, hold: np.ndarray) -> None:
-    lattice._scratch["hold"] = (constrained.tobytes(), hold)
+    if kept is not None and kept[0] == key:
+        return kept[1], kept[2]
+    hold = np.empty(0)
+    info = np.empty(0, dtype=np.int64)
+    if (d.size and (d.min() < 0 or d.max() >= n)) or (c.size and (c.min() < 0 or c.max() >= n)):
+        return hold, info
+    if groups is None:
+        gid = np.zeros(d.size, dtype=np.int64)
+        ng = 1
+    else:
+        uniq, gid = np.unique(groups, return_inverse=True)
+        gid = np.ascontiguousarray(gid.reshape(-1), dtype=np.int64)
+        ng = max(1, int(uniq.size))
+    rank = lattice._node_rank
+    hold = np.empty((ng + 1) * n)
+    info = np.empty((ng + 3) * n, dtype=np.int64)
+    _group_holds(np.ascontiguousarray(rank[d]), gid, ng, np.ascontiguousarray(rank[c]), lattice.indptr,
+                 lattice.nbr, lattice._hrest, hold, info, np.empty(n), np.empty(n, dtype=np.int64),
+                 np.empty(n, dtype=np.int32), np.empty(n, dtype=np.int64))
+    lattice._scratch["hold"] = (key, hold, info)
+    return hold, info
 
 
 def _run(lattice: Lattice, d, t, c, sweeps: int, anchor: bool, law: int, disp, pos,
-         level, rot_in=None) -> tuple[int, int]:
+         level, rot_in=None, groups=None) -> tuple[int, int]:
     """One kernel run: ``disp`` (internal numbering), ``pos`` and ``level`` (user's) are
     written; returns (steps, sweeps). ``rot_in``: (K, 3) rotation vectors of the driven
     nodes, or None; only the consistent law reads them (rule 4, its own compiled kernel),
-    so a translation runs the same kernel as before."""
+    so a translation runs the same kernel as before. ``groups``: (K,) body of each driven
+    node, or None (one body); only the consistent law reads them (rule 5)."""
     if law == 1:
-        hold, ready = _hold_for(lattice, c)
+        hold, info = _hold_for(lattice, d, c, groups)
     else:
-        hold, ready = lattice._scratch.setdefault("no_hold", np.zeros(0)), True
+        hold, info = lattice._scratch.setdefault("no_hold", (np.zeros(0), np.zeros(0, dtype=np.int64)))
     ws = _workspace(lattice)
     try:
         lev_i, queue, corr, chk, moved, stamp, clock, hop = ws
         args = (lattice._pos, lattice.indptr, lattice.nbr, lattice._hrest, lattice._hmat,
                 lattice._mtab, lattice._gap, lattice._node_rank, lattice.positions, d, t, c,
-                sweeps, anchor, ready, lev_i, disp, queue, corr, chk, moved, stamp, clock, hold,
-                hop, pos, level)
+                sweeps, anchor, lev_i, disp, queue, corr, chk, moved, stamp, clock, hold,
+                info, pos, level)
         if rot_in is not None and law == 1:
             code, a, b = _propagate_turning(*args, rot_in, np.empty((lattice.n_nodes, 3)))
         else:
@@ -1448,9 +1552,17 @@ def _run(lattice: Lattice, d, t, c, sweeps: int, anchor: bool, law: int, disp, p
     if code < 0:
         arr = c if code in (-4, -5) else d
         raise SolverError(_ERRORS[code].format(i=a, v=int(arr[a]), n1=lattice.n_nodes - 1))
-    if not ready:
-        _keep_hold(lattice, c, hold)
     return a, b
+
+
+def _groups(groups, k: int, name: str = "groups"):
+    """(K,) int64 bodies of the driven nodes, checked, or None."""
+    if groups is None:
+        return None
+    g = _index_array(groups, name).reshape(-1) if np.size(groups) else np.zeros(0, dtype=np.int64)
+    if np.ndim(groups) > 1 or g.shape != (k,):
+        raise SolverError(f"{name} must have shape ({k},), got {np.shape(groups)}")
+    return np.ascontiguousarray(g)
 
 
 def _law(law: str) -> int:
@@ -1485,7 +1597,7 @@ def _rotations(rotations, k: int, name: str = "rotations"):
 
 def solve(lattice: Lattice, driven, targets, constrained=(), *,
           sweeps: int = DEFAULT_SWEEPS, anchor: bool = True, law: str = DEFAULT_LAW,
-          rotations=None) -> MSCResult:
+          rotations=None, groups=None) -> MSCResult:
     """Solve the lattice from its rest state with the ``driven`` nodes moved to ``targets``.
 
     Parameters
@@ -1514,6 +1626,14 @@ def solve(lattice: Lattice, driven, targets, constrained=(), *,
         axis times angle, radians; e.g. the bone segment's rotation). The consistent law
         then turns the rigid vector with it (module notes, rule 4); the paper's law
         ignores it. None (the default) is the translation-only rigid vector.
+    groups : (K,) array of int, optional
+        The body each driven node moves with (e.g. its bone segment's number; any
+        integers, equal for nodes of one body). The consistent law then holds the tissue
+        over a body by the nodes of the other bodies as well as by the constrained ones,
+        and keeps it with where they go (module notes, rule 5): a body at rest
+        (targets = rest positions) holds like constrained nodes, and the answer is
+        continuous in every body's move. The paper's law ignores it. None (the default):
+        one body, held by the constrained nodes only.
 
     Returns
     -------
@@ -1553,18 +1673,19 @@ def solve(lattice: Lattice, driven, targets, constrained=(), *,
     d, c = _boundary(driven, constrained)
     t = _targets(targets, (d.shape[0], 3))
     rot = _rotations(rotations, d.shape[0])
+    grp = _groups(groups, d.shape[0])
     sweeps = _check_sweeps(sweeps)
     n = lattice.n_nodes
     disp = np.empty((n, 3))
     pos = np.empty((n, 3))
     level = np.empty(n, dtype=np.int32)
-    steps, nsw = _run(lattice, d, t, c, sweeps, bool(anchor), _law(law), disp, pos, level, rot)
+    steps, nsw = _run(lattice, d, t, c, sweeps, bool(anchor), _law(law), disp, pos, level, rot, grp)
     return MSCResult(lattice, pos, level, disp, steps, nsw)
 
 
 def animate(lattice: Lattice, driven, target_frames, constrained=(), *,
             sweeps: int = DEFAULT_SWEEPS, anchor: bool = True,
-            law: str = DEFAULT_LAW, rotation_frames=None) -> np.ndarray:
+            law: str = DEFAULT_LAW, rotation_frames=None, groups=None) -> np.ndarray:
     """Solve one frame per driver pose (each frame from the rest state).
 
     Parameters
@@ -1581,6 +1702,8 @@ def animate(lattice: Lattice, driven, target_frames, constrained=(), *,
         As for :func:`solve`.
     rotation_frames : (F, K, 3) array of float, optional
         The driven nodes' rotation vectors per frame (``rotations`` of :func:`solve`).
+    groups : (K,) array of int, optional
+        The body of each driven node (as for :func:`solve`; the same in every frame).
 
     Returns
     -------
@@ -1604,6 +1727,7 @@ def animate(lattice: Lattice, driven, target_frames, constrained=(), *,
         raise SolverError(f"target_frames[{f}] is not finite")
     sweeps = _check_sweeps(sweeps)
     code = _law(law)
+    grp = _groups(groups, d.shape[0])
     rf = None
     if rotation_frames is not None:
         rf = _floats(rotation_frames, "rotation_frames")
@@ -1616,7 +1740,7 @@ def animate(lattice: Lattice, driven, target_frames, constrained=(), *,
     for f in range(tf.shape[0]):  # a loop over frames, not nodes
         rot = None if rf is None else _rotations(rf[f], d.shape[0], "rotation_frames")
         _run(lattice, d, np.ascontiguousarray(tf[f]), c, sweeps, bool(anchor), code, disp, out[f],
-             level, rot)
+             level, rot, grp)
     return out
 
 
@@ -1639,4 +1763,6 @@ def warmup() -> float:
     # and the consistent law's kernel with rule 4 (rotating drivers)
     solve(lat, np.array([0]), np.array([[0.1, 0.0, 0.0]]), np.array([2]),
           rotations=np.array([[0.0, 0.0, 0.1]]))
+    solve(lat, np.array([0, 1]), np.array([[0.1, 0.0, 0.0], [1, 0, 0]]), np.array([2]),
+          groups=np.array([0, 1]))  # and the holds of several bodies (rule 5)
     return time.perf_counter() - t0
