@@ -22,6 +22,11 @@ consistent law's hold distances recomputed every time (as for a new constrained 
 new model or a new plan). ``--phases`` adds an estimate of where the time goes (see
 :func:`phases`).
 
+``--phantom`` adds the phantom model's 6 mm setback as the boundary conditions give it
+(``phantom``) and as the engine solves it (``phantom5``: every segment but the skull a
+wavefront source and a body, rule 5 of :mod:`craniosim.msc`; an ``--old`` module solves
+the same sources without bodies, so ``new consistent/old`` there is the price of rule 5).
+
 ``--old`` loads a second copy of the msc module from a file (e.g. ``git show
 0fb1573:src/craniosim/msc.py > /tmp/msc_old.py``) and times its ``solve`` in the same
 run, interleaved with the others, so old and new compare on the same machine state.
@@ -143,16 +148,22 @@ def cases(names, phantom: bool):
         ex = lattices.example(name)
         yield name, (ex.lattice.positions, ex.lattice.springs, ex.lattice.rest,
                      {k: getattr(ex.lattice, k) for k in ("alpha", "beta", "d_max", "s_max", "c_max")}), \
-            ex.driven, ex.targets, ex.constrained
+            ex.driven, ex.targets, ex.constrained, None
     if phantom:
         from craniosim.pipeline import phantom_model
         from craniosim.plan import preset
         from craniosim.surgery import surgery_setup
 
+        from craniosim.engine import msc_boundary
+
         model = phantom_model()
         bc = surgery_setup(model, preset("setback", 6.0))
-        yield "phantom", (model.nodes, model.springs, model.spring_rest,
-                          model.spring_material_arrays()), bc.driven, bc.targets, bc.constrained
+        arrays = (model.nodes, model.springs, model.spring_rest, model.spring_material_arrays())
+        yield "phantom", arrays, bc.driven, bc.targets, bc.constrained, None
+        # the same plan as the engine solves it: every segment but the skull a body (rule 5);
+        # an old module solves the same sources without bodies
+        d, t, c, g, _ = msc_boundary(bc.driven, bc.targets, bc.constrained, bc.bodies, model.nodes)
+        yield "phantom5", arrays, d, t, c, g
 
 
 def _timed(runs: dict, repeats: int) -> dict:
@@ -197,27 +208,32 @@ def phases(msc, lat, d, t, c, law: str, repeats: int) -> dict:
     c = np.ascontiguousarray(c, dtype=np.int64)
     t = np.ascontiguousarray(t, dtype=np.float64)
     lev_i, queue, corr, chk, moved, stamp, clock, hop = msc._workspace(lat)
-    hold = np.empty(n)
+    if law == "consistent":
+        hold, info = msc._hold_for(lat, d, c, None)
+    else:
+        hold, info = np.zeros(0), np.zeros(0, dtype=np.int64)
     disp = np.empty((n, 3))
     pos = np.empty((n, 3))
     level = np.empty(n, dtype=np.int32)
     never = np.full(n, np.inf)  # no node may violate: every check skipped
 
-    def kernel(gap=lat._gap, sweeps=100, ready=True):
+    def kernel(gap=lat._gap, sweeps=100):
         return msc._KERNELS[code](lat._pos, lat.indptr, lat.nbr, lat._hrest, lat._hmat,
                                   lat._mtab, gap, lat._node_rank, lat.positions, d, t, c,
-                                  sweeps, True, ready, lev_i, disp, queue, corr, chk, moved,
-                                  stamp, clock, hold, hop, pos, level)
+                                  sweeps, True, lev_i, disp, queue, corr, chk, moved,
+                                  stamp, clock, hold, info, pos, level)
 
-    kernel(ready=False)  # fills hold
+    def new_holds():
+        lat._scratch.pop("hold", None)
+        return msc._hold_for(lat, d, c, None)
+
     runs = {
         "solve": lambda: msc.solve(lat, d, t, c, law=law),
         "kernel": kernel,
         "no_sweeps": lambda: kernel(sweeps=0),
         "no_checks": lambda: kernel(gap=never, sweeps=0),
         "start": lambda: msc._start(lat._node_rank, d, t, c, lat._pos, lev_i, disp, queue),
-        "hold": lambda: msc._hold_distances(c, lat._node_rank, lat.indptr, lat.nbr, lat._hrest,
-                                            hold, hop, chk),
+        "hold": new_holds,
         "map_back": lambda: _map_back(lat.positions, lat._node_rank, lev_i, disp, pos, level),
     }
     m = {k: v * 1e3 for k, v in _timed(runs, repeats).items()}
@@ -256,7 +272,7 @@ def main(argv=None) -> int:
     print(head)
     print("-" * len(head))
     rows = []
-    for name, (pos, springs, rest, mats), d, t, c in cases(names, args.phantom):
+    for name, (pos, springs, rest, mats), d, t, c, g in cases(names, args.phantom):
         lats = {k: m.make_lattice(pos, springs, rest=rest, **mats) for k, m in mods.items()}
         lat = lats["new"]
         n = lat.n_nodes
@@ -269,12 +285,13 @@ def main(argv=None) -> int:
                                 lat._node_rank, lat.positions, di, ti, ci, *ws, np.empty((n, 3)))
         runs = {"baseline": base}
         for k, m in mods.items():
+            kw = {"groups": g} if g is not None and k == "new" else {}
             for law in m.LAWS:
-                runs[f"{k} {law}"] = (lambda m=m, L=lats[k], law=law: m.solve(L, d, t, c, law=law))
+                runs[f"{k} {law}"] = (lambda m=m, L=lats[k], law=law, kw=kw: m.solve(L, d, t, c, law=law, **kw))
 
         def new_set(L=lat):
             L._scratch.pop("hold", None)
-            return msc.solve(L, d, t, c, law="consistent")
+            return msc.solve(L, d, t, c, law="consistent", groups=g)
 
         runs["new set"] = new_set
         med = _timed(runs, args.repeats)

@@ -799,3 +799,62 @@ def test_rotations_turn_a_free_body_rigidly():
     p1 = solve(lat, [0], moved[[0]], law="paper")
     p2 = solve(lat, [0], moved[[0]], law="paper", rotations=[rv])
     assert np.array_equal(p1.positions, p2.positions)
+
+
+# ----------------------------------------------------------------------------- rule 5: bodies
+
+
+def _two_bodies():
+    """A 10 x 4 x 3 block (soft, 1 mm grid): its bottom layer split into two bodies at x = 0
+    (left: body 0, right: body 1), one constrained node at the far top corner."""
+    pos, springs, idx = grid(10, 4, 3)
+    lat = make_lattice(pos, springs, **SOFT)
+    bottom = idx[:, :, 0].ravel()
+    body = np.where(pos[bottom, 0] < 0, 0, 1)
+    return lat, pos, bottom, body, np.array([int(idx[-1, -1, -1])])
+
+
+def test_one_body_is_the_law_without_bodies(face):
+    """Every driven node of one body (whatever its number) is the consistent law without
+    ``groups``, bit for bit; the paper's law ignores the bodies."""
+    ex = face
+    plain = solve(ex.lattice, ex.driven, ex.targets, ex.constrained)
+    one = solve(ex.lattice, ex.driven, ex.targets, ex.constrained, groups=np.full(ex.driven.size, 7))
+    assert np.array_equal(plain.positions, one.positions) and np.array_equal(plain.level, one.level)
+    two = np.arange(ex.driven.size) % 2
+    paper = solve(ex.lattice, ex.driven, ex.targets, ex.constrained, law="paper")
+    assert np.array_equal(paper.positions,
+                          solve(ex.lattice, ex.driven, ex.targets, ex.constrained, law="paper", groups=two).positions)
+    with pytest.raises(SolverError, match="groups must have shape"):
+        solve(ex.lattice, ex.driven, ex.targets, ex.constrained, groups=two[:-1])
+
+
+def test_bodies_moved_alike_are_one_body():
+    """Two bodies translated alike hold nothing of each other: the answer is that of one
+    body, bit for bit (the fixed node still holds)."""
+    lat, pos, bottom, body, fixed = _two_bodies()
+    move = np.array([0.4, -1.0, 0.3])
+    one = solve(lat, bottom, pos[bottom] + move, fixed)
+    two = solve(lat, bottom, pos[bottom] + move, fixed, groups=body)
+    assert np.array_equal(one.positions, two.positions)
+    free = solve(lat, bottom, pos[bottom] + move, groups=body)  # and nothing fixed: a rigid body
+    np.testing.assert_allclose(free.displacement, np.broadcast_to(move, pos.shape), atol=1e-12)
+
+
+def test_a_body_at_rest_holds_the_tissue_over_a_moved_one():
+    """Body 0 moved, body 1 at rest: the tissue over body 0 fades toward body 1 (it moves
+    less than with both in one body, most near the split), the tissue over body 1 stays
+    where its bone keeps it, and the answer is continuous as body 1 starts to move."""
+    lat, pos, bottom, body, fixed = _two_bodies()
+    move = np.where(body[:, None] == 0, [[0.0, -1.0, 0.0]], 0.0)
+    held = solve(lat, bottom, pos[bottom] + move, fixed, groups=body).displacement
+    one = solve(lat, bottom, pos[bottom] + move, fixed).displacement
+    top = (pos[:, 2] == 2) & (pos[:, 1] == 1)
+    left_near = top & (pos[:, 0] == -0.5)
+    left_far = top & (pos[:, 0] == -4.5)
+    assert np.linalg.norm(held[left_near], axis=1).max() < np.linalg.norm(one[left_near], axis=1).min() - 0.05
+    assert np.linalg.norm(held[left_near], axis=1).max() < np.linalg.norm(held[left_far], axis=1).min()
+    for eps in (1e-3, 1e-2):
+        nudged = move + np.where(body[:, None] == 1, [[eps, 0.0, 0.0]], 0.0)
+        moved = solve(lat, bottom, pos[bottom] + nudged, fixed, groups=body).displacement
+        assert np.abs(moved - held).max() <= 5 * eps

@@ -61,7 +61,8 @@ spring deforms by more than the change imposed on it, so the far node moves agai
 push. On the tissue model the chin then follows a 6 mm setback by 0.24-0.45 of the bone
 (clinically about 1:1) and the ratio changes with the move size and the number of layers.
 The consistent law keeps the paper's algorithm (one wavefront pass, local rules, O(N + M))
-and changes three rules (a fourth, for rotating drivers, applies when rotations are given):
+and changes three rules (a fourth, for rotating drivers, applies when rotations are given,
+and a fifth, for several bone segments, when their bodies are given):
 
 1. **No overshoot (§3.3).** The deformation is capped at the imposed change:
    ``def = min(d_max rest (1 - exp(-beta |dr| / rest)), |dr|)``. The new length then lies
@@ -100,6 +101,42 @@ and changes three rules (a fourth, for rotating drivers, applies when rotations 
    (``rotations`` zero or None) and the paper's law are unchanged bit for bit.
    Measured (20 degree mouth opening, default models): inverted prisms 69 -> 55 on the
    phantom, 107 -> 92 on vhf_head_ct.nrrd.
+5. **Bodies: every bone segment holds the others by as much as it moves differently
+   (§3.1-3.2, when** ``groups`` **are given).** The paper drives the moved bone and fixes
+   the bone that stays, so a segment is a hold (constrained, never reached) while still
+   and a wavefront source (driven) once it moves: moving a still BSSO proximal segment
+   by 0.001 mm changed the predicted skin by 3.8 mm on the phantom (1.8 mm on
+   vhf_head_ct.nrrd), a face that jumps under a planner's slider. With ``groups`` (the
+   rigid body, e.g. the bone segment, of each driven node; a body that stays is driven
+   to its rest positions, :func:`craniosim.engine.msc_boundary`) every body is a
+   wavefront source whether it moves or not, and rule 2's hold is read per body: for
+   the active spring A -> S, ``1 - alpha' = (1 - alpha) min(1, max_H r phi_H / hold_H)``
+   over the constrained nodes (``phi = 1``) and every body H but A's own (the body
+   nearest to A along the springs), with ``hold_H`` the distance from S to H's nearest
+   node (one hold wavefront per body, :func:`_group_holds`) and ``phi_H = min(1,
+   |d_H - d_B| / |d_A|)`` how differently that node moves from A's own body (``d_B``: A's
+   nearest node of it). A body at rest under a moving A holds like fixed bone
+   (``phi = 1``), so tissue over a moved segment still fades toward the still segment
+   beside it; two bodies translated alike hold nothing of each other, so splitting a
+   bone into segments moved alike changes nothing (bit for bit; tested); and every term
+   is continuous in the moves, so the answer is. Without ``groups`` (one body) it is
+   rule 2 bit for bit. Measured (default models, ``craniosim validate`` and the elastic
+   engine as reference; :mod:`craniosim.surgery` passes every segment but the skull as a
+   body): a segment moved by eps changes the skin by at most 1.0 eps (phantom: every
+   segment but the skull of the 6 mm setback, the 4 mm Le Fort I and the bimaxillary
+   plan; the skull, the fixed frame, still switches from constrained to driven);
+   ratios inside their published ranges 15 -> 14 of 25 on the phantom (the bimaxillary
+   soft pogonion 0.918 -> 0.889, range 0.90-1.00) and 13 -> 12 on vhf; mean skin distance
+   to the elastic engine over the 11 standard plans 0.608 -> 0.595 mm on the phantom,
+   0.615 -> 0.629 mm on vhf; prisms inverted outside the osteotomy (all plans) 49 -> 49
+   and 9 -> 10. It is worse at the genioplasty chin, where the soft pogonion lies over
+   the still mandible and is now reached from it first: soft/hard pogonion 0.636 ->
+   0.550 on the phantom, 0.249 -> 0.006 on vhf (the elastic engine: 0.593; published
+   0.77-0.91). Two other readings were measured and rejected: the bodies as sources
+   held by the fixed nodes only (the same ratio counts, but 9 -> 39 prisms inverted
+   outside the osteotomy on vhf and twice the springs past their limits), and the
+   super-elastic vector keeping S with the moving holder (``u - (d_A - d_H)``: 13 and 12
+   ratios inside, 0.74 and 0.73 mm from the elastic engine).
 
 What it does not fix: the profile ``(T / T0)^(1 - alpha)`` is steep next to the fixed
 nodes, so strain gathers in the springs that touch them (the moon example pulled 6.7 mm
@@ -217,10 +254,12 @@ every array of the examples, the phantom and vhf models with both laws):
   displacements; list marks (``stamp``) are ids from a counter kept with the workspace
   that only grows; the driven nodes are put in memory order by a scan of the levels
   (a sort where they are few).
-* **The consistent law's hold distances** depend only on the lattice and the constrained
-  nodes, so the last constrained set's are kept on the lattice (an interactive drag, the
-  frames of :func:`animate` and repeated plans on one model reuse them; a new set
-  costs one more wavefront over the lattice).
+* **The consistent law's hold distances** depend only on the lattice, the constrained
+  nodes and (rule 5) the driven nodes' bodies, not on the targets, so the last
+  pattern's are kept on the lattice (an interactive drag, the frames of :func:`animate`
+  and repeated plans on one model reuse them; a new pattern costs one more wavefront
+  over the lattice per body and one from the constrained nodes; with one body only the
+  latter).
 * Only the positions and levels are mapped back to the user's node numbering in the
   kernel; ``MSCResult.displacement``, ``strain`` and ``violated`` are computed on first
   access.
@@ -656,7 +695,6 @@ def _hold_share(s, t, r, hold, info, disp, n):
     1 for a body at rest under a moving A). 0 where nothing holds S."""
     gg = hold.shape[0] // n
     own = info[t]
-    bo = info[n + t]
     ax = disp[t, 0]
     ay = disp[t, 1]
     az = disp[t, 2]
@@ -670,14 +708,16 @@ def _hold_share(s, t, r, hold, info, disp, n):
         if hh == np.inf:
             continue
         phi = 1.0
-        if g < gg - 1 and bo >= 0:  # another body: it holds by as much as it moves differently
+        if g < gg - 1:  # another body: it holds by as much as it moves less than A
             hn = info[2 * n + s * gg + g]
-            ex = disp[hn, 0] - disp[bo, 0]
-            ey = disp[hn, 1] - disp[bo, 1]
-            ez = disp[hn, 2] - disp[bo, 2]
-            de2 = ex * ex + ey * ey + ez * ez
-            if de2 < da2:
-                phi = np.sqrt(de2 / da2)
+            hx = disp[hn, 0]
+            hy = disp[hn, 1]
+            hz = disp[hn, 2]
+            dh2 = hx * hx + hy * hy + hz * hz
+            if dh2 >= da2:
+                continue
+            if dh2 > 0.0:
+                phi = 1.0 - np.sqrt(dh2 / da2)
         if phi * bh > bphi * hh:  # phi / hh > bphi / bh
             bphi = phi
             bh = hh
