@@ -101,42 +101,46 @@ and a fifth, for several bone segments, when their bodies are given):
    (``rotations`` zero or None) and the paper's law are unchanged bit for bit.
    Measured (20 degree mouth opening, default models): inverted prisms 69 -> 55 on the
    phantom, 107 -> 92 on vhf_head_ct.nrrd.
-5. **Bodies: every bone segment holds the others by as much as it moves differently
-   (§3.1-3.2, when** ``groups`` **are given).** The paper drives the moved bone and fixes
-   the bone that stays, so a segment is a hold (constrained, never reached) while still
-   and a wavefront source (driven) once it moves: moving a still BSSO proximal segment
-   by 0.001 mm changed the predicted skin by 3.8 mm on the phantom (1.8 mm on
-   vhf_head_ct.nrrd), a face that jumps under a planner's slider. With ``groups`` (the
-   rigid body, e.g. the bone segment, of each driven node; a body that stays is driven
-   to its rest positions, :func:`craniosim.engine.msc_boundary`) every body is a
-   wavefront source whether it moves or not, and rule 2's hold is read per body: for
-   the active spring A -> S, ``1 - alpha' = (1 - alpha) min(1, max_H r phi_H / hold_H)``
-   over the constrained nodes (``phi = 1``) and every body H but A's own (the body
-   nearest to A along the springs), with ``hold_H`` the distance from S to H's nearest
-   node (one hold wavefront per body, :func:`_group_holds`) and ``phi_H = min(1,
-   |d_H - d_B| / |d_A|)`` how differently that node moves from A's own body (``d_B``: A's
-   nearest node of it). A body at rest under a moving A holds like fixed bone
-   (``phi = 1``), so tissue over a moved segment still fades toward the still segment
-   beside it; two bodies translated alike hold nothing of each other, so splitting a
-   bone into segments moved alike changes nothing (bit for bit; tested); and every term
-   is continuous in the moves, so the answer is. Without ``groups`` (one body) it is
-   rule 2 bit for bit. Measured (default models, ``craniosim validate`` and the elastic
-   engine as reference; :mod:`craniosim.surgery` passes every segment but the skull as a
-   body): a segment moved by eps changes the skin by at most 1.0 eps (phantom: every
-   segment but the skull of the 6 mm setback, the 4 mm Le Fort I and the bimaxillary
-   plan; the skull, the fixed frame, still switches from constrained to driven);
-   ratios inside their published ranges 15 -> 14 of 25 on the phantom (the bimaxillary
-   soft pogonion 0.918 -> 0.889, range 0.90-1.00) and 13 -> 12 on vhf; mean skin distance
-   to the elastic engine over the 11 standard plans 0.608 -> 0.595 mm on the phantom,
-   0.615 -> 0.629 mm on vhf; prisms inverted outside the osteotomy (all plans) 49 -> 49
-   and 9 -> 10. It is worse at the genioplasty chin, where the soft pogonion lies over
-   the still mandible and is now reached from it first: soft/hard pogonion 0.636 ->
-   0.550 on the phantom, 0.249 -> 0.006 on vhf (the elastic engine: 0.593; published
-   0.77-0.91). Two other readings were measured and rejected: the bodies as sources
-   held by the fixed nodes only (the same ratio counts, but 9 -> 39 prisms inverted
-   outside the osteotomy on vhf and twice the springs past their limits), and the
-   super-elastic vector keeping S with the moving holder (``u - (d_A - d_H)``: 13 and 12
-   ratios inside, 0.74 and 0.73 mm from the elastic engine).
+5. **Bodies: every bone segment is a source, and holds the tissue over the others by as
+   much as it moves less than that tissue (§3.1-3.2, when** ``groups`` **are given).**
+   The paper drives the moved bone and fixes the bone that stays, so a segment is a hold
+   (constrained, never reached) while still and a wavefront source (driven) once it
+   moves: moving a still BSSO proximal segment by 0.001 mm changed the predicted skin by
+   3.8 mm on the phantom (1.8 mm on vhf_head_ct.nrrd), a face that jumps under a
+   planner's slider. With ``groups`` (the rigid body, e.g. the bone segment, of each
+   driven node; a body that stays is driven to its rest positions,
+   :func:`craniosim.engine.msc_boundary`) every body is a wavefront source whether it
+   moves or not, so the wavefront's levels do not depend on the moves, and rule 2's hold
+   is read per body: for the active spring A -> S of rest length ``r``,
+   ``1 - alpha' = (1 - alpha) min(1, max_H r phi_H / hold_H)`` over the constrained
+   nodes (``phi = 1``) and every body H but A's own (the body nearest to A along the
+   springs), with ``hold_H`` the distance from S to H's nearest node (one hold wavefront
+   per body, :func:`_group_holds`) and ``phi_H = max(0, 1 - |d_H| / |d_A|)`` how much
+   less than A that node moves (:func:`_hold_share`). A body at rest holds like fixed
+   bone (``phi = 1``: tissue over a moved segment fades toward the still segment beside
+   it, as when that segment was constrained); a body that moves as far as the tissue or
+   farther holds nothing (two segments moved alike act as one bone: splitting the
+   mandible into three BSSO segments moved alike changes no bit of the answer, tested);
+   every term is continuous in the moves, so the answer is. Without ``groups`` (one
+   body) it is rule 2 bit for bit (``benchmarks/msc_snapshot.py``: 386 arrays
+   identical). Measured with the default models (:mod:`craniosim.surgery` passes every
+   segment but the skull as a body; ``craniosim validate``; the elastic engine as the
+   reference): a segment moved by eps changes the skin by at most 1.4 eps (phantom,
+   every segment but the skull of the 6 mm setback, the 4 mm Le Fort I and the
+   bimaxillary plan; the skull, the fixed frame, still switches from constrained to
+   driven); ratios inside their published ranges 15 and 13 of 25 on the phantom and vhf
+   as before; mean skin distance to the elastic engine over the 11 standard plans
+   0.608 -> 0.596 mm on the phantom, 0.615 -> 0.629 mm on vhf; prisms inverted outside
+   the osteotomy (all plans) 49 -> 49 and 9 -> 10. It is worse at the genioplasty chin,
+   whose soft pogonion lies over the still mandible and is now reached from it first:
+   soft/hard pogonion 0.636 -> 0.550 on the phantom, 0.249 -> 0.006 on vhf (the elastic
+   engine: 0.593; published 0.77-0.91). Readings measured and rejected: the bodies as
+   sources held by the fixed nodes only (the same counts, but prisms inverted outside
+   the osteotomy 9 -> 39 on vhf, twice the springs past their limits); a body holding by
+   how differently it moves (``min(1, |d_H - d_B| / |d_A|)``: the maxilla then holds the
+   chin in the bimaxillary plan, 14 and 12 ratios inside); the super-elastic vector
+   keeping S with the holder (``u - (d_A - d_H)``: 13 and 12 inside, 0.74 and 0.73 mm
+   from the elastic engine).
 
 What it does not fix: the profile ``(T / T0)^(1 - alpha)`` is steep next to the fixed
 nodes, so strain gathers in the springs that touch them (the moon example pulled 6.7 mm
@@ -619,16 +623,15 @@ def _group_holds(seeds, seed_group, ngroups, constrained, indptr, nbr, hrest, ho
     One hold wavefront per body and one from the constrained nodes (:func:`_hold_wave`);
     with ``G = ngroups + 1`` and ``n`` nodes it writes, for every node ``i`` and body
     ``g``: ``hold[i G + g]`` the distance (mm, along the springs) from ``i`` to the nearest
-    node of ``g`` and ``info[2n + i G + g]`` that node (``inf``, -1 where none is reached);
-    ``info[i]`` the body nearest to ``i`` (its own body; the lower number on a tie, -1 if
-    no driven node is reached) and ``info[n + i]`` its nearest node of that body. With
+    node of ``g`` and ``info[n + i G + g]`` that node (``inf``, -1 where none is reached),
+    and ``info[i]`` the body nearest to ``i`` (its own body; the lower number on a tie, -1
+    if no driven node is reached). With
     one body (``ngroups == 1``) every node's own body is 0 and the body's own wavefront
     is not needed (only the constrained nodes hold it, rule 2)."""
     n = queue.shape[0]
     gg = ngroups + 1
     for i in range(n):
         info[i] = -1
-        info[n + i] = -1
         dist[i] = np.inf
     if ngroups == 1:
         for i in range(n):
@@ -673,15 +676,14 @@ def _group_holds(seeds, seed_group, ngroups, constrained, indptr, nbr, hrest, ho
                         hold[t * gg + g] = x
                         src[t] = src[a]
         for i in range(n):
-            info[2 * n + i * gg + g] = src[i]
+            info[n + i * gg + g] = src[i]
             if g < ngroups and hold[i * gg + g] < dist[i]:
                 dist[i] = hold[i * gg + g]
                 info[i] = g
-                info[n + i] = src[i]
     if ngroups == 1:
         for i in range(n):
             hold[i * gg] = np.inf
-            info[2 * n + i * gg] = -1
+            info[n + i * gg] = -1
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -689,10 +691,9 @@ def _hold_share(s, t, r, hold, info, disp, n):
     """Rules 2 and 5: the factor ``min(1, r phi_H / hold_H)`` (the largest over the bodies H
     but A's own, and the constrained nodes) that scales ``1 - alpha`` of the active spring
     A = ``t`` -> S = ``s`` of rest length ``r``. ``hold_H`` is the distance from S to H's
-    nearest node, ``phi_H`` how differently H moves from A's body: 1 for the constrained
-    nodes, else ``min(1, |d_H - d_B| / |d_A|)`` with ``d_H`` the displacement of that node
-    and ``d_B`` that of A's nearest node of its own body (0 where both bodies move alike;
-    1 for a body at rest under a moving A). 0 where nothing holds S."""
+    nearest node, ``phi_H`` how much less than A that node moves: 1 for the constrained
+    nodes, else ``max(0, 1 - |d_H| / |d_A|)`` (1 for a body at rest, 0 for one that moves
+    as far as A or farther). 0 where nothing holds S."""
     gg = hold.shape[0] // n
     own = info[t]
     ax = disp[t, 0]
@@ -709,7 +710,7 @@ def _hold_share(s, t, r, hold, info, disp, n):
             continue
         phi = 1.0
         if g < gg - 1:  # another body: it holds by as much as it moves less than A
-            hn = info[2 * n + s * gg + g]
+            hn = info[n + s * gg + g]
             hx = disp[hn, 0]
             hy = disp[hn, 1]
             hz = disp[hn, 2]
@@ -733,10 +734,9 @@ def _place(s, k, anchor, consistent, turn, hold, info, rest, indptr, nbr, hrest,
     neighbours (wavefront ``k + 2``); §3.2-3.3 one proposal per active spring (and a
     "stay at rest" proposal per anchoring constrained neighbour); S takes their mean and
     its level. In the consistent law (``consistent``) a spring's ``1 - alpha`` is scaled
-    by ``min(1, rest / hold)``, with ``hold`` the distance from S to the node H that holds
-    it against A (rules 2 and 5: the nearest node of another body than A's own, or
-    constrained; :func:`_group_holds` wrote ``hold`` and ``info``), the super-elastic
-    vector keeps S with H (``d_A - d_H``), its deformation is capped at ``|dr|``, and the mean
+    by :func:`_hold_share` (rules 2 and 5: ``min(1, rest / hold)`` with ``hold`` the
+    distance from S to the constrained nodes or another body that moves less than A;
+    :func:`_group_holds` wrote ``hold`` and ``info``), its deformation is capped at ``|dr|``, and the mean
     weighted by ``1 / rest``; with rotations (``turn``, a compile-time constant) S turns
     by the same weighted mean of its drivers' rotations ``rot``, each times the spring's
     ``alpha`` (the anchors' rotation is zero). Returns (queue length, whether S has a
@@ -1557,7 +1557,7 @@ def _hold_for(lattice: Lattice, d: np.ndarray, c: np.ndarray, groups) -> tuple[n
         ng = max(1, int(uniq.size))
     rank = lattice._node_rank
     hold = np.empty((ng + 1) * n)
-    info = np.empty((ng + 3) * n, dtype=np.int64)
+    info = np.empty((ng + 2) * n, dtype=np.int64)
     _group_holds(np.ascontiguousarray(rank[d]), gid, ng, np.ascontiguousarray(rank[c]), lattice.indptr,
                  lattice.nbr, lattice._hrest, hold, info, np.empty(n), np.empty(n, dtype=np.int64),
                  np.empty(n, dtype=np.int32), np.empty(n, dtype=np.int64))
