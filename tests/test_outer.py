@@ -86,7 +86,7 @@ def test_msc_skin_is_continuous_on_vhf(vhf_model):
 
 
 @pytest.mark.xfail(strict=True, reason="MSC: the skull (the fixed frame) is constrained while still and "
-                   "driven once it moves (a hold becomes a wavefront source); the switch moves the skin 3.9 mm. "
+                   "driven once it moves (a hold becomes a wavefront source); the switch moves the skin 2.3 mm. "
                    "The planner does not offer the skull unless a plan moves it.")
 def test_msc_skin_is_continuous_when_the_skull_starts_to_move(phantom_model):
     excess, seg, eps, change = _sweep(phantom_model, preset("setback", 6), "msc", ("skull",))

@@ -39,7 +39,8 @@ segment's rigid transform, and from those the boundary conditions (paper section
   say which bone a node belongs to; MSC needs it to be continuous where a segment starts
   to move (a still segment's nodes are constrained, a moved one's driven): it starts its
   wavefront from every body, the still ones at rest, and holds the tissue over each body
-  by the others (:mod:`craniosim.msc`, rule 5). :meth:`SurgerySetup.boundary` registers
+  by the others, each by as much as it moves less than that tissue (:mod:`craniosim.msc`,
+  rule 5). :meth:`SurgerySetup.boundary` registers
   the bodies with the boundary conditions it makes (:func:`craniosim.engine.register_bodies`),
   so every engine call with them solves the same way.
 
