@@ -22,8 +22,9 @@ bone each belongs to, and MSC needs that to be continuous in every segment's mov
 bone segment of each bone attachment node, -1 elsewhere;
 :attr:`craniosim.surgery.SurgerySetup.bodies`) gives it: every node of a body is then a
 wavefront source (the constrained ones at rest) and holds the tissue over the other
-bodies that move less than it (rule 5). Without ``bodies`` the engine uses the bodies the surgery setup that made these
-boundary conditions registered for them (:func:`register_bodies`, called by
+bodies by as much as it moves less than that tissue (rule 5). Without ``bodies`` the
+engine uses the bodies the surgery setup that made these boundary conditions registered
+for them (:func:`register_bodies`, called by
 :meth:`craniosim.surgery.SurgerySetup.boundary`), so ``simulate``, ``validate`` and the
 planner need not pass them; boundary conditions no setup made are solved as given. The
 elastic engine needs none: a node driven to its rest position is a node held at rest.
@@ -372,8 +373,9 @@ def solve(model, driven, targets, constrained=(), engine: str = DEFAULT_ENGINE, 
         vectors with it; the elastic engine needs only the targets.
     bodies : (N,) int array_like, optional
         The body (bone segment) of every node, -1 for none (module notes): MSC starts
-        its wavefront from every body and holds the tissue over each by the others that
-        move less than it (:func:`msc_boundary`; :mod:`craniosim.msc`, rule 5). Default: the bodies registered for this boundary pattern
+        its wavefront from every body, and each body holds the tissue over the others by
+        as much as it moves less than that tissue (:func:`msc_boundary`;
+        :mod:`craniosim.msc`, rule 5). Default: the bodies registered for this boundary pattern
         (:func:`register_bodies`), if any. The elastic engine ignores them.
 
     Returns
