@@ -163,7 +163,10 @@ def test_msc_takes_the_bodies_its_setup_registered(phantom_model):
     d2, t2, c2, g2, _ = msc_boundary(d, t, c, setup.bodies, model.nodes)
     np.testing.assert_array_equal(g2, setup.bodies[d2])
     assert d2.size > d.size and np.isin(setup.segment_nodes["proximal_l"], d2).all()
-    np.testing.assert_array_equal(t2[d.size:], model.nodes[d2[d.size:]])
+    promoted = ~np.isin(d2, d)
+    assert np.array_equal(d2, np.sort(d2)) and np.array_equal(np.sort(d2[promoted]), np.sort(c[~np.isin(c, c2)]))
+    np.testing.assert_array_equal(t2[promoted], model.nodes[d2[promoted]])
+    np.testing.assert_array_equal(t2[~promoted], t)  # setup.boundary's driven nodes are sorted too
     np.testing.assert_allclose(solve(model, d2, t2, c2, "elastic").positions,
                                solve(model, d, t, c, "elastic").positions, atol=1e-9)
     with pytest.raises(SolverError, match="bodies must have shape"):

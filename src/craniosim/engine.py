@@ -165,8 +165,9 @@ def msc_boundary(driven, targets, constrained, bodies, rest, rotations=None):
     Returns
     -------
     driven, targets, constrained, groups, rotations
-        For :func:`craniosim.msc.solve` (the promoted nodes appended to ``driven``);
-        ``rotations`` None if none was given.
+        For :func:`craniosim.msc.solve`: ``driven`` sorted (the promoted nodes with the
+        others, so the array does not change as a body starts to move and the kernel's
+        holds are kept); ``rotations`` None if none was given.
 
     Examples
     --------
@@ -183,12 +184,14 @@ def msc_boundary(driven, targets, constrained, bodies, rest, rotations=None):
     promote = b[c] >= 0
     pc = c[promote]
     d2 = np.concatenate([d, pc])
-    t2 = np.concatenate([t, np.asarray(rest, dtype=np.float64)[pc]])
+    order = np.argsort(d2, kind="stable")  # sorted: the same array whichever bodies move
+    d2 = d2[order]
+    t2 = np.concatenate([t, np.asarray(rest, dtype=np.float64)[pc]])[order]
     g = b[d2]
     g = np.where(g >= 0, g, int(b.max(initial=-1)) + 1)
     rot = None
     if rotations is not None:
-        rot = np.concatenate([np.asarray(rotations, dtype=np.float64).reshape(-1, 3), np.zeros((pc.size, 3))])
+        rot = np.concatenate([np.asarray(rotations, dtype=np.float64).reshape(-1, 3), np.zeros((pc.size, 3))])[order]
     return d2, t2, c[~promote], g, rot
 
 

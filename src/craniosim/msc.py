@@ -696,6 +696,8 @@ def _hold_share(s, t, r, hold, info, disp, n):
     as far as A or farther). 0 where nothing holds S."""
     gg = hold.shape[0] // n
     own = info[t]
+    if gg == 2 and own == 0:  # one body: only the constrained nodes hold (rule 2)
+        return min(1.0, r / hold[2 * s + 1])
     ax = disp[t, 0]
     ay = disp[t, 1]
     az = disp[t, 2]
