@@ -263,7 +263,15 @@ every array of the examples, the phantom and vhf models with both laws):
   pattern's are kept on the lattice (an interactive drag, the frames of :func:`animate`
   and repeated plans on one model reuse them; a new pattern costs one more wavefront
   over the lattice per body and one from the constrained nodes; with one body only the
-  latter).
+  latter). :func:`craniosim.engine.msc_boundary` sorts the driven nodes, so the pattern
+  stays the same as a body starts to move. With one body the hold share is read as
+  before rule 5 (one division); with several, each active spring reads the hold of
+  every other body (a handful). Measured (``benchmarks/bench_kernel.py --phantom``,
+  old = the kernel before rule 5, interleaved medians of 21, load 5.5-6.7): without
+  ``groups`` 0.91-1.02x the old kernel on moon, face, face10 and the phantom; the
+  phantom's 6 mm setback as the engine solves it (every segment but the skull a body)
+  0.60 ms against 0.58 ms for the same sources without bodies (1.03x); a new pattern
+  with bodies 1.6 ms (0.76 ms with one body).
 * Only the positions and levels are mapped back to the user's node numbering in the
   kernel; ``MSCResult.displacement``, ``strain`` and ``violated`` are computed on first
   access.
