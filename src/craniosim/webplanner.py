@@ -1098,7 +1098,10 @@ def serve(model: TissueModel, *, plan: Plan | None = None, segments: Sequence[st
                          "can open it, read and write plan and result files as this user\n")
     if not 0 <= int(port) <= 65535:
         raise CraniosimError(f"--port must be 0..65535, got {port}")
-    os.environ["TRAME_ARGS"] = ""  # trame reads its options from here, not from our command line
+    # trame reads its options from here, not from our command line. On the loopback interface the
+    # websocket's compression (permessage-deflate, on by default) only costs time: the face's
+    # 50 kB message is deflated in a worker thread on the server and inflated in the browser
+    os.environ["TRAME_ARGS"] = "--no-ws-compress" if is_loopback(host) else ""
     session = PlannerSession(model, segments=segments, plan=plan, force=force, engine=engine, landmarks=landmarks)
     app = WebPlanner(session, workdir=workdir, overwrite=overwrite, protect=protect)
     server = app.server

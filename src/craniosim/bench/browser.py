@@ -43,7 +43,8 @@ window.__csFinish = true;
 window.__csLoaded = (info) => {
   const now = performance.now();
   const face = info && info.arrived !== undefined;
-  const f = face ? {loaded: info.arrived, rendered: info.applied, frame: info.frame, timing: info.timing}
+  const f = face ? {loaded: info.arrived, rendered: info.applied, frame: info.frame, timing: info.timing,
+                  steps: info.steps}
                  : {loaded: now};
   window.__csFrames.push(f);
   if (!face) Promise.resolve().then(() => { f.rendered = performance.now(); });

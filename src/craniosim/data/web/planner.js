@@ -45,6 +45,46 @@
     };
   }
 
+  // wslink's page client asks for every websocket message as a Blob and reads each one back
+  // with Blob.arrayBuffer(): an asynchronous read through the browser's blob storage (another
+  // process), for every message, the face's included, one after the other. The page's
+  // socket is switched to ArrayBuffers instead, and wslink is handed an object that reads
+  // like a Blob (the two calls it makes: slice and arrayBuffer), so a message is decoded in
+  // the task it arrives in. trame opens its socket before this script loads: the socket is
+  // taken over at the page's next message to the server (wslink keeps no other handle on it
+  // that a page script can reach); the messages before that come as Blobs, as before.
+  class Bytes {
+    constructor(buffer, begin, end) {
+      this.buffer = buffer;
+      this.begin = begin === undefined ? 0 : begin;
+      this.end = end === undefined ? buffer.byteLength : end;
+    }
+    get size() {
+      return this.end - this.begin;
+    }
+    slice(begin, end) {
+      const at = (x, dflt) => (x === undefined ? dflt : x < 0 ? Math.max(this.size + x, 0) : Math.min(x, this.size));
+      const b = at(begin, 0);
+      return new Bytes(this.buffer, this.begin + b, this.begin + Math.max(at(end, this.size), b));
+    }
+    arrayBuffer() {
+      return Promise.resolve(this.buffer.slice(this.begin, this.end));
+    }
+  }
+  const sockets = new WeakSet();
+  function takeArrayBuffers(ws) {
+    sockets.add(ws);
+    const handler = ws.onmessage;
+    if (typeof handler !== "function") return;
+    ws.binaryType = "arraybuffer";
+    ws.onmessage = (e) => handler.call(ws, e.data instanceof ArrayBuffer ? { data: new Bytes(e.data) } : e);
+  }
+  const send = WebSocket.prototype.send;
+  WebSocket.prototype.send = function (data) {
+    if (!sockets.has(this)) takeArrayBuffers(this);
+    return send.call(this, data);
+  };
+
   function floats(bytes) {
     // msgpack hands binary fields over as Uint8Array views, at any offset: copy to align
     if (bytes instanceof ArrayBuffer) return new Float32Array(bytes.slice(0));
@@ -82,12 +122,15 @@
       const actor = ctx.getInstance(id);
       if (actor) actor.setUserMatrix(Float64Array.from(m));
     }
+    const set = performance.now();
     if (view.renderer) view.renderer.resetCameraClippingRange();
     view.renderWindow.render(); // now, not in a later task: the picture goes out with the next frame
+    const rendered = performance.now();
     if (notify && window.__csFinish) finish(view); // measuring: wait until the pixels are in the canvas
     state.applied = msg.frame;
     if (notify && window.__csLoaded) {
-      window.__csLoaded({ frame: msg.frame, arrived: arrived, applied: performance.now(), timing: msg.timing });
+      window.__csLoaded({ frame: msg.frame, arrived: arrived, applied: performance.now(), timing: msg.timing,
+                          steps: { set: set, rendered: rendered } });
     }
     return true;
   }
