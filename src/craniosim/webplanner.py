@@ -46,7 +46,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import CraniosimError
-from .geometry import Mesh, submesh, vertex_normals
+from .geometry import Mesh, signed_volume, submesh, unique_edges, vertex_normals
 from .plan import Plan, SegmentSpec
 from .planner import DOF_RANGES, DOF_WORDS, DOFS, TRANSLATIONS, PlannerSession
 from .render import BONE_RGB, PRE_RGB, mesh_bounds
@@ -245,6 +245,33 @@ def moving_part(model: TissueModel) -> tuple[np.ndarray, np.ndarray]:
     return faces, np.unique(skin.faces[faces])
 
 
+def closed_outward(mesh: Mesh) -> bool:
+    """Whether a surface is closed (every edge in two triangles) with its triangles turned outward.
+
+    Seen from outside such a surface, only its triangles that face the viewer can be seen:
+    the others may be left undrawn (back-face culling) without changing the picture.
+
+    Parameters
+    ----------
+    mesh : Mesh
+        A triangle mesh.
+
+    Returns
+    -------
+    bool
+
+    Examples
+    --------
+    >>> tet = Mesh([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    >>> closed_outward(tet), closed_outward(Mesh(tet.vertices, tet.faces[:, ::-1])), closed_outward(submesh(tet, np.array([True, True, True, False])))
+    (True, False, False)
+    """
+    if mesh.n_faces == 0:
+        return False
+    _, counts = unique_edges(mesh.faces, mesh.n_vertices, return_counts=True)
+    return bool(np.all(counts == 2) and signed_volume(mesh) > 0.0)
+
+
 def _skin_element():
     """The page's ``<craniosim-skin>`` (``data/web/planner.js``): draws the face's messages."""
     from trame_client.widgets.core import AbstractElement
@@ -413,8 +440,13 @@ class WebPlanner:
         _set_point_array(self.skin_static, "Normals", nrm[still], normals=True)  # the whole skin's: no seam
         _set_point_array(self.skin_static, "displacement_mm", np.zeros(static_mesh.n_vertices))
         self.skin_actors = [actor(self.skin_moving, scalars="displacement_mm"), actor(self.skin_static, scalars="displacement_mm")]
+        # the opaque skin's far side is never seen from outside a closed surface whose faces
+        # turn outward: not drawn at all (a software WebGL spends its time per triangle drawn;
+        # the picture is the same, see :func:`closed_outward`)
+        self._cull = closed_outward(skin)
         for a in self.skin_actors:
             a.GetProperty().SetSpecular(0.15)
+            a.GetProperty().SetBackfaceCulling(self._cull)
         # the ids the page's vtk.js objects have (trame-vtk's scene ids: a mapper's input is "<mapper>-dataset")
         self._skin_id = f"{reference_id(self.skin_actors[0].GetMapper())}-dataset"
         # the bone: one actor per segment, moved by its transform
@@ -594,6 +626,7 @@ class WebPlanner:
             a.SetVisibility(bool(show_bone) and bool(translucent))
         for a in self.skin_actors:
             a.GetProperty().SetOpacity(0.45 if translucent else 1.0)
+            a.GetProperty().SetBackfaceCulling(self._cull and not translucent)  # see-through: both sides
         self._outline_on = bool(show_outline)
         if self.outline_actor is not None:
             self.outline_actor.SetVisibility(bool(show_outline) and self.server.state.view == "profile")
