@@ -66,10 +66,11 @@ FULL_SCENE_IDLE_S = 0.4
 TABLES_EVERY_S = 0.25
 #: The topic of the face's messages (:meth:`WebPlanner.refresh`; read by ``data/web/planner.js``).
 SKIN_TOPIC = "craniosim.skin"
-#: The page's own script (a Vue plugin with the ``craniosim-skin`` component), served by trame.
+#: The page's own script (a Vue plugin with the ``craniosim-skin`` component) and style sheet, served by trame.
 WEB_MODULE = {
     "serve": {"__craniosim_web": str(Path(__file__).with_name("data") / "web")},
     "scripts": ["__craniosim_web/planner.js"],
+    "styles": ["__craniosim_web/planner.css"],
     "vue_use": ["craniosim_planner"],
 }
 SELECTED_RGB = (0.85, 0.55, 0.35)
