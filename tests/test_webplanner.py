@@ -286,6 +286,62 @@ def test_engine_choice_changes_the_face(page):
     assert {r["region"]: r for r in state(page, "regions")}["chin"]["mean"] == msc_chin
 
 
+#: The page's skin actors drawn without their far side, and the picture with and without that (one render each).
+CULLING_JS = """() => { const v = trame.refs.view.$.provides.view; const rw = v.renderWindow;
+  const c = v.openglRenderWindow.getCanvas(); const gl = c.getContext('webgl2') || c.getContext('webgl');
+  const culled = v.renderer.getActors().filter(a => a.getProperty().getBackfaceCulling());
+  const picture = () => { rw.render(); const a = new Uint8Array(c.width * c.height * 4);
+    gl.readPixels(0, 0, c.width, c.height, gl.RGBA, gl.UNSIGNED_BYTE, a); return a; };
+  const on = picture(); culled.forEach(a => a.getProperty().setBackfaceCulling(false));
+  const off = picture(); culled.forEach(a => a.getProperty().setBackfaceCulling(true)); rw.render();
+  let differ = 0, skin = 0;
+  for (let k = 0; k < on.length; k += 4) {
+    if (on[k] !== off[k] || on[k + 1] !== off[k + 1] || on[k + 2] !== off[k + 2]) differ++;
+    if (on[k] !== 255 || on[k + 1] !== 255 || on[k + 2] !== 255) skin++; }
+  return {culled: culled.length, differ: differ, drawn: skin, pixels: on.length / 4}; }"""
+
+
+def test_skin_surfaces_are_closed_and_turned_outward(phantom_model, vhf_model):
+    from craniosim.geometry import Mesh
+    from craniosim.webplanner import closed_outward
+
+    for model in (phantom_model, vhf_model):
+        assert closed_outward(model.skin)
+        assert not closed_outward(Mesh(model.skin.vertices, model.skin.faces[:, ::-1]))  # turned inward
+        assert not closed_outward(Mesh(model.skin.vertices, model.skin.faces[1:]))  # a hole
+
+
+def test_opaque_skin_drawn_without_its_far_side_and_the_same_picture(page):
+    """Back-face culling on the opaque skin (the closed phantom skin): the picture does not change."""
+    zero_all(page)
+    set_field(page, "anterior", 3.0)
+    got = page.evaluate(CULLING_JS)
+    assert got["culled"] == 2  # the moving and the still part of the skin
+    assert got["drawn"] > 0.05 * got["pixels"]  # the face is in the picture
+    assert got["differ"] <= 1e-4 * got["pixels"]  # and culling changes (next to) none of it
+    # see-through skin: both sides drawn
+    n = frames(page)
+    page.click("#translucent")
+    wait_frame(page, n)
+    assert page.evaluate(CULLING_JS)["culled"] == 0
+    n = frames(page)
+    page.click("#translucent")
+    wait_frame(page, n)
+    assert page.evaluate(CULLING_JS)["culled"] == 2
+
+
+def test_page_socket_takes_arraybuffers_uncompressed(page):
+    """The page's socket gives wslink its messages as ArrayBuffers, without compression on loopback."""
+    assert page.evaluate("window.craniosim_planner.socket()") == {"binaryType": "arraybuffer", "extensions": ""}
+
+
+def test_sliders_move_at_once(page):
+    """No glide of a slider's thumb and track after a key press (frames of layout while the face is drawn)."""
+    for sel in ("#slider-anterior ~ .v-slider-thumb", ".v-slider-track__fill"):
+        durations = page.evaluate(f"getComputedStyle(document.querySelector({sel!r})).transitionDuration")
+        assert {d.strip() for d in durations.split(",")} == {"0s"}, (sel, durations)
+
+
 def test_quality_warnings_shown(page):
     zero_all(page)
     set_field(page, "anterior", -14.0)

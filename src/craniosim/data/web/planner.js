@@ -72,8 +72,10 @@
     }
   }
   const sockets = new WeakSet();
+  let socket = null; // the socket taken over (tests read its binaryType and extensions)
   function takeArrayBuffers(ws) {
     sockets.add(ws);
+    socket = ws;
     const handler = ws.onmessage;
     if (typeof handler !== "function") return;
     ws.binaryType = "arraybuffer";
@@ -181,6 +183,10 @@
     },
     frame() {
       return state.applied;
+    },
+    // the page's websocket as taken over: how it receives messages, its extensions (compression)
+    socket() {
+      return socket && { binaryType: socket.binaryType, extensions: socket.extensions };
     },
     antialias: antialias,
   };
