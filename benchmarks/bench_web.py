@@ -19,12 +19,17 @@ and its split: ``solve`` (boundary conditions + MSC or elastic solve, on the ser
 server's work before the face is sent: the face's arrays and publishing them),
 ``transfer`` (the rest up to the face's arrival in the page: the key's state change to
 the server, the face's message back, queueing in the browser), ``draw`` (arrival -> that
-animation frame: the arrays into vtk.js, its render, the wait for the frame).
+animation frame: the arrays into vtk.js, its render, the wait for the frame), and ``draw``
+split again where the page records its steps (this version's ``data/web/planner.js``):
+``js`` (arrival -> vtk.js has rendered: the arrays into vtk.js, vtk.js's buffers and draw
+calls) and ``gl`` (-> WebGL has finished drawing: the page reads one pixel back); the rest
+of ``draw`` is the wait for the animation frame.
 
 Half-way (after N/2 changes) the face the page draws (vtk.js's points) is compared with
 what ``craniosim simulate`` predicts for the same plan; the run fails if they differ by
 more than float32 rounding. Prints p50 and p95 per engine with the CPU model and load
-average, and the bytes the server sent per change.
+average, the bytes the server sent per change and the CPU time the server and Chromium
+used per change (less sensitive to other jobs on the machine than the latencies).
 
 ``--gl-compositing`` runs Chromium with the switches used before 2026-12-16 (the page
 composited by SwiftShader, not in software); ``--python`` runs the server with another
@@ -49,7 +54,8 @@ DRAWN_POINTS_JS = """(n) => { const v = trame.refs.view.$.provides.view;
 def percentile(x: list[float], q: float) -> float:
     import numpy as np
 
-    return float(np.percentile(np.asarray(x, dtype=float), q)) if x else float("nan")
+    a = np.asarray(x, dtype=float)
+    return float(np.percentile(a, q)) if a.size and not np.isnan(a).all() else float("nan")
 
 
 def check_face(model, page_points, anterior_mm: float, engine: str) -> float:
@@ -68,6 +74,44 @@ def check_face(model, page_points, anterior_mm: float, engine: str) -> float:
     _, used = moving_part(model)
     page = np.asarray(page_points, dtype=np.float64).reshape(-1, 3)
     return float(np.abs(page - expected[used]).max())
+
+
+def cpu_seconds(root: int) -> dict[str, float]:
+    """CPU seconds (user + system) used so far by a process's descendants, by kind (Linux ``/proc``).
+
+    ``server``: the ``craniosim serve`` process; ``browser``: Chromium's processes (all of
+    them), of which ``gpu`` (its GPU process: WebGL on SwiftShader, the page's compositing)
+    and ``renderer`` (the page: JavaScript, vtk.js, layout). Zeros where there is no ``/proc``.
+    """
+    tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    procs = {}
+    for d in os.listdir("/proc") if os.path.isdir("/proc") else ():
+        if not d.isdigit():
+            continue
+        try:
+            with open(f"/proc/{d}/stat") as fh:
+                st = fh.read()
+            with open(f"/proc/{d}/cmdline", "rb") as fh:
+                cmd = fh.read().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        f = st[st.rindex(")") + 2:].split()
+        procs[int(d)] = (int(f[1]), (int(f[11]) + int(f[12])) / tick, cmd)
+    out = {"server": 0.0, "browser": 0.0, "gpu": 0.0, "renderer": 0.0}
+    for pid, (ppid, cpu, cmd) in procs.items():
+        p = ppid
+        while p and p != root and p in procs:
+            p = procs[p][0]
+        if p != root:
+            continue
+        if "craniosim" in cmd and " serve " in cmd:
+            out["server"] += cpu
+        elif "chrom" in cmd:
+            out["browser"] += cpu
+            for kind, switch in (("gpu", "--type=gpu-process"), ("renderer", "--type=renderer")):
+                if switch in cmd:
+                    out[kind] += cpu
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -132,6 +176,7 @@ def main(argv: list[str] | None = None) -> int:
                     settle(n)
                 thumb.focus()
                 rows = []
+                cpu0 = cpu_seconds(os.getpid())
                 keys = ["ArrowRight"] * (args.changes // 2) + ["ArrowLeft"] * (args.changes - args.changes // 2)
                 for i, key in enumerate(["ArrowRight", "ArrowLeft"] * 3 + keys):  # 6 warm-up changes
                     n, f0 = page.evaluate("[window.__csFrames.length, trame.state.get('frame')]")
@@ -155,7 +200,10 @@ def main(argv: list[str] | None = None) -> int:
                     if i < 6:
                         continue
                     server = float(timing["total"])
+                    steps = frame.get("steps") or {}
                     rows.append({
+                        "js": steps["rendered"] - frame["loaded"] if steps else float("nan"),
+                        "gl": frame["rendered"] - steps["rendered"] if steps else float("nan"),
                         "latency": frame["raf1"] - t_key, "frame": frame["raf2"] - t_key, "timing": timing,
                         "solve": timing["solve"], "blend": timing["blend"],
                         "server_other": server - timing["solve"] - timing["blend"],
@@ -163,6 +211,9 @@ def main(argv: list[str] | None = None) -> int:
                         "bytes": sum(received) - b0,
                     })
                 out["engines"][engine] = rows
+                cpu1 = cpu_seconds(os.getpid())
+                out.setdefault("cpu_ms_per_change", {})[engine] = {
+                    k: 1000 * (cpu1[k] - cpu0[k]) / max(len(rows) + 6, 1) for k in cpu0}
             if args.screenshot:
                 page.screenshot(path=args.screenshot)
             browser.close()
@@ -173,13 +224,16 @@ def main(argv: list[str] | None = None) -> int:
     print(f"Chromium {exe} ({' '.join(chromium_args)}), 1366x768; server {out['server_python']}; load average "
           f"before {out['load_before'][0]:.2f}, after {out['load_after'][0]:.2f}; model {args.model}; "
           f"{args.changes} changes per engine of the {args.segment} segment")
-    cols = ("latency", "frame", "solve", "blend", "server_other", "transfer", "draw")
+    cols = ("latency", "frame", "solve", "blend", "server_other", "transfer", "draw", "js", "gl")
     print(f"{'engine':8s} {'':4s} " + " ".join(f"{c:>12s}" for c in cols) + f" {'kB/change':>10s}")
     for engine, rows in out["engines"].items():
         for q in (50, 95):
             vals = [percentile([r[c] for r in rows], q) for c in cols]
             kb = percentile([r["bytes"] for r in rows], q) / 1024
             print(f"{engine:8s} p{q:<3d} " + " ".join(f"{v:10.1f}ms" for v in vals) + f" {kb:10.1f}")
+    for engine, c in out.get("cpu_ms_per_change", {}).items():
+        print(f"{engine}: CPU per change (warm-up included) server {c['server']:.1f} ms, Chromium {c['browser']:.1f} ms "
+              f"(GPU process {c['gpu']:.1f}, page {c['renderer']:.1f}; the machine's other jobs not counted)")
     for engine, c in out["face_check_mm"].items():
         print(f"{engine}: face drawn at distal anterior {c['anterior_mm']:+.1f} mm vs simulate: "
               f"max |difference| {c['max_abs_mm']:.2g} mm")
