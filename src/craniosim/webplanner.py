@@ -14,7 +14,10 @@ and prints its address. The page:
   (``data/web/planner.js``) writes them into the view's vtk.js objects and draws at
   once: no scene description and no array fetched by hash on the way to the picture.
   The tables (quality, regions, landmarks) follow in the next message. Display changes
-  (see-through skin, colour scale, view) go by trame-vtk's scene updates;
+  (see-through skin, colour scale, view) go by trame-vtk's scene updates. On the way:
+  no websocket compression on the loopback interface, the page's socket on ArrayBuffers
+  (not Blobs read back one by one), the opaque skin drawn without its far side
+  (:func:`closed_outward`) and sliders that jump rather than glide (``data/web/planner.css``);
 * controls (trame-vuetify): the segment, its six degrees of freedom in anatomical words
   (slider and number field each; translations in mm, rotations in degrees about the
   segment's pivot, a named point of the model), the engine (mass-spring chain or
