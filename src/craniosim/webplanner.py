@@ -267,7 +267,9 @@ def closed_outward(mesh: Mesh) -> bool:
     Examples
     --------
     >>> tet = Mesh([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
-    >>> closed_outward(tet), closed_outward(Mesh(tet.vertices, tet.faces[:, ::-1])), closed_outward(submesh(tet, np.array([True, True, True, False])))
+    >>> inward = Mesh(tet.vertices, tet.faces[:, ::-1])
+    >>> holed = submesh(tet, np.array([True, True, True, False]))
+    >>> closed_outward(tet), closed_outward(inward), closed_outward(holed)
     (True, False, False)
     """
     if mesh.n_faces == 0:
