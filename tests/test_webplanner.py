@@ -342,6 +342,23 @@ def test_sliders_move_at_once(page):
         assert {d.strip() for d in durations.split(",")} == {"0s"}, (sel, durations)
 
 
+def test_page_parts_follow_the_state(page):
+    """Each part of the page is drawn again only when its own state changes (v-memo), and then it is."""
+    zero_all(page)
+    set_field(page, "anterior", 2.0)
+    assert "anterior +2.0 mm" in page.text_content("#describe")
+    assert page.is_enabled("#undo")
+    assert f"frame {state(page, 'frame')}" in page.text_content("#timing")
+    assert page.input_value("#field-anterior") == "2"
+    assert page.get_attribute("#slider-anterior", "value") in ("2", "2.0")
+    n = frames(page)
+    page.click("#undo")
+    wait_frame(page, n)
+    assert state(page, "dof_anterior") == 0 and page.input_value("#field-anterior") == "0"
+    assert page.get_attribute("#slider-anterior", "value") in ("0", "0.0")
+    assert "anterior" not in page.text_content("#describe")
+
+
 def test_quality_warnings_shown(page):
     zero_all(page)
     set_field(page, "anterior", -14.0)

@@ -278,6 +278,17 @@ def closed_outward(mesh: Mesh) -> bool:
     return bool(np.all(counts == 2) and signed_volume(mesh) > 0.0)
 
 
+def _memo(*keys: str) -> str:
+    """A Vue ``v-memo`` attribute: the element is drawn again only when one of these state keys changes.
+
+    Examples
+    --------
+    >>> _memo("dof_anterior"), _memo()
+    ('v-memo="[dof_anterior]"', 'v-memo="[]"')
+    """
+    return f'v-memo="[{", ".join(keys)}]"'
+
+
 def _skin_element():
     """The page's ``<craniosim-skin>`` (``data/web/planner.js``): draws the face's messages."""
     from trame_client.widgets.core import AbstractElement
@@ -931,6 +942,10 @@ class WebPlanner:
         st.frame = timing["frame"]
 
     def _build_ui(self) -> None:
+        # Every part of the page is drawn again only when the state it shows changes (v-memo,
+        # :func:`_memo`): trame's page is one Vue component, drawn again as a whole on any change of
+        # the state, and its inline handlers are new functions each time, so every control would
+        # be updated on every slider change (about 9 ms of the page's script per change, software)
         from trame.ui.vuetify3 import SinglePageWithDrawerLayout
         from trame.widgets import html, vtk as vtk_widgets, vuetify3 as v
 
@@ -944,20 +959,21 @@ class WebPlanner:
                 tb.density = "compact"
                 v.VSpacer()
                 html.Div("{{ describe }}", classes="text-caption mx-2", style="white-space: pre-line; line-height: 1.1;",
-                         id="describe")
-                with v.VBtnToggle(v_model=("engine",), density="compact", mandatory=True, classes="mx-2", id="engine"):
+                         id="describe", raw_attrs=[_memo("describe")])
+                with v.VBtnToggle(v_model=("engine",), density="compact", mandatory=True, classes="mx-2", id="engine",
+                                  raw_attrs=[_memo("engine")]):
                     v.VBtn("MSC", value="msc", size="small", id="engine-msc")
                     v.VBtn("elastic", value="elastic", size="small", id="engine-elastic")
                 v.VBtn("undo", click=ctrl.undo, disabled=("!can_undo",), size="small", variant="text", id="undo",
-                       prepend_icon="mdi-undo")
+                       prepend_icon="mdi-undo", raw_attrs=[_memo("can_undo")])
                 v.VBtn("redo", click=ctrl.redo, disabled=("!can_redo",), size="small", variant="text", id="redo",
-                       prepend_icon="mdi-redo")
-                v.VBtn("front", click=ctrl.front, size="small", variant="text", id="view-front")
-                v.VBtn("profile", click=ctrl.profile, size="small", variant="text", id="view-profile")
+                       prepend_icon="mdi-redo", raw_attrs=[_memo("can_redo")])
+                v.VBtn("front", click=ctrl.front, size="small", variant="text", id="view-front", raw_attrs=[_memo()])
+                v.VBtn("profile", click=ctrl.profile, size="small", variant="text", id="view-profile", raw_attrs=[_memo()])
             with layout.drawer as drawer:
                 drawer.width = 330
                 with v.VContainer(classes="pa-2", fluid=True):
-                    with v.VRow(dense=True):
+                    with v.VRow(dense=True, raw_attrs=[_memo("segment", "segments", "pivot", "pivots")]):
                         with v.VCol(cols=6):
                             v.VSelect(label="segment", v_model=("segment",), items=("segments",), density="compact",
                                       hide_details=True, id="segment")
@@ -968,7 +984,7 @@ class WebPlanner:
                         lo, hi = DOF_RANGES[d]
                         unit = "mm" if d in TRANSLATIONS else "deg"
                         neg, pos = DOF_WORDS[d]
-                        with v.VRow(dense=True, classes="mt-1", align="center"):
+                        with v.VRow(dense=True, classes="mt-1", align="center", raw_attrs=[_memo(f"dof_{d}")]):
                             with v.VCol(cols=12, classes="py-0"):
                                 html.Div(f"{d} ({unit}): + {pos} / \u2212 {neg}", classes="text-caption")
                             with v.VCol(cols=8, classes="py-0"):
@@ -978,32 +994,34 @@ class WebPlanner:
                                 v.VTextField(v_model_number=(f"dof_{d}",), type="number", step=0.1,
                                              density="compact", hide_details=True, variant="outlined",
                                              change=ctrl.seal, id=f"field-{d}")
-                    with v.VRow(dense=True, classes="mt-2"):
+                    with v.VRow(dense=True, classes="mt-2", raw_attrs=[_memo()]):
                         v.VBtn("zero segment", click=ctrl.reset_segment, size="small", variant="tonal", id="reset")
-                    with v.VRow(dense=True, classes="mt-1"):
+                    with v.VRow(dense=True, classes="mt-1", raw_attrs=[_memo("show_bone", "translucent")]):
                         v.VCheckbox(label="bone", v_model=("show_bone",), disabled=("!translucent",), density="compact",
                                     hide_details=True, id="show-bone")
                         v.VCheckbox(label="see-through skin", v_model=("translucent",), density="compact",
                                     hide_details=True, id="translucent")
-                    with v.VRow(dense=True):
+                    with v.VRow(dense=True, raw_attrs=[_memo("show_outline")]):
                         v.VCheckbox(label="pre-op profile (blue)", v_model=("show_outline",), density="compact",
                                     hide_details=True, id="show-outline")
                     v.VDivider(classes="my-2")
                     v.VTextField(label="plan file (.yaml / .json)", v_model=("plan_path",), density="compact",
-                                 hide_details=True, id="plan-path")
-                    with v.VRow(dense=True, classes="mt-1 mb-2"):
+                                 hide_details=True, id="plan-path", raw_attrs=[_memo("plan_path")])
+                    with v.VRow(dense=True, classes="mt-1 mb-2", raw_attrs=[_memo()]):
                         v.VBtn("save plan", click=ctrl.save_plan, size="small", variant="tonal", classes="mr-2", id="save-plan")
                         v.VBtn("load plan", click=ctrl.load_plan, size="small", variant="tonal", id="load-plan")
                     v.VTextField(label="export folder", v_model=("export_dir",), density="compact", hide_details=True,
-                                 id="export-dir")
-                    with v.VRow(dense=True, classes="mt-1", align="center"):
+                                 id="export-dir", raw_attrs=[_memo("export_dir")])
+                    with v.VRow(dense=True, classes="mt-1", align="center",
+                                raw_attrs=[_memo("export_pictures", "overwrite")]):
                         v.VBtn("export result", click=ctrl.export, size="small", variant="tonal", classes="mr-2", id="export")
                         v.VCheckbox(label="pictures", v_model=("export_pictures",), density="compact", hide_details=True,
                                     id="export-pictures")
                         v.VCheckbox(label="overwrite", v_model=("overwrite",), density="compact", hide_details=True,
                                     id="overwrite")
                     html.Div("{{ message }}", id="message", classes="text-caption mt-2",
-                             style=("message_kind == 'error' ? 'color: #b00020' : 'color: #1b5e20'",))
+                             style=("message_kind == 'error' ? 'color: #b00020' : 'color: #1b5e20'",),
+                             raw_attrs=[_memo("message", "message_kind")])
             with layout.content:
                 with html.Div(style="display: flex; flex-direction: column; height: calc(100vh - 48px);"):
                     with html.Div(style="position: relative; flex: 1 1 auto; min-height: 260px;"):
@@ -1016,6 +1034,7 @@ class WebPlanner:
                                                 "trame.refs.view.setCamera(camera))), "
                                                 "window.craniosim_planner && window.craniosim_planner.afterScene(), "
                                                 "window.__csLoaded && window.__csLoaded($event)"),
+                            raw_attrs=[_memo("scene_view", "camera")],
                         )
                         with self.view:
                             _skin_element()(topic=SKIN_TOPIC)
@@ -1023,7 +1042,8 @@ class WebPlanner:
                         if f'viewState="{self._scene_key}"' not in self.view.html:
                             raise CraniosimError("trame-vtk's local view keeps its scene elsewhere than expected")
                         with html.Div(style="position: absolute; top: 8px; right: 8px; background: rgba(255,255,255,0.85); "
-                                            "padding: 4px 6px; border-radius: 4px; font-size: 12px;", id="legend"):
+                                            "padding: 4px 6px; border-radius: 4px; font-size: 12px;", id="legend",
+                                      raw_attrs=[_memo("legend", "scale_mm", "scales")]):
                             html.Div("skin displacement (mm)")
                             with html.Div(style="display: flex; flex-direction: row; height: 120px; margin-top: 2px;"):
                                 html.Div(style=f"width: 14px; background: {_css_gradient()}; border: 1px solid #888;")
@@ -1038,16 +1058,16 @@ class WebPlanner:
                                  "{{ timing.scene }} ms \u00b7 send {{ timing.send }} ms ({{ timing.engine }}) \u00b7 "
                                  "frame {{ frame }}",
                                  style="position: absolute; bottom: 4px; left: 8px; font-size: 11px; color: #555;",
-                                 id="timing")
-                        with html.Div(id="warnings", style="position: absolute; top: 8px; left: 8px; max-width: 60%;"):
+                                 id="timing", raw_attrs=[_memo("timing", "frame")])
+                        with html.Div(id="warnings", style="position: absolute; top: 8px; left: 8px; max-width: 60%;",
+                                      raw_attrs=[_memo("warnings")]):
                             v.VAlert("{{ w }}", v_for="w in warnings", key="w", type="warning", density="compact",
                                      variant="tonal", classes="mb-1 text-caption", style="padding: 2px 8px;")
                             html.Div("quality: no spring outside its limits, no prism turned over",
                                      v_if="warnings.length === 0", classes="text-caption", style="color: #1b5e20;")
-                    # v-memo: the tables are drawn again when they change, not when a slider moves
                     with html.Div(style="flex: 0 0 190px; overflow-y: auto; border-top: 1px solid #ddd; "
                                         "display: flex; flex-direction: row; font-size: 12px;", id="tables",
-                                  raw_attrs=['v-memo="[regions, landmarks]"']):
+                                  raw_attrs=[_memo("regions", "landmarks")]):
                         with html.Div(style="flex: 0 0 260px; padding: 4px 8px;"):
                             html.Div("skin displacement by region (mm)", classes="font-weight-bold")
                             with v.VTable(density="compact", id="region-table", style="--v-table-row-height: 22px;"):
