@@ -14,7 +14,10 @@ and prints its address. The page:
   (``data/web/planner.js``) writes them into the view's vtk.js objects and draws at
   once: no scene description and no array fetched by hash on the way to the picture.
   The tables (quality, regions, landmarks) follow in the next message. Display changes
-  (see-through skin, colour scale, view) go by trame-vtk's scene updates;
+  (see-through skin, colour scale, view) go by trame-vtk's scene updates. On the way:
+  no websocket compression on the loopback interface, the page's socket on ArrayBuffers
+  (not Blobs read back one by one), the opaque skin drawn without its far side
+  (:func:`closed_outward`) and sliders that jump rather than glide (``data/web/planner.css``);
 * controls (trame-vuetify): the segment, its six degrees of freedom in anatomical words
   (slider and number field each; translations in mm, rotations in degrees about the
   segment's pivot, a named point of the model), the engine (mass-spring chain or
@@ -46,7 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import CraniosimError
-from .geometry import Mesh, submesh, vertex_normals
+from .geometry import Mesh, signed_volume, submesh, unique_edges, vertex_normals
 from .plan import Plan, SegmentSpec
 from .planner import DOF_RANGES, DOF_WORDS, DOFS, TRANSLATIONS, PlannerSession
 from .render import BONE_RGB, PRE_RGB, mesh_bounds
@@ -66,10 +69,11 @@ FULL_SCENE_IDLE_S = 0.4
 TABLES_EVERY_S = 0.25
 #: The topic of the face's messages (:meth:`WebPlanner.refresh`; read by ``data/web/planner.js``).
 SKIN_TOPIC = "craniosim.skin"
-#: The page's own script (a Vue plugin with the ``craniosim-skin`` component), served by trame.
+#: The page's own script (a Vue plugin with the ``craniosim-skin`` component) and style sheet, served by trame.
 WEB_MODULE = {
     "serve": {"__craniosim_web": str(Path(__file__).with_name("data") / "web")},
     "scripts": ["__craniosim_web/planner.js"],
+    "styles": ["__craniosim_web/planner.css"],
     "vue_use": ["craniosim_planner"],
 }
 SELECTED_RGB = (0.85, 0.55, 0.35)
@@ -245,6 +249,46 @@ def moving_part(model: TissueModel) -> tuple[np.ndarray, np.ndarray]:
     return faces, np.unique(skin.faces[faces])
 
 
+def closed_outward(mesh: Mesh) -> bool:
+    """Whether a surface is closed (every edge in two triangles) with its triangles turned outward.
+
+    Seen from outside such a surface, only its triangles that face the viewer can be seen:
+    the others may be left undrawn (back-face culling) without changing the picture.
+
+    Parameters
+    ----------
+    mesh : Mesh
+        A triangle mesh.
+
+    Returns
+    -------
+    bool
+
+    Examples
+    --------
+    >>> tet = Mesh([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    >>> inward = Mesh(tet.vertices, tet.faces[:, ::-1])
+    >>> holed = submesh(tet, np.array([True, True, True, False]))
+    >>> closed_outward(tet), closed_outward(inward), closed_outward(holed)
+    (True, False, False)
+    """
+    if mesh.n_faces == 0:
+        return False
+    _, counts = unique_edges(mesh.faces, mesh.n_vertices, return_counts=True)
+    return bool(np.all(counts == 2) and signed_volume(mesh) > 0.0)
+
+
+def _memo(*keys: str) -> str:
+    """A Vue ``v-memo`` attribute: the element is drawn again only when one of these state keys changes.
+
+    Examples
+    --------
+    >>> _memo("dof_anterior"), _memo()
+    ('v-memo="[dof_anterior]"', 'v-memo="[]"')
+    """
+    return f'v-memo="[{", ".join(keys)}]"'
+
+
 def _skin_element():
     """The page's ``<craniosim-skin>`` (``data/web/planner.js``): draws the face's messages."""
     from trame_client.widgets.core import AbstractElement
@@ -413,8 +457,13 @@ class WebPlanner:
         _set_point_array(self.skin_static, "Normals", nrm[still], normals=True)  # the whole skin's: no seam
         _set_point_array(self.skin_static, "displacement_mm", np.zeros(static_mesh.n_vertices))
         self.skin_actors = [actor(self.skin_moving, scalars="displacement_mm"), actor(self.skin_static, scalars="displacement_mm")]
+        # the opaque skin's far side is never seen from outside a closed surface whose faces
+        # turn outward: not drawn at all (a software WebGL spends its time per triangle drawn;
+        # the picture is the same, see :func:`closed_outward`)
+        self._cull = closed_outward(skin)
         for a in self.skin_actors:
             a.GetProperty().SetSpecular(0.15)
+            a.GetProperty().SetBackfaceCulling(self._cull)
         # the ids the page's vtk.js objects have (trame-vtk's scene ids: a mapper's input is "<mapper>-dataset")
         self._skin_id = f"{reference_id(self.skin_actors[0].GetMapper())}-dataset"
         # the bone: one actor per segment, moved by its transform
@@ -594,6 +643,7 @@ class WebPlanner:
             a.SetVisibility(bool(show_bone) and bool(translucent))
         for a in self.skin_actors:
             a.GetProperty().SetOpacity(0.45 if translucent else 1.0)
+            a.GetProperty().SetBackfaceCulling(self._cull and not translucent)  # see-through: both sides
         self._outline_on = bool(show_outline)
         if self.outline_actor is not None:
             self.outline_actor.SetVisibility(bool(show_outline) and self.server.state.view == "profile")
@@ -892,6 +942,10 @@ class WebPlanner:
         st.frame = timing["frame"]
 
     def _build_ui(self) -> None:
+        # Every part of the page is drawn again only when the state it shows changes (v-memo,
+        # :func:`_memo`): trame's page is one Vue component, drawn again as a whole on any change of
+        # the state, and its inline handlers are new functions each time, so every control would
+        # be updated on every slider change (about 9 ms of the page's script per change, software)
         from trame.ui.vuetify3 import SinglePageWithDrawerLayout
         from trame.widgets import html, vtk as vtk_widgets, vuetify3 as v
 
@@ -905,20 +959,21 @@ class WebPlanner:
                 tb.density = "compact"
                 v.VSpacer()
                 html.Div("{{ describe }}", classes="text-caption mx-2", style="white-space: pre-line; line-height: 1.1;",
-                         id="describe")
-                with v.VBtnToggle(v_model=("engine",), density="compact", mandatory=True, classes="mx-2", id="engine"):
+                         id="describe", raw_attrs=[_memo("describe")])
+                with v.VBtnToggle(v_model=("engine",), density="compact", mandatory=True, classes="mx-2", id="engine",
+                                  raw_attrs=[_memo("engine")]):
                     v.VBtn("MSC", value="msc", size="small", id="engine-msc")
                     v.VBtn("elastic", value="elastic", size="small", id="engine-elastic")
                 v.VBtn("undo", click=ctrl.undo, disabled=("!can_undo",), size="small", variant="text", id="undo",
-                       prepend_icon="mdi-undo")
+                       prepend_icon="mdi-undo", raw_attrs=[_memo("can_undo")])
                 v.VBtn("redo", click=ctrl.redo, disabled=("!can_redo",), size="small", variant="text", id="redo",
-                       prepend_icon="mdi-redo")
-                v.VBtn("front", click=ctrl.front, size="small", variant="text", id="view-front")
-                v.VBtn("profile", click=ctrl.profile, size="small", variant="text", id="view-profile")
+                       prepend_icon="mdi-redo", raw_attrs=[_memo("can_redo")])
+                v.VBtn("front", click=ctrl.front, size="small", variant="text", id="view-front", raw_attrs=[_memo()])
+                v.VBtn("profile", click=ctrl.profile, size="small", variant="text", id="view-profile", raw_attrs=[_memo()])
             with layout.drawer as drawer:
                 drawer.width = 330
                 with v.VContainer(classes="pa-2", fluid=True):
-                    with v.VRow(dense=True):
+                    with v.VRow(dense=True, raw_attrs=[_memo("segment", "segments", "pivot", "pivots")]):
                         with v.VCol(cols=6):
                             v.VSelect(label="segment", v_model=("segment",), items=("segments",), density="compact",
                                       hide_details=True, id="segment")
@@ -929,7 +984,7 @@ class WebPlanner:
                         lo, hi = DOF_RANGES[d]
                         unit = "mm" if d in TRANSLATIONS else "deg"
                         neg, pos = DOF_WORDS[d]
-                        with v.VRow(dense=True, classes="mt-1", align="center"):
+                        with v.VRow(dense=True, classes="mt-1", align="center", raw_attrs=[_memo(f"dof_{d}")]):
                             with v.VCol(cols=12, classes="py-0"):
                                 html.Div(f"{d} ({unit}): + {pos} / \u2212 {neg}", classes="text-caption")
                             with v.VCol(cols=8, classes="py-0"):
@@ -939,32 +994,34 @@ class WebPlanner:
                                 v.VTextField(v_model_number=(f"dof_{d}",), type="number", step=0.1,
                                              density="compact", hide_details=True, variant="outlined",
                                              change=ctrl.seal, id=f"field-{d}")
-                    with v.VRow(dense=True, classes="mt-2"):
+                    with v.VRow(dense=True, classes="mt-2", raw_attrs=[_memo()]):
                         v.VBtn("zero segment", click=ctrl.reset_segment, size="small", variant="tonal", id="reset")
-                    with v.VRow(dense=True, classes="mt-1"):
+                    with v.VRow(dense=True, classes="mt-1", raw_attrs=[_memo("show_bone", "translucent")]):
                         v.VCheckbox(label="bone", v_model=("show_bone",), disabled=("!translucent",), density="compact",
                                     hide_details=True, id="show-bone")
                         v.VCheckbox(label="see-through skin", v_model=("translucent",), density="compact",
                                     hide_details=True, id="translucent")
-                    with v.VRow(dense=True):
+                    with v.VRow(dense=True, raw_attrs=[_memo("show_outline")]):
                         v.VCheckbox(label="pre-op profile (blue)", v_model=("show_outline",), density="compact",
                                     hide_details=True, id="show-outline")
                     v.VDivider(classes="my-2")
                     v.VTextField(label="plan file (.yaml / .json)", v_model=("plan_path",), density="compact",
-                                 hide_details=True, id="plan-path")
-                    with v.VRow(dense=True, classes="mt-1 mb-2"):
+                                 hide_details=True, id="plan-path", raw_attrs=[_memo("plan_path")])
+                    with v.VRow(dense=True, classes="mt-1 mb-2", raw_attrs=[_memo()]):
                         v.VBtn("save plan", click=ctrl.save_plan, size="small", variant="tonal", classes="mr-2", id="save-plan")
                         v.VBtn("load plan", click=ctrl.load_plan, size="small", variant="tonal", id="load-plan")
                     v.VTextField(label="export folder", v_model=("export_dir",), density="compact", hide_details=True,
-                                 id="export-dir")
-                    with v.VRow(dense=True, classes="mt-1", align="center"):
+                                 id="export-dir", raw_attrs=[_memo("export_dir")])
+                    with v.VRow(dense=True, classes="mt-1", align="center",
+                                raw_attrs=[_memo("export_pictures", "overwrite")]):
                         v.VBtn("export result", click=ctrl.export, size="small", variant="tonal", classes="mr-2", id="export")
                         v.VCheckbox(label="pictures", v_model=("export_pictures",), density="compact", hide_details=True,
                                     id="export-pictures")
                         v.VCheckbox(label="overwrite", v_model=("overwrite",), density="compact", hide_details=True,
                                     id="overwrite")
                     html.Div("{{ message }}", id="message", classes="text-caption mt-2",
-                             style=("message_kind == 'error' ? 'color: #b00020' : 'color: #1b5e20'",))
+                             style=("message_kind == 'error' ? 'color: #b00020' : 'color: #1b5e20'",),
+                             raw_attrs=[_memo("message", "message_kind")])
             with layout.content:
                 with html.Div(style="display: flex; flex-direction: column; height: calc(100vh - 48px);"):
                     with html.Div(style="position: relative; flex: 1 1 auto; min-height: 260px;"):
@@ -977,6 +1034,7 @@ class WebPlanner:
                                                 "trame.refs.view.setCamera(camera))), "
                                                 "window.craniosim_planner && window.craniosim_planner.afterScene(), "
                                                 "window.__csLoaded && window.__csLoaded($event)"),
+                            raw_attrs=[_memo("scene_view", "camera")],
                         )
                         with self.view:
                             _skin_element()(topic=SKIN_TOPIC)
@@ -984,7 +1042,8 @@ class WebPlanner:
                         if f'viewState="{self._scene_key}"' not in self.view.html:
                             raise CraniosimError("trame-vtk's local view keeps its scene elsewhere than expected")
                         with html.Div(style="position: absolute; top: 8px; right: 8px; background: rgba(255,255,255,0.85); "
-                                            "padding: 4px 6px; border-radius: 4px; font-size: 12px;", id="legend"):
+                                            "padding: 4px 6px; border-radius: 4px; font-size: 12px;", id="legend",
+                                      raw_attrs=[_memo("legend", "scale_mm", "scales")]):
                             html.Div("skin displacement (mm)")
                             with html.Div(style="display: flex; flex-direction: row; height: 120px; margin-top: 2px;"):
                                 html.Div(style=f"width: 14px; background: {_css_gradient()}; border: 1px solid #888;")
@@ -999,16 +1058,16 @@ class WebPlanner:
                                  "{{ timing.scene }} ms \u00b7 send {{ timing.send }} ms ({{ timing.engine }}) \u00b7 "
                                  "frame {{ frame }}",
                                  style="position: absolute; bottom: 4px; left: 8px; font-size: 11px; color: #555;",
-                                 id="timing")
-                        with html.Div(id="warnings", style="position: absolute; top: 8px; left: 8px; max-width: 60%;"):
+                                 id="timing", raw_attrs=[_memo("timing", "frame")])
+                        with html.Div(id="warnings", style="position: absolute; top: 8px; left: 8px; max-width: 60%;",
+                                      raw_attrs=[_memo("warnings")]):
                             v.VAlert("{{ w }}", v_for="w in warnings", key="w", type="warning", density="compact",
                                      variant="tonal", classes="mb-1 text-caption", style="padding: 2px 8px;")
                             html.Div("quality: no spring outside its limits, no prism turned over",
                                      v_if="warnings.length === 0", classes="text-caption", style="color: #1b5e20;")
-                    # v-memo: the tables are drawn again when they change, not when a slider moves
                     with html.Div(style="flex: 0 0 190px; overflow-y: auto; border-top: 1px solid #ddd; "
                                         "display: flex; flex-direction: row; font-size: 12px;", id="tables",
-                                  raw_attrs=['v-memo="[regions, landmarks]"']):
+                                  raw_attrs=[_memo("regions", "landmarks")]):
                         with html.Div(style="flex: 0 0 260px; padding: 4px 8px;"):
                             html.Div("skin displacement by region (mm)", classes="font-weight-bold")
                             with v.VTable(density="compact", id="region-table", style="--v-table-row-height: 22px;"):
@@ -1098,7 +1157,10 @@ def serve(model: TissueModel, *, plan: Plan | None = None, segments: Sequence[st
                          "can open it, read and write plan and result files as this user\n")
     if not 0 <= int(port) <= 65535:
         raise CraniosimError(f"--port must be 0..65535, got {port}")
-    os.environ["TRAME_ARGS"] = ""  # trame reads its options from here, not from our command line
+    # trame reads its options from here, not from our command line. On the loopback interface the
+    # websocket's compression (permessage-deflate, on by default) only costs time: the face's
+    # 50 kB message is deflated in a worker thread on the server and inflated in the browser
+    os.environ["TRAME_ARGS"] = "--no-ws-compress" if is_loopback(host) else ""
     session = PlannerSession(model, segments=segments, plan=plan, force=force, engine=engine, landmarks=landmarks)
     app = WebPlanner(session, workdir=workdir, overwrite=overwrite, protect=protect)
     server = app.server
