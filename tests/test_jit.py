@@ -1,4 +1,4 @@
-"""The compiled kernels' cache: folder choice, warm stamp, read-only installations."""
+"""The compiled kernels' cache: folder choice, warm stamp, read-only installations, stale caches."""
 
 from __future__ import annotations
 
@@ -92,3 +92,45 @@ def test_read_only_installation_caches_in_the_user_folder(tmp_path):
     second = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
     assert second.returncode == 0, second.stderr
     assert "data loaded" in second.stdout and "data saved" not in second.stdout
+    # a stale cache (a kernel source edited since): numba recompiles, the stamp says cold
+    src = root / "craniosim" / "tissue" / "kernels.py"  # the smallest kernel source (a quick recompile)
+    src.write_text(src.read_text() + "\n# edited after the warm-up\n")
+    stale = subprocess.run([sys.executable, "-c", "import craniosim.jit as j; print('warm', j.is_warm())\n" + code],
+                           env=env, capture_output=True, text=True, timeout=300)
+    assert stale.returncode == 0, stale.stderr
+    assert "warm False" in stale.stdout and "data saved" in stale.stdout
+    assert json.loads(stale.stdout.strip().splitlines()[-1])[1:] == [True, True]
+
+
+def test_warmup_compiles_every_kernel_a_simulation_uses(model_dir, tmp_path):
+    """After ``warmup()`` a simulation (a move and a rotation, its outputs written) adds
+    no compiled signature to any kernel: the first ``simulate`` after ``craniosim warmup``
+    loads everything from the cache and compiles nothing (once it compiled the springs'
+    strain kernel, 0.2 s of the first run)."""
+    code = (
+        "import json, sys\n"
+        "from numba.core.registry import CPUDispatcher\n"
+        "import craniosim.jit as j\n"
+        "j.warmup()\n"
+        "import craniosim.msc, craniosim.reference.mss, craniosim.tissue.kernels\n"
+        "mods = (craniosim.msc, craniosim.reference.mss, craniosim.tissue.kernels)\n"
+        "def sigs():\n"
+        "    return {f'{m.__name__}.{k}': sorted(map(str, v.signatures)) for m in mods\n"
+        "            for k, v in vars(m).items() if isinstance(v, CPUDispatcher)}\n"
+        "before = sigs()\n"
+        "from craniosim.plan import preset\n"
+        "from craniosim.report import write_result\n"
+        "from craniosim.simulate import simulate\n"
+        "from craniosim.tissue import load_model\n"
+        "model = load_model(sys.argv[1])\n"
+        "write_result(simulate(model, preset('setback', 6)), sys.argv[2] + '/a', pictures=False)\n"
+        "write_result(simulate(model, preset('mouth_opening', 10)), sys.argv[2] + '/b', pictures=False, n_frames=2)\n"
+        "after = sigs()\n"
+        "print(json.dumps([sorted(before), {k: v for k, v in after.items() if v != before.get(k)}]))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code, str(model_dir), str(tmp_path)], capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr
+    kernels, new = json.loads(out.stdout.strip().splitlines()[-1])
+    assert "craniosim.msc._strain" in kernels and "craniosim.msc._propagate_consistent" in kernels
+    assert new == {}, f"compiled after warmup: {new}"

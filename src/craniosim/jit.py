@@ -111,7 +111,8 @@ def warm_stamp() -> dict:
     -------
     dict
         ``craniosim``, ``python``, ``numba`` versions and, per kernel source, its
-        modification time (ns) and size (numba's own staleness test).
+        modification time (ns) and size (stricter than numba's test, a hash of the source:
+        a file touched but not edited shows the note again, and the warm-up reloads).
 
     Examples
     --------
@@ -149,6 +150,10 @@ def is_warm() -> bool:
 def warmup() -> dict:
     """Compile every kernel into numba's cache (or load it from there) and write the stamp.
 
+    Every kernel a command runs is compiled here for the argument types the command
+    passes, so the first ``simulate`` after a warm-up loads everything from the cache and
+    compiles nothing (``tests/test_jit.py`` checks it against a real simulation).
+
     Returns
     -------
     dict
@@ -158,9 +163,15 @@ def warmup() -> dict:
     import numpy as np
 
     t0 = time.perf_counter()
+    from .msc import make_lattice, solve
     from .msc import warmup as msc_warmup
 
     msc_warmup()
+    # the results' lazy kernels, which every simulate uses (the springs' strain and
+    # limits) or the planner (the displacement in node order): msc.warmup() solves only
+    res = solve(make_lattice(np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0]]), np.array([[0, 1], [1, 2], [2, 0]])),
+                np.array([0]), np.array([[0.1, 0.0, 0.0]]), np.array([2]))
+    res.violated, res.displacement  # noqa: B018 - computed on first access
     t1 = time.perf_counter()
     from .reference.mss import spring_forces
 
