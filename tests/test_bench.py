@@ -68,3 +68,46 @@ def test_issue_table_has_every_row_of_the_issue_with_its_target():
     assert "load average" in text and "NOT met " in text and "<= 2.00 x" in text
     one = issue_targets(None, None, [dict(suite[0], repeats=1)])  # one run has no spread to judge
     assert len(one) == 1 and not one[0]["met"] and "--runs" in one[0]["detail"]
+
+
+def test_first_run_is_measured_in_fresh_cache_cycles_into_new_folders(monkeypatch, tmp_path):
+    """Each cycle: a new numba cache folder, ``craniosim warmup`` into it, then the first and
+    the warm simulations, every one into a folder of its own (none with --overwrite); the
+    ratio is of the medians over the cycles."""
+    import json
+    from pathlib import Path
+
+    from craniosim.bench import user
+
+    calls = []
+    walls = iter([1.3, 1.0, 1.5, 1.1, 0.9, 1.4, 1.2, 1.0, 1.6])  # first, warm, pictures per cycle
+
+    def fake(argv, env=None, cwd=None):
+        calls.append((list(argv), (env or {}).get("NUMBA_CACHE_DIR")))
+        wall = 1.0
+        if "--out" in argv and ("build" in argv or "simulate" in argv) and "no_such_input" not in " ".join(argv):
+            out = Path(argv[argv.index("--out") + 1])
+            out.mkdir(parents=True, exist_ok=True)
+            (out / "summary.json").write_text(json.dumps({"timing_s": {"write_outputs": 0.1}}))
+            if "--preset" in argv and "--amount" not in argv and "s_cold" not in str(out):
+                wall = next(walls)
+        return {"wall_s": wall, "cpu_s": wall, "rc": 0, "err": ""}
+
+    monkeypatch.setattr(user, "time_command", fake)
+    monkeypatch.setattr(user.subprocess, "run", lambda *a, **k: None)  # no compileall
+    res = user.user_benchmark("phantom", repeats=3, workdir=tmp_path)
+    sims = [(a, c) for a, c in calls if "simulate" in a and "--preset" in a and "--amount" not in a
+            and "no_such_input" not in " ".join(a)]
+    warmups = [c for a, c in calls if a[-1] == "warmup"]
+    assert len(warmups) == 3 and len(set(warmups)) == 3 and all(warmups)
+    timed = [(a, c) for a, c in sims if "s_cold" not in a[a.index("--out") + 1]]
+    assert len(timed) == 9 and all("--overwrite" not in a for a, _ in timed)
+    assert len({a[a.index("--out") + 1] for a, _ in timed}) == 9  # a new folder each
+    for i, cache in enumerate(warmups):  # each cycle's three runs use its fresh cache, after its warm-up
+        cyc = timed[3 * i: 3 * i + 3]
+        assert all(c == cache for _, c in cyc)
+        assert calls.index((cyc[0][0], cache)) > calls.index(([*user._craniosim(), "-q", "warmup"], cache))
+        assert ["--no-pictures" in a for a, _ in cyc] == [True, True, False]
+    s = res["simulate"]
+    assert s["first_after_warmup"]["wall_s"] == 1.2 and s["warm"]["wall_s"] == 1.0 and s["pictures"]["wall_s"] == 1.5
+    assert abs(s["first_over_warm"] - 1.2) < 1e-12 and s["first_after_warmup"]["n"] == 3

@@ -9,6 +9,14 @@ run: start-up and every refused input against ``python -c "import numpy"``, the 
 ``simulate`` after ``craniosim warmup`` against a warm one, ``simulate`` with pictures
 against ``--no-pictures``. :func:`format_user` prints the table with the CPU model and
 the load average before and after.
+
+The first run after a warm-up is measured as a user meets it, ``repeats`` times: each
+cycle takes a new, empty numba cache folder (``NUMBA_CACHE_DIR``), runs ``craniosim
+warmup`` into it, then ``simulate --no-pictures`` (the first run), ``simulate
+--no-pictures`` again and ``simulate`` with pictures (the warm runs), every one into a
+new output folder, so the first and the warm runs differ only in being first. The
+table gives the medians over the cycles (a single first run on a shared machine is
+one draw of its load). The demo runs ``repeats`` times into one folder (``--overwrite``).
 """
 
 from __future__ import annotations
@@ -210,34 +218,33 @@ def user_benchmark(ct: str | Path | None = None, *, repeats: int = 3, workdir: s
             row["cpu_ratio"] = row["cpu_s"] / ref["cpu_s"]
         res["startup"] = start
 
-        # first simulate: a cold cache (compiles, with the note), and right after `craniosim warmup`
+        # first simulate: a cold cache (compiles, with the note); then `repeats` cycles of a
+        # fresh cache, `craniosim warmup`, the first simulate and two warm ones (without and
+        # with pictures), each into a new folder (see the module notes)
         sim = cs + ["-q", "simulate", str(model), "--preset", "setback"]
         cold_env = pinned_env(NUMBA_CACHE_DIR=str(tmp / "numba_cold"))
         cold = _succeeded([time_command(sim + ["--out", str(tmp / "s_cold"), "--no-pictures"], cold_env)], "simulate")[0]
-        fresh_env = pinned_env(NUMBA_CACHE_DIR=str(tmp / "numba_fresh"))
-        warmup = _succeeded([time_command(cs + ["-q", "warmup"], fresh_env)], "warmup")[0]
-        first = _succeeded([time_command(sim + ["--out", str(tmp / "s_first"), "--no-pictures"], fresh_env)],
-                           "simulate")[0]
-        # interleaved; --overwrite: each repeat replaces the previous run's results (the output
-        # rule refuses otherwise); each run's own write_outputs time from its summary
-        pair = {"no_pictures": sim + ["--out", str(tmp / "s_np"), "--no-pictures", "--overwrite"],
-                "pictures": sim + ["--out", str(tmp / "s_p"), "--overwrite"]}
-        runs: dict[str, list[dict]] = {k: [] for k in pair}
-        writes: dict[str, list[float]] = {k: [] for k in pair}
-        for _ in range(max(1, repeats)):
-            for name, argv in pair.items():
-                runs[name] += _succeeded([time_command(argv, fresh_env)], f"simulate ({name})")
-                folder = tmp / ("s_np" if name == "no_pictures" else "s_p")
+        cycle = {"first": ["--no-pictures"], "no_pictures": ["--no-pictures"], "pictures": []}
+        runs: dict[str, list[dict]] = {k: [] for k in ["warmup", *cycle]}
+        writes: dict[str, list[float]] = {k: [] for k in cycle}
+        for i in range(max(1, repeats)):
+            fresh_env = pinned_env(NUMBA_CACHE_DIR=str(tmp / f"numba_fresh{i}"))
+            runs["warmup"] += _succeeded([time_command(cs + ["-q", "warmup"], fresh_env)], "warmup")
+            for name, extra in cycle.items():
+                folder = tmp / f"s_{name}{i}"
+                runs[name] += _succeeded([time_command(sim + ["--out", str(folder), *extra], fresh_env)],
+                                         f"simulate ({name})")
                 writes[name].append(json.loads((folder / "summary.json").read_text())["timing_s"]["write_outputs"])
         both = {k: _median_runs(v) for k, v in runs.items()}
+        first = both["first"]
         res["simulate"] = {
-            "cold_cache": cold, "warmup": warmup, "first_after_warmup": first,
+            "cold_cache": cold, "warmup": both["warmup"], "first_after_warmup": first,
             "warm": both["no_pictures"], "pictures": both["pictures"],
             "first_over_warm": first["wall_s"] / both["no_pictures"]["wall_s"],
             "first_over_warm_cpu": first["cpu_s"] / both["no_pictures"]["cpu_s"],
             "pictures_over_none": both["pictures"]["wall_s"] / both["no_pictures"]["wall_s"],
             "pictures_over_none_cpu": both["pictures"]["cpu_s"] / both["no_pictures"]["cpu_s"],
-            "write_outputs_s": {k: float(np.median(v)) for k, v in writes.items()},
+            "write_outputs_s": {k: float(np.median(writes[k])) for k in ("no_pictures", "pictures")},
         }
         res["demo"] = _median_runs(_succeeded([time_command(cs + ["-q", "demo", "--out", str(tmp / "demo"), "--overwrite"],
                                                             fresh_env) for _ in range(max(1, repeats))], "demo"))
@@ -284,7 +291,7 @@ def format_user(res: dict) -> str:
     s = res["simulate"]
     row("simulate, cold numba cache (compiles)", s["cold_cache"])
     row("craniosim warmup (make's install step)", s["warmup"])
-    row("simulate, first after warmup", s["first_after_warmup"],
+    row(f"simulate, first after warmup ({s['first_after_warmup']['n']} caches)", s["first_after_warmup"],
         f"{s['first_over_warm']:.2f}x / {s['first_over_warm_cpu']:.2f}x", "warm simulate")
     row("simulate --no-pictures, warm", s["warm"])
     row("simulate with pictures, warm", s["pictures"],
