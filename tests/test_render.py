@@ -124,3 +124,26 @@ def test_pictures_load_vtk_rendering_only(tmp_path):
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout.strip().splitlines()[-1]) == []
     assert len(list(tmp_path.glob("*.png"))) == 8
+
+
+def test_in_memory_scene_keeps_the_bytes_a_window_writes(skin, tmp_path):
+    """A scene with ``in_memory`` writes nothing and keeps the very bytes a scene writes to
+    disk, pictures and animation; a scene prepared ahead (:meth:`Scene.prepare`) draws the
+    same pictures as one that was not."""
+    post, disp = _bulge(skin)
+    frames = [skin, post]
+    with Scene(SIZE) as sc:
+        disk = render_result_views(skin, post, disp, tmp_path / "disk", size=SIZE, scene=sc)
+        render_animation(frames, tmp_path / "disk" / "a.gif", size=SIZE, frame_dir=tmp_path / "disk" / "frames", scene=sc)
+    with Scene(SIZE, in_memory=True) as sc:
+        sc.prepare()
+        mem = render_result_views(skin, post, disp, tmp_path / "mem", size=SIZE, scene=sc)
+        render_animation(frames, tmp_path / "mem" / "a.gif", size=SIZE, frame_dir=tmp_path / "mem" / "frames", scene=sc)
+        sc.flush()
+        kept = {p.relative_to(tmp_path / "mem").as_posix(): data for p, data in sc.files.items()}
+    assert not (tmp_path / "mem").exists()
+    written = {p.relative_to(tmp_path / "disk").as_posix(): p.read_bytes() for p in (tmp_path / "disk").rglob("*")
+               if p.is_file()}
+    assert len(written) == 8 + 1 + 2 and sorted(kept) == sorted(written)
+    assert all(kept[k] == written[k] for k in written)
+    assert sorted(mem) == sorted(disk)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import re
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -343,3 +345,104 @@ def test_chin_and_lips_converge_with_layers(model, phantom):
     for region in ("chin", "lips"):
         assert a[region]["mean"] > 1.0
         assert abs(a[region]["mean"] - b[region]["mean"]) <= 0.3, region
+
+
+_WORKER_SCRIPT = r'''
+import json, os, sys, time
+from pathlib import Path
+import craniosim.render as R
+import craniosim.report as rep
+from craniosim.errors import CraniosimError
+from craniosim.plan import preset
+from craniosim.simulate import simulate
+from craniosim.tissue import load_model
+
+model, tmp = load_model(sys.argv[1]), Path(sys.argv[2])
+result = simulate(model, preset("mouth_opening", 10))  # a rotation: pictures and an animation
+size, parent, out = (160, 160), os.getpid(), {}
+
+def files(d):
+    return {p.relative_to(d).as_posix(): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()
+            and p.suffix in (".png", ".gif")}
+
+def write(name, **kw):
+    rep.write_result(result, tmp / name, n_frames=2, size=size, **kw)
+    return files(tmp / name)
+
+os.environ["CRANIOSIM_FORK"] = "0"
+ref = write("in_caller")
+del os.environ["CRANIOSIM_FORK"]
+out["n_files"] = len(ref)
+with rep.start_pictures(size) as worker:  # started ahead: prepares while the caller solves
+    out["ahead_forked"] = worker.forked
+    out["ahead"] = write("ahead", pictures=worker) == ref
+out["late"] = write("late") == ref  # started by write_result
+draw, prepare = rep.draw_pictures, R.Scene.prepare
+
+def crash(ps, scene):
+    if os.getpid() != parent:
+        os._exit(3)
+    return draw(ps, scene)
+
+rep.draw_pictures = crash
+out["crash"] = write("crash") == ref  # redone in the caller
+
+def crash_ahead(self):
+    if os.getpid() != parent:
+        os._exit(3)
+    return prepare(self)
+
+R.Scene.prepare = crash_ahead
+with rep.start_pictures(size) as worker:
+    time.sleep(0.5)  # the child is gone before the pictures are sent
+    out["crash_ahead"] = write("crash_ahead", pictures=worker) == ref
+R.Scene.prepare = prepare
+
+def hang(ps, scene):
+    if os.getpid() != parent:
+        time.sleep(600)
+    return draw(ps, scene)
+
+rep.draw_pictures, rep.PICTURE_TIMEOUT_S = hang, 3.0
+t0 = time.monotonic()
+out["hang"] = write("hang") == ref  # killed after the timeout, redone here
+out["hang_s"] = time.monotonic() - t0
+
+def fail(ps, scene):
+    raise CraniosimError("cannot draw")
+
+rep.draw_pictures = fail
+try:
+    write("fail")
+    out["fail"] = "no error"
+except CraniosimError as exc:
+    out["fail"] = str(exc)
+with rep.start_pictures(size) as worker:  # never given its pictures (a refused plan)
+    pass
+try:
+    os.waitpid(-1, os.WNOHANG)
+    out["children_left"] = True
+except ChildProcessError:
+    out["children_left"] = False
+out["left"] = sorted(p.name for p in tmp.iterdir())
+print(json.dumps(out))
+'''
+
+
+def test_pictures_drawn_in_a_child_are_the_callers_and_failures_fall_back(model_dir, tmp_path):
+    """Pictures drawn by a forked child (started ahead or by write_result) are byte for byte
+    the pictures drawn in the caller; a child that crashes, or hangs past the timeout, is
+    redone in the caller; a drawing error fails write_result with its one-line message,
+    nothing written; no child is left behind."""
+    code = subprocess.run([sys.executable, "-c", _WORKER_SCRIPT, str(model_dir), str(tmp_path / "out")],
+                          capture_output=True, text=True, timeout=600)
+    assert code.returncode == 0, code.stderr
+    got = json.loads(code.stdout.strip().splitlines()[-1])
+    assert got["n_files"] >= 12  # the picture set, the animation and its frames
+    assert got["ahead_forked"] is True
+    assert {k: got[k] for k in ("ahead", "late", "crash", "crash_ahead", "hang")} == dict.fromkeys(
+        ("ahead", "late", "crash", "crash_ahead", "hang"), True)
+    assert got["hang_s"] < 60
+    assert got["fail"] == "cannot draw"
+    assert got["children_left"] is False
+    assert got["left"] == ["ahead", "crash", "crash_ahead", "hang", "in_caller", "late"]  # no 'fail', no temporaries

@@ -472,7 +472,19 @@ def _add_simulate(sub) -> None:
                    help="also run the clinical validation (standard plans) and add its table to the report")
 
 
-def _simulate_and_write(model, plan, out, args, prog: _Progress, extra: dict | None = None) -> dict:
+def _pictures_ahead(args: argparse.Namespace):
+    """A picture worker started now, before the model loads (its child prepares the
+    renderer meanwhile; craniosim.report.PictureWorker), or nothing with --no-pictures."""
+    import contextlib
+
+    if getattr(args, "no_pictures", False):
+        return contextlib.nullcontext(None)
+    from .report import start_pictures
+
+    return start_pictures()
+
+
+def _simulate_and_write(model, plan, out, args, prog: _Progress, extra: dict | None = None, pictures=None) -> dict:
     from .jit import ensure_warm
     from .surgery import surgery_setup
 
@@ -498,7 +510,8 @@ def _simulate_and_write(model, plan, out, args, prog: _Progress, extra: dict | N
         prog("clinical validation (standard plans)")
         validation = validate(model, engine=engine, force=args.force, name=str(model.info.get("input_name", "")))
     prog("writing meshes, pictures and report")
-    summary = write_result(res, out, pictures=not getattr(args, "no_pictures", False), n_frames=getattr(args, "frames", 10),
+    summary = write_result(res, out, pictures=pictures or not getattr(args, "no_pictures", False),
+                           n_frames=getattr(args, "frames", 10),
                            extra_summary=extra, colour_range_mm=cr, validation=validation)
     out = args.out
     prog.done()
@@ -521,9 +534,10 @@ def _run_simulate(args: argparse.Namespace) -> int:
     plan = _plan(args)
     _check_plan(args, plan)
     prog("loading the model")
-    model = _load_model_arg(args)
-    with _out_dir(args) as tmp:
-        _simulate_and_write(model, plan, tmp, args, prog)
+    with _pictures_ahead(args) as pictures:
+        model = _load_model_arg(args)
+        with _out_dir(args) as tmp:
+            _simulate_and_write(model, plan, tmp, args, prog, pictures=pictures)
     return 0
 
 
@@ -604,17 +618,18 @@ def _run_demo(args: argparse.Namespace) -> int:
     _check_plan(args, plan)
     prog = _Progress(args.quiet)
     t0 = time.perf_counter()
-    prog("generating the phantom head CT")
-    vol = make_phantom().volume
-    prog("building the tissue model")
-    model = build_model(vol)
-    build_s = time.perf_counter() - t0
-    out = Path(args.out)
-    args.force = False
-    with _out_dir(args) as tmp:
-        prog("writing the model")
-        save_model(model, tmp / "model")
-        _simulate_and_write(model, plan, tmp, args, prog, extra={"demo": {"build_s": build_s}})
+    with _pictures_ahead(args) as pictures:
+        prog("generating the phantom head CT")
+        vol = make_phantom().volume
+        prog("building the tissue model")
+        model = build_model(vol)
+        build_s = time.perf_counter() - t0
+        out = Path(args.out)
+        args.force = False
+        with _out_dir(args) as tmp:
+            prog("writing the model")
+            save_model(model, tmp / "model")
+            _simulate_and_write(model, plan, tmp, args, prog, extra={"demo": {"build_s": build_s}}, pictures=pictures)
     if not args.quiet:
         print(f"demo finished in {time.perf_counter() - t0:.1f} s; open {out / 'report.html'}")
     return 0

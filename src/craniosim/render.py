@@ -176,6 +176,9 @@ class Scene:
     ----------
     size : tuple of int
         Picture size in pixels (width, height).
+    in_memory : bool
+        Keep the encoded files in :attr:`files` (path -> bytes) instead of writing them:
+        for a scene drawing in a child process, whose parent writes the files.
 
     Notes
     -----
@@ -198,7 +201,7 @@ class Scene:
     ((64, 64, 3), True)
     """
 
-    def __init__(self, size: tuple[int, int] = (800, 800)) -> None:
+    def __init__(self, size: tuple[int, int] = (800, 800), *, in_memory: bool = False) -> None:
         _use_egl_without_display()
         import vtkmodules.vtkRenderingFreeType  # noqa: F401 - text of the scale bars
         import vtkmodules.vtkRenderingOpenGL2  # noqa: F401 - the OpenGL back end
@@ -218,8 +221,10 @@ class Scene:
         self.window.AddRenderer(self.renderer)
         self._pixels = vtkUnsignedCharArray()
         self._bars: dict[int, object] = {}  # id(actor) -> its scale bar
-        self._writes: list = []  # PNG encodings in flight
+        self._writes: list = []  # (path, PNG encoding in flight)
         self._pool = None
+        self.in_memory = bool(in_memory)
+        self.files: dict[Path, bytes] = {}  #: with ``in_memory``: the files, complete after :meth:`flush`
         self._pictures: dict[Path, np.ndarray] = {}  # saved path -> pixels
         self.size = (0, 0)
         self.resize(size)
@@ -482,7 +487,7 @@ class Scene:
         return self._pictures[Path(path)]
 
     def write(self, image, path: str | Path, **options) -> Path:
-        """Write a picture as PNG in a background thread (:func:`write_png`; zlib and Pillow
+        """Write a picture as PNG in a background thread (:func:`encode_png`; zlib and Pillow
         run without the GIL, while the next picture renders or draws).
 
         Parameters
@@ -492,26 +497,76 @@ class Scene:
         path : str or Path
             The PNG.
         **options
-            Passed to :func:`write_png`.
+            Passed to :func:`encode_png`.
 
         Returns
         -------
         Path
-            ``path``; the file is complete after :meth:`flush` or :meth:`close`.
+            ``path``; the file is complete after :meth:`flush` or :meth:`close` (with
+            ``in_memory``, its bytes are in :attr:`files` then).
         """
         path = Path(path)
         if self._pool is None:
             from concurrent.futures import ThreadPoolExecutor
 
             self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="craniosim-png")
-        self._writes.append(self._pool.submit(write_png, image, path, **options))
+        job = encode_png if self.in_memory else write_png
+        self._writes.append((path, self._pool.submit(job, image, **({} if self.in_memory else {"path": path}), **options)))
+        return path
+
+    def put(self, path: str | Path, data: bytes) -> Path:
+        """A file already encoded (an animation): kept in :attr:`files` with ``in_memory``,
+        else written now.
+
+        Parameters
+        ----------
+        path : str or Path
+            The file.
+        data : bytes
+            Its contents.
+
+        Returns
+        -------
+        Path
+            ``path``.
+        """
+        path = Path(path)
+        if self.in_memory:
+            self.files[path] = bytes(data)
+        else:
+            path.write_bytes(data)
         return path
 
     def flush(self) -> None:
         """Wait until every picture saved so far is written (re-raising a write error)."""
         writes, self._writes = self._writes, []
-        for w in writes:
-            w.result()
+        for path, w in writes:
+            data = w.result()
+            if self.in_memory:
+                self.files[path] = data
+
+    def prepare(self) -> None:
+        """Draw one small picture of every kind of actor the picture set uses (opaque and
+        translucent, smooth and flat, colour-mapped with a scale bar, a legend) and
+        discard it: the OpenGL shaders, the order-independent transparency's buffers and
+        the fonts are made now (in a child process, while its parent solves), not during
+        the first pictures. The scene is empty afterwards; later pictures are the same as
+        without it.
+        """
+        tet = Mesh(np.array([[0.0, 0, 0], [10, 0, 0], [0, 10, 0], [0, 0, 10]]),
+                   np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]))
+        skin = self.add_mesh(tet, color=SKIN_RGB, specular=0.2, cull_back=True)
+        overlay = self.add_mesh(tet, color=PRE_RGB, opacity=0.45)
+        colour = self.add_mesh(tet, scalars=np.arange(4.0), clim=(0.0, 6.0), scalar_bar=DISPLACEMENT_TITLE,
+                               cull_back=True)
+        bone = self.add_mesh(tet, color=SEGMENT_COLOURS["distal"])
+        before = self.add_mesh(tet, color=PRE_RGB, opacity=0.35, smooth=False)
+        self.add_legend([("distal", SEGMENT_COLOURS["distal"]), ("moved bone before", PRE_RGB)])
+        self.look_at(mesh_bounds(tet), "front")
+        for shown in ([skin], [skin, overlay], [colour], [bone, before]):
+            self.show_only(shown)
+            self.snapshot()
+        self.clear()
 
     def close(self) -> None:
         """Write the pending pictures, then release the window and its OpenGL context."""
@@ -522,6 +577,7 @@ class Scene:
                 self._pool.shutdown(wait=True)
                 self._pool = None
             self._pictures.clear()
+            self.files.clear()
             if self.window is not None:
                 self.renderer.RemoveAllViewProps()
                 self.window.Finalize()
@@ -534,6 +590,36 @@ class Scene:
 PNG_RENDERED = {"compress_type": 3}
 #: For line drawings (the profile tracing): zlib level 4 (within 3 % of level 6's size).
 PNG_DRAWING = {"compress_level": 4}
+
+
+def encode_png(image, **options) -> bytes:
+    """An RGB picture as the bytes of a PNG file (the same bytes :func:`write_png` writes).
+
+    Parameters
+    ----------
+    image : numpy.ndarray or PIL.Image.Image
+        (height, width, 3) uint8, or an image.
+    **options
+        Pillow's PNG options (default :data:`PNG_RENDERED`).
+
+    Returns
+    -------
+    bytes
+
+    Examples
+    --------
+    >>> encode_png(np.zeros((2, 2, 3), np.uint8))[:8]
+    b'\\x89PNG\\r\\n\\x1a\\n'
+    """
+    import io
+
+    from PIL import Image
+
+    if not isinstance(image, Image.Image):
+        image = Image.fromarray(np.ascontiguousarray(image, dtype=np.uint8))
+    buf = io.BytesIO()
+    image.save(buf, format="PNG", **(options or PNG_RENDERED))
+    return buf.getvalue()
 
 
 def write_png(image, path: str | Path, **options) -> Path:
@@ -868,6 +954,7 @@ def render_animation(frames: Sequence[Mesh], path: str | Path, *, view: str = "p
     """
     import imageio.v2 as imageio
 
+    keep = scene is not None and scene.in_memory  # the files go to the scene, not to disk
     bounds = mesh_bounds(*frames)
     images = []
     with scene_for(scene, size) as sc:
@@ -879,10 +966,15 @@ def render_animation(frames: Sequence[Mesh], path: str | Path, *, view: str = "p
             img = sc.snapshot()
             images.append(img)
             if frame_dir is not None:
-                Path(frame_dir).mkdir(parents=True, exist_ok=True)
+                if not keep:
+                    Path(frame_dir).mkdir(parents=True, exist_ok=True)
                 sc.write(img, Path(frame_dir) / f"frame_{i:03d}.png")
-    path = Path(path)
-    imageio.mimsave(path, images + images[-2:0:-1], duration=1.0 / fps, loop=0)
+        path = Path(path)
+        gif = imageio.mimsave("<bytes>", images + images[-2:0:-1], format="GIF", duration=1.0 / fps, loop=0)
+        if keep:
+            sc.put(path, gif)
+    if not keep:
+        path.write_bytes(gif)
     return path
 
 
@@ -922,7 +1014,8 @@ def render_result_views(skin_pre: Mesh, skin_post: Mesh, displacement: np.ndarra
         Pictures by name, e.g. ``pre_front``, ``superimposed_profile``.
     """
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    if scene is None or not scene.in_memory:
+        out.mkdir(parents=True, exist_ok=True)
     box = mesh_bounds(skin_pre, skin_post) if bounds is None else np.asarray(bounds, dtype=np.float64)
     mag = _magnitude(displacement)
     moved = Mesh(skin_pre.vertices, skin_pre.faces[(mag[skin_pre.faces] > moved_mm).any(axis=1)])

@@ -28,7 +28,10 @@ import contextlib
 import gc
 import html
 import json
+import os
+import pickle
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -40,7 +43,7 @@ from .profile import draw_profile, side_by_side
 from .engine import ENGINE_LABELS
 from .render import Scene, render_animation, render_bone, render_result_views
 from .simulate import Result, animate
-from .geometry import vertex_labels
+from .geometry import Mesh, vertex_labels
 from .surface import save_mesh
 
 MESH_FORMATS = (".stl", ".ply", ".obj", ".vtp")
@@ -186,34 +189,297 @@ def _write_meshes(result: Result, folder: Path, mag: np.ndarray) -> None:
         save_mesh(result.bone_post, folder / f"bone_post{ext}", point_data=data)
 
 
-def _write_pictures(result: Result, folder: Path, scene: Scene, mag: np.ndarray, top: float,
-                    landmarks: list[dict]) -> dict[str, Path]:
-    """The picture set of a prediction, drawn in ``scene`` (written when it is flushed)."""
+@dataclass(eq=False)
+class PictureSet:
+    """What the pictures of a prediction are drawn from (plain data: it is sent to the
+    process that draws them, :class:`PictureWorker`).
+
+    ``folder`` is the output folder being written; the pictures go to ``folder/pictures``,
+    an animation to ``folder/animation.gif`` and ``folder/frames``.
+    """
+
+    folder: Path
+    size: tuple[int, int]
+    stills: bool  #: the picture set (else only the animation)
+    skin_pre: Mesh
+    skin_post: Mesh
+    magnitude: np.ndarray  #: (n,) skin displacement magnitude (mm)
+    top: float  #: top of the displacement colour range (mm)
+    box: np.ndarray  #: (6,) the box every picture frames (mm)
+    bone_pre: Mesh
+    bone_post: Mesh
+    bone_post_segment: np.ndarray
+    moved_faces: np.ndarray  #: (F0,) bool over ``bone_pre``'s faces: the bone that moves
+    segment_names: tuple[str, ...]
+    title: str
+    frame: object = None  #: the model's head frame (cephalometry), for the profile tracing
+    landmarks: dict | None = None
+    frames: list[Mesh] | None = None  #: animation frames (skin meshes), if any
+
+
+def picture_set(result: Result, folder: Path, *, stills: bool = True, size: tuple[int, int] = (800, 800),
+                top: float = 1.0, landmarks: list[dict] | None = None, frames: list[Mesh] | None = None) -> PictureSet:
+    """The :class:`PictureSet` of a prediction.
+
+    Parameters
+    ----------
+    result : Result
+        A prediction.
+    folder : Path
+        The output folder.
+    stills : bool
+        Draw the picture set (else only the animation, if ``frames``).
+    size : tuple of int
+        Picture size in pixels.
+    top : float
+        Top of the displacement colour range (mm).
+    landmarks : list of dict, optional
+        :func:`landmark_table` rows (for the profile tracing).
+    frames : list of Mesh, optional
+        Animation frames.
+
+    Returns
+    -------
+    PictureSet
+    """
     face = result.model.nodes[result.model.skin_nodes]
-    box = np.concatenate([face.min(axis=0) - 8.0, face.max(axis=0) + 8.0])
-    size = scene.size
-    pics = render_result_views(result.skin_pre, result.skin_post, mag, folder, size=size, bounds=box, clim=(0.0, top),
-                               scene=scene)
     bc = result.setup
-    moved = np.isin(bc.face_segment, [i for i, n in enumerate(bc.segment_names) if n in bc.transforms])
-    pics["bone_profile"] = render_bone(result.model.bone, result.bone_post, result.bone_post_segment,
-                                       folder / "bone_profile.png", size=size, moved_faces=moved,
-                                       segment_names=bc.segment_names, scene=scene)
-    # composed from the rendered pixels (no file read back)
-    for view in ("profile", "front"):
-        pics[f"pre_post_{view}"] = side_by_side(
-            [scene.picture(pics[f"pre_{view}"]), scene.picture(pics[f"post_{view}"])], ["pre-operative", "predicted"],
-            folder / f"pre_post_{view}.png", title=result.plan.name, save=scene.write)
     ceph = getattr(result.model, "cephalometry", None)
+    lms = None
     if ceph is not None:
-        lms = {r["name"]: {k: np.asarray(v) if k in ("before", "after") else v for k, v in r.items()} for r in landmarks}
-        pics["profile_overlay"] = draw_profile(ceph.frame, result.skin_pre, result.skin_post, result.model.bone,
-                                               result.bone_post, folder / "profile_overlay.png", landmarks=lms,
-                                               title=result.plan.name, save=scene.write)
+        lms = {r["name"]: {k: np.asarray(v) if k in ("before", "after") else v for k, v in r.items()}
+               for r in (landmarks or [])}
+    return PictureSet(
+        folder=Path(folder), size=(int(size[0]), int(size[1])), stills=bool(stills), skin_pre=result.skin_pre,
+        skin_post=result.skin_post, magnitude=np.linalg.norm(result.displacement, axis=1), top=float(top),
+        box=np.concatenate([face.min(axis=0) - 8.0, face.max(axis=0) + 8.0]), bone_pre=result.model.bone,
+        bone_post=result.bone_post, bone_post_segment=result.bone_post_segment,
+        moved_faces=np.isin(bc.face_segment, [i for i, n in enumerate(bc.segment_names) if n in bc.transforms]),
+        segment_names=tuple(bc.segment_names), title=result.plan.name, frame=None if ceph is None else ceph.frame,
+        landmarks=lms, frames=frames)
+
+
+def draw_pictures(ps: PictureSet, scene: Scene) -> dict[str, Path]:
+    """Draw a picture set (and its animation) in ``scene``; the files are complete when it
+    is flushed.
+
+    Parameters
+    ----------
+    ps : PictureSet
+        What to draw.
+    scene : Scene
+        The window (its files are kept in memory with ``in_memory``).
+
+    Returns
+    -------
+    dict of str to Path
+        File by picture name (``pre_front`` ..., ``animation``).
+    """
+    pics: dict[str, Path] = {}
+    folder = ps.folder / "pictures"
+    scene.resize(ps.size)
+    if ps.stills:
+        pics.update(render_result_views(ps.skin_pre, ps.skin_post, ps.magnitude, folder, size=ps.size, bounds=ps.box,
+                                        clim=(0.0, ps.top), scene=scene))
+        pics["bone_profile"] = render_bone(ps.bone_pre, ps.bone_post, ps.bone_post_segment, folder / "bone_profile.png",
+                                           size=ps.size, moved_faces=ps.moved_faces, segment_names=ps.segment_names,
+                                           scene=scene)
+        # composed from the rendered pixels (no file read back)
+        for view in ("profile", "front"):
+            pics[f"pre_post_{view}"] = side_by_side(
+                [scene.picture(pics[f"pre_{view}"]), scene.picture(pics[f"post_{view}"])], ["pre-operative", "predicted"],
+                folder / f"pre_post_{view}.png", title=ps.title, save=scene.write)
+        if ps.frame is not None:
+            pics["profile_overlay"] = draw_profile(ps.frame, ps.skin_pre, ps.skin_post, ps.bone_pre, ps.bone_post,
+                                                   folder / "profile_overlay.png", landmarks=ps.landmarks or {},
+                                                   title=ps.title, save=scene.write)
+    if ps.frames:
+        pics["animation"] = render_animation(ps.frames, ps.folder / "animation.gif", frame_dir=ps.folder / "frames",
+                                             scene=scene)
     return pics
 
 
-def write_result(result: Result, out_dir: str | Path, *, pictures: bool = True, animation: bool | None = None,
+#: Seconds :class:`PictureWorker` waits for its child's pictures before drawing them itself.
+PICTURE_TIMEOUT_S = 120.0
+#: The most bytes of a :class:`PictureSet` a worker started ahead takes (shared memory,
+#: reserved but not used until written); a larger one is drawn in the caller.
+PICTURE_INBOX_BYTES = 256 << 20
+
+
+class _Inbox:
+    """A :class:`PictureSet` handed to a forked child that was started before it existed:
+    the pickled value goes into shared memory mapped before the fork, its length through a
+    pipe (8 bytes, so the sender never waits for the child). In the caller the value is
+    kept as it is (a child that failed is redone there)."""
+
+    def __init__(self, value: PictureSet | None = None) -> None:
+        import mmap
+
+        self.value = value
+        self._map = None if value is not None else mmap.mmap(-1, PICTURE_INBOX_BYTES)
+        self._r, self._w = (None, None) if value is not None else os.pipe()
+
+    def forked(self) -> None:
+        """In the caller, after the fork: the child holds the read end."""
+        if self._r is not None:
+            os.close(self._r)
+            self._r = None
+
+    def send(self, value: PictureSet) -> bool:
+        """Hand the value over (the caller keeps it too); False when it is too large."""
+        self.value = value
+        if self._w is None:
+            return True
+        data = pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
+        ok = len(data) <= len(self._map)
+        try:
+            if ok:
+                self._map[:len(data)] = data
+                os.write(self._w, len(data).to_bytes(8, "little"))
+        except OSError:  # the child is gone: the caller draws
+            pass
+        finally:
+            os.close(self._w)
+            self._w = None
+        return ok
+
+    def receive(self) -> PictureSet:
+        """The value: the caller's own, or (in the child) the one sent, waiting for it."""
+        if self.value is not None:
+            return self.value
+        if self._w is not None:  # the child's copy of the write end: EOF when the caller goes
+            os.close(self._w)
+            self._w = None
+        head = b""
+        while len(head) < 8:
+            chunk = os.read(self._r, 8 - len(head))
+            if not chunk:
+                raise EOFError("the pictures were never sent")
+            head += chunk
+        n = int.from_bytes(head, "little")
+        return pickle.loads(self._map[:n])
+
+    def close(self) -> None:
+        for name in ("_r", "_w"):
+            fd = getattr(self, name)
+            if fd is not None:
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+                setattr(self, name, None)
+        if self._map is not None:
+            self._map.close()
+            self._map = None
+
+
+def _draw_files(inbox: _Inbox, size: tuple[int, int]) -> tuple[dict[str, Path], dict[Path, bytes]]:
+    """The picture set's names and files, drawn in an in-memory scene (in a child, after
+    preparing the scene while the picture set is computed)."""
+    with Scene(size, in_memory=True) as scene:
+        if inbox.value is None:
+            scene.prepare()
+        ps = inbox.receive()
+        names = draw_pictures(ps, scene)
+        scene.flush()
+        return names, dict(scene.files)
+
+
+class PictureWorker:
+    """Draws a prediction's pictures in a forked child process (:mod:`craniosim.forked`)
+    while the caller writes the meshes; started ahead (:func:`start_pictures`, before the
+    model is loaded) the child also imports the rendering libraries, opens its window and
+    prepares its shaders (:meth:`craniosim.render.Scene.prepare`) while the caller solves.
+
+    The child writes nothing: it sends the encoded files back and the caller writes them
+    into its output folder (the output rule holds as before). A child that fails, crashes
+    or does not answer within :data:`PICTURE_TIMEOUT_S` is redone in the caller, so an
+    error is raised there, as without the child; where forking is off
+    (:func:`craniosim.forked.fork_enabled`) everything is drawn in the caller. Use it as a
+    context manager (the child is stopped on the way out if its pictures were not taken).
+
+    Parameters
+    ----------
+    size : tuple of int
+        Picture size in pixels.
+    value : PictureSet, optional
+        The picture set, when it is known already (then nothing is prepared ahead).
+    """
+
+    def __init__(self, size: tuple[int, int] = (800, 800), value: PictureSet | None = None) -> None:
+        from . import forked
+
+        self.size = (int(size[0]), int(size[1]))
+        self._inbox = _Inbox(value) if forked.fork_enabled() else None
+        self._job = None
+        if self._inbox is not None:
+            self._job = forked.start(_draw_files, self._inbox, self.size, timeout_s=PICTURE_TIMEOUT_S)
+            if self._job.forked:
+                self._inbox.forked()
+            else:  # no fork after all
+                self._inbox.close()
+                self._inbox, self._job = None, None
+        self._value = value
+
+    @property
+    def forked(self) -> bool:
+        """Whether a child draws the pictures."""
+        return self._job is not None
+
+    def __enter__(self) -> "PictureWorker":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.cancel()
+
+    def send(self, ps: PictureSet) -> None:
+        """Hand the picture set over (the child starts drawing)."""
+        self._value = ps
+        if self._inbox is not None and not self._inbox.send(ps):
+            self.cancel()  # too large for the inbox: drawn in the caller
+
+    def files(self) -> tuple[dict[str, Path], dict[Path, bytes]]:
+        """The pictures' names and files (path -> bytes): the child's, else drawn here.
+
+        Returns
+        -------
+        tuple of dict
+        """
+        if self._value is None:
+            raise ValueError("PictureWorker.files() before send()")
+        if self._job is not None:
+            try:
+                return self._job.result()
+            finally:
+                self.cancel()
+        return _draw_files(_Inbox(self._value), self.size)
+
+    def cancel(self) -> None:
+        """Stop the child (if any) and release the inbox."""
+        job, self._job = self._job, None
+        if job is not None:
+            job.cancel()
+        if self._inbox is not None:
+            self._inbox.close()
+            self._inbox = None
+
+
+def start_pictures(size: tuple[int, int] = (800, 800)) -> PictureWorker:
+    """A :class:`PictureWorker` started ahead: call it before loading the model and pass
+    it to :func:`write_result` (``pictures=worker``).
+
+    Parameters
+    ----------
+    size : tuple of int
+        Picture size in pixels.
+
+    Returns
+    -------
+    PictureWorker
+    """
+    return PictureWorker(size)
+
+
+def write_result(result: Result, out_dir: str | Path, *, pictures: "bool | PictureWorker" = True,
+                 animation: bool | None = None,
                  n_frames: int = 10, size: tuple[int, int] = (800, 800), extra_summary: dict | None = None,
                  colour_range_mm: float | None = None, validation=None, input_name: str | None = None) -> dict:
     """Write every output of ``result`` into ``out_dir`` (atomically) and return the summary.
@@ -227,8 +493,9 @@ def write_result(result: Result, out_dir: str | Path, *, pictures: bool = True, 
         A prediction from :func:`craniosim.simulate.simulate`.
     out_dir : str or Path
         Output folder (replaced file by file only when everything was written).
-    pictures : bool
-        Render the pictures.
+    pictures : bool or PictureWorker
+        Render the pictures; a worker from :func:`start_pictures` draws them (else one
+        is started here: the pictures are drawn in a child while the meshes are written).
     animation : bool, optional
         Render an animation (default: only for plans with a rotation).
     n_frames : int
@@ -275,31 +542,51 @@ def write_result(result: Result, out_dir: str | Path, *, pictures: bool = True, 
     if extra_summary:
         summary.update(jsonable(extra_summary))
     t0 = time.perf_counter()
-    with _collector_off_old_objects(), atomic_dir(out_dir) as tmp:
-        mag = np.linalg.norm(result.displacement, axis=1)
+    worker = pictures if isinstance(pictures, PictureWorker) else None
+    pictures = bool(pictures)
+    with contextlib.ExitStack() as stack:
+        if worker is not None:
+            stack.enter_context(worker)
+        stack.enter_context(_collector_off_old_objects())
+        tmp = stack.enter_context(atomic_dir(out_dir))
         files: dict[str, str] = {}
         if animation is None:
             animation = _has_rotation(result)
-        with contextlib.ExitStack() as stack:
-            # one off-screen window draws every picture and the animation; its PNGs are
-            # encoded in a background thread while the next picture renders and, last,
-            # while the meshes are written
-            scene = stack.enter_context(Scene(size)) if pictures or animation else None
-            if pictures:
-                pics = _write_pictures(result, tmp / "pictures", scene, mag, top, landmarks)
-                files.update({k: str(v.relative_to(tmp)) for k, v in pics.items()})
+        if pictures or animation:
+            # the pictures are drawn in a child process (started ahead, or now) while the
+            # meshes are written here; the child sends the files, written here
+            frames = None
             if animation:
                 frames = [result.skin_pre] + animate(result.model, result.plan, n_frames, force=True, engine=result.engine,
                                                     outer=result.setup.outer)
-                render_animation(frames, tmp / "animation.gif", frame_dir=tmp / "frames", scene=scene)
-                files["animation"] = "animation.gif"
-            _write_meshes(result, tmp, mag)
+            ps = picture_set(result, tmp, stills=pictures, size=size, top=top, landmarks=landmarks, frames=frames)
+            if worker is None or worker.size != ps.size:
+                if worker is not None:
+                    worker.cancel()
+                worker = stack.enter_context(PictureWorker(size, ps))
+            worker.send(ps)
+        _write_meshes(result, tmp, np.linalg.norm(result.displacement, axis=1))
+        if pictures or animation:
+            names, data = worker.files()
+            _put_files(tmp, data)
+            files.update({k: str(v.relative_to(tmp)) for k, v in names.items()})
         summary["timing_s"]["write_outputs"] = time.perf_counter() - t0
         summary["files"] = files
         (tmp / "plan.json").write_text(json.dumps(summary["plan"], indent=2))
         (tmp / "summary.json").write_text(json.dumps(summary, indent=2))
         (tmp / "report.html").write_text(report_html(summary, tmp))
     return summary
+
+
+def _put_files(folder: Path, data: dict[Path, bytes]) -> None:
+    """Write files sent by a picture worker (each must lie inside ``folder``)."""
+    root = folder.resolve()
+    for path, content in data.items():
+        path = Path(path)
+        if root not in path.resolve().parents:
+            raise ValueError(f"a picture outside the output folder: {path}")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(content)
 
 
 def _img(path: Path, alt: str, width: int = 380) -> str:
