@@ -147,3 +147,23 @@ def test_in_memory_scene_keeps_the_bytes_a_window_writes(skin, tmp_path):
     assert len(written) == 8 + 1 + 2 and sorted(kept) == sorted(written)
     assert all(kept[k] == written[k] for k in written)
     assert sorted(mem) == sorted(disk)
+
+
+def test_png_encoding_is_lossless(skin, tmp_path):
+    """The pictures' PNG encoder gives back the very pixels (a rendered picture, random
+    noise, a single row) with either option set, read by Pillow."""
+    import io
+
+    from PIL import Image
+
+    from craniosim.render import PNG_DRAWING, PNG_RENDERED, encode_png, write_png
+
+    rendered = _read(render_mesh(skin, tmp_path / "s.png", size=SIZE)).astype(np.uint8)
+    noise = np.random.default_rng(1).integers(0, 256, (37, 53, 3), dtype=np.uint8)
+    for pixels in (rendered, noise, noise[:1]):
+        for options in (PNG_RENDERED, PNG_DRAWING):
+            back = np.asarray(Image.open(io.BytesIO(encode_png(pixels, **options))).convert("RGB"))
+            assert np.array_equal(back, pixels)
+    assert np.array_equal(_read(write_png(Image.fromarray(noise), tmp_path / "n.png")), noise)
+    with pytest.raises(ValueError, match="RGB"):
+        encode_png(np.zeros((4, 4), np.uint8))

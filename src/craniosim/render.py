@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import contextlib
 import os
+import struct
+import zlib
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
@@ -487,7 +489,7 @@ class Scene:
         return self._pictures[Path(path)]
 
     def write(self, image, path: str | Path, **options) -> Path:
-        """Write a picture as PNG in a background thread (:func:`encode_png`; zlib and Pillow
+        """Write a picture as PNG in a background thread (:func:`encode_png`; numpy and zlib
         run without the GIL, while the next picture renders or draws).
 
         Parameters
@@ -584,23 +586,31 @@ class Scene:
                 self.window = None
 
 
-#: Pillow's PNG options for rendered pictures: zlib's run-length strategy (Z_RLE). On the
-#: shaded 800 x 800 renders it writes files 4 % smaller than zlib level 4 in two thirds of
-#: its time (22 vs 33 ms); on the side-by-side pictures a third of level 6's time, 25 % larger.
-PNG_RENDERED = {"compress_type": 3}
-#: For line drawings (the profile tracing): zlib level 4 (within 3 % of level 6's size).
-PNG_DRAWING = {"compress_level": 4}
+#: PNG options for rendered pictures: every row filtered with PNG's "Up" filter (the
+#: difference to the row above; smooth shading leaves long runs) and deflated with zlib's
+#: run-length strategy at level 1. On the vhf picture set (twelve files) it takes 0.18 s of
+#: CPU against 0.44 s for Pillow's encoder (adaptive filters, Z_RLE), for files 14 % larger.
+PNG_RENDERED = {"level": 1, "strategy": zlib.Z_RLE}
+#: For line drawings (the profile tracing): zlib's default strategy at level 4.
+PNG_DRAWING = {"level": 4, "strategy": zlib.Z_DEFAULT_STRATEGY}
 
 
-def encode_png(image, **options) -> bytes:
-    """An RGB picture as the bytes of a PNG file (the same bytes :func:`write_png` writes).
+def _chunk(kind: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+
+def encode_png(image, *, level: int = 1, strategy: int = zlib.Z_RLE) -> bytes:
+    """An RGB picture as the bytes of a PNG file (8-bit RGB, the "Up" filter on every row,
+    zlib; lossless: it decodes to the very pixels given).
 
     Parameters
     ----------
     image : numpy.ndarray or PIL.Image.Image
-        (height, width, 3) uint8, or an image.
-    **options
-        Pillow's PNG options (default :data:`PNG_RENDERED`).
+        (height, width, 3) uint8, or an image (converted to RGB).
+    level : int
+        zlib's compression level (0-9).
+    strategy : int
+        zlib's strategy (``zlib.Z_RLE``, ``zlib.Z_DEFAULT_STRATEGY``, ...).
 
     Returns
     -------
@@ -608,22 +618,31 @@ def encode_png(image, **options) -> bytes:
 
     Examples
     --------
-    >>> encode_png(np.zeros((2, 2, 3), np.uint8))[:8]
-    b'\\x89PNG\\r\\n\\x1a\\n'
+    >>> import io
+    >>> from PIL import Image
+    >>> pixels = np.arange(24, dtype=np.uint8).reshape(2, 4, 3)
+    >>> data = encode_png(pixels)
+    >>> data[:8], np.array_equal(np.asarray(Image.open(io.BytesIO(data))), pixels)
+    (b'\x89PNG\r\n\x1a\n', True)
     """
-    import io
-
-    from PIL import Image
-
-    if not isinstance(image, Image.Image):
-        image = Image.fromarray(np.ascontiguousarray(image, dtype=np.uint8))
-    buf = io.BytesIO()
-    image.save(buf, format="PNG", **(options or PNG_RENDERED))
-    return buf.getvalue()
+    if not isinstance(image, np.ndarray):
+        image = image if image.mode == "RGB" else image.convert("RGB")
+    a = np.ascontiguousarray(np.asarray(image), dtype=np.uint8)
+    if a.ndim != 3 or a.shape[2] != 3:
+        raise ValueError(f"encode_png takes (height, width, 3) RGB pixels, got shape {a.shape}")
+    h, w, _ = a.shape
+    rows = np.empty((h, 3 * w + 1), dtype=np.uint8)
+    rows[:, 0] = 2  # "Up": each byte less the byte above it (above the first row: zero)
+    rows[0, 1:] = a[0].reshape(-1)
+    np.subtract(a[1:], a[:-1], out=rows[1:, 1:].reshape(h - 1, w, 3))
+    deflate = zlib.compressobj(int(level), zlib.DEFLATED, 15, 9, int(strategy))
+    data = deflate.compress(rows) + deflate.flush()
+    return (b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
+            + _chunk(b"IDAT", data) + _chunk(b"IEND", b""))
 
 
 def write_png(image, path: str | Path, **options) -> Path:
-    """Write an RGB picture as PNG.
+    """Write an RGB picture as PNG (:func:`encode_png`).
 
     Parameters
     ----------
@@ -632,7 +651,7 @@ def write_png(image, path: str | Path, **options) -> Path:
     path : str or Path
         The file.
     **options
-        Pillow's PNG options (default :data:`PNG_RENDERED`; :data:`PNG_DRAWING` for drawings).
+        :func:`encode_png`'s options (default :data:`PNG_RENDERED`; :data:`PNG_DRAWING` for drawings).
 
     Returns
     -------
@@ -647,12 +666,8 @@ def write_png(image, path: str | Path, **options) -> Path:
     >>> Image.open(p).size, np.asarray(Image.open(p))[0, 0].tolist()
     ((6, 4), [200, 200, 200])
     """
-    from PIL import Image
-
     path = Path(path)
-    if not isinstance(image, Image.Image):
-        image = Image.fromarray(np.ascontiguousarray(image, dtype=np.uint8))
-    image.save(path, format="PNG", **(options or PNG_RENDERED))
+    path.write_bytes(encode_png(image, **(options or PNG_RENDERED)))
     return path
 
 

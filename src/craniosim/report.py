@@ -431,7 +431,13 @@ class PictureWorker:
         self.cancel()
 
     def send(self, ps: PictureSet) -> None:
-        """Hand the picture set over (the child starts drawing)."""
+        """Hand the picture set over (the child starts drawing).
+
+        Parameters
+        ----------
+        ps : PictureSet
+            What to draw (:func:`picture_set`).
+        """
         self._value = ps
         if self._inbox is not None and not self._inbox.send(ps):
             self.cancel()  # too large for the inbox: drawn in the caller
