@@ -374,6 +374,8 @@ class _Inbox:
 def _draw_files(inbox: _Inbox, size: tuple[int, int]) -> tuple[dict[str, Path], dict[Path, bytes]]:
     """The picture set's names and files, drawn in an in-memory scene (in a child, after
     preparing the scene while the picture set is computed)."""
+    if inbox.value is None:  # in a child started ahead: a short life, no cycles worth collecting, and a
+        gc.disable()  # collection would touch (and so copy) every object inherited from the caller
     with Scene(size, in_memory=True) as scene:
         if inbox.value is None:
             scene.prepare()
