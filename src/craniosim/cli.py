@@ -473,8 +473,8 @@ def _add_simulate(sub) -> None:
 
 
 def _pictures_ahead(args: argparse.Namespace):
-    """A picture worker started now, before the model loads (its child prepares the
-    renderer meanwhile; craniosim.report.PictureWorker), or nothing with --no-pictures."""
+    """A picture worker started now, before the solve (its child prepares the renderer
+    meanwhile; craniosim.report.PictureWorker), or nothing with --no-pictures."""
     import contextlib
 
     if getattr(args, "no_pictures", False):
@@ -534,10 +534,9 @@ def _run_simulate(args: argparse.Namespace) -> int:
     plan = _plan(args)
     _check_plan(args, plan)
     prog("loading the model")
-    with _pictures_ahead(args) as pictures:
-        model = _load_model_arg(args)
-        with _out_dir(args) as tmp:
-            _simulate_and_write(model, plan, tmp, args, prog, pictures=pictures)
+    model = _load_model_arg(args)  # a missing or broken model is refused before anything starts
+    with _pictures_ahead(args) as pictures, _out_dir(args) as tmp:
+        _simulate_and_write(model, plan, tmp, args, prog, pictures=pictures)
     return 0
 
 

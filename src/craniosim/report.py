@@ -388,7 +388,7 @@ def _draw_files(inbox: _Inbox, size: tuple[int, int]) -> tuple[dict[str, Path], 
 class PictureWorker:
     """Draws a prediction's pictures in a forked child process (:mod:`craniosim.forked`)
     while the caller writes the meshes; started ahead (:func:`start_pictures`, before the
-    model is loaded) the child also imports the rendering libraries, opens its window and
+    solve) the child also imports the rendering libraries, opens its window and
     prepares its shaders (:meth:`craniosim.render.Scene.prepare`) while the caller solves.
 
     The child writes nothing: it sends the encoded files back and the caller writes them
@@ -471,8 +471,8 @@ class PictureWorker:
 
 
 def start_pictures(size: tuple[int, int] = (800, 800)) -> PictureWorker:
-    """A :class:`PictureWorker` started ahead: call it before loading the model and pass
-    it to :func:`write_result` (``pictures=worker``).
+    """A :class:`PictureWorker` started ahead: call it before the solve (once the inputs
+    are checked) and pass it to :func:`write_result` (``pictures=worker``).
 
     Parameters
     ----------

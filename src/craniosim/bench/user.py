@@ -319,7 +319,7 @@ def format_user(res: dict) -> str:
 def pictures_s(res: dict) -> float:
     """The pictures' own time in a ``simulate``: the median ``write_outputs`` time with
     pictures less the median without (s). The pictures are drawn in a child process
-    (:class:`craniosim.report.PictureWorker`) started before the model loads, so this is
+    (:class:`craniosim.report.PictureWorker`) started before the solve, so this is
     what the user waits for them: the child's set-up (imports, window, shaders) runs while
     the model loads and solves, its drawing while the meshes are written.
 
