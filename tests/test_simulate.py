@@ -371,7 +371,7 @@ def write(name, **kw):
 
 os.environ["CRANIOSIM_FORK"] = "0"
 ref = write("in_caller")
-del os.environ["CRANIOSIM_FORK"]
+os.environ["CRANIOSIM_FORK"] = "1"
 out["n_files"] = len(ref)
 with rep.start_pictures(size) as worker:  # started ahead: prepares while the caller solves
     out["ahead_forked"] = worker.forked
@@ -429,13 +429,36 @@ print(json.dumps(out))
 '''
 
 
+def test_a_spare_core_is_what_the_setting_or_the_load_says(monkeypatch):
+    import os
+
+    from craniosim import report
+
+    monkeypatch.setenv("CRANIOSIM_FORK", "0")
+    assert report.spare_core() is False
+    monkeypatch.setenv("CRANIOSIM_FORK", "1")
+    assert report.spare_core() is True
+    monkeypatch.delenv("CRANIOSIM_FORK")
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})
+    monkeypatch.setattr(os, "getloadavg", lambda: (1.2, 0.0, 0.0))
+    assert report.spare_core() is True
+    monkeypatch.setattr(os, "getloadavg", lambda: (1.6, 0.0, 0.0))
+    assert report.spare_core() is False
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0})
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.0, 0.0, 0.0))
+    assert report.spare_core() is False
+
+
 def test_pictures_drawn_in_a_child_are_the_callers_and_failures_fall_back(model_dir, tmp_path):
     """Pictures drawn by a forked child (started ahead or by write_result) are byte for byte
     the pictures drawn in the caller; a child that crashes, or hangs past the timeout, is
     redone in the caller; a drawing error fails write_result with its one-line message,
     nothing written; no child is left behind."""
+    import os
+
+    env = dict(os.environ, CRANIOSIM_FORK="1")  # fork whatever the machine's load (spare_core)
     code = subprocess.run([sys.executable, "-c", _WORKER_SCRIPT, str(model_dir), str(tmp_path / "out")],
-                          capture_output=True, text=True, timeout=600)
+                          capture_output=True, text=True, timeout=600, env=env)
     assert code.returncode == 0, code.stderr
     got = json.loads(code.stdout.strip().splitlines()[-1])
     assert got["n_files"] >= 12  # the picture set, the animation and its frames

@@ -371,6 +371,35 @@ class _Inbox:
             self._map = None
 
 
+def spare_core() -> bool:
+    """Whether this machine has a core to spare for a picture child: at least two cores
+    for this process and a 1-minute load average below the cores less one half
+    (``CRANIOSIM_FORK=1`` in the environment: always; ``0``: never, see
+    :func:`craniosim.forked.fork_enabled`).
+
+    On a 2-core machine loaded 4 to 8 (other programs), a child drawing while the caller
+    solves slowed the solve (0.56 to 1.08 s, medians of 7) and the whole command; on a
+    machine with a free core the child's work is off the caller's path.
+
+    Returns
+    -------
+    bool
+
+    Examples
+    --------
+    >>> isinstance(spare_core(), bool)
+    True
+    """
+    setting = os.environ.get("CRANIOSIM_FORK")
+    if setting in ("0", "1"):
+        return setting == "1"
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cores = os.cpu_count() or 1
+    return cores >= 2 and os.getloadavg()[0] < cores - 0.5
+
+
 def _draw_files(inbox: _Inbox, size: tuple[int, int]) -> tuple[dict[str, Path], dict[Path, bytes]]:
     """The picture set's names and files, drawn in an in-memory scene (in a child, after
     preparing the scene while the picture set is computed)."""
@@ -395,8 +424,10 @@ class PictureWorker:
     into its output folder (the output rule holds as before). A child that fails, crashes
     or does not answer within :data:`PICTURE_TIMEOUT_S` is redone in the caller, so an
     error is raised there, as without the child; where forking is off
-    (:func:`craniosim.forked.fork_enabled`) everything is drawn in the caller. Use it as a
-    context manager (the child is stopped on the way out if its pictures were not taken).
+    (:func:`craniosim.forked.fork_enabled`), or no core is spare (:func:`spare_core`: on a
+    busy machine a child only takes turns from the caller, and costs more than it saves),
+    everything is drawn in the caller. Use it as a context manager (the child is stopped
+    on the way out if its pictures were not taken).
 
     Parameters
     ----------
@@ -410,7 +441,7 @@ class PictureWorker:
         from . import forked
 
         self.size = (int(size[0]), int(size[1]))
-        self._inbox = _Inbox(value) if forked.fork_enabled() else None
+        self._inbox = _Inbox(value) if forked.fork_enabled() and spare_core() else None
         self._job = None
         if self._inbox is not None:
             self._job = forked.start(_draw_files, self._inbox, self.size, timeout_s=PICTURE_TIMEOUT_S)
