@@ -623,7 +623,7 @@ def encode_png(image, *, level: int = 1, strategy: int = zlib.Z_RLE) -> bytes:
     >>> pixels = np.arange(24, dtype=np.uint8).reshape(2, 4, 3)
     >>> data = encode_png(pixels)
     >>> data[:8], np.array_equal(np.asarray(Image.open(io.BytesIO(data))), pixels)
-    (b'\x89PNG\r\n\x1a\n', True)
+    (b'\\x89PNG\\r\\n\\x1a\\n', True)
     """
     if not isinstance(image, np.ndarray):
         image = image if image.mode == "RGB" else image.convert("RGB")

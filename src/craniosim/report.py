@@ -441,7 +441,12 @@ class PictureWorker:
         from . import forked
 
         self.size = (int(size[0]), int(size[1]))
-        self._inbox = _Inbox(value) if forked.fork_enabled() and spare_core() else None
+        self._inbox = None
+        if forked.fork_enabled() and spare_core():
+            try:
+                self._inbox = _Inbox(value)
+            except OSError:  # no shared memory or pipe to be had: drawn in the caller
+                self._inbox = None
         self._job = None
         if self._inbox is not None:
             self._job = forked.start(_draw_files, self._inbox, self.size, timeout_s=PICTURE_TIMEOUT_S)
