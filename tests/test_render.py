@@ -124,3 +124,46 @@ def test_pictures_load_vtk_rendering_only(tmp_path):
     assert out.returncode == 0, out.stderr
     assert json.loads(out.stdout.strip().splitlines()[-1]) == []
     assert len(list(tmp_path.glob("*.png"))) == 8
+
+
+def test_in_memory_scene_keeps_the_bytes_a_window_writes(skin, tmp_path):
+    """A scene with ``in_memory`` writes nothing and keeps the very bytes a scene writes to
+    disk, pictures and animation; a scene prepared ahead (:meth:`Scene.prepare`) draws the
+    same pictures as one that was not."""
+    post, disp = _bulge(skin)
+    frames = [skin, post]
+    with Scene(SIZE) as sc:
+        disk = render_result_views(skin, post, disp, tmp_path / "disk", size=SIZE, scene=sc)
+        render_animation(frames, tmp_path / "disk" / "a.gif", size=SIZE, frame_dir=tmp_path / "disk" / "frames", scene=sc)
+    with Scene(SIZE, in_memory=True) as sc:
+        sc.prepare()
+        mem = render_result_views(skin, post, disp, tmp_path / "mem", size=SIZE, scene=sc)
+        render_animation(frames, tmp_path / "mem" / "a.gif", size=SIZE, frame_dir=tmp_path / "mem" / "frames", scene=sc)
+        sc.flush()
+        kept = {p.relative_to(tmp_path / "mem").as_posix(): data for p, data in sc.files.items()}
+    assert not (tmp_path / "mem").exists()
+    written = {p.relative_to(tmp_path / "disk").as_posix(): p.read_bytes() for p in (tmp_path / "disk").rglob("*")
+               if p.is_file()}
+    assert len(written) == 8 + 1 + 2 and sorted(kept) == sorted(written)
+    assert all(kept[k] == written[k] for k in written)
+    assert sorted(mem) == sorted(disk)
+
+
+def test_png_encoding_is_lossless(skin, tmp_path):
+    """The pictures' PNG encoder gives back the very pixels (a rendered picture, random
+    noise, a single row) with either option set, read by Pillow."""
+    import io
+
+    from PIL import Image
+
+    from craniosim.render import PNG_DRAWING, PNG_RENDERED, encode_png, write_png
+
+    rendered = _read(render_mesh(skin, tmp_path / "s.png", size=SIZE)).astype(np.uint8)
+    noise = np.random.default_rng(1).integers(0, 256, (37, 53, 3), dtype=np.uint8)
+    for pixels in (rendered, noise, noise[:1]):
+        for options in (PNG_RENDERED, PNG_DRAWING):
+            back = np.asarray(Image.open(io.BytesIO(encode_png(pixels, **options))).convert("RGB"))
+            assert np.array_equal(back, pixels)
+    assert np.array_equal(_read(write_png(Image.fromarray(noise), tmp_path / "n.png")), noise)
+    with pytest.raises(ValueError, match="RGB"):
+        encode_png(np.zeros((4, 4), np.uint8))
