@@ -128,13 +128,13 @@ class Evaluator:
                 int(np.count_nonzero((vol <= 0) & ~torn)), int(np.count_nonzero((vol <= 0) & torn)))
 
     def solve_all(self, materials: dict) -> dict:
-        from craniosim import msc
+        from craniosim.engine import msc_solve_setup
 
         arrays = self.model.with_materials(materials).spring_material_arrays()
         lat = self.lattice.with_materials(**arrays)
         out = {}
         for k, s in self.setups.items():
-            out[k] = msc.solve(lat, s.driven, s.targets, s.constrained, law=self.law)
+            out[k] = msc_solve_setup(lat, s, law=self.law)  # as simulate solves it (bodies, rotations)
         return out
 
     def evaluate(self, materials: dict) -> dict:

@@ -50,7 +50,7 @@ def sweep(model, name, amount, engine, outer):
         for eps in EPS:
             tr = setup.transforms_of(with_eps(plan, seg, eps), force=True)
             d, t, c = setup.boundary(tr)
-            res = engine_solve(model, d, t, c, engine, rotations=setup.rotations(d, tr))
+            res = engine_solve(model, d, t, c, engine, rotations=setup.rotations(d, tr), bodies=setup.bodies)
             skins.append(skin_after(model, res.positions).vertices)
         rows.append((seg, [float(np.linalg.norm(s - skins[0], axis=1).max()) for s in skins[1:]]))
     return plan.name, rows

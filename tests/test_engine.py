@@ -142,24 +142,26 @@ def test_every_engine_holds_the_rim_over_bone_that_stays(phantom_model, engine):
     assert np.linalg.norm(free.positions - phantom_model.nodes, axis=1)[rim_v[far]].max() > 0.0
 
 
-def test_msc_takes_the_bodies_its_setup_registered(phantom_model):
-    """The boundary conditions a setup makes carry its bodies (every operated segment) to MSC:
-    a solve without ``bodies`` equals one with ``setup.bodies``; with no body (all -1) it is
-    the plain kernel solve of the boundary conditions as given, which differs; the elastic
-    engine gets the same answer either way (a node driven to rest is a node held at rest)."""
+def test_msc_solves_with_the_bodies_given(phantom_model):
+    """``bodies=setup.bodies`` (every operated segment a body) is what simulate passes to MSC;
+    without bodies (or with none, all -1) it is the plain kernel solve of the boundary
+    conditions as given, which differs; engine.msc_solve (compare, calibrate) is the same
+    solve; the elastic engine gets the same answer either way (a node driven to rest is a
+    node held at rest)."""
     from craniosim import msc
-    from craniosim.engine import model_lattice, msc_boundary, registered_bodies
+    from craniosim.engine import model_lattice, msc_boundary, msc_solve
 
     model = phantom_model
     setup = surgery_setup(model, preset("setback", 6))
     d, t, c = setup.boundary(setup.transforms)
-    assert registered_bodies(model, d, c) is setup.bodies
-    implicit = solve(model, d, t, c, "msc").positions
-    np.testing.assert_array_equal(implicit, solve(model, d, t, c, "msc", bodies=setup.bodies).positions)
+    with_bodies = solve(model, d, t, c, "msc", bodies=setup.bodies).positions
+    np.testing.assert_array_equal(with_bodies, simulate(model, preset("setback", 6)).positions)
+    np.testing.assert_array_equal(with_bodies, msc_solve(model_lattice(model), d, t, c, bodies=setup.bodies).positions)
+    plain = msc.solve(model_lattice(model), d, t, c).positions
+    np.testing.assert_array_equal(solve(model, d, t, c, "msc").positions, plain)
     none = np.full(model.nodes.shape[0], -1)
-    plain = solve(model, d, t, c, "msc", bodies=none).positions
-    np.testing.assert_array_equal(plain, msc.solve(model_lattice(model), d, t, c).positions)
-    assert np.abs(plain - implicit).max() > 0.1
+    np.testing.assert_array_equal(solve(model, d, t, c, "msc", bodies=none).positions, plain)
+    assert np.abs(plain - with_bodies).max() > 0.1
     d2, t2, c2, g2, _ = msc_boundary(d, t, c, setup.bodies, model.nodes)
     np.testing.assert_array_equal(g2, setup.bodies[d2])
     assert d2.size > d.size and np.isin(setup.segment_nodes["proximal_l"], d2).all()
@@ -169,7 +171,7 @@ def test_msc_takes_the_bodies_its_setup_registered(phantom_model):
     np.testing.assert_array_equal(t2[~promoted], t)  # setup.boundary's driven nodes are sorted too
     np.testing.assert_allclose(solve(model, d2, t2, c2, "elastic").positions,
                                solve(model, d, t, c, "elastic").positions, atol=1e-9)
-    with pytest.raises(SolverError, match="bodies must have shape"):
+    with pytest.raises(SolverError, match="bodies must be an integer array of shape"):
         solve(model, d, t, c, "msc", bodies=none[:5])
 
 
@@ -179,7 +181,7 @@ def test_msc_animation_frames_use_the_bodies(phantom_model):
     frames = animate(phantom_model, plan, n_frames=3)
     setup = surgery_setup(phantom_model, plan)
     d, t, c = setup.at_fraction(1.0)
-    last = solve(phantom_model, d, t, c, "msc", rotations=setup.rotations(d)).positions
+    last = solve(phantom_model, d, t, c, "msc", rotations=setup.rotations(d), bodies=setup.bodies).positions
     np.testing.assert_allclose(frames[-1].vertices, skin_after(phantom_model, last).vertices, atol=1e-12)
     assert np.abs(frames[-1].vertices - skin_after(phantom_model, solve(
         phantom_model, d, t, c, "msc", bodies=np.full(phantom_model.nodes.shape[0], -1)).positions).vertices).max() > 0.1

@@ -35,7 +35,8 @@ def _moves_plus(plan, segment, eps):
 def _skin(model, setup, moves, engine):
     tr = setup.transforms_of(moves, force=True)
     d, t, c = setup.boundary(tr)
-    return skin_after(model, engine_solve(model, d, t, c, engine, rotations=setup.rotations(d, tr)).positions).vertices
+    return skin_after(model, engine_solve(model, d, t, c, engine, rotations=setup.rotations(d, tr),
+                                          bodies=setup.bodies).positions).vertices
 
 
 def _sweep(model, plan, engine, segments=None):
@@ -104,7 +105,7 @@ def test_msc_still_segments_are_wavefront_sources(phantom_model):
     prox = np.concatenate([setup.segment_nodes["proximal_l"], setup.segment_nodes["proximal_r"]])
     assert np.isin(prox, setup.constrained).all()
     assert (setup.bodies[prox] >= 0).all() and (setup.bodies[setup.segment_nodes["skull"]] == -1).all()
-    res = engine_solve(model, setup.driven, setup.targets, setup.constrained, "msc")
+    res = engine_solve(model, setup.driven, setup.targets, setup.constrained, "msc", bodies=setup.bodies)
     assert (res.native.level[prox] == 0).all()
     np.testing.assert_array_equal(res.positions[prox], model.nodes[prox])
     assert (res.native.level[setup.segment_nodes["skull"]] == -2).all()

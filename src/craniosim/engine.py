@@ -22,12 +22,11 @@ bone each belongs to, and MSC needs that to be continuous in every segment's mov
 bone segment of each bone attachment node, -1 elsewhere;
 :attr:`craniosim.surgery.SurgerySetup.bodies`) gives it: every node of a body is then a
 wavefront source (the constrained ones at rest) and holds the tissue over the other
-bodies by as much as it moves less than that tissue (rule 5). Without ``bodies`` the
-engine uses the bodies the surgery setup that made these boundary conditions registered
-for them (:func:`register_bodies`, called by
-:meth:`craniosim.surgery.SurgerySetup.boundary`), so ``simulate``, ``validate`` and the
-planner need not pass them; boundary conditions no setup made are solved as given. The
-elastic engine needs none: a node driven to its rest position is a node held at rest.
+bodies by as much as it moves less than that tissue (rule 5). Every caller passes them
+with the boundary conditions of the same setup (``simulate``, the planner, ``compare``,
+``calibrate``: :func:`msc_solve`); boundary conditions given without them are solved as
+given (the paper's treatment: still bone constrained). The elastic engine needs none: a
+node driven to its rest position is a node held at rest.
 """
 
 from __future__ import annotations
@@ -41,7 +40,7 @@ import numpy as np
 from .errors import SolverError
 
 __all__ = ["DEFAULT_ENGINE", "ENGINES", "EngineSolve", "check_engine", "model_elastic", "model_lattice", "msc_boundary",
-           "prepare", "register_bodies", "registered_bodies", "solve", "solve_frames"]
+           "msc_solve", "msc_solve_setup", "prepare", "solve", "solve_frames"]
 
 #: The engines by name.
 ENGINES = ("msc", "elastic")
@@ -83,59 +82,6 @@ def check_engine(engine: str) -> str:
 
 _LATTICES: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 _ELASTIC: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
-_BODIES: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
-#: Boundary patterns whose bodies are kept per model (the most recent ones).
-BODIES_KEPT = 16
-
-
-def _pattern(driven, constrained) -> tuple[bytes, bytes]:
-    return (np.ascontiguousarray(driven, dtype=np.int64).tobytes(),
-            np.ascontiguousarray(constrained, dtype=np.int64).tobytes())
-
-
-def register_bodies(model, driven, constrained, bodies: np.ndarray) -> None:
-    """Remember which body each node of ``model`` belongs to for these boundary conditions.
-
-    :meth:`craniosim.surgery.SurgerySetup.boundary` calls it for every boundary it makes,
-    so :func:`solve` finds the bodies of boundary conditions passed without them (the
-    latest registration of a pattern wins; :data:`BODIES_KEPT` patterns per model).
-
-    Parameters
-    ----------
-    model : TissueModel
-        The model.
-    driven, constrained : (K,) and (C,) int array_like
-        The boundary pattern (node indices).
-    bodies : (N,) int array
-        Body of every node (-1: none; :attr:`craniosim.surgery.SurgerySetup.bodies`).
-    """
-    kept = _BODIES.setdefault(model, {})
-    key = _pattern(driven, constrained)
-    kept.pop(key, None)
-    kept[key] = bodies
-    while len(kept) > BODIES_KEPT:
-        kept.pop(next(iter(kept)))
-
-
-def registered_bodies(model, driven, constrained) -> np.ndarray | None:
-    """The bodies :func:`register_bodies` kept for this boundary pattern, or None.
-
-    Parameters
-    ----------
-    model : TissueModel
-        The model.
-    driven, constrained : (K,) and (C,) int array_like
-        The boundary pattern.
-
-    Returns
-    -------
-    (N,) int array or None
-    """
-    try:
-        kept = _BODIES.get(model)
-    except TypeError:
-        return None
-    return None if kept is None else kept.get(_pattern(driven, constrained))
 
 
 def msc_boundary(driven, targets, constrained, bodies, rest, rotations=None):
@@ -337,21 +283,85 @@ def _spring_state(model, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return strain, np.flatnonzero(bad).astype(np.int64)
 
 
-def _checked_bodies(model, driven, constrained, bodies):
-    """``bodies`` (or the registered ones), if they fit the model and the indices are valid."""
-    if bodies is None:
-        bodies = registered_bodies(model, driven, constrained)
+def _checked_bodies(n: int, driven, constrained, bodies):
+    """``bodies`` as an array, if given, fitting ``n`` nodes, and the indices are valid."""
     if bodies is None:
         return None
-    n = int(np.asarray(model.nodes).shape[0])
     b = np.asarray(bodies)
-    if b.shape != (n,):
-        raise SolverError(f"bodies must have shape ({n},), got {b.shape}")
+    if b.shape != (n,) or b.dtype.kind not in "iu":
+        raise SolverError(f"bodies must be an integer array of shape ({n},), got {b.dtype} {b.shape}")
     for arr in (driven, constrained):
         a = np.asarray(arr)
         if a.size and (a.dtype.kind not in "iu" or a.min() < 0 or a.max() >= n):
             return None  # msc.solve reports the bad index
     return b
+
+
+def msc_solve(lattice, driven, targets, constrained=(), *, rotations=None, bodies=None, **kwargs):
+    """:func:`craniosim.msc.solve` with the bodies of the boundary conditions (rule 5).
+
+    The one place where ``bodies`` become MSC's boundary (:func:`msc_boundary`): the engine,
+    ``craniosim compare`` and ``craniosim calibrate`` solve MSC through it, so all of them
+    solve the same problem.
+
+    Parameters
+    ----------
+    lattice : craniosim.msc.Lattice
+        The springs (:func:`model_lattice`, or another material's lattice on the same nodes).
+    driven, targets, constrained, rotations
+        As for :func:`solve`.
+    bodies : (N,) int array_like, optional
+        As for :func:`solve`; None solves the boundary conditions as given.
+    **kwargs
+        Passed to :func:`craniosim.msc.solve` (``law``, ``anchor``, ...).
+
+    Returns
+    -------
+    craniosim.msc.MSCResult
+
+    Examples
+    --------
+    >>> from craniosim.pipeline import phantom_model
+    >>> from craniosim.plan import preset
+    >>> from craniosim.surgery import surgery_setup
+    >>> m = phantom_model()
+    >>> s = surgery_setup(m, preset("setback", 6))
+    >>> res = msc_solve(model_lattice(m), s.driven, s.targets, s.constrained, bodies=s.bodies)
+    >>> bool(np.allclose(res.positions, solve(m, s.driven, s.targets, s.constrained, bodies=s.bodies).positions))
+    True
+    """
+    from . import msc
+
+    b = _checked_bodies(int(np.asarray(lattice.positions).shape[0]), driven, constrained, bodies)
+    groups = None
+    if b is not None:
+        driven, targets, constrained, groups, rotations = msc_boundary(driven, targets, constrained, b,
+                                                                       lattice.positions, rotations)
+    return msc.solve(lattice, driven, targets, constrained, rotations=rotations, groups=groups, **kwargs)
+
+
+def msc_solve_setup(lattice, setup, **kwargs):
+    """:func:`msc_solve` of a surgery setup's boundary conditions, as ``simulate`` solves them.
+
+    Parameters
+    ----------
+    lattice : craniosim.msc.Lattice
+        The springs on the setup's model nodes.
+    setup : SurgerySetup
+        The boundary conditions (:func:`craniosim.surgery.surgery_setup`): its ``driven``,
+        ``targets``, ``constrained``, the rotations of the driven nodes and ``bodies``
+        (an object with only the first three is solved as given).
+    **kwargs
+        Passed to :func:`craniosim.msc.solve`.
+
+    Returns
+    -------
+    craniosim.msc.MSCResult
+    """
+    turns = getattr(setup, "rotations", None)
+    rotations = turns(setup.driven) if callable(turns) else None
+    return msc_solve(lattice, setup.driven, setup.targets, setup.constrained, rotations=rotations,
+                     bodies=getattr(setup, "bodies", None), **kwargs)
 
 
 def solve(model, driven, targets, constrained=(), engine: str = DEFAULT_ENGINE, *,
@@ -378,8 +388,8 @@ def solve(model, driven, targets, constrained=(), engine: str = DEFAULT_ENGINE, 
         The body (bone segment) of every node, -1 for none (module notes): MSC starts
         its wavefront from every body, and each body holds the tissue over the others by
         as much as it moves less than that tissue (:func:`msc_boundary`;
-        :mod:`craniosim.msc`, rule 5). Default: the bodies registered for this boundary pattern
-        (:func:`register_bodies`), if any. The elastic engine ignores them.
+        :mod:`craniosim.msc`, rule 5). None solves the boundary conditions as given. The
+        elastic engine ignores them.
 
     Returns
     -------
@@ -404,16 +414,9 @@ def solve(model, driven, targets, constrained=(), engine: str = DEFAULT_ENGINE, 
     name = check_engine(engine)
     t0 = time.perf_counter()
     if name == "msc":
-        from . import msc
-
         lat = model_lattice(model)
-        b = _checked_bodies(model, driven, constrained, bodies)
-        groups = None
-        if b is not None:
-            driven, targets, constrained, groups, rotations = msc_boundary(driven, targets, constrained, b,
-                                                                           model.nodes, rotations)
         t1 = time.perf_counter()
-        res = msc.solve(lat, driven, targets, constrained, rotations=rotations, groups=groups)
+        res = msc_solve(lat, driven, targets, constrained, rotations=rotations, bodies=bodies)
         t2 = time.perf_counter()
         reached = int(np.count_nonzero(np.asarray(res.level) >= 0))  # driven at rest included
         return EngineSolve(name, res.positions, res.strain, np.asarray(res.violated, dtype=np.int64), reached,
@@ -458,7 +461,7 @@ def solve_frames(model, driven, target_frames, constrained=(), engine: str = DEF
     if name == "msc":
         from . import msc
 
-        b = _checked_bodies(model, driven, constrained, bodies)
+        b = _checked_bodies(int(np.asarray(model.nodes).shape[0]), driven, constrained, bodies)
         groups = None
         tf = np.asarray(target_frames, dtype=np.float64)
         if b is not None and tf.ndim == 3 and tf.shape[0]:

@@ -662,7 +662,7 @@ class PlannerSession:
         driven, targets, constrained, tr = self.boundary()
         t1 = time.perf_counter()
         res = engine_solve(self.model, driven, targets, constrained, self.engine,
-                           rotations=self.setup.rotations(driven, tr))
+                           rotations=self.setup.rotations(driven, tr), bodies=self.setup.bodies)
         positions, violated = res.positions, res.violated
         t2 = time.perf_counter()
         if not np.all(np.isfinite(positions)):

@@ -274,7 +274,7 @@ def simulate(model: TissueModel, plan: Plan, *, force: bool = False, engine: str
     setup = surgery_setup(model, plan, force=force, outer=outer)
     t1 = time.perf_counter()
     res = engine_solve(model, setup.driven, setup.targets, setup.constrained, engine,
-                       rotations=setup.rotations(setup.driven))
+                       rotations=setup.rotations(setup.driven), bodies=setup.bodies)
     t3 = time.perf_counter()
     if not np.all(np.isfinite(res.positions)):
         raise PlanError("the solve produced non-finite positions; check the plan's moves")
@@ -365,5 +365,5 @@ def animate(model: TissueModel, plan: Plan, n_frames: int = 12, *, force: bool =
     frames = np.stack([targets for _, targets, _ in bcs])
     turns = np.stack([setup.rotations(driven, {m.segment: move_matrix(m, setup.points, float(f)) for m in setup.plan.moves})
                       for f in fractions])
-    pos = solve_frames(model, driven, frames, constrained, engine, rotation_frames=turns)
+    pos = solve_frames(model, driven, frames, constrained, engine, rotation_frames=turns, bodies=setup.bodies)
     return [skin_after(model, p) for p in pos]

@@ -40,9 +40,9 @@ segment's rigid transform, and from those the boundary conditions (paper section
   to move (a still segment's nodes are constrained, a moved one's driven): it starts its
   wavefront from every body, the still ones at rest, and holds the tissue over each body
   by the others, each by as much as it moves less than that tissue (:mod:`craniosim.msc`,
-  rule 5). :meth:`SurgerySetup.boundary` registers
-  the bodies with the boundary conditions it makes (:func:`craniosim.engine.register_bodies`),
-  so every engine call with them solves the same way.
+  rule 5). Every solver call passes them with the boundary conditions
+  (``bodies=setup.bodies``; :func:`craniosim.engine.msc_solve`), so every MSC caller
+  solves the same way.
 
 :func:`craniosim.simulate.simulate`, the planner (:mod:`craniosim.planner`, which
 re-solves for new transforms with :meth:`SurgerySetup.boundary`) and the reference
@@ -56,7 +56,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .engine import register_bodies
 from .errors import PlanError
 from .geometry import Mesh, apply_transform, empty_mesh, submesh
 from .plan import Move, Plan, check_condyles, move_matrix, named_points, resolve, segment_faces, validate
@@ -535,8 +534,6 @@ class SurgerySetup:
         order = np.argsort(driven, kind="stable")
         driven, targets = driven[order], targets[order]
         constrained = np.unique(constrained).astype(np.int64)
-        if self.bodies is not None:
-            register_bodies(model, driven, constrained, self.bodies)
         return driven, targets, constrained, np.unique(held).astype(np.int64)
 
     def rotations(self, driven: np.ndarray, transforms: dict[str, np.ndarray] | None = None) -> np.ndarray:

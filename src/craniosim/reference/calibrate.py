@@ -73,6 +73,7 @@ import numpy as np
 
 from ..errors import SolverError
 from ..output import atomic_dir, atomic_file
+from ..engine import msc_solve_setup
 from ..simulate import model_lattice
 from ..surgery import surgery_setup
 from ..tissue import write_materials
@@ -237,7 +238,6 @@ def calibrate_bc(
     SolverError
         For unknown parameters, no training plan or an unknown reference.
     """
-    from .. import msc
     from .fem import solve_fem_model
 
     params = tuple(params)
@@ -276,7 +276,7 @@ def calibrate_bc(
         lat = lattice_for(table)
         out = []
         for bc, r in zip(bcs, rfs):
-            res = msc.solve(lat, bc.driven, bc.targets, bc.constrained)
+            res = msc_solve_setup(lat, bc)
             out.append(np.linalg.norm(res.positions[skin] - r, axis=1))
         return out
 
@@ -577,11 +577,9 @@ class MaterialScorer:
                 for i, l in enumerate(self.model.layers)}
 
     def _solve(self, table: np.ndarray, setups) -> list:
-        from .. import msc
-
         per = np.asarray(table, dtype=np.float64)[self.layer_of_spring]
         lat = self.lattice.with_materials(**{p: np.ascontiguousarray(per[:, j]) for j, p in enumerate(self.params)})
-        return [msc.solve(lat, s.driven, s.targets, s.constrained) for s in setups]
+        return [msc_solve_setup(lat, s) for s in setups]
 
     def _clinic_rows(self, which: str, results: list) -> list:
         from ..validate import validate
@@ -908,14 +906,12 @@ def msc_errors(model, bcs: list, references: list, *, lattice=None) -> list[dict
     list of dict
         ``{"plan", "mean", "p95", "max"}`` of the skin-node error (mm).
     """
-    from .. import msc
-
     if lattice is None:
         lattice = model_lattice(model)
     skin = np.asarray(model.skin_nodes)
     out = []
     for i, (bc, ref) in enumerate(zip(bcs, references)):
-        res = msc.solve(lattice, bc.driven, bc.targets, bc.constrained)
+        res = msc_solve_setup(lattice, bc)
         e = np.linalg.norm(res.positions[skin] - np.asarray(ref)[skin], axis=1)
         out.append({"plan": _plan_name(bc, i), "mean": float(e.mean()), "p95": float(np.percentile(e, 95)), "max": float(e.max())})
     return out

@@ -21,7 +21,7 @@ import numpy as np
 
 from ..errors import SolverError
 from ..output import atomic_dir, jsonable
-from ..engine import DEFAULT_ENGINE, check_engine, model_elastic, model_lattice
+from ..engine import DEFAULT_ENGINE, check_engine, model_elastic, model_lattice, msc_solve_setup
 from ..surgery import surgery_setup
 from ..tissue import face_regions
 
@@ -133,13 +133,11 @@ class ComparisonResult:
 
 
 def _time_msc(lat, bc, repeats: int):
-    from .. import msc
-
-    res = msc.solve(lat, bc.driven, bc.targets, bc.constrained)  # first: may load the kernel
+    res = msc_solve_setup(lat, bc)  # first: may load the kernel
     times = []
     for _ in range(max(1, repeats)):
         t0 = time.perf_counter()
-        res = msc.solve(lat, bc.driven, bc.targets, bc.constrained)
+        res = msc_solve_setup(lat, bc)
         times.append(time.perf_counter() - t0)
     return res, float(np.median(times))
 
