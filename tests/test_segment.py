@@ -218,3 +218,67 @@ def test_fill_holes_slices_matches_scipy_per_slice(axis):
     m = ndi.binary_opening(rng.random((9, 23, 31)) < 0.55)
     expect = np.stack([ndi.binary_fill_holes(s) for s in np.moveaxis(m, axis, 0)], axis=0)
     assert np.array_equal(fill_holes_slices(m, axis), np.moveaxis(expect, 0, axis))
+
+
+def _itk_components(mask: np.ndarray, keep: int) -> tuple[np.ndarray, np.ndarray]:
+    """The labelling as SimpleITK's own filters clip it (relabel, Minimum, Cast, 255 above keep)."""
+    import SimpleITK as sitk
+
+    img = sitk.GetImageFromArray(mask.view(np.uint8))
+    relabel = sitk.RelabelComponentImageFilter()
+    relabel.SetSortByObjectSize(True)
+    lab = relabel.Execute(sitk.ConnectedComponent(img, False))
+    out = sitk.GetArrayFromImage(sitk.Cast(sitk.Minimum(lab, min(keep + 1, 255)), sitk.sitkUInt8))
+    if keep < 254:
+        out[out == keep + 1] = 255
+    return out, np.asarray(relabel.GetSizeOfObjectsInPixels(), dtype=np.int64)
+
+
+def test_components_are_itks_labelling_with_ties():
+    """Many components of equal size (single voxels, pairs): the labels and sizes are
+    ITK's, whatever ``keep``; the largest component is the one labelled 1."""
+    from craniosim.segment import _largest_component
+
+    rng = np.random.default_rng(3)
+    for shape, p in (((12, 17, 19), 0.2), ((20, 30, 25), 0.35), ((6, 40, 40), 0.5)):
+        m = rng.random(shape) < p
+        for keep in (1, 3, 16, 254):
+            lab, sizes = _components(m, keep=keep)
+            ref_lab, ref_sizes = _itk_components(m, keep)
+            assert lab.dtype == np.uint8 and np.array_equal(lab, ref_lab), (shape, keep)
+            assert np.array_equal(sizes, ref_sizes)
+        assert np.count_nonzero(sizes == 1) > 10  # ties for real
+        comp, n = _largest_component(m)
+        assert np.array_equal(comp, _itk_components(m, 1)[0] == 1) and n == sizes.size
+    assert _components(np.zeros((3, 3, 3), bool))[1].size == 0
+
+
+def test_fills_in_the_box_of_the_mask_are_the_fills_of_the_whole():
+    """head_mask fills the head in its own box: a slice's holes lie inside the mask's box,
+    so the padded array's fills, cropped, are the same (and nothing outside is filled)."""
+    from scipy import ndimage as ndi
+
+    from craniosim.segment import bounding_box
+
+    rng = np.random.default_rng(11)
+    m = ndi.binary_opening(rng.random((10, 25, 30)) < 0.6)
+    big = np.zeros((16, 40, 44), bool)
+    big[3:13, 7:32, 9:39] = m
+    box = bounding_box(big, pad=1)
+    for axis in (0, 1, 2):
+        full = fill_holes_slices(big, axis)
+        crop = fill_holes_slices(big[box], axis)
+        assert np.array_equal(full[box], crop) and np.count_nonzero(full) == np.count_nonzero(crop), axis
+
+
+def test_mandible_search_skips_relabelling_a_bone_in_one_piece(vhf):
+    """Telling _find_mandible that the bone is one piece (vhf's is) gives the same mandible."""
+    from craniosim.segment import _find_mandible, bounding_box
+
+    vol, seg = vhf
+    bb = bounding_box(seg.bone)
+    n = _components(seg.bone[bb], keep=254)[1].size
+    a, info_a = _find_mandible(vol, bb, vol.hu[bb], seg.bone[bb], seg.bone_hu)
+    b, info_b = _find_mandible(vol, bb, vol.hu[bb], seg.bone[bb], seg.bone_hu, n_components=n)
+    assert n == 1 and np.array_equal(a, b) and info_a == info_b and info_a["method"] == "auto"
+    assert np.array_equal(a, seg.pieces[bb] == PIECE_MANDIBLE)

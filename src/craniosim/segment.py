@@ -154,6 +154,18 @@ def bounding_box(mask: np.ndarray, pad: int = 0) -> tuple[slice, slice, slice] |
     return tuple(slices)  # type: ignore[return-value]
 
 
+def _relabelled(mask: np.ndarray):
+    """6-connected components of a mask, labelled 1, 2, ... largest first (ITK's relabelling:
+    equal sizes in the order of their first voxel); (the uint32 label image, voxel counts)."""
+    import SimpleITK as sitk
+
+    img = sitk.GetImageFromArray(np.ascontiguousarray(mask).view(np.uint8))
+    relabel = sitk.RelabelComponentImageFilter()
+    relabel.SetSortByObjectSize(True)
+    lab = relabel.Execute(sitk.ConnectedComponent(img, False))
+    return lab, np.asarray(relabel.GetSizeOfObjectsInPixels(), dtype=np.int64)
+
+
 def _components(mask: np.ndarray, keep: int = 254) -> tuple[np.ndarray, np.ndarray]:
     """6-connected components, largest first: (uint8 labels 1..keep, with 255 for
     every smaller component; voxel counts of all components)."""
@@ -161,15 +173,21 @@ def _components(mask: np.ndarray, keep: int = 254) -> tuple[np.ndarray, np.ndarr
 
     if not mask.any():
         return np.zeros(mask.shape, dtype=np.uint8), np.zeros(0, dtype=np.int64)
-    img = sitk.GetImageFromArray(np.ascontiguousarray(mask).view(np.uint8))
-    relabel = sitk.RelabelComponentImageFilter()
-    relabel.SetSortByObjectSize(True)
-    lab = relabel.Execute(sitk.ConnectedComponent(img, False))
-    lab = sitk.Cast(sitk.Minimum(lab, min(int(keep) + 1, 255)), sitk.sitkUInt8)
-    out = sitk.GetArrayFromImage(lab)
+    lab, sizes = _relabelled(mask)
+    out = np.empty(mask.shape, dtype=np.uint8)  # labels above keep + 1 clipped to it, in one pass
+    np.minimum(sitk.GetArrayViewFromImage(lab), min(int(keep) + 1, 255), out=out, casting="unsafe")
     if keep < 254:
         out[out == keep + 1] = 255
-    return out, np.asarray(relabel.GetSizeOfObjectsInPixels(), dtype=np.int64)
+    return out, sizes
+
+
+def _largest_component(mask: np.ndarray) -> tuple[np.ndarray, int]:
+    """The largest 6-connected component of a non-empty mask (of equal ones the first in
+    array order, as :func:`_components` labels 1) and the number of components."""
+    import SimpleITK as sitk
+
+    lab, sizes = _relabelled(mask)
+    return sitk.GetArrayViewFromImage(lab) == 1, int(sizes.size)
 
 
 def fill_holes_slices(mask: np.ndarray, axis: int) -> np.ndarray:
@@ -309,23 +327,22 @@ def head_mask(volume, skin_hu: float = SKIN_HU, shoulder_cut_z: float | None = N
     eroded = erode6(sub)
     if not eroded.any():
         eroded = sub
-    lab, sizes = _components(eroded, keep=1)
+    comp, n_components = _largest_component(eroded)
     del eroded
-    comp = lab == 1
-    del lab
     head = dilate6(comp) & sub
     dropped = int(np.count_nonzero(sub) - np.count_nonzero(head))
-    del comp, sub
+    del comp
+    # shrink the box to the head before filling: a slice's holes lie within its mask's
+    # bounding box, so the fills (and the box of their result) are the same in it
+    inner = bounding_box(head, pad=1)
+    head = head[inner]
+    box = tuple(slice(b.start + s.start, b.start + s.stop) for b, s in zip(box, inner))
     # fill holes in axial slices (sinuses, airway, mouth closed in the slice), then in
     # coronal slices (the nasal cavity and mouth behind the nostrils and the lips)
     head = fill_holes_slices(head, z_axis(volume))
     head = fill_holes_slices(head, y_axis(volume))
     head = fill_holes_slices(head, z_axis(volume))  # holes the coronal pass closed off
-    # shrink the box to the head
-    inner = bounding_box(head, pad=1)
-    head = head[inner]
-    box = tuple(slice(b.start + s.start, b.start + s.stop) for b, s in zip(box, inner))
-    info = {"components": int(sizes.size), "dropped_voxels": dropped, "voxels": int(np.count_nonzero(head))}
+    info = {"components": n_components, "dropped_voxels": dropped, "voxels": int(np.count_nonzero(head))}
     return head, box, info  # type: ignore[return-value]
 
 
@@ -412,15 +429,20 @@ def _grow_pieces(bone: np.ndarray, core_m: np.ndarray, core_s: np.ndarray, n_ite
     return np.isin(comp, touching) & mand
 
 
-def _find_mandible(volume, box, hu: np.ndarray, bone: np.ndarray, bone_hu: float) -> tuple[np.ndarray | None, dict]:
+def _find_mandible(volume, box, hu: np.ndarray, bone: np.ndarray, bone_hu: float,
+                   n_components: int | None = None) -> tuple[np.ndarray | None, dict]:
     """Automatic mandible: raise the threshold and/or erode the bone
     (:data:`MANDIBLE_SCHEDULE`) until a mandible-like component separates from the
-    skull, then grow it back inside the bone mask (:func:`_grow_pieces`)."""
+    skull, then grow it back inside the bone mask (:func:`_grow_pieces`).
+    ``n_components``: the number of 6-connected components of ``bone``, if known (a
+    bone in one piece skips labelling it again at the first step)."""
     voxel_mm3 = float(np.prod(volume.spacing))
     idx = np.nonzero(bone)
     step = max(1, idx[0].size // 200000)
     y_front = float(_lps_coord(volume, 1, box, tuple(a[::step] for a in idx)).min())
     for extra, erosion in MANDIBLE_SCHEDULE:
+        if not extra and not erosion and n_components is not None and n_components < 2:
+            continue  # the bone as it is: one piece, as labelling it would find
         mask = bone & (hu > np.float32(bone_hu + extra)) if extra else bone
         if erosion:
             mask = erode6(mask, erosion)
@@ -575,7 +597,7 @@ def segment(volume, *, skin_hu: float = SKIN_HU, bone_hu: float = BONE_HU,
         if planes:
             mand, mand_info = _mandible_from_planes(volume, bbox_abs, bone_sub[bb], planes)
         elif find_mandible:
-            mand, mand_info = _find_mandible(volume, bbox_abs, hu_sub[bb], bone_sub[bb], bone_hu)
+            mand, mand_info = _find_mandible(volume, bbox_abs, hu_sub[bb], bone_sub[bb], bone_hu, int(big.size))
         else:
             mand, mand_info = None, {"method": "none", "voxels": 0}
         if mand is not None:

@@ -225,12 +225,13 @@ def load_ct(
     p = Path(path)
     if not p.exists():
         raise InputError(f"{p}: no such file or folder")
+    finite = False  # whether the voxels are finite by their stored type (integers)
     if p.is_dir():
         vol = _load_dicom_dir(p, series=series, force=force)
     elif _suffix(p) in IMAGE_SUFFIXES:
         if series is not None:
             raise InputError(f"{p}: --series applies to DICOM folders only")
-        vol = _load_image_file(p)
+        vol, finite = _load_image_file(p)
     elif _is_dicom_file(p):
         vol = _load_dicom_dir(p.parent, series=series, force=force, member=p)
     else:
@@ -248,14 +249,16 @@ def load_ct(
         vol.hu *= np.float32(slope)
         vol.hu += np.float32(intercept)
         vol.metadata["rescale"] = f"{slope:g},{intercept:g}"
-    _check_hu(vol, p, force)
+        finite = False  # a huge slope can overflow float32
+    _check_hu(vol, p, force, finite)
     return vol
 
 
-def _check_hu(vol: Volume, p: Path, force: bool) -> None:
-    """Refuse (unless ``force``) an image that does not look like CT in HU."""
+def _check_hu(vol: Volume, p: Path, force: bool, finite: bool = False) -> None:
+    """Refuse (unless ``force``) an image that does not look like CT in HU; ``finite``: the
+    voxels are known to be finite (integers as stored), so they need no pass to check it."""
     hu = vol.hu
-    if not (np.isfinite(hu.min()) and np.isfinite(hu.max())):  # NaN propagates through min/max
+    if not finite and not (np.isfinite(hu.min()) and np.isfinite(hu.max())):  # NaN propagates through min/max
         raise InputError(f"{p}: image contains NaN or infinite values")
     if force:
         return
@@ -276,7 +279,8 @@ def _check_3d(shape_ijk: Sequence[int], p: Path) -> None:
         raise InputError(f"{p}: a 2-D image ({dims} voxels); a 3-D CT volume is needed")
 
 
-def _load_image_file(p: Path) -> Volume:
+def _load_image_file(p: Path) -> tuple[Volume, bool]:
+    """The image file as a Volume, and whether its voxels are finite by their stored type."""
     import SimpleITK as sitk
 
     fmt = IMAGE_SUFFIXES[_suffix(p)]
@@ -330,7 +334,8 @@ def _load_image_file(p: Path) -> Volume:
     if raw.dtype.kind == "f" and not np.isfinite(raw).all():  # before any cast
         raise InputError(f"{p}: image contains NaN or infinite values ({int(np.count_nonzero(~np.isfinite(raw)))} voxels)")
     hu = raw.astype(np.float32)  # one pass: stored type -> float32
-    if not np.isfinite(hu).all():
+    integers = raw.dtype.kind in "biu"  # every integer type fits float32's range
+    if not integers and not np.isfinite(hu).all():
         raise InputError(f"{p}: values too large for a CT image (beyond float32 range)")
     return Volume(
         hu=hu,
@@ -338,7 +343,7 @@ def _load_image_file(p: Path) -> Volume:
         origin=img.GetOrigin(),
         direction=np.array(img.GetDirection()).reshape(3, 3),
         metadata={"source_format": fmt, "number_of_slices": str(hu.shape[0])},
-    )
+    ), integers
 
 
 @contextlib.contextmanager
@@ -417,7 +422,7 @@ def _inflate(path: Path, offset: int, wbits: int, p: Path, what: str, sink=None)
     try:
         with open(path, "rb") as fh:
             fh.seek(offset)
-            while chunk := fh.read(1 << 22):
+            while chunk := fh.read(1 << 18):  # small pieces: the output stays in cache (2x faster)
                 while chunk:
                     out = d.decompress(chunk)
                     n += len(out)
