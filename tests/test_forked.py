@@ -112,3 +112,44 @@ def test_no_fork_while_another_thread_is_alive():
         stop.set()
         t.join()
     assert forked.fork_enabled()
+
+
+@needs_fork
+def test_start_waits_for_the_import_thread_then_forks(tmp_path, monkeypatch):
+    """An import_meanwhile thread does not switch forking off: start() joins it first, so
+    the child is forked with no other thread alive, and the module is imported."""
+    import sys
+
+    (tmp_path / "craniosim_slow_module_a.py").write_text("import time\ntime.sleep(0.5)\nVALUE = 7\n")
+    (tmp_path / "craniosim_broken_module_b.py").write_text("raise ImportError('broken on purpose')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    interval = sys.getswitchinterval()
+    thread = forked.import_meanwhile("craniosim_broken_module_b", "craniosim_slow_module_a")
+    try:
+        assert thread.is_alive() and threading.active_count() == 2
+        assert sys.getswitchinterval() <= 0.001
+        assert forked.fork_enabled()  # the import thread is not counted ...
+        job = forked.start(_pid)  # ... because start() waits for it
+        assert not thread.is_alive() and job.forked and job.result() != os.getpid()
+        assert sys.modules["craniosim_slow_module_a"].VALUE == 7
+        assert "craniosim_broken_module_b" not in sys.modules  # its error is left for the user
+        assert sys.getswitchinterval() == interval  # restored when the thread ended
+    finally:
+        forked.wait_imports()
+        sys.modules.pop("craniosim_slow_module_a", None)
+
+
+def test_build_model_leaves_no_import_thread_behind():
+    """build_model loads the surfaces' libraries in a thread during the head mask and joins
+    it, on success and on a refused input alike."""
+    from craniosim.errors import InputError
+    from craniosim.phantom import make_phantom
+    from craniosim.pipeline import build_model
+    from craniosim.volume import Volume
+
+    build_model(make_phantom(spacing=4.0).volume, skin_faces=1000, bone_faces=2000, cephalometry=False)
+    assert threading.active_count() == 1 and not forked._importers
+    air = Volume(np.full((10, 10, 10), -1000.0, np.float32), [1, 1, 1], [0, 0, 0], np.eye(3))
+    with pytest.raises(InputError):
+        build_model(air)
+    assert threading.active_count() == 1 and not forked._importers

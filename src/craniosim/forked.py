@@ -31,11 +31,74 @@ import time
 import warnings
 from typing import Any, Callable
 
-__all__ = ["Job", "fork_enabled", "start"]
+__all__ = ["Job", "fork_enabled", "import_meanwhile", "start", "wait_imports"]
+
+#: Threads of :func:`import_meanwhile` not joined yet.
+_importers: list[threading.Thread] = []
+
+
+def import_meanwhile(*modules: str) -> threading.Thread:
+    """Import modules in a background thread while the caller computes.
+
+    Loading a module holds Python's global interpreter lock, but the big numpy and ITK
+    operations of the caller release it, so on two cores the imports cost the caller
+    (almost) nothing. Meanwhile the switch interval is 1 ms (the caller gets the lock back
+    soon after each of its operations), restored when the thread ends. :func:`start`
+    waits for the thread before forking (no fork while it lives); :func:`fork_enabled`
+    does not count it. A module that fails to import is left alone: importing it where
+    it is used raises the error there.
+
+    Parameters
+    ----------
+    *modules : str
+        Absolute module names.
+
+    Returns
+    -------
+    threading.Thread
+        The thread (already started).
+
+    Examples
+    --------
+    >>> import_meanwhile("json", "no_such_module_here").join()
+    >>> import sys; "json" in sys.modules
+    True
+    """
+    import importlib
+
+    interval = sys.getswitchinterval()
+
+    def run() -> None:
+        try:
+            for name in modules:
+                try:
+                    importlib.import_module(name)
+                except Exception:  # noqa: BLE001 - raised again where the module is used
+                    pass
+        finally:
+            sys.setswitchinterval(interval)
+
+    thread = threading.Thread(target=run, name="craniosim-import", daemon=True)
+    sys.setswitchinterval(min(interval, 0.001))
+    _importers.append(thread)
+    thread.start()
+    return thread
+
+
+def wait_imports() -> None:
+    """Wait for the threads of :func:`import_meanwhile`.
+
+    Examples
+    --------
+    >>> wait_imports()
+    """
+    while _importers:
+        _importers.pop().join()
 
 
 def fork_enabled() -> bool:
-    """Whether :func:`start` forks (Linux, ``CRANIOSIM_FORK`` is not ``0``, no other Python thread).
+    """Whether :func:`start` forks (Linux, ``CRANIOSIM_FORK`` is not ``0``, no other Python
+    thread than those of :func:`import_meanwhile`, which :func:`start` waits for).
 
     Returns
     -------
@@ -46,8 +109,9 @@ def fork_enabled() -> bool:
     >>> isinstance(fork_enabled(), bool)
     True
     """
+    importing = sum(1 for t in _importers if t.is_alive())
     return (sys.platform.startswith("linux") and hasattr(os, "fork") and os.environ.get("CRANIOSIM_FORK", "1") != "0"
-            and threading.active_count() == 1)
+            and threading.active_count() - importing == 1)
 
 
 class Job:
@@ -184,6 +248,7 @@ def start(fn: Callable[..., Any], *args: Any, timeout_s: float = 300.0) -> Job:
     6
     """
     job = Job(fn, args, timeout_s)
+    wait_imports()  # no fork while an import thread lives
     if fork_enabled():
         try:
             job._launch()

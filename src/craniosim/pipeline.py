@@ -22,12 +22,12 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-from . import anatomy
+from . import anatomy, forked
 from .errors import ModelError
 from .landmarks import REGIONS, Landmarks, find_landmarks
 from .output import jsonable
 from .segment import BONE_HU, SKIN_HU, segment
-from .surface import extract_surfaces, start_skin_surface
+from .surface import SURFACE_LIBRARIES, extract_surfaces, start_skin_surface
 from .tissue import BONE_MARGIN_MM, Material, TissueModel, build_tissue
 
 __all__ = ["BuildOptions", "CephalometryOptions", "SegmentOptions", "SurfaceOptions", "TissueOptions", "build_model", "phantom_model"]
@@ -315,18 +315,21 @@ def build_model(volume, options: BuildOptions | None = None, *, segmentation=Non
         raise TypeError("build_model: give either options or keyword options, not both")
     options.validate()
     t0 = time.perf_counter()
-    if segmentation is None:
-        volume, upright = anatomy.orient(volume, options.segment.skin_hu)  # before any stage uses "up"
-    else:
-        upright = anatomy.Check("orientation", "skipped", "segmentation given: not judged")
-    anatomy.enforce([upright], accept_anatomy)
     skin = []  # the skin surface needs only the head mask: made in a child while the bone is segmented
 
     def start_skin(head, start_kji) -> None:
+        forked.wait_imports()  # the child's libraries are in
         skin.append(start_skin_surface(volume, head, start_kji, skin_faces=options.surfaces.skin_faces,
                                        smooth_iterations=options.surfaces.smooth_iterations))
 
+    if segmentation is None and surfaces is None:  # the surfaces' libraries load while the head mask is made
+        forked.import_meanwhile(*SURFACE_LIBRARIES, "scipy.ndimage")  # and the mandible's growth
     try:
+        if segmentation is None:
+            volume, upright = anatomy.orient(volume, options.segment.skin_hu)  # before any stage uses "up"
+        else:
+            upright = anatomy.Check("orientation", "skipped", "segmentation given: not judged")
+        anatomy.enforce([upright], accept_anatomy)
         if segmentation is None:
             seg = segment(volume, **_kwargs(options.segment), on_head=start_skin if surfaces is None else None)
         else:
@@ -336,6 +339,7 @@ def build_model(volume, options: BuildOptions | None = None, *, segmentation=Non
             surfaces = extract_surfaces(volume, seg, **_kwargs(options.surfaces), skin=skin[0] if skin else None,
                                         meanwhile=_load_later_stages)
     finally:
+        forked.wait_imports()  # no import thread left behind on an error
         for job in skin:
             job.cancel()  # collected already, or an error: no child left behind
     t2 = time.perf_counter()

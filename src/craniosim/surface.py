@@ -1027,6 +1027,11 @@ def _boundary_half_edges(mesh: Mesh) -> np.ndarray:
 # ---------------------------------------------------------------------------
 
 
+#: The libraries that contouring, decimation, repair and smoothing use: imported before
+#: a child is forked, so that it imports nothing.
+SURFACE_LIBRARIES = ("fast_simplification", "scipy.sparse.csgraph", "vtkmodules.vtkCommonDataModel",
+                     "vtkmodules.vtkFiltersCore", "vtkmodules.util.numpy_support")
+
 #: Contours with at most this many triangles are also smoothed before decimation:
 #: cheap, and it removes the voxel staircase of coarse scans.
 PRESMOOTH_MAX_FACES = 200_000
@@ -1140,15 +1145,12 @@ def start_skin_surface(volume, head: np.ndarray, start_kji, *, skin_faces: int |
     True
     """
     import functools
-
-    import fast_simplification  # noqa: F401 - the child's libraries, imported here once for both
-    import scipy.sparse.csgraph  # noqa: F401
-    import vtkmodules.vtkCommonDataModel  # noqa: F401
-    import vtkmodules.vtkFiltersCore  # noqa: F401
-    from vtkmodules.util import numpy_support  # noqa: F401
+    import importlib
 
     from . import forked
 
+    for name in SURFACE_LIBRARIES:  # the child's libraries, imported here once for both
+        importlib.import_module(name)
     return forked.start(functools.partial(skin_surface, volume, head, tuple(int(v) for v in start_kji),
                                           skin_faces=skin_faces, smooth_iterations=smooth_iterations))
 
