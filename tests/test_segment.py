@@ -282,3 +282,37 @@ def test_mandible_search_skips_relabelling_a_bone_in_one_piece(vhf):
     b, info_b = _find_mandible(vol, bb, vol.hu[bb], seg.bone[bb], seg.bone_hu, n_components=n)
     assert n == 1 and np.array_equal(a, b) and info_a == info_b and info_a["method"] == "auto"
     assert np.array_equal(a, seg.pieces[bb] == PIECE_MANDIBLE)
+
+
+def test_components_of_a_crop_are_those_of_the_whole():
+    """Labels (ties included) do not depend on empty space around the mask: the bone is
+    labelled in its own box."""
+    from craniosim.segment import bounding_box
+
+    rng = np.random.default_rng(5)
+    m = rng.random((9, 14, 16)) < 0.3
+    big = np.zeros((15, 22, 27), bool)
+    big[4:13, 3:17, 8:24] = m
+    box = bounding_box(big)
+    for keep in (1, 16, 254):
+        whole, sizes = _components(big, keep=keep)
+        crop, crop_sizes = _components(big[box], keep=keep)
+        assert np.array_equal(whole[box], crop) and np.array_equal(sizes, crop_sizes), keep
+        assert np.count_nonzero(whole) == np.count_nonzero(crop)
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_fill_holes_in_two_threads_is_the_same(axis, monkeypatch):
+    """A big mask's slices are filled in two halves at once: the same as in one piece."""
+    from scipy import ndimage as ndi
+
+    import importlib
+
+    seg_module = importlib.import_module("craniosim.segment")  # the module, not the function
+    rng = np.random.default_rng(20 + axis)
+    m = ndi.binary_opening(rng.random((11, 26, 29)) < 0.55)
+    one = fill_holes_slices(m, axis)
+    monkeypatch.setattr(seg_module, "FILL_THREADS_MIN_VOXELS", 10)
+    two = fill_holes_slices(m, axis)
+    expect = np.stack([ndi.binary_fill_holes(s) for s in np.moveaxis(m, axis, 0)], axis=0)
+    assert np.array_equal(one, two) and np.array_equal(two, np.moveaxis(expect, 0, axis))

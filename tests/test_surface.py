@@ -391,3 +391,29 @@ def test_skin_surface_made_in_a_child_is_bit_identical(phantom, phantom_seg, pha
         assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces)
     assert np.array_equal(built.nodes, phantom_model.nodes)
     assert np.array_equal(built.springs, phantom_model.springs)
+
+
+def test_cross3_is_numpys_cross_bit_for_bit():
+    from craniosim.geometry import cross3
+
+    rng = np.random.default_rng(4)
+    a = rng.standard_normal((5000, 3)) * 1e3
+    b = rng.standard_normal((5000, 3)) * 1e-2
+    assert np.array_equal(cross3(a, b), np.cross(a, b))
+    assert np.array_equal(cross3(a[:1], b), np.cross(a[:1], b))  # broadcast
+    assert cross3(a, b).flags["C_CONTIGUOUS"]
+
+
+def test_largest_component_ties_go_to_the_lowest_vertex():
+    """Two components of equal size: the one with the lowest vertex wins (as with
+    face_components' labels); a single component keeps every face; unused vertices go."""
+    tet = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    v = np.random.default_rng(0).standard_normal((9, 3))
+    mesh = Mesh(v, np.vstack([tet + 5, tet]))  # the second copy has the lowest vertex, 0
+    big = largest_component(mesh)
+    n, labels = face_components(mesh)
+    ref = submesh(mesh, labels == np.argmax(np.bincount(labels)))
+    assert n == 2 and np.array_equal(big.faces, ref.faces) and np.array_equal(big.vertices, ref.vertices)
+    assert np.array_equal(big.vertices, v[:4])
+    one = largest_component(Mesh(v, tet + 5))
+    assert one.n_faces == 4 and np.array_equal(one.vertices, v[5:])

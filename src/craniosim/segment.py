@@ -190,12 +190,19 @@ def _largest_component(mask: np.ndarray) -> tuple[np.ndarray, int]:
     return sitk.GetArrayViewFromImage(lab) == 1, int(sizes.size)
 
 
+#: Masks of at least this many voxels are filled in two threads (half the slices each:
+#: ITK's labelling runs on one core and lets go of Python's lock).
+FILL_THREADS_MIN_VOXELS = 2_000_000
+
+
 def fill_holes_slices(mask: np.ndarray, axis: int) -> np.ndarray:
     """Fill the holes of every 2-D slice of a mask across one array axis.
 
     The slices, each framed by one background pixel, are tiled into one 2-D image (one
     below the other, or side by side for the last array axis) so one 4-connected labelling
-    finds the background connected to the frames; everything else is inside.
+    finds the background connected to the frames; everything else is inside. A big mask
+    is done in two halves of its slices at once, in two threads (the slices are independent:
+    the same result).
 
     Parameters
     ----------
@@ -215,11 +222,31 @@ def fill_holes_slices(mask: np.ndarray, axis: int) -> np.ndarray:
     >>> bool(fill_holes_slices(ring, 0)[0, 2, 2])
     True
     """
+    m = np.moveaxis(mask, axis, 0)  # (n, r, c)
+    n = m.shape[0]
+    if n < 2 or m.size < FILL_THREADS_MIN_VOXELS:
+        return np.moveaxis(_fill_tiled(m, axis == 2), 0, axis)
+    from concurrent.futures import ThreadPoolExecutor
+
+    half = n // 2
+    out = np.empty(m.shape, dtype=bool)
+
+    def part(lo: int, hi: int) -> None:
+        out[lo:hi] = _fill_tiled(m[lo:hi], axis == 2)
+
+    with ThreadPoolExecutor(max_workers=1) as pool:  # joined on leaving: no thread outlives the call
+        other = pool.submit(part, half, n)
+        part(0, half)
+        other.result()
+    return np.moveaxis(out, 0, axis)
+
+
+def _fill_tiled(m: np.ndarray, side_by_side: bool) -> np.ndarray:
+    """:func:`fill_holes_slices` of the slices ``m[0], m[1], ...`` (n, r, c): the filled (n, r, c) mask."""
     import SimpleITK as sitk
 
-    m = np.moveaxis(mask, axis, 0)  # (n, r, c)
     n, r, c = m.shape
-    if axis < 2:  # the framed slices one below the other (a 2-D image of n (r + 2) rows)
+    if not side_by_side:  # the framed slices one below the other (a 2-D image of n (r + 2) rows)
         tiled = np.ones((n, r + 2, c + 2), dtype=bool)  # True = background
         np.logical_not(m, out=tiled[:, 1:-1, 1:-1])
         img = sitk.GetImageFromArray(tiled.view(np.uint8).reshape(n * (r + 2), c + 2))
@@ -231,11 +258,9 @@ def fill_holes_slices(mask: np.ndarray, axis: int) -> np.ndarray:
     labels = sitk.ConnectedComponent(img, False)
     lab = sitk.GetArrayViewFromImage(labels)  # no copy: ``labels`` lives until the end
     inside = lab != lab[0, 0]  # the frames' component is outside, everything else inside
-    if axis < 2:
-        inside = inside.reshape(n, r + 2, c + 2)[:, 1:-1, 1:-1]
-    else:
-        inside = inside.reshape(r + 2, n, c + 2)[1:-1, :, 1:-1].transpose(1, 0, 2)
-    return np.moveaxis(inside, 0, axis)
+    if not side_by_side:
+        return inside.reshape(n, r + 2, c + 2)[:, 1:-1, 1:-1]
+    return inside.reshape(r + 2, n, c + 2)[1:-1, :, 1:-1].transpose(1, 0, 2)
 
 
 def z_axis(volume) -> int:
@@ -580,12 +605,15 @@ def segment(volume, *, skin_hu: float = SKIN_HU, bone_hu: float = BONE_HU,
     hu_sub = hu[box]
     bone_sub = (hu_sub > np.float32(bone_hu)) & head_sub
     voxel_mm3 = float(np.prod(volume.spacing))
-    lab, sizes = _components(bone_sub, keep=254)
+    rb = bounding_box(bone_sub)  # labelled in the bone's own box: the same labels, half the voxels
+    rb = rb if rb is not None else tuple(slice(0, 0) for _ in range(3))
+    lab, sizes = _components(bone_sub[rb], keep=254)
     big = np.flatnonzero(sizes * voxel_mm3 >= min_bone_mm3) + 1
     big = big[big < 255]
     lut = np.zeros(256, dtype=bool)
     lut[big] = True
-    bone_sub = lut[lab]
+    bone_sub = np.zeros(bone_sub.shape, dtype=bool)
+    bone_sub[rb] = lut[lab]
     del lab
     t2 = time.perf_counter()
     pieces_sub = bone_sub.astype(np.uint8) * np.uint8(PIECE_SKULL)
