@@ -166,3 +166,23 @@ def test_cli_phantom(tmp_path, capsys):
     assert main(["phantom", str(tmp_path / "fine.nii.gz"), "--spacing", "0.1"]) == 2
     err = capsys.readouterr().err.strip()
     assert "spacing must be within 0.5..4 mm" in err and not (tmp_path / "fine.nii.gz").exists()
+
+
+@pytest.mark.parametrize("dtype", [np.int16, np.uint8, np.float64])
+def test_voxels_read_into_faulted_memory_are_the_stored_values(tmp_path, monkeypatch, dtype):
+    """The float32 voxels written into memory faulted in while ITK reads (and, above the
+    size limit, converted as before) are the stored values, writeable."""
+    import importlib
+
+    volume_module = importlib.import_module("craniosim.volume")
+    rng = np.random.default_rng(1)
+    arr = rng.integers(-1000, 2000, (12, 14, 16)) if dtype != np.uint8 else rng.integers(0, 255, (12, 14, 16))
+    arr = arr.astype(dtype)
+    arr[:, :3] = arr.min()  # some air for the HU check
+    path = tmp_path / "ct.nrrd"
+    _write(arr, path)
+    for limit in (1 << 28, 0):
+        monkeypatch.setattr(volume_module, "PREFAULT_MAX_VOXELS", limit)
+        vol = load_ct(path, force=True)
+        assert vol.hu.dtype == np.float32 and vol.hu.flags.writeable
+        assert np.array_equal(vol.hu, arr.astype(np.float32))

@@ -305,14 +305,19 @@ def _load_image_file(p: Path) -> tuple[Volume, bool]:
             from concurrent.futures import ThreadPoolExecutor
 
             check = {"nifti": _check_nifti_complete, "nrrd": _check_nrrd_stream}.get(fmt, _check_meta_stream)
-            with ThreadPoolExecutor(max_workers=1) as pool:
+            shape = tuple(int(n) for n in size[:3][::-1])
+            with ThreadPoolExecutor(max_workers=2) as pool:
                 verified = pool.submit(check, p)
+                # and the memory of the float32 voxels is faulted in meanwhile (the kernel's
+                # page work, a good part of a first big array's cost, in parallel too)
+                memory = pool.submit(_touched, shape) if math.prod(shape) <= PREFAULT_MAX_VOXELS else None
                 try:
                     img = reader.Execute()
                 except RuntimeError:
                     verified.result()  # a damaged stream explains the failure best
                     raise
                 verified.result()
+                out = memory.result() if memory is not None else None
     except RuntimeError as exc:
         why = _first_line(exc)
         if native and ("no such file" in why.lower() or "reason:" in why.lower()):
@@ -333,7 +338,11 @@ def _load_image_file(p: Path) -> tuple[Volume, bool]:
     raw = sitk.GetArrayViewFromImage(img)
     if raw.dtype.kind == "f" and not np.isfinite(raw).all():  # before any cast
         raise InputError(f"{p}: image contains NaN or infinite values ({int(np.count_nonzero(~np.isfinite(raw)))} voxels)")
-    hu = raw.astype(np.float32)  # one pass: stored type -> float32
+    if out is not None and out.shape == raw.shape:
+        np.copyto(out, raw, casting="unsafe")  # one pass: stored type -> float32 (as astype)
+        hu = out
+    else:
+        hu = raw.astype(np.float32)
     integers = raw.dtype.kind in "biu"  # every integer type fits float32's range
     if not integers and not np.isfinite(hu).all():
         raise InputError(f"{p}: values too large for a CT image (beyond float32 range)")
@@ -344,6 +353,17 @@ def _load_image_file(p: Path) -> tuple[Volume, bool]:
         direction=np.array(img.GetDirection()).reshape(3, 3),
         metadata={"source_format": fmt, "number_of_slices": str(hu.shape[0])},
     ), integers
+
+
+#: Images of at most this many voxels get their float32 memory faulted in while ITK reads.
+PREFAULT_MAX_VOXELS = 1 << 28
+
+
+def _touched(shape: tuple[int, ...]) -> np.ndarray:
+    """A float32 array of ``shape`` whose memory is written once (its pages are in)."""
+    out = np.empty(shape, dtype=np.float32)
+    out.fill(0.0)
+    return out
 
 
 @contextlib.contextmanager
