@@ -77,9 +77,11 @@ def erode6(mask: np.ndarray, iterations: int = 1) -> np.ndarray:
     >>> erode6(m).sum(), int(erode6(np.pad(m, 1)).sum())
     (np.int64(1), 1)
     """
-    out = np.array(mask, dtype=bool, copy=True)
-    for _ in range(int(iterations)):
-        src = out.copy()
+    src = np.asarray(mask, dtype=bool)
+    out = src.copy()
+    for n in range(int(iterations)):
+        if n:
+            src = out.copy()  # (the first pass reads the mask itself)
         for axis in range(3):
             lo = [slice(None)] * 3
             hi = [slice(None)] * 3
@@ -496,6 +498,20 @@ def _find_mandible(volume, box, hu: np.ndarray, bone: np.ndarray, bone_hu: float
     return None, {"method": "auto", "found": False, "voxels": 0}
 
 
+#: Volumes of at most this many voxels get their masks' memory written once ahead.
+PREFAULT_MAX_VOXELS = 1 << 28
+
+
+def _zeroed(shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Zeroed head, bone (bool) and pieces (uint8) arrays, their memory written once
+    (for volumes up to :data:`PREFAULT_MAX_VOXELS`; above, left to the first writes)."""
+    out = (np.zeros(shape, dtype=bool), np.zeros(shape, dtype=bool), np.zeros(shape, dtype=np.uint8))
+    if int(np.prod(shape)) <= PREFAULT_MAX_VOXELS:
+        for a in out:
+            a.fill(0)
+    return out
+
+
 def _parse_planes(planes) -> list[tuple[np.ndarray, np.ndarray]]:
     """Validate cut planes: a sequence of (point, normal), each 3 finite numbers."""
     from .errors import InputError
@@ -598,7 +614,14 @@ def segment(volume, *, skin_hu: float = SKIN_HU, bone_hu: float = BONE_HU,
         raise InputError(f"segment: expected a 3-D volume, got shape {hu.shape}")
     planes = _parse_planes(mandible_planes) if mandible_planes is not None else []
     t0 = time.perf_counter()
-    head_sub, box, head_info = head_mask(volume, skin_hu, shoulder_cut_z)
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=1) as pool:  # joined before on_head (which may fork)
+        # the memory of the whole-volume masks is faulted in meanwhile (the kernel's page
+        # work is a good part of a big new array's cost), in parallel
+        full = pool.submit(_zeroed, hu.shape)
+        head_sub, box, head_info = head_mask(volume, skin_hu, shoulder_cut_z)
+        head, bone, pieces = full.result()
     if on_head is not None:
         on_head(head_sub, tuple(s.start for s in box))
     t1 = time.perf_counter()
@@ -631,12 +654,8 @@ def segment(volume, *, skin_hu: float = SKIN_HU, bone_hu: float = BONE_HU,
         if mand is not None:
             pieces_sub[bb][mand] = PIECE_MANDIBLE
     t3 = time.perf_counter()
-    shape = hu.shape
-    head = np.zeros(shape, dtype=bool)
     head[box] = head_sub
-    bone = np.zeros(shape, dtype=bool)
     bone[box] = bone_sub
-    pieces = np.zeros(shape, dtype=np.uint8)
     pieces[box] = pieces_sub
     info = {
         "skin_hu": float(skin_hu), "bone_hu": float(bone_hu), "shoulder_cut_z": shoulder_cut_z,
