@@ -77,9 +77,11 @@ def erode6(mask: np.ndarray, iterations: int = 1) -> np.ndarray:
     >>> erode6(m).sum(), int(erode6(np.pad(m, 1)).sum())
     (np.int64(1), 1)
     """
-    out = np.array(mask, dtype=bool, copy=True)
-    for _ in range(int(iterations)):
-        src = out.copy()
+    src = np.asarray(mask, dtype=bool)
+    out = src.copy()
+    for n in range(int(iterations)):
+        if n:
+            src = out.copy()  # (the first pass reads the mask itself)
         for axis in range(3):
             lo = [slice(None)] * 3
             hi = [slice(None)] * 3
@@ -154,6 +156,18 @@ def bounding_box(mask: np.ndarray, pad: int = 0) -> tuple[slice, slice, slice] |
     return tuple(slices)  # type: ignore[return-value]
 
 
+def _relabelled(mask: np.ndarray):
+    """6-connected components of a mask, labelled 1, 2, ... largest first (ITK's relabelling:
+    equal sizes in the order of their first voxel); (the uint32 label image, voxel counts)."""
+    import SimpleITK as sitk
+
+    img = sitk.GetImageFromArray(np.ascontiguousarray(mask).view(np.uint8))
+    relabel = sitk.RelabelComponentImageFilter()
+    relabel.SetSortByObjectSize(True)
+    lab = relabel.Execute(sitk.ConnectedComponent(img, False))
+    return lab, np.asarray(relabel.GetSizeOfObjectsInPixels(), dtype=np.int64)
+
+
 def _components(mask: np.ndarray, keep: int = 254) -> tuple[np.ndarray, np.ndarray]:
     """6-connected components, largest first: (uint8 labels 1..keep, with 255 for
     every smaller component; voxel counts of all components)."""
@@ -161,15 +175,26 @@ def _components(mask: np.ndarray, keep: int = 254) -> tuple[np.ndarray, np.ndarr
 
     if not mask.any():
         return np.zeros(mask.shape, dtype=np.uint8), np.zeros(0, dtype=np.int64)
-    img = sitk.GetImageFromArray(np.ascontiguousarray(mask).view(np.uint8))
-    relabel = sitk.RelabelComponentImageFilter()
-    relabel.SetSortByObjectSize(True)
-    lab = relabel.Execute(sitk.ConnectedComponent(img, False))
-    lab = sitk.Cast(sitk.Minimum(lab, min(int(keep) + 1, 255)), sitk.sitkUInt8)
-    out = sitk.GetArrayFromImage(lab)
+    lab, sizes = _relabelled(mask)
+    out = np.empty(mask.shape, dtype=np.uint8)  # labels above keep + 1 clipped to it, in one pass
+    np.minimum(sitk.GetArrayViewFromImage(lab), min(int(keep) + 1, 255), out=out, casting="unsafe")
     if keep < 254:
         out[out == keep + 1] = 255
-    return out, np.asarray(relabel.GetSizeOfObjectsInPixels(), dtype=np.int64)
+    return out, sizes
+
+
+def _largest_component(mask: np.ndarray) -> tuple[np.ndarray, int]:
+    """The largest 6-connected component of a non-empty mask (of equal ones the first in
+    array order, as :func:`_components` labels 1) and the number of components."""
+    import SimpleITK as sitk
+
+    lab, sizes = _relabelled(mask)
+    return sitk.GetArrayViewFromImage(lab) == 1, int(sizes.size)
+
+
+#: Masks of at least this many voxels are filled in two threads (half the slices each:
+#: ITK's labelling runs on one core and lets go of Python's lock).
+FILL_THREADS_MIN_VOXELS = 2_000_000
 
 
 def fill_holes_slices(mask: np.ndarray, axis: int) -> np.ndarray:
@@ -177,7 +202,9 @@ def fill_holes_slices(mask: np.ndarray, axis: int) -> np.ndarray:
 
     The slices, each framed by one background pixel, are tiled into one 2-D image (one
     below the other, or side by side for the last array axis) so one 4-connected labelling
-    finds the background connected to the frames; everything else is inside.
+    finds the background connected to the frames; everything else is inside. A big mask
+    is done in two halves of its slices at once, in two threads (the slices are independent:
+    the same result).
 
     Parameters
     ----------
@@ -197,11 +224,31 @@ def fill_holes_slices(mask: np.ndarray, axis: int) -> np.ndarray:
     >>> bool(fill_holes_slices(ring, 0)[0, 2, 2])
     True
     """
+    m = np.moveaxis(mask, axis, 0)  # (n, r, c)
+    n = m.shape[0]
+    if n < 2 or m.size < FILL_THREADS_MIN_VOXELS:
+        return np.moveaxis(_fill_tiled(m, axis == 2), 0, axis)
+    from concurrent.futures import ThreadPoolExecutor
+
+    half = n // 2
+    out = np.empty(m.shape, dtype=bool)
+
+    def part(lo: int, hi: int) -> None:
+        out[lo:hi] = _fill_tiled(m[lo:hi], axis == 2)
+
+    with ThreadPoolExecutor(max_workers=1) as pool:  # joined on leaving: no thread outlives the call
+        other = pool.submit(part, half, n)
+        part(0, half)
+        other.result()
+    return np.moveaxis(out, 0, axis)
+
+
+def _fill_tiled(m: np.ndarray, side_by_side: bool) -> np.ndarray:
+    """:func:`fill_holes_slices` of the slices ``m[0], m[1], ...`` (n, r, c): the filled (n, r, c) mask."""
     import SimpleITK as sitk
 
-    m = np.moveaxis(mask, axis, 0)  # (n, r, c)
     n, r, c = m.shape
-    if axis < 2:  # the framed slices one below the other (a 2-D image of n (r + 2) rows)
+    if not side_by_side:  # the framed slices one below the other (a 2-D image of n (r + 2) rows)
         tiled = np.ones((n, r + 2, c + 2), dtype=bool)  # True = background
         np.logical_not(m, out=tiled[:, 1:-1, 1:-1])
         img = sitk.GetImageFromArray(tiled.view(np.uint8).reshape(n * (r + 2), c + 2))
@@ -213,11 +260,9 @@ def fill_holes_slices(mask: np.ndarray, axis: int) -> np.ndarray:
     labels = sitk.ConnectedComponent(img, False)
     lab = sitk.GetArrayViewFromImage(labels)  # no copy: ``labels`` lives until the end
     inside = lab != lab[0, 0]  # the frames' component is outside, everything else inside
-    if axis < 2:
-        inside = inside.reshape(n, r + 2, c + 2)[:, 1:-1, 1:-1]
-    else:
-        inside = inside.reshape(r + 2, n, c + 2)[1:-1, :, 1:-1].transpose(1, 0, 2)
-    return np.moveaxis(inside, 0, axis)
+    if not side_by_side:
+        return inside.reshape(n, r + 2, c + 2)[:, 1:-1, 1:-1]
+    return inside.reshape(r + 2, n, c + 2)[1:-1, :, 1:-1].transpose(1, 0, 2)
 
 
 def z_axis(volume) -> int:
@@ -309,23 +354,22 @@ def head_mask(volume, skin_hu: float = SKIN_HU, shoulder_cut_z: float | None = N
     eroded = erode6(sub)
     if not eroded.any():
         eroded = sub
-    lab, sizes = _components(eroded, keep=1)
+    comp, n_components = _largest_component(eroded)
     del eroded
-    comp = lab == 1
-    del lab
     head = dilate6(comp) & sub
     dropped = int(np.count_nonzero(sub) - np.count_nonzero(head))
-    del comp, sub
+    del comp
+    # shrink the box to the head before filling: a slice's holes lie within its mask's
+    # bounding box, so the fills (and the box of their result) are the same in it
+    inner = bounding_box(head, pad=1)
+    head = head[inner]
+    box = tuple(slice(b.start + s.start, b.start + s.stop) for b, s in zip(box, inner))
     # fill holes in axial slices (sinuses, airway, mouth closed in the slice), then in
     # coronal slices (the nasal cavity and mouth behind the nostrils and the lips)
     head = fill_holes_slices(head, z_axis(volume))
     head = fill_holes_slices(head, y_axis(volume))
     head = fill_holes_slices(head, z_axis(volume))  # holes the coronal pass closed off
-    # shrink the box to the head
-    inner = bounding_box(head, pad=1)
-    head = head[inner]
-    box = tuple(slice(b.start + s.start, b.start + s.stop) for b, s in zip(box, inner))
-    info = {"components": int(sizes.size), "dropped_voxels": dropped, "voxels": int(np.count_nonzero(head))}
+    info = {"components": n_components, "dropped_voxels": dropped, "voxels": int(np.count_nonzero(head))}
     return head, box, info  # type: ignore[return-value]
 
 
@@ -412,15 +456,20 @@ def _grow_pieces(bone: np.ndarray, core_m: np.ndarray, core_s: np.ndarray, n_ite
     return np.isin(comp, touching) & mand
 
 
-def _find_mandible(volume, box, hu: np.ndarray, bone: np.ndarray, bone_hu: float) -> tuple[np.ndarray | None, dict]:
+def _find_mandible(volume, box, hu: np.ndarray, bone: np.ndarray, bone_hu: float,
+                   n_components: int | None = None) -> tuple[np.ndarray | None, dict]:
     """Automatic mandible: raise the threshold and/or erode the bone
     (:data:`MANDIBLE_SCHEDULE`) until a mandible-like component separates from the
-    skull, then grow it back inside the bone mask (:func:`_grow_pieces`)."""
+    skull, then grow it back inside the bone mask (:func:`_grow_pieces`).
+    ``n_components``: the number of 6-connected components of ``bone``, if known (a
+    bone in one piece skips labelling it again at the first step)."""
     voxel_mm3 = float(np.prod(volume.spacing))
     idx = np.nonzero(bone)
     step = max(1, idx[0].size // 200000)
     y_front = float(_lps_coord(volume, 1, box, tuple(a[::step] for a in idx)).min())
     for extra, erosion in MANDIBLE_SCHEDULE:
+        if not extra and not erosion and n_components is not None and n_components < 2:
+            continue  # the bone as it is: one piece, as labelling it would find
         mask = bone & (hu > np.float32(bone_hu + extra)) if extra else bone
         if erosion:
             mask = erode6(mask, erosion)
@@ -447,6 +496,20 @@ def _find_mandible(volume, box, hu: np.ndarray, bone: np.ndarray, bone_hu: float
                 "z_range_mm": list(pick["z"]), "width_mm": float(pick["x"][1] - pick["x"][0])}
         return mand, info
     return None, {"method": "auto", "found": False, "voxels": 0}
+
+
+#: Volumes of at most this many voxels get their masks' memory written once ahead.
+PREFAULT_MAX_VOXELS = 1 << 28
+
+
+def _zeroed(shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Zeroed head, bone (bool) and pieces (uint8) arrays, their memory written once
+    (for volumes up to :data:`PREFAULT_MAX_VOXELS`; above, left to the first writes)."""
+    out = (np.zeros(shape, dtype=bool), np.zeros(shape, dtype=bool), np.zeros(shape, dtype=np.uint8))
+    if int(np.prod(shape)) <= PREFAULT_MAX_VOXELS:
+        for a in out:
+            a.fill(0)
+    return out
 
 
 def _parse_planes(planes) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -551,19 +614,29 @@ def segment(volume, *, skin_hu: float = SKIN_HU, bone_hu: float = BONE_HU,
         raise InputError(f"segment: expected a 3-D volume, got shape {hu.shape}")
     planes = _parse_planes(mandible_planes) if mandible_planes is not None else []
     t0 = time.perf_counter()
-    head_sub, box, head_info = head_mask(volume, skin_hu, shoulder_cut_z)
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=1) as pool:  # joined before on_head (which may fork)
+        # the memory of the whole-volume masks is faulted in meanwhile (the kernel's page
+        # work is a good part of a big new array's cost), in parallel
+        full = pool.submit(_zeroed, hu.shape)
+        head_sub, box, head_info = head_mask(volume, skin_hu, shoulder_cut_z)
+        head, bone, pieces = full.result()
     if on_head is not None:
         on_head(head_sub, tuple(s.start for s in box))
     t1 = time.perf_counter()
     hu_sub = hu[box]
     bone_sub = (hu_sub > np.float32(bone_hu)) & head_sub
     voxel_mm3 = float(np.prod(volume.spacing))
-    lab, sizes = _components(bone_sub, keep=254)
+    rb = bounding_box(bone_sub)  # labelled in the bone's own box: the same labels, half the voxels
+    rb = rb if rb is not None else tuple(slice(0, 0) for _ in range(3))
+    lab, sizes = _components(bone_sub[rb], keep=254)
     big = np.flatnonzero(sizes * voxel_mm3 >= min_bone_mm3) + 1
     big = big[big < 255]
     lut = np.zeros(256, dtype=bool)
     lut[big] = True
-    bone_sub = lut[lab]
+    bone_sub = np.zeros(bone_sub.shape, dtype=bool)
+    bone_sub[rb] = lut[lab]
     del lab
     t2 = time.perf_counter()
     pieces_sub = bone_sub.astype(np.uint8) * np.uint8(PIECE_SKULL)
@@ -575,18 +648,14 @@ def segment(volume, *, skin_hu: float = SKIN_HU, bone_hu: float = BONE_HU,
         if planes:
             mand, mand_info = _mandible_from_planes(volume, bbox_abs, bone_sub[bb], planes)
         elif find_mandible:
-            mand, mand_info = _find_mandible(volume, bbox_abs, hu_sub[bb], bone_sub[bb], bone_hu)
+            mand, mand_info = _find_mandible(volume, bbox_abs, hu_sub[bb], bone_sub[bb], bone_hu, int(big.size))
         else:
             mand, mand_info = None, {"method": "none", "voxels": 0}
         if mand is not None:
             pieces_sub[bb][mand] = PIECE_MANDIBLE
     t3 = time.perf_counter()
-    shape = hu.shape
-    head = np.zeros(shape, dtype=bool)
     head[box] = head_sub
-    bone = np.zeros(shape, dtype=bool)
     bone[box] = bone_sub
-    pieces = np.zeros(shape, dtype=np.uint8)
     pieces[box] = pieces_sub
     info = {
         "skin_hu": float(skin_hu), "bone_hu": float(bone_hu), "shoulder_cut_z": shoulder_cut_z,
