@@ -95,3 +95,41 @@ def test_cli_defaults_are_the_pipeline_defaults():
             if p.default is not inspect.Parameter.empty and hasattr(opts, name) and name != "layers":
                 assert getattr(opts, name) == p.default, (fn.__name__, name)
     assert TissueOptions().layers == 3 and inspect.signature(build_tissue).parameters["layers"].default is None  # None = 3
+
+
+def test_console_exits_without_teardown_once_main_is_done(tmp_path):
+    """The ``craniosim`` command ends with os._exit after main: its printed table reaches a
+    pipe whole, its files are written and its status is main's (0, and 2 for a bad input)."""
+    out = tmp_path / "v"
+    r = subprocess.run([sys.executable, "-m", "craniosim", "validate", "phantom", "--out", str(out)],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert "BSSO setback 6 mm" in r.stdout and "inside" in r.stdout and r.stdout.rstrip().endswith("report.html")
+    assert json.loads((out / "validation.json").read_text())["rows"]
+    bad = subprocess.run([sys.executable, "-m", "craniosim", "simulate", str(tmp_path / "none"), "--preset", "setback",
+                          "--out", str(tmp_path / "o")], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "no such model" in bad.stderr
+
+
+def test_console_waits_for_threads_still_running(monkeypatch):
+    """With another thread alive (a server, a Dask cluster closing) the command exits the
+    normal way, which waits for it; otherwise by os._exit with main's status."""
+    import threading
+
+    from craniosim import cli
+
+    monkeypatch.setattr(cli, "main", lambda: 3)
+    exits = []
+    monkeypatch.setattr("os._exit", lambda rc: exits.append(rc))
+    stop = threading.Event()
+    t = threading.Thread(target=stop.wait)
+    t.start()
+    try:
+        with pytest.raises(SystemExit) as exc:
+            cli.console()
+        assert exc.value.code == 3 and exits == []
+    finally:
+        stop.set()
+        t.join()
+    cli.console()
+    assert exits == [3]

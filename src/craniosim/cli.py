@@ -1095,6 +1095,33 @@ def main(argv: Sequence[str] | None = None) -> int:
             logging.captureWarnings(False)
 
 
+def console() -> None:
+    """The ``craniosim`` command: :func:`main`, then the exit without the interpreter's teardown.
+
+    Once :func:`main` has returned, every output file is written and closed (the output
+    rule writes into a temporary folder and renames it), so what is left is freeing every
+    module and object one by one (numba's compiled code, VTK, the arrays): 0.2-0.3 s of
+    a 1.1 s ``simulate`` and up to a second under load, with nothing for the user. After
+    flushing the standard streams and the log handlers the process ends with
+    ``os._exit``, unless another thread or a child process still runs (a Dask cluster
+    closing, a server), in which case the normal exit waits for them.
+    """
+    import os
+    import threading
+
+    rc = main()
+    mp = sys.modules.get("multiprocessing")
+    if threading.active_count() > 1 or (mp is not None and mp.active_children()):
+        sys.exit(rc)
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe: nothing more can reach it
+            pass
+    os._exit(rc)
+
+
 #: API argument names that the command line spells differently.
 _API_TO_CLI = {"mandible_planes": "--mandible-plane", "find_mandible": "--no-auto-mandible",
                "drop_inverted": "--keep-inverted", "n_frames": "--frames"}
