@@ -131,5 +131,6 @@ def test_console_waits_for_threads_still_running(monkeypatch):
     finally:
         stop.set()
         t.join()
+    monkeypatch.setattr(threading, "active_count", lambda: 1)  # other tests may leave pool threads behind
     cli.console()
     assert exits == [3]
