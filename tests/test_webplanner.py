@@ -303,7 +303,7 @@ CULLING_JS = """() => { const v = trame.refs.view.$.provides.view; const rw = v.
 
 def test_skin_surfaces_are_closed_and_turned_outward(phantom_model, vhf_model):
     from craniosim.geometry import Mesh
-    from craniosim.webplanner import closed_outward
+    from craniosim.geometry import closed_outward
 
     for model in (phantom_model, vhf_model):
         assert closed_outward(model.skin)

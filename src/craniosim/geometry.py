@@ -28,6 +28,7 @@ __all__ = [
     "RayScene",
     "apply_transform",
     "cast_rays",
+    "closed_outward",
     "cross3",
     "face_components",
     "face_normals",
@@ -362,6 +363,43 @@ def largest_component(mesh: Mesh) -> Mesh:
     if count[big] == mesh.n_faces:
         return remove_unused_vertices(mesh)
     return submesh(mesh, labels == big)
+
+
+def closed_outward(mesh: Mesh) -> bool:
+    """Whether a surface is closed with its triangles turned outward, so its back faces are never seen.
+
+    Every edge is shared by exactly two triangles and every connected part encloses a
+    positive volume (its triangles wind counter-clockwise seen from outside, as craniosim's
+    skin and bone surfaces do). Seen from outside such a surface only the triangles that
+    face the viewer can be seen: the others may be left undrawn (back-face culling)
+    without changing the picture.
+
+    Parameters
+    ----------
+    mesh : Mesh
+        A triangle mesh.
+
+    Returns
+    -------
+    bool
+
+    Examples
+    --------
+    >>> tet = Mesh([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    >>> inward = Mesh(tet.vertices, tet.faces[:, ::-1])
+    >>> holed = submesh(tet, np.array([True, True, True, False]))
+    >>> closed_outward(tet), closed_outward(inward), closed_outward(holed)
+    (True, False, False)
+    """
+    if not mesh.n_faces:
+        return False
+    _, counts = unique_edges(mesh.faces, mesh.n_vertices, return_counts=True)
+    if not np.all(counts == 2):
+        return False
+    n, label = face_components(mesh)
+    a, b, c = (mesh.vertices[mesh.faces[:, k]] for k in range(3))
+    volume = np.bincount(label, weights=np.einsum("ij,ij->i", a, cross3(b, c)), minlength=n) / 6.0
+    return bool(np.all(volume > 0))
 
 
 def signed_volume(mesh: Mesh) -> float:

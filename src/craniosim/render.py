@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .geometry import Mesh, face_components, submesh, unique_edges, vertex_normals
+from .geometry import Mesh, closed_outward, submesh, vertex_normals
 
 SKIN_RGB = (0.93, 0.78, 0.68)
 PRE_RGB = (0.25, 0.45, 0.85)
@@ -275,7 +275,7 @@ class Scene:
             Shown in the next pictures.
         cull_back : bool
             Do not draw the faces turned away from the camera: for a closed, outward-facing
-            surface (see :func:`closed_surface`) they lie behind its front and are never
+            surface (see :func:`craniosim.geometry.closed_outward`) they lie behind its front and are never
             seen, and skipping them saves a third of the drawing.
 
         Returns
@@ -763,39 +763,6 @@ def mesh_bounds(*meshes: Mesh) -> np.ndarray:
     return np.concatenate([v.min(axis=0), v.max(axis=0)])
 
 
-def closed_surface(mesh: Mesh) -> bool:
-    """Whether a mesh is closed and faces outward, so its back faces are never seen.
-
-    Every edge is shared by exactly two faces and every connected part encloses a positive
-    volume (its faces wind counter-clockwise seen from outside, as craniosim's skin and
-    bone surfaces do).
-
-    Parameters
-    ----------
-    mesh : Mesh
-        A triangle mesh.
-
-    Returns
-    -------
-    bool
-
-    Examples
-    --------
-    >>> tet = Mesh([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
-    >>> closed_surface(tet), closed_surface(Mesh(tet.vertices, tet.faces[:, ::-1])), closed_surface(Mesh(tet.vertices, tet.faces[:3]))
-    (True, False, False)
-    """
-    if not mesh.n_faces:
-        return False
-    _, counts = unique_edges(mesh.faces, mesh.n_vertices, return_counts=True)
-    if not np.all(counts == 2):
-        return False
-    n, label = face_components(mesh)
-    a, b, c = (mesh.vertices[mesh.faces[:, k]] for k in range(3))
-    volume = np.bincount(label, weights=np.einsum("ij,ij->i", a, np.cross(b, c)), minlength=n) / 6.0
-    return bool(np.all(volume > 0))
-
-
 def render_mesh(mesh: Mesh, path: str | Path, *, view: str = "front", size: tuple[int, int] = (800, 800),
                 overlay: Mesh | None = None, bounds: np.ndarray | None = None, scene: Scene | None = None) -> Path:
     """Render a mesh in skin colour (off-screen) to a PNG.
@@ -823,7 +790,7 @@ def render_mesh(mesh: Mesh, path: str | Path, *, view: str = "front", size: tupl
         ``path``.
     """
     with scene_for(scene, size) as sc:
-        sc.add_mesh(mesh, color=SKIN_RGB, specular=0.2, cull_back=closed_surface(mesh))
+        sc.add_mesh(mesh, color=SKIN_RGB, specular=0.2, cull_back=closed_outward(mesh))
         if overlay is not None and overlay.n_faces:
             sc.add_mesh(overlay, color=PRE_RGB, opacity=0.45)
         sc.look_at(mesh_bounds(mesh) if bounds is None else bounds, view)
@@ -875,7 +842,7 @@ def render_displacement(mesh: Mesh, displacement_mm: np.ndarray, path: str | Pat
     mag = _magnitude(displacement_mm)
     with scene_for(scene, size) as sc:
         sc.add_mesh(mesh, scalars=mag, clim=_colour_range(mag, clim), scalar_bar=DISPLACEMENT_TITLE,
-                    cull_back=closed_surface(mesh))
+                    cull_back=closed_outward(mesh))
         sc.look_at(mesh_bounds(mesh) if bounds is None else bounds, view)
         return sc.save(path)
 
@@ -973,7 +940,7 @@ def render_animation(frames: Sequence[Mesh], path: str | Path, *, view: str = "p
     bounds = mesh_bounds(*frames)
     images = []
     with scene_for(scene, size) as sc:
-        actor = sc.add_mesh(frames[0], color=SKIN_RGB, specular=0.2, cull_back=closed_surface(frames[0]))
+        actor = sc.add_mesh(frames[0], color=SKIN_RGB, specular=0.2, cull_back=closed_outward(frames[0]))
         sc.look_at(bounds, view)
         for i, fr in enumerate(frames):
             if i:
@@ -1038,7 +1005,7 @@ def render_result_views(skin_pre: Mesh, skin_post: Mesh, displacement: np.ndarra
     with scene_for(scene, size) as sc:
         # the opaque skin, a closed surface, is drawn without its back faces (never seen);
         # the translucent overlay with them
-        cull = closed_surface(skin_pre) and closed_surface(skin_post)
+        cull = closed_outward(skin_pre) and closed_outward(skin_post)
         pre = sc.add_mesh(skin_pre, color=SKIN_RGB, specular=0.2, cull_back=cull)
         post = sc.add_mesh(skin_post, color=SKIN_RGB, specular=0.2, cull_back=cull)
         overlay = [sc.add_mesh(moved, color=PRE_RGB, opacity=0.45)] if moved.n_faces else []

@@ -17,7 +17,7 @@ and prints its address. The page:
   (see-through skin, colour scale, view) go by trame-vtk's scene updates. On the way:
   no websocket compression on the loopback interface, the page's socket on ArrayBuffers
   (not Blobs read back one by one), the opaque skin drawn without its far side
-  (:func:`closed_outward`) and sliders that jump rather than glide (``data/web/planner.css``);
+  (:func:`craniosim.geometry.closed_outward`) and sliders that jump rather than glide (``data/web/planner.css``);
 * controls (trame-vuetify): the segment, its six degrees of freedom in anatomical words
   (slider and number field each; translations in mm, rotations in degrees about the
   segment's pivot, a named point of the model), the engine (mass-spring chain or
@@ -49,7 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import CraniosimError
-from .geometry import Mesh, signed_volume, submesh, unique_edges, vertex_normals
+from .geometry import Mesh, closed_outward, submesh, vertex_normals
 from .plan import Plan, SegmentSpec
 from .planner import DOF_RANGES, DOF_WORDS, DOFS, TRANSLATIONS, PlannerSession
 from .render import BONE_RGB, PRE_RGB, mesh_bounds
@@ -249,35 +249,6 @@ def moving_part(model: TissueModel) -> tuple[np.ndarray, np.ndarray]:
     return faces, np.unique(skin.faces[faces])
 
 
-def closed_outward(mesh: Mesh) -> bool:
-    """Whether a surface is closed (every edge in two triangles) with its triangles turned outward.
-
-    Seen from outside such a surface, only its triangles that face the viewer can be seen:
-    the others may be left undrawn (back-face culling) without changing the picture.
-
-    Parameters
-    ----------
-    mesh : Mesh
-        A triangle mesh.
-
-    Returns
-    -------
-    bool
-
-    Examples
-    --------
-    >>> tet = Mesh([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
-    >>> inward = Mesh(tet.vertices, tet.faces[:, ::-1])
-    >>> holed = submesh(tet, np.array([True, True, True, False]))
-    >>> closed_outward(tet), closed_outward(inward), closed_outward(holed)
-    (True, False, False)
-    """
-    if mesh.n_faces == 0:
-        return False
-    _, counts = unique_edges(mesh.faces, mesh.n_vertices, return_counts=True)
-    return bool(np.all(counts == 2) and signed_volume(mesh) > 0.0)
-
-
 def _memo(*keys: str) -> str:
     """A Vue ``v-memo`` attribute: the element is drawn again only when one of these state keys changes.
 
@@ -459,7 +430,7 @@ class WebPlanner:
         self.skin_actors = [actor(self.skin_moving, scalars="displacement_mm"), actor(self.skin_static, scalars="displacement_mm")]
         # the opaque skin's far side is never seen from outside a closed surface whose faces
         # turn outward: not drawn at all (a software WebGL spends its time per triangle drawn;
-        # the picture is the same, see :func:`closed_outward`)
+        # the picture is the same, see :func:`craniosim.geometry.closed_outward`)
         self._cull = closed_outward(skin)
         for a in self.skin_actors:
             a.GetProperty().SetSpecular(0.15)
