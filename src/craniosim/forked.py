@@ -13,11 +13,14 @@ within ``timeout_s``) makes :meth:`Job.result` compute ``fn(*args)`` in the call
 instead, so errors are raised there, as without the child. Where forking is not safe or
 not available (not Linux, ``CRANIOSIM_FORK=0`` in the environment, or another Python
 thread alive in the caller -- a Dask worker, a server -- which could hold a lock the child
-would need) :func:`start` computes in the caller right away. The child must only run code that starts no threads
-of its own and needs no lock another thread of the caller may hold: numpy, VTK (its
-SMP backend here is sequential), fast-simplification and scipy's sparse graphs qualify;
-import them before forking (the child then imports nothing). It writes no files and
-exits with ``os._exit`` (no ``atexit`` handlers, no flushing of the caller's buffers).
+would need) :func:`start` computes in the caller right away. Because no other Python
+thread is alive at the fork, no lock is left held in the child by a thread that did not
+come along: the child may import modules and start threads of its own. The model build's children run
+numpy, VTK (its SMP backend here is sequential), fast-simplification and scipy's sparse
+graphs, imported before forking; the picture child (:class:`craniosim.report.PictureWorker`)
+imports VTK's rendering and runs its PNG-encoding thread and Mesa's rendering threads.
+A child writes no files (it sends its result back) and exits with ``os._exit`` (no
+``atexit`` handlers, no flushing of the caller's buffers).
 """
 
 from __future__ import annotations
