@@ -419,23 +419,31 @@ def _in_field(volume, kji: np.ndarray) -> np.ndarray:
     return ok
 
 
-def _sample(volume, frame: HeadFrame, masks: dict[str, np.ndarray], box, u: np.ndarray, v: np.ndarray, w: float = 0.0,
+def _sample(volume, frame: HeadFrame, masks, box, u: np.ndarray, v: np.ndarray, w: float = 0.0,
             field: bool = False):
-    """Sample boolean masks (cropped to ``box``, k, j, i slices) on the plane ``w`` (mm
-    from the mid-sagittal plane) at rows ``v`` x columns ``u``: linear interpolation.
-    ``inside`` is 1 within the image and, with ``field``, within the scanner's field of
-    view (:func:`in_field_of_view`)."""
+    """Sample boolean masks on the plane ``w`` (mm from the mid-sagittal plane) at rows
+    ``v`` x columns ``u``: linear interpolation. ``masks(sub)`` gives the masks (name ->
+    uint8 array) on the volume's k, j, i slices ``sub``: ``box`` cropped to the voxels the
+    samples need (their range and 2 voxels more on each cut side, so every sample's value
+    is the one the whole ``box`` gives). ``inside`` is 1 within the image and, with
+    ``field``, within the scanner's field of view (:func:`in_field_of_view`)."""
     from scipy import ndimage as ndi
 
     vv, uu = np.meshgrid(v, u, indexing="ij")
     pts = frame.to_lps(np.stack([np.full(uu.size, w), uu.ravel(), vv.ravel()], axis=1))
     ijk = volume.lps_to_index(pts)
-    coords = np.stack([ijk[:, 2] - box[0].start, ijk[:, 1] - box[1].start, ijk[:, 0] - box[2].start])
+    kji = np.stack([ijk[:, 2], ijk[:, 1], ijk[:, 0]])
+    sub = []
+    for a in range(3):  # a cut side lies 2 voxels beyond every sample's neighbours
+        lo = max(box[a].start, int(np.floor(kji[a].min())) - 2)
+        hi = min(box[a].stop, int(np.ceil(kji[a].max())) + 3)
+        sub.append(slice(lo, hi) if lo < hi else box[a])  # (no sample near the box: the box)
+    sub = tuple(sub)
+    coords = np.stack([kji[a] - sub[a].start for a in range(3)])
     out = {}
-    for name, m in masks.items():
+    for name, m in masks(sub).items():
         out[name] = ndi.map_coordinates(m, coords, order=1, output=np.float32, mode="constant", cval=0.0).reshape(vv.shape)
     shape = np.array(volume.hu.shape)
-    kji = np.stack([ijk[:, 2], ijk[:, 1], ijk[:, 0]])
     inside = np.all((kji >= -0.5) & (kji <= shape[:, None] - 0.5), axis=0)
     if field:
         inside &= _in_field(volume, kji.T)
@@ -1097,14 +1105,16 @@ def find_cephalometry(volume, segmentation, surfaces, *, overrides=None, step: f
     sk = sk[sk[:, 2] >= z_lo]
     frame = fit_midsagittal_plane([sk, bv[bv[:, 2] >= z_lo]], initial_x=0.5 * float(mand_v[:, 0].min() + mand_v[:, 0].max()))
     box = tuple(slice(a, b) for a, b in segmentation.info.get("bbox_kji", [[0, n] for n in segmentation.head.shape]))
-    head = segmentation.head[box]
-    pieces = segmentation.pieces[box]
-    masks = {
-        "skin": head.view(np.uint8),
-        "tissue": (head & (volume.hu[box] > np.float32(segmentation.skin_hu))).view(np.uint8),
-        "skull": (pieces == PIECE_SKULL).view(np.uint8),
-        "mandible": (pieces == PIECE_MANDIBLE).view(np.uint8),
-    }
+
+    def masks(sub) -> dict[str, np.ndarray]:
+        head, pieces = segmentation.head[sub], segmentation.pieces[sub]
+        return {
+            "skin": head.view(np.uint8),
+            "tissue": (head & (volume.hu[sub] > np.float32(segmentation.skin_hu))).view(np.uint8),
+            "skull": (pieces == PIECE_SKULL).view(np.uint8),
+            "mandible": (pieces == PIECE_MANDIBLE).view(np.uint8),
+        }
+
     fsk = frame.to_frame(sk)
     u = np.arange(fsk[:, 1].min() - 3.0, fsk[:, 1].max() + 3.0, step)
     v = np.arange(fsk[:, 2].min() - 3.0, fsk[:, 2].max() + 3.0, step)
@@ -1113,7 +1123,7 @@ def find_cephalometry(volume, segmentation, surfaces, *, overrides=None, step: f
     from scipy.ndimage import gaussian_filter
 
     sig = 0.4 * float(volume.spacing.min()) / step
-    for name in masks:
+    for name in ("skin", "tissue", "skull", "mandible"):
         sec[name] = gaussian_filter(sec[name], sig)
     f_skin, f_tissue = _front(sec["skin"], u), _front(sec["tissue"], u)
     f_skull, f_mand = _front(sec["skull"], u), _front(sec["mandible"], u)
@@ -1215,7 +1225,7 @@ def find_cephalometry(volume, segmentation, surfaces, *, overrides=None, step: f
     dentate = {"upper": bool(dent_up), "lower": bool(dent_lo)}
 
     # --- the rami and the mental foramina, from the mandible's surface voxels
-    cloud = frame.to_frame(_surface_voxels(volume, masks["mandible"].view(bool), box))
+    cloud = frame.to_frame(_surface_voxels(volume, segmentation.pieces[box] == PIECE_MANDIBLE, box))
     for s, suffix in ((1.0, "_l"), (-1.0, "_r")):
         side = cloud[s * cloud[:, 0] > 15.0]
         got = _ramus_landmarks(side, me, max(0.3, 0.5 * vox)) if side.shape[0] > 50 else {}
