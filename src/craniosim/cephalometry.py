@@ -410,11 +410,16 @@ def _in_field(volume, kji: np.ndarray) -> np.ndarray:
     # the field is convex (a disc): a point lies in it when it lies between the first and
     # the last voxel that is not padding on its line along j (the chord through it)
     nb = int(shape[2])
-    keys, inv = np.unique(k * nb + i, return_inverse=True)
+    key = k * nb + i
+    seen = np.zeros(int(shape[0]) * nb, dtype=bool)  # the distinct lines, in key order (as np.unique)
+    seen[key] = True
+    keys = np.flatnonzero(seen)
+    rank = np.empty(seen.size, dtype=np.int64)
+    rank[keys] = np.arange(keys.size)
+    inv = rank[key]
     real = hu[keys // nb, :, keys % nb] != lo  # (pairs, J)
     first = real.argmax(axis=1)
     last = real.shape[1] - 1 - real[:, ::-1].argmax(axis=1)
-    inv = inv.ravel()
     ok = inside & real.any(axis=1)[inv] & (first[inv] <= j) & (j <= last[inv])
     return ok
 
