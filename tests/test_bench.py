@@ -111,3 +111,67 @@ def test_first_run_is_measured_in_fresh_cache_cycles_into_new_folders(monkeypatc
     s = res["simulate"]
     assert s["first_after_warmup"]["wall_s"] == 1.2 and s["warm"]["wall_s"] == 1.0 and s["pictures"]["wall_s"] == 1.5
     assert abs(s["first_over_warm"] - 1.2) < 1e-12 and s["first_after_warmup"]["n"] == 3
+
+
+def test_build_rows_time_cephalometry_and_leave_only_start_up_and_writing_as_the_remainder():
+    """The build's stages in summary.json's order, cephalometry among them, and the last row
+    is the wall time less every timed stage (not a remainder that hides a stage)."""
+    from craniosim.bench.user import BUILD_STAGES, build_remainder_s
+
+    res = _user_results()
+    st = {"load": 0.35, "segment": 1.47, "surfaces": 1.84, "cephalometry": 1.25, "tissue": 0.30, "total": 4.86}
+    res["build"] = dict(res["build"], wall_s=5.60, cpu_s=6.1, stages_s=st)
+    assert [k for k, _ in BUILD_STAGES] == ["load", "segment", "surfaces", "cephalometry", "tissue"]
+    rest = build_remainder_s(res["build"])
+    assert abs(rest - (5.60 - 0.35 - 1.47 - 1.84 - 1.25 - 0.30)) < 1e-12  # "total" is not a stage
+    lines = format_user(res).splitlines()
+    ceph = next(ln for ln in lines if ln.strip().startswith("cephalometry (landmarks, mid-sagittal plane)"))
+    assert ceph.split()[-1] == "1.25"
+    tail = lines[-1]
+    assert tail.strip().startswith("start-up and writing model.vtu/.npz") and tail.split()[-1] == f"{rest:.2f}" == "0.39"
+    order = [next(i for i, ln in enumerate(lines) if ln.strip().startswith(label)) for _, label in BUILD_STAGES]
+    assert order == sorted(order) and order[-1] < len(lines) - 1
+    # a summary without the stage (older models): no row, and the remainder keeps what it holds
+    res["build"]["stages_s"] = {k: v for k, v in st.items() if k != "cephalometry"}
+    text = format_user(res)
+    assert "cephalometry" not in text and text.splitlines()[-1].split()[-1] == f"{rest + 1.25:.2f}"
+
+
+def _script_table(rows: dict[str, tuple[float, ...]]) -> str:
+    """A table as ``benchmarks/bench_kernel.py`` prints it (its columns and widths)."""
+    keys = ["new paper", "new consistent", "new set"]
+    cols = ["baseline"] + keys + [f"{k}/base" for k in keys]
+    head = f"{'lattice':<9} {'nodes':>7} {'springs':>8} " + " ".join(f"{c[:14]:>14}" for c in cols)
+    body = []
+    for name, (base, paper, cons, set_) in rows.items():
+        vals = [base, paper, cons, set_, paper / base, cons / base, set_ / base]
+        body.append(f"{name:<9} {3198:>7} {9588:>8} " + " ".join(f"{v:>14.3f}" for v in vals))
+    return "\n".join(["CPU: x  cores: 2  load average: 1 1 1  python 3.11", "threads pinned to 1", head, "-" * len(head),
+                      *body, "load average after: 1 1 1"])
+
+
+def test_issue_table_has_item_5_from_the_kernel_scripts_own_table():
+    """Item 5 (MSC solve() against the one-pass baseline, <= 1.3x) from the table the bench
+    runs: the default law's time over the baseline's, the worst lattice measured, the range
+    and every lattice in the detail."""
+    from craniosim.bench.user import kernel_ratios
+    from craniosim.msc import DEFAULT_LAW
+
+    assert DEFAULT_LAW == "consistent"
+    text = _script_table({"moon": (0.200, 0.380, 0.240, 0.300), "face": (0.400, 0.560, 0.500, 0.900),
+                          "moon10": (0.250, 0.500, 0.300, 0.400)})
+    r = kernel_ratios(text)
+    assert set(r) == {"moon", "face", "moon10"}
+    assert abs(r["moon"] - 1.2) < 1e-12 and abs(r["face"] - 1.25) < 1e-12 and abs(r["moon10"] - 1.2) < 1e-12
+    assert abs(kernel_ratios(text, "paper")["face"] - 1.4) < 1e-12
+    rows = [x for x in issue_targets(None, text, None) if x["what"] == TARGETS["kernel"][0]]
+    assert len(rows) == 1
+    k = rows[0]
+    assert abs(k["measured"] - 1.25) < 1e-12 and k["target"] == 1.3 and k["met"] and k["unit"] == "x"
+    assert "worst face" in k["detail"] and "range 1.20-1.25x over 3 lattices" in k["detail"]
+    assert "moon 1.20x" in k["detail"] and "'consistent'" in k["detail"]
+    slow = _script_table({"moon": (0.183, 0.369, 0.408, 0.509), "face": (0.357, 0.561, 0.610, 0.914)})
+    k = next(x for x in issue_targets(None, slow, None) if x["what"] == TARGETS["kernel"][0])
+    assert abs(k["measured"] - 0.408 / 0.183) < 1e-12 and not k["met"]
+    assert "NOT met" in format_targets([k])
+    assert kernel_ratios("(bench_kernel.py failed: boom)") == {} and not issue_targets(None, "(bench_kernel.py failed)", None)

@@ -305,10 +305,11 @@ def fit_midsagittal_plane(
         mirror = np.eye(3) - 2.0 * np.outer(n, n)
         shift = 2.0 * d * n
         rot, tr = np.eye(3), np.zeros(3)  # current map: x -> rot (mirror x + shift) + tr
+        mirrored = [p @ mirror.T + shift for p in sets]
         for _ in range(iterations):
             src, dst, res = [], [], []
-            for p, tree in zip(sets, trees):
-                m = (p @ mirror.T + shift) @ rot.T + tr
+            for p, pm, tree in zip(sets, mirrored, trees):
+                m = pm @ rot.T + tr
                 dist, j = tree.query(m, workers=-1)  # exact: the same answer with any thread count
                 sel = dist <= np.quantile(dist, keep)
                 src.append(m[sel])

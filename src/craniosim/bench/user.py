@@ -36,8 +36,8 @@ import numpy as np
 from ..errors import CraniosimError
 from .machine import machine
 
-__all__ = ["PINNED_THREADS", "TARGETS", "format_targets", "format_user", "issue_targets", "kernel_ratios", "kernel_baseline",
-           "pictures_s", "pinned_env", "time_command", "user_benchmark"]
+__all__ = ["BUILD_STAGES", "PINNED_THREADS", "TARGETS", "build_remainder_s", "format_targets", "format_user", "issue_targets",
+           "kernel_law", "kernel_ratios", "kernel_baseline", "pictures_s", "pinned_env", "time_command", "user_benchmark"]
 
 #: Environment variables that pin BLAS / OpenMP thread pools to one thread.
 PINNED_THREADS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
@@ -303,17 +303,44 @@ def format_user(res: dict) -> str:
     b = res["build"]
     row(f"build {Path(res['ct']).name}, warm", b)
     st, sg = b.get("stages_s", {}), b.get("segment_s", {})
-    for key, label in (("load", "load CT"), ("segment", "segment"), ("surfaces", "surfaces (contour, decimate, smooth)"),
-                       ("tissue", "tissue model")):
+    for key, label in BUILD_STAGES:
         if key in st:
             lines.append(f"{'  ' + label:<44}{st[key]:>8.2f}")
         if key == "segment":
             for k in ("head", "bone", "mandible"):
                 if k in sg:
                     lines.append(f"{'    ' + k:<44}{sg[k]:>8.2f}")
-    rest = b["wall_s"] - sum(st.get(k, 0.0) for k in ("load", "segment", "surfaces", "tissue"))
-    lines.append(f"{'  start-up and writing model.vtu/.npz':<44}{rest:>8.2f}")
+    lines.append(f"{'  start-up and writing model.vtu/.npz':<44}{build_remainder_s(b):>8.2f}")
     return "\n".join(lines)
+
+
+#: The build's stages as ``summary.json`` times them (``timing_s`` key, label), in order.
+BUILD_STAGES = (("load", "load CT"), ("segment", "segment"), ("surfaces", "surfaces (contour, decimate, smooth)"),
+                ("cephalometry", "cephalometry (landmarks, mid-sagittal plane)"), ("tissue", "tissue model"))
+
+
+def build_remainder_s(build: dict) -> float:
+    """What a ``build`` spends outside its timed stages (:data:`BUILD_STAGES`): the
+    process's start-up and writing the model (s).
+
+    Parameters
+    ----------
+    build : dict
+        :func:`user_benchmark`'s ``build`` entry (``wall_s`` and ``stages_s``).
+
+    Returns
+    -------
+    float
+        The wall time less every stage's time.
+
+    Examples
+    --------
+    >>> st = {"load": 0.35, "segment": 1.47, "surfaces": 1.84, "cephalometry": 1.2, "tissue": 0.3, "total": 4.81}
+    >>> round(build_remainder_s({"wall_s": 5.6, "stages_s": st}), 2)
+    0.44
+    """
+    st = build.get("stages_s", {})
+    return float(build["wall_s"]) - sum(float(st.get(k, 0.0)) for k, _ in BUILD_STAGES)
 
 
 def pictures_s(res: dict) -> float:
@@ -368,21 +395,27 @@ def kernel_ratios(text: str | None, law: str | None = None) -> dict[str, float]:
     if not text:
         return {}
     if law is None:
-        from ..msc import DEFAULT_LAW as law
+        law = kernel_law()
     lines = text.splitlines()
     head = next((ln for ln in lines if ln.startswith("lattice")), None)
-    if head is None:
+    rows = [ln.split() for ln in lines]
+    rows = [p for p in rows if len(p) > 3 and p[1].isdigit() and p[2].isdigit()]
+    if head is None or not rows:
         return {}
-    width, start = 14, 27  # the script's columns: 27 characters of lattice, nodes, springs; then 13 + a space each
-    names = [head[i:i + 13].strip() for i in range(start, len(head), width)]
-    key = f"new {law}"[:13]
+    # the script's columns: 27 characters of lattice, nodes, springs; then n columns of a
+    # fixed width (the names cut to it, right-aligned) joined by a space each
+    start, n = 27, len(rows[0]) - 3
+    width = (len(head.rstrip()) - start + 1) // n  # the column's width and its space
+    if width < 2:
+        return {}
+    names = [head[start + c * width:start + (c + 1) * width].strip() for c in range(n)]
+    key = f"new {law}"[:width - 1]
     if "baseline" not in names or key not in names:
         return {}
-    b, k = names.index("baseline"), names.index(key)
+    b, k = names.index("baseline"), names.index(key)  # the first "new <law>": its time (ms), not a cut ratio's name
     out = {}
-    for ln in lines:
-        parts = ln.split()
-        if len(parts) >= 3 + len(names) and parts[1].isdigit():
+    for parts in rows:
+        if len(parts) >= 3 + len(names):
             try:
                 vals = [float(x) for x in parts[3:3 + len(names)]]
             except ValueError:
@@ -390,6 +423,13 @@ def kernel_ratios(text: str | None, law: str | None = None) -> dict[str, float]:
             if vals[b] > 0:
                 out[parts[0]] = vals[k] / vals[b]
     return out
+
+
+def kernel_law() -> str:
+    """The MSC law :func:`kernel_ratios` reads by default (:data:`craniosim.msc.DEFAULT_LAW`)."""
+    from ..msc import DEFAULT_LAW
+
+    return DEFAULT_LAW
 
 
 #: Issue 15's targets: key -> (what, target, unit). Ratios are "x" (the measured value over
@@ -446,7 +486,9 @@ def issue_targets(user: dict | None = None, kernel: str | None = None, suite: li
     ratios = kernel_ratios(kernel)
     if ratios:
         worst = max(ratios, key=ratios.get)
-        add("kernel", ratios[worst], "worst of " + ", ".join(f"{k} {v:.2f}x" for k, v in ratios.items()))
+        law = kernel_law()
+        add("kernel", ratios[worst], f"worst {worst}; law {law!r}, range {min(ratios.values()):.2f}-{ratios[worst]:.2f}x "
+            f"over {len(ratios)} lattices: " + ", ".join(f"{k} {v:.2f}x" for k, v in ratios.items()))
     if suite:
         spreads = {f"{r['model']} {m}": r[f"{m}_spread"] for r in suite for m in ("fem", "mss", "mss_shear")
                    if f"{m}_spread" in r}
