@@ -296,3 +296,38 @@ def test_clinical_ratios_table(tmp_path):
     bad.write_text("ratios:\n  - id: x\n    operation: y\nsources: {}\n")
     with pytest.raises(InputError, match="lacks"):
         load_clinical_ratios(bad)
+
+
+def test_section_sampled_on_the_voxels_it_spans_equals_the_whole_box(phantom_parts):
+    """The mid-sagittal section reads only the slab of voxels its samples span (2 voxels more
+    on each cut side); every value is bit for bit the interpolation on the whole head box,
+    on the fitted plane and on a turned, shifted one that runs out of the box."""
+    from scipy import ndimage as ndi
+
+    from craniosim.cephalometry import _sample, head_frame
+    from craniosim.segment import PIECE_MANDIBLE
+
+    (vol, seg), _ = phantom_parts
+    box = tuple(slice(a, b) for a, b in seg.info["bbox_kji"])
+    full = {"skin": seg.head[box].view(np.uint8), "mandible": (seg.pieces[box] == PIECE_MANDIBLE).view(np.uint8)}
+    asked = []
+
+    def masks(sub):
+        asked.append(sub)
+        return {"skin": seg.head[sub].view(np.uint8), "mandible": (seg.pieces[sub] == PIECE_MANDIBLE).view(np.uint8)}
+
+    ref = find_cephalometry(vol, seg, phantom_parts[1]).frame
+    tilted = head_frame(ref.point + [3.0, 40.0, 0.0], ref.normal + [0.1, 0.05, 0.2])
+    u, v = np.arange(-120.0, 120.0, 0.7), np.arange(-90.0, 110.0, 0.7)
+    for frame in (ref, tilted):
+        sec = _sample(vol, frame, masks, box, u, v)
+        sub = asked[-1]
+        assert all(s.start >= b.start and s.stop <= b.stop for s, b in zip(sub, box))
+        assert (sub[2].stop - sub[2].start) < 0.5 * (box[2].stop - box[2].start)  # a slab, not the head
+        vv, uu = np.meshgrid(v, u, indexing="ij")
+        ijk = vol.lps_to_index(frame.to_lps(np.stack([np.zeros(uu.size), uu.ravel(), vv.ravel()], axis=1)))
+        coords = np.stack([ijk[:, 2] - box[0].start, ijk[:, 1] - box[1].start, ijk[:, 0] - box[2].start])
+        for name, m in full.items():
+            want = ndi.map_coordinates(m, coords, order=1, output=np.float32, mode="constant", cval=0.0).reshape(vv.shape)
+            assert want.max() == 1.0 and want.min() == 0.0  # the plane crosses the structure and leaves it
+            assert np.array_equal(sec[name], want), name
