@@ -426,7 +426,18 @@ def kernel_ratios(text: str | None, law: str | None = None) -> dict[str, float]:
 
 
 def kernel_law() -> str:
-    """The MSC law :func:`kernel_ratios` reads by default (:data:`craniosim.msc.DEFAULT_LAW`)."""
+    """The MSC law :func:`kernel_ratios` reads by default.
+
+    Returns
+    -------
+    str
+        :data:`craniosim.msc.DEFAULT_LAW` (the law ``solve()`` uses unless told).
+
+    Examples
+    --------
+    >>> kernel_law()
+    'consistent'
+    """
     from ..msc import DEFAULT_LAW
 
     return DEFAULT_LAW
