@@ -16,7 +16,7 @@ import platform
 
 import numpy as np
 
-from craniosim.engine import solve as engine_solve
+from craniosim.engine import solve_setup
 from craniosim.pipeline import phantom_model
 from craniosim.plan import DIRECTIONS, Move, Plan, preset
 from craniosim.simulate import skin_after
@@ -49,8 +49,7 @@ def sweep(model, name, amount, engine, outer):
         skins = []
         for eps in EPS:
             tr = setup.transforms_of(with_eps(plan, seg, eps), force=True)
-            d, t, c = setup.boundary(tr)
-            res = engine_solve(model, d, t, c, engine, rotations=setup.rotations(d, tr), bodies=setup.bodies)
+            res = solve_setup(model, setup, engine, tr)
             skins.append(skin_after(model, res.positions).vertices)
         rows.append((seg, [float(np.linalg.norm(s - skins[0], axis=1).max()) for s in skins[1:]]))
     return plan.name, rows

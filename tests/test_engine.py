@@ -185,3 +185,32 @@ def test_msc_animation_frames_use_the_bodies(phantom_model):
     np.testing.assert_allclose(frames[-1].vertices, skin_after(phantom_model, last).vertices, atol=1e-12)
     assert np.abs(frames[-1].vertices - skin_after(phantom_model, solve(
         phantom_model, d, t, c, "msc", bodies=np.full(phantom_model.nodes.shape[0], -1)).positions).vertices).max() > 0.1
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_solve_setup_takes_everything_from_the_setup(phantom_model, engine):
+    """engine.solve_setup solves a setup with its rotations and bodies (what simulate and the
+    planner solve): equal to the explicit call; with the plan's own transforms equal to the
+    setup's own boundary; other transforms give setup.boundary(transforms), and leaving the
+    bodies out (MSC) or the rotations out (a mouth opening, MSC rule 4) changes the answer."""
+    from craniosim.engine import solve_setup
+
+    model = phantom_model
+    plan = preset("mouth_opening", 10)
+    setup = surgery_setup(model, plan)
+    res = solve_setup(model, setup, engine)
+    full = solve(model, setup.driven, setup.targets, setup.constrained, engine,
+                 rotations=setup.rotations(setup.driven), bodies=setup.bodies)
+    np.testing.assert_array_equal(res.positions, full.positions)
+    np.testing.assert_array_equal(res.positions, simulate(model, plan, engine=engine).positions)
+    assert res.boundary_s > 0.0 and full.boundary_s == 0.0
+    np.testing.assert_array_equal(solve_setup(model, setup, engine, setup.transforms).positions, res.positions)
+    half = setup.transforms_of(plan.moves, fraction=0.5)
+    d, t, c = setup.boundary(half)
+    np.testing.assert_array_equal(solve_setup(model, setup, engine, half).positions,
+                                  solve(model, d, t, c, engine, rotations=setup.rotations(d, half),
+                                        bodies=setup.bodies).positions)
+    if engine == "msc":
+        bare = solve(model, setup.driven, setup.targets, setup.constrained, engine).positions
+        unturned = solve(model, setup.driven, setup.targets, setup.constrained, engine, bodies=setup.bodies).positions
+        assert np.abs(bare - res.positions).max() > 0.1 and np.abs(unturned - res.positions).max() > 0.01

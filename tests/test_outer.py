@@ -8,6 +8,7 @@ from craniosim.segment import PIECE_NONE
 import pytest
 
 from craniosim.engine import solve as engine_solve
+from craniosim.engine import solve_setup
 from craniosim.geometry import apply_transform
 from craniosim.plan import DIRECTIONS, Move, preset
 from craniosim.simulate import skin_after
@@ -34,9 +35,7 @@ def _moves_plus(plan, segment, eps):
 
 def _skin(model, setup, moves, engine):
     tr = setup.transforms_of(moves, force=True)
-    d, t, c = setup.boundary(tr)
-    return skin_after(model, engine_solve(model, d, t, c, engine, rotations=setup.rotations(d, tr),
-                                          bodies=setup.bodies).positions).vertices
+    return skin_after(model, solve_setup(model, setup, engine, tr).positions).vertices
 
 
 def _sweep(model, plan, engine, segments=None):

@@ -40,7 +40,7 @@ import numpy as np
 from .errors import SolverError
 
 __all__ = ["DEFAULT_ENGINE", "ENGINES", "EngineSolve", "check_engine", "model_elastic", "model_lattice", "msc_boundary",
-           "msc_solve", "msc_solve_setup", "prepare", "solve", "solve_frames"]
+           "msc_solve", "msc_solve_setup", "prepare", "solve", "solve_frames", "solve_setup"]
 
 #: The engines by name.
 ENGINES = ("msc", "elastic")
@@ -253,6 +253,9 @@ class EngineSolve:
     native : object
         The engine's own result (:class:`craniosim.msc.MSCResult` or
         :class:`craniosim.elastic.ElasticResult`).
+    boundary_s : float
+        Seconds spent building the boundary conditions (:func:`solve_setup`; 0 when
+        they were given).
     """
 
     engine: str
@@ -264,6 +267,7 @@ class EngineSolve:
     prepare_s: float
     solve_s: float
     native: object
+    boundary_s: float = 0.0
 
 
 def _spring_state(model, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -429,6 +433,55 @@ def solve(model, driven, targets, constrained=(), engine: str = DEFAULT_ENGINE, 
     prep = (t1 - t0) + float(res.info["factorise_s"])
     return EngineSolve(name, res.positions, strain, violated, int(res.info["n_free_nodes"]) + n_driven, 0, prep,
                        float(res.info["solve_s"]), res)
+
+
+def solve_setup(model, setup, engine: str = DEFAULT_ENGINE, transforms=None) -> EngineSolve:
+    """Solve a surgery setup's boundary conditions with every part of them.
+
+    The one call for a :class:`craniosim.surgery.SurgerySetup`: the driven nodes, their
+    targets, the constrained nodes, the rotations the driven nodes turn with (MSC rule 4)
+    and the bodies (MSC rule 5) all come from ``setup``, so no caller can forget one.
+    ``simulate``, the planner and the continuity checks solve through it.
+
+    Parameters
+    ----------
+    model : TissueModel
+        The model the setup was made for.
+    setup : SurgerySetup
+        The boundary conditions (:func:`craniosim.surgery.surgery_setup`).
+    engine : str
+        ``"msc"`` or ``"elastic"``.
+    transforms : dict of str to numpy.ndarray, optional
+        (4, 4) rigid transform per moved segment, for other moves of the same segments
+        (:meth:`craniosim.surgery.SurgerySetup.boundary`); default: the setup's own plan.
+
+    Returns
+    -------
+    EngineSolve
+        With ``boundary_s`` set.
+
+    Examples
+    --------
+    >>> from craniosim.pipeline import phantom_model
+    >>> from craniosim.plan import preset
+    >>> from craniosim.surgery import surgery_setup
+    >>> m = phantom_model()
+    >>> s = surgery_setup(m, preset("setback", 6))
+    >>> a = solve_setup(m, s)
+    >>> b = solve(m, s.driven, s.targets, s.constrained, rotations=s.rotations(s.driven), bodies=s.bodies)
+    >>> bool(np.array_equal(a.positions, b.positions))
+    True
+    """
+    t0 = time.perf_counter()
+    if transforms is None:
+        driven, targets, constrained = setup.driven, setup.targets, setup.constrained
+    else:
+        driven, targets, constrained = setup.boundary(transforms)
+    rotations = setup.rotations(driven, transforms)
+    t1 = time.perf_counter()
+    res = solve(model, driven, targets, constrained, engine, rotations=rotations, bodies=setup.bodies)
+    res.boundary_s = t1 - t0
+    return res
 
 
 def solve_frames(model, driven, target_frames, constrained=(), engine: str = DEFAULT_ENGINE, *,

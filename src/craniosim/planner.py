@@ -45,7 +45,7 @@ import numpy as np
 
 from .engine import DEFAULT_ENGINE, check_engine
 from .engine import prepare as prepare_engine
-from .engine import solve as engine_solve
+from .engine import solve_setup
 from .errors import CraniosimError, PlanError
 from .geometry import Mesh, apply_transform, rotation_matrix, vertex_labels
 from .plan import DIRECTIONS, Move, Plan, SegmentSpec, load_plan, plan_to_dict, preset
@@ -659,12 +659,11 @@ class PlannerSession:
             For moves beyond the sanity bounds or a non-finite solve.
         """
         t0 = time.perf_counter()
-        driven, targets, constrained, tr = self.boundary()
-        t1 = time.perf_counter()
-        res = engine_solve(self.model, driven, targets, constrained, self.engine,
-                           rotations=self.setup.rotations(driven, tr), bodies=self.setup.bodies)
+        tr = self.transforms()
+        res = solve_setup(self.model, self.setup, self.engine, tr)
         positions, violated = res.positions, res.violated
         t2 = time.perf_counter()
+        t1 = t2 - res.prepare_s - res.solve_s  # the boundary conditions and the transforms before
         if not np.all(np.isfinite(positions)):
             raise PlanError("the solve produced non-finite positions; check the plan's moves")
         disp = self._blend.apply(positions[self._skin_nodes] - self._skin_rest[self._region])

@@ -34,7 +34,7 @@ from scipy.spatial import cKDTree
 
 from .engine import DEFAULT_ENGINE, EngineSolve, check_engine, solve_frames
 from .engine import model_lattice  # noqa: F401 - re-exported (planner, reference.compare)
-from .engine import solve as engine_solve
+from .engine import solve_setup
 from .errors import PlanError
 from .geometry import Mesh
 from .plan import Plan, move_matrix
@@ -273,8 +273,7 @@ def simulate(model: TissueModel, plan: Plan, *, force: bool = False, engine: str
     t0 = time.perf_counter()
     setup = surgery_setup(model, plan, force=force, outer=outer)
     t1 = time.perf_counter()
-    res = engine_solve(model, setup.driven, setup.targets, setup.constrained, engine,
-                       rotations=setup.rotations(setup.driven), bodies=setup.bodies)
+    res = solve_setup(model, setup, engine)
     t3 = time.perf_counter()
     if not np.all(np.isfinite(res.positions)):
         raise PlanError("the solve produced non-finite positions; check the plan's moves")

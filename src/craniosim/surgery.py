@@ -40,9 +40,10 @@ segment's rigid transform, and from those the boundary conditions (paper section
   to move (a still segment's nodes are constrained, a moved one's driven): it starts its
   wavefront from every body, the still ones at rest, and holds the tissue over each body
   by the others, each by as much as it moves less than that tissue (:mod:`craniosim.msc`,
-  rule 5). Every solver call passes them with the boundary conditions
-  (``bodies=setup.bodies``; :func:`craniosim.engine.msc_solve`), so every MSC caller
-  solves the same way.
+  rule 5). Every solver call passes them with the boundary conditions: a setup is
+  solved whole by :func:`craniosim.engine.solve_setup` (``simulate``, the planner) or
+  :func:`craniosim.engine.msc_solve_setup` (``compare``, ``calibrate``), which take the
+  rotations and the bodies from it, so every MSC caller solves the same way.
 
 :func:`craniosim.simulate.simulate`, the planner (:mod:`craniosim.planner`, which
 re-solves for new transforms with :meth:`SurgerySetup.boundary`) and the reference
