@@ -11,7 +11,7 @@ from craniosim.engine import solve as engine_solve
 from craniosim.geometry import apply_transform
 from craniosim.plan import DIRECTIONS, Move, preset
 from craniosim.simulate import skin_after
-from craniosim.surgery import OUTER_MARGIN_MM, outer_reach, outer_targets, rim_vertices, surgery_setup
+from craniosim.surgery import OUTER_MARGIN_MM, model_rim, outer_reach, outer_targets, rim_vertices, surgery_setup
 
 EPS = (1e-3, 0.01, 0.1)
 #: A move eps may change the skin by at most C eps (plus float noise).
@@ -126,7 +126,7 @@ def test_side_walls_follow_their_bone(phantom_model):
     plan = preset("setback", 6)
     setup = surgery_setup(model, plan)
     v, nl = model.n_region, model.n_node_layers
-    rim = rim_vertices(model.region_faces, v)
+    rim = model_rim(model)
     np.testing.assert_array_equal(rim, setup.rim)
     names = list(setup.segment_names)
     dist = setup.rim_distance
@@ -151,6 +151,32 @@ def test_side_walls_follow_their_bone(phantom_model):
     nodes = up(rim[rigid])
     np.testing.assert_allclose(np.array([at[i] for i in nodes]), model.nodes[nodes] + DIRECTIONS["anterior"], atol=1e-12)
     assert not np.isin(up(rim[free]), np.union1d(d, c)).any()
+
+
+def test_holes_inside_the_region_are_not_walls(phantom_model):
+    """The region's holes (skin triangles dropped where a column tangled) have tissue on
+    every side: no outer-boundary rule holds or drives their rays, except the nose's
+    (the nasal tip, whose cartilage the layers do not model), which stay walls; the outer
+    rim is every boundary vertex of the largest loop."""
+    from craniosim.geometry import unique_edges
+    from craniosim.tissue import face_regions
+
+    model = phantom_model
+    v, nl = model.n_region, model.n_node_layers
+    every = rim_vertices(model.region_faces, v)
+    rim = model_rim(model)
+    assert np.isin(rim, every).all()
+    holes = np.setdiff1d(every, rim)
+    assert holes.size >= 20  # the phantom: 71 vertices on 16 holes of 3-13 vertices (cheeks, jaw, forehead)
+    nose = np.asarray(face_regions(model)["nose"], dtype=bool)
+    assert not nose[holes].any() and nose[rim].any()
+    e, count = unique_edges(model.region_faces, v, return_counts=True)
+    assert np.isin(rim, e[count == 1]).all()
+    for outer in ("still", "fixed"):
+        setup = surgery_setup(model, preset("mouth_opening", 20), force=True, outer=outer)
+        up = (np.arange(nl - 1)[:, None] * v + holes[None, :]).ravel()  # skin and inner layers
+        assert not np.isin(up, np.union1d(setup.held, setup.driven)).any(), outer
+        assert not np.isin(up, setup.constrained).any(), outer
 
 
 def test_outer_targets_share_the_move_continuously():
@@ -185,7 +211,7 @@ def test_mouth_opening_frees_the_walls_beside_the_jaw(phantom_model):
     setup = surgery_setup(model, preset("mouth_opening", 20), force=True)
     v, nl = model.n_region, model.n_node_layers
     jaw = setup.segment_nodes["mandible"]
-    rim = rim_vertices(model.region_faces, v)
+    rim = model_rim(model)
     bone = model.nodes[(nl - 1) * v + rim]
     gap = np.linalg.norm(bone[:, None, :] - model.nodes[jaw][None, :, :], axis=2).min(axis=1)
     # a ray with no bone (a free margin node) is measured on the skin

@@ -18,7 +18,9 @@ segment's rigid transform, and from those the boundary conditions (paper section
   15 mm; the standard plans' ratios move by at most 0.1, the vhf chin's most).
 * the tissue block's outer boundary (``outer``, default :data:`OUTER_DEFAULT`
   ``"still"``): the block is cut out of the face along the region's rim, and its side
-  walls are the rays of the rim vertices. Beside the operated bone -- a rim ray whose
+  walls are the rays of the rim vertices (:func:`model_rim`: the region's outer rim and
+  the holes in the nose; the other holes inside the region, skin triangles dropped where
+  a column tangled, have tissue on every side and are no walls). Beside the operated bone -- a rim ray whose
   bone node lies within :data:`OUTER_MARGIN_MM` (10 mm) of any segment but the skull
   (:func:`operated_rim`) -- the wall is free: the tissue there goes where the tissue
   beside it goes, and a wall held there would pin tissue the bone drags along. Every
@@ -63,7 +65,7 @@ from .segment import PIECE_NONE
 from .tissue import TissueModel
 
 __all__ = ["FOLLOW_MM", "OUTER_DEFAULT", "OUTER_MARGIN_MM", "OUTER_RULES", "SurgerySetup", "across_cut", "held_nodes", "moved_bone",
-           "motion_groups", "OUTER_STRAIN", "outer_nodes", "outer_reach", "outer_targets", "operated_rim",
+           "model_rim", "motion_groups", "OUTER_STRAIN", "outer_nodes", "outer_reach", "outer_targets", "operated_rim",
            "rim_segment_distance", "rim_vertices", "straddling",
            "surgery_setup"]
 
@@ -122,8 +124,15 @@ def outer_reach(moves, margin_mm: float = OUTER_MARGIN_MM, strain: float = OUTER
     return max(float(margin_mm), big)
 
 
-def rim_vertices(region_faces: np.ndarray, n_region: int) -> np.ndarray:
-    """Region vertices on the region's outer rim (ends of edges used by one triangle).
+def rim_vertices(region_faces: np.ndarray, n_region: int, *, walls: np.ndarray | None = None) -> np.ndarray:
+    """Region vertices on the tissue block's side walls (the region's rim).
+
+    The region's boundary (the ends of edges used by one triangle) is a set of loops.
+    Without ``walls`` every loop is a side wall. With it, a loop is a wall when it is the
+    loop with the most edges in its connected part of the region (the outer rim) or when
+    one of its vertices is marked in ``walls``; any other loop is a *hole* inside the
+    region, with modelled tissue on every side, and its vertices are not returned: the
+    outer-boundary rule leaves their rays alone (:func:`model_rim`).
 
     Parameters
     ----------
@@ -131,6 +140,8 @@ def rim_vertices(region_faces: np.ndarray, n_region: int) -> np.ndarray:
         The region's skin triangles (region-local indices).
     n_region : int
         V, the number of region vertices.
+    walls : (V,) bool array_like, optional
+        Region vertices whose loop is a wall whatever its size.
 
     Returns
     -------
@@ -141,13 +152,85 @@ def rim_vertices(region_faces: np.ndarray, n_region: int) -> np.ndarray:
     --------
     >>> rim_vertices(np.array([[0, 1, 2], [0, 2, 3]]), 4).tolist()
     [0, 1, 2, 3]
+
+    A square of 3 x 3 quads (16 vertices) with its centre quad (vertices 5, 6, 9, 10)
+    dropped: a hole, unless one of its vertices is marked a wall.
+
+    >>> q = [(i + 4 * j, i + 1 + 4 * j, i + 5 + 4 * j, i + 4 + 4 * j) for j in range(3) for i in range(3)]
+    >>> f = np.array([t for k, (a, b, c, d) in enumerate(q) if k != 4 for t in ((a, b, c), (a, c, d))])
+    >>> rim_vertices(f, 16, walls=np.zeros(16, bool)).tolist()
+    [0, 1, 2, 3, 4, 7, 8, 11, 12, 13, 14, 15]
+    >>> rim_vertices(f, 16).size, rim_vertices(f, 16, walls=np.arange(16) == 5).size
+    (16, 16)
     """
-    faces = np.asarray(region_faces, dtype=np.int64)
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from .geometry import face_components, unique_edges
+
+    faces = np.asarray(region_faces, dtype=np.int64).reshape(-1, 3)
     v = int(n_region)
-    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    key, count = np.unique(e @ np.array([v, 1], dtype=np.int64), return_counts=True)
-    once = key[count == 1]
-    return np.unique(np.concatenate([once // v, once % v]))
+    edges, count = unique_edges(faces, v, return_counts=True)
+    b = edges[count == 1]
+    if walls is None or b.shape[0] == 0:
+        return np.unique(b.ravel())
+    graph = coo_matrix((np.ones(b.shape[0], dtype=np.int8), (b[:, 0], b[:, 1])), shape=(v, v))
+    loop = connected_components(graph, directed=False)[1][b[:, 0]]  # the loop of each boundary edge
+    n_edges = np.bincount(loop)
+    _, face_part = face_components(Mesh(np.zeros((v, 3)), faces))
+    vertex_part = np.zeros(v, dtype=np.int64)
+    vertex_part[faces.ravel()] = np.repeat(face_part, 3)
+    part = vertex_part[b[:, 0]]
+    # per part of the region, its loop with the most edges (ties: the lowest loop label)
+    order = np.lexsort((loop, -n_edges[loop], part))
+    first = np.r_[True, part[order][1:] != part[order][:-1]]
+    wall = np.zeros(n_edges.size, dtype=bool)
+    wall[loop[order][first]] = True
+    marked = np.asarray(walls, dtype=bool).reshape(-1)
+    wall[loop[marked[b[:, 0]] | marked[b[:, 1]]]] = True
+    return np.unique(b[wall[loop]].ravel())
+
+
+def model_rim(model: TissueModel) -> np.ndarray:
+    """The model's side walls: :func:`rim_vertices` with the region's holes told apart.
+
+    The rule: the outer rim of each connected part of the region is a wall, and so is a
+    hole with a vertex in the nose (``face_regions(model)["nose"]``): a hole there is the
+    nasal tip, whose cartilage the tissue layers do not model and which holds the tip to
+    the nasal bones (freeing the phantom's two nose holes lifts the Le Fort I
+    pronasale / A point ratio from 0.19-0.22 to 0.48-0.50, published 0.17-0.25). Every
+    other hole -- skin triangles dropped where a tissue column tangled
+    (:mod:`craniosim.tissue.build` step 6), 3-14 vertices in the cheeks, about the jaw and
+    on the forehead -- has soft tissue on every side and is solved like the region
+    inside: the bone node by its bone, the others free. Held as walls, those holes pinned
+    the tissue at rest beside the moving jaw: in a 20 degree mouth opening on
+    vhf_head_ct.nrrd 178 pairs of a driven and a held node end farther apart than a path
+    of springs at their stretch limits reaches (up to 11.4 mm short), so no placement of
+    the tissue could keep the springs within their limits; with the holes inside, none
+    (README, "Convergence, move size and the mouth opening";
+    ``benchmarks/mouth_opening_diagnosis.py``).
+
+    Parameters
+    ----------
+    model : TissueModel
+        The model (its region triangles and landmarks).
+
+    Returns
+    -------
+    (R,) int64 array
+        Sorted region vertex indices.
+
+    Examples
+    --------
+    >>> from craniosim.pipeline import phantom_model
+    >>> m = phantom_model()
+    >>> model_rim(m).size < rim_vertices(m.region_faces, m.n_region).size
+    True
+    """
+    from .tissue import face_regions
+
+    walls = np.asarray(face_regions(model)["nose"], dtype=bool)
+    return rim_vertices(model.region_faces, model.n_region, walls=walls)
 
 
 def held_nodes(rim: np.ndarray, n_region: int, n_node_layers: int, outer: str, driven=(), *,
@@ -332,7 +415,7 @@ def outer_nodes(model, outer: str = OUTER_DEFAULT, driven=(), *, margin_mm: floa
     PlanError
         For an unknown rule.
     """
-    rim = rim_vertices(model.region_faces, model.n_region)
+    rim = model_rim(model)
     moves = None
     if targets is not None:
         d = np.asarray(driven, dtype=np.int64).reshape(-1)
@@ -506,7 +589,7 @@ class SurgerySetup:
         driven = np.concatenate(drv).astype(np.int64) if drv else np.zeros(0, dtype=np.int64)
         targets = np.concatenate(tgt) if tgt else np.zeros((0, 3))
         constrained = np.concatenate(con).astype(np.int64) if con else np.zeros(0, dtype=np.int64)
-        rim = rim_vertices(model.region_faces, model.n_region) if self.rim is None else self.rim
+        rim = model_rim(model) if self.rim is None else self.rim
         v, nl = model.n_region, model.n_node_layers
         if self.outer == "still" and rim.size:
             if self.rim_distance is None:
@@ -600,7 +683,7 @@ class SurgerySetup:
         numpy.ndarray
             (H,) sorted node indices (:func:`held_nodes`).
         """
-        rim = rim_vertices(self.model.region_faces, self.model.n_region) if self.rim is None else self.rim
+        rim = model_rim(self.model) if self.rim is None else self.rim
         if self.outer == "still":
             if self.rim_free is None:
                 self.rim_free = operated_rim(self)
@@ -703,7 +786,7 @@ def surgery_setup(model: TissueModel, plan: Plan, *, force: bool = False, fracti
             bodies[seg_nodes[name]] = i
     setup = SurgerySetup(model, resolved, points, names, face_seg, node_seg, seg_nodes, transforms,
                          np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros(0, dtype=np.int64), force=force,
-                         condyle_shift_mm=shifts, outer=outer, rim=rim_vertices(model.region_faces, model.n_region),
+                         condyle_shift_mm=shifts, outer=outer, rim=model_rim(model),
                          outer_margin_mm=float(outer_margin_mm), bodies=bodies)
     setup.rim_distance = rim_segment_distance(setup)
     setup.rim_free = operated_rim(setup)
@@ -756,7 +839,7 @@ def rim_segment_distance(setup: SurgerySetup) -> np.ndarray:
     from scipy.spatial import cKDTree
 
     model = setup.model
-    rim = rim_vertices(model.region_faces, model.n_region) if setup.rim is None else setup.rim
+    rim = model_rim(model) if setup.rim is None else setup.rim
     at = model.nodes[(model.n_node_layers - 1) * model.n_region + rim]
     out = np.full((rim.size, len(setup.segment_names)), np.inf)
     for s, name in enumerate(setup.segment_names):
