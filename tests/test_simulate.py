@@ -322,14 +322,41 @@ def test_mouth_opening_tissue_turns_with_the_jaw(model):
 
 
 @pytest.mark.xfail(strict=True, reason="issue 11 item 1, open: a 20 degree mouth opening on the phantom still inverts "
-                   "31 prisms outside the osteotomy and leaves 433 springs beyond their limits (403 outside it; MSC, default model; "
-                   "see README 'Convergence, move size and the mouth opening')")
+                   "23 prisms outside the osteotomy and leaves 256 springs beyond their limits (228 outside it; MSC, default model); "
+                   "130 driven/constrained pairs cannot be met by any placement (the lips inside the slit stand on the front teeth "
+                   "and alveolar bone of both jaws, joined only round the commissures: up to 6.1 mm short, surgery.stretch_shortfall); see README 'Convergence, move size and the mouth opening'")
 def test_mouth_opening_20_degrees_is_clean_outside_the_osteotomy(model):
     """The goal: a 20 degree mouth opening inverts no prism outside the osteotomy and leaves
     no spring beyond its limits."""
     res = simulate(model, preset("mouth_opening", 20), force=True)
     assert res.stats["prisms"]["inverted_outside_osteotomy"] == 0
     assert res.stats["springs"]["outside_limits"] == 0
+
+
+@pytest.mark.xfail(strict=True, reason="issue 11 item 1, open: on vhf_head_ct.nrrd a 20 degree mouth opening inverts 30 "
+                   "prisms outside the osteotomy (25 of them touch a ray with no bone found; most are thick columns by the "
+                   "gonial angle lagging the jaw) and leaves 42 springs beyond their limits (30 of the 41 outside it by less "
+                   "than 1e-3 of their rest length: the correction sweeps' cap); MSC, default model")
+def test_mouth_opening_20_degrees_is_clean_on_a_real_ct(vhf_model):
+    """The goal on a real CT."""
+    res = simulate(vhf_model, preset("mouth_opening", 20), force=True)
+    assert res.stats["prisms"]["inverted_outside_osteotomy"] == 0
+    assert res.stats["springs"]["outside_limits"] == 0
+
+
+def test_mouth_opening_20_degrees_can_keep_every_spring_within_its_limits_on_a_real_ct(vhf_model):
+    """On vhf_head_ct.nrrd the 20 degree opening's boundary conditions admit the springs'
+    limits: no driven node ends farther from a constrained or held one than springs at
+    their stretch limits reach (surgery.stretch_shortfall). Before the region's holes were
+    told apart from its rim (surgery.model_rim), 178 pairs with a hole's held node fell
+    short by up to 11.4 mm, and MSC left 235 springs beyond their limits outside the
+    osteotomy (now 41; the elastic engine 211 -> 148)."""
+    from craniosim.surgery import stretch_shortfall
+
+    setup = surgery_setup(vhf_model, preset("mouth_opening", 20), force=True)
+    assert stretch_shortfall(setup) == (0, 0.0)
+    res = simulate(vhf_model, preset("mouth_opening", 20), force=True)
+    assert res.stats["springs"]["outside_limits_outside_osteotomy"] <= 45
 
 
 def test_chin_and_lips_converge_with_layers(model, phantom):

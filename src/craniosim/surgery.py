@@ -66,7 +66,7 @@ from .tissue import TissueModel
 
 __all__ = ["FOLLOW_MM", "OUTER_DEFAULT", "OUTER_MARGIN_MM", "OUTER_RULES", "SurgerySetup", "across_cut", "held_nodes", "moved_bone",
            "model_rim", "motion_groups", "OUTER_STRAIN", "outer_nodes", "outer_reach", "outer_targets", "operated_rim",
-           "rim_segment_distance", "rim_vertices", "straddling",
+           "rim_segment_distance", "rim_vertices", "straddling", "stretch_shortfall",
            "surgery_setup"]
 
 #: Second-pass nodes this close (mm) to an attached bottom node follow its segment
@@ -922,6 +922,58 @@ def motion_groups(setup: SurgerySetup) -> np.ndarray:
             same = [len(distinct) - 1]
         key[i] = 1 + same[0]
     return key[setup.node_segment]
+
+
+def stretch_shortfall(setup: SurgerySetup, *, chunk: int = 256) -> tuple[int, float]:
+    """Whether the boundary conditions let every spring stay within its stretch limit.
+
+    A driven node ends at its target and a constrained (bone or held) node at rest; a path
+    of springs between them reaches at most the sum of ``rest (1 + s_max)`` along it. A
+    pair that ends farther apart than the longest such path (the shortest path with those
+    weights, Dijkstra) proves that *every* placement of the free nodes leaves a spring
+    beyond its limit on every path between them: no solver can clean it.
+
+    Parameters
+    ----------
+    setup : SurgerySetup
+        The boundary conditions (the model's springs and materials are read from it).
+    chunk : int
+        Driven nodes per Dijkstra batch (memory: ``chunk`` x nodes floats).
+
+    Returns
+    -------
+    pairs : int
+        Driven/constrained pairs farther apart than their longest stretched path.
+    worst_mm : float
+        The largest shortfall (mm; 0 when no pair falls short).
+
+    Examples
+    --------
+    >>> from craniosim.pipeline import phantom_model
+    >>> from craniosim.plan import preset
+    >>> stretch_shortfall(surgery_setup(phantom_model(), preset("setback", 6)))
+    (0, 0.0)
+    """
+    import scipy.sparse as sps
+    from scipy.sparse.csgraph import dijkstra
+
+    model = setup.model
+    springs = np.asarray(model.springs, dtype=np.int64).reshape(-1, 2)
+    n = int(model.nodes.shape[0])
+    if springs.shape[0] == 0 or setup.driven.size == 0 or setup.constrained.size == 0:
+        return 0, 0.0
+    w = np.asarray(model.spring_rest, dtype=np.float64) * (1.0 + model.spring_material_arrays()["s_max"])
+    graph = sps.coo_matrix((np.r_[w, w], (np.r_[springs[:, 0], springs[:, 1]], np.r_[springs[:, 1], springs[:, 0]])),
+                           shape=(n, n)).tocsr()
+    rest = np.asarray(model.nodes, dtype=np.float64)[setup.constrained]
+    pairs, worst = 0, 0.0
+    for a in range(0, setup.driven.size, chunk):
+        reach = dijkstra(graph, indices=setup.driven[a:a + chunk])[:, setup.constrained]
+        end = np.linalg.norm(setup.targets[a:a + chunk, None, :] - rest[None, :, :], axis=2)
+        short = end - reach
+        pairs += int(np.count_nonzero(short > 1e-9))
+        worst = max(worst, float(short.max(initial=0.0)))
+    return pairs, worst
 
 
 def straddling(setup: SurgerySetup) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,168 @@
+"""Where a large mouth opening leaves springs beyond their limits and prisms inverted, and why.
+
+Issue 11 item 1's last goal: a 20 degree mouth opening (``preset("mouth_opening", 20)``)
+inverts no prism outside the osteotomy and leaves no spring beyond its limits. This
+script measures, on the phantom and ``vhf_head_ct.nrrd`` (default 3-layer models), for
+MSC and the elastic engine:
+
+* the counts (``simulate``'s ``stats``), and the springs beyond their limits outside the
+  osteotomy by kind, tissue layer, the state of their two ends (d driven, c constrained,
+  h held rim, f free), the segment under their rays, and how far beyond the limit;
+* MSC with more correction sweeps (``sweeps=`` 100 / 1000 / 10000);
+* **feasibility** (:func:`craniosim.surgery.stretch_shortfall`): the pairs of a driven
+  node (at its target) and a constrained or held node (at rest) that end farther apart
+  than the longest path of springs each at its stretch limit ``rest (1 + s_max)``. Such
+  a pair proves that *every* placement of the free nodes leaves a spring on every path
+  between them beyond its limit: no law can meet the goal under these boundary
+  conditions;
+* which held rim rays lie on *holes* of the region (boundary loops other than the
+  largest) rather than on its outer rim (:func:`craniosim.surgery.model_rim` keeps only
+  the nose's holes as walls), and two experiments: every boundary loop a wall (the rule
+  before ``model_rim``) and every hole interior, the nose's too
+  (``craniosim.surgery.model_rim`` replaced for the run).
+
+Usage::
+
+    python benchmarks/mouth_opening_diagnosis.py [--angle 20] [--models phantom,vhf]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sps
+from scipy.sparse.csgraph import connected_components
+
+import craniosim.surgery as surgery
+from craniosim.engine import model_lattice, msc_solve_setup
+from craniosim.geometry import unique_edges
+from craniosim.plan import preset
+from craniosim.simulate import simulate
+from craniosim.surgery import straddling, stretch_shortfall, surgery_setup
+from craniosim.tissue import prism_volumes
+
+REPO = Path(__file__).resolve().parents[1]
+VHF = REPO.parent / "shared" / "data" / "vhf_head_ct.nrrd"
+
+
+def boundary_loops(region_faces: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(B, 2) boundary edges and the loop label of each."""
+    e, cnt = unique_edges(region_faces, n, return_counts=True)
+    b = e[cnt == 1]
+    g = sps.coo_matrix((np.ones(b.shape[0]), (b[:, 0], b[:, 1])), shape=(n, n))
+    return b, connected_components(g, directed=False)[1][b[:, 0]]
+
+
+def every_loop(model) -> np.ndarray:
+    """Experiment: every boundary loop is a wall (the rim before holes were told apart)."""
+    return surgery.rim_vertices(model.region_faces, model.n_region)
+
+
+def outer_loop_only(model) -> np.ndarray:
+    """Experiment: only the outer rim is a wall, the nose's holes are interior too."""
+    return surgery.rim_vertices(model.region_faces, model.n_region, walls=np.zeros(model.n_region, dtype=bool))
+
+
+def load(name: str):
+    from craniosim.pipeline import build_model, phantom_model
+
+    if name == "phantom":
+        return phantom_model()
+    from craniosim.volume import load_ct
+
+    return build_model(load_ct(VHF))
+
+
+def describe(model, res, label: str) -> None:
+    st = res.stats
+    print(f"  {label}: inverted outside/straddling {st['prisms']['inverted_outside_osteotomy']}/"
+          f"{st['prisms']['inverted_straddling']}, springs beyond limits outside/straddling "
+          f"{st['springs']['outside_limits_outside_osteotomy']}/{st['springs']['outside_limits_straddling']}, "
+          f"chin {st['chin']['mean']:.2f} lips {st['lips']['mean']:.2f} cheeks {st['cheeks']['mean']:.2f} "
+          f"nose {st['nose']['mean']:.2f} mm")
+
+
+def springs_table(model, res) -> None:
+    s, v = res.setup, model.n_region
+    _, cut_s = straddling(s)
+    viol = np.asarray(res.solve.violated, dtype=np.int64)
+    out = viol[~cut_s[viol]]
+    state = np.full(model.nodes.shape[0], "f")
+    state[s.constrained], state[s.driven], state[s.held] = "c", "d", "h"
+    mats = model.spring_material_arrays()
+    strain = res.solve.strain
+    seg_name = np.array(list(s.segment_names) + ["free"])
+    seg = np.where(s.node_segment >= 0, s.node_segment, len(s.segment_names))
+    lz = model.landmarks.lip_z
+    rows = Counter()
+    for m in out:
+        a, b = model.springs[m]
+        segs = "+".join(sorted({seg_name[seg[a % v]], seg_name[seg[b % v]]}))
+        side = "below" if max(model.nodes[a % v, 2], model.nodes[b % v, 2]) < lz else "above/at"
+        rows[(("edge", "vertical", "shear")[int(model.spring_kind[m])], int(model.spring_layer[m]),
+              "".join(sorted(state[[a, b]])), segs, side, "stretch" if strain[m] > 0 else "compress")] += 1
+    print("    springs beyond limits outside the osteotomy: kind, layer, ends, segment, skin vs lip level, sign: count")
+    for k, c in sorted(rows.items(), key=lambda kv: -kv[1])[:12]:
+        print("     ", " ".join(str(x) for x in k), ":", c)
+    excess = np.where(strain[out] > 0, strain[out] - mats["s_max"][out], -mats["c_max"][out] - strain[out])
+    if excess.size:
+        h = np.histogram(excess, bins=[0, 1e-4, 1e-3, 1e-2, 0.1, 1.0, np.inf])[0]
+        print(f"    beyond the limit by (strain) <1e-4 {h[0]}, 1e-4..1e-3 {h[1]}, 1e-3..0.01 {h[2]}, "
+              f"0.01..0.1 {h[3]}, 0.1..1 {h[4]}, >1 {h[5]}; both ends prescribed "
+              f"{int(np.sum(np.isin(state[model.springs[out]], list('dch')).all(axis=1)))}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--angle", type=float, default=20.0)
+    ap.add_argument("--models", default="phantom,vhf")
+    args = ap.parse_args()
+    print(f"cpu: {os.cpu_count()} logical cores; load average {os.getloadavg()}")
+    plan = preset("mouth_opening", args.angle)
+    for name in args.models.split(","):
+        t0 = time.perf_counter()
+        model = load(name)
+        print(f"\n{name}: {args.angle:g} degree mouth opening (model built in {time.perf_counter() - t0:.1f} s)")
+        for engine in ("msc", "elastic"):
+            res = simulate(model, plan, force=True, engine=engine)
+            describe(model, res, engine)
+            springs_table(model, res)
+        setup = surgery_setup(model, plan, force=True)
+        cut_p, cut_s = straddling(setup)
+        lat = model_lattice(model)
+        for sweeps in (100, 1000, 10000):
+            r = msc_solve_setup(lat, setup, sweeps=sweeps)
+            inv = prism_volumes(r.positions, model.prisms) <= 0
+            print(f"  msc sweeps={sweeps}: springs beyond limits outside {int((~cut_s[r.violated]).sum())}, "
+                  f"inverted outside {int((inv & ~cut_p).sum())}")
+        pairs, worst = stretch_shortfall(setup)
+        print(f"  feasibility: {pairs} driven/constrained pairs end farther apart than the longest path of springs "
+              f"at their stretch limits allows (worst {worst:.2f} mm short)")
+        b, loop = boundary_loops(model.region_faces, model.n_region)
+        big = np.bincount(loop).argmax()
+        on_hole = np.zeros(model.n_region, dtype=bool)
+        on_hole[b[loop != big].ravel()] = True
+        held_rays = np.unique(setup.held % model.n_region)
+        print(f"  rim: {np.unique(b.ravel()).size} boundary vertices in {np.unique(loop).size} loops "
+              f"(outer {np.unique(b[loop == big].ravel()).size}); held rim rays {held_rays.size}, "
+              f"{int(on_hole[held_rays].sum())} of them on holes")
+        original = surgery.model_rim
+        for label, rim in (("every loop a wall (before model_rim)", every_loop),
+                           ("every hole interior, the nose's too", outer_loop_only)):
+            surgery.model_rim = rim
+            try:
+                s2 = surgery_setup(model, plan, force=True)
+                pairs, worst = stretch_shortfall(s2)
+                print(f"  experiment, {label}: infeasible pairs {pairs} (worst {worst:.2f} mm)")
+                for engine in ("msc", "elastic"):
+                    describe(model, simulate(model, plan, force=True, engine=engine), engine)
+            finally:
+                surgery.model_rim = original
+
+if __name__ == "__main__":
+    main()
