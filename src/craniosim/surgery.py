@@ -199,10 +199,11 @@ def model_rim(model: TissueModel) -> np.ndarray:
     nasal tip, whose cartilage the tissue layers do not model and which holds the tip to
     the nasal bones (freeing the phantom's two nose holes lifts the Le Fort I
     pronasale / A point ratio from 0.19-0.22 to 0.48-0.50, published 0.17-0.25). Every
-    other hole -- skin triangles dropped where a tissue column tangled
-    (:mod:`craniosim.tissue.build` step 6), 3-14 vertices in the cheeks, about the jaw and
-    on the forehead -- has soft tissue on every side and is solved like the region
-    inside: the bone node by its bone, the others free. Held as walls, those holes pinned
+    other hole -- skin the build dropped inside the region (:mod:`craniosim.tissue.build`:
+    triangles whose tissue column tangled, step 6, or skin without bone beneath, step 3c),
+    3-14 vertices in the cheeks, about the jaw and on the forehead -- has modelled soft
+    tissue on every side and is solved like the region inside: the bone node by its
+    bone, the others free. Held as walls, those holes pinned
     the tissue at rest beside the moving jaw: in a 20 degree mouth opening on
     vhf_head_ct.nrrd 178 pairs of a driven and a held node end farther apart than a path
     of springs at their stretch limits reaches (up to 11.4 mm short), so no placement of
