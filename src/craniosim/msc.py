@@ -240,7 +240,9 @@ every array of the examples, the phantom and vhf models with both laws):
   proposal loop made the placement twice as slow. Rule 4 (rotations) is a third
   compiled kernel (:func:`_propagate_turning`, the consistent law with ``turn`` a
   compile-time constant), so a solve without ``rotations`` runs exactly the code it ran
-  before rule 4 existed.
+  before rule 4 existed; so does one whose rotations are all zero (a translation plan
+  solved as ``simulate`` solves it: 0.57 ms instead of 0.95 ms for the phantom's 6 mm
+  setback, the same bits).
 * **No zero-divisor tests** (``error_model="numpy"``; see the note above the kernel).
 * **The first limit check folded into the placement**: a spring is tested once, when
   its second end is placed (its far end constrained, active, or placed earlier in the
@@ -1613,7 +1615,9 @@ def _check_sweeps(sweeps: int) -> int:
 
 
 def _rotations(rotations, k: int, name: str = "rotations"):
-    """(K, 3) float64 rotation vectors, checked, or None."""
+    """(K, 3) float64 rotation vectors, checked, or None (also where every one is zero:
+    a translation, which rule 4's kernel solves with the translation's arithmetic, bit
+    for bit, so the translation kernel, without rule 4's bookkeeping, solves it)."""
     if rotations is None:
         return None
     r = _floats(rotations, name)
@@ -1621,6 +1625,8 @@ def _rotations(rotations, k: int, name: str = "rotations"):
         raise SolverError(f"{name} must have shape ({k}, 3), got {r.shape}")
     if not np.isfinite(r).all():
         raise SolverError(f"{name} must be finite")
+    if not r.any():
+        return None
     return np.ascontiguousarray(r)
 
 

@@ -67,6 +67,9 @@ __all__ = ["FOLLOW_MM", "OUTER_DEFAULT", "OUTER_MARGIN_MM", "OUTER_RULES", "Surg
            "rim_segment_distance", "rim_vertices", "straddling",
            "surgery_setup"]
 
+#: A segment transform whose rotation part is exactly this turns nothing (rotation vector 0).
+_IDENTITY3 = np.eye(3)
+
 #: Second-pass nodes this close (mm) to an attached bottom node follow its segment
 #: (0: none does, they are free; see the module notes).
 FOLLOW_MM = 15.0
@@ -575,8 +578,9 @@ class SurgerySetup:
         for i, name in enumerate(self.segment_names):
             if name in transforms:
                 sel = seg == i
-                if sel.any():
-                    out[sel] = Rotation.from_matrix(np.asarray(transforms[name])[:3, :3]).as_rotvec()
+                turn = np.asarray(transforms[name])[:3, :3]
+                if sel.any() and not np.array_equal(turn, _IDENTITY3):  # a translation: zero
+                    out[sel] = Rotation.from_matrix(turn).as_rotvec()
         return out
 
     def held_for(self, driven: np.ndarray, targets: np.ndarray | None = None) -> np.ndarray:
