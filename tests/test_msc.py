@@ -801,6 +801,27 @@ def test_rotations_turn_a_free_body_rigidly():
     assert np.array_equal(p1.positions, p2.positions)
 
 
+
+def test_a_still_driver_turns_nothing_in_rule_4s_kernel():
+    """Rule 4's kernel solves a driver with a zero rotation with the translation's
+    arithmetic, bit for bit (so a solve whose rotations are all zero may run the
+    translation kernel): two copies of a soft block, one driven with rotation zero and one
+    turned; the first copy's answer equals the translation solve's."""
+    pos, springs, idx = grid(6, 4, 3)
+    n = pos.shape[0]
+    pos2 = np.concatenate([pos, pos + [40.0, 0, 0]])
+    lat = make_lattice(pos2, np.concatenate([springs, springs + n]), **SOFT)
+    drv = np.array([int(idx[0, 0, 0]), int(idx[0, 0, 0]) + n])
+    tgt = pos2[drv] + [[0.5, 0.3, 0.2], [0.5, 0.3, 0.2]]
+    con = np.array([int(idx[-1, -1, -1]), int(idx[-1, -1, -1]) + n])
+    turned = solve(lat, drv, tgt, con, rotations=[[0.0, 0.0, 0.0], [0.0, 0.0, 0.2]])
+    plain = solve(lat, drv, tgt, con)
+    assert np.array_equal(turned.positions[:n], plain.positions[:n])
+    assert not np.array_equal(turned.positions[n:], plain.positions[n:])
+    zero = solve(lat, drv, tgt, con, rotations=np.zeros((2, 3)))
+    assert np.array_equal(zero.positions, plain.positions)
+
+
 # ----------------------------------------------------------------------------- rule 5: bodies
 
 
