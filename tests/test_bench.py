@@ -68,6 +68,10 @@ def test_issue_table_has_every_row_of_the_issue_with_its_target():
     assert "load average" in text and "NOT met " in text and "<= 2.00 x" in text
     one = issue_targets(None, None, [dict(suite[0], repeats=1)])  # one run has no spread to judge
     assert len(one) == 1 and not one[0]["met"] and "--runs" in one[0]["detail"]
+    # with CPU times the CPU spread is judged (a run kept off the cores is slower by the wall clock only)
+    cpu = issue_targets(None, None, [dict(suite[0], fem_cpu_spread=1.05, mss_cpu_spread=1.2, msc_cpu_spread=5.0)])
+    assert len(cpu) == 1 and cpu[0]["measured"] == 1.2 and cpu[0]["met"]
+    assert "vhf mss" in cpu[0]["detail"] and "wall clock 1.10-1.80x" in cpu[0]["detail"]
 
 
 def test_first_run_is_measured_in_fresh_cache_cycles_into_new_folders(monkeypatch, tmp_path):

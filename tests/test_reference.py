@@ -307,6 +307,8 @@ def test_compare_block_and_outputs(tmp_path):
         assert set(e) == {"overall", "moved", "still"}
         assert res.methods[name]["time_s"] > 0
     assert res.methods["mss"]["converged"]
+    for name in ("mss", "fem"):  # the CPU seconds of each method's call (the bench's repeatability measure)
+        assert 0 < res.methods[name]["cpu_s"] < 60
     table = format_table(res)
     assert "MSC" in table and "MSS" in table and "(reference)" in table and "moved" in table
     out = write_comparison(res, tmp_path / "cmp")

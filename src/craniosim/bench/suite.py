@@ -92,7 +92,11 @@ def benchmark_suite(
     ``model, plan, nodes, springs, prisms, tets``, per method ``<m>_s`` (MSC and the
     elastic engine: median of ``msc_repeats`` warm solves), ``elastic_prepare_s`` (the
     elastic engine's stiffness assembly and factorisation), ``mss_iterations``, ``<m>_over_msc`` time ratios,
-    ``<m>_spread`` (the slowest of the ``repeats`` over the fastest) and
+    ``<m>_spread`` (the slowest of the ``repeats`` over the fastest, wall clock),
+    ``<m>_cpu_spread`` (the same of the process CPU seconds of each run's call: the
+    repeatability of the solver's own work; on a shared machine a run that other
+    programs keep off the cores for a while is slower by the wall clock but not in CPU
+    time, so one such run of three decides the wall-clock spread, not the CPU one) and
     the skin error of each non-reference method against the reference:
     ``<m>_mean_mm, <m>_p95_mm, <m>_max_mm, <m>_within_1mm, <m>_within_2mm``.
     Every time is the median of ``repeats`` comparisons, run with the BLAS / OpenMP
@@ -140,6 +144,7 @@ def _suite(models, plans, methods, reference, msc_repeats, repeats) -> list[dict
                     for _ in range(max(1, repeats))]
             res = runs[-1]
             times = {m: [r.methods[m]["time_s"] for r in runs] for m in res.methods}
+            cpu = {m: [r.methods[m].get("cpu_s", 0.0) for r in runs] for m in res.methods}
             median_s = {m: float(np.median(v)) for m, v in times.items()}
             row = {
                 "model": name,
@@ -160,6 +165,8 @@ def _suite(models, plans, methods, reference, msc_repeats, repeats) -> list[dict
                 row[f"{m}_s"] = median_s[m]
                 if min(times[m]) > 0:
                     row[f"{m}_spread"] = max(times[m]) / min(times[m])  # slowest / fastest repeat
+                if min(cpu[m]) > 0:
+                    row[f"{m}_cpu_spread"] = max(cpu[m]) / min(cpu[m])
                 if t_msc and m != "msc":
                     row[f"{m}_over_msc"] = median_s[m] / t_msc
                 if m == "elastic":
@@ -223,8 +230,10 @@ def format_suite(rows: list[dict]) -> str:
 
     reps = rows[0].get("repeats", 1) if rows else 1
     spread = [r[f"{m}_spread"] for r in rows for m in present if f"{m}_spread" in r and m != "msc"]
+    cpu = [r[f"{m}_cpu_spread"] for r in rows for m in present if f"{m}_cpu_spread" in r and m != "msc"]
     if spread:
-        lines.append(f"(slowest / fastest of the {reps} runs of each reference solve: {min(spread):.2f}-{max(spread):.2f}x)")
+        lines.append(f"(slowest / fastest of the {reps} runs of each reference solve: {min(spread):.2f}-{max(spread):.2f}x"
+                     + (f" wall clock, {min(cpu):.2f}-{max(cpu):.2f}x CPU time)" if cpu else ")"))
     lines.append(f"(errors against {rows[0].get('reference', 'FEM') if rows else 'FEM'}; times: medians of {reps} runs, "
                  f"BLAS threads pinned to 1; machine: {machine()}; load average "
                  f"{' '.join(f'{x:.2f}' for x in os.getloadavg())})")

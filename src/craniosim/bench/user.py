@@ -453,7 +453,7 @@ TARGETS = {
     "demo": ("craniosim demo, warm", 5.0, "s"),
     "build": ("craniosim build vhf, warm", 5.0, "s"),
     "kernel": ("MSC solve() / the one-pass wavefront baseline", 1.3, "x"),
-    "reference": ("FEM and mass-spring timings, slowest / fastest run", 1.5, "x"),
+    "reference": ("FEM and mass-spring timings, slowest / fastest run (CPU)", 1.5, "x"),
 }
 
 
@@ -501,12 +501,17 @@ def issue_targets(user: dict | None = None, kernel: str | None = None, suite: li
         add("kernel", ratios[worst], f"worst {worst}; law {law!r}, range {min(ratios.values()):.2f}-{ratios[worst]:.2f}x "
             f"over {len(ratios)} lattices: " + ", ".join(f"{k} {v:.2f}x" for k, v in ratios.items()))
     if suite:
-        spreads = {f"{r['model']} {m}": r[f"{m}_spread"] for r in suite for m in ("fem", "mss", "mss_shear")
+        # judged on the CPU time of each run (the solver's own work; see benchmark_suite):
+        # a run kept off the cores by other programs counts in the wall-clock spread only
+        refs = ("fem", "mss", "mss_shear")
+        spreads = {f"{r['model']} {m}": r.get(f"{m}_cpu_spread", r[f"{m}_spread"]) for r in suite for m in refs
                    if f"{m}_spread" in r}
+        wall = {f"{r['model']} {m}": r[f"{m}_spread"] for r in suite for m in refs if f"{m}_spread" in r}
         runs = suite[0].get("repeats", 1)
         if spreads and runs >= 2:
             worst = max(spreads, key=spreads.get)
-            add("reference", spreads[worst], f"worst: {worst}; medians of {runs}, BLAS pinned")
+            add("reference", spreads[worst], f"worst: {worst}; medians of {runs}, BLAS pinned; wall clock "
+                f"{min(wall.values()):.2f}-{max(wall.values()):.2f}x")
         elif spreads:  # one run has no spread
             add("reference", float("nan"), "one run: measure with --runs 2 or more")
     return rows

@@ -104,9 +104,10 @@ class ComparisonResult:
     """MSC, MSS and FEM on one model and plan.
 
     reference: name of the reference method (``"fem"`` linear or ``"fem_nh"`` neo-Hookean).
-    methods:   per method name ``{"time_s", "iterations", "errors"}`` (errors against the
-               reference from :func:`displacement_errors` over the skin nodes; the
-               reference's own entry has ``errors`` None).
+    methods:   per method name ``{"time_s", "cpu_s", "iterations", "errors"}`` (errors
+               against the reference from :func:`displacement_errors` over the skin nodes;
+               the reference's own entry has ``errors`` None; ``cpu_s`` the process CPU
+               seconds of the method's whole call, set-up and repeats included).
     positions: per method the (N, 3) solved node positions.
     skin_nodes:(V,) node indices of the skin; ``regions`` boolean (V,) masks over them.
     info:      model, plan and boundary-condition counts.
@@ -221,6 +222,7 @@ def compare_bc(
     positions: dict[str, np.ndarray] = {}
     rows: dict[str, dict] = {}
     for name in methods:
+        c0 = time.process_time()
         if name == "msc":
             if lattice is None:
                 lattice = model_lattice(model)
@@ -244,6 +246,7 @@ def compare_bc(
                 "n_tets": r.n_tets,
                 **{k: v for k, v in r.info.items() if k in ("load_steps", "n_tets_dropped", "n_tets_inverted", "assemble_s", "solve_s", "min_J")},
             }
+        rows[name]["cpu_s"] = time.process_time() - c0
     skin = np.asarray(model.skin_nodes)
     rest = np.asarray(model.nodes)[skin]
     regs = _regions(model) if regions is None else regions
