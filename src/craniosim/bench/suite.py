@@ -229,8 +229,10 @@ def format_suite(rows: list[dict]) -> str:
     import os
 
     reps = rows[0].get("repeats", 1) if rows else 1
-    spread = [r[f"{m}_spread"] for r in rows for m in present if f"{m}_spread" in r and m != "msc"]
-    cpu = [r[f"{m}_cpu_spread"] for r in rows for m in present if f"{m}_cpu_spread" in r and m != "msc"]
+    refs = [m for m in present if m not in ("msc", "elastic")]  # the reference solvers (the elastic
+    # engine's first run of a model factorises, the later ones reuse it: not a repeat)
+    spread = [r[f"{m}_spread"] for r in rows for m in refs if f"{m}_spread" in r]
+    cpu = [r[f"{m}_cpu_spread"] for r in rows for m in refs if f"{m}_cpu_spread" in r]
     if spread:
         lines.append(f"(slowest / fastest of the {reps} runs of each reference solve: {min(spread):.2f}-{max(spread):.2f}x"
                      + (f" wall clock, {min(cpu):.2f}-{max(cpu):.2f}x CPU time)" if cpu else ")"))
