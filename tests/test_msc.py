@@ -608,7 +608,8 @@ def _check_every_spring(lat):
 @pytest.mark.parametrize("law", LAWS)
 def test_skip_test_is_bit_identical_to_checking_every_spring(face, moon, law):
     """The skip test only leaves out checks that cannot fail: bit-identical results to
-    testing every spring, on the examples, a mouth opening (a rotation), and a pre-stressed
+    testing every spring, on the examples, a mouth opening (a rotation; also with the
+    rotations given, rule 4), two bodies (rule 5), and a pre-stressed
     lattice whose springs across the wavefront start outside their limits (given rest
     lengths; the skip test once measured room from the rest length and missed them)."""
     cases = [(face.lattice, face.driven, face.targets, face.constrained),
@@ -622,9 +623,14 @@ def test_skip_test_is_bit_identical_to_checking_every_spring(face, moon, law):
         lat = make_lattice(pos, springs, rest=np.where(across, geo * scale, geo), **MAT)
         cases.append((lat, idx[0].ravel(), pos[idx[0].ravel()] + [0.01, 0.0, 0.0],
                       idx[-1, :3].ravel()))
-    for lat, d, t, c in cases:
-        fast = solve(lat, d, t, c, law=law)
-        slow = solve(_check_every_spring(lat), d, t, c, law=law)
+    cases = [case + ({},) for case in cases]
+    k = face.driven.size  # rule 4's kernel (rotating drivers) and rule 5 (two bodies)
+    cases.append((face.lattice, face.driven, frames[0], face.constrained,
+                  {"rotations": np.tile([np.radians(12.0), 0.0, 0.0], (k, 1))}))
+    cases.append((face.lattice, face.driven, face.targets, face.constrained, {"groups": np.arange(k) % 2}))
+    for lat, d, t, c, kw in cases:
+        fast = solve(lat, d, t, c, law=law, **kw)
+        slow = solve(_check_every_spring(lat), d, t, c, law=law, **kw)
         assert np.array_equal(fast.positions, slow.positions)
         assert np.array_equal(fast.level, slow.level)
         assert (fast.steps, fast.sweeps) == (slow.steps, slow.sweeps)
