@@ -608,7 +608,8 @@ def _check_every_spring(lat):
 @pytest.mark.parametrize("law", LAWS)
 def test_skip_test_is_bit_identical_to_checking_every_spring(face, moon, law):
     """The skip test only leaves out checks that cannot fail: bit-identical results to
-    testing every spring, on the examples, a mouth opening (a rotation), and a pre-stressed
+    testing every spring, on the examples, a mouth opening (a rotation; also with the
+    rotations given, rule 4), two bodies (rule 5), and a pre-stressed
     lattice whose springs across the wavefront start outside their limits (given rest
     lengths; the skip test once measured room from the rest length and missed them)."""
     cases = [(face.lattice, face.driven, face.targets, face.constrained),
@@ -622,9 +623,14 @@ def test_skip_test_is_bit_identical_to_checking_every_spring(face, moon, law):
         lat = make_lattice(pos, springs, rest=np.where(across, geo * scale, geo), **MAT)
         cases.append((lat, idx[0].ravel(), pos[idx[0].ravel()] + [0.01, 0.0, 0.0],
                       idx[-1, :3].ravel()))
-    for lat, d, t, c in cases:
-        fast = solve(lat, d, t, c, law=law)
-        slow = solve(_check_every_spring(lat), d, t, c, law=law)
+    cases = [case + ({},) for case in cases]
+    k = face.driven.size  # rule 4's kernel (rotating drivers) and rule 5 (two bodies)
+    cases.append((face.lattice, face.driven, frames[0], face.constrained,
+                  {"rotations": np.tile([np.radians(12.0), 0.0, 0.0], (k, 1))}))
+    cases.append((face.lattice, face.driven, face.targets, face.constrained, {"groups": np.arange(k) % 2}))
+    for lat, d, t, c, kw in cases:
+        fast = solve(lat, d, t, c, law=law, **kw)
+        slow = solve(_check_every_spring(lat), d, t, c, law=law, **kw)
         assert np.array_equal(fast.positions, slow.positions)
         assert np.array_equal(fast.level, slow.level)
         assert (fast.steps, fast.sweeps) == (slow.steps, slow.sweeps)
@@ -799,6 +805,27 @@ def test_rotations_turn_a_free_body_rigidly():
     p1 = solve(lat, [0], moved[[0]], law="paper")
     p2 = solve(lat, [0], moved[[0]], law="paper", rotations=[rv])
     assert np.array_equal(p1.positions, p2.positions)
+
+
+
+def test_a_still_driver_turns_nothing_in_rule_4s_kernel():
+    """Rule 4's kernel solves a driver with a zero rotation with the translation's
+    arithmetic, bit for bit (so a solve whose rotations are all zero may run the
+    translation kernel): two copies of a soft block, one driven with rotation zero and one
+    turned; the first copy's answer equals the translation solve's."""
+    pos, springs, idx = grid(6, 4, 3)
+    n = pos.shape[0]
+    pos2 = np.concatenate([pos, pos + [40.0, 0, 0]])
+    lat = make_lattice(pos2, np.concatenate([springs, springs + n]), **SOFT)
+    drv = np.array([int(idx[0, 0, 0]), int(idx[0, 0, 0]) + n])
+    tgt = pos2[drv] + [[0.5, 0.3, 0.2], [0.5, 0.3, 0.2]]
+    con = np.array([int(idx[-1, -1, -1]), int(idx[-1, -1, -1]) + n])
+    turned = solve(lat, drv, tgt, con, rotations=[[0.0, 0.0, 0.0], [0.0, 0.0, 0.2]])
+    plain = solve(lat, drv, tgt, con)
+    assert np.array_equal(turned.positions[:n], plain.positions[:n])
+    assert not np.array_equal(turned.positions[n:], plain.positions[n:])
+    zero = solve(lat, drv, tgt, con, rotations=np.zeros((2, 3)))
+    assert np.array_equal(zero.positions, plain.positions)
 
 
 # ----------------------------------------------------------------------------- rule 5: bodies
