@@ -116,8 +116,10 @@ def _end_areas(head: np.ndarray, axis: int, spacing_mm: float) -> tuple[float, f
     return a_lo, a_hi
 
 
-def _lps_points(volume, head: np.ndarray, step: int) -> np.ndarray:
-    idx = np.argwhere(head[::step, ::step, ::step]) * step  # (n, 3) k, j, i
+def _lps_points(volume, skin_hu: float, step: int) -> np.ndarray:
+    """LPS positions (mm) of every ``step``-th voxel along each axis above ``skin_hu``
+    (thresholded on that subgrid only: the whole volume is never compared)."""
+    idx = np.argwhere(volume.hu[::step, ::step, ::step] > np.float32(skin_hu)) * step  # (n, 3) k, j, i
     return volume.index_to_lps(idx[:, ::-1].astype(np.float64))
 
 
@@ -178,7 +180,7 @@ def orient(volume, skin_hu: float = -300.0):
     sup = np.zeros(3)
     sup[s_ax] = np.sign(col[s_ax])
     # the face: the side that protrudes furthest from the cranium's centre in the lower half
-    pts = _lps_points(volume, volume.hu > np.float32(skin_hu), max(step, int(round(3.0 / float(volume.spacing.min())))))
+    pts = _lps_points(volume, skin_hu, max(step, int(round(3.0 / float(volume.spacing.min())))))
     depth = pts @ sup
     depth = depth.max() - depth  # mm below the vertex
     upper, lower = pts[depth <= 80.0], pts[(depth >= 90.0) & (depth <= 160.0)]  # cranium; nose to chin

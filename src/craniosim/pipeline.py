@@ -370,15 +370,28 @@ def build_model(volume, options: BuildOptions | None = None, *, segmentation=Non
     return model
 
 
+#: Modules the stages after the surfaces import: Embree's ray scene (tissue rays) and
+#: VTK's XML writers (``model.vtu``).
+LATER_LIBRARIES = ("embreex.rtcore_scene", "embreex.mesh_construction", "vtkmodules.vtkIOXML")
+
+
 def _load_later_stages() -> None:
-    """Load what the cephalometry and tissue stages use (scipy's k-d tree and image
-    filters, the prisms' compiled kernel from numba's cache) while a child decimates the skull."""
+    """Load what the cephalometry and tissue stages and the model writer use (scipy's k-d
+    tree and image filters, :data:`LATER_LIBRARIES`, the prisms' compiled kernel from
+    numba's cache) while a child decimates the skull."""
+    import importlib
+
     import numpy as np
     import scipy.ndimage  # noqa: F401
     import scipy.spatial  # noqa: F401
 
     from .tissue.elements import prism_volumes
 
+    for name in LATER_LIBRARIES:
+        try:
+            importlib.import_module(name)
+        except ImportError:  # raised again where the module is used
+            pass
     prism_volumes(np.zeros((6, 3)), np.arange(6).reshape(1, 6))
 
 
