@@ -316,3 +316,25 @@ def test_fill_holes_in_two_threads_is_the_same(axis, monkeypatch):
     two = fill_holes_slices(m, axis)
     expect = np.stack([ndi.binary_fill_holes(s) for s in np.moveaxis(m, axis, 0)], axis=0)
     assert np.array_equal(one, two) and np.array_equal(two, np.moveaxis(expect, 0, axis))
+
+
+def test_bounding_box_is_the_extent_of_the_true_voxels_on_every_axis():
+    """The 3-D box from two projections equals each axis's own extent (np.nonzero), for
+    sparse, single-voxel, edge-touching and empty masks, with and without padding."""
+    from craniosim.segment import bounding_box
+
+    rng = np.random.default_rng(7)
+    masks = [rng.random((9, 13, 11)) < p for p in (0.002, 0.02, 0.5)]
+    one = np.zeros((6, 7, 8), bool)
+    one[5, 0, 3] = True
+    masks += [one, np.zeros((4, 5, 6), bool), np.ones((3, 4, 5), bool)]
+    for m in masks:
+        for pad in (0, 1, 3):
+            got = bounding_box(m, pad=pad)
+            idx = np.nonzero(m)
+            if idx[0].size == 0:
+                assert got is None
+                continue
+            want = tuple(slice(max(int(i.min()) - pad, 0), min(int(i.max()) + pad + 1, n)) for i, n in zip(idx, m.shape))
+            assert got == want, (m.shape, pad)
+    assert bounding_box(np.array([[False, True], [False, False]])) == (slice(0, 1), slice(1, 2))  # 2-D too

@@ -146,10 +146,14 @@ def bounding_box(mask: np.ndarray, pad: int = 0) -> tuple[slice, slice, slice] |
     >>> bounding_box(m, pad=1)
     (slice(1, 4, None), slice(0, 4, None), slice(3, 5, None))
     """
+    if mask.ndim == 3:  # two passes over the mask: its (k, j) and its i projections
+        kj = np.any(mask, axis=2)
+        occupied = (np.any(kj, axis=1), np.any(kj, axis=0), np.any(mask, axis=(0, 1)))
+    else:
+        occupied = tuple(np.any(mask, axis=tuple(a for a in range(mask.ndim) if a != axis)) for axis in range(mask.ndim))
     slices = []
-    for axis in range(mask.ndim):
-        other = tuple(a for a in range(mask.ndim) if a != axis)
-        nz = np.flatnonzero(np.any(mask, axis=other))
+    for axis, along in enumerate(occupied):
+        nz = np.flatnonzero(along)
         if nz.size == 0:
             return None
         slices.append(slice(max(int(nz[0]) - pad, 0), min(int(nz[-1]) + pad + 1, mask.shape[axis])))
