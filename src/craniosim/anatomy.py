@@ -283,9 +283,9 @@ def _field_of_view(volume, seg) -> Check:
     from .segment import PIECE_MANDIBLE
 
     where = []
-    for mask, target, what in ((seg.head, np.array([0.0, -1.0, 0.0]), "the face touches the anterior edge"),
-                               (seg.pieces == PIECE_MANDIBLE, np.array([0.0, 0.0, -1.0]),
-                                "the mandible touches the inferior edge")):
+    for mask, value, target, what in ((seg.head, None, np.array([0.0, -1.0, 0.0]), "the face touches the anterior edge"),
+                                      (seg.pieces, PIECE_MANDIBLE, np.array([0.0, 0.0, -1.0]),
+                                       "the mandible touches the inferior edge")):
         # the array face whose outward normal points most toward ``target``
         align = volume.direction.T @ target  # per i, j, k axis
         ax = int(np.argmax(np.abs(align)))
@@ -293,7 +293,8 @@ def _field_of_view(volume, seg) -> Check:
             continue
         arr_axis = 2 - ax
         index = mask.shape[arr_axis] - 1 if align[ax] > 0 else 0
-        n = int(np.count_nonzero(np.take(mask, index, axis=arr_axis)))
+        edge = np.take(mask, index, axis=arr_axis)  # only the edge slice is compared (not the whole volume)
+        n = int(np.count_nonzero(edge if value is None else edge == value))
         if n > 0:
             where.append(f"{what} of the image ({n} voxels)")
     if where:

@@ -1104,13 +1104,14 @@ def find_cephalometry(volume, segmentation, surfaces, *, overrides=None, step: f
     bv = surfaces.bone.vertices
     vp = vertex_piece(surfaces)
     mand_v = bv[vp == PIECE_MANDIBLE]
-    if mand_v.shape[0] < 10 or not (segmentation.pieces == PIECE_MANDIBLE).any():
+    # every voxel of the segmentation lies in its box (``bbox_kji``): only the box is searched
+    box = tuple(slice(a, b) for a, b in segmentation.info.get("bbox_kji", [[0, n] for n in segmentation.head.shape]))
+    if mand_v.shape[0] < 10 or not (segmentation.pieces[box] == PIECE_MANDIBLE).any():
         raise ModelError("no mandible in the segmentation: cephalometric landmarks need the mandible as its own piece")
     z_lo = float(mand_v[:, 2].min()) - 10.0
     sk = surfaces.skin.vertices
     sk = sk[sk[:, 2] >= z_lo]
     frame = fit_midsagittal_plane([sk, bv[bv[:, 2] >= z_lo]], initial_x=0.5 * float(mand_v[:, 0].min() + mand_v[:, 0].max()))
-    box = tuple(slice(a, b) for a, b in segmentation.info.get("bbox_kji", [[0, n] for n in segmentation.head.shape]))
 
     def masks(sub) -> dict[str, np.ndarray]:
         head, pieces = segmentation.head[sub], segmentation.pieces[sub]
