@@ -175,3 +175,37 @@ def test_issue_table_has_item_5_from_the_kernel_scripts_own_table():
     assert abs(k["measured"] - 0.408 / 0.183) < 1e-12 and not k["met"]
     assert "NOT met" in format_targets([k])
     assert kernel_ratios("(bench_kernel.py failed: boom)") == {} and not issue_targets(None, "(bench_kernel.py failed)", None)
+
+
+def test_build_stages_come_from_the_run_with_the_median_wall_time(monkeypatch, tmp_path):
+    """The build row's wall time is the median of the runs and its stages are that run's
+    (not the last run's), so the remainder row is one run's start-up and writing."""
+    import json
+    from pathlib import Path
+
+    from craniosim.bench import user
+
+    walls = iter([5.9, 6.4, 5.2])  # the three builds: the median is the first, the last is the fastest
+
+    def fake(argv, env=None, cwd=None):
+        wall = 1.0
+        if "--out" in argv and "build" in argv and "no_such_input" not in " ".join(argv):
+            out = Path(argv[argv.index("--out") + 1])
+            out.mkdir(parents=True, exist_ok=True)
+            if "--overwrite" in argv and out.name == "model":
+                wall = next(walls)
+            st = {"load": 0.1 * wall, "segment": 0.3 * wall, "surfaces": 0.3 * wall, "cephalometry": 0.2 * wall,
+                  "tissue": 0.05 * wall}
+            (out / "summary.json").write_text(json.dumps({"timing_s": st, "segmentation": {"timing_s": {"head": wall}}}))
+        elif "--out" in argv and "simulate" in argv:
+            out = Path(argv[argv.index("--out") + 1])
+            out.mkdir(parents=True, exist_ok=True)
+            (out / "summary.json").write_text(json.dumps({"timing_s": {"write_outputs": 0.1}}))
+        return {"wall_s": wall, "cpu_s": wall, "rc": 0, "err": ""}
+
+    monkeypatch.setattr(user, "time_command", fake)
+    monkeypatch.setattr(user.subprocess, "run", lambda *a, **k: None)  # no compileall
+    b = user.user_benchmark("phantom", repeats=3, workdir=tmp_path)["build"]
+    assert b["wall_s"] == 5.9 and b["n"] == 3
+    assert abs(b["stages_s"]["load"] - 0.59) < 1e-12 and b["segment_s"]["head"] == 5.9  # the 5.9 s run's
+    assert abs(user.build_remainder_s(b) - 0.05 * 5.9) < 1e-9

@@ -37,7 +37,7 @@ from ..errors import CraniosimError
 from .machine import machine
 
 __all__ = ["BUILD_STAGES", "PINNED_THREADS", "TARGETS", "build_remainder_s", "format_targets", "format_user", "issue_targets",
-           "kernel_law", "kernel_ratios", "kernel_baseline", "pictures_s", "pinned_env", "time_command", "user_benchmark"]
+           "kernel_law", "kernel_ratios", "kernel_baseline", "median_run", "pictures_s", "pinned_env", "time_command", "user_benchmark"]
 
 #: Environment variables that pin BLAS / OpenMP thread pools to one thread.
 PINNED_THREADS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
@@ -97,6 +97,28 @@ def time_command(argv: list[str], env: dict[str, str] | None = None, cwd: str | 
     wall = time.perf_counter() - t0
     err = out.stderr.strip().splitlines()
     return {"wall_s": wall, "cpu_s": _children_cpu() - c0, "rc": out.returncode, "err": err[-1] if err else ""}
+
+
+def median_run(walls: list[float]) -> int:
+    """Index of the run with the median wall time (of two middle ones, the faster).
+
+    Parameters
+    ----------
+    walls : list of float
+        Wall times (s), one per run.
+
+    Returns
+    -------
+    int
+        The run's index in ``walls``.
+
+    Examples
+    --------
+    >>> median_run([5.9, 5.2, 6.4]), median_run([5.9, 5.2, 6.4, 5.0])  # 5.9 s; of 5.2 and 5.9 s, 5.2 s
+    (0, 1)
+    """
+    order = np.argsort(np.asarray(walls, dtype=np.float64), kind="stable")
+    return int(order[(len(walls) - 1) // 2])
 
 
 def _succeeded(runs: list[dict], what: str) -> list[dict]:
@@ -185,10 +207,15 @@ def user_benchmark(ct: str | Path | None = None, *, repeats: int = 3, workdir: s
     res: dict = {"machine": machine(), "load_before": os.getloadavg(), "ct": ct, "repeats": repeats}
     try:
         model = tmp / "model"
-        # build (warm: the same command run repeats times; stages from the last summary)
-        runs = [time_command(cs + ["-q", "build", ct, "--out", str(model), "--overwrite"]) for _ in range(max(1, repeats))]
-        build = _median_runs(_succeeded(runs, "build"))
-        info = json.loads((model / "summary.json").read_text())
+        # build (warm: the same command run repeats times); the stages are those of the run
+        # with the median wall time, so the remainder row is that run's own start-up and writing
+        runs, infos = [], []
+        for _ in range(max(1, repeats)):
+            runs.append(time_command(cs + ["-q", "build", ct, "--out", str(model), "--overwrite"]))
+            _succeeded(runs[-1:], "build")
+            infos.append(json.loads((model / "summary.json").read_text()))
+        build = _median_runs(runs)
+        info = infos[median_run([r["wall_s"] for r in runs])]
         build["stages_s"] = dict(info.get("timing_s", {}))
         build["segment_s"] = dict(info.get("segmentation", {}).get("timing_s", {}))
         res["build"] = build
