@@ -76,6 +76,10 @@ def compare(base: Path, new: Path) -> list[str]:
                     elif za[k].dtype != zb[k].dtype or za[k].shape != zb[k].shape or za[k].tobytes() != zb[k].tobytes():
                         problems.append(f"{rel}:{k}: array differs")
                     counts["npz_arrays"] += 1
+    if not base.is_dir():
+        problems.append(f"{base}: no such folder")
+    elif not any(counts.values()):
+        problems.append(f"{base}: nothing to compare (no summary.json, mesh or model.npz)")
     print(f"{base} vs {new}: {counts['summary']} summary.json, {counts['mesh']} meshes, "
           f"{counts['npz_arrays']} model.npz arrays compared; {len(problems)} differences")
     for p in problems[:40]:
