@@ -433,16 +433,20 @@ def _reference_msc(pos, springs, mat, driven, targets, constrained, sweeps, law=
     level[driven] = 0
     disp = np.zeros((n, 3))
     disp[driven] = targets - pos[driven]
-    hold = np.full(n, np.inf)  # consistent law: distance to the nearest constrained node
-    hop = np.full(n, -1)
-    hold[constrained], hop[constrained] = 0.0, 0
-    front, j = sorted(set(int(c) for c in constrained)), 0
-    while front:
-        nxt = sorted({t for a in front for t, _ in adj[a] if hop[t] < 0})
-        hop[nxt] = j + 1
-        for t in nxt:
-            hold[t] = min(hold[a] + rest[e] for a, e in adj[t] if hop[a] == j)
-        front, j = nxt, j + 1
+    def hold_wave(seeds):  # consistent law: distance (along the springs, hop by hop) to the seeds
+        dist, hop = np.full(n, np.inf), np.full(n, -1)
+        dist[seeds], hop[seeds] = 0.0, 0
+        front, j = sorted(set(int(c) for c in seeds)), 0
+        while front:
+            nxt = sorted({t for a in front for t, _ in adj[a] if hop[t] < 0})
+            hop[nxt] = j + 1
+            for t in nxt:
+                dist[t] = min(dist[a] + rest[e] for a, e in adj[t] if hop[a] == j)
+            front, j = nxt, j + 1
+        return dist
+
+    hold = hold_wave(np.asarray(constrained, dtype=int))  # to the nearest constrained node
+    own = hold_wave(np.asarray(driven, dtype=int))  # to the nearest driven node (the own bone)
     wave, k = list(driven), 0
     while True:
         new = sorted({t for a in wave for t, _ in adj[a] if level[t] == -1})
@@ -461,8 +465,10 @@ def _reference_msc(pos, springs, mat, driven, targets, constrained, sweeps, law=
                 r = rest[e]
                 u = pos[s] - pos[t]
                 oma = 1 - mat["alpha"][e]
-                if law == "consistent":
-                    oma *= min(1.0, r / hold[s])
+                if law == "consistent":  # rule 2: the length the holder holds
+                    toward = min(r, hold[t] - hold[s]) if own[t] > 0 else 0.0
+                    held = max(toward, r * min(1.0, own[s] / hold[s]))
+                    oma *= min(1.0, held / hold[s]) if np.isfinite(hold[s]) else 0.0
                 w = u - oma * disp[t]
                 dr = np.linalg.norm(w) - r
                 de = mat["d_max"][e] * r * (1 - np.exp(-mat["beta"][e] * abs(dr) / r))
@@ -720,7 +726,7 @@ def test_consistent_law_never_overshoots(sign):
 
 def test_consistent_law_converges_under_refinement():
     """A chain fixed at its far end and moved sideways at the other: the displacement at
-    its midpoint converges (first order) to the continuum profile ((L - x) / L)^(1 - alpha)
+    its midpoint converges to the continuum profile ((L - x) / L)^(1 - alpha)
     as the chain is cut into more springs; the paper's rule goes to 0 instead."""
     mids, paper = [], []
     for n in (4, 8, 16, 32, 64):
@@ -729,9 +735,31 @@ def test_consistent_law_converges_under_refinement():
         mids.append(solve(lat, [0], pos[[0]] + [0, 0.2, 0], [n], law="consistent").displacement[n // 2, 1] / 0.2)
         paper.append(solve(lat, [0], pos[[0]] + [0, 0.2, 0], [n], law="paper").displacement[n // 2, 1] / 0.2)
     err = np.abs(np.array(mids) - 0.5 ** 0.8)
-    assert (np.diff(err) < 0).all() and err[-1] < 0.01
-    assert (err[1:] / err[:-1] < 0.6).all()  # halves with each refinement: first order
+    assert (np.diff(err) < 0).all() and err[-1] < 0.001
+    # the first spring off the moved end is held by its share own / hold (rule 2): from 4
+    # springs on the midpoint is within 0.0015 of the continuum, and it still converges
+    assert err[1] < 0.0015 and err[-1] < 0.5 * err[1]
     assert paper[-1] < 1e-6
+
+
+@pytest.mark.parametrize("move", [[0.0, -0.6, 0.0], [0.6, 0.0, 0.0], [0.4, 0.4, 0.0]])
+def test_consistent_layer_over_a_moved_bone_follows_it(move):
+    """A 3 mm tissue layer (3 springs deep) on a 40 mm bone plate, its first 9 mm fixed and
+    the rest moved rigidly (pushed in, sideways, obliquely): the skin over the moved bone
+    follows it nearly 1:1 away from the fixed part (rule 2: S's share own / hold; before,
+    every spring of the column lost (1 - alpha) r / hold: 0.77 at 10 mm and 0.91 at 30 mm
+    from the fixed bone), and the move still fades over the fixed bone."""
+    pos, springs, idx = grid(41, 4, 1)
+    bottom = idx[:, 0, 0]
+    m = np.array(move)
+    res = solve(make_lattice(pos, springs, **SOFT), bottom[10:], pos[bottom[10:]] + m, bottom[:10],
+                law="consistent")
+    share = res.displacement[idx[:, -1, 0]] @ m / (m @ m)
+    assert share[30] > 0.97 and share[40] > 0.99  # 20 and 30 mm from the fixed bone
+    assert share[20] > 0.93  # 10 mm
+    assert share[5] < 0.01 and 0.1 < share[10] < 0.5  # over the fixed bone; at its edge
+    assert (np.diff(share) > -1e-9).all()  # no overshoot, no dip: monotone from fixed to moved
+    assert (share <= 1.0 + 1e-9).all()
 
 
 def _strip(h: float, width: float = 4.0, height: float = 2.0):

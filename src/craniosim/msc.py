@@ -82,7 +82,22 @@ and a fifth, for several bone segments, when their bodies are given):
    length ``r`` (the product of ``1 - (1 - alpha) r_i / T_i`` converges to
    ``(T / T0)^(1 - alpha)`` as the chain is refined), so refining layers or triangles
    changes the answer little; tissue over a moved bone, far from fixed bone, follows it
-   nearly 1:1, and the move fades toward fixed bone.
+   nearly 1:1, and the move fades toward fixed bone. **The held length** (a rigid region
+   passes motion 1:1): ``r`` above is replaced by the length of the spring the holder
+   holds, ``max(min(r, hold_A - hold_S), r min(1, own_S / hold_S))`` with ``own_S`` S's
+   distance along the springs to its own bone (A's body: the driven nodes, one wave
+   more), and the first term 0 where A is that bone itself: a spring that brings S toward
+   the holder is held by as much as it does (along a chain toward the fixed node:
+   ``r``, as before; the 1-D profile above is its limit), and tissue nearer its moved bone
+   than anything that holds it is held only by its share ``own_S / hold_S``. Without it
+   every spring of a column over a moved bone lost ``(1 - alpha) r / hold`` however far
+   the holder, so a layer on bone moved rigidly never followed it: on the phantom's 6 mm
+   BSSO setback the soft pogonion's column (10.7 mm, skull 50-56 mm away along the
+   springs) passed on 0.948 at the middle node and 0.908 at the skin where the elastic
+   engine gives 0.994 and 0.983 (vhf_head_ct.nrrd: 0.933 / 0.877 against 0.995 / 0.988);
+   with it 0.994 / 0.985 (vhf 0.990 / 0.973). A 3 mm layer on a plate moved 10 / 30 mm
+   from its fixed part: 0.77 / 0.91 before, 0.95 / 0.99 now (tested). Over fixed bone
+   (``own_S >= hold_S``) nothing changes.
 3. **Stiffness-weighted mean (§3.1, the combination rule).** A node reached by several
    springs takes the mean of their proposals weighted by the springs' stiffness ``1 /
    rest`` (springs in parallel), the "stay at rest" proposals of anchoring constrained
@@ -262,8 +277,8 @@ every array of the examples, the phantom and vhf models with both laws):
   nodes and (rule 5) the driven nodes' bodies, not on the targets, so the last
   pattern's are kept on the lattice (an interactive drag, the frames of :func:`animate`
   and repeated plans on one model reuse them; a new pattern costs one more wavefront
-  over the lattice per body and one from the constrained nodes; with one body only the
-  latter). :func:`craniosim.engine.msc_boundary` sorts the driven nodes, so the pattern
+  over the lattice per body and one from the constrained nodes, with one body too: rule
+  2's held length reads the distance to the own bone). :func:`craniosim.engine.msc_boundary` sorts the driven nodes, so the pattern
   stays the same as a body starts to move. With one body the hold share is read as
   before rule 5 (one division); with several, each active spring reads the hold of
   every other body (a handful). Measured (``benchmarks/bench_kernel.py --phantom``,
@@ -634,8 +649,8 @@ def _group_holds(seeds, seed_group, ngroups, constrained, indptr, nbr, hrest, ho
     node of ``g`` and ``info[n + i G + g]`` that node (``inf``, -1 where none is reached),
     and ``info[i]`` the body nearest to ``i`` (its own body; the lower number on a tie, -1
     if no driven node is reached). With
-    one body (``ngroups == 1``) every node's own body is 0 and the body's own wavefront
-    is not needed (only the constrained nodes hold it, rule 2)."""
+    one body (``ngroups == 1``) every node's own body is 0 (its wavefront gives rule 2's
+    distance to the own bone)."""
     n = queue.shape[0]
     gg = ngroups + 1
     for i in range(n):
@@ -644,7 +659,7 @@ def _group_holds(seeds, seed_group, ngroups, constrained, indptr, nbr, hrest, ho
     if ngroups == 1:
         for i in range(n):
             info[i] = 0
-    for g in range(1 if ngroups == 1 else 0, gg):
+    for g in range(gg):
         for i in range(n):
             hold[i * gg + g] = np.inf
             src[i] = -1
@@ -685,13 +700,22 @@ def _group_holds(seeds, seed_group, ngroups, constrained, indptr, nbr, hrest, ho
                         src[t] = src[a]
         for i in range(n):
             info[n + i * gg + g] = src[i]
-            if g < ngroups and hold[i * gg + g] < dist[i]:
+            if ngroups > 1 and g < ngroups and hold[i * gg + g] < dist[i]:
                 dist[i] = hold[i * gg + g]
                 info[i] = g
-    if ngroups == 1:
-        for i in range(n):
-            hold[i * gg] = np.inf
-            info[n + i * gg] = -1
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _held_length(r, hold_a, own_a, hold_s, own_s):
+    """Rule 2: the length of the active spring A -> S (rest length ``r``) that the holder
+    holds. Where A is tissue (``own_a > 0``), how far the spring brings S toward the
+    holder (``hold_a - hold_s``, at most ``r``: along a chain toward the holder, ``r``,
+    as before); but at least (and, where A is the bone itself, only) ``r`` times S's
+    distance to its own bone over its distance to the holder (``own_s / hold_s``, at
+    most 1): tissue nearer its moved bone than anything that holds it is held little,
+    so a layer over a moved bone follows it."""
+    toward = min(r, hold_a - hold_s) if own_a > 0.0 else 0.0
+    return max(toward, r * min(1.0, own_s / hold_s))
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -705,13 +729,17 @@ def _hold_share(s, t, r, hold, info, disp, n):
     gg = hold.shape[0] // n
     own = info[t]
     if gg == 2 and own == 0:  # one body: only the constrained nodes hold (rule 2)
-        return min(1.0, r / hold[2 * s + 1])
+        hf = hold[2 * s + 1]
+        if hf == np.inf:  # nothing holds S
+            return 0.0
+        return min(1.0, _held_length(r, hold[2 * t + 1], hold[2 * t], hf, hold[2 * s]) / hf)
     ax = disp[t, 0]
     ay = disp[t, 1]
     az = disp[t, 2]
     da2 = ax * ax + ay * ay + az * az
     bphi = 0.0
     bh = np.inf
+    bg = -1
     for g in range(gg):
         if g == own:
             continue
@@ -732,9 +760,11 @@ def _hold_share(s, t, r, hold, info, disp, n):
         if phi * bh > bphi * hh:  # phi / hh > bphi / bh
             bphi = phi
             bh = hh
+            bg = g
     if bphi == 0.0:
         return 0.0
-    return min(1.0, (r * bphi) / bh)
+    held = _held_length(r, hold[t * gg + bg], hold[t * gg + own], bh, hold[s * gg + own])
+    return min(1.0, (held * bphi) / bh)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -1550,7 +1580,7 @@ def _hold_for(lattice: Lattice, d: np.ndarray, c: np.ndarray, groups) -> tuple[n
     constrained set alone. Indices out of range give placeholders (the kernel reports them).
     """
     n = lattice.n_nodes
-    key = (c.tobytes(),) if groups is None else (c.tobytes(), d.tobytes(), groups.tobytes())
+    key = (c.tobytes(), d.tobytes()) if groups is None else (c.tobytes(), d.tobytes(), groups.tobytes())
     kept = lattice._scratch.get("hold")
     if kept is not None and kept[0] == key:
         return kept[1], kept[2]
@@ -1716,7 +1746,7 @@ def solve(lattice: Lattice, driven, targets, constrained=(), *,
     >>> soft = make_lattice(pos, [[0, 1], [1, 2], [2, 3]], alpha=0.2, beta=5.0, d_max=0.3)
     >>> side = [[0.0, 0.3, 0.0]]
     >>> solve(soft, [0], side, [3]).displacement[:, 1].round(3).tolist()
-    [0.3, 0.18, 0.018, 0.0]
+    [0.3, 0.24, 0.024, 0.0]
     >>> solve(soft, [0], side, [3], law="paper").displacement[:, 1].round(3).tolist()
     [0.3, 0.057, 0.006, 0.0]
     """
