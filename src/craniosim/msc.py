@@ -162,16 +162,22 @@ nodes, so strain gathers in the springs that touch them (the moon example pulled
 leaves 23 of 9588 springs up to 14 % past their limits; the paper's rule none, because it
 passes on little), and large rotations (a 20 degree mouth opening) still leave springs
 past their limits and prisms inverted, fewer than the paper's rule at the default
-resolution. Materials keep their meaning, ranges and files (``alpha`` per unit of hold
+resolution. At an osteotomy a column's answer is its own bone's: within a wavefront
+nothing passes sideways between columns but the correction sweeps, so the tissue over a
+still segment beside a moved one stays nearly still where the elastic engine drags it
+(phantom, 6 mm setback: skin over the proximal segments 0.01-0.03 mm, elastic 0.74 mm
+mean) and the tissue over the moved segment next to the cut moves more than there (the
+largest MSC-elastic differences, p90 1.7 mm). Materials keep their meaning, ranges and files (``alpha`` per unit of hold
 distance, ``beta``, ``d_max``, ``s_max``, ``c_max`` as before). Measured with today's
-default materials (``benchmarks/msc_law_study.py``, 6 mm mandibular setback): the chin
-follows the bone by 0.89-0.92 (paper law 0.24-0.58 on the same models) at 3 and 10 mm
-alike, and changes by at most 0.12 mm across 3/5/9 layers and 10k/20k/40k skin triangles;
-the forehead moved by up to 0.35 mm with the materials then tuned for the paper's rule.
-It is the default since the materials were chosen for it by measurement
+default materials (``benchmarks/msc_law_study.py``, 6 mm mandibular setback, with rule
+2's held length): the chin region follows the bone by 0.93-0.98 (paper law 0.24-0.58 on
+the same models; 0.83-0.87 before the held length) at 3 and 10 mm alike, and changes by
+at most 0.34 mm across 3/5/9 layers and 10k/20k/40k skin triangles (the soft pogonion
+0.05 mm); the forehead moved by up to 0.35 mm with the materials then tuned for the
+paper's rule. It is the default since the materials were chosen for it by measurement
 (``benchmarks/choose_materials.py``, :mod:`craniosim.tissue.materials`): in a 6 mm BSSO
-setback the forehead then moves at most 0.002 mm and the pronasale 0.02 mm, and 13 of
-the 25 ratios of ``craniosim validate`` fall inside their published ranges on the
+setback the forehead then moves at most 0.001 mm and the pronasale 0.005 mm, and 20 and
+18 of the 25 ratios of ``craniosim validate`` fall inside their published ranges on the
 phantom and vhf_head_ct.nrrd (the paper's rule with its materials: 1-5).
 
 Choices the paper leaves open, and why
