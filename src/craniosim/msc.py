@@ -1582,8 +1582,8 @@ def _hold_for(lattice: Lattice, d: np.ndarray, c: np.ndarray, groups) -> tuple[n
     the driven nodes and their bodies, not on the targets, so the last pattern's are kept
     on the lattice (an interactive drag, the frames of :func:`animate` and repeated plans
     on one model keep their pattern). Without ``groups`` every driven node is one body and
-    only the constrained nodes hold (rule 2), whatever the driven nodes: the key is the
-    constrained set alone. Indices out of range give placeholders (the kernel reports them).
+    only the constrained nodes hold (rule 2); the driven nodes give rule 2's distance to
+    the own bone, so the key is both sets. Indices out of range give placeholders (the kernel reports them).
     """
     n = lattice.n_nodes
     key = (c.tobytes(), d.tobytes()) if groups is None else (c.tobytes(), d.tobytes(), groups.tobytes())
