@@ -97,6 +97,17 @@ DEEP = Material(alpha=0.1, beta=2.0, d_max=0.3, s_max=0.3, c_max=0.3, youngs_kpa
 # moves: 0.23-0.35 / 0.53-0.99); no ratio changes by more than 0.042 between 3 and 10 mm. No fit
 # of `craniosim calibrate` (clinic, fem or both, either model, 3 or 4 node layers) meets every
 # range on both models (README, "Calibration").
+# Re-measured with the consistent law's rule 2 "held length" (craniosim.msc; 2026-12-16 22:10,
+# benchmarks/choose_materials.py --layers 3,4, coarse grid, 90 sets per model): these materials
+# put 20 of 25 ratios inside on the phantom (3 and 4 node layers) and 18 on vhf_head_ct.nrrd
+# (3 and 4; the pronasale there lies at the scan's edge), the setback's chin, soft B and lower
+# lip (0.96-0.985) and the genioplasty (0.80-0.81) among them; outside on every model: the Le Fort
+# I upper lip (0.93-0.95), subnasale (0.87-0.94) and the impaction stomion (0.73-0.90), as with
+# the elastic engine for the first two. No set of the grid puts more ratios inside on any model
+# (phantom at most 20, vhf 18), every set scores worse on vhf (best 5.29 / 4.93 with 3 / 4 node
+# layers, these 5.23 / 4.89), and the phantom's best (outer alpha 0, inner 0.3, beta 3: 3.41 /
+# 3.07, these 3.51 / 3.12) keeps only 17-18 ratios inside; so the defaults stay. MSC - elastic
+# in the 6 mm setback: 0.52-0.57 mm mean / 1.49-2.02 mm p90 (goal 0.5 / 1), most at the BSSO cuts.
 
 
 @dataclass(frozen=True)
