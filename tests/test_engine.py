@@ -185,3 +185,21 @@ def test_msc_animation_frames_use_the_bodies(phantom_model):
     np.testing.assert_allclose(frames[-1].vertices, skin_after(phantom_model, last).vertices, atol=1e-12)
     assert np.abs(frames[-1].vertices - skin_after(phantom_model, solve(
         phantom_model, d, t, c, "msc", bodies=np.full(phantom_model.nodes.shape[0], -1)).positions).vertices).max() > 0.1
+
+
+def test_msc_chin_column_follows_its_bone_as_the_elastic_engine_does(phantom_model):
+    """MSC rule 2's held length: over bone moved rigidly 6 mm (BSSO setback), every node
+    of the soft pogonion's column (skin, middle, bone) follows the bone within 0.01 of
+    the elastic engine's share (before: 0.908 at the skin against the elastic 0.983, lost
+    to the skull 50 mm away), and nearly 1:1."""
+    m = phantom_model
+    res = {e: simulate(m, preset("setback", 6), engine=e) for e in ENGINES}
+    ant = np.asarray(m.cephalometry.frame.anterior)
+    v = int(np.argmin(np.linalg.norm(m.nodes[: m.n_region] - m.cephalometry.positions()["soft_pogonion"], axis=1)))
+    column = [layer * m.n_region + v for layer in range(m.n_node_layers)]
+    setup = res["msc"].setup
+    bone = setup.targets[np.searchsorted(setup.driven, column[-1])] - m.nodes[column[-1]]
+    assert setup.driven[np.searchsorted(setup.driven, column[-1])] == column[-1]  # on the moved bone
+    share = {e: (r.positions[column] - m.nodes[column]) @ ant / (bone @ ant) for e, r in res.items()}
+    np.testing.assert_allclose(share["msc"], share["elastic"], atol=0.01)
+    assert share["msc"][0] > 0.97
