@@ -85,7 +85,7 @@ and a fifth, for several bone segments, when their bodies are given):
    nearly 1:1, and the move fades toward fixed bone. **The held length** (a rigid region
    passes motion 1:1): ``r`` above is replaced by the length of the spring the holder
    holds, ``max(min(r, hold_A - hold_S), r min(1, own_S / hold_S))`` with ``own_S`` S's
-   distance along the springs to its own bone (A's body: the driven nodes, one wave
+   distance along the springs to the nearest driven node (of any body: one wave
    more), and the first term 0 where A is that bone itself: a spring that brings S toward
    the holder is held by as much as it does (along a chain toward the fixed node:
    ``r``, as before; the 1-D profile above is its limit), and tissue nearer its moved bone
@@ -654,9 +654,10 @@ def _group_holds(seeds, seed_group, ngroups, constrained, indptr, nbr, hrest, ho
     ``g``: ``hold[i G + g]`` the distance (mm, along the springs) from ``i`` to the nearest
     node of ``g`` and ``info[n + i G + g]`` that node (``inf``, -1 where none is reached),
     and ``info[i]`` the body nearest to ``i`` (its own body; the lower number on a tie, -1
-    if no driven node is reached). With
-    one body (``ngroups == 1``) every node's own body is 0 (its wavefront gives rule 2's
-    distance to the own bone)."""
+    if no driven node is reached), and ``hold[G n + i]`` the distance from ``i`` to the
+    nearest driven node of any body (rule 2's own bone: the same whether segments moved
+    alike are one body or several). With one body (``ngroups == 1``) every node's own body
+    is 0 and that is its wavefront."""
     n = queue.shape[0]
     gg = ngroups + 1
     for i in range(n):
@@ -709,6 +710,36 @@ def _group_holds(seeds, seed_group, ngroups, constrained, indptr, nbr, hrest, ho
             if ngroups > 1 and g < ngroups and hold[i * gg + g] < dist[i]:
                 dist[i] = hold[i * gg + g]
                 info[i] = g
+    base = gg * n  # rule 2's own bone: the distance to the nearest driven node of any body
+    if ngroups == 1:
+        for i in range(n):
+            hold[base + i] = hold[i * gg]
+        return
+    for i in range(n):
+        hold[base + i] = np.inf
+        hop[i] = -1
+    qn = 0
+    for j in range(seeds.shape[0]):
+        c = seeds[j]
+        if hop[c] < 0:
+            hop[c] = 0
+            hold[base + c] = 0.0
+            queue[qn] = c
+            qn += 1
+    qi = 0
+    while qi < qn:
+        a = queue[qi]
+        qi += 1
+        for h in range(indptr[a], indptr[a + 1]):
+            t = nbr[h]
+            if hop[t] < 0:
+                hop[t] = hop[a] + 1
+                queue[qn] = t
+                qn += 1
+            if hop[t] == hop[a] + 1:
+                x = hold[base + a] + hrest[h]
+                if x < hold[base + t]:
+                    hold[base + t] = x
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -732,13 +763,14 @@ def _hold_share(s, t, r, hold, info, disp, n):
     nearest node, ``phi_H`` how much less than A that node moves: 1 for the constrained
     nodes, else ``max(0, 1 - |d_H| / |d_A|)`` (1 for a body at rest, 0 for one that moves
     as far as A or farther). 0 where nothing holds S."""
-    gg = hold.shape[0] // n
+    gg = info.shape[0] // n - 1
     own = info[t]
+    base = gg * n  # the distances to the nearest driven node (rule 2's own bone)
     if gg == 2 and own == 0:  # one body: only the constrained nodes hold (rule 2)
         hf = hold[2 * s + 1]
         if hf == np.inf:  # nothing holds S
             return 0.0
-        return min(1.0, _held_length(r, hold[2 * t + 1], hold[2 * t], hf, hold[2 * s]) / hf)
+        return min(1.0, _held_length(r, hold[2 * t + 1], hold[base + t], hf, hold[base + s]) / hf)
     ax = disp[t, 0]
     ay = disp[t, 1]
     az = disp[t, 2]
@@ -769,7 +801,7 @@ def _hold_share(s, t, r, hold, info, disp, n):
             bg = g
     if bphi == 0.0:
         return 0.0
-    held = _held_length(r, hold[t * gg + bg], hold[t * gg + own], bh, hold[s * gg + own])
+    held = _held_length(r, hold[t * gg + bg], hold[base + t], bh, hold[base + s])
     return min(1.0, (held * bphi) / bh)
 
 
@@ -1602,7 +1634,7 @@ def _hold_for(lattice: Lattice, d: np.ndarray, c: np.ndarray, groups) -> tuple[n
         gid = np.ascontiguousarray(gid.reshape(-1), dtype=np.int64)
         ng = max(1, int(uniq.size))
     rank = lattice._node_rank
-    hold = np.empty((ng + 1) * n)
+    hold = np.empty((ng + 2) * n)  # a distance per body, the fixed nodes and any driven node
     info = np.empty((ng + 2) * n, dtype=np.int64)
     _group_holds(np.ascontiguousarray(rank[d]), gid, ng, np.ascontiguousarray(rank[c]), lattice.indptr,
                  lattice.nbr, lattice._hrest, hold, info, np.empty(n), np.empty(n, dtype=np.int64),
