@@ -325,7 +325,8 @@ def test_mouth_opening_tissue_turns_with_the_jaw(model):
 
 
 @pytest.mark.xfail(strict=True, reason="issue 11 item 1, open: a 20 degree mouth opening on the phantom still inverts "
-                   "31 prisms outside the osteotomy and leaves 433 springs beyond their limits (403 outside it; MSC, default model; "
+                   "39 prisms outside the osteotomy and leaves 625 springs beyond their limits (583 outside it; MSC with rule 2's "
+                   "held length, default model; "
                    "see README 'Convergence, move size and the mouth opening')")
 def test_mouth_opening_20_degrees_is_clean_outside_the_osteotomy(model):
     """The goal: a 20 degree mouth opening inverts no prism outside the osteotomy and leaves
