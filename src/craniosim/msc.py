@@ -82,7 +82,22 @@ and a fifth, for several bone segments, when their bodies are given):
    length ``r`` (the product of ``1 - (1 - alpha) r_i / T_i`` converges to
    ``(T / T0)^(1 - alpha)`` as the chain is refined), so refining layers or triangles
    changes the answer little; tissue over a moved bone, far from fixed bone, follows it
-   nearly 1:1, and the move fades toward fixed bone.
+   nearly 1:1, and the move fades toward fixed bone. **The held length** (a rigid region
+   passes motion 1:1): ``r`` above is replaced by the length of the spring the holder
+   holds, ``max(min(r, hold_A - hold_S), r min(1, own_S / hold_S))`` with ``own_S`` S's
+   distance along the springs to the nearest driven node (of any body: one wave
+   more), and the first term 0 where A is that bone itself: a spring that brings S toward
+   the holder is held by as much as it does (along a chain toward the fixed node:
+   ``r``, as before; the 1-D profile above is its limit), and tissue nearer its moved bone
+   than anything that holds it is held only by its share ``own_S / hold_S``. Without it
+   every spring of a column over a moved bone lost ``(1 - alpha) r / hold`` however far
+   the holder, so a layer on bone moved rigidly never followed it: on the phantom's 6 mm
+   BSSO setback the soft pogonion's column (10.7 mm, skull 50-56 mm away along the
+   springs) passed on 0.948 at the middle node and 0.908 at the skin where the elastic
+   engine gives 0.994 and 0.983 (vhf_head_ct.nrrd: 0.933 / 0.877 against 0.995 / 0.988);
+   with it 0.994 / 0.985 (vhf 0.990 / 0.973). A 3 mm layer on a plate moved 10 / 30 mm
+   from its fixed part: 0.77 / 0.91 before, 0.95 / 0.99 now (tested). Over fixed bone
+   (``own_S >= hold_S``) nothing changes.
 3. **Stiffness-weighted mean (§3.1, the combination rule).** A node reached by several
    springs takes the mean of their proposals weighted by the springs' stiffness ``1 /
    rest`` (springs in parallel), the "stay at rest" proposals of anchoring constrained
@@ -147,16 +162,22 @@ nodes, so strain gathers in the springs that touch them (the moon example pulled
 leaves 23 of 9588 springs up to 14 % past their limits; the paper's rule none, because it
 passes on little), and large rotations (a 20 degree mouth opening) still leave springs
 past their limits and prisms inverted, fewer than the paper's rule at the default
-resolution. Materials keep their meaning, ranges and files (``alpha`` per unit of hold
+resolution. At an osteotomy a column's answer is its own bone's: within a wavefront
+nothing passes sideways between columns but the correction sweeps, so the tissue over a
+still segment beside a moved one stays nearly still where the elastic engine drags it
+(phantom, 6 mm setback: skin over the proximal segments 0.01-0.03 mm, elastic 0.74 mm
+mean) and the tissue over the moved segment next to the cut moves more than there (the
+largest MSC-elastic differences, p90 1.7 mm). Materials keep their meaning, ranges and files (``alpha`` per unit of hold
 distance, ``beta``, ``d_max``, ``s_max``, ``c_max`` as before). Measured with today's
-default materials (``benchmarks/msc_law_study.py``, 6 mm mandibular setback): the chin
-follows the bone by 0.89-0.92 (paper law 0.24-0.58 on the same models) at 3 and 10 mm
-alike, and changes by at most 0.12 mm across 3/5/9 layers and 10k/20k/40k skin triangles;
-the forehead moved by up to 0.35 mm with the materials then tuned for the paper's rule.
-It is the default since the materials were chosen for it by measurement
+default materials (``benchmarks/msc_law_study.py``, 6 mm mandibular setback, with rule
+2's held length): the chin region follows the bone by 0.93-0.98 (paper law 0.24-0.58 on
+the same models; 0.83-0.87 before the held length) at 3 and 10 mm alike, and changes by
+at most 0.34 mm across 3/5/9 layers and 10k/20k/40k skin triangles (the soft pogonion
+0.05 mm); the forehead moved by up to 0.35 mm with the materials then tuned for the
+paper's rule. It is the default since the materials were chosen for it by measurement
 (``benchmarks/choose_materials.py``, :mod:`craniosim.tissue.materials`): in a 6 mm BSSO
-setback the forehead then moves at most 0.002 mm and the pronasale 0.02 mm, and 13 of
-the 25 ratios of ``craniosim validate`` fall inside their published ranges on the
+setback the forehead then moves at most 0.001 mm and the pronasale 0.005 mm, and 20 and
+18 of the 25 ratios of ``craniosim validate`` fall inside their published ranges on the
 phantom and vhf_head_ct.nrrd (the paper's rule with its materials: 1-5).
 
 Choices the paper leaves open, and why
@@ -265,8 +286,8 @@ every array of the examples, the phantom and vhf models with both laws):
   nodes and (rule 5) the driven nodes' bodies, not on the targets, so the last
   pattern's are kept on the lattice (an interactive drag, the frames of :func:`animate`
   and repeated plans on one model reuse them; a new pattern costs one more wavefront
-  over the lattice per body and one from the constrained nodes; with one body only the
-  latter). :func:`craniosim.engine.msc_boundary` sorts the driven nodes, so the pattern
+  over the lattice per body and one from the constrained nodes, with one body too: rule
+  2's held length reads the distance to the own bone). :func:`craniosim.engine.msc_boundary` sorts the driven nodes, so the pattern
   stays the same as a body starts to move. With one body the hold share is read as
   before rule 5 (one division); with several, each active spring reads the hold of
   every other body (a handful). Measured (``benchmarks/bench_kernel.py --phantom``,
@@ -593,9 +614,10 @@ def _group_holds(seeds, seed_group, ngroups, constrained, indptr, nbr, hrest, ho
     ``g``: ``hold[i G + g]`` the distance (mm, along the springs) from ``i`` to the nearest
     node of ``g`` and ``info[n + i G + g]`` that node (``inf``, -1 where none is reached),
     and ``info[i]`` the body nearest to ``i`` (its own body; the lower number on a tie, -1
-    if no driven node is reached). With
-    one body (``ngroups == 1``) every node's own body is 0 and the body's own wavefront
-    is not needed (only the constrained nodes hold it, rule 2)."""
+    if no driven node is reached), and ``hold[G n + i]`` the distance from ``i`` to the
+    nearest driven node of any body (rule 2's own bone: the same whether segments moved
+    alike are one body or several). With one body (``ngroups == 1``) every node's own body
+    is 0 and that is its wavefront."""
     n = queue.shape[0]
     gg = ngroups + 1
     for i in range(n):
@@ -604,7 +626,7 @@ def _group_holds(seeds, seed_group, ngroups, constrained, indptr, nbr, hrest, ho
     if ngroups == 1:
         for i in range(n):
             info[i] = 0
-    for g in range(1 if ngroups == 1 else 0, gg):
+    for g in range(gg):
         for i in range(n):
             hold[i * gg + g] = np.inf
             src[i] = -1
@@ -645,13 +667,52 @@ def _group_holds(seeds, seed_group, ngroups, constrained, indptr, nbr, hrest, ho
                         src[t] = src[a]
         for i in range(n):
             info[n + i * gg + g] = src[i]
-            if g < ngroups and hold[i * gg + g] < dist[i]:
+            if ngroups > 1 and g < ngroups and hold[i * gg + g] < dist[i]:
                 dist[i] = hold[i * gg + g]
                 info[i] = g
+    base = gg * n  # rule 2's own bone: the distance to the nearest driven node of any body
     if ngroups == 1:
         for i in range(n):
-            hold[i * gg] = np.inf
-            info[n + i * gg] = -1
+            hold[base + i] = hold[i * gg]
+        return
+    for i in range(n):
+        hold[base + i] = np.inf
+        hop[i] = -1
+    qn = 0
+    for j in range(seeds.shape[0]):
+        c = seeds[j]
+        if hop[c] < 0:
+            hop[c] = 0
+            hold[base + c] = 0.0
+            queue[qn] = c
+            qn += 1
+    qi = 0
+    while qi < qn:
+        a = queue[qi]
+        qi += 1
+        for h in range(indptr[a], indptr[a + 1]):
+            t = nbr[h]
+            if hop[t] < 0:
+                hop[t] = hop[a] + 1
+                queue[qn] = t
+                qn += 1
+            if hop[t] == hop[a] + 1:
+                x = hold[base + a] + hrest[h]
+                if x < hold[base + t]:
+                    hold[base + t] = x
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _held_length(r, hold_a, own_a, hold_s, own_s):
+    """Rule 2: the length of the active spring A -> S (rest length ``r``) that the holder
+    holds. Where A is tissue (``own_a > 0``), how far the spring brings S toward the
+    holder (``hold_a - hold_s``, at most ``r``: along a chain toward the holder, ``r``,
+    as before); but at least (and, where A is the bone itself, only) ``r`` times S's
+    distance to its own bone over its distance to the holder (``own_s / hold_s``, at
+    most 1): tissue nearer its moved bone than anything that holds it is held little,
+    so a layer over a moved bone follows it."""
+    toward = min(r, hold_a - hold_s) if own_a > 0.0 else 0.0
+    return max(toward, r * min(1.0, own_s / hold_s))
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -662,16 +723,21 @@ def _hold_share(s, t, r, hold, info, disp, n):
     nearest node, ``phi_H`` how much less than A that node moves: 1 for the constrained
     nodes, else ``max(0, 1 - |d_H| / |d_A|)`` (1 for a body at rest, 0 for one that moves
     as far as A or farther). 0 where nothing holds S."""
-    gg = hold.shape[0] // n
+    gg = info.shape[0] // n - 1
     own = info[t]
+    base = gg * n  # the distances to the nearest driven node (rule 2's own bone)
     if gg == 2 and own == 0:  # one body: only the constrained nodes hold (rule 2)
-        return min(1.0, r / hold[2 * s + 1])
+        hf = hold[2 * s + 1]
+        if hf == np.inf:  # nothing holds S
+            return 0.0
+        return min(1.0, _held_length(r, hold[2 * t + 1], hold[base + t], hf, hold[base + s]) / hf)
     ax = disp[t, 0]
     ay = disp[t, 1]
     az = disp[t, 2]
     da2 = ax * ax + ay * ay + az * az
     bphi = 0.0
     bh = np.inf
+    bg = -1
     for g in range(gg):
         if g == own:
             continue
@@ -692,9 +758,11 @@ def _hold_share(s, t, r, hold, info, disp, n):
         if phi * bh > bphi * hh:  # phi / hh > bphi / bh
             bphi = phi
             bh = hh
+            bg = g
     if bphi == 0.0:
         return 0.0
-    return min(1.0, (r * bphi) / bh)
+    held = _held_length(r, hold[t * gg + bg], hold[base + t], bh, hold[base + s])
+    return min(1.0, (held * bphi) / bh)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -1527,11 +1595,11 @@ def _hold_for(lattice: Lattice, d: np.ndarray, c: np.ndarray, groups) -> tuple[n
     the driven nodes and their bodies, not on the targets, so the last pattern's are kept
     on the lattice (an interactive drag, the frames of :func:`animate` and repeated plans
     on one model keep their pattern). Without ``groups`` every driven node is one body and
-    only the constrained nodes hold (rule 2), whatever the driven nodes: the key is the
-    constrained set alone. Indices out of range give placeholders (the kernel reports them).
+    only the constrained nodes hold (rule 2); the driven nodes give rule 2's distance to
+    the own bone, so the key is both sets. Indices out of range give placeholders (the kernel reports them).
     """
     n = lattice.n_nodes
-    key = (c.tobytes(),) if groups is None else (c.tobytes(), d.tobytes(), groups.tobytes())
+    key = (c.tobytes(), d.tobytes()) if groups is None else (c.tobytes(), d.tobytes(), groups.tobytes())
     kept = lattice._scratch.get("hold")
     if kept is not None and kept[0] == key:
         return kept[1], kept[2]
@@ -1547,7 +1615,7 @@ def _hold_for(lattice: Lattice, d: np.ndarray, c: np.ndarray, groups) -> tuple[n
         gid = np.ascontiguousarray(gid.reshape(-1), dtype=np.int64)
         ng = max(1, int(uniq.size))
     rank = lattice._node_rank
-    hold = np.empty((ng + 1) * n)
+    hold = np.empty((ng + 2) * n)  # a distance per body, the fixed nodes and any driven node
     info = np.empty((ng + 2) * n, dtype=np.int64)
     _group_holds(np.ascontiguousarray(rank[d]), gid, ng, np.ascontiguousarray(rank[c]), lattice.indptr,
                  lattice.nbr, lattice._hrest, hold, info, np.empty(n), np.empty(n, dtype=np.int64),
@@ -1701,7 +1769,7 @@ def solve(lattice: Lattice, driven, targets, constrained=(), *,
     >>> soft = make_lattice(pos, [[0, 1], [1, 2], [2, 3]], alpha=0.2, beta=5.0, d_max=0.3)
     >>> side = [[0.0, 0.3, 0.0]]
     >>> solve(soft, [0], side, [3]).displacement[:, 1].round(3).tolist()
-    [0.3, 0.18, 0.018, 0.0]
+    [0.3, 0.24, 0.024, 0.0]
     >>> solve(soft, [0], side, [3], law="paper").displacement[:, 1].round(3).tolist()
     [0.3, 0.057, 0.006, 0.0]
     """
