@@ -263,7 +263,14 @@ every array of the examples, the phantom and vhf models with both laws):
   compile-time constant), so a solve without ``rotations`` runs exactly the code it ran
   before rule 4 existed; so does one whose rotations are all zero (a translation plan
   solved as ``simulate`` solves it: 0.57 ms instead of 0.95 ms for the phantom's 6 mm
-  setback, the same bits).
+  setback, the same bits). Several bodies (rule 5) are a compile-time constant too
+  (:data:`_BODIES`; :func:`_propagate_bodies`, :func:`_propagate_turning_bodies`): with
+  the search over the bodies compiled into the one-body kernel, where it never runs,
+  rule 2's held length had made its placement loop 2-2.8 times slower (face10 16.1 ms
+  against 5.8 ms before the held length; now 8.2 ms, measured interleaved in one process
+  against the kernel before the held length at 6.8 ms), and the several-body kernel
+  sheds the one-body branch (phantom, 6 mm setback with its bodies, 0.60 ms against
+  0.56 ms before the held length).
 * **No zero-divisor tests** (``error_model="numpy"``; see the note above the kernel).
 * **The first limit check folded into the placement**: a spring is tested once, when
   its second end is placed (its far end constrained, active, or placed earlier in the
@@ -351,6 +358,9 @@ _OMA, _BETA, _DMAX, _CLO, _SHI = range(5)
 #: The kernel's law code of the consistent law with rule 4 (rotations); 0 and 1 are the
 #: indices of :data:`LAWS`.
 _TURNING = 2
+#: Added to a kernel's law code where several bodies hold (rule 5): a compile-time constant
+#: too, so the one-body kernels carry none of the search over the bodies (:func:`_hold_share`).
+_BODIES = 4
 
 # Node states in the kernel's ``level`` array: a placed node holds its wavefront level
 # (>= 0; active, done or placed semi-active), the others one of these codes.
@@ -716,21 +726,28 @@ def _held_length(r, hold_a, own_a, hold_s, own_s):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _hold_share(s, t, r, hold, info, disp, n):
+def _hold_share(s, t, r, hold, info, disp, n, bodies):
     """Rules 2 and 5: the factor ``min(1, r phi_H / hold_H)`` (the largest over the bodies H
     but A's own, and the constrained nodes) that scales ``1 - alpha`` of the active spring
     A = ``t`` -> S = ``s`` of rest length ``r``. ``hold_H`` is the distance from S to H's
     nearest node, ``phi_H`` how much less than A that node moves: 1 for the constrained
     nodes, else ``max(0, 1 - |d_H| / |d_A|)`` (1 for a body at rest, 0 for one that moves
-    as far as A or farther). 0 where nothing holds S."""
-    gg = info.shape[0] // n - 1
-    own = info[t]
-    base = gg * n  # the distances to the nearest driven node (rule 2's own bone)
-    if gg == 2 and own == 0:  # one body: only the constrained nodes hold (rule 2)
+    as far as A or farther). 0 where nothing holds S.
+
+    ``bodies`` is a compile-time constant (:data:`_BODIES`): False where one body moves
+    (rule 2 alone: every node's own body is 0 and only the constrained nodes hold), True
+    where several do. With the search over the bodies compiled into the one-body kernels
+    too, where it never runs, their placement loop took 2-2.8 times as long (measured on
+    the benchmark lattices once rule 2's held length had made that branch longer)."""
+    if not bodies:  # one body: only the constrained nodes hold (rule 2)
+        base = 2 * n  # the distances to the nearest driven node (rule 2's own bone)
         hf = hold[2 * s + 1]
         if hf == np.inf:  # nothing holds S
             return 0.0
         return min(1.0, _held_length(r, hold[2 * t + 1], hold[base + t], hf, hold[base + s]) / hf)
+    gg = info.shape[0] // n - 1
+    own = info[t]
+    base = gg * n  # the distances to the nearest driven node (rule 2's own bone)
     ax = disp[t, 0]
     ay = disp[t, 1]
     az = disp[t, 2]
@@ -782,8 +799,8 @@ def _box_reach(dx, dy, dz, lox, loy, loz, hix, hiy, hiz):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _place(s, k, anchor, consistent, turn, hold, info, rest, indptr, nbr, hrest, hmat, mtab, level,
-           disp, queue, qn, rot):
+def _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr, nbr, hrest, hmat, mtab,
+           level, disp, queue, qn, rot):
     """One semi-active node S of wavefront ``k + 1``: §3.1 discovery of its passive
     neighbours (wavefront ``k + 2``); §3.2-3.3 one proposal per active spring (and a
     "stay at rest" proposal per anchoring constrained neighbour); S takes their mean and
@@ -793,7 +810,8 @@ def _place(s, k, anchor, consistent, turn, hold, info, rest, indptr, nbr, hrest,
     :func:`_group_holds` wrote ``hold`` and ``info``), its deformation is capped at ``|dr|``, and the mean
     weighted by ``1 / rest``; with rotations (``turn``, a compile-time constant) S turns
     by the same weighted mean of its drivers' rotations ``rot``, each times the spring's
-    ``alpha`` (the anchors' rotation is zero).
+    ``alpha`` (the anchors' rotation is zero). ``bodies`` (compile-time): several bodies
+    hold (rule 5, :func:`_hold_share`).
 
     Returns (queue length, reach): ``reach`` bounds ``|d_S - d_T|`` over S's placed
     neighbours T (active, constrained, or semi-active placed earlier in this step), from
@@ -821,7 +839,7 @@ def _place(s, k, anchor, consistent, turn, hold, info, rest, indptr, nbr, hrest,
             mid = hmat[h]
             oma = mtab[mid, _OMA]
             if consistent:  # rigidity per unit length: 1 - alpha scaled by rest / hold
-                oma *= _hold_share(s, t, r, hold, info, disp, n)
+                oma *= _hold_share(s, t, r, hold, info, disp, n, bodies)
             px, py, pz = _proposal(rest, disp, s, t, r, mtab, mid, oma, consistent, turn, rot)
             if consistent:  # stiffness-weighted mean: a spring of rest length r weighs 1 / r
                 wt = 1.0 / r
@@ -1000,8 +1018,9 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
     nothing for rule 4, and none for a branch between them. (At most 30 parameters: a
     longer call is compiled by CPython as ``f(*args)``, which numba cannot inline.)
     """
-    consistent = law >= 1
-    turn = law == _TURNING
+    consistent = law % _BODIES >= 1
+    turn = law % _BODIES == _TURNING
+    bodies = law >= _BODIES
     code, item, qn = _start(node_rank, driven, targets, constrained, rest, level, disp, queue)
     if code < 0:
         return code, item, 0
@@ -1024,8 +1043,8 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
         for qi in range(end, nxt):
             s = queue[qi]
             # §3.1 discovery of wavefront k + 2; §3.2-3.3 proposals; S takes their mean
-            qn, reach = _place(s, k, anchor, consistent, turn, hold, info, rest, indptr, nbr,
-                               hrest, hmat, mtab, level, disp, queue, qn, rot)
+            qn, reach = _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr,
+                               nbr, hrest, hmat, mtab, level, disp, queue, qn, rot)
             # §3.3 limit check of S's springs whose far end is placed, skipped where it
             # cannot fail (module notes, "Speed"): a spring S-T changes its length by at
             # most |d_S - d_T| <= reach
@@ -1084,7 +1103,29 @@ def _propagate_turning(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, res
                       rot)
 
 
-#: The kernel of each law, indexed like :data:`LAWS` (translations only).
+@njit(cache=True, error_model="numpy")
+def _propagate_bodies(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
+                      targets, constrained, max_sweeps, anchor, level, disp,
+                      queue, corr, chk, moved, stamp, clock, hold, info, pos_e, level_e):
+    """:func:`_propagate_consistent` where several bodies hold (rule 5; ``law == 1 + _BODIES``)."""
+    return _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
+                      targets, constrained, max_sweeps, anchor, 1 + _BODIES, level, disp,
+                      queue, corr, chk, moved, stamp, clock, hold, info, pos_e, level_e, targets,
+                      disp)
+
+
+@njit(cache=True, error_model="numpy")
+def _propagate_turning_bodies(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
+                              targets, constrained, max_sweeps, anchor, level, disp, queue,
+                              corr, chk, moved, stamp, clock, hold, info, pos_e, level_e, rot_in, rot):
+    """:func:`_propagate_turning` where several bodies hold (rule 5)."""
+    return _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
+                      targets, constrained, max_sweeps, anchor, _TURNING + _BODIES, level, disp,
+                      queue, corr, chk, moved, stamp, clock, hold, info, pos_e, level_e, rot_in,
+                      rot)
+
+
+#: The kernel of each law, indexed like :data:`LAWS` (translations only, one body).
 _KERNELS = (_propagate_paper, _propagate_consistent)
 
 
@@ -1642,8 +1683,12 @@ def _run(lattice: Lattice, d, t, c, sweeps: int, anchor: bool, law: int, disp, p
                 lattice._mtab, lattice._gap, lattice._node_rank, lattice.positions, d, t, c,
                 sweeps, anchor, lev_i, disp, queue, corr, chk, moved, stamp, clock, hold,
                 info, pos, level)
+        many = law == 1 and info.shape[0] > 3 * lattice.n_nodes  # several bodies hold (rule 5)
         if rot_in is not None and law == 1:
-            code, a, b = _propagate_turning(*args, rot_in, np.empty((lattice.n_nodes, 3)))
+            turning = _propagate_turning_bodies if many else _propagate_turning
+            code, a, b = turning(*args, rot_in, np.empty((lattice.n_nodes, 3)))
+        elif many:
+            code, a, b = _propagate_bodies(*args)
         else:
             code, a, b = _KERNELS[law](*args)
     finally:
@@ -1868,4 +1913,6 @@ def warmup() -> float:
           rotations=np.array([[0.0, 0.0, 0.1]]))
     solve(lat, np.array([0, 1]), np.array([[0.1, 0.0, 0.0], [1, 0, 0]]), np.array([2]),
           groups=np.array([0, 1]))  # and the holds of several bodies (rule 5)
+    solve(lat, np.array([0, 1]), np.array([[0.1, 0.0, 0.0], [1, 0, 0]]), np.array([2]),
+          groups=np.array([0, 1]), rotations=np.array([[0.0, 0.0, 0.1], [0.0, 0.0, 0.0]]))
     return time.perf_counter() - t0
