@@ -613,6 +613,29 @@ def _discover(s, indptr, nbr, level, queue, qn):
 
 
 @njit(cache=True, error_model="numpy")
+def _hold_wave(qn, indptr, nbr, hrest, hold, off, stride, hop, src, queue):
+    """One hold wavefront from the ``qn`` seeds in ``queue`` (``hop`` 0, ``hold`` 0, ``src``
+    themselves), breadth-first by hops: a node's distance ``hold[off + i stride]`` (mm along
+    the springs) is the least over its neighbours one hop nearer plus the spring's rest
+    length, and ``src[i]`` the seed it comes from (-1 where none reaches it)."""
+    qi = 0
+    while qi < qn:
+        a = queue[qi]
+        qi += 1
+        for h in range(indptr[a], indptr[a + 1]):
+            t = nbr[h]
+            if hop[t] < 0:
+                hop[t] = hop[a] + 1
+                queue[qn] = t
+                qn += 1
+            if hop[t] == hop[a] + 1:
+                x = hold[off + a * stride] + hrest[h]
+                if x < hold[off + t * stride]:
+                    hold[off + t * stride] = x
+                    src[t] = src[a]
+
+
+@njit(cache=True, error_model="numpy")
 def _group_holds(seeds, seed_group, ngroups, constrained, indptr, nbr, hrest, hold, info,
                  dist, src, hop, queue):
     """The consistent law's holds (rules 2 and 5), for ``ngroups`` bodies of driven nodes
@@ -660,21 +683,7 @@ def _group_holds(seeds, seed_group, ngroups, constrained, indptr, nbr, hrest, ho
                     src[c] = c
                     queue[qn] = c
                     qn += 1
-        qi = 0  # the hold wavefront of body g (a node's distance: the least over the previous hop)
-        while qi < qn:
-            a = queue[qi]
-            qi += 1
-            for h in range(indptr[a], indptr[a + 1]):
-                t = nbr[h]
-                if hop[t] < 0:
-                    hop[t] = hop[a] + 1
-                    queue[qn] = t
-                    qn += 1
-                if hop[t] == hop[a] + 1:
-                    x = hold[a * gg + g] + hrest[h]
-                    if x < hold[t * gg + g]:
-                        hold[t * gg + g] = x
-                        src[t] = src[a]
+        _hold_wave(qn, indptr, nbr, hrest, hold, g, gg, hop, src, queue)  # body g's
         for i in range(n):
             info[n + i * gg + g] = src[i]
             if ngroups > 1 and g < ngroups and hold[i * gg + g] < dist[i]:
@@ -688,28 +697,17 @@ def _group_holds(seeds, seed_group, ngroups, constrained, indptr, nbr, hrest, ho
     for i in range(n):
         hold[base + i] = np.inf
         hop[i] = -1
+        src[i] = -1
     qn = 0
     for j in range(seeds.shape[0]):
         c = seeds[j]
         if hop[c] < 0:
             hop[c] = 0
             hold[base + c] = 0.0
+            src[c] = c
             queue[qn] = c
             qn += 1
-    qi = 0
-    while qi < qn:
-        a = queue[qi]
-        qi += 1
-        for h in range(indptr[a], indptr[a + 1]):
-            t = nbr[h]
-            if hop[t] < 0:
-                hop[t] = hop[a] + 1
-                queue[qn] = t
-                qn += 1
-            if hop[t] == hop[a] + 1:
-                x = hold[base + a] + hrest[h]
-                if x < hold[base + t]:
-                    hold[base + t] = x
+    _hold_wave(qn, indptr, nbr, hrest, hold, base, 1, hop, src, queue)  # from every driven node
 
 
 @njit(cache=True, error_model="numpy", inline="always")
