@@ -711,20 +711,28 @@ def _group_holds(seeds, seed_group, ngroups, constrained, indptr, nbr, hrest, ho
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _held_length(r, hold_a, own_a, hold_s, own_s):
+def _held_length(r, hold_a, own_a, hold_s, own_share):
     """Rule 2: the length of the active spring A -> S (rest length ``r``) that the holder
     holds. Where A is tissue (``own_a > 0``), how far the spring brings S toward the
     holder (``hold_a - hold_s``, at most ``r``: along a chain toward the holder, ``r``,
     as before); but at least (and, where A is the bone itself, only) ``r`` times S's
-    distance to its own bone over its distance to the holder (``own_s / hold_s``, at
-    most 1): tissue nearer its moved bone than anything that holds it is held little,
-    so a layer over a moved bone follows it."""
+    distance to its own bone over its distance to the holder (``own_share = min(1,
+    own_s / hold_s)``, :func:`_own_share`): tissue nearer its moved bone than anything
+    that holds it is held little, so a layer over a moved bone follows it."""
     toward = min(r, hold_a - hold_s) if own_a > 0.0 else 0.0
-    return max(toward, r * min(1.0, own_s / hold_s))
+    return max(toward, r * own_share)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _hold_share(s, t, r, hold, info, disp, n, bodies):
+def _own_share(own_s, hold_s):
+    """Rule 2: ``min(1, own_s / hold_s)``, S's distance to its own bone over its distance
+    to the holder (:func:`_held_length`); with one body a constant of S, computed once
+    per node by :func:`_place` rather than once per active spring."""
+    return min(1.0, own_s / hold_s)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _hold_share(s, t, r, hold, info, disp, n, bodies, hf, own_share):
     """Rules 2 and 5: the factor ``min(1, r phi_H / hold_H)`` (the largest over the bodies H
     but A's own, and the constrained nodes) that scales ``1 - alpha`` of the active spring
     A = ``t`` -> S = ``s`` of rest length ``r``. ``hold_H`` is the distance from S to H's
@@ -736,13 +744,16 @@ def _hold_share(s, t, r, hold, info, disp, n, bodies):
     (rule 2 alone: every node's own body is 0 and only the constrained nodes hold), True
     where several do. With the search over the bodies compiled into the one-body kernels
     too, where it never runs, their placement loop took 2-2.8 times as long (measured on
-    the benchmark lattices once rule 2's held length had made that branch longer)."""
+    the benchmark lattices once rule 2's held length had made that branch longer).
+
+    With one body, S's own values are read once per node by :func:`_place`: ``hf`` its
+    hold (``hold[2 s + 1]``) and ``own_share`` (:func:`_own_share`; only read where
+    ``hf`` is finite); with several the arguments are unused."""
     if not bodies:  # one body: only the constrained nodes hold (rule 2)
         base = 2 * n  # the distances to the nearest driven node (rule 2's own bone)
-        hf = hold[2 * s + 1]
         if hf == np.inf:  # nothing holds S
             return 0.0
-        return min(1.0, _held_length(r, hold[2 * t + 1], hold[base + t], hf, hold[base + s]) / hf)
+        return min(1.0, _held_length(r, hold[2 * t + 1], hold[base + t], hf, own_share) / hf)
     gg = info.shape[0] // n - 1
     own = info[t]
     base = gg * n  # the distances to the nearest driven node (rule 2's own bone)
@@ -776,7 +787,7 @@ def _hold_share(s, t, r, hold, info, disp, n, bodies):
             bg = g
     if bphi == 0.0:
         return 0.0
-    held = _held_length(r, hold[t * gg + bg], hold[base + t], bh, hold[base + s])
+    held = _held_length(r, hold[t * gg + bg], hold[base + t], bh, _own_share(hold[base + s], bh))
     return min(1.0, (held * bphi) / bh)
 
 
@@ -827,6 +838,12 @@ def _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr, nbr
     n = level.shape[0]
     lox = loy = loz = np.inf  # the box around the placed neighbours' displacements
     hix = hiy = hiz = -np.inf
+    hf = np.inf  # rule 2 with one body: S's hold and own share, read once (_hold_share)
+    own_share = 0.0
+    if consistent and not bodies:
+        hf = hold[2 * s + 1]
+        if hf != np.inf:
+            own_share = _own_share(hold[2 * n + s], hf)
     for h in range(indptr[s], indptr[s + 1]):
         t = nbr[h]
         lt = level[t]
@@ -837,7 +854,7 @@ def _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr, nbr
             mid = hmat[h]
             oma = mtab[mid, _OMA]
             if consistent:  # rigidity per unit length: 1 - alpha scaled by rest / hold
-                oma *= _hold_share(s, t, r, hold, info, disp, n, bodies)
+                oma *= _hold_share(s, t, r, hold, info, disp, n, bodies, hf, own_share)
             px, py, pz = _proposal(rest, disp, s, t, r, mtab, mid, oma, consistent, turn, rot)
             if consistent:  # stiffness-weighted mean: a spring of rest length r weighs 1 / r
                 wt = 1.0 / r
