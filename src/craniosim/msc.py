@@ -935,9 +935,14 @@ def _flag(s, k, rest, indptr, nbr, hrest, hmat, mtab, level, disp, stamp, stamp_
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _node_correction(s, k, rest, indptr, nbr, hrest, hmat, mtab, level, disp):
+def _node_correction(s, k, rest, indptr, nbr, hrest, hmat, mtab, level, disp, flag, stamp,
+                     stamp_id, chk, nchk):
     """§3.3 the correction of one semi-active node S: the mean of the limit corrections of
-    its violating springs (semi-active: S moves half; into a placed node: all of it)."""
+    its violating springs (semi-active: S moves half; into a placed node: all of it), as
+    (cx, cy, cz, count, nchk). With ``flag`` (a compile-time constant; S has just moved)
+    the far end T of each violating semi-active spring that is not on the check list yet
+    (``stamp[T] != stamp_id``) is put on ``chk``, so one pass over S's springs gives S's
+    next correction and its neighbours to check (:func:`_correct`)."""
     kk = k + 1
     cx = 0.0
     cy = 0.0
@@ -959,7 +964,11 @@ def _node_correction(s, k, rest, indptr, nbr, hrest, hmat, mtab, level, disp):
             cy -= fy
             cz -= fz
             nv += 1
-    return cx, cy, cz, nv
+            if flag and lt == kk and stamp[t] != stamp_id:
+                stamp[t] = stamp_id
+                chk[nchk] = t
+                nchk += 1
+    return cx, cy, cz, nv, nchk
 
 
 @njit(cache=True, error_model="numpy")
@@ -973,14 +982,19 @@ def _correct(k, nchk, max_sweeps, rest, indptr, nbr, hrest, hmat, mtab, level, d
     a moved node, has only springs that were within their limits in the last sweep and
     did not change, so its correction would be zero (the list holds every node with a
     violating spring, sweep after sweep; the sweeps give what listing all the moved
-    nodes' semi-active neighbours gave, bit for bit). Returns (sweeps run, stamp_id)."""
-    kk = k + 1
+    nodes' semi-active neighbours gave, bit for bit). One pass over a moved node's
+    springs, once the sweep is applied, gives both its next correction (from the state
+    the next sweep reads: nothing moves in between) and its neighbours to list
+    (:func:`_node_correction` with ``flag``); the next sweep computes only theirs.
+    Returns (sweeps run, stamp_id)."""
     sweeps = 0
+    npre = 0  # moved[:npre]: nodes whose next correction (corr) is computed and non-zero
     for _sw in range(max_sweeps):
-        nmv = 0
+        nmv = npre
         for ci in range(nchk):
             s = chk[ci]
-            cx, cy, cz, nv = _node_correction(s, k, rest, indptr, nbr, hrest, hmat, mtab, level, disp)
+            cx, cy, cz, nv, _n = _node_correction(s, k, rest, indptr, nbr, hrest, hmat, mtab,
+                                                  level, disp, False, stamp, stamp_id, chk, 0)
             if nv > 0:
                 corr[s, 0] = cx / nv
                 corr[s, 1] = cy / nv
@@ -991,24 +1005,24 @@ def _correct(k, nchk, max_sweeps, rest, indptr, nbr, hrest, hmat, mtab, level, d
             break
         sweeps += 1
         stamp_id += 1
-        for mi in range(nmv):  # apply the sweep; the moved nodes are listed again
+        for mi in range(nmv):  # apply the sweep
             s = moved[mi]
             disp[s, 0] += corr[s, 0]
             disp[s, 1] += corr[s, 1]
             disp[s, 2] += corr[s, 2]
             stamp[s] = stamp_id
-            chk[mi] = s
-        nchk = nmv
-        for mi in range(nmv):  # their unmoved neighbours with a spring to them now violated
+        npre = 0
+        nchk = 0
+        for mi in range(nmv):  # the moved nodes' next corrections; their neighbours to list
             s = moved[mi]
-            for h in range(indptr[s], indptr[s + 1]):
-                t = nbr[h]
-                if level[t] == kk and stamp[t] != stamp_id:
-                    ex, ey, ez, _ux, _uy, _uz = _spring_vector(rest, disp, s, t)
-                    if _violates(ex, ey, ez, hrest[h], mtab, hmat[h]):
-                        stamp[t] = stamp_id
-                        chk[nchk] = t
-                        nchk += 1
+            cx, cy, cz, nv, nchk = _node_correction(s, k, rest, indptr, nbr, hrest, hmat, mtab,
+                                                    level, disp, True, stamp, stamp_id, chk, nchk)
+            if nv > 0:
+                corr[s, 0] = cx / nv
+                corr[s, 1] = cy / nv
+                corr[s, 2] = cz / nv
+                moved[npre] = s  # npre <= mi: the entries still to visit are untouched
+                npre += 1
     return sweeps, stamp_id
 
 
