@@ -612,27 +612,39 @@ def _discover(s, indptr, nbr, level, queue, qn):
     return qn
 
 
-@njit(cache=True, error_model="numpy")
-def _hold_wave(qn, indptr, nbr, hrest, hold, off, stride, hop, src, queue):
+@njit(cache=True, error_model="numpy", inline="always")
+def _hold_wave(qn, indptr, nbr, hrest, hold, off, stride, hop, src, queue, track):
     """One hold wavefront from the ``qn`` seeds in ``queue`` (``hop`` 0, ``hold`` 0, ``src``
     themselves), breadth-first by hops: a node's distance ``hold[off + i stride]`` (mm along
     the springs) is the least over its neighbours one hop nearer plus the spring's rest
-    length, and ``src[i]`` the seed it comes from (-1 where none reaches it)."""
+    length (``inf`` where none reaches it), and ``src[i]`` the seed it comes from (-1 where
+    none reaches it), kept only with ``track`` (a compile-time constant: the bodies' holds
+    need it, rule 2 alone does not). A node's own hop, distance and seed do not change
+    while its springs are read (no spring joins a node to itself), so they are read once;
+    a node found by this hop takes the first candidate (its distance was ``inf``)."""
     qi = 0
     while qi < qn:
         a = queue[qi]
         qi += 1
+        ha = hop[a] + 1
+        xa = hold[off + a * stride]
+        sa = src[a] if track else -1
         for h in range(indptr[a], indptr[a + 1]):
             t = nbr[h]
-            if hop[t] < 0:
-                hop[t] = hop[a] + 1
+            ht = hop[t]
+            if ht < 0:
+                hop[t] = ha
                 queue[qn] = t
                 qn += 1
-            if hop[t] == hop[a] + 1:
-                x = hold[off + a * stride] + hrest[h]
+                hold[off + t * stride] = xa + hrest[h]
+                if track:
+                    src[t] = sa
+            elif ht == ha:
+                x = xa + hrest[h]
                 if x < hold[off + t * stride]:
                     hold[off + t * stride] = x
-                    src[t] = src[a]
+                    if track:
+                        src[t] = sa
 
 
 @njit(cache=True, error_model="numpy")
@@ -649,16 +661,13 @@ def _group_holds(seeds, seed_group, ngroups, constrained, indptr, nbr, hrest, ho
     and ``info[i]`` the body nearest to ``i`` (its own body; the lower number on a tie, -1
     if no driven node is reached), and ``hold[G n + i]`` the distance from ``i`` to the
     nearest driven node of any body (rule 2's own bone: the same whether segments moved
-    alike are one body or several). With one body (``ngroups == 1``) every node's own body
-    is 0 and that is its wavefront."""
+    alike are one body or several). For several bodies (``ngroups >= 2``); one body's
+    holds are :func:`_rule2_holds`'."""
     n = queue.shape[0]
     gg = ngroups + 1
     for i in range(n):
         info[i] = -1
         dist[i] = np.inf
-    if ngroups == 1:
-        for i in range(n):
-            info[i] = 0
     for g in range(gg):
         for i in range(n):
             hold[i * gg + g] = np.inf
@@ -683,17 +692,13 @@ def _group_holds(seeds, seed_group, ngroups, constrained, indptr, nbr, hrest, ho
                     src[c] = c
                     queue[qn] = c
                     qn += 1
-        _hold_wave(qn, indptr, nbr, hrest, hold, g, gg, hop, src, queue)  # body g's
+        _hold_wave(qn, indptr, nbr, hrest, hold, g, gg, hop, src, queue, True)  # body g's
         for i in range(n):
             info[n + i * gg + g] = src[i]
-            if ngroups > 1 and g < ngroups and hold[i * gg + g] < dist[i]:
+            if g < ngroups and hold[i * gg + g] < dist[i]:
                 dist[i] = hold[i * gg + g]
                 info[i] = g
     base = gg * n  # rule 2's own bone: the distance to the nearest driven node of any body
-    if ngroups == 1:
-        for i in range(n):
-            hold[base + i] = hold[i * gg]
-        return
     for i in range(n):
         hold[base + i] = np.inf
         hop[i] = -1
@@ -707,7 +712,35 @@ def _group_holds(seeds, seed_group, ngroups, constrained, indptr, nbr, hrest, ho
             src[c] = c
             queue[qn] = c
             qn += 1
-    _hold_wave(qn, indptr, nbr, hrest, hold, base, 1, hop, src, queue)  # from every driven node
+    _hold_wave(qn, indptr, nbr, hrest, hold, base, 1, hop, src, queue, True)  # from every driven node
+
+
+@njit(cache=True, error_model="numpy")
+def _rule2_holds(seeds, constrained, indptr, nbr, hrest, hold, hop, queue):
+    """The consistent law's holds with one body (rule 2): the layout of :func:`_group_holds`
+    with ``ngroups == 1`` (``hold[2 i + 1]`` the distance from node ``i`` to the nearest
+    ``constrained`` node, ``hold[2 n + i]`` and ``hold[2 i]`` to the nearest driven node,
+    ``seeds``; mm along the springs, ``inf`` where none is reached), the same values bit for
+    bit, without the nearest nodes and bodies (``info``) that only several bodies read."""
+    n = queue.shape[0]
+    base = 2 * n
+    for w in range(2):  # the driven nodes' wave (stride 1 at base), the constrained nodes'
+        off, stride = (base, 1) if w == 0 else (1, 2)
+        src = seeds if w == 0 else constrained
+        for i in range(n):
+            hold[off + i * stride] = np.inf
+            hop[i] = -1
+        qn = 0
+        for j in range(src.shape[0]):
+            c = src[j]
+            if hop[c] < 0:
+                hop[c] = 0
+                hold[off + c * stride] = 0.0
+                queue[qn] = c
+                qn += 1
+        _hold_wave(qn, indptr, nbr, hrest, hold, off, stride, hop, hop, queue, False)
+    for i in range(n):
+        hold[2 * i] = hold[base + i]
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -1659,7 +1692,8 @@ def _release(lattice: Lattice, ws: tuple) -> None:
 
 def _hold_for(lattice: Lattice, d: np.ndarray, c: np.ndarray, groups) -> tuple[np.ndarray, np.ndarray]:
     """The consistent law's holds for this boundary pattern: (``hold``, ``info``) of
-    :func:`_group_holds` (internal numbering).
+    :func:`_group_holds` (internal numbering); with one body :func:`_rule2_holds`' ``hold``
+    and an empty ``info`` (the one-body kernels read none).
 
     They depend only on the lattice, the constrained nodes and (with ``groups``, rule 5)
     the driven nodes and their bodies, not on the targets, so the last pattern's are kept
@@ -1686,10 +1720,17 @@ def _hold_for(lattice: Lattice, d: np.ndarray, c: np.ndarray, groups) -> tuple[n
         ng = max(1, int(uniq.size))
     rank = lattice._node_rank
     hold = np.empty((ng + 2) * n)  # a distance per body, the fixed nodes and any driven node
-    info = np.empty((ng + 2) * n, dtype=np.int64)
-    _group_holds(np.ascontiguousarray(rank[d]), gid, ng, np.ascontiguousarray(rank[c]), lattice.indptr,
-                 lattice.nbr, lattice._hrest, hold, info, np.empty(n), np.empty(n, dtype=np.int64),
-                 np.empty(n, dtype=np.int32), np.empty(n, dtype=np.int64))
+    if ng == 1:  # rule 2 alone: the kernel reads no info (an empty one selects its kernel)
+        info = np.zeros(0, dtype=np.int64)
+        _rule2_holds(np.ascontiguousarray(rank[d]), np.ascontiguousarray(rank[c]), lattice.indptr,
+                     lattice.nbr, lattice._hrest, hold, np.empty(n, dtype=np.int32),
+                     np.empty(n, dtype=np.int64))
+    else:
+        info = np.empty((ng + 2) * n, dtype=np.int64)
+        _group_holds(np.ascontiguousarray(rank[d]), gid, ng, np.ascontiguousarray(rank[c]),
+                     lattice.indptr, lattice.nbr, lattice._hrest, hold, info, np.empty(n),
+                     np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int32),
+                     np.empty(n, dtype=np.int64))
     lattice._scratch["hold"] = (key, hold, info)
     return hold, info
 
