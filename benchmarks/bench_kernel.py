@@ -19,7 +19,8 @@ correction sweeps and the bookkeeping.
 Columns: ``new paper`` and ``new consistent`` are repeated solves of the same problem
 (as an interactive drag or an animation does); ``consistent, new set`` solves with the
 consistent law's hold distances recomputed every time (as for a new constrained set: a
-new model or a new plan). ``--phases`` adds an estimate of where the time goes (see
+new model or a new plan); with ``--old`` also ``old set``, the same with the old module
+(without ``groups``, as its other columns), and ``new set/old``. ``--phases`` adds an estimate of where the time goes (see
 :func:`phases`).
 
 ``--phantom`` adds the phantom model's 6 mm setback as the boundary conditions give it
@@ -264,10 +265,12 @@ def main(argv=None) -> int:
           f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}  python {platform.python_version()}")
     print(f"threads pinned to 1; median of {args.repeats} repeats (interleaved); times in ms")
     keys = [f"{k} {law}" for k, m in mods.items() for law in m.LAWS]
+    if "old" in mods:
+        keys.append("old set")
     keys.append("new set")  # the consistent law with its hold distances recomputed
     cols = ["baseline"] + keys + [f"{k}/base" for k in keys]
     if "old" in mods:
-        cols += [f"new {law}/old" for law in msc.LAWS]
+        cols += [f"new {law}/old" for law in msc.LAWS] + ["new set/old"]
     head = f"{'lattice':<9} {'nodes':>7} {'springs':>8} " + " ".join(f"{c[:14]:>14}" for c in cols)
     print(head)
     print("-" * len(head))
@@ -293,12 +296,19 @@ def main(argv=None) -> int:
             L._scratch.pop("hold", None)
             return msc.solve(L, d, t, c, law="consistent", groups=g)
 
+        if "old" in mods:
+            def old_set(L=lats["old"], m=mods["old"]):
+                L._scratch.pop("hold", None)
+                return m.solve(L, d, t, c, law="consistent")
+
+            runs["old set"] = old_set
         runs["new set"] = new_set
         med = _timed(runs, args.repeats)
         vals = [med["baseline"] * 1e3] + [med[k] * 1e3 for k in keys]
         vals += [med[k] / med["baseline"] for k in keys]
         if "old" in mods:
             vals += [med[f"new {law}"] / med[f"old {law}"] for law in msc.LAWS]
+            vals.append(med["new set"] / med["old set"])
         print(f"{name:<9} {n:>7} {lat.n_springs:>8} " + " ".join(f"{v:>14.3f}" for v in vals),
               flush=True)
         if args.phases:

@@ -351,6 +351,42 @@ def test_bad_boundary_conditions_raise(driven, targets, constrained, match):
         solve(lat, driven, targets, constrained)
 
 
+@pytest.mark.parametrize(
+    "driven, targets, constrained, message",
+    [
+        ([0, 9], [[0, 0, 0], [1, 0, 0]], [5], "driven[1] = 9 is not a node index (0..8)"),
+        ([-1], [[0, 0, 0]], [5], "driven[0] = -1 is not a node index (0..8)"),
+        ([0, 1], [[0, 0, 0], [0, np.nan, 0]], [5], "target 1 (node 1) is not finite"),
+        ([0, 1], [[0, 0, 0], [0, 0, -np.inf]], [5], "target 1 (node 1) is not finite"),
+        ([3, 3], [[0, 0, 0], [1, 0, 0]], [5], "node 3 is driven twice (driven[1])"),
+        ([0, 1], [[0, 0, 0], [1, 0, 0]], [5, 1], "node 1 is both driven and constrained"),
+        ([0, 1], [[0, 0, 0], [1, 0, 0]], [5, 12], "constrained[1] = 12 is not a node index (0..8)"),
+        ([0, 1], [[0, 0, 0]], [5], "targets must have shape (2, 3), got (1, 3)"),
+    ],
+)
+@pytest.mark.parametrize("law", LAWS)
+@pytest.mark.parametrize("bodies", [False, True])
+def test_bad_boundary_messages_for_every_kernel(driven, targets, constrained, message, law, bodies):
+    """The same one-line message whichever kernel solves (each law, one body or several,
+    rotations or none), and a refused solve leaves the lattice's cached workspace and holds
+    good: the next solve equals one on a fresh lattice, bit for bit."""
+    pos, springs, lat = _small()
+    k = len(driven)
+    bad_kw = {"groups": np.arange(k)} if bodies else {}
+    kw = {"groups": np.arange(2)} if bodies else {}
+    move = [[0.1, 0, 0], [1.0, 0.2, 0]]
+    for rot in (None, np.full((k, 3), 0.1)):
+        good = solve(lat, [0, 1], move, [5], law=law, **kw)  # its holds are kept on the lattice
+        with pytest.raises(SolverError) as err:
+            solve(lat, driven, targets, constrained, law=law, rotations=rot, **bad_kw)
+        assert str(err.value) == message
+        again = solve(lat, [0, 1], move, [5], law=law, **kw)
+        fresh = solve(make_lattice(pos, springs, **MAT), [0, 1], move, [5], law=law, **kw)
+        for res in (again, good):
+            assert np.array_equal(res.positions, fresh.positions)
+            assert np.array_equal(res.level, fresh.level) and res.sweeps == fresh.sweeps
+
+
 def test_bad_animate_input_raises():
     _, _, lat = _small()
     with pytest.raises(SolverError, match="target_frames"):
