@@ -832,12 +832,13 @@ def _widen(lox, loy, loz, hix, hiy, hiz, x, y, z):
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _box_reach(dx, dy, dz, lox, loy, loz, hix, hiy, hiz):
-    """The largest distance from ``d`` to a point of the box ``[lo, hi]`` (its farthest
-    corner): a bound on ``|d - d_T|`` for every displacement ``d_T`` in the box."""
+    """The square of the largest distance from ``d`` to a point of the box ``[lo, hi]`` (its
+    farthest corner): a bound on ``|d - d_T|^2`` for every displacement ``d_T`` in the box
+    (squared: the skip test compares it with the square of the node's gap, no root)."""
     ex = max(abs(dx - lox), abs(dx - hix))
     ey = max(abs(dy - loy), abs(dy - hiy))
     ez = max(abs(dz - loz), abs(dz - hiz))
-    return np.sqrt(ex * ex + ey * ey + ez * ez)
+    return ex * ex + ey * ey + ez * ez
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -855,7 +856,7 @@ def _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr, nbr
     ``alpha`` (the anchors' rotation is zero). ``bodies`` (compile-time): several bodies
     hold (rule 5, :func:`_hold_share`).
 
-    Returns (queue length, reach): ``reach`` bounds ``|d_S - d_T|`` over S's placed
+    Returns (queue length, reach2): ``reach2`` bounds ``|d_S - d_T|^2`` over S's placed
     neighbours T (active, constrained, or semi-active placed earlier in this step), from
     the box around their displacements (:func:`_box_reach`), for the skip test of the
     first limit check."""
@@ -1105,12 +1106,15 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
         for qi in range(end, nxt):
             s = queue[qi]
             # §3.1 discovery of wavefront k + 2; §3.2-3.3 proposals; S takes their mean
-            qn, reach = _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr,
-                               nbr, hrest, hmat, mtab, level, disp, queue, qn, rot)
+            qn, reach2 = _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr,
+                                nbr, hrest, hmat, mtab, level, disp, queue, qn, rot)
             # §3.3 limit check of S's springs whose far end is placed, skipped where it
             # cannot fail (module notes, "Speed"): a spring S-T changes its length by at
-            # most |d_S - d_T| <= reach
-            if reach > gap[s]:
+            # most |d_S - d_T| <= sqrt(reach2); squares compared (a gap < 0: always checked;
+            # their rounding is far inside the gap's 1e-6 margin, so no test that could
+            # fail is skipped and the results are those of the root's test, bit for bit)
+            g = gap[s]
+            if g < 0.0 or reach2 > g * g:
                 nchk = _flag(s, k, rest, indptr, nbr, hrest, hmat, mtab, level, disp, stamp,
                              stamp_id, chk, nchk)
         if nchk > 0 and max_sweeps > 0:
