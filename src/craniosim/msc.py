@@ -306,6 +306,19 @@ every array of the examples, the phantom and vhf models with both laws):
 * Only the positions and levels are mapped back to the user's node numbering in the
   kernel; ``MSCResult.displacement``, ``strain`` and ``violated`` are computed on first
   access.
+* **Each moved node's springs read once per sweep**: once a sweep is applied, the pass
+  over a moved node's springs that lists its neighbours to check gives its next
+  correction too (:func:`_correct`); rule 2 with one body reads S's hold and own share
+  once per node (:func:`_place`); one body's holds skip the nearest nodes and bodies that
+  only several bodies read (:func:`_rule2_holds`); the skip test compares squares.
+  Measured (``benchmarks/bench_kernel.py --old``, interleaved medians, 2-core Xeon, load
+  6-8): 0.86-0.93x the solve before them on moon and face, new hold sets 0.8x.
+  Where the rest of a solve's time goes over the one-pass baseline (``--phases``, moon
+  and face): the correction sweeps (the moon runs 219 sweeps with the paper's law, 450
+  with the consistent one, several steps to the 100-sweep cap without a repeating
+  state), the box kept for the skip test (about 0.1-0.2x the baseline; checking every
+  node instead costs more), the first limit check, and about 5-10 us of Python and
+  dispatch per call (input checks, result arrays and object, the 26 kernel arguments).
 
 Everything that depends only on the lattice is built once by :func:`make_lattice`: an
 internal node numbering along a Morton (Z-order) curve of the rest positions (a
