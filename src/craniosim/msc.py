@@ -311,8 +311,10 @@ every array of the examples, the phantom and vhf models with both laws):
   correction too (:func:`_correct`); rule 2 with one body reads S's hold and own share
   once per node (:func:`_place`); one body's holds skip the nearest nodes and bodies that
   only several bodies read (:func:`_rule2_holds`); the skip test compares squares.
-  Measured (``benchmarks/bench_kernel.py --old``, interleaved medians, 2-core Xeon, load
-  6-8): 0.86-0.93x the solve before them on moon and face, new hold sets 0.8x.
+  Measured (``benchmarks/bench_kernel.py --old --phantom``, old = the module before them,
+  interleaved medians of 51, 2-core Xeon, load 5.7-6.2): the paper's law 0.92-0.97x on
+  moon, face and the phantom (0.98-1.01x on moon10, face10), the consistent law 0.88-0.94x,
+  a new hold set 0.82-0.88x (moon10, face10: 0.97x, 0.89x); several bodies unchanged.
   Where the rest of a solve's time goes over the one-pass baseline (``--phases``, moon
   and face): the correction sweeps (the moon runs 219 sweeps with the paper's law, 450
   with the consistent one, several steps to the 100-sweep cap without a repeating
