@@ -8,10 +8,17 @@ MSC and the elastic engine:
 * the counts (``simulate``'s ``stats``), and the springs beyond their limits outside the
   osteotomy by kind, tissue layer, the state of their two ends (d driven, c constrained,
   h held rim, f free), the segment under their rays, and how far beyond the limit;
-* MSC with more correction sweeps (``sweeps=`` 100 / 1000 / 10000);
+* where they are (:func:`where_table`): per facial region (``face_regions``), whether
+  the column stands on bone found in the CT or is a no-bone margin column filled to the
+  mean depth, the column's depth, and the distance from the nearest commissure;
+* MSC with 0 / 1 / 10 correction sweeps per step, the default 100, and 1000 / 10000
+  (``sweeps=``): counts, time, and how far the nose moves (the sweeps' pull on springs
+  past their stretch limits drags tissue over still bone along);
 * **feasibility** (:func:`craniosim.surgery.stretch_shortfall`): the pairs of a driven
   node (at its target) and a constrained or held node (at rest) that end farther apart
-  than the longest path of springs each at its stretch limit ``rest (1 + s_max)``. Such
+  than the longest path of springs each at its stretch limit ``rest (1 + s_max)``
+  (:func:`craniosim.surgery.shortfall_pairs`: where they lie, and the mean strain their
+  shortest rest path would need). Such
   a pair proves that *every* placement of the free nodes leaves a spring on every path
   between them beyond its limit: no law can meet the goal under these boundary
   conditions;
@@ -43,8 +50,9 @@ from craniosim.engine import model_lattice, msc_solve_setup
 from craniosim.geometry import unique_edges
 from craniosim.plan import preset
 from craniosim.simulate import simulate
-from craniosim.surgery import straddling, stretch_shortfall, surgery_setup
-from craniosim.tissue import prism_volumes
+from craniosim.surgery import shortfall_pairs, straddling, stretch_shortfall, surgery_setup
+from craniosim.tissue import face_regions, prism_volumes
+from craniosim.tissue.elements import Mouth
 
 REPO = Path(__file__).resolve().parents[1]
 VHF = REPO.parent / "shared" / "data" / "vhf_head_ct.nrrd"
@@ -117,6 +125,58 @@ def springs_table(model, res) -> None:
               f"{int(np.sum(np.isin(state[model.springs[out]], list('dch')).all(axis=1)))}")
 
 
+def commissure_distance(model, points: np.ndarray) -> np.ndarray:
+    """Distance (mm) from each point to the nearer commissure of the model's mouth slit."""
+    mouth = Mouth.from_dict(model.info["mouth"]) if "mouth" in model.info else None
+    if mouth is None or not mouth.found:
+        return np.full(len(points), np.nan)
+    return np.minimum(np.linalg.norm(points - mouth.left, axis=1), np.linalg.norm(points - mouth.right, axis=1))
+
+
+def where_table(model, res) -> None:
+    """Where the springs beyond their limits and the inverted prisms outside the osteotomy lie."""
+    s, v, nl = res.setup, model.n_region, model.n_node_layers
+    cut_p, cut_s = straddling(s)
+    regions = face_regions(model)
+    skin = model.nodes[:v]
+    depth = np.linalg.norm(model.nodes[(nl - 1) * v + np.arange(v)] - skin, axis=1)
+    bone = np.asarray(model.attachment) != 0
+    viol = np.asarray(res.solve.violated, dtype=np.int64)
+    out = viol[~cut_s[viol]]
+    inv = np.flatnonzero((prism_volumes(res.positions, model.prisms) <= 0) & ~cut_p)
+    for label, rays in (("springs beyond limits", model.springs[out] % v), ("inverted prisms", model.prisms[inv, :3] % v)):
+        if rays.shape[0] == 0:
+            print(f"    {label} outside the osteotomy: none")
+            continue
+        first = rays[:, 0]
+        reg = Counter(next((k for k in ("lips", "chin", "nose", "cheeks", "forehead") if regions[k][r]), "other")
+                      for r in first)
+        nob = int((~bone[rays]).any(axis=1).sum())
+        dc = commissure_distance(model, skin[rays].mean(axis=1))
+        h = np.histogram(depth[rays].max(axis=1), bins=[0, 10, 20, 30, np.inf])[0]
+        hc = np.histogram(dc, bins=[0, 10, 20, 40, np.inf])[0]
+        print(f"    {label} outside the osteotomy {rays.shape[0]}: regions {dict(reg)}; touching a no-bone column {nob}; "
+              f"deepest column <10/10-20/20-30/>30 mm {h.tolist()}; from the nearer commissure <10/10-20/20-40/>40 mm {hc.tolist()}")
+
+
+def pairs_table(model, setup) -> None:
+    """Where the pairs that no placement can meet lie, and the stretch they would need."""
+    d, c, short, need = shortfall_pairs(setup)
+    if d.size == 0:
+        print("  feasibility: every driven/constrained pair can be met within the stretch limits")
+        return
+    v = model.n_region
+    names = np.array(list(setup.segment_names) + ["free"])
+    seg = lambda n: Counter(names[setup.node_segment[n % v]].tolist())  # noqa: E731
+    dc = np.r_[commissure_distance(model, model.nodes[d]), commissure_distance(model, model.nodes[c])]
+    print(f"  feasibility: {d.size} driven/constrained pairs end farther apart than the longest path of springs at "
+          f"their stretch limits allows (worst {short.max():.2f} mm short); {np.unique(d).size} driven nodes "
+          f"{dict(seg(np.unique(d)))}, {np.unique(c).size} constrained {dict(seg(np.unique(c)))}, node layers "
+          f"{np.bincount(np.r_[d, c] // v, minlength=model.n_node_layers).tolist()}; ends from the nearer "
+          f"commissure median {np.nanmedian(dc):.1f}, max {np.nanmax(dc):.1f} mm; their shortest rest paths would need a mean stretch of "
+          f"{need.min():.0%}-{need.max():.0%} (median {np.median(need):.0%})")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--angle", type=float, default=20.0)
@@ -132,17 +192,21 @@ def main() -> None:
             res = simulate(model, plan, force=True, engine=engine)
             describe(model, res, engine)
             springs_table(model, res)
+            where_table(model, res)
         setup = surgery_setup(model, plan, force=True)
         cut_p, cut_s = straddling(setup)
         lat = model_lattice(model)
-        for sweeps in (100, 1000, 10000):
+        nose = np.flatnonzero(face_regions(model)["nose"])
+        for sweeps in (0, 1, 10, 100, 1000, 10000):
+            t1 = time.perf_counter()
             r = msc_solve_setup(lat, setup, sweeps=sweeps)
+            dt = time.perf_counter() - t1
             inv = prism_volumes(r.positions, model.prisms) <= 0
+            moved = np.linalg.norm(r.positions[nose] - model.nodes[nose], axis=1).mean()
             print(f"  msc sweeps={sweeps}: springs beyond limits outside {int((~cut_s[r.violated]).sum())}, "
-                  f"inverted outside {int((inv & ~cut_p).sum())}")
-        pairs, worst = stretch_shortfall(setup)
-        print(f"  feasibility: {pairs} driven/constrained pairs end farther apart than the longest path of springs "
-              f"at their stretch limits allows (worst {worst:.2f} mm short)")
+                  f"inverted outside {int((inv & ~cut_p).sum())}, nose {moved:.2f} mm, {r.sweeps} sweeps in "
+                  f"{1e3 * dt:.1f} ms")
+        pairs_table(model, setup)
         b, loop = boundary_loops(model.region_faces, model.n_region)
         big = np.bincount(loop).argmax()
         on_hole = np.zeros(model.n_region, dtype=bool)

@@ -324,11 +324,38 @@ def test_mouth_opening_tissue_turns_with_the_jaw(model):
     assert np.array_equal(a.positions, b.positions)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 11 item 1, open: a 20 degree mouth opening on the phantom still inverts "
-                   "35 prisms outside the osteotomy and leaves 396 springs beyond their limits (357 outside it; MSC with rule 2's "
-                   "held length, default model; the lips inside the slit stand on both jaws, so some pairs of driven and "
-                   "held nodes cannot be met by any placement, surgery.stretch_shortfall; "
-                   "see README 'Convergence, move size and the mouth opening')")
+def test_mouth_opening_20_degrees_cannot_be_clean_at_the_phantoms_lip_corners(model):
+    """Why the phantom's 20 degree opening stays unclean (the xfail below): each lip stands on
+    its own jaw, but pairs of a lower-lip bone node (on the lower teeth, driven) and an
+    upper-lip one (on the upper teeth, still), joined by springs only around the
+    commissures, end farther apart than springs at their stretch limits reach
+    (:func:`craniosim.surgery.shortfall_pairs`; measured: 130 pairs, up to 6.1 mm short, the
+    shortest rest paths needing 30-53 % stretch). At 15 degrees every pair can be met."""
+    from craniosim.surgery import shortfall_pairs
+    from craniosim.tissue.elements import Mouth
+
+    setup = surgery_setup(model, preset("mouth_opening", 20), force=True)
+    driven, held, short, needed = shortfall_pairs(setup)
+    assert driven.size > 50 and short.max() > 3.0 and needed.min() > 0.25
+    v, lip = model.n_region, model.landmarks.lip_z
+    names = np.array(setup.segment_names)
+    assert set(names[setup.node_segment[driven % v]]) == {"mandible"}
+    assert set(names[setup.node_segment[held % v]]) == {"skull"}
+    assert (model.nodes[driven, 2] < lip).all() and (model.nodes[held, 2] > lip).all()
+    mouth = Mouth.from_dict(model.info["mouth"])  # every node of a pair lies between the commissures
+    for n in (driven, held):
+        assert ((model.nodes[n, 0] > mouth.right[0]) & (model.nodes[n, 0] < mouth.left[0])).all()
+    assert shortfall_pairs(surgery_setup(model, preset("mouth_opening", 15), force=True))[0].size == 0
+
+
+@pytest.mark.xfail(strict=True, reason="issue 11 item 1, open: a 20 degree mouth opening on the phantom inverts 35 "
+                   "prisms outside the osteotomy and leaves 396 springs beyond their limits (357 outside it; MSC, default "
+                   "model). Each lip stands on its own jaw (the split runs along the phantom's slit), but 130 pairs of a "
+                   "lower-lip bone node on the lower teeth and an upper-lip one on the upper teeth, joined only around "
+                   "the commissures, end farther apart than springs at their limits reach (their shortest rest paths "
+                   "would need 30-53 % stretch; surgery.shortfall_pairs): no placement can be clean, and MSC's "
+                   "correction sweeps then pull the upper lip and nose along (nose 0.62 mm with no sweeps, 4.44 with "
+                   "100; elastic 1.51), which inverts prisms over still bone; benchmarks/mouth_opening_diagnosis.py")
 def test_mouth_opening_20_degrees_is_clean_outside_the_osteotomy(model):
     """The goal: a 20 degree mouth opening inverts no prism outside the osteotomy and leaves
     no spring beyond its limits."""
@@ -338,9 +365,10 @@ def test_mouth_opening_20_degrees_is_clean_outside_the_osteotomy(model):
 
 
 @pytest.mark.xfail(strict=True, reason="issue 11 item 1, open: on vhf_head_ct.nrrd a 20 degree mouth opening inverts 22 "
-                   "prisms outside the osteotomy (most touch rays with no bone found: thick columns by the gonial angle "
-                   "lagging the jaw) and leaves 94 springs beyond their limits (87 outside it); MSC with rule 2's held "
-                   "length, default model")
+                   "prisms outside the osteotomy, in the thick (30-40 mm) columns by the gonial angle whose skin lags the "
+                   "jaw next to a side wall held at rest, and leaves 94 springs beyond their limits (87 outside it, 55 of "
+                   "them by less than 1e-4 strain: the 100 correction sweeps per step run out; 22 with 1000, 13 with "
+                   "10000); MSC, default model; benchmarks/mouth_opening_diagnosis.py")
 def test_mouth_opening_20_degrees_is_clean_on_a_real_ct(vhf_model):
     """The goal on a real CT."""
     res = simulate(vhf_model, preset("mouth_opening", 20), force=True)

@@ -67,7 +67,7 @@ from .tissue import TissueModel
 
 __all__ = ["FOLLOW_MM", "OUTER_DEFAULT", "OUTER_MARGIN_MM", "OUTER_RULES", "SurgerySetup", "across_cut", "held_nodes", "moved_bone",
            "model_rim", "motion_groups", "OUTER_STRAIN", "outer_nodes", "outer_reach", "outer_targets", "operated_rim",
-           "rim_segment_distance", "rim_vertices", "straddling", "stretch_shortfall",
+           "rim_segment_distance", "rim_vertices", "shortfall_pairs", "straddling", "stretch_shortfall",
            "surgery_setup"]
 
 #: A segment transform whose rotation part is exactly this turns nothing (rotation vector 0).
@@ -938,6 +938,7 @@ def stretch_shortfall(setup: SurgerySetup, *, chunk: int = 256) -> tuple[int, fl
     pair that ends farther apart than the longest such path (the shortest path with those
     weights, Dijkstra) proves that *every* placement of the free nodes leaves a spring
     beyond its limit on every path between them: no solver can clean it.
+    :func:`shortfall_pairs` lists the pairs.
 
     Parameters
     ----------
@@ -960,26 +961,77 @@ def stretch_shortfall(setup: SurgerySetup, *, chunk: int = 256) -> tuple[int, fl
     >>> stretch_shortfall(surgery_setup(phantom_model(), preset("setback", 6)))
     (0, 0.0)
     """
+    _, _, short, _ = shortfall_pairs(setup, chunk=chunk)
+    return int(short.size), float(short.max(initial=0.0))
+
+
+def shortfall_pairs(setup: SurgerySetup, *, chunk: int = 256
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The driven/constrained pairs that no placement can keep within the stretch limits.
+
+    The pairs :func:`stretch_shortfall` counts, and for each the stretch its best path
+    would need: the pair's end distance over the path's rest length (the shortest path
+    with rest-length weights), minus 1.
+
+    Parameters
+    ----------
+    setup : SurgerySetup
+        The boundary conditions.
+    chunk : int
+        Driven nodes per Dijkstra batch.
+
+    Returns
+    -------
+    driven : (P,) int64 array
+        The pairs' driven nodes (model node indices).
+    constrained : (P,) int64 array
+        Their constrained (bone or held) nodes.
+    short_mm : (P,) float array
+        How far (mm) each pair ends beyond the longest path of springs at their limits.
+    needed : (P,) float array
+        The mean strain the shortest rest path between them would need (0.65: every
+        spring on it 65 % longer than at rest).
+
+    Examples
+    --------
+    >>> from craniosim.pipeline import phantom_model
+    >>> from craniosim.plan import preset
+    >>> [a.size for a in shortfall_pairs(surgery_setup(phantom_model(), preset("setback", 6)))]
+    [0, 0, 0, 0]
+    """
     import scipy.sparse as sps
     from scipy.sparse.csgraph import dijkstra
 
     model = setup.model
     springs = np.asarray(model.springs, dtype=np.int64).reshape(-1, 2)
     n = int(model.nodes.shape[0])
+    empty = np.zeros(0, dtype=np.int64)
     if springs.shape[0] == 0 or setup.driven.size == 0 or setup.constrained.size == 0:
-        return 0, 0.0
-    w = np.asarray(model.spring_rest, dtype=np.float64) * (1.0 + model.spring_material_arrays()["s_max"])
-    graph = sps.coo_matrix((np.r_[w, w], (np.r_[springs[:, 0], springs[:, 1]], np.r_[springs[:, 1], springs[:, 0]])),
-                           shape=(n, n)).tocsr()
+        return empty, empty, np.zeros(0), np.zeros(0)
+    rest_len = np.asarray(model.spring_rest, dtype=np.float64)
+    ends = (np.r_[springs[:, 0], springs[:, 1]], np.r_[springs[:, 1], springs[:, 0]])
+
+    def graph(w: np.ndarray):
+        return sps.coo_matrix((np.r_[w, w], ends), shape=(n, n)).tocsr()
+
+    limit = graph(rest_len * (1.0 + model.spring_material_arrays()["s_max"]))
     rest = np.asarray(model.nodes, dtype=np.float64)[setup.constrained]
-    pairs, worst = 0, 0.0
+    di, ci, sh = [], [], []
     for a in range(0, setup.driven.size, chunk):
-        reach = dijkstra(graph, indices=setup.driven[a:a + chunk])[:, setup.constrained]
+        reach = dijkstra(limit, indices=setup.driven[a:a + chunk])[:, setup.constrained]
         end = np.linalg.norm(setup.targets[a:a + chunk, None, :] - rest[None, :, :], axis=2)
-        short = end - reach
-        pairs += int(np.count_nonzero(short > 1e-9))
-        worst = max(worst, float(short.max(initial=0.0)))
-    return pairs, worst
+        i, j = np.nonzero(end - reach > 1e-9)
+        di.append(a + i)
+        ci.append(j)
+        sh.append((end - reach)[i, j])
+    i, j, short = np.concatenate(di), np.concatenate(ci), np.concatenate(sh)
+    needed = np.zeros(i.size)
+    if i.size:
+        rows, inv = np.unique(i, return_inverse=True)
+        path = dijkstra(graph(rest_len), indices=setup.driven[rows])[inv, setup.constrained[j]]
+        end = np.linalg.norm(setup.targets[i] - rest[j], axis=1)
+        needed = end / path - 1.0
+    return setup.driven[i], setup.constrained[j], short, needed
 
 
 def straddling(setup: SurgerySetup) -> tuple[np.ndarray, np.ndarray]:
