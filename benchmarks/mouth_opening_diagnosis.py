@@ -26,7 +26,15 @@ MSC and the elastic engine:
   largest) rather than on its outer rim (:func:`craniosim.surgery.model_rim` keeps only
   the nose's holes as walls), and two experiments: every boundary loop a wall (the rule
   before ``model_rim``) and every hole interior, the nose's too
-  (``craniosim.surgery.model_rim`` replaced for the run).
+  (``craniosim.surgery.model_rim`` replaced for the run);
+* the no-bone margin columns (no bone found beneath, given a fill point at the mean
+  depth): two experiments measuring them where the margin is defined, on the skin, not
+  from the fill point -- their side walls' distance to each segment
+  (``craniosim.surgery.rim_segment_distance`` replaced; the nose's hole walls kept, they
+  stand for the nasal cartilage) and, with it, the follow rule (a margin column outside
+  ``FOLLOW_MM`` of bone nodes takes the segment of the nearest column on bone found in
+  the CT, by skin distance, within ``FOLLOW_MM``); each with the 6 mm BSSO setback's
+  largest change (MSC and elastic), since both rules belong to every plan.
 
 Usage::
 
@@ -74,6 +82,80 @@ def every_loop(model) -> np.ndarray:
 def outer_loop_only(model) -> np.ndarray:
     """Experiment: only the outer rim is a wall, the nose's holes are interior too."""
     return surgery.rim_vertices(model.region_faces, model.n_region, walls=np.zeros(model.n_region, dtype=bool))
+
+
+def skin_rim_distance(setup) -> np.ndarray:
+    """Experiment: the side walls of no-bone margin rays measured on the skin (nose walls kept)."""
+    from scipy.spatial import cKDTree
+
+    from craniosim.tissue import face_regions as regions_of
+
+    out = ORIGINAL_RIM_DISTANCE(setup)
+    model, v, rim = setup.model, setup.model.n_region, setup.rim
+    found = np.asarray(model.attachment) != 0
+    loose = ~found[rim] & ~np.asarray(regions_of(model)["nose"], dtype=bool)[rim]
+    for s, name in enumerate(setup.segment_names):
+        rays = setup.segment_nodes[name] % v
+        rays = rays[found[rays]]
+        if rays.size and loose.any():
+            out[loose, s] = cKDTree(model.nodes[rays]).query(model.nodes[rim[loose]])[0]
+    return out
+
+
+ORIGINAL_RIM_DISTANCE = surgery.rim_segment_distance
+
+
+def skin_follow(setup):
+    """Experiment: free margin rays take the segment of the nearest column on found bone, by skin."""
+    from scipy.spatial import cKDTree
+
+    model, v = setup.model, setup.model.n_region
+    found = np.flatnonzero(np.asarray(model.attachment) != 0)
+    ns = setup.node_segment.copy()
+    free = np.flatnonzero(ns < 0)
+    if free.size and found.size:
+        d, i = cKDTree(model.nodes[found]).query(model.nodes[free])
+        ok = d <= surgery.FOLLOW_MM
+        ns[free[ok]] = setup.node_segment[found[i[ok]]]
+    setup.node_segment = ns
+    setup.segment_nodes = {n: model.bone_nodes[ns == k] for k, n in enumerate(setup.segment_names)}
+    bodies = np.full(model.nodes.shape[0], -1, dtype=np.int64)
+    for k, n in enumerate(setup.segment_names):
+        if n != "skull":
+            bodies[setup.segment_nodes[n]] = k
+    setup.bodies = bodies
+    setup.rim_distance = surgery.rim_segment_distance(setup)
+    setup.rim_free = surgery.operated_rim(setup)
+    setup.driven, setup.targets, setup.constrained, setup.held = setup.outer_boundary(setup.transforms)
+    return setup
+
+
+def margin_experiments(model, plan) -> None:
+    """The no-bone margin measured on the skin: walls, then walls and follow rule."""
+    from craniosim.engine import solve_setup
+
+    back = preset("setback", 6)
+    rest = {e: solve_setup(model, surgery_setup(model, back), e).positions for e in ("msc", "elastic")}
+    for label, follow in (("margin walls measured on the skin", False),
+                          ("margin walls and follow rule measured on the skin", True)):
+        surgery.rim_segment_distance = skin_rim_distance
+        try:
+            s2 = surgery_setup(model, plan, force=True)
+            s2 = skin_follow(s2) if follow else s2
+            cut_p, cut_s = straddling(s2)
+            parts = []
+            for e in ("msc", "elastic"):
+                r = solve_setup(model, s2, e)
+                inv = prism_volumes(r.positions, model.prisms) <= 0
+                sb = surgery_setup(model, back)
+                sb = skin_follow(sb) if follow else sb
+                change = np.linalg.norm(solve_setup(model, sb, e).positions - rest[e], axis=1)
+                parts.append(f"{e}: inverted outside {int((inv & ~cut_p).sum())}, springs beyond limits outside "
+                             f"{int((~cut_s[r.violated]).sum())}; 6 mm setback changes by up to {change.max():.3f} mm "
+                             f"at {int((change > 0).sum())} nodes")
+            print(f"  experiment, {label}: infeasible pairs {stretch_shortfall(s2)[0]}; " + "; ".join(parts))
+        finally:
+            surgery.rim_segment_distance = ORIGINAL_RIM_DISTANCE
 
 
 def load(name: str):
@@ -227,6 +309,8 @@ def main() -> None:
                     describe(model, simulate(model, plan, force=True, engine=engine), engine)
             finally:
                 surgery.model_rim = original
+        margin_experiments(model, plan)
+
 
 if __name__ == "__main__":
     main()
