@@ -368,7 +368,8 @@ def test_mouth_opening_20_degrees_is_clean_outside_the_osteotomy(model):
                    "prisms outside the osteotomy, in the thick (30-40 mm) columns by the gonial angle whose skin lags the "
                    "jaw next to a side wall held at rest, and leaves 94 springs beyond their limits (87 outside it, 55 of "
                    "them by less than 1e-4 strain: the 100 correction sweeps per step run out; 22 with 1000, 13 with "
-                   "10000); MSC, default model; benchmarks/mouth_opening_diagnosis.py")
+                   "10000); MSC, default model; measuring the no-bone margin's wall on the skin gives 9 / 71 but "
+                   "moves the 6 mm setback (benchmarks/mouth_opening_diagnosis.py)")
 def test_mouth_opening_20_degrees_is_clean_on_a_real_ct(vhf_model):
     """The goal on a real CT."""
     res = simulate(vhf_model, preset("mouth_opening", 20), force=True)
