@@ -51,6 +51,15 @@ The tissue, the same for every engine (:func:`tissue_mesh`):
   outer-boundary rule holds (:func:`craniosim.surgery.outer_nodes`, the same for
   every engine); the engine itself applies exactly the Dirichlet data it is given.
 
+Sliding contact (``sliding=`` of :meth:`ElasticEngine.solve`): a node that lies on a
+bone surface without being bonded to it (tissue lifted off its bone and laid back, or
+tissue resting on a surface it is not attached to) has its displacement along the
+surface's normal prescribed and its two tangential components free. The degrees of
+freedom of such a node are turned into its frame ``(n, t1, t2)``
+(:func:`sliding_frames`), ``K' = Tᵀ K T`` with ``T`` the block-diagonal turn, and the
+normal component is prescribed like a Dirichlet value: the tangential reaction at the
+node is zero (frictionless, bilateral contact: the node stays on the surface).
+
 Solve (:class:`ElasticEngine`): the stiffness ``K`` is assembled once per model. For
 a set of prescribed nodes (the *boundary pattern*: driven and constrained) the
 free block ``K_ff`` is factorised once with SuperLU (``scipy.sparse.linalg.splu``,
@@ -85,6 +94,7 @@ __all__ = [
     "lip_crack",
     "model_materials",
     "prisms_to_tets",
+    "sliding_frames",
     "solve_elastic",
     "tet_volumes",
     "tetrahedra",
@@ -319,6 +329,43 @@ def linear_stiffness(basis, lam: np.ndarray, mu: np.ndarray):
     from skfem import asm
 
     return asm(_stiffness_form(), basis, lam=lam, mu=mu).tocsr()
+
+
+def sliding_frames(normals) -> np.ndarray:
+    """Orthonormal frames ``(n, t1, t2)`` (rows) for nodes sliding on surfaces with ``normals``.
+
+    Parameters
+    ----------
+    normals : (S, 3) array_like
+        Surface normals (any length > 0).
+
+    Returns
+    -------
+    numpy.ndarray
+        (S, 3, 3): row 0 the unit normal, rows 1 and 2 two unit tangents; each frame is a
+        rotation (determinant +1).
+
+    Raises
+    ------
+    SolverError
+        For a normal of zero length or not finite.
+
+    Examples
+    --------
+    >>> f = sliding_frames([[0.0, 0.0, 2.0]])
+    >>> f[0, 0].tolist(), bool(np.allclose(f[0] @ f[0].T, np.eye(3))), round(float(np.linalg.det(f[0])), 6)
+    ([0.0, 0.0, 1.0], True, 1.0)
+    """
+    n = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    length = np.linalg.norm(n, axis=1)
+    if not np.all(np.isfinite(length)) or np.any(length <= 1e-12):
+        raise SolverError("elastic: a sliding node's normal has zero length or is not finite")
+    n = n / length[:, None]
+    axis = np.where((np.abs(n[:, 2]) < 0.9)[:, None], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0])
+    t1 = np.cross(n, axis)
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    t2 = np.cross(n, t1)
+    return np.stack([n, t1, t2], axis=1)
 
 
 def check_boundary(n_nodes: int, driven, targets, constrained, solver: str = "FEM") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -755,6 +802,100 @@ class ElasticEngine:
         info = {"factorise_s": 0.0 if cached else fac.time_s, "solve_s": dt - (0.0 if cached else fac.time_s),
                 "n_free_nodes": int(fac.free.size), "n_prescribed_nodes": int(fac.prescribed.size)}
         return ElasticResult(pos[: m.n_model], pos[m.n_model:], dt, not cached, info)
+
+    def solve_sliding(self, driven, targets, constrained, nodes, normals, normal_mm) -> ElasticResult:
+        """:meth:`solve` with some nodes sliding on a surface (module notes, "Sliding contact").
+
+        Parameters
+        ----------
+        driven, targets, constrained :
+            As in :meth:`solve` (model nodes; none of them may slide).
+        nodes : (S,) int array_like
+            Model nodes that slide: their displacement along ``normals`` is ``normal_mm``,
+            the tangential components are free (zero tangential reaction).
+        normals : (S, 3) array_like
+            The surface normal at each sliding node.
+        normal_mm : (S,) array_like
+            Prescribed displacement along the (unit) normal (mm).
+
+        Returns
+        -------
+        ElasticResult
+            As :meth:`solve`; with no sliding node, exactly :meth:`solve`'s answer.
+
+        Raises
+        ------
+        SolverError
+            On bad indices, a sliding node that is also driven or constrained, a bad
+            normal, or a singular system.
+
+        Examples
+        --------
+        Every bone node of the phantom slides with the normal part of a 2 mm lateral
+        translation: the whole tissue translates (zero strain is the unique equilibrium).
+
+        >>> from craniosim.pipeline import phantom_model
+        >>> m = phantom_model()
+        >>> eng = ElasticEngine(m)
+        >>> bone = m.bone_nodes
+        >>> nrm = m.nodes[:m.n_region] - m.nodes[bone]
+        >>> t = np.array([2.0, 0.0, 0.0])
+        >>> res = eng.solve_sliding([], np.zeros((0, 3)), [], bone, nrm, (nrm / np.linalg.norm(nrm, axis=1)[:, None]) @ t)
+        >>> bool(np.abs(res.positions - m.nodes - t).max() < 1e-6)
+        True
+        """
+        nodes = np.asarray(nodes, dtype=np.int64).reshape(-1)
+        if nodes.size == 0:
+            return self.solve(driven, targets, constrained)
+        t0 = time.perf_counter()
+        m = self.mesh
+        n_all = m.nodes.shape[0]
+        if nodes.min() < 0 or nodes.max() >= m.n_model or np.unique(nodes).size != nodes.size:
+            raise SolverError("elastic: sliding nodes must be distinct model nodes")
+        frames = sliding_frames(normals)
+        g = np.asarray(normal_mm, dtype=np.float64).reshape(-1)
+        if frames.shape[0] != nodes.size or g.size != nodes.size or not np.all(np.isfinite(g)):
+            raise SolverError("elastic: sliding nodes, normals and normal moves must match and be finite")
+        d, tg, c = m.boundary(driven, targets, constrained, "elastic")
+        if np.isin(nodes, d).any() or np.isin(nodes, c).any():
+            raise SolverError("elastic: a sliding node is also driven or constrained")
+        # the turn T (old = T new): identity, the transposed frame at each sliding node
+        dof = 3 * nodes[:, None] + np.arange(3)  # (S, 3)
+        other = np.setdiff1d(np.arange(3 * n_all), dof.ravel())
+        rows = np.concatenate([other, np.repeat(dof, 3, axis=1).ravel()])  # old dof b of node s
+        cols = np.concatenate([other, np.tile(dof, (1, 3)).ravel()])  # new dof a of node s
+        vals = np.concatenate([np.ones(other.size), frames.transpose(0, 2, 1).reshape(-1)])  # T[b, a] = Q[a, b]
+        from scipy.sparse import csr_matrix
+        from scipy.sparse.linalg import splu
+
+        turn = csr_matrix((vals, (rows, cols)), shape=(3 * n_all, 3 * n_all))
+        pres_nodes = np.union1d(np.union1d(d, c), self.orphans)
+        prescribed = np.zeros(3 * n_all, dtype=bool)
+        prescribed[(3 * pres_nodes[:, None] + np.arange(3)).ravel()] = True
+        prescribed[dof[:, 0]] = True
+        u = np.zeros((n_all, 3))
+        u[d] = tg - m.nodes[d]
+        u = u.reshape(-1)
+        u[dof[:, 0]] = g  # in the turned frame: dof 0 of a sliding node is its normal move
+        free = np.flatnonzero(~prescribed)
+        pres = np.flatnonzero(prescribed)
+        if free.size:
+            k = (turn.T @ self.k @ turn).tocsr()
+            rows_f = k[free]
+            try:
+                lu = splu(rows_f[:, free].tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                          options={"SymmetricMode": True})
+            except RuntimeError as exc:
+                raise SolverError(f"elastic: the stiffness is singular for this boundary ({exc}); "
+                                  "is a piece of tissue attached to no prescribed node?") from None
+            u[free] = lu.solve(-(rows_f[:, pres] @ u[pres]))
+        pos = m.nodes + (turn @ u).reshape(-1, 3)
+        if not np.all(np.isfinite(pos)):
+            raise SolverError("elastic: the solve produced NaN or infinity")
+        dt = time.perf_counter() - t0
+        info = {"factorise_s": dt, "solve_s": 0.0, "n_free_nodes": int(n_all - pres_nodes.size),
+                "n_prescribed_nodes": int(pres_nodes.size), "n_sliding_nodes": int(nodes.size)}
+        return ElasticResult(pos[: m.n_model], pos[m.n_model:], dt, True, info)
 
     def solve_bc(self, bc) -> ElasticResult:
         """:meth:`solve` with ``bc.driven``, ``bc.targets``, ``bc.constrained``

@@ -1,0 +1,95 @@
+"""The midface's boundary conditions (issue 11): sliding contact in the elastic engine.
+
+Known answers: a tissue whose every bone node slides with the normal part of a rigid
+translation translates rigidly (zero strain is the unique equilibrium); a sliding node's
+displacement along its normal is the prescribed one and its tangential reaction is zero
+(frictionless contact); with no sliding node the answer is the Dirichlet solve's, bit for
+bit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from craniosim.elastic import ElasticEngine, sliding_frames
+from craniosim.errors import SolverError
+from craniosim.geometry import apply_transform
+from craniosim.plan import preset
+from craniosim.surgery import surgery_setup
+
+
+@pytest.fixture(scope="module")
+def engine(phantom_model):
+    return ElasticEngine(phantom_model)
+
+
+def _ray_normals(model, cols):
+    v = model.n_region
+    out = model.nodes[cols] - model.nodes[(model.n_node_layers - 1) * v + cols]
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+def test_sliding_frames_are_rotations():
+    rng = np.random.default_rng(3)
+    n = rng.normal(size=(50, 3))
+    n[0] = [0.0, 0.0, -5.0]  # along the helper axis
+    f = sliding_frames(n)
+    assert np.allclose(f[:, 0], n / np.linalg.norm(n, axis=1, keepdims=True))
+    assert np.allclose(np.einsum("sij,skj->sik", f, f), np.eye(3)[None], atol=1e-12)
+    assert np.allclose(np.linalg.det(f), 1.0)
+    with pytest.raises(SolverError, match="zero length"):
+        sliding_frames([[0.0, 0.0, 0.0]])
+
+
+def test_every_bone_node_sliding_with_a_translation_translates_the_tissue(phantom_model, engine):
+    m = phantom_model
+    cols = np.arange(m.n_region)
+    bone = m.bone_nodes
+    nrm = _ray_normals(m, cols)
+    t = np.array([1.5, -2.0, 0.7])
+    res = engine.solve_sliding([], np.zeros((0, 3)), [], bone, nrm, nrm @ t)
+    assert np.abs(res.positions - m.nodes - t).max() < 1e-6
+
+
+def test_sliding_node_normal_prescribed_tangential_reaction_zero(phantom_model, engine):
+    m = phantom_model
+    s = surgery_setup(m, preset("lefort1_advancement", 6))
+    mx = s.segment_names.index("maxilla")
+    cols = np.flatnonzero(s.node_segment == mx)
+    nodes = (m.n_node_layers - 1) * m.n_region + cols
+    keep = ~np.isin(s.driven, nodes)
+    nrm = _ray_normals(m, cols)
+    g = np.einsum("ij,ij->i", apply_transform(s.transforms["maxilla"], m.nodes[nodes]) - m.nodes[nodes], nrm)
+    res = engine.solve_sliding(s.driven[keep], s.targets[keep], s.constrained, nodes, nrm, g)
+    u = res.positions - m.nodes
+    assert np.allclose(np.einsum("ij,ij->i", u[nodes], nrm), g, atol=1e-9)
+    # the tangential part is free and used: the nodes do not all move with their bone
+    tang = u[nodes] - np.einsum("ij,ij->i", u[nodes], nrm)[:, None] * nrm
+    assert np.abs(tang).max() > 0.1
+    # equilibrium: K u vanishes at free nodes; at sliding nodes the reaction is normal
+    full = np.zeros((engine.mesh.nodes.shape[0], 3))
+    full[: engine.mesh.n_model] = u
+    full[engine.mesh.n_model:] = res.ghosts - engine.mesh.nodes[engine.mesh.n_model:]
+    f = (engine.k @ full.reshape(-1)).reshape(-1, 3)
+    scale = np.abs(f).max()
+    fs = f[nodes]
+    ft = fs - np.einsum("ij,ij->i", fs, nrm)[:, None] * nrm
+    assert np.abs(ft).max() < 1e-8 * scale
+    prescribed = np.union1d(np.union1d(s.driven[keep], s.constrained), nodes)
+    free = np.setdiff1d(np.arange(engine.mesh.n_model), prescribed)
+    free = free[~np.isin(free, engine.orphans)]
+    assert np.abs(f[free]).max() < 1e-8 * scale
+
+
+def test_no_sliding_node_is_the_dirichlet_solve(phantom_model, engine):
+    s = surgery_setup(phantom_model, preset("lefort1_advancement", 6))
+    a = engine.solve(s.driven, s.targets, s.constrained)
+    b = engine.solve_sliding(s.driven, s.targets, s.constrained, [], np.zeros((0, 3)), [])
+    assert np.array_equal(a.positions, b.positions)
+
+
+def test_sliding_node_that_is_driven_is_refused(phantom_model, engine):
+    s = surgery_setup(phantom_model, preset("lefort1_advancement", 6))
+    with pytest.raises(SolverError, match="also driven"):
+        engine.solve_sliding(s.driven, s.targets, s.constrained, s.driven[:1], [[0.0, 1.0, 0.0]], [0.0])
