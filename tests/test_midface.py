@@ -93,3 +93,25 @@ def test_sliding_node_that_is_driven_is_refused(phantom_model, engine):
     s = surgery_setup(phantom_model, preset("lefort1_advancement", 6))
     with pytest.raises(SolverError, match="also driven"):
         engine.solve_sliding(s.driven, s.targets, s.constrained, s.driven[:1], [[0.0, 1.0, 0.0]], [0.0])
+
+
+def test_elastic_sliding_equals_fem_reference(phantom_model, engine):
+    from types import SimpleNamespace
+
+    from craniosim.reference.fem import solve_fem_model
+
+    m = phantom_model
+    s = surgery_setup(m, preset("lefort1_advancement", 6))
+    cols = np.flatnonzero(s.node_segment == s.segment_names.index("maxilla"))
+    nodes = (m.n_node_layers - 1) * m.n_region + cols
+    keep = ~np.isin(s.driven, nodes)
+    nrm = _ray_normals(m, cols)
+    g = np.einsum("ij,ij->i", apply_transform(s.transforms["maxilla"], m.nodes[nodes]) - m.nodes[nodes], nrm)
+    a = engine.solve_sliding(s.driven[keep], s.targets[keep], s.constrained, nodes, nrm, g)
+    bc = SimpleNamespace(driven=s.driven[keep], targets=s.targets[keep], constrained=s.constrained)
+    b = solve_fem_model(m, bc, sliding=(nodes, nrm, g))
+    assert np.abs(a.positions - b.positions).max() < 1e-6
+    assert np.abs(a.ghosts - b.info["ghost_positions"]).max() < 1e-6
+    assert b.info["contact_force"].size == nodes.size
+    with pytest.raises(SolverError, match="linear elasticity only"):
+        solve_fem_model(m, bc, sliding=(nodes, nrm, g), nonlinear=True)

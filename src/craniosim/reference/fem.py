@@ -132,6 +132,7 @@ def solve_fem(
     newton_tol_mm: float = 1e-5,
     newton_rtol: float = 1e-8,
     max_newton: int = 12,
+    sliding=None,
 ) -> FEMResult:
     """Static elastic equilibrium of a prism model under Dirichlet conditions.
 
@@ -162,6 +163,12 @@ def solve_fem(
         Newton convergence: largest update (mm), or residual relative to the force scale.
     max_newton : int
         Newton iterations per load step before it is halved.
+    sliding : tuple, optional
+        ``(nodes, normals, normal_mm)``: nodes that slide on a surface, their displacement
+        along the normal prescribed (mm), the tangential components free (linear only).
+        Solved with one Lagrange multiplier per node (the normal contact force) on the
+        saddle-point system, directly: independent of the elastic engine's turned
+        degrees of freedom (:meth:`craniosim.elastic.ElasticEngine.solve_sliding`).
 
     Returns
     -------
@@ -243,6 +250,41 @@ def solve_fem(
             x = spsolve(a.tocsc(), b)
             info["direct_solves"] = info.get("direct_solves", 0) + 1
         return x, its[0]
+
+    s_nodes = np.zeros(0, dtype=np.int64) if sliding is None else np.asarray(sliding[0], dtype=np.int64).reshape(-1)
+    if s_nodes.size:
+        s_normal = np.asarray(sliding[1], dtype=np.float64).reshape(-1, 3)
+        s_g = np.asarray(sliding[2], dtype=np.float64).reshape(-1)
+        if nonlinear:
+            raise SolverError("FEM: sliding nodes are solved with linear elasticity only")
+        if s_normal.shape[0] != s_nodes.size or s_g.size != s_nodes.size or s_nodes.min() < 0 \
+                or s_nodes.max() >= n_nodes or fixed[s_nodes].any() or np.unique(s_nodes).size != s_nodes.size:
+            raise SolverError("FEM: sliding nodes must be distinct free nodes with one normal and one normal move each")
+        s_normal = s_normal / np.linalg.norm(s_normal, axis=1, keepdims=True)
+    if not nonlinear and s_nodes.size:
+        from scipy.sparse import bmat, csr_matrix
+        from scipy.sparse.linalg import spsolve
+
+        ta = time.perf_counter()
+        k = linear_stiffness(basis, lam_q, mu_q).tocsr()
+        info["assemble_s"] = time.perf_counter() - ta
+        ts = time.perf_counter()
+        u = u_d_full.copy()
+        free = np.setdiff1d(np.arange(basis.N), dofs_d)
+        where = np.full(basis.N, -1, dtype=np.int64)
+        where[free] = np.arange(free.size)
+        cols = where[nd[:, s_nodes].T]  # (S, 3) free-dof positions of each sliding node
+        c = csr_matrix((s_normal.ravel(), (np.repeat(np.arange(s_nodes.size), 3), cols.ravel())),
+                       shape=(s_nodes.size, free.size))
+        kff = k[free][:, free]
+        rhs = np.concatenate([-(k[free][:, dofs_d] @ u_d_full[dofs_d]), s_g])
+        x = spsolve(bmat([[kff, c.T], [c, None]], format="csc"), rhs)
+        u[free] = x[: free.size]
+        info["solve_s"] = time.perf_counter() - ts
+        info["contact_force"] = x[free.size:]
+        info["n_sliding_nodes"] = int(s_nodes.size)
+        disp = u[nd].T
+        return FEMResult(p + disp, time.perf_counter() - t0, int(tets.shape[0]), 0, info)
 
     if not nonlinear:
         ta = time.perf_counter()
@@ -423,7 +465,8 @@ def solve_fem(
     return FEMResult(p + disp, time.perf_counter() - t0, int(tets.shape[0]), int(total_newton), info)
 
 
-def solve_fem_model(model, bc, *, nonlinear: bool = False, split_lips: bool | None = None, **kwargs) -> FEMResult:
+def solve_fem_model(model, bc, *, nonlinear: bool = False, split_lips: bool | None = None, sliding=None,
+                    **kwargs) -> FEMResult:
     """:func:`solve_fem` on a tissue model, with the tissue the elastic engine sees.
 
     Parameters
@@ -438,6 +481,8 @@ def solve_fem_model(model, bc, *, nonlinear: bool = False, split_lips: bool | No
         Hyperelastic (neo-Hookean) instead of linear elasticity.
     split_lips : bool or None
         Crack the mouth slit (:func:`craniosim.elastic.lip_crack`); None follows the model.
+    sliding : tuple, optional
+        ``(nodes, normals, normal_mm)`` over the model's nodes (:func:`solve_fem`).
     **kwargs :
         Passed to :func:`solve_fem` (``cg_rtol``, ``load_steps``, ...).
 
@@ -450,7 +495,7 @@ def solve_fem_model(model, bc, *, nonlinear: bool = False, split_lips: bool | No
     mesh = tissue_mesh(model, split_lips=split_lips)
     driven, targets, constrained = mesh.boundary(bc.driven, bc.targets, bc.constrained, "FEM")
     res = solve_fem(mesh.nodes, mesh.prisms, mesh.prism_layer, mesh.youngs_kpa, mesh.poisson, driven, targets,
-                    constrained, nonlinear=nonlinear, **kwargs)
+                    constrained, nonlinear=nonlinear, sliding=sliding, **kwargs)
     res.info.update(mesh.info)
     res.info["ghost_positions"] = res.positions[mesh.n_model:]
     res.positions = res.positions[: mesh.n_model]
