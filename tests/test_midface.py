@@ -115,3 +115,49 @@ def test_elastic_sliding_equals_fem_reference(phantom_model, engine):
     assert b.info["contact_force"].size == nodes.size
     with pytest.raises(SolverError, match="linear elasticity only"):
         solve_fem_model(m, bc, sliding=(nodes, nrm, g), nonlinear=True)
+
+
+def _segment_contact(m, plan):
+    s = surgery_setup(m, preset(*plan))
+    cols = np.flatnonzero(s.node_segment == s.segment_names.index("maxilla"))
+    nodes = (m.n_node_layers - 1) * m.n_region + cols
+    keep = ~np.isin(s.driven, nodes)
+    nrm = _ray_normals(m, cols)
+    g = np.einsum("ij,ij->i", apply_transform(s.transforms["maxilla"], m.nodes[nodes]) - m.nodes[nodes], nrm)
+    return s, keep, nodes, nrm, g
+
+
+@pytest.mark.parametrize("plan", [("lefort1_advancement", 6), ("lefort1_impaction", 3)])
+def test_unilateral_contact_meets_its_conditions_and_the_fem(phantom_model, engine, plan):
+    """Frictionless unilateral contact (a convex problem: these conditions fix the answer)."""
+    from types import SimpleNamespace
+
+    from craniosim.reference.fem import solve_fem_model
+
+    m = phantom_model
+    s, keep, nodes, nrm, g = _segment_contact(m, plan)
+    res, on = engine.solve_contact(s.driven[keep], s.targets[keep], s.constrained, nodes, nrm, g)
+    assert 0 < on.sum() < on.size  # some tissue leaves the bone, some stays on it
+    un = np.einsum("ij,ij->i", res.positions[nodes] - m.nodes[nodes], nrm)
+    f = engine.contact_forces(res, nodes)
+    fn = np.einsum("ij,ij->i", f, nrm)
+    scale = np.abs(f).max()
+    assert np.allclose(un[on], g[on], atol=1e-9)  # on the bone
+    assert np.all(un[~on] >= g[~on] - 1e-9)  # off it, never into it
+    assert np.all(fn[on] >= -1e-9 * scale)  # the bone only pushes
+    assert np.abs(f[~on]).max() < 1e-8 * scale  # a released node carries no force
+    ft = f[on] - fn[on, None] * nrm[on]
+    assert np.abs(ft).max() < 1e-8 * scale  # frictionless
+    # the FEM reference, by Lagrange multipliers on the same contact set: the same answer
+    bc = SimpleNamespace(driven=s.driven[keep], targets=s.targets[keep], constrained=s.constrained)
+    fem = solve_fem_model(m, bc, sliding=(nodes[on], nrm[on], g[on]))
+    assert np.abs(fem.positions - res.positions).max() < 1e-6
+    assert np.all(-fem.info["contact_force"] >= -1e-9 * np.abs(fem.info["contact_force"]).max())
+
+
+def test_contact_with_the_bone_retreating_leaves_the_tissue_at_rest(phantom_model, engine):
+    m = phantom_model
+    s, keep, nodes, nrm, g = _segment_contact(m, ("lefort1_advancement", 6))
+    res, on = engine.solve_contact([], np.zeros((0, 3)), s.constrained, nodes, nrm, -np.ones(nodes.size))
+    assert not on.any()
+    assert np.abs(res.positions - m.nodes).max() < 1e-9

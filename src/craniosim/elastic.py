@@ -59,6 +59,10 @@ freedom of such a node are turned into its frame ``(n, t1, t2)``
 (:func:`sliding_frames`), ``K' = Tᵀ K T`` with ``T`` the block-diagonal turn, and the
 normal component is prescribed like a Dirichlet value: the tangential reaction at the
 node is zero (frictionless, bilateral contact: the node stays on the surface).
+:meth:`ElasticEngine.solve_contact` makes the contact unilateral (tissue that lies on a
+surface without being attached to it can lift off but not pass into it): an active set
+(a node whose contact force pulls is released, a released node that would pass into the
+surface is put back), one sliding solve per set, until the set repeats.
 
 Solve (:class:`ElasticEngine`): the stiffness ``K`` is assembled once per model. For
 a set of prescribed nodes (the *boundary pattern*: driven and constrained) the
@@ -896,6 +900,101 @@ class ElasticEngine:
         info = {"factorise_s": dt, "solve_s": 0.0, "n_free_nodes": int(n_all - pres_nodes.size),
                 "n_prescribed_nodes": int(pres_nodes.size), "n_sliding_nodes": int(nodes.size)}
         return ElasticResult(pos[: m.n_model], pos[m.n_model:], dt, True, info)
+
+    def contact_forces(self, result: ElasticResult, nodes) -> np.ndarray:
+        """The force (N per mm of the moduli's kPa scale) the prescriptions exert on ``nodes``.
+
+        Parameters
+        ----------
+        result : ElasticResult
+            A solve of this engine.
+        nodes : (S,) int array_like
+            Model nodes.
+
+        Returns
+        -------
+        numpy.ndarray
+            (S, 3) ``K u`` at the nodes: zero at a free node, the reaction at a prescribed one
+            (kPa mm^2 with the moduli in kPa and lengths in mm).
+        """
+        m = self.mesh
+        u = np.zeros((m.nodes.shape[0], 3))
+        u[: m.n_model] = result.positions - m.nodes[: m.n_model]
+        u[m.n_model:] = result.ghosts - m.nodes[m.n_model:]
+        return (self.k @ u.reshape(-1)).reshape(-1, 3)[np.asarray(nodes, dtype=np.int64)]
+
+    def solve_contact(self, driven, targets, constrained, nodes, normals, normal_mm, *,
+                      max_sets: int = 50) -> tuple[ElasticResult, np.ndarray]:
+        """Frictionless unilateral contact: the nodes may leave their surface but not pass into it.
+
+        Each node ``i`` lies on a surface that moves ``normal_mm[i]`` along its normal:
+        either it stays on it (normal move equal to the surface's, tangential free, the
+        surface pushes: ``f . n >= 0``) or it is released (no force, normal move at least
+        the surface's). Solved by an active set (module notes); linear elasticity makes
+        each set one :meth:`solve_sliding`.
+
+        Parameters
+        ----------
+        driven, targets, constrained :
+            As in :meth:`solve`.
+        nodes, normals, normal_mm :
+            As in :meth:`solve_sliding` (the normal points out of the surface, into the tissue).
+        max_sets : int
+            Active sets tried before giving up.
+
+        Returns
+        -------
+        result : ElasticResult
+            The solve of the final set (``info["contact_sets"]``: sets tried).
+        contact : numpy.ndarray
+            (S,) bool: the nodes that stay on their surface.
+
+        Raises
+        ------
+        SolverError
+            As :meth:`solve_sliding`, or when the active set does not settle in ``max_sets``.
+
+        Examples
+        --------
+        The Le Fort I segment's bone retreats 1 mm along every normal, nothing else moves:
+        the tissue stays where it was and leaves the bone everywhere.
+
+        >>> from craniosim.pipeline import phantom_model
+        >>> from craniosim.plan import preset
+        >>> from craniosim.surgery import surgery_setup
+        >>> m = phantom_model()
+        >>> s = surgery_setup(m, preset("lefort1_advancement", 6))
+        >>> cols = np.flatnonzero(s.node_segment == s.segment_names.index("maxilla"))
+        >>> bone = m.bone_nodes[cols]
+        >>> nrm = m.nodes[cols] - m.nodes[bone]
+        >>> res, on = ElasticEngine(m).solve_contact([], np.zeros((0, 3)), s.constrained, bone, nrm, -np.ones(cols.size))
+        >>> int(on.sum()), bool(np.abs(res.positions - m.nodes).max() < 1e-9)
+        (0, True)
+        """
+        nodes = np.asarray(nodes, dtype=np.int64).reshape(-1)
+        frames = sliding_frames(normals) if nodes.size else np.zeros((0, 3, 3))
+        n = frames[:, 0]
+        g = np.asarray(normal_mm, dtype=np.float64).reshape(-1)
+        if g.size != nodes.size:
+            raise SolverError("elastic: sliding nodes, normals and normal moves must match and be finite")
+        on = np.ones(nodes.size, dtype=bool)
+        seen: set[bytes] = set()
+        for k in range(1, int(max_sets) + 1):
+            seen.add(on.tobytes())
+            res = self.solve_sliding(driven, targets, constrained, nodes[on], n[on], g[on])
+            un = np.einsum("ij,ij->i", res.positions[nodes] - self.mesh.nodes[nodes], n)
+            fn = np.einsum("ij,ij->i", self.contact_forces(res, nodes), n)
+            scale = max(float(np.abs(fn).max(initial=0.0)), 1e-300)
+            nxt = on.copy()
+            nxt[on & (fn < -1e-9 * scale)] = False  # the surface would pull: the tissue leaves it
+            nxt[~on & (un < g - 1e-9)] = True  # a released node would pass into the surface
+            if np.array_equal(nxt, on):
+                res.info["contact_sets"] = k
+                return res, on
+            if nxt.tobytes() in seen:
+                break
+            on = nxt
+        raise SolverError(f"elastic: the contact's active set did not settle in {k} sets")
 
     def solve_bc(self, bc) -> ElasticResult:
         """:meth:`solve` with ``bc.driven``, ``bc.targets``, ``bc.constrained``
