@@ -161,3 +161,22 @@ def test_contact_with_the_bone_retreating_leaves_the_tissue_at_rest(phantom_mode
     res, on = engine.solve_contact([], np.zeros((0, 3)), s.constrained, nodes, nrm, -np.ones(nodes.size))
     assert not on.any()
     assert np.abs(res.positions - m.nodes).max() < 1e-9
+
+
+def test_degloved_contact_only_with_a_le_fort_i(phantom_model):
+    from craniosim.surgery import degloved_contact
+
+    m = phantom_model
+    for plan in (preset("setback", 6), preset("genioplasty", 5)):
+        nodes, nrm, g, loose = degloved_contact(surgery_setup(m, plan))
+        assert nodes.size == 0 and loose.size == 0
+    s = surgery_setup(m, preset("bimaxillary"))
+    nodes, nrm, g, loose = degloved_contact(s)
+    mx = s.segment_names.index("maxilla")
+    v = m.n_region
+    assert nodes.size > 100 and np.all(s.node_segment[nodes % v] == mx) and np.all(np.asarray(m.bone_face)[nodes % v] >= 0)
+    assert np.allclose(np.linalg.norm(nrm, axis=1), 1.0)
+    t = s.transforms["maxilla"]  # a translation: the normal move is the translation's normal part
+    assert np.allclose(t[:3, :3], np.eye(3))
+    assert np.allclose(g, nrm @ t[:3, 3])
+    assert np.all(np.einsum("ij,ij->i", nrm, m.nodes[nodes % v] - m.nodes[nodes]) > 0)  # toward the skin

@@ -68,7 +68,7 @@ from .tissue import TissueModel
 __all__ = ["FOLLOW_MM", "OUTER_DEFAULT", "OUTER_MARGIN_MM", "OUTER_RULES", "SurgerySetup", "across_cut", "held_nodes", "moved_bone",
            "model_rim", "motion_groups", "OUTER_STRAIN", "outer_nodes", "outer_reach", "outer_targets", "operated_rim",
            "rim_segment_distance", "rim_vertices", "straddling", "stretch_shortfall",
-           "surgery_setup"]
+           "surgery_setup", "degloved_contact"]
 
 #: A segment transform whose rotation part is exactly this turns nothing (rotation vector 0).
 _IDENTITY3 = np.eye(3)
@@ -1068,3 +1068,83 @@ def moved_bone(setup: SurgerySetup, transforms: dict[str, np.ndarray] | None = N
     offsets = np.cumsum([0] + [p.n_vertices for p in parts[:-1]])
     mesh = Mesh(np.concatenate([p.vertices for p in parts]), np.concatenate([p.faces + o for p, o in zip(parts, offsets)]))
     return mesh, np.concatenate(seg)
+
+
+def degloved_contact(setup: SurgerySetup, transforms: dict[str, np.ndarray] | None = None
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The tissue a Le Fort I lifts off its bone: contact data for the segment's bone nodes.
+
+    The Le Fort I is done through a vestibular incision with subperiosteal degloving of
+    the anterior maxilla: the tissue over the segment (``OSTEOTOMIES["lefort1"]``) is no
+    longer bonded to the bone it lay on, and the upper lip rests on the teeth and the
+    alveolus without being attached to them. Each bone attachment node of such a segment
+    that lies on bone found in the CT is a *contact* node: the bone under it moves it
+    along the bone face's normal (toward the skin) by the bone's own move along that
+    normal; tangentially it is free (:meth:`craniosim.elastic.ElasticEngine.solve_sliding`,
+    bilateral, or :meth:`~craniosim.elastic.ElasticEngine.solve_contact`, unilateral). The
+    segment's bottom nodes without bone beneath (the free margin the second-pass rule
+    gives the segment, ``follow_mm``) are *loose*: degloved tissue beyond the bone's edge
+    is carried by the tissue only, not by a bone it never lay on (on vhf_head_ct.nrrd 11,
+    most of them in the lateral upper lip below the edentulous crest; on the phantom 1). A
+    plan without a Le Fort I has no contact node. Not (yet) part of the setup's default
+    boundary conditions (README, "The Le Fort I rows, diagnosed").
+
+    Parameters
+    ----------
+    setup : SurgerySetup
+        Model and plan.
+    transforms : dict of str to numpy.ndarray, optional
+        (4, 4) rigid transform per moved segment (default: the plan's).
+
+    Returns
+    -------
+    nodes : numpy.ndarray
+        (S,) sorted model node indices (bone layer).
+    normals : numpy.ndarray
+        (S, 3) unit normals of their bone faces, turned toward the skin.
+    normal_mm : numpy.ndarray
+        (S,) the bone's move along each normal (mm; 0 for a segment that stays).
+    loose : numpy.ndarray
+        (F,) sorted model node indices (bone layer) of the segment without bone beneath:
+        neither driven nor in contact.
+
+    Examples
+    --------
+    >>> from craniosim.pipeline import phantom_model
+    >>> from craniosim.plan import preset
+    >>> m = phantom_model()
+    >>> n, nrm, g, loose = degloved_contact(surgery_setup(m, preset("lefort1_advancement", 6)))
+    >>> bool(n.size > 100 and np.allclose(np.linalg.norm(nrm, axis=1), 1.0) and g.max() <= 6.0 + 1e-9)
+    True
+    >>> degloved_contact(surgery_setup(m, preset("setback", 6)))[0].size
+    0
+    """
+    from .geometry import face_normals
+    from .plan import OSTEOTOMIES
+
+    model = setup.model
+    transforms = setup.transforms if transforms is None else transforms
+    v, nl = model.n_region, model.n_node_layers
+    names = [n for n in OSTEOTOMIES["lefort1"] if n in setup.segment_names]
+    bf = np.asarray(model.bone_face)
+    on_bone = (bf >= 0) & (np.asarray(model.attachment) != PIECE_NONE)
+    seg = np.asarray(setup.node_segment)
+    idx = [setup.segment_names.index(n) for n in names]
+    ours = np.isin(seg, idx) if idx else np.zeros(v, dtype=bool)
+    cols = np.flatnonzero(on_bone & ours)
+    loose = ((nl - 1) * v + np.flatnonzero(~on_bone & ours)).astype(np.int64)
+    if cols.size == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros(0), loose
+    nodes = (nl - 1) * v + cols
+    skin, bone = model.nodes[cols], model.nodes[nodes]
+    ray = skin - bone
+    ray /= np.maximum(np.linalg.norm(ray, axis=1, keepdims=True), 1e-12)
+    nrm = face_normals(model.bone)[bf[cols]]
+    nrm = np.where((np.einsum("ij,ij->i", nrm, ray) < 0)[:, None], -nrm, nrm)
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+    move = np.zeros_like(bone)
+    for name, i in zip(names, idx):
+        if name in transforms:
+            sel = seg[cols] == i
+            move[sel] = apply_transform(np.asarray(transforms[name], dtype=np.float64), bone[sel]) - bone[sel]
+    return nodes.astype(np.int64), nrm, np.einsum("ij,ij->i", move, nrm), loose
