@@ -285,7 +285,7 @@ def fit_midsagittal_plane(
     >>> round(float(f.point @ f.normal), 1), round(float(f.normal[0]), 3)
     (10.0, 1.0)
     """
-    from scipy.spatial import cKDTree
+    from .nearest import WarmNearest
 
     sets = []
     for p in point_sets:
@@ -296,7 +296,7 @@ def fit_midsagittal_plane(
             sets.append(p)
     if not sets:
         raise ModelError("no points to fit the mid-sagittal plane to")
-    trees = [cKDTree(p) for p in sets]
+    trees = [WarmNearest(p) for p in sets]  # exact; each query starts from the last answer
     allp = np.vstack(sets)
     n = np.array([1.0, 0.0, 0.0])
     d = float(np.median(allp[:, 0])) if initial_x is None else float(initial_x)
@@ -310,7 +310,7 @@ def fit_midsagittal_plane(
             src, dst, res = [], [], []
             for p, pm, tree in zip(sets, mirrored, trees):
                 m = pm @ rot.T + tr
-                dist, j = tree.query(m, workers=-1)  # exact: the same answer with any thread count
+                dist, j = tree.query(m)
                 sel = dist <= np.quantile(dist, keep)
                 src.append(m[sel])
                 dst.append(p[j[sel]])

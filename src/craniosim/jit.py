@@ -32,7 +32,7 @@ __all__ = ["KERNEL_SOURCES", "cache_dir", "configure_cache", "ensure_warm", "is_
 PACKAGE_DIR = Path(__file__).resolve().parent
 
 #: The source files that hold ``njit(cache=True)`` kernels (relative to the package).
-KERNEL_SOURCES = ("msc.py", "reference/mss.py", "tissue/kernels.py")
+KERNEL_SOURCES = ("msc.py", "reference/mss.py", "tissue/kernels.py", "nearest.py")
 
 STAMP_NAME = "craniosim-kernels.json"
 
@@ -179,6 +179,9 @@ def warmup() -> dict:
     from .tissue.kernels import prism_volumes_kernel
 
     prism_volumes_kernel(np.zeros((6, 3)), np.arange(6, dtype=np.int64).reshape(1, 6))
+    from .nearest import warmup as nearest_warmup  # the mid-sagittal plane's fit (build)
+
+    nearest_warmup()
     t2 = time.perf_counter()
     folder = cache_dir()
     try:

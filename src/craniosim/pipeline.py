@@ -377,14 +377,15 @@ LATER_LIBRARIES = ("embreex.rtcore_scene", "embreex.mesh_construction", "vtkmodu
 
 def _load_later_stages() -> None:
     """Load what the cephalometry and tissue stages and the model writer use (scipy's k-d
-    tree and image filters, :data:`LATER_LIBRARIES`, the prisms' compiled kernel from
-    numba's cache) while a child decimates the skull."""
+    tree and image filters, :data:`LATER_LIBRARIES`, the prisms' and the plane fit's
+    compiled kernels from numba's cache) while a child decimates the skull."""
     import importlib
 
     import numpy as np
     import scipy.ndimage  # noqa: F401
     import scipy.spatial  # noqa: F401
 
+    from .nearest import warmup as nearest_warmup
     from .tissue.elements import prism_volumes
 
     for name in LATER_LIBRARIES:
@@ -393,6 +394,7 @@ def _load_later_stages() -> None:
         except ImportError:  # raised again where the module is used
             pass
     prism_volumes(np.zeros((6, 3)), np.arange(6).reshape(1, 6))
+    nearest_warmup()
 
 
 @functools.lru_cache(maxsize=1)
