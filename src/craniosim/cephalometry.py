@@ -446,9 +446,24 @@ def _sample(volume, frame: HeadFrame, masks, box, u: np.ndarray, v: np.ndarray, 
         sub.append(slice(lo, hi) if lo < hi else box[a])  # (no sample near the box: the box)
     sub = tuple(sub)
     coords = np.stack([kji[a] - sub[a].start for a in range(3)])
+    # a sample whose 8 neighbours are all 0 is 0 (exactly: map_coordinates adds 0 * weight):
+    # the interpolation is run only on the others (and on every sample near the crop's faces)
+    cell = np.floor(coords).astype(np.int64)
+    dims = np.array([s.stop - s.start for s in sub])
+    interior = np.all((cell >= 0) & (cell <= dims[:, None] - 2), axis=0)
+    flat = np.where(interior, (cell[0] * dims[1] + cell[1]) * dims[2] + cell[2], 0)
+    del cell
     out = {}
     for name, m in masks(sub).items():
-        out[name] = ndi.map_coordinates(m, coords, order=1, output=np.float32, mode="constant", cval=0.0).reshape(vv.shape)
+        near = m.astype(bool)  # any non-zero voxel among the corners [c, c + 1] of each cell c
+        near[:-1] |= near[1:]
+        near[:, :-1] |= near[:, 1:]
+        near[:, :, :-1] |= near[:, :, 1:]
+        need = near.ravel()[flat]
+        need |= ~interior
+        values = np.zeros(flat.size, dtype=np.float32)
+        values[need] = ndi.map_coordinates(m, coords[:, need], order=1, output=np.float32, mode="constant", cval=0.0)
+        out[name] = values.reshape(vv.shape)
     shape = np.array(volume.hu.shape)
     inside = np.all((kji >= -0.5) & (kji <= shape[:, None] - 0.5), axis=0)
     if field:
