@@ -253,7 +253,9 @@ def fit_midsagittal_plane(
     copy is registered rigidly onto the original by iterative closest points (each
     point set, e.g. skin and bone vertices, matched within itself; one rigid motion for
     all; in each iteration the ``keep`` share of closest pairs is used, so asymmetry,
-    noise and unpaired structures drop out; Kabsch's least-squares rotation). The
+    noise and unpaired structures drop out; Kabsch's least-squares rotation; the nearest
+    points exact, :class:`craniosim.nearest.WarmNearest`, each search starting from the
+    last iteration's partner). The
     registered mirror gives every point ``p`` its partner ``p'``: the plane's normal is
     the principal direction of the differences ``p - p'`` and the plane passes through
     the mean of the midpoints along it. The mirror-then-register map is an improper
