@@ -448,8 +448,10 @@ def _sample(volume, frame: HeadFrame, masks, box, u: np.ndarray, v: np.ndarray, 
         sub.append(slice(lo, hi) if lo < hi else box[a])  # (no sample near the box: the box)
     sub = tuple(sub)
     coords = np.stack([kji[a] - sub[a].start for a in range(3)])
-    # a sample whose 8 neighbours are all 0 is 0 (exactly: map_coordinates adds 0 * weight):
-    # the interpolation is run only on the others (and on every sample near the crop's faces)
+    # a sample whose 8 neighbours are all 0 is 0 (exactly: map_coordinates adds 0 * weight)
+    # and one whose 8 neighbours are all 1 is 1 (the weights' sum is 1 within a few units of
+    # double rounding, far below float32's): the interpolation is run only on the others
+    # (and on every sample near the crop's faces)
     cell = np.floor(coords).astype(np.int64)
     dims = np.array([s.stop - s.start for s in sub])
     interior = np.all((cell >= 0) & (cell <= dims[:, None] - 2), axis=0)
@@ -457,13 +459,16 @@ def _sample(volume, frame: HeadFrame, masks, box, u: np.ndarray, v: np.ndarray, 
     del cell
     out = {}
     for name, m in masks(sub).items():
-        near = m.astype(bool)  # any non-zero voxel among the corners [c, c + 1] of each cell c
-        near[:-1] |= near[1:]
-        near[:, :-1] |= near[:, 1:]
-        near[:, :, :-1] |= near[:, :, 1:]
-        need = near.ravel()[flat]
+        near, full = m.astype(bool), m.astype(bool)  # any / every voxel among the corners [c, c + 1] of cell c
+        for a in range(3):
+            lo, hi = [slice(None)] * 3, [slice(None)] * 3
+            lo[a], hi[a] = slice(None, -1), slice(1, None)
+            near[tuple(lo)] |= near[tuple(hi)]
+            full[tuple(lo)] &= full[tuple(hi)]
+        one = full.ravel()[flat] & interior
+        need = near.ravel()[flat] & ~one
         need |= ~interior
-        values = np.zeros(flat.size, dtype=np.float32)
+        values = one.astype(np.float32)
         values[need] = ndi.map_coordinates(m, coords[:, need], order=1, output=np.float32, mode="constant", cval=0.0)
         out[name] = values.reshape(vv.shape)
     shape = np.array(volume.hu.shape)
