@@ -331,3 +331,31 @@ def test_section_sampled_on_the_voxels_it_spans_equals_the_whole_box(phantom_par
             want = ndi.map_coordinates(m, coords, order=1, output=np.float32, mode="constant", cval=0.0).reshape(vv.shape)
             assert want.max() == 1.0 and want.min() == 0.0  # the plane crosses the structure and leaves it
             assert np.array_equal(sec[name], want), name
+
+
+def test_section_skips_only_samples_whose_value_it_knows():
+    """Samples with all 8 neighbours 0 (or all 1) are set without interpolating: on noise, a
+    solid block and its edges, every value still equals map_coordinates' to the last bit."""
+    from scipy import ndimage as ndi
+
+    from craniosim.cephalometry import _sample, head_frame
+    from craniosim.volume import Volume
+
+    rng = np.random.default_rng(7)
+    shape = (40, 50, 45)
+    vol = Volume(np.zeros(shape, dtype=np.float32), np.array([0.9, 0.8, 1.1]), np.array([-20.0, -18.0, -15.0]), np.eye(3))
+    noise = rng.random(shape) < 0.5
+    block = np.zeros(shape, dtype=bool)
+    block[5:35, 8:40, 10:38] = True
+    full = {"noise": noise.view(np.uint8), "block": block.view(np.uint8), "both": (block & ~(noise & (rng.random(shape) < 0.1))).view(np.uint8)}
+    box = tuple(slice(0, n) for n in shape)
+    frame = head_frame(np.array([1.0, 2.0, 3.0]), np.array([1.0, 0.15, -0.1]))
+    u, v = np.arange(-30.0, 30.0, 0.37), np.arange(-25.0, 28.0, 0.41)
+    sec = _sample(vol, frame, lambda sub: {k: m[sub] for k, m in full.items()}, box, u, v, w=1.3)
+    vv, uu = np.meshgrid(v, u, indexing="ij")
+    ijk = vol.lps_to_index(frame.to_lps(np.stack([np.full(uu.size, 1.3), uu.ravel(), vv.ravel()], axis=1)))
+    coords = np.stack([ijk[:, 2], ijk[:, 1], ijk[:, 0]])
+    for name, m in full.items():
+        want = ndi.map_coordinates(m, coords, order=1, output=np.float32, mode="constant", cval=0.0).reshape(vv.shape)
+        assert (want == 1.0).any() and ((want > 0) & (want < 1)).any() and (want == 0).any()
+        assert np.array_equal(sec[name], want), name
