@@ -253,7 +253,9 @@ def fit_midsagittal_plane(
     copy is registered rigidly onto the original by iterative closest points (each
     point set, e.g. skin and bone vertices, matched within itself; one rigid motion for
     all; in each iteration the ``keep`` share of closest pairs is used, so asymmetry,
-    noise and unpaired structures drop out; Kabsch's least-squares rotation). The
+    noise and unpaired structures drop out; Kabsch's least-squares rotation; the nearest
+    points exact, :class:`craniosim.nearest.WarmNearest`, each search starting from the
+    last iteration's partner). The
     registered mirror gives every point ``p`` its partner ``p'``: the plane's normal is
     the principal direction of the differences ``p - p'`` and the plane passes through
     the mean of the midpoints along it. The mirror-then-register map is an improper
@@ -285,7 +287,7 @@ def fit_midsagittal_plane(
     >>> round(float(f.point @ f.normal), 1), round(float(f.normal[0]), 3)
     (10.0, 1.0)
     """
-    from scipy.spatial import cKDTree
+    from .nearest import WarmNearest
 
     sets = []
     for p in point_sets:
@@ -296,7 +298,7 @@ def fit_midsagittal_plane(
             sets.append(p)
     if not sets:
         raise ModelError("no points to fit the mid-sagittal plane to")
-    trees = [cKDTree(p) for p in sets]
+    trees = [WarmNearest(p) for p in sets]  # exact; each query starts from the last answer
     allp = np.vstack(sets)
     n = np.array([1.0, 0.0, 0.0])
     d = float(np.median(allp[:, 0])) if initial_x is None else float(initial_x)
@@ -310,7 +312,7 @@ def fit_midsagittal_plane(
             src, dst, res = [], [], []
             for p, pm, tree in zip(sets, mirrored, trees):
                 m = pm @ rot.T + tr
-                dist, j = tree.query(m, workers=-1)  # exact: the same answer with any thread count
+                dist, j = tree.query(m)
                 sel = dist <= np.quantile(dist, keep)
                 src.append(m[sel])
                 dst.append(p[j[sel]])
@@ -446,9 +448,29 @@ def _sample(volume, frame: HeadFrame, masks, box, u: np.ndarray, v: np.ndarray, 
         sub.append(slice(lo, hi) if lo < hi else box[a])  # (no sample near the box: the box)
     sub = tuple(sub)
     coords = np.stack([kji[a] - sub[a].start for a in range(3)])
+    # a sample whose 8 neighbours are all 0 is 0 (exactly: map_coordinates adds 0 * weight)
+    # and one whose 8 neighbours are all 1 is 1 (the weights' sum is 1 within a few units of
+    # double rounding, far below float32's): the interpolation is run only on the others
+    # (and on every sample near the crop's faces)
+    cell = np.floor(coords).astype(np.int64)
+    dims = np.array([s.stop - s.start for s in sub])
+    interior = np.all((cell >= 0) & (cell <= dims[:, None] - 2), axis=0)
+    flat = np.where(interior, (cell[0] * dims[1] + cell[1]) * dims[2] + cell[2], 0)
+    del cell
     out = {}
     for name, m in masks(sub).items():
-        out[name] = ndi.map_coordinates(m, coords, order=1, output=np.float32, mode="constant", cval=0.0).reshape(vv.shape)
+        near, full = m.astype(bool), m.astype(bool)  # any / every voxel among the corners [c, c + 1] of cell c
+        for a in range(3):
+            lo, hi = [slice(None)] * 3, [slice(None)] * 3
+            lo[a], hi[a] = slice(None, -1), slice(1, None)
+            near[tuple(lo)] |= near[tuple(hi)]
+            full[tuple(lo)] &= full[tuple(hi)]
+        one = full.ravel()[flat] & interior
+        need = near.ravel()[flat] & ~one
+        need |= ~interior
+        values = one.astype(np.float32)
+        values[need] = ndi.map_coordinates(m, coords[:, need], order=1, output=np.float32, mode="constant", cval=0.0)
+        out[name] = values.reshape(vv.shape)
     shape = np.array(volume.hu.shape)
     inside = np.all((kji >= -0.5) & (kji <= shape[:, None] - 0.5), axis=0)
     if field:
