@@ -913,3 +913,55 @@ def test_a_body_at_rest_holds_the_tissue_over_a_moved_one():
         nudged = move + np.where(body[:, None] == 1, [[eps, 0.0, 0.0]], 0.0)
         moved = solve(lat, bottom, pos[bottom] + nudged, fixed, groups=body).displacement
         assert np.abs(moved - held).max() <= 5 * eps
+
+
+# ----------------------------------------------------------------------------- rule 6: the cut
+
+
+def _cut_slab(monkeypatch, move, width):
+    """A 16 x 3 x 5 slab (soft, 1 mm grid, 4 mm deep) on two bodies split at x = 0: body 0
+    (x < 0) moved by ``move``, body 1 at rest, nothing constrained; rule 6's width
+    ``width`` (a new lattice, so the weights are computed again)."""
+    import craniosim.msc as msc
+
+    monkeypatch.setattr(msc, "CUT_WIDTH", width)
+    pos, springs, idx = grid(16, 3, 5)
+    lat = make_lattice(pos, springs, **SOFT)
+    bottom = idx[:, :, 0].ravel()
+    body = np.where(pos[bottom, 0] < 0, 0, 1)
+    mv = np.where(body[:, None] == 0, [move], 0.0)
+    return pos, solve(lat, bottom, pos[bottom] + mv, groups=body).displacement
+
+
+@pytest.mark.parametrize("move", [[0.0, 0.5, 0.0], [0.5, 0.0, 0.0]])
+def test_a_cut_pulls_back_the_layer_over_the_moved_body_by_the_strip_profile(monkeypatch, move):
+    """Moved along the layer, the skin over body 0 takes on body 1's rest by the strip
+    profile ``lam = (2 / pi) atan(exp(-pi x / (2 W z)))`` (``x`` how much farther body 1's
+    bone is along the springs, ``z = 4`` mm the depth): the answer without rule 6 times
+    ``1 - lam``, exactly in the linear range (the offsets do not compound up the columns),
+    1/2 at the cut and fading with the distance from it; the tissue over the still body
+    away from the cut does not change (only a body that moves less holds)."""
+    import craniosim.msc as msc
+
+    pos, six = _cut_slab(monkeypatch, move, msc.CUT_WIDTH)
+    _, five = _cut_slab(monkeypatch, move, 1e-12)  # rule 6's weights vanish
+    top = (pos[:, 2] == 4) & (pos[:, 0] < -1)  # the columns the cut's column does not mix
+    x = -pos[top, 0] + 0.5  # along the springs: to x = +0.5, then 4 mm down like the own bone
+    lam = (2.0 / np.pi) * np.arctan(np.exp(-np.pi * x / (2.0 * 2.0 * 4.0)))
+    np.testing.assert_allclose(six[top], five[top] * (1.0 - lam)[:, None], atol=1e-9)
+    assert lam.max() > 0.37 and lam.min() < 0.14  # near 1/2 by the cut, fading away from it
+    at_cut = (pos[:, 2] == 4) & (pos[:, 0] == -0.5)
+    assert np.linalg.norm(six[at_cut], axis=1).max() < 0.7 * np.linalg.norm(five[at_cut], axis=1).min()
+    still = pos[:, 0] >= 2
+    assert np.array_equal(six[still], five[still])
+
+
+def test_a_push_along_the_columns_is_not_pulled_back(monkeypatch):
+    """Moved along its columns (a push through the layer, the genioplasty's advancement at
+    the chin), the tissue over body 0 is as without rule 6, bit for bit: only the move
+    across a node's column takes on the still body's rest."""
+    import craniosim.msc as msc
+
+    _, six = _cut_slab(monkeypatch, [0.0, 0.0, 0.5], msc.CUT_WIDTH)
+    _, five = _cut_slab(monkeypatch, [0.0, 0.0, 0.5], 1e-12)
+    assert np.array_equal(six, five)

@@ -62,7 +62,7 @@ push. On the tissue model the chin then follows a 6 mm setback by 0.24-0.45 of t
 (clinically about 1:1) and the ratio changes with the move size and the number of layers.
 The consistent law keeps the paper's algorithm (one wavefront pass, local rules, O(N + M))
 and changes three rules (a fourth, for rotating drivers, applies when rotations are given,
-and a fifth, for several bone segments, when their bodies are given):
+and a fifth and a sixth, for several bone segments, when their bodies are given):
 
 1. **No overshoot (§3.3).** The deformation is capped at the imposed change:
    ``def = min(d_max rest (1 - exp(-beta |dr| / rest)), |dr|)``. The new length then lies
@@ -156,6 +156,46 @@ and a fifth, for several bone segments, when their bodies are given):
    chin in the bimaxillary plan, 14 and 12 ratios inside); the super-elastic vector
    keeping S with the holder (``u - (d_A - d_H)``: 13 and 12 inside, 0.74 and 0.73 mm
    from the elastic engine).
+
+6. **The cut: tissue over a moved body near a still one takes on the still one's move
+   along the layer (§3.1-3.2, when** ``groups`` **are given).** Within a wavefront
+   nothing passes sideways between columns but the correction sweeps, so a column's
+   answer is its own bone's: rule 5 fades the tissue over a moved segment toward a
+   still one only through ``r / hold``, which is small near the bone, and on the
+   phantom's 6 mm BSSO setback the skin over the distal segment 3-10 mm from the cut
+   moved 2.5-2.7 mm where the elastic engine moves it 1.8-1.9 mm. Rule 6 gives that
+   transition its width, the tissue's depth: for a semi-active node S over its own body
+   B (the nearest) with depth ``z`` (the distance along the springs to the nearest bone,
+   driven or constrained) and, for each other body H, ``x_H = hold_H - own_S`` (how much
+   farther H's nearest node is than B's), H's share is
+   ``lam_H = (2 / pi) atan(exp(-pi x_H / (2 W z)))``, the answer of a layer of
+   thickness ``W z`` with a free surface over a step in an along-the-layer bone move (the
+   strip solution of the antiplane problem, by reflection; 1/2 at the cut, decaying as
+   ``exp(-pi x / (2 W z))``), with ``W = CUT_WIDTH = 2`` (chosen by measurement against
+   the elastic engine: 1, 2, 3 tried). The weights ``c_H = w_H / (1 + sum w)``,
+   ``w = lam / (1 - lam)`` (two bodies: ``c = lam``) depend only on the holds, so they
+   are kept with them. S's bone move then takes on ``e_S = sum_H c_H phi_H t(d_H - d_B)``:
+   ``d_B``, ``d_H`` the moves of B's and H's nodes nearest to S, ``phi_H = max(0, 1 -
+   |d_H| / |d_B|)`` as in rule 5 (only a body that moves less than S's own pulls it back,
+   and the answer stays continuous in the moves), ``t(.)`` the part across S's column
+   (perpendicular to the rest vector from B's nearest node to S): a push along the column
+   (a genioplasty's advancement at the soft pogonion) is carried through the layer, as
+   rule 5 already has it. The wavefront carries the offset like a bone move: S keeps
+   ``f_S`` (the stiffness-weighted mean of ``alpha' f_A`` over its active springs, 1 on
+   the bone: its share of its bone move) and ``f_S e_S``, and moves by ``f_S e_S`` minus
+   what its proposals already carry of its drivers' offsets (:func:`_cut_blend`), so in
+   the linear range ``d_S = f_S (d_B + e_S)`` and the offsets do not compound. Still
+   O(N + M): one pass over the weights per new pattern, a few loads per node per solve.
+   Bodies moved alike give ``e = 0`` and change no bit (tested), one body is rule 2 bit for
+   bit. The tissue over the still segment is left as rule 5 has it: there the elastic
+   engine moves the skin (0.4-0.8 mm 10-40 mm from the cut on the phantom) mostly
+   *across* the setback (cos -0.57 with it), the bulge of a nearly incompressible layer
+   that a blend of bone moves cannot give; a symmetric blend (the still side taking on
+   ``lam`` of the moved one) was measured and rejected (phantom 6 mm setback 0.59 / 1.49 mm
+   from the elastic engine, the genioplasty 0.74 / 1.65), as were the half-plane profile
+   (``1/2 - arccos(z / hold) / pi``: its 1/x tail moved the chin in a BSSO by 0.06 of the
+   bone move, 17 of 25 ratios inside on the phantom) and rule 6 without rule 5's hold by
+   other bodies (0.60 / 1.39 mm).
 
 What it does not fix: the profile ``(T / T0)^(1 - alpha)`` is steep next to the fixed
 nodes, so strain gathers in the springs that touch them (the moon example pulled 6.7 mm
@@ -781,6 +821,72 @@ def _hold_share(s, t, r, hold, info, disp, n, bodies):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def _cut_blend(s, fs, gx, gy, gz, hold, info, rest, disp, n, cut):
+    """Rule 6: the blend across a cut, one semi-active node S after its mean.
+
+    ``e_S = sum_H c_SH phi_H t(d_H - d_B)`` over the bodies H but S's own B (``d_H``,
+    ``d_B`` the moves of H's and B's nodes nearest to S, ``c_SH`` the weight of
+    :func:`_cut_weights`, kept after the holds in ``hold``; ``phi_H = 1 - |d_H| / |d_B|``
+    and only bodies that move less than B, as in rule 5; ``t`` the part perpendicular to
+    S's column, the rest vector from B's nearest node to S) is the share of the other
+    bodies' moves that S's bone move takes on. The wavefront carries it like a bone move: ``fs`` (the stiffness-weighted mean of
+    ``alpha' f_A`` over S's active springs) is S's share ``f_S`` of its bone move and
+    ``g`` (the same mean of ``alpha' f_A e_A``) what S's proposals already carry of the
+    active nodes' offsets, so S moves by ``f_S e_S - g`` more: in the linear range (no
+    saturation, no limit) ``d_S = f_S (d_B + e_S)``. ``cut[S]`` keeps ``(f_S, f_S e_S)``
+    for the next wavefront. Bodies moved alike give ``e = 0`` and change no bit."""
+    gg = info.shape[0] // n - 1
+    ng = gg - 1
+    own = info[s]
+    ex = 0.0
+    ey = 0.0
+    ez = 0.0
+    if own >= 0:
+        bn = info[n + s * gg + own]
+        bx = disp[bn, 0]
+        by = disp[bn, 1]
+        bz = disp[bn, 2]
+        db2 = bx * bx + by * by + bz * bz
+        nx = rest[s, 0] - rest[bn, 0]  # S's column: from its own bone's nearest node
+        ny = rest[s, 1] - rest[bn, 1]
+        nz = rest[s, 2] - rest[bn, 2]
+        nl = np.sqrt(nx * nx + ny * ny + nz * nz)
+        if nl > 0.0:
+            nx /= nl
+            ny /= nl
+            nz /= nl
+        wb = (gg + 1) * n + s * ng  # the weights, after the holds
+        for g in range(ng):
+            c = hold[wb + g]
+            if c != 0.0:
+                hn = info[n + s * gg + g]
+                hx = disp[hn, 0] - bx
+                hy = disp[hn, 1] - by
+                hz = disp[hn, 2] - bz
+                dh2 = disp[hn, 0] * disp[hn, 0] + disp[hn, 1] * disp[hn, 1] + disp[hn, 2] * disp[hn, 2]
+                if dh2 >= db2:  # only a body that moves less than S's own holds it back
+                    continue
+                c *= 1.0 - np.sqrt(dh2 / db2)  # phi_H, as in rule 5
+                pr = nx * hx + ny * hy + nz * hz  # only the move across S's column
+                hx -= pr * nx
+                hy -= pr * ny
+                hz -= pr * nz
+                ex += c * hx
+                ey += c * hy
+                ez += c * hz
+    ex *= fs
+    ey *= fs
+    ez *= fs
+    disp[s, 0] += ex - gx
+    disp[s, 1] += ey - gy
+    disp[s, 2] += ez - gz
+    cut[s, 0] = fs
+    cut[s, 1] = ex
+    cut[s, 2] = ey
+    cut[s, 3] = ez
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def _widen(lox, loy, loz, hix, hiy, hiz, x, y, z):
     """The box ``[lo, hi]`` widened to hold the point ``(x, y, z)``."""
     return min(lox, x), min(loy, y), min(loz, z), max(hix, x), max(hiy, y), max(hiz, z)
@@ -798,7 +904,7 @@ def _box_reach(dx, dy, dz, lox, loy, loz, hix, hiy, hiz):
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr, nbr, hrest, hmat, mtab,
-           level, disp, queue, qn, rot):
+           level, disp, queue, qn, rot, cut):
     """One semi-active node S of wavefront ``k + 1``: §3.1 discovery of its passive
     neighbours (wavefront ``k + 2``); §3.2-3.3 one proposal per active spring (and a
     "stay at rest" proposal per anchoring constrained neighbour); S takes their mean and
@@ -825,6 +931,10 @@ def _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr, nbr
     wsum = 0.0
     held = False
     n = level.shape[0]
+    fs = 0.0  # rule 6 (bodies): the carried share f and offset f e of the active springs
+    gx = 0.0
+    gy = 0.0
+    gz = 0.0
     lox = loy = loz = np.inf  # the box around the placed neighbours' displacements
     hix = hiy = hiz = -np.inf
     for h in range(indptr[s], indptr[s + 1]):
@@ -850,6 +960,12 @@ def _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr, nbr
                     bx += f * rot[t, 0]
                     by += f * rot[t, 1]
                     bz += f * rot[t, 2]
+                if bodies:  # rule 6: what A carries of the blend across the cut
+                    f = wt * (1.0 - oma)
+                    fs += f * cut[t, 0]
+                    gx += f * cut[t, 1]
+                    gy += f * cut[t, 2]
+                    gz += f * cut[t, 3]
             else:
                 ax += px
                 ay += py
@@ -877,6 +993,8 @@ def _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr, nbr
             rot[s, 0] = bx / wsum
             rot[s, 1] = by / wsum
             rot[s, 2] = bz / wsum
+        if bodies:
+            _cut_blend(s, fs / wsum, gx / wsum, gy / wsum, gz / wsum, hold, info, rest, disp, n, cut)
     else:
         disp[s, 0] = ax / cnt
         disp[s, 1] = ay / cnt
@@ -998,7 +1116,7 @@ def _correct(k, nchk, max_sweeps, rest, indptr, nbr, hrest, hmat, mtab, level, d
 @njit(cache=True, error_model="numpy", inline="always")
 def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven, targets,
                constrained, max_sweeps, anchor, law, level, disp, queue, corr, chk,
-               moved, stamp, clock, hold, info, pos_e, level_e, rot_in, rot):
+               moved, stamp, clock, hold, info, pos_e, level_e, rot_in, rot, cut):
     """One MSC solve (paper §3) from the rest state; see the module docstring.
 
     Inputs in the user's numbering (driven, targets, constrained, rest_e); the lattice in
@@ -1028,6 +1146,13 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
             d = node_rank[driven[i]]
             for c in range(3):
                 rot[d, c] = rot_in[i, c]
+    if bodies:  # rule 6: a driven node carries all of its move and no blend
+        for qi in range(qn):
+            d = queue[qi]
+            cut[d, 0] = 1.0
+            cut[d, 1] = 0.0
+            cut[d, 2] = 0.0
+            cut[d, 3] = 0.0
     end = qn  # §3.1 wavefront 0: the driven nodes (active); their neighbours: semi-active
     for qi in range(end):
         qn = _discover(queue[qi], indptr, nbr, level, queue, qn)
@@ -1042,7 +1167,7 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
             s = queue[qi]
             # §3.1 discovery of wavefront k + 2; §3.2-3.3 proposals; S takes their mean
             qn, reach = _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr,
-                               nbr, hrest, hmat, mtab, level, disp, queue, qn, rot)
+                               nbr, hrest, hmat, mtab, level, disp, queue, qn, rot, cut)
             # §3.3 limit check of S's springs whose far end is placed, skipped where it
             # cannot fail (module notes, "Speed"): a spring S-T changes its length by at
             # most |d_S - d_T| <= reach
@@ -1074,7 +1199,7 @@ def _propagate_paper(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_
     return _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
                       targets, constrained, max_sweeps, anchor, 0, level, disp,
                       queue, corr, chk, moved, stamp, clock, hold, info, pos_e, level_e, targets,
-                      disp)
+                      disp, disp)
 
 
 @njit(cache=True, error_model="numpy")
@@ -1086,7 +1211,7 @@ def _propagate_consistent(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, 
     return _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
                       targets, constrained, max_sweeps, anchor, 1, level, disp,
                       queue, corr, chk, moved, stamp, clock, hold, info, pos_e, level_e, targets,
-                      disp)
+                      disp, disp)
 
 
 @njit(cache=True, error_model="numpy")
@@ -1098,29 +1223,30 @@ def _propagate_turning(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, res
     return _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
                       targets, constrained, max_sweeps, anchor, _TURNING, level, disp,
                       queue, corr, chk, moved, stamp, clock, hold, info, pos_e, level_e, rot_in,
-                      rot)
+                      rot, disp)
 
 
 @njit(cache=True, error_model="numpy")
 def _propagate_bodies(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
                       targets, constrained, max_sweeps, anchor, level, disp,
-                      queue, corr, chk, moved, stamp, clock, hold, info, pos_e, level_e):
-    """:func:`_propagate_consistent` where several bodies hold (rule 5; ``law == 1 + _BODIES``)."""
+                      queue, corr, chk, moved, stamp, clock, hold, info, pos_e, level_e, cut):
+    """:func:`_propagate_consistent` where several bodies hold (rules 5 and 6; ``law == 1 + _BODIES``;
+    ``cut`` an (N, 4) workspace of rule 6)."""
     return _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
                       targets, constrained, max_sweeps, anchor, 1 + _BODIES, level, disp,
                       queue, corr, chk, moved, stamp, clock, hold, info, pos_e, level_e, targets,
-                      disp)
+                      disp, cut)
 
 
 @njit(cache=True, error_model="numpy")
 def _propagate_turning_bodies(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
                               targets, constrained, max_sweeps, anchor, level, disp, queue,
-                              corr, chk, moved, stamp, clock, hold, info, pos_e, level_e, rot_in, rot):
-    """:func:`_propagate_turning` where several bodies hold (rule 5)."""
+                              corr, chk, moved, stamp, clock, hold, info, pos_e, level_e, rot_in, rot, cut):
+    """:func:`_propagate_turning` where several bodies hold (rules 5 and 6)."""
     return _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
                       targets, constrained, max_sweeps, anchor, _TURNING + _BODIES, level, disp,
                       queue, corr, chk, moved, stamp, clock, hold, info, pos_e, level_e, rot_in,
-                      rot)
+                      rot, cut)
 
 
 #: The kernel of each law, indexed like :data:`LAWS` (translations only, one body).
@@ -1659,8 +1785,41 @@ def _hold_for(lattice: Lattice, d: np.ndarray, c: np.ndarray, groups) -> tuple[n
     _group_holds(np.ascontiguousarray(rank[d]), gid, ng, np.ascontiguousarray(rank[c]), lattice.indptr,
                  lattice.nbr, lattice._hrest, hold, info, np.empty(n), np.empty(n, dtype=np.int64),
                  np.empty(n, dtype=np.int32), np.empty(n, dtype=np.int64))
+    if ng > 1:  # rule 6's weights, after the holds
+        hold = np.concatenate([hold, _cut_weights(hold, info, n, ng)])
     lattice._scratch["hold"] = (key, hold, info)
     return hold, info
+
+
+#: Rule 6: the width of the transition over a cut in units of the tissue's depth (the
+#: strip solution's layer thickness; chosen by measurement against the elastic engine).
+CUT_WIDTH = 2.0
+
+
+def _cut_weights(hold: np.ndarray, info: np.ndarray, n: int, ng: int) -> np.ndarray:
+    """Rule 6's weights (internal numbering, ``(n, ng)`` raveled), from the holds of
+    :func:`_group_holds`: for node ``i`` and each body ``g`` but its own,
+    ``c = w_g / (1 + sum_h w_h)`` with ``w = lam / (1 - lam)`` (with two bodies
+    ``c = lam``) and ``lam = (2 / pi) atan(exp(-pi x / (2 W z)))``: ``z`` the node's
+    depth (the distance along the springs to the nearest bone, driven or constrained),
+    ``x`` how much farther body ``g``'s nearest node is than the nearest driven node,
+    ``W`` = :data:`CUT_WIDTH`. 0 for its own body and where ``g`` or no bone is reached."""
+    gg = ng + 1
+    own = hold[gg * n:(gg + 1) * n]  # the distance to the nearest driven node
+    hh = hold[:gg * n].reshape(n, gg)
+    depth = np.minimum(own, hh[:, ng])  # ... or constrained one
+    ok = np.isfinite(depth) & (depth > 0.0)
+    lam = np.zeros((n, ng))
+    with np.errstate(over="ignore", invalid="ignore"):
+        x = np.maximum(hh[ok, :ng] - own[ok, None], 0.0) / depth[ok, None]
+        lam[ok] = (2.0 / np.pi) * np.arctan(np.exp(-np.pi * x / (2.0 * CUT_WIDTH)))
+    lam[~np.isfinite(lam)] = 0.0
+    mine = info[:n]
+    rows = np.flatnonzero(mine >= 0)
+    lam[rows, mine[rows]] = 0.0
+    lam[mine < 0] = 0.0  # no driven node reaches it (the kernel skips it too)
+    w = lam / (1.0 - lam)
+    return np.ascontiguousarray((w / (1.0 + w.sum(axis=1, keepdims=True))).ravel())
 
 
 def _run(lattice: Lattice, d, t, c, sweeps: int, anchor: bool, law: int, disp, pos,
@@ -1684,9 +1843,11 @@ def _run(lattice: Lattice, d, t, c, sweeps: int, anchor: bool, law: int, disp, p
         many = law == 1 and info.shape[0] > 3 * lattice.n_nodes  # several bodies hold (rule 5)
         if rot_in is not None and law == 1:
             turning = _propagate_turning_bodies if many else _propagate_turning
-            code, a, b = turning(*args, rot_in, np.empty((lattice.n_nodes, 3)))
+            rot = np.empty((lattice.n_nodes, 3))
+            code, a, b = (turning(*args, rot_in, rot, np.empty((lattice.n_nodes, 4))) if many
+                          else turning(*args, rot_in, rot))
         elif many:
-            code, a, b = _propagate_bodies(*args)
+            code, a, b = _propagate_bodies(*args, np.empty((lattice.n_nodes, 4)))
         else:
             code, a, b = _KERNELS[law](*args)
     finally:
