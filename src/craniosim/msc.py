@@ -171,8 +171,11 @@ and a fifth and a sixth, for several bone segments, when their bodies are given)
    ``lam_H = (2 / pi) atan(exp(-pi x_H / (2 W z)))``, the answer of a layer of
    thickness ``W z`` with a free surface over a step in an along-the-layer bone move (the
    strip solution of the antiplane problem, by reflection; 1/2 at the cut, decaying as
-   ``exp(-pi x / (2 W z))``), with ``W = CUT_WIDTH = 2`` (chosen by measurement against
-   the elastic engine: 1, 2, 3 tried). The weights ``c_H = w_H / (1 + sum w)``,
+   ``exp(-pi x / (2 W z))``), with ``W = CUT_WIDTH = 2``, chosen by measurement against
+   the elastic engine (6 mm setback, skin mean / p90 mm: phantom 0.519 / 1.321 at
+   ``W = 1``, 0.514 / 1.298 at 2; vhf_head_ct.nrrd 0.593 / 1.845 at 2, 0.602 / 1.844 at 3).
+   It is wider than the antiplane answer for the depth itself (``W = 1``): the graph
+   distances and the 3-D, nearly incompressible elastic layer spread the transition more. The weights ``c_H = w_H / (1 + sum w)``,
    ``w = lam / (1 - lam)`` (two bodies: ``c = lam``) depend only on the holds, so they
    are kept with them. S's bone move then takes on ``e_S = sum_H c_H phi_H t(d_H - d_B)``:
    ``d_B``, ``d_H`` the moves of B's and H's nodes nearest to S, ``phi_H = max(0, 1 -
@@ -192,22 +195,34 @@ and a fifth and a sixth, for several bone segments, when their bodies are given)
    *across* the setback (cos -0.57 with it), the bulge of a nearly incompressible layer
    that a blend of bone moves cannot give; a symmetric blend (the still side taking on
    ``lam`` of the moved one) was measured and rejected (phantom 6 mm setback 0.59 / 1.49 mm
-   from the elastic engine, the genioplasty 0.74 / 1.65), as were the half-plane profile
+   from the elastic engine at ``W = 1``, 0.67 / 1.57 at 2; the genioplasty 0.74 / 1.65), as
+   were the blend of the whole move, along the column too (the genioplasty's soft/hard
+   pogonion 0.815 -> 0.585 on the phantom, 0.796 -> 0.546 on vhf, below the published
+   0.77-0.91; the elastic engine 0.80 / 0.75), the half-plane profile
    (``1/2 - arccos(z / hold) / pi``: its 1/x tail moved the chin in a BSSO by 0.06 of the
    bone move, 17 of 25 ratios inside on the phantom) and rule 6 without rule 5's hold by
-   other bodies (0.60 / 1.39 mm).
+   other bodies (0.60 / 1.39 mm). Measured (``craniosim validate``'s 11 standard plans,
+   the elastic engine as the reference, skin mean / p90 mm, before -> after): the 6 mm
+   setback 0.572 / 1.572 -> 0.514 / 1.298 on the phantom, 0.648 / 2.028 -> 0.593 / 1.845
+   on vhf; the worst plan (10 mm advancement; vhf 10 mm setback) 1.006 / 2.796 -> 0.908 /
+   2.274 and 1.084 / 3.352 -> 0.991 / 3.072; every BSSO and the bimaxillary plan nearer,
+   the Le Fort I plans within 0.02 mm, the genioplasty farther (0.643 / 1.642 -> 0.683 /
+   1.795, vhf 0.429 / 1.544 -> 0.480 / 1.932: its chin segment is small, so most of its
+   skin lies within the transition, and there MSC already moves the chin less than the
+   elastic engine); the same ratios inside their published ranges (20 and 18 of 25),
+   forehead <= 0.001 mm and nose <= 0.29 mm in the 6 mm setback as before.
 
 What it does not fix: the profile ``(T / T0)^(1 - alpha)`` is steep next to the fixed
 nodes, so strain gathers in the springs that touch them (the moon example pulled 6.7 mm
 leaves 23 of 9588 springs up to 14 % past their limits; the paper's rule none, because it
 passes on little), and large rotations (a 20 degree mouth opening) still leave springs
 past their limits and prisms inverted, fewer than the paper's rule at the default
-resolution. At an osteotomy a column's answer is its own bone's: within a wavefront
-nothing passes sideways between columns but the correction sweeps, so the tissue over a
-still segment beside a moved one stays nearly still where the elastic engine drags it
-(phantom, 6 mm setback: skin over the proximal segments 0.01-0.03 mm, elastic 0.74 mm
-mean) and the tissue over the moved segment next to the cut moves more than there (the
-largest MSC-elastic differences, p90 1.7 mm). Materials keep their meaning, ranges and files (``alpha`` per unit of hold
+resolution. At an osteotomy rule 6 gives the tissue over the moved segment its
+transition, but the tissue over a still segment beside a moved one stays nearly still
+where the elastic engine moves it, mostly across the bone move (phantom, 6 mm setback:
+skin over the proximal segments 0.01-0.03 mm, elastic 0.74 mm mean), and MSC stays
+farther than 0.5 mm mean / 1 mm p90 from the elastic engine in most plans (rule 6,
+measured). Materials keep their meaning, ranges and files (``alpha`` per unit of hold
 distance, ``beta``, ``d_max``, ``s_max``, ``c_max`` as before). Measured with today's
 default materials (``benchmarks/msc_law_study.py``, 6 mm mandibular setback, with rule
 2's held length): the chin region follows the bone by 0.93-0.98 (paper law 0.24-0.58 on
@@ -841,24 +856,28 @@ def _cut_blend(s, fs, gx, gy, gz, hold, info, rest, disp, n, cut):
     ex = 0.0
     ey = 0.0
     ez = 0.0
+    wb = (gg + 1) * n + s * ng  # the weights, after the holds
+    col = False
     if own >= 0:
         bn = info[n + s * gg + own]
         bx = disp[bn, 0]
         by = disp[bn, 1]
         bz = disp[bn, 2]
         db2 = bx * bx + by * by + bz * bz
-        nx = rest[s, 0] - rest[bn, 0]  # S's column: from its own bone's nearest node
-        ny = rest[s, 1] - rest[bn, 1]
-        nz = rest[s, 2] - rest[bn, 2]
-        nl = np.sqrt(nx * nx + ny * ny + nz * nz)
-        if nl > 0.0:
-            nx /= nl
-            ny /= nl
-            nz /= nl
-        wb = (gg + 1) * n + s * ng  # the weights, after the holds
+        nx = ny = nz = 0.0
         for g in range(ng):
             c = hold[wb + g]
-            if c != 0.0:
+            if c != 0.0 and db2 > 0.0:
+                if not col:  # S's column: from its own bone's nearest node
+                    col = True
+                    nx = rest[s, 0] - rest[bn, 0]
+                    ny = rest[s, 1] - rest[bn, 1]
+                    nz = rest[s, 2] - rest[bn, 2]
+                    nl = np.sqrt(nx * nx + ny * ny + nz * nz)
+                    if nl > 0.0:
+                        nx /= nl
+                        ny /= nl
+                        nz /= nl
                 hn = info[n + s * gg + g]
                 hx = disp[hn, 0] - bx
                 hy = disp[hn, 1] - by
@@ -1794,6 +1813,9 @@ def _hold_for(lattice: Lattice, d: np.ndarray, c: np.ndarray, groups) -> tuple[n
 #: Rule 6: the width of the transition over a cut in units of the tissue's depth (the
 #: strip solution's layer thickness; chosen by measurement against the elastic engine).
 CUT_WIDTH = 2.0
+#: Rule 6: shares below this are left out (an offset under 1e-4 of the move; most nodes
+#: lie far from every cut, so the kernel then skips them).
+CUT_FLOOR = 1e-4
 
 
 def _cut_weights(hold: np.ndarray, info: np.ndarray, n: int, ng: int) -> np.ndarray:
@@ -1813,7 +1835,7 @@ def _cut_weights(hold: np.ndarray, info: np.ndarray, n: int, ng: int) -> np.ndar
     with np.errstate(over="ignore", invalid="ignore"):
         x = np.maximum(hh[ok, :ng] - own[ok, None], 0.0) / depth[ok, None]
         lam[ok] = (2.0 / np.pi) * np.arctan(np.exp(-np.pi * x / (2.0 * CUT_WIDTH)))
-    lam[~np.isfinite(lam)] = 0.0
+    lam[~np.isfinite(lam) | (lam < CUT_FLOOR)] = 0.0  # below 1e-4 of the move: left out
     mine = info[:n]
     rows = np.flatnonzero(mine >= 0)
     lam[rows, mine[rows]] = 0.0
