@@ -210,7 +210,14 @@ and a fifth and a sixth, for several bone segments, when their bodies are given)
    1.795, vhf 0.429 / 1.544 -> 0.480 / 1.932: its chin segment is small, so most of its
    skin lies within the transition, and there MSC already moves the chin less than the
    elastic engine); the same ratios inside their published ranges (20 and 18 of 25),
-   forehead <= 0.001 mm and nose <= 0.29 mm in the 6 mm setback as before.
+   forehead <= 0.001 mm and nose <= 0.29 mm in the 6 mm setback as before; after that
+   setback prisms inverted outside the osteotomy 17 -> 11 on the phantom (vhf 0 -> 0),
+   springs past their limits 3 -> 7 (vhf 0 -> 0); the chin and lip landmarks' spread
+   over 3/5/9 layers and 10k/20k/40k skin triangles (``benchmarks/msc_law_study.py``)
+   unchanged at 0.05-0.17 mm. Cost: the weights, one numpy pass per new pattern
+   (0.4 ms on the phantom); a solve with bodies 1.06-1.13x the time without rule 6
+   (phantom 6 mm setback, interleaved medians of 31, load 6-8); one body pays nothing
+   (rule 6 is compiled only into the several-body kernels).
 
 What it does not fix: the profile ``(T / T0)^(1 - alpha)`` is steep next to the fixed
 nodes, so strain gathers in the springs that touch them (the moon example pulled 6.7 mm
