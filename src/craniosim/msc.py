@@ -183,11 +183,12 @@ and a fifth and a sixth, for several bone segments, when their bodies are given)
    and the answer stays continuous in the moves), ``t(.)`` the part across S's column
    (perpendicular to the rest vector from B's nearest node to S): a push along the column
    (a genioplasty's advancement at the soft pogonion) is carried through the layer, as
-   rule 5 already has it. The wavefront carries the offset like a bone move: S keeps
-   ``f_S`` (the stiffness-weighted mean of ``alpha' f_A`` over its active springs, 1 on
-   the bone: its share of its bone move) and ``f_S e_S``, and moves by ``f_S e_S`` minus
-   what its proposals already carry of its drivers' offsets (:func:`_cut_blend`), so in
-   the linear range ``d_S = f_S (d_B + e_S)`` and the offsets do not compound. Still
+   rule 5 already has it. S keeps ``f_S`` (the stiffness-weighted mean of ``alpha' f_A``
+   over its active springs, 1 on the bone: its share of its bone move), and once the
+   wavefront has passed every placed node moves by ``f_S e_S`` (:func:`_cut_blend`), so
+   in the linear range ``d_S = f_S (d_B + e_S)``; the offsets never enter the proposals
+   (carried up the columns, they compounded where the deformation saturates: a still
+   BSSO segment moved by eps then changed the skin by 5.2 eps; now 2.2 eps). Still
    O(N + M): one pass over the weights per new pattern, a few loads per node per solve.
    Bodies moved alike give ``e = 0`` and change no bit (tested), one body is rule 2 bit for
    bit. The tissue over the still segment is left as rule 5 has it: there the elastic
@@ -203,18 +204,20 @@ and a fifth and a sixth, for several bone segments, when their bodies are given)
    bone move, 17 of 25 ratios inside on the phantom) and rule 6 without rule 5's hold by
    other bodies (0.60 / 1.39 mm). Measured (``craniosim validate``'s 11 standard plans,
    the elastic engine as the reference, skin mean / p90 mm, before -> after): the 6 mm
-   setback 0.572 / 1.572 -> 0.514 / 1.298 on the phantom, 0.648 / 2.028 -> 0.593 / 1.845
-   on vhf; the worst plan (10 mm advancement; vhf 10 mm setback) 1.006 / 2.796 -> 0.908 /
-   2.274 and 1.084 / 3.352 -> 0.991 / 3.072; every BSSO and the bimaxillary plan nearer,
+   setback 0.572 / 1.572 -> 0.515 / 1.298 on the phantom, 0.648 / 2.028 -> 0.593 / 1.845
+   on vhf; the worst plan (10 mm advancement; vhf 10 mm setback) 1.006 / 2.796 -> 0.912 /
+   2.316 and 1.084 / 3.352 -> 0.993 / 3.078; every BSSO and the bimaxillary plan nearer,
    the Le Fort I plans within 0.02 mm, the genioplasty farther (0.643 / 1.642 -> 0.683 /
-   1.795, vhf 0.429 / 1.544 -> 0.480 / 1.932: its chin segment is small, so most of its
+   1.752, vhf 0.429 / 1.544 -> 0.479 / 1.900: its chin segment is small, so most of its
    skin lies within the transition, and there MSC already moves the chin less than the
    elastic engine); the same ratios inside their published ranges (20 and 18 of 25),
    forehead <= 0.001 mm and nose <= 0.29 mm in the 6 mm setback as before; after that
-   setback prisms inverted outside the osteotomy 17 -> 11 on the phantom (vhf 0 -> 0),
-   springs past their limits 3 -> 7 (vhf 0 -> 0); the chin and lip landmarks' spread
-   over 3/5/9 layers and 10k/20k/40k skin triangles (``benchmarks/msc_law_study.py``)
-   unchanged at 0.05-0.17 mm. Cost: the weights, one numpy pass per new pattern
+   setback prisms inverted outside the osteotomy 17 -> 13 on the phantom (vhf 0 -> 0),
+   springs past their limits 3 -> 10 (vhf 0 -> 1: the offsets are added after the
+   correction sweeps); the chin and lip landmarks' spread over 3/5/9 layers and
+   10k/20k/40k skin triangles (``benchmarks/msc_law_study.py``, measured with the offsets
+   carried up the columns, within 0.005 mm of these answers on the standard plans'
+   means) unchanged at 0.05-0.17 mm. Cost: the weights, one numpy pass per new pattern
    (0.4 ms on the phantom); a solve with bodies 1.06-1.13x the time without rule 6
    (phantom 6 mm setback, interleaved medians of 31, load 6-8); one body pays nothing
    (rule 6 is compiled only into the several-body kernels).
@@ -843,7 +846,7 @@ def _hold_share(s, t, r, hold, info, disp, n, bodies):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _cut_blend(s, fs, gx, gy, gz, hold, info, rest, disp, n, cut):
+def _cut_blend(s, fs, hold, info, rest, disp, n, cut):
     """Rule 6: the blend across a cut, one semi-active node S after its mean.
 
     ``e_S = sum_H c_SH phi_H t(d_H - d_B)`` over the bodies H but S's own B (``d_H``,
@@ -851,12 +854,14 @@ def _cut_blend(s, fs, gx, gy, gz, hold, info, rest, disp, n, cut):
     :func:`_cut_weights`, kept after the holds in ``hold``; ``phi_H = 1 - |d_H| / |d_B|``
     and only bodies that move less than B, as in rule 5; ``t`` the part perpendicular to
     S's column, the rest vector from B's nearest node to S) is the share of the other
-    bodies' moves that S's bone move takes on. The wavefront carries it like a bone move: ``fs`` (the stiffness-weighted mean of
-    ``alpha' f_A`` over S's active springs) is S's share ``f_S`` of its bone move and
-    ``g`` (the same mean of ``alpha' f_A e_A``) what S's proposals already carry of the
-    active nodes' offsets, so S moves by ``f_S e_S - g`` more: in the linear range (no
-    saturation, no limit) ``d_S = f_S (d_B + e_S)``. ``cut[S]`` keeps ``(f_S, f_S e_S)``
-    for the next wavefront. Bodies moved alike give ``e = 0`` and change no bit."""
+    bodies' moves that S's bone move takes on. ``fs`` (the stiffness-weighted mean of
+    ``alpha' f_A`` over S's active springs, ``f = 1`` on the bone) is S's share ``f_S``
+    of its bone move; ``cut[S]`` keeps ``(f_S, f_S e_S)``, and once the wavefront has
+    passed every placed node moves by its ``f_S e_S`` (:func:`_propagate`), so in the
+    linear range (no saturation, no limit) ``d_S = f_S (d_B + e_S)`` and the offsets never
+    enter the proposals (carried up the columns they compounded where the deformation
+    saturates: a still segment moved by eps then changed the skin by 5.2 eps). Bodies
+    moved alike give ``e = 0`` and change no bit."""
     gg = info.shape[0] // n - 1
     ng = gg - 1
     own = info[s]
@@ -900,13 +905,10 @@ def _cut_blend(s, fs, gx, gy, gz, hold, info, rest, disp, n, cut):
                 ex += c * hx
                 ey += c * hy
                 ez += c * hz
+    cut[s, 0] = fs
     ex *= fs
     ey *= fs
     ez *= fs
-    disp[s, 0] += ex - gx
-    disp[s, 1] += ey - gy
-    disp[s, 2] += ez - gz
-    cut[s, 0] = fs
     cut[s, 1] = ex
     cut[s, 2] = ey
     cut[s, 3] = ez
@@ -957,10 +959,7 @@ def _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr, nbr
     wsum = 0.0
     held = False
     n = level.shape[0]
-    fs = 0.0  # rule 6 (bodies): the carried share f and offset f e of the active springs
-    gx = 0.0
-    gy = 0.0
-    gz = 0.0
+    fs = 0.0  # rule 6 (bodies): the share f of the bone move, over the active springs
     lox = loy = loz = np.inf  # the box around the placed neighbours' displacements
     hix = hiy = hiz = -np.inf
     for h in range(indptr[s], indptr[s + 1]):
@@ -986,12 +985,8 @@ def _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr, nbr
                     bx += f * rot[t, 0]
                     by += f * rot[t, 1]
                     bz += f * rot[t, 2]
-                if bodies:  # rule 6: what A carries of the blend across the cut
-                    f = wt * (1.0 - oma)
-                    fs += f * cut[t, 0]
-                    gx += f * cut[t, 1]
-                    gy += f * cut[t, 2]
-                    gz += f * cut[t, 3]
+                if bodies:  # rule 6: S's share of its bone move, from A's
+                    fs += wt * (1.0 - oma) * cut[t, 0]
             else:
                 ax += px
                 ay += py
@@ -1020,7 +1015,7 @@ def _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr, nbr
             rot[s, 1] = by / wsum
             rot[s, 2] = bz / wsum
         if bodies:
-            _cut_blend(s, fs / wsum, gx / wsum, gy / wsum, gz / wsum, hold, info, rest, disp, n, cut)
+            _cut_blend(s, fs / wsum, hold, info, rest, disp, n, cut)
     else:
         disp[s, 0] = ax / cnt
         disp[s, 1] = ay / cnt
@@ -1208,6 +1203,13 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
         end = nxt  # §3.1 the semi-active nodes become active, the active ones done
         k += 1
     clock[0] = stamp_id
+    if bodies:  # rule 6: every placed node takes on its offset f_S e_S (after the wavefront)
+        for qi in range(qn):
+            s = queue[qi]
+            if level[s] > 0:
+                disp[s, 0] += cut[s, 1]
+                disp[s, 1] += cut[s, 2]
+                disp[s, 2] += cut[s, 3]
     for i in range(rest_e.shape[0]):  # back to the user's numbering
         ii = node_rank[i]
         level_e[i] = level[ii]
