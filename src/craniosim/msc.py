@@ -186,9 +186,11 @@ and a fifth and a sixth, for several bone segments, when their bodies are given)
    rule 5 already has it. S keeps ``f_S`` (the stiffness-weighted mean of ``alpha' f_A``
    over its active springs, 1 on the bone: its share of its bone move), and once the
    wavefront has passed every placed node moves by ``f_S e_S`` (:func:`_cut_blend`), so
-   in the linear range ``d_S = f_S (d_B + e_S)``; the offsets never enter the proposals
-   (carried up the columns, they compounded where the deformation saturates: a still
-   BSSO segment moved by eps then changed the skin by 5.2 eps; now 2.2 eps). Still
+   in the linear range ``d_S = f_S (d_B + e_S)``, and §3.3's correction sweeps then run
+   once more over the tissue (:func:`_settle`); the offsets never enter the proposals or
+   the wavefront's own sweeps (carried up the columns, or corrected level by level, they
+   compounded where the deformation saturates: a still BSSO segment moved by eps then
+   changed the skin by 5.2 eps; now 2.3 eps, phantom 6 mm setback). Still
    O(N + M): one pass over the weights per new pattern, a few loads per node per solve.
    Bodies moved alike give ``e = 0`` and change no bit (tested), one body is rule 2 bit for
    bit. The tissue over the still segment is left as rule 5 has it: there the elastic
@@ -205,16 +207,15 @@ and a fifth and a sixth, for several bone segments, when their bodies are given)
    other bodies (0.60 / 1.39 mm). Measured (``craniosim validate``'s 11 standard plans,
    the elastic engine as the reference, skin mean / p90 mm, before -> after): the 6 mm
    setback 0.572 / 1.572 -> 0.515 / 1.298 on the phantom, 0.648 / 2.028 -> 0.593 / 1.845
-   on vhf; the worst plan (10 mm advancement; vhf 10 mm setback) 1.006 / 2.796 -> 0.912 /
-   2.316 and 1.084 / 3.352 -> 0.993 / 3.078; every BSSO and the bimaxillary plan nearer,
+   on vhf; the worst plan (10 mm advancement; vhf 10 mm setback) 1.006 / 2.796 -> 0.911 /
+   2.308 and 1.084 / 3.352 -> 0.993 / 3.078; every BSSO and the bimaxillary plan nearer,
    the Le Fort I plans within 0.02 mm, the genioplasty farther (0.643 / 1.642 -> 0.683 /
-   1.752, vhf 0.429 / 1.544 -> 0.479 / 1.900: its chin segment is small, so most of its
+   1.757, vhf 0.429 / 1.544 -> 0.479 / 1.900: its chin segment is small, so most of its
    skin lies within the transition, and there MSC already moves the chin less than the
    elastic engine); the same ratios inside their published ranges (20 and 18 of 25),
    forehead <= 0.001 mm and nose <= 0.29 mm in the 6 mm setback as before; after that
-   setback prisms inverted outside the osteotomy 17 -> 13 on the phantom (vhf 0 -> 0),
-   springs past their limits 3 -> 10 (vhf 0 -> 1: the offsets are added after the
-   correction sweeps); the chin and lip landmarks' spread over 3/5/9 layers and
+   setback prisms inverted outside the osteotomy 17 -> 14 on the phantom (vhf 0 -> 0),
+   springs past their limits 3 -> 3 (vhf 0 -> 0); the chin and lip landmarks' spread over 3/5/9 layers and
    10k/20k/40k skin triangles (``benchmarks/msc_law_study.py``, measured with the offsets
    carried up the columns, within 0.005 mm of these answers on the standard plans'
    means) unchanged at 0.05-0.17 mm. Cost: the weights, one numpy pass per new pattern
@@ -1134,6 +1135,54 @@ def _correct(k, nchk, max_sweeps, rest, indptr, nbr, hrest, hmat, mtab, level, d
     return sweeps, stamp_id
 
 
+@njit(cache=True, error_model="numpy")
+def _settle(qn, max_sweeps, queue, rest, indptr, nbr, hrest, hmat, mtab, level, disp, corr, moved):
+    """Rule 6: §3.3 Jacobi correction sweeps once the offsets are added, over the placed
+    tissue nodes ``queue[:qn]`` (level > 0): a spring outside its limits is brought back
+    to the nearest one, half by each end where both are tissue, all by the tissue end
+    where the other is driven or constrained. Returns the sweeps run."""
+    for sw in range(max_sweeps):
+        nmv = 0
+        for qi in range(qn):
+            s = queue[qi]
+            if level[s] <= 0:
+                continue
+            cx = 0.0
+            cy = 0.0
+            cz = 0.0
+            nv = 0
+            for h in range(indptr[s], indptr[s + 1]):
+                t = nbr[h]
+                lt = level[t]
+                if lt > 0:
+                    share = 0.5
+                elif lt == 0 or lt == CONSTRAINED:
+                    share = 1.0
+                else:
+                    continue
+                ex, ey, ez, ux, uy, uz = _spring_vector(rest, disp, s, t)
+                bad, fx, fy, fz = _limit_correction(ex, ey, ez, ux, uy, uz, hrest[h], mtab, hmat[h], share)
+                if bad:
+                    cx -= fx
+                    cy -= fy
+                    cz -= fz
+                    nv += 1
+            if nv > 0:
+                corr[s, 0] = cx / nv
+                corr[s, 1] = cy / nv
+                corr[s, 2] = cz / nv
+                moved[nmv] = s
+                nmv += 1
+        if nmv == 0:
+            return sw
+        for mi in range(nmv):
+            s = moved[mi]
+            disp[s, 0] += corr[s, 0]
+            disp[s, 1] += corr[s, 1]
+            disp[s, 2] += corr[s, 2]
+    return max_sweeps
+
+
 @njit(cache=True, error_model="numpy", inline="always")
 def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven, targets,
                constrained, max_sweeps, anchor, law, level, disp, queue, corr, chk,
@@ -1210,6 +1259,9 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
                 disp[s, 0] += cut[s, 1]
                 disp[s, 1] += cut[s, 2]
                 disp[s, 2] += cut[s, 3]
+        if max_sweeps > 0:
+            sweeps += _settle(qn, max_sweeps, queue, rest, indptr, nbr, hrest, hmat, mtab, level,
+                              disp, corr, moved)
     for i in range(rest_e.shape[0]):  # back to the user's numbering
         ii = node_rank[i]
         level_e[i] = level[ii]
