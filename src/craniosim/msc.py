@@ -219,9 +219,11 @@ and a fifth and a sixth, for several bone segments, when their bodies are given)
    10k/20k/40k skin triangles (``benchmarks/msc_law_study.py``, measured with the offsets
    carried up the columns, within 0.005 mm of these answers on the standard plans'
    means) unchanged at 0.05-0.17 mm. Cost: the weights, one numpy pass per new pattern
-   (0.4 ms on the phantom); a solve with bodies 1.06-1.13x the time without rule 6
-   (phantom 6 mm setback, interleaved medians of 31, load 6-8); one body pays nothing
-   (rule 6 is compiled only into the several-body kernels).
+   (0.4 ms on the phantom), and a solve with bodies takes 1.5x the time without rule 6
+   (phantom 6 mm setback 0.92 ms against 0.61 ms, a new pattern 2.7 against 1.8 ms;
+   interleaved medians of 31, load 2-3; most of it :func:`_settle`'s first sweep over
+   every tissue node); one body pays nothing (rule 6 is compiled only into the
+   several-body kernels).
 
 What it does not fix: the profile ``(T / T0)^(1 - alpha)`` is steep next to the fixed
 nodes, so strain gathers in the springs that touch them (the moon example pulled 6.7 mm
@@ -1136,17 +1138,26 @@ def _correct(k, nchk, max_sweeps, rest, indptr, nbr, hrest, hmat, mtab, level, d
 
 
 @njit(cache=True, error_model="numpy")
-def _settle(qn, max_sweeps, queue, rest, indptr, nbr, hrest, hmat, mtab, level, disp, corr, moved):
+def _settle(qn, max_sweeps, queue, rest, indptr, nbr, hrest, hmat, mtab, level, disp, corr,
+            chk, moved, stamp, sid):
     """Rule 6: §3.3 Jacobi correction sweeps once the offsets are added, over the placed
     tissue nodes ``queue[:qn]`` (level > 0): a spring outside its limits is brought back
     to the nearest one, half by each end where both are tissue, all by the tissue end
-    where the other is driven or constrained. Returns the sweeps run."""
-    for sw in range(max_sweeps):
+    where the other is driven or constrained. The first sweep lists every tissue node,
+    the next ones the nodes that moved and their tissue neighbours (any other node's
+    springs did not change, so its correction stays zero: the same result as sweeping
+    them all). Returns (sweeps run, stamp id)."""
+    nchk = 0
+    for qi in range(qn):
+        s = queue[qi]
+        if level[s] > 0:
+            chk[nchk] = s
+            nchk += 1
+    sweeps = 0
+    for _sw in range(max_sweeps):
         nmv = 0
-        for qi in range(qn):
-            s = queue[qi]
-            if level[s] <= 0:
-                continue
+        for ci in range(nchk):
+            s = chk[ci]
             cx = 0.0
             cy = 0.0
             cz = 0.0
@@ -1174,13 +1185,26 @@ def _settle(qn, max_sweeps, queue, rest, indptr, nbr, hrest, hmat, mtab, level, 
                 moved[nmv] = s
                 nmv += 1
         if nmv == 0:
-            return sw
+            break
+        sweeps += 1
+        sid += 1
         for mi in range(nmv):
             s = moved[mi]
             disp[s, 0] += corr[s, 0]
             disp[s, 1] += corr[s, 1]
             disp[s, 2] += corr[s, 2]
-    return max_sweeps
+            stamp[s] = sid
+            chk[mi] = s
+        nchk = nmv
+        for mi in range(nmv):
+            s = moved[mi]
+            for h in range(indptr[s], indptr[s + 1]):
+                t = nbr[h]
+                if level[t] > 0 and stamp[t] != sid:
+                    stamp[t] = sid
+                    chk[nchk] = t
+                    nchk += 1
+    return sweeps, sid
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -1251,7 +1275,6 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
             sweeps += nsw
         end = nxt  # §3.1 the semi-active nodes become active, the active ones done
         k += 1
-    clock[0] = stamp_id
     if bodies:  # rule 6: every placed node takes on its offset f_S e_S (after the wavefront)
         for qi in range(qn):
             s = queue[qi]
@@ -1260,8 +1283,10 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
                 disp[s, 1] += cut[s, 2]
                 disp[s, 2] += cut[s, 3]
         if max_sweeps > 0:
-            sweeps += _settle(qn, max_sweeps, queue, rest, indptr, nbr, hrest, hmat, mtab, level,
-                              disp, corr, moved)
+            nsw, stamp_id = _settle(qn, max_sweeps, queue, rest, indptr, nbr, hrest, hmat, mtab,
+                                    level, disp, corr, chk, moved, stamp, stamp_id)
+            sweeps += nsw
+    clock[0] = stamp_id
     for i in range(rest_e.shape[0]):  # back to the user's numbering
         ii = node_rank[i]
         level_e[i] = level[ii]
