@@ -62,7 +62,7 @@ push. On the tissue model the chin then follows a 6 mm setback by 0.24-0.45 of t
 (clinically about 1:1) and the ratio changes with the move size and the number of layers.
 The consistent law keeps the paper's algorithm (one wavefront pass, local rules, O(N + M))
 and changes three rules (a fourth, for rotating drivers, applies when rotations are given,
-and a fifth, for several bone segments, when their bodies are given):
+and a fifth and a sixth, for several bone segments, when their bodies are given):
 
 1. **No overshoot (§3.3).** The deformation is capped at the imposed change:
    ``def = min(d_max rest (1 - exp(-beta |dr| / rest)), |dr|)``. The new length then lies
@@ -157,17 +157,85 @@ and a fifth, for several bone segments, when their bodies are given):
    keeping S with the holder (``u - (d_A - d_H)``: 13 and 12 inside, 0.74 and 0.73 mm
    from the elastic engine).
 
+6. **The cut: tissue over a moved body near a still one takes on the still one's move
+   along the layer (§3.1-3.2, when** ``groups`` **are given).** Within a wavefront
+   nothing passes sideways between columns but the correction sweeps, so a column's
+   answer is its own bone's: rule 5 fades the tissue over a moved segment toward a
+   still one only through ``r / hold``, which is small near the bone, and on the
+   phantom's 6 mm BSSO setback the skin over the distal segment 3-10 mm from the cut
+   moved 2.5-2.7 mm where the elastic engine moves it 1.8-1.9 mm. Rule 6 gives that
+   transition its width, the tissue's depth: for a semi-active node S over its own body
+   B (the nearest) with depth ``z`` (the distance along the springs to the nearest bone,
+   driven or constrained) and, for each other body H, ``x_H = hold_H - own_S`` (how much
+   farther H's nearest node is than B's), H's share is
+   ``lam_H = (2 / pi) atan(exp(-pi x_H / (2 W z)))``, the answer of a layer of
+   thickness ``W z`` with a free surface over a step in an along-the-layer bone move (the
+   strip solution of the antiplane problem, by reflection; 1/2 at the cut, decaying as
+   ``exp(-pi x / (2 W z))``), with ``W = CUT_WIDTH = 2``, chosen by measurement against
+   the elastic engine (6 mm setback, skin mean / p90 mm: phantom 0.519 / 1.321 at
+   ``W = 1``, 0.514 / 1.298 at 2; vhf_head_ct.nrrd 0.593 / 1.845 at 2, 0.602 / 1.844 at 3).
+   It is wider than the antiplane answer for the depth itself (``W = 1``): the graph
+   distances and the 3-D, nearly incompressible elastic layer spread the transition more. The weights ``c_H = w_H / (1 + sum w)``,
+   ``w = lam / (1 - lam)`` (two bodies: ``c = lam``) depend only on the holds, so they
+   are kept with them. S's bone move then takes on ``e_S = sum_H c_H phi_H t(d_H - d_B)``:
+   ``d_B``, ``d_H`` the moves of B's and H's nodes nearest to S, ``phi_H = max(0, 1 -
+   |d_H| / |d_B|)`` as in rule 5 (only a body that moves less than S's own pulls it back,
+   and the answer stays continuous in the moves), ``t(.)`` the part across S's column
+   (perpendicular to the rest vector from B's nearest node to S): a push along the column
+   (a genioplasty's advancement at the soft pogonion) is carried through the layer, as
+   rule 5 already has it. S keeps ``f_S`` (the stiffness-weighted mean of ``alpha' f_A``
+   over its active springs, 1 on the bone: its share of its bone move), and once the
+   wavefront has passed every placed node moves by ``f_S e_S`` (:func:`_cut_blend`), so
+   in the linear range ``d_S = f_S (d_B + e_S)``, and §3.3's correction sweeps then run
+   once more over the tissue (:func:`_settle`); the offsets never enter the proposals or
+   the wavefront's own sweeps (carried up the columns, or corrected level by level, they
+   compounded where the deformation saturates: a still BSSO segment moved by eps then
+   changed the skin by 5.2 eps; now 2.3 eps, phantom 6 mm setback). Still
+   O(N + M): one pass over the weights per new pattern, a few loads per node per solve.
+   Bodies moved alike give ``e = 0`` and change no bit (tested), one body is rule 2 bit for
+   bit. The tissue over the still segment is left as rule 5 has it: there the elastic
+   engine moves the skin (0.4-0.8 mm 10-40 mm from the cut on the phantom) mostly
+   *across* the setback (cos -0.57 with it), the bulge of a nearly incompressible layer
+   that a blend of bone moves cannot give; a symmetric blend (the still side taking on
+   ``lam`` of the moved one) was measured and rejected (phantom 6 mm setback 0.59 / 1.49 mm
+   from the elastic engine at ``W = 1``, 0.67 / 1.57 at 2; the genioplasty 0.74 / 1.65), as
+   were the blend of the whole move, along the column too (the genioplasty's soft/hard
+   pogonion 0.815 -> 0.585 on the phantom, 0.796 -> 0.546 on vhf, below the published
+   0.77-0.91; the elastic engine 0.80 / 0.75), the half-plane profile
+   (``1/2 - arccos(z / hold) / pi``: its 1/x tail moved the chin in a BSSO by 0.06 of the
+   bone move, 17 of 25 ratios inside on the phantom) and rule 6 without rule 5's hold by
+   other bodies (0.60 / 1.39 mm). Measured (``craniosim validate``'s 11 standard plans,
+   the elastic engine as the reference, skin mean / p90 mm, before -> after): the 6 mm
+   setback 0.572 / 1.572 -> 0.515 / 1.298 on the phantom, 0.648 / 2.028 -> 0.593 / 1.845
+   on vhf; the worst plan (10 mm advancement; vhf 10 mm setback) 1.006 / 2.796 -> 0.911 /
+   2.308 and 1.084 / 3.352 -> 0.993 / 3.078; every BSSO and the bimaxillary plan nearer,
+   the Le Fort I plans within 0.02 mm, the genioplasty farther (0.643 / 1.642 -> 0.683 /
+   1.757, vhf 0.429 / 1.544 -> 0.479 / 1.900: its chin segment is small, so most of its
+   skin lies within the transition, and there MSC already moves the chin less than the
+   elastic engine); the same ratios inside their published ranges (20 and 18 of 25),
+   forehead <= 0.001 mm and nose <= 0.29 mm in the 6 mm setback as before; after that
+   setback prisms inverted outside the osteotomy 17 -> 14 on the phantom (vhf 0 -> 0),
+   springs past their limits 3 -> 3 (vhf 0 -> 0); the chin and lip landmarks' spread over 3/5/9 layers and
+   10k/20k/40k skin triangles (``benchmarks/msc_law_study.py``, measured with the offsets
+   carried up the columns, within 0.005 mm of these answers on the standard plans'
+   means) unchanged at 0.05-0.17 mm. Cost: the weights, one numpy pass per new pattern
+   (0.4 ms on the phantom), and a solve with bodies takes 1.5x the time without rule 6
+   (phantom 6 mm setback 0.92 ms against 0.61 ms, a new pattern 2.7 against 1.8 ms;
+   interleaved medians of 31, load 2-3; most of it :func:`_settle`'s first sweep over
+   every tissue node); one body pays nothing (rule 6 is compiled only into the
+   several-body kernels).
+
 What it does not fix: the profile ``(T / T0)^(1 - alpha)`` is steep next to the fixed
 nodes, so strain gathers in the springs that touch them (the moon example pulled 6.7 mm
 leaves 23 of 9588 springs up to 14 % past their limits; the paper's rule none, because it
 passes on little), and large rotations (a 20 degree mouth opening) still leave springs
 past their limits and prisms inverted, fewer than the paper's rule at the default
-resolution. At an osteotomy a column's answer is its own bone's: within a wavefront
-nothing passes sideways between columns but the correction sweeps, so the tissue over a
-still segment beside a moved one stays nearly still where the elastic engine drags it
-(phantom, 6 mm setback: skin over the proximal segments 0.01-0.03 mm, elastic 0.74 mm
-mean) and the tissue over the moved segment next to the cut moves more than there (the
-largest MSC-elastic differences, p90 1.7 mm). Materials keep their meaning, ranges and files (``alpha`` per unit of hold
+resolution. At an osteotomy rule 6 gives the tissue over the moved segment its
+transition, but the tissue over a still segment beside a moved one stays nearly still
+where the elastic engine moves it, mostly across the bone move (phantom, 6 mm setback:
+skin over the proximal segments 0.01-0.03 mm, elastic 0.74 mm mean), and MSC stays
+farther than 0.5 mm mean / 1 mm p90 from the elastic engine in most plans (rule 6,
+measured). Materials keep their meaning, ranges and files (``alpha`` per unit of hold
 distance, ``beta``, ``d_max``, ``s_max``, ``c_max`` as before). Measured with today's
 default materials (``benchmarks/msc_law_study.py``, 6 mm mandibular setback, with rule
 2's held length): the chin region follows the bone by 0.93-0.98 (paper law 0.24-0.58 on
@@ -840,6 +908,75 @@ def _hold_share(s, t, r, hold, info, disp, n, bodies, hf, own_share):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def _cut_blend(s, fs, hold, info, rest, disp, n, cut):
+    """Rule 6: the blend across a cut, one semi-active node S after its mean.
+
+    ``e_S = sum_H c_SH phi_H t(d_H - d_B)`` over the bodies H but S's own B (``d_H``,
+    ``d_B`` the moves of H's and B's nodes nearest to S, ``c_SH`` the weight of
+    :func:`_cut_weights`, kept after the holds in ``hold``; ``phi_H = 1 - |d_H| / |d_B|``
+    and only bodies that move less than B, as in rule 5; ``t`` the part perpendicular to
+    S's column, the rest vector from B's nearest node to S) is the share of the other
+    bodies' moves that S's bone move takes on. ``fs`` (the stiffness-weighted mean of
+    ``alpha' f_A`` over S's active springs, ``f = 1`` on the bone) is S's share ``f_S``
+    of its bone move; ``cut[S]`` keeps ``(f_S, f_S e_S)``, and once the wavefront has
+    passed every placed node moves by its ``f_S e_S`` (:func:`_propagate`), so in the
+    linear range (no saturation, no limit) ``d_S = f_S (d_B + e_S)`` and the offsets never
+    enter the proposals (carried up the columns they compounded where the deformation
+    saturates: a still segment moved by eps then changed the skin by 5.2 eps). Bodies
+    moved alike give ``e = 0`` and change no bit."""
+    gg = info.shape[0] // n - 1
+    ng = gg - 1
+    own = info[s]
+    ex = 0.0
+    ey = 0.0
+    ez = 0.0
+    wb = (gg + 1) * n + s * ng  # the weights, after the holds
+    col = False
+    if own >= 0:
+        bn = info[n + s * gg + own]
+        bx = disp[bn, 0]
+        by = disp[bn, 1]
+        bz = disp[bn, 2]
+        db2 = bx * bx + by * by + bz * bz
+        nx = ny = nz = 0.0
+        for g in range(ng):
+            c = hold[wb + g]
+            if c != 0.0 and db2 > 0.0:
+                if not col:  # S's column: from its own bone's nearest node
+                    col = True
+                    nx = rest[s, 0] - rest[bn, 0]
+                    ny = rest[s, 1] - rest[bn, 1]
+                    nz = rest[s, 2] - rest[bn, 2]
+                    nl = np.sqrt(nx * nx + ny * ny + nz * nz)
+                    if nl > 0.0:
+                        nx /= nl
+                        ny /= nl
+                        nz /= nl
+                hn = info[n + s * gg + g]
+                hx = disp[hn, 0] - bx
+                hy = disp[hn, 1] - by
+                hz = disp[hn, 2] - bz
+                dh2 = disp[hn, 0] * disp[hn, 0] + disp[hn, 1] * disp[hn, 1] + disp[hn, 2] * disp[hn, 2]
+                if dh2 >= db2:  # only a body that moves less than S's own holds it back
+                    continue
+                c *= 1.0 - np.sqrt(dh2 / db2)  # phi_H, as in rule 5
+                pr = nx * hx + ny * hy + nz * hz  # only the move across S's column
+                hx -= pr * nx
+                hy -= pr * ny
+                hz -= pr * nz
+                ex += c * hx
+                ey += c * hy
+                ez += c * hz
+    cut[s, 0] = fs
+    ex *= fs
+    ey *= fs
+    ez *= fs
+    cut[s, 1] = ex
+    cut[s, 2] = ey
+    cut[s, 3] = ez
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def _widen(lox, loy, loz, hix, hiy, hiz, x, y, z):
     """The box ``[lo, hi]`` widened to hold the point ``(x, y, z)``."""
     return min(lox, x), min(loy, y), min(loz, z), max(hix, x), max(hiy, y), max(hiz, z)
@@ -858,7 +995,7 @@ def _box_reach(dx, dy, dz, lox, loy, loz, hix, hiy, hiz):
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr, nbr, hrest, hmat, mtab,
-           level, disp, queue, qn, rot):
+           level, disp, queue, qn, rot, cut):
     """One semi-active node S of wavefront ``k + 1``: §3.1 discovery of its passive
     neighbours (wavefront ``k + 2``); §3.2-3.3 one proposal per active spring (and a
     "stay at rest" proposal per anchoring constrained neighbour); S takes their mean and
@@ -885,6 +1022,7 @@ def _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr, nbr
     wsum = 0.0
     held = False
     n = level.shape[0]
+    fs = 0.0  # rule 6 (bodies): the share f of the bone move, over the active springs
     lox = loy = loz = np.inf  # the box around the placed neighbours' displacements
     hix = hiy = hiz = -np.inf
     hf = np.inf  # rule 2 with one body: S's hold and own share, read once (_hold_share)
@@ -916,6 +1054,8 @@ def _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr, nbr
                     bx += f * rot[t, 0]
                     by += f * rot[t, 1]
                     bz += f * rot[t, 2]
+                if bodies:  # rule 6: S's share of its bone move, from A's
+                    fs += wt * (1.0 - oma) * cut[t, 0]
             else:
                 ax += px
                 ay += py
@@ -943,6 +1083,8 @@ def _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr, nbr
             rot[s, 0] = bx / wsum
             rot[s, 1] = by / wsum
             rot[s, 2] = bz / wsum
+        if bodies:
+            _cut_blend(s, fs / wsum, hold, info, rest, disp, n, cut)
     else:
         disp[s, 0] = ax / cnt
         disp[s, 1] = ay / cnt
@@ -1075,10 +1217,80 @@ def _correct(k, nchk, max_sweeps, rest, indptr, nbr, hrest, hmat, mtab, level, d
     return sweeps, stamp_id
 
 
+@njit(cache=True, error_model="numpy")
+def _settle(qn, max_sweeps, queue, rest, indptr, nbr, hrest, hmat, mtab, level, disp, corr,
+            chk, moved, stamp, sid):
+    """Rule 6: §3.3 Jacobi correction sweeps once the offsets are added, over the placed
+    tissue nodes ``queue[:qn]`` (level > 0): a spring outside its limits is brought back
+    to the nearest one, half by each end where both are tissue, all by the tissue end
+    where the other is driven or constrained. The first sweep lists every tissue node,
+    the next ones the nodes that moved and their tissue neighbours (any other node's
+    springs did not change, so its correction stays zero: the same result as sweeping
+    them all). Returns (sweeps run, stamp id)."""
+    nchk = 0
+    for qi in range(qn):
+        s = queue[qi]
+        if level[s] > 0:
+            chk[nchk] = s
+            nchk += 1
+    sweeps = 0
+    for _sw in range(max_sweeps):
+        nmv = 0
+        for ci in range(nchk):
+            s = chk[ci]
+            cx = 0.0
+            cy = 0.0
+            cz = 0.0
+            nv = 0
+            for h in range(indptr[s], indptr[s + 1]):
+                t = nbr[h]
+                lt = level[t]
+                if lt > 0:
+                    share = 0.5
+                elif lt == 0 or lt == CONSTRAINED:
+                    share = 1.0
+                else:
+                    continue
+                ex, ey, ez, ux, uy, uz = _spring_vector(rest, disp, s, t)
+                bad, fx, fy, fz = _limit_correction(ex, ey, ez, ux, uy, uz, hrest[h], mtab, hmat[h], share)
+                if bad:
+                    cx -= fx
+                    cy -= fy
+                    cz -= fz
+                    nv += 1
+            if nv > 0:
+                corr[s, 0] = cx / nv
+                corr[s, 1] = cy / nv
+                corr[s, 2] = cz / nv
+                moved[nmv] = s
+                nmv += 1
+        if nmv == 0:
+            break
+        sweeps += 1
+        sid += 1
+        for mi in range(nmv):
+            s = moved[mi]
+            disp[s, 0] += corr[s, 0]
+            disp[s, 1] += corr[s, 1]
+            disp[s, 2] += corr[s, 2]
+            stamp[s] = sid
+            chk[mi] = s
+        nchk = nmv
+        for mi in range(nmv):
+            s = moved[mi]
+            for h in range(indptr[s], indptr[s + 1]):
+                t = nbr[h]
+                if level[t] > 0 and stamp[t] != sid:
+                    stamp[t] = sid
+                    chk[nchk] = t
+                    nchk += 1
+    return sweeps, sid
+
+
 @njit(cache=True, error_model="numpy", inline="always")
 def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven, targets,
                constrained, max_sweeps, anchor, law, level, disp, queue, corr, chk,
-               moved, stamp, clock, hold, info, pos_e, level_e, rot_in, rot):
+               moved, stamp, clock, hold, info, pos_e, level_e, rot_in, rot, cut):
     """One MSC solve (paper §3) from the rest state; see the module docstring.
 
     Inputs in the user's numbering (driven, targets, constrained, rest_e); the lattice in
@@ -1108,6 +1320,13 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
             d = node_rank[driven[i]]
             for c in range(3):
                 rot[d, c] = rot_in[i, c]
+    if bodies:  # rule 6: a driven node carries all of its move and no blend
+        for qi in range(qn):
+            d = queue[qi]
+            cut[d, 0] = 1.0
+            cut[d, 1] = 0.0
+            cut[d, 2] = 0.0
+            cut[d, 3] = 0.0
     end = qn  # §3.1 wavefront 0: the driven nodes (active); their neighbours: semi-active
     for qi in range(end):
         qn = _discover(queue[qi], indptr, nbr, level, queue, qn)
@@ -1122,7 +1341,7 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
             s = queue[qi]
             # §3.1 discovery of wavefront k + 2; §3.2-3.3 proposals; S takes their mean
             qn, reach2 = _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr,
-                                nbr, hrest, hmat, mtab, level, disp, queue, qn, rot)
+                                nbr, hrest, hmat, mtab, level, disp, queue, qn, rot, cut)
             # §3.3 limit check of S's springs whose far end is placed, skipped where it
             # cannot fail (module notes, "Speed"): a spring S-T changes its length by at
             # most |d_S - d_T| <= sqrt(reach2); squares compared (a gap < 0: always checked;
@@ -1139,6 +1358,17 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
             sweeps += nsw
         end = nxt  # §3.1 the semi-active nodes become active, the active ones done
         k += 1
+    if bodies:  # rule 6: every placed node takes on its offset f_S e_S (after the wavefront)
+        for qi in range(qn):
+            s = queue[qi]
+            if level[s] > 0:
+                disp[s, 0] += cut[s, 1]
+                disp[s, 1] += cut[s, 2]
+                disp[s, 2] += cut[s, 3]
+        if max_sweeps > 0:
+            nsw, stamp_id = _settle(qn, max_sweeps, queue, rest, indptr, nbr, hrest, hmat, mtab,
+                                    level, disp, corr, chk, moved, stamp, stamp_id)
+            sweeps += nsw
     clock[0] = stamp_id
     for i in range(rest_e.shape[0]):  # back to the user's numbering
         ii = node_rank[i]
@@ -1157,7 +1387,7 @@ def _propagate_paper(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_
     return _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
                       targets, constrained, max_sweeps, anchor, 0, level, disp,
                       queue, corr, chk, moved, stamp, clock, hold, info, pos_e, level_e, targets,
-                      disp)
+                      disp, disp)
 
 
 @njit(cache=True, error_model="numpy")
@@ -1169,7 +1399,7 @@ def _propagate_consistent(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, 
     return _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
                       targets, constrained, max_sweeps, anchor, 1, level, disp,
                       queue, corr, chk, moved, stamp, clock, hold, info, pos_e, level_e, targets,
-                      disp)
+                      disp, disp)
 
 
 @njit(cache=True, error_model="numpy")
@@ -1181,29 +1411,30 @@ def _propagate_turning(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, res
     return _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
                       targets, constrained, max_sweeps, anchor, _TURNING, level, disp,
                       queue, corr, chk, moved, stamp, clock, hold, info, pos_e, level_e, rot_in,
-                      rot)
+                      rot, disp)
 
 
 @njit(cache=True, error_model="numpy")
 def _propagate_bodies(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
                       targets, constrained, max_sweeps, anchor, level, disp,
-                      queue, corr, chk, moved, stamp, clock, hold, info, pos_e, level_e):
-    """:func:`_propagate_consistent` where several bodies hold (rule 5; ``law == 1 + _BODIES``)."""
+                      queue, corr, chk, moved, stamp, clock, hold, info, pos_e, level_e, cut):
+    """:func:`_propagate_consistent` where several bodies hold (rules 5 and 6; ``law == 1 + _BODIES``;
+    ``cut`` an (N, 4) workspace of rule 6)."""
     return _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
                       targets, constrained, max_sweeps, anchor, 1 + _BODIES, level, disp,
                       queue, corr, chk, moved, stamp, clock, hold, info, pos_e, level_e, targets,
-                      disp)
+                      disp, cut)
 
 
 @njit(cache=True, error_model="numpy")
 def _propagate_turning_bodies(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
                               targets, constrained, max_sweeps, anchor, level, disp, queue,
-                              corr, chk, moved, stamp, clock, hold, info, pos_e, level_e, rot_in, rot):
-    """:func:`_propagate_turning` where several bodies hold (rule 5)."""
+                              corr, chk, moved, stamp, clock, hold, info, pos_e, level_e, rot_in, rot, cut):
+    """:func:`_propagate_turning` where several bodies hold (rules 5 and 6)."""
     return _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
                       targets, constrained, max_sweeps, anchor, _TURNING + _BODIES, level, disp,
                       queue, corr, chk, moved, stamp, clock, hold, info, pos_e, level_e, rot_in,
-                      rot)
+                      rot, cut)
 
 
 #: The kernel of each law, indexed like :data:`LAWS` (translations only, one body).
@@ -1750,8 +1981,43 @@ def _hold_for(lattice: Lattice, d: np.ndarray, c: np.ndarray, groups) -> tuple[n
                      lattice.indptr, lattice.nbr, lattice._hrest, hold, info, np.empty(n),
                      np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int32),
                      np.empty(n, dtype=np.int64))
+        hold = np.concatenate([hold, _cut_weights(hold, info, n, ng)])  # rule 6's weights, after the holds
     lattice._scratch["hold"] = (key, hold, info)
     return hold, info
+
+
+#: Rule 6: the width of the transition over a cut in units of the tissue's depth (the
+#: strip solution's layer thickness; chosen by measurement against the elastic engine).
+CUT_WIDTH = 2.0
+#: Rule 6: shares below this are left out (an offset under 1e-4 of the move; most nodes
+#: lie far from every cut, so the kernel then skips them).
+CUT_FLOOR = 1e-4
+
+
+def _cut_weights(hold: np.ndarray, info: np.ndarray, n: int, ng: int) -> np.ndarray:
+    """Rule 6's weights (internal numbering, ``(n, ng)`` raveled), from the holds of
+    :func:`_group_holds`: for node ``i`` and each body ``g`` but its own,
+    ``c = w_g / (1 + sum_h w_h)`` with ``w = lam / (1 - lam)`` (with two bodies
+    ``c = lam``) and ``lam = (2 / pi) atan(exp(-pi x / (2 W z)))``: ``z`` the node's
+    depth (the distance along the springs to the nearest bone, driven or constrained),
+    ``x`` how much farther body ``g``'s nearest node is than the nearest driven node,
+    ``W`` = :data:`CUT_WIDTH`. 0 for its own body and where ``g`` or no bone is reached."""
+    gg = ng + 1
+    own = hold[gg * n:(gg + 1) * n]  # the distance to the nearest driven node
+    hh = hold[:gg * n].reshape(n, gg)
+    depth = np.minimum(own, hh[:, ng])  # ... or constrained one
+    ok = np.isfinite(depth) & (depth > 0.0)
+    lam = np.zeros((n, ng))
+    with np.errstate(over="ignore", invalid="ignore"):
+        x = np.maximum(hh[ok, :ng] - own[ok, None], 0.0) / depth[ok, None]
+        lam[ok] = (2.0 / np.pi) * np.arctan(np.exp(-np.pi * x / (2.0 * CUT_WIDTH)))
+    lam[~np.isfinite(lam) | (lam < CUT_FLOOR)] = 0.0  # below 1e-4 of the move: left out
+    mine = info[:n]
+    rows = np.flatnonzero(mine >= 0)
+    lam[rows, mine[rows]] = 0.0
+    lam[mine < 0] = 0.0  # no driven node reaches it (the kernel skips it too)
+    w = lam / (1.0 - lam)
+    return np.ascontiguousarray((w / (1.0 + w.sum(axis=1, keepdims=True))).ravel())
 
 
 def _run(lattice: Lattice, d, t, c, sweeps: int, anchor: bool, law: int, disp, pos,
@@ -1775,9 +2041,11 @@ def _run(lattice: Lattice, d, t, c, sweeps: int, anchor: bool, law: int, disp, p
         many = law == 1 and info.shape[0] > 3 * lattice.n_nodes  # several bodies hold (rule 5)
         if rot_in is not None and law == 1:
             turning = _propagate_turning_bodies if many else _propagate_turning
-            code, a, b = turning(*args, rot_in, np.empty((lattice.n_nodes, 3)))
+            rot = np.empty((lattice.n_nodes, 3))
+            code, a, b = (turning(*args, rot_in, rot, np.empty((lattice.n_nodes, 4))) if many
+                          else turning(*args, rot_in, rot))
         elif many:
-            code, a, b = _propagate_bodies(*args)
+            code, a, b = _propagate_bodies(*args, np.empty((lattice.n_nodes, 4)))
         else:
             code, a, b = _KERNELS[law](*args)
     finally:
