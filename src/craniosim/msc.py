@@ -1127,13 +1127,15 @@ def _flag(s, k, rest, indptr, nbr, hrest, hmat, mtab, level, disp, stamp, stamp_
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _node_correction(s, k, rest, indptr, nbr, hrest, hmat, mtab, level, disp, flag, stamp,
-                     stamp_id, chk, nchk):
+                     stamp_id, chk, nchk, settle=False):
     """§3.3 the correction of one semi-active node S: the mean of the limit corrections of
     its violating springs (semi-active: S moves half; into a placed node: all of it), as
     (cx, cy, cz, count, nchk). With ``flag`` (a compile-time constant; S has just moved)
     the far end T of each violating semi-active spring that is not on the check list yet
     (``stamp[T] != stamp_id``) is put on ``chk``, so one pass over S's springs gives S's
-    next correction and its neighbours to check (:func:`_correct`)."""
+    next correction and its neighbours to check (:func:`_correct`). With ``settle`` (a
+    compile-time constant; rule 6, :func:`_settle`) every tissue node counts as
+    semi-active and every driven or constrained one as placed."""
     kk = k + 1
     cx = 0.0
     cy = 0.0
@@ -1142,7 +1144,14 @@ def _node_correction(s, k, rest, indptr, nbr, hrest, hmat, mtab, level, disp, fl
     for h in range(indptr[s], indptr[s + 1]):
         t = nbr[h]
         lt = level[t]
-        if lt == kk:
+        if settle:
+            if lt > 0:
+                share = 0.5
+            elif lt == 0 or lt == CONSTRAINED:
+                share = 1.0
+            else:
+                continue
+        elif lt == kk:
             share = 0.5
         elif _placed(lt, k):
             share = 1.0
@@ -1238,26 +1247,8 @@ def _settle(qn, max_sweeps, queue, rest, indptr, nbr, hrest, hmat, mtab, level, 
         nmv = 0
         for ci in range(nchk):
             s = chk[ci]
-            cx = 0.0
-            cy = 0.0
-            cz = 0.0
-            nv = 0
-            for h in range(indptr[s], indptr[s + 1]):
-                t = nbr[h]
-                lt = level[t]
-                if lt > 0:
-                    share = 0.5
-                elif lt == 0 or lt == CONSTRAINED:
-                    share = 1.0
-                else:
-                    continue
-                ex, ey, ez, ux, uy, uz = _spring_vector(rest, disp, s, t)
-                bad, fx, fy, fz = _limit_correction(ex, ey, ez, ux, uy, uz, hrest[h], mtab, hmat[h], share)
-                if bad:
-                    cx -= fx
-                    cy -= fy
-                    cz -= fz
-                    nv += 1
+            cx, cy, cz, nv, _n = _node_correction(s, 0, rest, indptr, nbr, hrest, hmat, mtab, level,
+                                                  disp, False, stamp, sid, chk, nchk, True)
             if nv > 0:
                 corr[s, 0] = cx / nv
                 corr[s, 1] = cy / nv
