@@ -372,6 +372,19 @@ def sliding_frames(normals) -> np.ndarray:
     return np.stack([n, t1, t2], axis=1)
 
 
+def _factorise_free(k_ff):
+    """SuperLU factors of the free block ``K_ff`` (symmetric mode, minimum-degree order on
+    ``K + K^T``); a singular block (a free part attached to nothing) is a SolverError."""
+    from scipy.sparse.linalg import splu
+
+    try:
+        return splu(k_ff.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                    options={"SymmetricMode": True})
+    except RuntimeError as exc:
+        raise SolverError(f"elastic: the stiffness is singular for this boundary ({exc}); "
+                          "is a piece of tissue attached to no prescribed node?") from None
+
+
 def check_boundary(n_nodes: int, driven, targets, constrained, solver: str = "FEM") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Validated Dirichlet data for a solve on ``n_nodes`` nodes.
 
@@ -744,8 +757,6 @@ class ElasticEngine:
         return fac
 
     def _factorise(self, pres: np.ndarray) -> Factorisation:
-        from scipy.sparse.linalg import splu
-
         t0 = time.perf_counter()
         n = self.mesh.nodes.shape[0]
         mask = np.zeros(n, dtype=bool)
@@ -757,12 +768,7 @@ class ElasticEngine:
             fd = (3 * free[:, None] + np.arange(3)).ravel()
             cd = (3 * pres[:, None] + np.arange(3)).ravel()
             rows = self.k[fd]
-            try:
-                lu = splu(rows[:, fd].tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                          options={"SymmetricMode": True})
-            except RuntimeError as exc:  # singular: a free part attached to nothing
-                raise SolverError(f"elastic: the stiffness is singular for this boundary ({exc}); "
-                                  "is a piece of tissue attached to no prescribed node?") from None
+            lu = _factorise_free(rows[:, fd])
             k_fc = rows[:, cd].tocsr()
             nnz = int(lu.L.nnz + lu.U.nnz)
         self.n_factorisations += 1
@@ -870,7 +876,6 @@ class ElasticEngine:
         cols = np.concatenate([other, np.tile(dof, (1, 3)).ravel()])  # new dof a of node s
         vals = np.concatenate([np.ones(other.size), frames.transpose(0, 2, 1).reshape(-1)])  # T[b, a] = Q[a, b]
         from scipy.sparse import csr_matrix
-        from scipy.sparse.linalg import splu
 
         turn = csr_matrix((vals, (rows, cols)), shape=(3 * n_all, 3 * n_all))
         pres_nodes = np.union1d(np.union1d(d, c), self.orphans)
@@ -886,12 +891,7 @@ class ElasticEngine:
         if free.size:
             k = (turn.T @ self.k @ turn).tocsr()
             rows_f = k[free]
-            try:
-                lu = splu(rows_f[:, free].tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                          options={"SymmetricMode": True})
-            except RuntimeError as exc:
-                raise SolverError(f"elastic: the stiffness is singular for this boundary ({exc}); "
-                                  "is a piece of tissue attached to no prescribed node?") from None
+            lu = _factorise_free(rows_f[:, free])
             u[free] = lu.solve(-(rows_f[:, pres] @ u[pres]))
         pos = m.nodes + (turn @ u).reshape(-1, 3)
         if not np.all(np.isfinite(pos)):
