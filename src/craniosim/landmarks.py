@@ -557,3 +557,96 @@ def region_masks(
         "lower_face": z < lm.lip_z - lip_half_height,
     }
     return out
+
+
+def _subtriangle_centroids(n: int) -> np.ndarray:
+    """Barycentric centroids (n², 3) of the n² equal sub-triangles of a triangle cut n times per side."""
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    up = (i + j) < n
+    down = (i + j) < n - 1
+    a = np.concatenate([(i[up] + 1.0 / 3.0), (i[down] + 2.0 / 3.0)]) / n
+    b = np.concatenate([(j[up] + 1.0 / 3.0), (j[down] + 2.0 / 3.0)]) / n
+    return np.stack([1.0 - a - b, a, b], axis=1)
+
+
+def region_means(
+    points: np.ndarray, faces: np.ndarray, values: np.ndarray, landmarks: Landmarks, *,
+    torn: np.ndarray | None = None, subdivisions: int = 8, lip_half_height: float = 10.0,
+) -> dict[str, float]:
+    """Area means of a field over the sub-regions of :func:`region_masks`, as surfaces.
+
+    Each triangle is cut into ``subdivisions``² equal sub-triangles; each sub-triangle
+    counts for the region its centroid lies in, with the field interpolated there
+    (linearly over the triangle; on a ``torn`` triangle, one across the mouth slit, from
+    its corners on the centroid's side of the lip level only: the upper lip's skin moves
+    with the upper lip). Unlike a per-vertex mean, or a mean weighted by vertex areas
+    (each vertex counting a third of its triangles, wherever they lie), it integrates over
+    the same skin whatever the triangles: a region such as the lips, a still upper and a
+    moving lower lip, then keeps its split between them when the mesh is refined, to
+    ``O(h / subdivisions)`` at the region's borders.
+
+    Parameters
+    ----------
+    points : numpy.ndarray
+        (V, 3) surface vertices (mm), the positions the regions are judged at.
+    faces : numpy.ndarray
+        (T, 3) triangles (vertex indices).
+    values : numpy.ndarray
+        (V,) a scalar per vertex, or (V, k) a vector (e.g. the displacement, mm): the
+        mean of its length.
+    landmarks : Landmarks
+        The landmarks the regions are read from.
+    torn : numpy.ndarray, optional
+        (T,) bool, the triangles across the mouth slit (an edge of theirs cut by
+        :func:`craniosim.tissue.lip_split`).
+    subdivisions : int
+        Sub-triangles per triangle side.
+    lip_half_height : float
+        As for :func:`region_masks`.
+
+    Returns
+    -------
+    dict of str to float
+        Per region name, the area mean of the field (NaN for an empty region).
+
+    Examples
+    --------
+    >>> lm = Landmarks(0.0, np.zeros(3), np.zeros(3), np.zeros(3), {}, midline_x=0.0, chin_z=-40.0,
+    ...                nose_z=30.0, brow_z=70.0)
+    >>> p = np.array([[-5, 0, -4], [5, 0, -4], [0, 0, 4]], float)  # one triangle across the lip level
+    >>> u = np.array([[6.0, 0, 0], [6.0, 0, 0], [0, 0, 0]])       # the lower lip moved 6 mm
+    >>> round(region_means(p, np.array([[0, 1, 2]]), u, lm)["lips"], 2)  # linear: mean 2/3 of 6 mm
+    4.0
+    >>> round(region_means(p, np.array([[0, 1, 2]]), u, lm, torn=np.array([True]))["lips"], 2)  # torn
+    4.5
+    """
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    val = np.asarray(values, dtype=np.float64)
+    val = val.reshape(val.shape[0], -1)
+    if subdivisions < 1:
+        raise ModelError(f"subdivisions must be >= 1, got {subdivisions}")
+    bary = _subtriangle_centroids(int(subdivisions))  # (S, 3)
+    tri = p[f]  # (T, 3, 3)
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    pos = np.einsum("sk,tkc->tsc", bary, tri)  # (T, S, 3) sub-triangle centroids
+    wts = np.broadcast_to(bary, (f.shape[0],) + bary.shape).copy()  # (T, S, 3) corner weights
+    if torn is not None and np.any(torn):
+        t = np.flatnonzero(np.asarray(torn, dtype=bool))
+        corner_up = tri[t, :, 2] > landmarks.lip_z  # (t, 3)
+        sample_up = pos[t, :, 2] > landmarks.lip_z  # (t, S)
+        same = corner_up[:, None, :] == sample_up[:, :, None]  # (t, S, 3)
+        w = np.where(same, wts[t], 0.0)
+        tot = w.sum(axis=2, keepdims=True)
+        # a sample on a side without a corner (cannot happen for a triangle across the level) keeps the linear weights
+        wts[t] = np.where(tot > 0, w / np.where(tot > 0, tot, 1.0), wts[t])
+    field = np.einsum("tsk,tkc->tsc", wts, val[f])  # (T, S, k)
+    mag = field[..., 0] if val.shape[1] == 1 else np.linalg.norm(field, axis=2)
+    masks = region_masks(pos.reshape(-1, 3), landmarks, lip_half_height=lip_half_height)
+    w_sample = np.repeat(area / bary.shape[0], bary.shape[0])
+    flat = mag.reshape(-1)
+    out = {}
+    for name, m in masks.items():
+        a = w_sample[m].sum()
+        out[name] = float(np.dot(w_sample[m], flat[m]) / a) if a > 0 else _NAN
+    return out
