@@ -11,10 +11,16 @@ checkout), builds the tissue model with the default materials at 3/5/9 node laye
 on the same models, the reference for what the mesh alone changes) reports:
 
 * chin and lips: mean skin displacement (mm) under a 6 mm mandibular setback
-  (``simulate(...).stats[region]["mean"]``, a per-vertex mean), the same as area-weighted
-  means (``*_6_area``: independent of where the decimation puts the vertices), the
-  displacement at the soft landmarks labrale inferius, soft B and soft pogonion, and the
-  spread of each over the refinements;
+  (``simulate(...).stats[region]["mean"]``, a per-vertex mean), the same weighted by the
+  vertices' areas (``*_6_area``: a third of each triangle to each corner), and as surface
+  means (``*_6_surf``, :func:`craniosim.landmarks.region_means`: the displacement
+  integrated over the region's skin, each triangle counted where its parts lie, the
+  triangles across the mouth slit split at the lip level), the displacement at the soft
+  landmarks labrale inferius, soft B and soft pogonion, and the spread of each over the
+  refinements. Only the surface mean compares the same skin on every mesh: the lips
+  region is a still upper and a moving lower lip, and a vertex mean (or a vertex's area)
+  puts the skin within half a triangle of the lip level on the side of the nearest
+  vertex, up to 2.5 mm of lip on the 10k mesh;
 * soft/hard ratios at 3 and 10 mm setbacks: chin-region mean displacement / move, and
   soft pogonion (the tissue region's skin vertex nearest the cephalometric soft pogonion)
   displacement along the bone's move / move;
@@ -66,6 +72,7 @@ def measure(model, law: str, anchor: bool = True) -> dict:
         out["chin_6"] = r6.stats["chin"]["mean"]
         out["lips_6"] = r6.stats["lips"]["mean"]
         out.update(area_means(model, r6.displacement, ("chin", "lips")))
+        out.update(surface_means(model, r6.displacement, ("chin", "lips")))
         out.update(landmark_moves(model, r6.displacement, LANDMARKS))
         for reg in ("upper_face", "nose", "forehead", "cheeks"):
             out[f"{reg}_6"] = r6.stats[reg]["mean"] if r6.stats[reg].get("n") else float("nan")
@@ -112,6 +119,37 @@ def area_means(model, displacement: np.ndarray, regions) -> dict:
     mag = np.linalg.norm(displacement[reg], axis=1)
     masks = face_regions(model)
     return {f"{name}_6_area": float(np.average(mag[masks[name]], weights=w[reg][masks[name]])) for name in regions}
+
+
+def slit_faces(model) -> np.ndarray:
+    """The region triangles across the mouth slit: those with an edge that
+    :func:`craniosim.tissue.lip_split` cuts (on the model's mouth), (T,) bool."""
+    from craniosim.geometry import unique_edges
+    from craniosim.tissue import SPRING_EDGE, Mouth, lip_split
+
+    v = model.n_region
+    f = np.asarray(model.region_faces, dtype=np.int64)
+    if int(model.info.get("lip_split_springs", 0)) == 0:
+        return np.zeros(f.shape[0], dtype=bool)
+    e = unique_edges(f)
+    cut = lip_split(model.nodes[:v], e, np.full(e.shape[0], SPRING_EDGE), model.landmarks, v,
+                    mouth=Mouth.from_dict(model.info.get("mouth")))
+    keys = np.sort(e[cut], axis=1) @ np.array([v, 1], dtype=np.int64)
+    torn = np.zeros(f.shape[0], dtype=bool)
+    for i, j in ((0, 1), (1, 2), (0, 2)):
+        torn |= np.isin(np.minimum(f[:, i], f[:, j]) * v + np.maximum(f[:, i], f[:, j]), keys)
+    return torn
+
+
+def surface_means(model, displacement: np.ndarray, regions) -> dict:
+    """Surface mean displacement (mm) of each region (:func:`craniosim.landmarks.region_means`
+    over the region's skin triangles at rest, the mouth slit's triangles torn)."""
+    from craniosim.landmarks import region_means
+
+    v = model.n_region
+    u = np.asarray(displacement)[np.asarray(model.region_vertices)]
+    means = region_means(model.nodes[:v], model.region_faces, u, model.landmarks, torn=slit_faces(model))
+    return {f"{name}_6_surf": means[name] for name in regions}
 
 
 def landmark_moves(model, displacement: np.ndarray, names) -> dict:
@@ -174,6 +212,12 @@ def main(argv=None) -> int:
     return 0
 
 
+def spread_of(rows: list[dict], key: str) -> float:
+    """max - min of ``key`` over ``rows`` (NaN for fewer than two)."""
+    vals = [r[key] for r in rows]
+    return max(vals) - min(vals) if len(vals) > 1 else float("nan")
+
+
 def table(rows: list[dict]) -> str:
     head = (f"{'volume':<8} {'law':<10} {'layers':>6} {'faces':>6} {'chin6':>6} {'lips6':>6} "
             f"{'nose6':>6} {'fore6':>6} {'chinR3':>6} {'chinR10':>7} {'pogR3':>6} {'pogR10':>6} "
@@ -204,10 +248,15 @@ def table(rows: list[dict]) -> str:
             lines.append(f"{v} {law}: spread over refinements chin {spread['chin_6']:.2f} mm, lips "
                          f"{spread['lips_6']:.2f} mm; |ratio(10) - ratio(3)| chin <= {max(dr):.2f}, "
                          f"pogonion <= {max(dp):.2f}")
-            keys = [k for k in sel[0] if k.endswith("_6_area") or k in LANDMARK_KEYS]
+            keys = [k for k in sel[0] if k.endswith(("_6_area", "_6_surf")) or k in LANDMARK_KEYS]
             lines.append(f"{v} {law}: spread over refinements, area-weighted means and landmarks (mm): "
                          + ", ".join(f"{k} {max(r[k] for r in sel) - min(r[k] for r in sel):.2f}"
                                      f" ({min(r[k] for r in sel):.2f}-{max(r[k] for r in sel):.2f})" for k in keys))
+            by_layers = [r for r in sel if r["skin_faces"] == CONFIGS[0][1]]
+            by_faces = [r for r in sel if r["layers"] == CONFIGS[0][0]]
+            lines.append(f"{v} {law}: spread over layers / over triangles (mm): "
+                         + ", ".join(f"{k} {spread_of(by_layers, k):.2f} / {spread_of(by_faces, k):.2f}"
+                                     for k in keys + ["chin_6", "lips_6"]))
     return "\n".join(lines)
 
 

@@ -125,3 +125,49 @@ def test_region_masks(surfaces, auto):
     assert pts[m["forehead"], 2].min() > pts[m["nose"], 2].mean()
     assert np.all(np.abs(pts[m["cheeks"], 0] - auto.midline_x) >= 30.0)
     assert not (m["upper_face"] & m["lower_face"]).any()
+
+
+def _plate(h: float):
+    """A flat face (y = -90) 60 mm wide and 30 mm high in triangles of side h, and its landmarks."""
+    from craniosim.landmarks import Landmarks
+
+    xs, zs = np.arange(-30.0, 30.0 + 1e-9, h), np.arange(-15.0, 15.0 + 1e-9, h)
+    gx, gz = np.meshgrid(xs, zs, indexing="ij")
+    pts = np.stack([gx.ravel(), np.full(gx.size, -90.0), gz.ravel()], axis=1)
+    nz = zs.size
+    i, j = np.meshgrid(np.arange(xs.size - 1), np.arange(nz - 1), indexing="ij")
+    a = (i * nz + j).ravel()
+    faces = np.concatenate([np.stack([a, a + nz, a + 1], 1), np.stack([a + 1, a + nz, a + nz + 1], 1)])
+    lm = Landmarks(0.37, np.array([0.0, -90.0, 0.37]), np.zeros(3), np.zeros(3), {}, midline_x=0.0,
+                   chin_z=-40.0, nose_z=30.0, brow_z=70.0)
+    return pts, faces, lm
+
+
+@pytest.mark.parametrize("h", [5.0, 2.5, 1.25])
+def test_region_means_same_skin_on_every_mesh(h):
+    """A lower lip moved 6 mm and a still upper lip, torn at the lip level (which falls inside
+    triangles): the lips band (|x| < 25, lip level +- 10 mm) is half of each, 3.0 mm, on every
+    mesh."""
+    from craniosim.landmarks import region_means
+
+    pts, faces, lm = _plate(h)
+    lower = pts[:, 2] <= lm.lip_z
+    u = np.where(lower[:, None], [0.0, 6.0, 0.0], 0.0)
+    side = lower[faces]
+    torn = side.any(axis=1) & ~side.all(axis=1)
+    got = region_means(pts, faces, u, lm, torn=torn)
+    assert abs(got["lips"] - 3.0) <= 0.02
+    assert abs(got["chin"] - 6.0) < 1e-9 and got["forehead"] != got["forehead"]  # chin all moved; no forehead
+    # linear field (the height above the lip level): 0 over the band symmetric about it, to the
+    # quadrature of the band's edges (sub-triangles of h / 8, where the field is +-10 mm)
+    lin = region_means(pts, faces, pts[:, 2] - lm.lip_z, lm)
+    assert abs(lin["lips"]) <= 0.1
+    assert abs(region_means(pts, faces, pts[:, 2] - lm.lip_z, lm, subdivisions=32)["lips"]) <= 0.1 / 4
+
+
+def test_region_means_rejects_no_subdivision():
+    from craniosim.landmarks import region_means
+
+    pts, faces, lm = _plate(5.0)
+    with pytest.raises(ModelError, match="subdivisions"):
+        region_means(pts, faces, pts[:, 2], lm, subdivisions=0)
