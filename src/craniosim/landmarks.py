@@ -620,6 +620,53 @@ def region_means(
     >>> round(region_means(p, np.array([[0, 1, 2]]), u, lm, torn=np.array([True]))["lips"], 2)  # torn
     4.5
     """
+    pos, wts, mag = surface_samples(points, faces, values, landmarks.lip_z, torn=torn, subdivisions=subdivisions)
+    masks = region_masks(pos, landmarks, lip_half_height=lip_half_height)
+    out = {}
+    for name, m in masks.items():
+        a = wts[m].sum()
+        out[name] = float(np.dot(wts[m], mag[m]) / a) if a > 0 else _NAN
+    return out
+
+
+def surface_samples(
+    points: np.ndarray, faces: np.ndarray, values: np.ndarray, lip_z: float, *,
+    torn: np.ndarray | None = None, subdivisions: int = 8,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A field sampled over a surface at equal-area sub-triangles (the quadrature of
+    :func:`region_means`).
+
+    Parameters
+    ----------
+    points : numpy.ndarray
+        (V, 3) vertices (mm).
+    faces : numpy.ndarray
+        (T, 3) triangles.
+    values : numpy.ndarray
+        (V,) scalars or (V, k) vectors per vertex.
+    lip_z : float
+        The lip level (mm): on a ``torn`` triangle a sample takes the corners on its side.
+    torn : numpy.ndarray, optional
+        (T,) bool, triangles across the mouth slit.
+    subdivisions : int
+        Sub-triangles per triangle side (``subdivisions``² per triangle).
+
+    Returns
+    -------
+    positions : numpy.ndarray
+        (T s², 3) sub-triangle centroids (mm).
+    areas : numpy.ndarray
+        (T s²,) their areas (mm²).
+    field : numpy.ndarray
+        (T s²,) the scalar, or the vector's length, there.
+
+    Examples
+    --------
+    >>> p = np.array([[0, 0, 0], [2, 0, 0], [0, 2, 0]], float)
+    >>> pos, area, f = surface_samples(p, np.array([[0, 1, 2]]), p[:, 0], 0.0, subdivisions=2)
+    >>> pos.shape, float(area.sum()), float(np.dot(area, f) / area.sum())  # the mean of x: 2/3
+    ((4, 3), 2.0, 0.6666666666666666)
+    """
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     val = np.asarray(values, dtype=np.float64)
@@ -633,8 +680,8 @@ def region_means(
     wts = np.broadcast_to(bary, (f.shape[0],) + bary.shape).copy()  # (T, S, 3) corner weights
     if torn is not None and np.any(torn):
         t = np.flatnonzero(np.asarray(torn, dtype=bool))
-        corner_up = tri[t, :, 2] > landmarks.lip_z  # (t, 3)
-        sample_up = pos[t, :, 2] > landmarks.lip_z  # (t, S)
+        corner_up = tri[t, :, 2] > lip_z  # (t, 3)
+        sample_up = pos[t, :, 2] > lip_z  # (t, S)
         same = corner_up[:, None, :] == sample_up[:, :, None]  # (t, S, 3)
         w = np.where(same, wts[t], 0.0)
         tot = w.sum(axis=2, keepdims=True)
@@ -642,11 +689,4 @@ def region_means(
         wts[t] = np.where(tot > 0, w / np.where(tot > 0, tot, 1.0), wts[t])
     field = np.einsum("tsk,tkc->tsc", wts, val[f])  # (T, S, k)
     mag = field[..., 0] if val.shape[1] == 1 else np.linalg.norm(field, axis=2)
-    masks = region_masks(pos.reshape(-1, 3), landmarks, lip_half_height=lip_half_height)
-    w_sample = np.repeat(area / bary.shape[0], bary.shape[0])
-    flat = mag.reshape(-1)
-    out = {}
-    for name, m in masks.items():
-        a = w_sample[m].sum()
-        out[name] = float(np.dot(w_sample[m], flat[m]) / a) if a > 0 else _NAN
-    return out
+    return pos.reshape(-1, 3), np.repeat(area / bary.shape[0], bary.shape[0]), mag.reshape(-1)
