@@ -19,6 +19,35 @@ For each model (the law study's five, :data:`msc_law_study.CONFIGS`) it prints
 
 ``--models DIR`` keeps the built models there (``save_model``) and reuses them.
 Threads are pinned to one; it prints the machine and the load average.
+
+Findings (main 484ab40, Dec 17; MSC consistent law, default materials)
+-----------------------------------------------------------------------
+* **The measure.** The lips region is a still upper and a moving lower lip (a step at the
+  lip level). A per-vertex mean, or one weighted by the vertices' areas, counts the skin
+  within half a triangle of the lip level on the side of the nearest vertex, so it
+  measures a different split of lip on every mesh (phantom, vertex areas below / above
+  the lip level: 476 / 534 mm² at 10k, 513 / 573 at 20k, 474 / 600 at 40k). The surface
+  mean (:func:`craniosim.landmarks.region_means`) integrates the same skin on every mesh:
+  the elastic engine's lips spread falls from 0.28 / 0.31 mm (phantom / vhf, per vertex)
+  to 0.09 / 0.19, MSC's from 0.72 / 0.58 to 0.51 / 0.11.
+* **MSC's layers (phantom).** What is left on the phantom is the layers: 2.94 / 3.00 /
+  3.26 mm at 3 / 5 / 9 layers (elastic 3.10 / 3.05 / 3.01). The still upper lip is pulled
+  along by the lower lip across the welded corners of the mouth, more with more layers
+  (surface mean 0-3 mm above the lip level, 19-25 mm from the midline: 2.78 mm at 3
+  layers, 3.80 at 9; elastic 2.38, 2.25; 10-19 mm: 0.62, 1.17; elastic 1.07, 0.92).
+  Solving without correction sweeps, without anchors or without bodies (rules 5 and 6)
+  changes the 9-layer figure by < 0.03 mm: the cause is in the proposals' mean, rule 3's
+  ``1 / rest`` weights, whose ratio ray spring : layer edge is ``h / dz`` (``dz`` the
+  layer spacing, ``h`` the triangle size) where a lattice spring's stiffness ``E A / r``
+  gives ``h^2 / dz^2``. Weighting by ``1 / rest^2`` (branch b11lips-r2): 3.05 / 3.00 /
+  3.18 mm and 3.05 / 2.92 / 2.91 at 10k / 20k / 40k, spread 0.27 mm. The lower lip at 9
+  layers still moves 0.2-0.9 mm more than at 3 (not the sweeps, anchors or bodies; not
+  found).
+* **The chin (phantom, triangles).** MSC's chin surface mean drops 0.28 mm at 40k (the
+  elastic engine 0.17): in the band 5-10 mm below menton, the submental skin 36-42 mm
+  behind the chin's front moves 2-3.4 mm at 40k instead of 5.2-5.7 mm at 10k, next to
+  boneless columns that the boundary rule holds at rest (4 constrained nodes within 12 mm
+  at 40k, none within 30 mm at 10k): the tissue region's extent, not MSC's law.
 """
 
 from __future__ import annotations
