@@ -469,16 +469,22 @@ def _reference_msc(pos, springs, mat, driven, targets, constrained, sweeps, law=
     level[driven] = 0
     disp = np.zeros((n, 3))
     disp[driven] = targets - pos[driven]
-    def hold_wave(seeds):  # consistent law: distance (along the springs, hop by hop) to the seeds
-        dist, hop = np.full(n, np.inf), np.full(n, -1)
-        dist[seeds], hop[seeds] = 0.0, 0
-        front, j = sorted(set(int(c) for c in seeds)), 0
-        while front:
-            nxt = sorted({t for a in front for t, _ in adj[a] if hop[t] < 0})
-            hop[nxt] = j + 1
-            for t in nxt:
-                dist[t] = min(dist[a] + rest[e] for a, e in adj[t] if hop[a] == j)
-            front, j = nxt, j + 1
+    def hold_wave(seeds):  # consistent law: shortest distance (along the springs) to the seeds
+        import heapq
+
+        dist = np.full(n, np.inf)
+        heap = [(0.0, int(c)) for c in set(int(c) for c in seeds)]
+        for _, c in heap:
+            dist[c] = 0.0
+        heapq.heapify(heap)
+        while heap:  # Dijkstra
+            x, a = heapq.heappop(heap)
+            if x > dist[a]:
+                continue
+            for t, e in adj[a]:
+                if x + rest[e] < dist[t]:
+                    dist[t] = x + rest[e]
+                    heapq.heappush(heap, (dist[t], t))
         return dist
 
     hold = hold_wave(np.asarray(constrained, dtype=int))  # to the nearest constrained node

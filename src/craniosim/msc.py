@@ -75,8 +75,15 @@ and a fifth and a sixth, for several bone segments, when their bodies are given)
    distance: for the active spring A -> S of rest length ``r``,
    ``1 - alpha' = (1 - alpha) min(1, r / hold_S)``, where ``hold_S`` is the distance (mm,
    along the springs) from S to the nearest constrained node, found by a second wavefront
-   from the constrained nodes before the solve (a node's value: the least ``hold + rest``
-   over its neighbours of the previous hop; inf where no constrained node is reached).
+   from the constrained nodes before the solve (the shortest path's length, a
+   label-correcting wave, :func:`_hold_wave`; inf where no constrained node is reached).
+   It was the least ``hold + rest`` over a node's neighbours of the previous hop (the
+   fewest hops' least length), which depends on how the tissue is cut: a column of 8 thin
+   layers takes 8 hops to its bone, so on the phantom's 9-layer model the skin over the
+   lower lip was held from 38.6 mm away along the skin where its column is 16.9 mm, and
+   the lips region moved 0.3 mm more at 9 layers than at 3 (6 mm setback, surface mean,
+   :func:`craniosim.landmarks.region_means`: 2.94 / 3.00 / 3.26 mm at 3 / 5 / 9 layers;
+   with shortest paths 2.93 / 2.99 / 2.98, the elastic engine 3.10 / 3.05 / 3.01).
    Hence a free body (hold inf) moves rigidly whatever its material, ``alpha = 1`` moves
    1:1, and a chain composes: n springs of length ``r / n`` attenuate a move like one of
    length ``r`` (the product of ``1 - (1 - alpha) r_i / T_i`` converges to
@@ -697,37 +704,42 @@ def _discover(s, indptr, nbr, level, queue, qn):
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _hold_wave(qn, indptr, nbr, hrest, hold, off, stride, hop, src, queue, track):
-    """One hold wavefront from the ``qn`` seeds in ``queue`` (``hop`` 0, ``hold`` 0, ``src``
-    themselves), breadth-first by hops: a node's distance ``hold[off + i stride]`` (mm along
-    the springs) is the least over its neighbours one hop nearer plus the spring's rest
-    length (``inf`` where none reaches it), and ``src[i]`` the seed it comes from (-1 where
-    none reaches it), kept only with ``track`` (a compile-time constant: the bodies' holds
-    need it, rule 2 alone does not). A node's own hop, distance and seed do not change
-    while its springs are read (no spring joins a node to itself), so they are read once;
-    a node found by this hop takes the first candidate (its distance was ``inf``)."""
-    qi = 0
-    while qi < qn:
-        a = queue[qi]
-        qi += 1
-        ha = hop[a] + 1
+    """One hold wavefront from the ``qn`` seeds in ``queue`` (``hold`` 0, ``src``
+    themselves): a node's distance ``hold[off + i stride]`` (mm along the springs, ``inf``
+    where none reaches it; the callers set it) becomes the shortest path's to the seeds,
+    and ``src[i]`` the seed it comes from (-1 where none reaches it), kept only with
+    ``track`` (a compile-time constant: the bodies' holds need it, rule 2 alone does not).
+    A label-correcting wave (first in, first out; ``queue`` a ring of ``n`` slots,
+    ``hop[i] == 1`` while ``i`` waits in it): a node whose distance falls is queued again,
+    so a path of many short springs (a column of thin layers) wins over one of fewer,
+    longer ones. Breadth-first by hops (the earlier reading) kept the fewest hops' least
+    length, which depends on how the tissue is cut: on the phantom's 9-layer model the
+    skin over the lower lip was 38.6 mm from the fixed bone where its column is 16.9 mm."""
+    n = queue.shape[0]
+    for j in range(qn):
+        hop[queue[j]] = 1
+    head = 0
+    size = qn
+    tail = qn % n
+    while size > 0:
+        a = queue[head]
+        head = head + 1 if head + 1 < n else 0
+        size -= 1
+        hop[a] = 0
         xa = hold[off + a * stride]
         sa = src[a] if track else -1
         for h in range(indptr[a], indptr[a + 1]):
             t = nbr[h]
-            ht = hop[t]
-            if ht < 0:
-                hop[t] = ha
-                queue[qn] = t
-                qn += 1
-                hold[off + t * stride] = xa + hrest[h]
+            x = xa + hrest[h]
+            if x < hold[off + t * stride]:
+                hold[off + t * stride] = x
                 if track:
                     src[t] = sa
-            elif ht == ha:
-                x = xa + hrest[h]
-                if x < hold[off + t * stride]:
-                    hold[off + t * stride] = x
-                    if track:
-                        src[t] = sa
+                if hop[t] != 1:
+                    hop[t] = 1
+                    queue[tail] = t
+                    tail = tail + 1 if tail + 1 < n else 0
+                    size += 1
 
 
 @njit(cache=True, error_model="numpy")
