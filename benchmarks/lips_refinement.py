@@ -31,18 +31,19 @@ Findings (main 484ab40, Dec 17; MSC consistent law, default materials)
   the elastic engine's lips spread falls from 0.28 / 0.31 mm (phantom / vhf, per vertex)
   to 0.09 / 0.19, MSC's from 0.72 / 0.58 to 0.51 / 0.11.
 * **MSC's layers (phantom).** What is left on the phantom is the layers: 2.94 / 3.00 /
-  3.26 mm at 3 / 5 / 9 layers (elastic 3.10 / 3.05 / 3.01). The still upper lip is pulled
-  along by the lower lip across the welded corners of the mouth, more with more layers
-  (surface mean 0-3 mm above the lip level, 19-25 mm from the midline: 2.78 mm at 3
-  layers, 3.80 at 9; elastic 2.38, 2.25; 10-19 mm: 0.62, 1.17; elastic 1.07, 0.92).
-  Solving without correction sweeps, without anchors or without bodies (rules 5 and 6)
-  changes the 9-layer figure by < 0.03 mm: the cause is in the proposals' mean, rule 3's
-  ``1 / rest`` weights, whose ratio ray spring : layer edge is ``h / dz`` (``dz`` the
-  layer spacing, ``h`` the triangle size) where a lattice spring's stiffness ``E A / r``
-  gives ``h^2 / dz^2``. Weighting by ``1 / rest^2`` (branch b11lips-r2): 3.05 / 3.00 /
-  3.18 mm and 3.05 / 2.92 / 2.91 at 10k / 20k / 40k, spread 0.27 mm. The lower lip at 9
-  layers still moves 0.2-0.9 mm more than at 3 (not the sweeps, anchors or bodies; not
-  found).
+  3.26 mm at 3 / 5 / 9 layers (elastic 3.10 / 3.05 / 3.01); solving without correction
+  sweeps, without anchors or without bodies (rules 5 and 6) changes the 9-layer figure by
+  < 0.03 mm. The cause was rule 2's hold distance: its wave kept the least length among
+  the paths of fewest hops, and a column of 8 thin layers takes 8 hops to its bone, so
+  the top two node layers of the 9-layer model were "held" from 37-54 mm away along the
+  skin where their columns are 15-18 mm (lower lip 12 mm from the midline: skin hold
+  38.6 mm at 9 layers, 15.3 at 3), hence held less and moved more (that column's skin
+  1.32 mm against 0.65). With shortest-path holds (this branch): 2.93 / 2.99 / 2.98 mm,
+  the columns match (0.64 / 0.65 mm), layers spread 0.06 mm. Rule 3's ``1 / rest``
+  weights add a smaller part: their ratio ray spring : layer edge is ``h / dz`` where a
+  lattice spring's stiffness ``E A / r`` gives ``h^2 / dz^2``; ``1 / rest^2`` (branch
+  b11lips-r2) takes the lips spread from 0.51 to 0.27 mm alone and, with the holds, to
+  0.15, but moves MSC 0.003-0.029 mm away from the elastic engine on the BSSO plans.
 * **The chin (phantom, triangles).** MSC's chin surface mean drops 0.28 mm at 40k (the
   elastic engine 0.17): in the band 5-10 mm below menton, the submental skin 36-42 mm
   behind the chin's front moves 2-3.4 mm at 40k instead of 5.2-5.7 mm at 10k, next to
