@@ -160,6 +160,24 @@ def bounding_box(mask: np.ndarray, pad: int = 0) -> tuple[slice, slice, slice] |
     return tuple(slices)  # type: ignore[return-value]
 
 
+#: Threads each of ITK's labelling filters runs in. One: the model build keeps the other
+#: core busy meanwhile (the skin surface's child, imports, the other half of a slice fill),
+#: where a second ITK thread only adds its synchronisation (measured: 1.3-1.4 times slower
+#: labelling with two). The labels do not depend on it.
+ITK_THREADS = 1
+
+
+def _label(img):
+    """ITK's 6-connected (face-connected) labelling of a uint8 image, in :data:`ITK_THREADS`:
+    components numbered 1, 2, ... in the order of their first voxel."""
+    import SimpleITK as sitk
+
+    cc = sitk.ConnectedComponentImageFilter()
+    cc.SetFullyConnected(False)
+    cc.SetNumberOfThreads(ITK_THREADS)
+    return cc.Execute(img)
+
+
 def _relabelled(mask: np.ndarray):
     """6-connected components of a mask, labelled 1, 2, ... largest first (ITK's relabelling:
     equal sizes in the order of their first voxel); (the uint32 label image, voxel counts)."""
@@ -168,7 +186,8 @@ def _relabelled(mask: np.ndarray):
     img = sitk.GetImageFromArray(np.ascontiguousarray(mask).view(np.uint8))
     relabel = sitk.RelabelComponentImageFilter()
     relabel.SetSortByObjectSize(True)
-    lab = relabel.Execute(sitk.ConnectedComponent(img, False))
+    relabel.SetNumberOfThreads(ITK_THREADS)
+    lab = relabel.Execute(_label(img))
     return lab, np.asarray(relabel.GetSizeOfObjectsInPixels(), dtype=np.int64)
 
 
@@ -261,7 +280,7 @@ def _fill_tiled(m: np.ndarray, side_by_side: bool) -> np.ndarray:
         np.logical_not(m.transpose(1, 0, 2), out=tiled[1:-1, :, 1:-1])
         img = sitk.GetImageFromArray(tiled.view(np.uint8).reshape(r + 2, n * (c + 2)))
     del tiled
-    labels = sitk.ConnectedComponent(img, False)
+    labels = _label(img)
     lab = sitk.GetArrayViewFromImage(labels)  # no copy: ``labels`` lives until the end
     inside = lab != lab[0, 0]  # the frames' component is outside, everything else inside
     if not side_by_side:
@@ -506,11 +525,12 @@ def _find_mandible(volume, box, hu: np.ndarray, bone: np.ndarray, bone_hu: float
 PREFAULT_MAX_VOXELS = 1 << 28
 
 
-def _zeroed(shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Zeroed head, bone (bool) and pieces (uint8) arrays, their memory written once
-    (for volumes up to :data:`PREFAULT_MAX_VOXELS`; above, left to the first writes)."""
+def _zeroed(shape: tuple[int, ...], prefault: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Zeroed head, bone (bool) and pieces (uint8) arrays; with ``prefault`` their memory
+    written once (for volumes up to :data:`PREFAULT_MAX_VOXELS`; above, left to the first
+    writes)."""
     out = (np.zeros(shape, dtype=bool), np.zeros(shape, dtype=bool), np.zeros(shape, dtype=np.uint8))
-    if int(np.prod(shape)) <= PREFAULT_MAX_VOXELS:
+    if prefault and int(np.prod(shape)) <= PREFAULT_MAX_VOXELS:
         for a in out:
             a.fill(0)
     return out
@@ -621,13 +641,16 @@ def segment(volume, *, skin_hu: float = SKIN_HU, bone_hu: float = BONE_HU,
     from concurrent.futures import ThreadPoolExecutor
 
     with ThreadPoolExecutor(max_workers=1) as pool:  # joined before on_head (which may fork)
-        # the memory of the whole-volume masks is faulted in meanwhile (the kernel's page
-        # work is a good part of a big new array's cost), in parallel
-        full = pool.submit(_zeroed, hu.shape)
+        # without on_head, the memory of the whole-volume masks is faulted in meanwhile (the
+        # kernel's page work is a good part of a big new array's cost), in parallel; with it
+        # they are made after on_head, untouched: memory written before a fork is shared with
+        # the child, and writing it while the child lives copies every page (twice the cost)
+        full = pool.submit(_zeroed, hu.shape) if on_head is None else None
         head_sub, box, head_info = head_mask(volume, skin_hu, shoulder_cut_z)
-        head, bone, pieces = full.result()
+        head, bone, pieces = full.result() if full is not None else (None, None, None)
     if on_head is not None:
         on_head(head_sub, tuple(s.start for s in box))
+        head, bone, pieces = _zeroed(hu.shape, prefault=False)  # (only the box is written)
     t1 = time.perf_counter()
     hu_sub = hu[box]
     bone_sub = (hu_sub > np.float32(bone_hu)) & head_sub
