@@ -33,3 +33,20 @@ def test_orient_turns_an_upside_down_head_upright():
     fixed, check = anatomy.orient(flipped)
     assert check.status == "fixed"
     assert np.allclose(fixed.direction, vol.direction)
+
+
+def test_build_of_an_upside_down_head_segments_the_turned_one():
+    """build_model judges the orientation in a thread while the head mask of the volume as
+    stored is made; a head stored upside down is turned upright and segmented again: the
+    very model of the turned CT given upright, the check 'fixed' in its info."""
+    from craniosim.pipeline import build_model
+
+    vol = make_phantom(spacing=2.0).volume
+    flipped = Volume(vol.hu, vol.spacing, vol.origin, vol.direction * [[1], [-1], [-1]])
+    fixed, _ = anatomy.orient(flipped)
+    turned = build_model(flipped, skin_faces=3000, bone_faces=4000)
+    given = build_model(fixed, skin_faces=3000, bone_faces=4000)
+    assert {c["name"]: c["status"] for c in turned.info["anatomy_checks"]}["orientation"] == "fixed"
+    assert {c["name"]: c["status"] for c in given.info["anatomy_checks"]}["orientation"] == "pass"
+    for name in ("nodes", "springs", "prisms"):
+        assert np.array_equal(getattr(turned, name), getattr(given, name)), name

@@ -316,22 +316,40 @@ def build_model(volume, options: BuildOptions | None = None, *, segmentation=Non
     options.validate()
     t0 = time.perf_counter()
     skin = []  # the skin surface needs only the head mask: made in a child while the bone is segmented
+    orienting = None
+    if segmentation is None:  # judged in a thread while the head mask is made (numpy lets go of the lock)
+        orienting = _Orienting(volume, options.segment.skin_hu)
+
+    def oriented(given) -> Any:
+        """The orientation check's result (raised now when it fails): the upright volume,
+        or :class:`_Turned` to segment it again when the head was turned upright."""
+        nonlocal orienting, upright
+        if orienting is not None:
+            upright_volume, upright = orienting.result()
+            orienting = None
+            anatomy.enforce([upright], accept_anatomy)
+            if upright_volume is not given:
+                raise _Turned(upright_volume)
+        return given
 
     def start_skin(head, start_kji) -> None:
+        oriented(volume)  # before any fork: no thread left, and the head mask is of the upright head
         forked.wait_imports()  # the child's libraries are in
         skin.append(start_skin_surface(volume, head, start_kji, skin_faces=options.surfaces.skin_faces,
                                        smooth_iterations=options.surfaces.smooth_iterations))
 
     if segmentation is None and surfaces is None:  # the surfaces' libraries load while the head mask is made
         forked.import_meanwhile(*SURFACE_LIBRARIES, "scipy.ndimage")  # and the mandible's growth
+    upright = anatomy.Check("orientation", "skipped", "segmentation given: not judged")
     try:
         if segmentation is None:
-            volume, upright = anatomy.orient(volume, options.segment.skin_hu)  # before any stage uses "up"
-        else:
-            upright = anatomy.Check("orientation", "skipped", "segmentation given: not judged")
-        anatomy.enforce([upright], accept_anatomy)
-        if segmentation is None:
-            seg = segment(volume, **_kwargs(options.segment), on_head=start_skin if surfaces is None else None)
+            hook = start_skin if surfaces is None else None
+            try:
+                seg = segment(volume, **_kwargs(options.segment), on_head=hook)
+                oriented(volume)
+            except _Turned as turned:  # the segmentation of the volume as stored is dropped
+                volume = turned.volume
+                seg = segment(volume, **_kwargs(options.segment), on_head=hook)
         else:
             seg = segmentation
         t1 = time.perf_counter()
@@ -339,6 +357,8 @@ def build_model(volume, options: BuildOptions | None = None, *, segmentation=Non
             surfaces = extract_surfaces(volume, seg, **_kwargs(options.surfaces), skin=skin[0] if skin else None,
                                         meanwhile=_load_later_stages)
     finally:
+        if orienting is not None:  # an error before the check was collected: no thread left behind
+            orienting.join()
         forked.wait_imports()  # no import thread left behind on an error
         for job in skin:
             job.cancel()  # collected already, or an error: no child left behind
@@ -368,6 +388,49 @@ def build_model(volume, options: BuildOptions | None = None, *, segmentation=Non
     model.info["timing_s"] = timing
     model.info["segmentation"] = jsonable(getattr(seg, "info", {}))
     return model
+
+
+class _Turned(Exception):
+    """The orientation check turned the head upright: the segmentation starts again on
+    ``volume`` (not an error; never leaves :func:`build_model`)."""
+
+    def __init__(self, volume) -> None:
+        super().__init__("the head was turned upright")
+        self.volume = volume
+
+
+class _Orienting:
+    """:func:`craniosim.anatomy.orient` in a thread: while it judges the head's orientation
+    (a few numpy passes over a subsampled copy, most of them without Python's lock) the
+    head mask of the volume as stored is made. The head is nearly always stored upright
+    (orient returns the very volume it was given): then the head mask is the one it needs;
+    otherwise the segmentation starts again on the turned volume. Errors are raised by
+    :meth:`result`."""
+
+    def __init__(self, volume, skin_hu: float) -> None:
+        import threading
+
+        self._out: list = []
+
+        def run() -> None:
+            try:
+                self._out.append((True, anatomy.orient(volume, skin_hu)))
+            except BaseException as exc:  # noqa: BLE001 - raised again by result()
+                self._out.append((False, exc))
+
+        self._thread = threading.Thread(target=run, name="craniosim-orient", daemon=True)
+        self._thread.start()
+
+    def join(self) -> None:
+        self._thread.join()
+
+    def result(self):
+        """(volume, Check) as :func:`craniosim.anatomy.orient` returns them (after the thread ended)."""
+        self._thread.join()
+        ok, value = self._out[0]
+        if not ok:
+            raise value
+        return value
 
 
 #: Modules the stages after the surfaces import: Embree's ray scene (tissue rays) and

@@ -375,18 +375,30 @@ def head_mask(volume, skin_hu: float = SKIN_HU, shoulder_cut_z: float | None = N
     sub = body[box]
     del body
     eroded = erode6(sub)
-    if not eroded.any():
-        eroded = sub
-    comp, n_components = _largest_component(eroded)
+    eb = bounding_box(eroded)
+    if eb is None:
+        eroded, eb = sub, tuple(slice(0, n) for n in sub.shape)
+    # labelled in the eroded mask's own box (the CT table's thin parts are gone): the same
+    # components in the same (array) order, fewer voxels
+    comp, n_components = _largest_component(eroded[eb])
     del eroded
-    head = dilate6(comp) & sub
-    dropped = int(np.count_nonzero(sub) - np.count_nonzero(head))
+    # grown back by one voxel in the component's box widened by 2 voxels (clipped to ``sub``),
+    # which holds the head and the one voxel of padding around it
+    cb = bounding_box(comp)
+    region = tuple(slice(max(e.start + c.start - 2, 0), min(e.start + c.stop + 2, n))
+                   for e, c, n in zip(eb, cb, sub.shape))
+    comp_r = np.zeros([r.stop - r.start for r in region], dtype=bool)
+    comp_r[tuple(slice(e.start + c.start - r.start, e.start + c.stop - r.start)
+                 for e, c, r in zip(eb, cb, region))] = comp[cb]
     del comp
+    head = dilate6(comp_r) & sub[region]
+    dropped = int(np.count_nonzero(sub) - np.count_nonzero(head))
+    del comp_r
     # shrink the box to the head before filling: a slice's holes lie within its mask's
     # bounding box, so the fills (and the box of their result) are the same in it
     inner = bounding_box(head, pad=1)
     head = head[inner]
-    box = tuple(slice(b.start + s.start, b.start + s.stop) for b, s in zip(box, inner))
+    box = tuple(slice(b.start + r.start + s.start, b.start + r.start + s.stop) for b, r, s in zip(box, region, inner))
     # fill holes in axial slices (sinuses, airway, mouth closed in the slice), then in
     # coronal slices (the nasal cavity and mouth behind the nostrils and the lips)
     head = fill_holes_slices(head, z_axis(volume))
