@@ -303,41 +303,49 @@ def fit_midsagittal_plane(
     n = np.array([1.0, 0.0, 0.0])
     d = float(np.median(allp[:, 0])) if initial_x is None else float(initial_x)
     rr = np.zeros(1)
-    for _ in range(restarts):  # mirror across the current plane, register, refit
-        mirror = np.eye(3) - 2.0 * np.outer(n, n)
-        shift = 2.0 * d * n
-        rot, tr = np.eye(3), np.zeros(3)  # current map: x -> rot (mirror x + shift) + tr
-        mirrored = [p @ mirror.T + shift for p in sets]
-        for _ in range(iterations):
-            src, dst, res = [], [], []
-            for p, pm, tree in zip(sets, mirrored, trees):
-                m = pm @ rot.T + tr
-                dist, j = tree.query(m)
-                sel = dist <= np.quantile(dist, keep)
-                src.append(m[sel])
-                dst.append(p[j[sel]])
-                res.append(dist[sel])
-            a, b = np.vstack(src), np.vstack(dst)
-            rr = np.concatenate(res)
-            ca, cb = a.mean(axis=0), b.mean(axis=0)
-            u_, _, vt = np.linalg.svd((a - ca).T @ (b - cb))
-            dfix = np.diag([1.0, 1.0, float(np.sign(np.linalg.det(vt.T @ u_.T)))])
-            r_step = vt.T @ dfix @ u_.T
-            t_step = cb - r_step @ ca
-            rot, tr = r_step @ rot, r_step @ tr + t_step
-            if np.linalg.norm(r_step - np.eye(3)) * 100.0 + np.linalg.norm(t_step) < 1e-4:
+
+    def pairs(p, pm, tree, rot, tr):
+        """The kept pairs of one point set under the current map: (mirrored, partner, distance)."""
+        m = pm @ rot.T + tr
+        dist, j = tree.query(m)
+        sel = dist <= np.quantile(dist, keep)
+        return m[sel], p[j[sel]], dist[sel]
+
+    from concurrent.futures import ThreadPoolExecutor
+
+    # the sets are matched at once, the later ones in a second thread (the nearest-point
+    # kernel and numpy's partition let go of Python's lock): the same pairs, sooner
+    with ThreadPoolExecutor(max_workers=1) as pool:  # joined on leaving: no thread outlives the fit
+        for _ in range(restarts):  # mirror across the current plane, register, refit
+            mirror = np.eye(3) - 2.0 * np.outer(n, n)
+            shift = 2.0 * d * n
+            rot, tr = np.eye(3), np.zeros(3)  # current map: x -> rot (mirror x + shift) + tr
+            mirrored = [p @ mirror.T + shift for p in sets]
+            for _ in range(iterations):
+                later = [pool.submit(pairs, p, pm, tree, rot, tr) for p, pm, tree in zip(sets[1:], mirrored[1:], trees[1:])]
+                got = [pairs(sets[0], mirrored[0], trees[0], rot, tr)] + [f.result() for f in later]
+                src, dst, res = (list(x) for x in zip(*got))
+                a, b = np.vstack(src), np.vstack(dst)
+                rr = np.concatenate(res)
+                ca, cb = a.mean(axis=0), b.mean(axis=0)
+                u_, _, vt = np.linalg.svd((a - ca).T @ (b - cb))
+                dfix = np.diag([1.0, 1.0, float(np.sign(np.linalg.det(vt.T @ u_.T)))])
+                r_step = vt.T @ dfix @ u_.T
+                t_step = cb - r_step @ ca
+                rot, tr = r_step @ rot, r_step @ tr + t_step
+                if np.linalg.norm(r_step - np.eye(3)) * 100.0 + np.linalg.norm(t_step) < 1e-4:
+                    break
+            partner = (allp @ mirror.T + shift) @ rot.T + tr
+            diff = allp - partner
+            _, vecs = np.linalg.eigh(diff.T @ diff)
+            n_new = vecs[:, -1]
+            if n_new[0] < 0:
+                n_new = -n_new
+            d_new = float(np.mean(0.5 * (allp + partner) @ n_new))
+            change = abs(d_new - d) + 100.0 * float(np.linalg.norm(n_new - n))
+            n, d = n_new, d_new
+            if change < 0.01:
                 break
-        partner = (allp @ mirror.T + shift) @ rot.T + tr
-        diff = allp - partner
-        _, vecs = np.linalg.eigh(diff.T @ diff)
-        n_new = vecs[:, -1]
-        if n_new[0] < 0:
-            n_new = -n_new
-        d_new = float(np.mean(0.5 * (allp + partner) @ n_new))
-        change = abs(d_new - d) + 100.0 * float(np.linalg.norm(n_new - n))
-        n, d = n_new, d_new
-        if change < 0.01:
-            break
     return head_frame(d * n, n, float(np.sqrt(np.mean(rr**2))), int(rr.size))
 
 
