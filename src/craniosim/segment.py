@@ -537,15 +537,31 @@ def _find_mandible(volume, box, hu: np.ndarray, bone: np.ndarray, bone_hu: float
 PREFAULT_MAX_VOXELS = 1 << 28
 
 
-def _zeroed(shape: tuple[int, ...], prefault: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Zeroed head, bone (bool) and pieces (uint8) arrays; with ``prefault`` their memory
-    written once (for volumes up to :data:`PREFAULT_MAX_VOXELS`; above, left to the first
-    writes)."""
+def _zeroed(shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Zeroed head, bone (bool) and pieces (uint8) arrays, their memory written once
+    (for volumes up to :data:`PREFAULT_MAX_VOXELS`; above, left to the first writes)."""
     out = (np.zeros(shape, dtype=bool), np.zeros(shape, dtype=bool), np.zeros(shape, dtype=np.uint8))
-    if prefault and int(np.prod(shape)) <= PREFAULT_MAX_VOXELS:
+    if int(np.prod(shape)) <= PREFAULT_MAX_VOXELS:
         for a in out:
             a.fill(0)
     return out
+
+
+def _zeroed_meanwhile(shape: tuple[int, ...]):
+    """:func:`_zeroed` in a thread (numpy's fill lets go of Python's lock); returns a
+    function that waits for the thread and gives the arrays (the thread is joined: none
+    left behind)."""
+    import threading
+
+    out: list = []
+    thread = threading.Thread(target=lambda: out.append(_zeroed(shape)), name="craniosim-zeroed", daemon=True)
+    thread.start()
+
+    def result() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        thread.join()
+        return out[0] if out else _zeroed(shape)
+
+    return result
 
 
 def _parse_planes(planes) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -650,19 +666,16 @@ def segment(volume, *, skin_hu: float = SKIN_HU, bone_hu: float = BONE_HU,
         raise InputError(f"segment: expected a 3-D volume, got shape {hu.shape}")
     planes = _parse_planes(mandible_planes) if mandible_planes is not None else []
     t0 = time.perf_counter()
-    from concurrent.futures import ThreadPoolExecutor
-
-    with ThreadPoolExecutor(max_workers=1) as pool:  # joined before on_head (which may fork)
-        # without on_head, the memory of the whole-volume masks is faulted in meanwhile (the
-        # kernel's page work is a good part of a big new array's cost), in parallel; with it
-        # they are made after on_head, untouched: memory written before a fork is shared with
-        # the child, and writing it while the child lives copies every page (twice the cost)
-        full = pool.submit(_zeroed, hu.shape) if on_head is None else None
-        head_sub, box, head_info = head_mask(volume, skin_hu, shoulder_cut_z)
-        head, bone, pieces = full.result() if full is not None else (None, None, None)
+    # the memory of the whole-volume masks is faulted in meanwhile, in a thread (the kernel's
+    # page work is a good part of a big new array's cost, and huge pages may wait for the
+    # kernel to compact memory): while the head mask is made, or with on_head (which may fork)
+    # after it: memory written before a fork is shared with the child, and writing it while
+    # the child lives copies every page
+    full = _zeroed_meanwhile(hu.shape) if on_head is None else None
+    head_sub, box, head_info = head_mask(volume, skin_hu, shoulder_cut_z)
     if on_head is not None:
         on_head(head_sub, tuple(s.start for s in box))
-        head, bone, pieces = _zeroed(hu.shape, prefault=False)  # (only the box is written)
+        full = _zeroed_meanwhile(hu.shape)
     t1 = time.perf_counter()
     hu_sub = hu[box]
     bone_sub = (hu_sub > np.float32(bone_hu)) & head_sub
@@ -693,6 +706,7 @@ def segment(volume, *, skin_hu: float = SKIN_HU, bone_hu: float = BONE_HU,
         if mand is not None:
             pieces_sub[bb][mand] = PIECE_MANDIBLE
     t3 = time.perf_counter()
+    head, bone, pieces = full()
     head[box] = head_sub
     bone[box] = bone_sub
     pieces[box] = pieces_sub
