@@ -215,6 +215,31 @@ class Job:
             self._fn = self._args = None  # type: ignore[assignment]
         return self._value
 
+    def ready(self, timeout_s: float) -> bool:
+        """Wait at most ``timeout_s`` seconds for the child to finish its computation.
+
+        Parameters
+        ----------
+        timeout_s : float
+            Seconds to wait at most.
+
+        Returns
+        -------
+        bool
+            True when :meth:`result` will not wait for the computation (the child has
+            begun to send its result back, has ended, or there is no child); False when
+            it is still computing.
+
+        Examples
+        --------
+        >>> job = start(sum, [1, 2, 3])
+        >>> job.ready(10.0), job.result()
+        (True, 6)
+        """
+        if self._done or self._fd is None:
+            return True
+        return bool(select.select([self._fd], [], [], max(float(timeout_s), 0.0))[0])
+
     def cancel(self) -> None:
         """Stop the child (if any) without waiting for its result."""
         self._reap(kill=True)

@@ -1032,6 +1032,10 @@ def _boundary_half_edges(mesh: Mesh) -> np.ndarray:
 SURFACE_LIBRARIES = ("fast_simplification", "scipy.sparse.csgraph", "vtkmodules.vtkCommonDataModel",
                      "vtkmodules.vtkFiltersCore", "vtkmodules.util.numpy_support")
 
+#: Seconds :func:`extract_surfaces` waits at most, once the skull's child is started, for the
+#: skin's child to end before it finishes the mandible (which it does meanwhile otherwise).
+SKIN_WAIT_S = 1.0
+
 #: Contours with at most this many triangles are also smoothed before decimation:
 #: cheap, and it removes the voxel staircase of coarse scans.
 PRESMOOTH_MAX_FACES = 200_000
@@ -1253,6 +1257,8 @@ def extract_surfaces(volume, segmentation, *, skin_faces: int | None = 10000, bo
             target = max(int(round(bone_faces * frac)), 200)
         if n == 0 and len(raw) > 1 and forked.fork_enabled():  # the skull in a child, the mandible here meanwhile
             finished.append(forked.start(_finish, mesh, frame, target, smooth_iterations))
+            if isinstance(skin, forked.Job):  # but first the skin's child ends: on two cores a third busy
+                skin.ready(SKIN_WAIT_S)  # process would slow the skull's child, the one the build waits for
         else:
             finished.append(_finish(mesh, frame, target, smooth_iterations))
     if meanwhile is not None:
