@@ -18,6 +18,7 @@ Pipeline (:func:`segment`):
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -160,11 +161,11 @@ def bounding_box(mask: np.ndarray, pad: int = 0) -> tuple[slice, slice, slice] |
     return tuple(slices)  # type: ignore[return-value]
 
 
-#: Threads each of ITK's labelling filters runs in. One: the model build keeps the other
-#: core busy meanwhile (the skin surface's child, imports, the other half of a slice fill),
-#: where a second ITK thread only adds its synchronisation (measured: 1.3-1.4 times slower
-#: labelling with two). The labels do not depend on it.
-ITK_THREADS = 1
+#: Threads each of ITK's labelling filters runs in: all cores but one (at least one). The
+#: model build keeps one core busy meanwhile (the skin surface's child, imports, the other
+#: half of a slice fill); on two cores a second ITK thread only adds its synchronisation
+#: (measured: labelling 1.3-1.4 times slower with two). The labels do not depend on it.
+ITK_THREADS = max(1, (os.cpu_count() or 1) - 1)
 
 
 def _label(img):
