@@ -548,23 +548,6 @@ def _zeroed(shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     return out
 
 
-def _zeroed_meanwhile(shape: tuple[int, ...]):
-    """:func:`_zeroed` in a thread (numpy's fill lets go of Python's lock); returns a
-    function that waits for the thread and gives the arrays (the thread is joined: none
-    left behind)."""
-    import threading
-
-    out: list = []
-    thread = threading.Thread(target=lambda: out.append(_zeroed(shape)), name="craniosim-zeroed", daemon=True)
-    thread.start()
-
-    def result() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        thread.join()
-        return out[0] if out else _zeroed(shape)
-
-    return result
-
-
 def _parse_planes(planes) -> list[tuple[np.ndarray, np.ndarray]]:
     """Validate cut planes: a sequence of (point, normal), each 3 finite numbers."""
     from .errors import InputError
@@ -667,16 +650,18 @@ def segment(volume, *, skin_hu: float = SKIN_HU, bone_hu: float = BONE_HU,
         raise InputError(f"segment: expected a 3-D volume, got shape {hu.shape}")
     planes = _parse_planes(mandible_planes) if mandible_planes is not None else []
     t0 = time.perf_counter()
-    # the memory of the whole-volume masks is faulted in meanwhile, in a thread (the kernel's
-    # page work is a good part of a big new array's cost, and huge pages may wait for the
-    # kernel to compact memory): while the head mask is made, or with on_head (which may fork)
-    # after it: memory written before a fork is shared with the child, and writing it while
-    # the child lives copies every page
-    full = _zeroed_meanwhile(hu.shape) if on_head is None else None
-    head_sub, box, head_info = head_mask(volume, skin_hu, shoulder_cut_z)
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=1) as pool:  # joined before on_head (which may fork)
+        # the memory of the whole-volume masks is faulted in meanwhile (the kernel's page
+        # work is a good part of a big new array's cost), in parallel. (Faulted in after
+        # on_head's fork instead, the box's writes below would not copy the pages the child
+        # shares, but the faulting would slow the bone's stages as much: measured.)
+        full = pool.submit(_zeroed, hu.shape)
+        head_sub, box, head_info = head_mask(volume, skin_hu, shoulder_cut_z)
+        head, bone, pieces = full.result()
     if on_head is not None:
         on_head(head_sub, tuple(s.start for s in box))
-        full = _zeroed_meanwhile(hu.shape)
     t1 = time.perf_counter()
     hu_sub = hu[box]
     bone_sub = (hu_sub > np.float32(bone_hu)) & head_sub
@@ -707,7 +692,6 @@ def segment(volume, *, skin_hu: float = SKIN_HU, bone_hu: float = BONE_HU,
         if mand is not None:
             pieces_sub[bb][mand] = PIECE_MANDIBLE
     t3 = time.perf_counter()
-    head, bone, pieces = full()
     head[box] = head_sub
     bone[box] = bone_sub
     pieces[box] = pieces_sub
