@@ -18,6 +18,7 @@ Pipeline (:func:`segment`):
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -160,6 +161,24 @@ def bounding_box(mask: np.ndarray, pad: int = 0) -> tuple[slice, slice, slice] |
     return tuple(slices)  # type: ignore[return-value]
 
 
+#: Threads each of ITK's labelling filters runs in: all cores but one (at least one). The
+#: model build keeps one core busy meanwhile (the skin surface's child, imports, the other
+#: half of a slice fill); on two cores a second ITK thread only adds its synchronisation
+#: (measured: labelling 1.3-1.4 times slower with two). The labels do not depend on it.
+ITK_THREADS = max(1, (os.cpu_count() or 1) - 1)
+
+
+def _label(img):
+    """ITK's 6-connected (face-connected) labelling of a uint8 image, in :data:`ITK_THREADS`:
+    components numbered 1, 2, ... in the order of their first voxel."""
+    import SimpleITK as sitk
+
+    cc = sitk.ConnectedComponentImageFilter()
+    cc.SetFullyConnected(False)
+    cc.SetNumberOfThreads(ITK_THREADS)
+    return cc.Execute(img)
+
+
 def _relabelled(mask: np.ndarray):
     """6-connected components of a mask, labelled 1, 2, ... largest first (ITK's relabelling:
     equal sizes in the order of their first voxel); (the uint32 label image, voxel counts)."""
@@ -168,7 +187,8 @@ def _relabelled(mask: np.ndarray):
     img = sitk.GetImageFromArray(np.ascontiguousarray(mask).view(np.uint8))
     relabel = sitk.RelabelComponentImageFilter()
     relabel.SetSortByObjectSize(True)
-    lab = relabel.Execute(sitk.ConnectedComponent(img, False))
+    relabel.SetNumberOfThreads(ITK_THREADS)
+    lab = relabel.Execute(_label(img))
     return lab, np.asarray(relabel.GetSizeOfObjectsInPixels(), dtype=np.int64)
 
 
@@ -261,7 +281,7 @@ def _fill_tiled(m: np.ndarray, side_by_side: bool) -> np.ndarray:
         np.logical_not(m.transpose(1, 0, 2), out=tiled[1:-1, :, 1:-1])
         img = sitk.GetImageFromArray(tiled.view(np.uint8).reshape(r + 2, n * (c + 2)))
     del tiled
-    labels = sitk.ConnectedComponent(img, False)
+    labels = _label(img)
     lab = sitk.GetArrayViewFromImage(labels)  # no copy: ``labels`` lives until the end
     inside = lab != lab[0, 0]  # the frames' component is outside, everything else inside
     if not side_by_side:
@@ -356,18 +376,30 @@ def head_mask(volume, skin_hu: float = SKIN_HU, shoulder_cut_z: float | None = N
     sub = body[box]
     del body
     eroded = erode6(sub)
-    if not eroded.any():
-        eroded = sub
-    comp, n_components = _largest_component(eroded)
+    eb = bounding_box(eroded)
+    if eb is None:
+        eroded, eb = sub, tuple(slice(0, n) for n in sub.shape)
+    # labelled in the eroded mask's own box (the CT table's thin parts are gone): the same
+    # components in the same (array) order, fewer voxels
+    comp, n_components = _largest_component(eroded[eb])
     del eroded
-    head = dilate6(comp) & sub
-    dropped = int(np.count_nonzero(sub) - np.count_nonzero(head))
+    # grown back by one voxel in the component's box widened by 2 voxels (clipped to ``sub``),
+    # which holds the head and the one voxel of padding around it
+    cb = bounding_box(comp)
+    region = tuple(slice(max(e.start + c.start - 2, 0), min(e.start + c.stop + 2, n))
+                   for e, c, n in zip(eb, cb, sub.shape))
+    comp_r = np.zeros([r.stop - r.start for r in region], dtype=bool)
+    comp_r[tuple(slice(e.start + c.start - r.start, e.start + c.stop - r.start)
+                 for e, c, r in zip(eb, cb, region))] = comp[cb]
     del comp
+    head = dilate6(comp_r) & sub[region]
+    dropped = int(np.count_nonzero(sub) - np.count_nonzero(head))
+    del comp_r
     # shrink the box to the head before filling: a slice's holes lie within its mask's
     # bounding box, so the fills (and the box of their result) are the same in it
     inner = bounding_box(head, pad=1)
     head = head[inner]
-    box = tuple(slice(b.start + s.start, b.start + s.stop) for b, s in zip(box, inner))
+    box = tuple(slice(b.start + r.start + s.start, b.start + r.start + s.stop) for b, r, s in zip(box, region, inner))
     # fill holes in axial slices (sinuses, airway, mouth closed in the slice), then in
     # coronal slices (the nasal cavity and mouth behind the nostrils and the lips)
     head = fill_holes_slices(head, z_axis(volume))
@@ -622,7 +654,9 @@ def segment(volume, *, skin_hu: float = SKIN_HU, bone_hu: float = BONE_HU,
 
     with ThreadPoolExecutor(max_workers=1) as pool:  # joined before on_head (which may fork)
         # the memory of the whole-volume masks is faulted in meanwhile (the kernel's page
-        # work is a good part of a big new array's cost), in parallel
+        # work is a good part of a big new array's cost), in parallel. (Faulted in after
+        # on_head's fork instead, the box's writes below would not copy the pages the child
+        # shares, but the faulting would slow the bone's stages as much: measured.)
         full = pool.submit(_zeroed, hu.shape)
         head_sub, box, head_info = head_mask(volume, skin_hu, shoulder_cut_z)
         head, bone, pieces = full.result()
