@@ -348,14 +348,15 @@ def test_mouth_opening_20_degrees_cannot_be_clean_at_the_phantoms_lip_corners(mo
     assert shortfall_pairs(surgery_setup(model, preset("mouth_opening", 15), force=True))[0].size == 0
 
 
-@pytest.mark.xfail(strict=True, reason="issue 11 item 1, open: a 20 degree mouth opening on the phantom inverts 35 "
-                   "prisms outside the osteotomy and leaves 396 springs beyond their limits (357 outside it; MSC, default "
-                   "model). Each lip stands on its own jaw (the split runs along the phantom's slit), but 130 pairs of a "
-                   "lower-lip bone node on the lower teeth and an upper-lip one on the upper teeth, joined only around "
-                   "the commissures, end farther apart than springs at their limits reach (their shortest rest paths "
-                   "would need 30-53 % stretch; surgery.shortfall_pairs): no placement can be clean, and MSC's "
-                   "correction sweeps then pull the upper lip and nose along (nose 0.62 mm with no sweeps, 4.44 with "
-                   "100; elastic 1.51), which inverts prisms over still bone; benchmarks/mouth_opening_diagnosis.py")
+@pytest.mark.xfail(strict=True, reason="issue 11 item 1, open: a 20 degree mouth opening on the phantom inverts 32 prisms outside the "
+                   "osteotomy and leaves 394 springs beyond their limits (354 outside it; MSC, default model; 35 / "
+                   "396 / 357 before rule 2's shortest-path holds). Each lip stands on its own jaw (the split runs "
+                   "along the phantom's slit), but 130 pairs of a lower-lip bone node on the lower teeth and an "
+                   "upper-lip one on the upper teeth, joined only around the commissures, end farther apart than "
+                   "springs at their limits reach (their shortest rest paths would need 30-53 % stretch; "
+                   "surgery.shortfall_pairs): no placement can be clean, and MSC's correction sweeps then pull the "
+                   "upper lip and nose along (nose 0.62 mm with no sweeps, 4.44 with 100; elastic 1.51), which "
+                   "inverts prisms over still bone; benchmarks/mouth_opening_diagnosis.py")
 def test_mouth_opening_20_degrees_is_clean_outside_the_osteotomy(model):
     """The goal: a 20 degree mouth opening inverts no prism outside the osteotomy and leaves
     no spring beyond its limits."""
@@ -364,12 +365,13 @@ def test_mouth_opening_20_degrees_is_clean_outside_the_osteotomy(model):
     assert res.stats["springs"]["outside_limits"] == 0
 
 
-@pytest.mark.xfail(strict=True, reason="issue 11 item 1, open: on vhf_head_ct.nrrd a 20 degree mouth opening inverts 22 "
-                   "prisms outside the osteotomy, in the thick (30-40 mm) columns by the gonial angle whose skin lags the "
-                   "jaw next to a side wall held at rest, and leaves 94 springs beyond their limits (87 outside it, 55 of "
-                   "them by less than 1e-4 strain: the 100 correction sweeps per step run out; 22 with 1000, 13 with "
-                   "10000); MSC, default model; measuring the no-bone margin's wall on the skin gives 9 / 71 but "
-                   "moves the 6 mm setback (benchmarks/mouth_opening_diagnosis.py)")
+@pytest.mark.xfail(strict=True, reason="issue 11 item 1, open: on vhf_head_ct.nrrd a 20 degree mouth opening inverts 20 prisms outside "
+                   "the osteotomy (22 before rule 2's shortest-path holds), in the thick (30-40 mm) columns by the "
+                   "gonial angle whose skin lags the jaw next to a side wall held at rest, and leaves 84 springs "
+                   "beyond their limits (79 outside it; before the shortest-path holds 94 / 87, 55 of them by less "
+                   "than 1e-4 strain: the 100 correction sweeps per step run out; 22 with 1000, 13 with 10000); MSC,"
+                   " default model; measuring the no-bone margin's wall on the skin gives 9 / 71 but moves the 6 mm "
+                   "setback (benchmarks/mouth_opening_diagnosis.py)")
 def test_mouth_opening_20_degrees_is_clean_on_a_real_ct(vhf_model):
     """The goal on a real CT."""
     res = simulate(vhf_model, preset("mouth_opening", 20), force=True)
