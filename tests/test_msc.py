@@ -1007,3 +1007,22 @@ def test_a_push_along_the_columns_is_not_pulled_back(monkeypatch):
     _, six = _cut_slab(monkeypatch, [0.0, 0.0, 0.5], msc.CUT_WIDTH)
     _, five = _cut_slab(monkeypatch, [0.0, 0.0, 0.5], 1e-12)
     assert np.array_equal(six, five)
+
+
+def test_a_node_takes_the_cut_blend_only_from_drivers_on_its_own_body():
+    """Rule 6's share ``f_S`` is of S's own bone move, so it counts only the drivers A that
+    stand on S's own body. S (nearest, along the springs, to the moving body D: 6 mm
+    through three short springs) is reached first by the wavefront from A, which stands on
+    the still body P (20 mm away through A): S then moves with A (at rest) and takes on no
+    blend; counting A's share gave S an offset against D's move (vhf's 6 mm setback, two
+    submental skin nodes 2 mm forward where the elastic engine moves them 5 mm back)."""
+    pos = np.array([[0.0, 0, 0], [0, 0, 10], [0, 0, 20],   # p0 (bone of P), A, S
+                    [6, 0, 20], [4.5, 0, 20], [3, 0, 20], [1.5, 0, 20]])  # d0 (bone of D), x1-x3
+    springs = np.array([[0, 1], [1, 2], [3, 4], [4, 5], [5, 6], [6, 2]])
+    lat = make_lattice(pos, springs, **SOFT)
+    driven = np.array([0, 3])
+    move = np.array([[0.0, 0.0, 0.0], [0.0, 0.5, 0.0]])  # D moves across S's column
+    res = solve(lat, driven, pos[driven] + move, groups=np.array([1, 0]))
+    assert res.level[2] == 2 and res.level[6] == 3  # S placed from A alone
+    np.testing.assert_array_equal(res.displacement[2], 0.0)
+    assert res.displacement[6, 1] > 0.0  # the chain from D moves with it

@@ -191,7 +191,10 @@ and a fifth and a sixth, for several bone segments, when their bodies are given)
    (perpendicular to the rest vector from B's nearest node to S): a push along the column
    (a genioplasty's advancement at the soft pogonion) is carried through the layer, as
    rule 5 already has it. S keeps ``f_S`` (the stiffness-weighted mean of ``alpha' f_A``
-   over its active springs, 1 on the bone: its share of its bone move), and once the
+   over its active springs whose A has S's own body, 1 on the bone: its share of its bone
+   move; an A on another body carries a share of that body's move, and counting it gave
+   two submental skin nodes of vhf, reached first from a still segment, 2 mm forward in a
+   6 mm setback where the elastic engine moves them 5 mm back), and once the
    wavefront has passed every placed node moves by ``f_S e_S`` (:func:`_cut_blend`), so
    in the linear range ``d_S = f_S (d_B + e_S)``, and §3.3's correction sweeps then run
    once more over the tissue (:func:`_settle`); the offsets never enter the proposals or
@@ -929,8 +932,10 @@ def _cut_blend(s, fs, hold, info, rest, disp, n, cut):
     and only bodies that move less than B, as in rule 5; ``t`` the part perpendicular to
     S's column, the rest vector from B's nearest node to S) is the share of the other
     bodies' moves that S's bone move takes on. ``fs`` (the stiffness-weighted mean of
-    ``alpha' f_A`` over S's active springs, ``f = 1`` on the bone) is S's share ``f_S``
-    of its bone move; ``cut[S]`` keeps ``(f_S, f_S e_S)``, and once the wavefront has
+    ``alpha' f_A`` over S's active springs, counting only the A whose own body is S's,
+    ``f = 1`` on the bone) is S's share ``f_S`` of its bone move (an A on another body
+    carries a share of that body's move, not of S's: counted, it gave a node reached
+    first from a still body an offset against the moving one); ``cut[S]`` keeps ``(f_S, f_S e_S)``, and once the wavefront has
     passed every placed node moves by its ``f_S e_S`` (:func:`_propagate`), so in the
     linear range (no saturation, no limit) ``d_S = f_S (d_B + e_S)`` and the offsets never
     enter the proposals (carried up the columns they compounded where the deformation
@@ -1066,8 +1071,8 @@ def _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr, nbr
                     bx += f * rot[t, 0]
                     by += f * rot[t, 1]
                     bz += f * rot[t, 2]
-                if bodies:  # rule 6: S's share of its bone move, from A's
-                    fs += wt * (1.0 - oma) * cut[t, 0]
+                if bodies and info[t] == info[s]:  # rule 6: S's share of its bone move,
+                    fs += wt * (1.0 - oma) * cut[t, 0]  # from the A's on the same body
             else:
                 ax += px
                 ay += py
