@@ -122,23 +122,15 @@ def area_means(model, displacement: np.ndarray, regions) -> dict:
 
 
 def slit_faces(model) -> np.ndarray:
-    """The region triangles across the mouth slit: those with an edge that
-    :func:`craniosim.tissue.lip_split` cuts (on the model's mouth), (T,) bool."""
-    from craniosim.geometry import unique_edges
-    from craniosim.tissue import SPRING_EDGE, Mouth, lip_split
+    """The region triangles across the mouth slit (:func:`craniosim.tissue.torn_triangles`
+    on the model's mouth; none where the lips were not split), (T,) bool."""
+    from craniosim.tissue import Mouth, torn_triangles
 
-    v = model.n_region
     f = np.asarray(model.region_faces, dtype=np.int64)
     if int(model.info.get("lip_split_springs", 0)) == 0:
         return np.zeros(f.shape[0], dtype=bool)
-    e = unique_edges(f)
-    cut = lip_split(model.nodes[:v], e, np.full(e.shape[0], SPRING_EDGE), model.landmarks, v,
-                    mouth=Mouth.from_dict(model.info.get("mouth")))
-    keys = np.sort(e[cut], axis=1) @ np.array([v, 1], dtype=np.int64)
-    torn = np.zeros(f.shape[0], dtype=bool)
-    for i, j in ((0, 1), (1, 2), (0, 2)):
-        torn |= np.isin(np.minimum(f[:, i], f[:, j]) * v + np.maximum(f[:, i], f[:, j]), keys)
-    return torn
+    return torn_triangles(model.nodes[:model.n_region], f, model.landmarks, model.n_region,
+                          mouth=Mouth.from_dict(model.info.get("mouth")))
 
 
 def surface_means(model, displacement: np.ndarray, regions) -> dict:

@@ -82,8 +82,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import SolverError
-from .geometry import unique_edges
-from .tissue import SPRING_EDGE, Mouth, lip_split
+from .tissue import Mouth, torn_triangles
 
 __all__ = [
     "ElasticEngine",
@@ -509,17 +508,11 @@ def lip_crack(model, *, split_lips: bool | None = None) -> tuple[np.ndarray, np.
     v = model.n_region
     n = model.nodes.shape[0]
     skin = np.asarray(model.nodes[:v], dtype=np.float64)
-    edges = unique_edges(np.asarray(model.region_faces, dtype=np.int64))
     mouth = Mouth.from_dict(model.info.get("mouth"))  # the slit the MSC springs were cut along
-    cut = lip_split(skin, edges, np.full(edges.shape[0], SPRING_EDGE), model.landmarks, v, mouth=mouth)
-    if not cut.any():
-        return none
-    cut_keys = np.sort(edges[cut], axis=1) @ np.array([v, 1], dtype=np.int64)
     rv = prisms[:, :3] % v  # region vertices of each prism's outer triangle
-    span = np.zeros(prisms.shape[0], dtype=bool)
-    for i, j in ((0, 1), (1, 2), (0, 2)):
-        key = np.minimum(rv[:, i], rv[:, j]) * v + np.maximum(rv[:, i], rv[:, j])
-        span |= np.isin(key, cut_keys)
+    span = torn_triangles(skin, model.region_faces, model.landmarks, v, mouth=mouth, triangles=rv)
+    if not span.any():
+        return none
     above = skin[:, 2] > model.landmarks.lip_z
     up = above[rv]  # (P, 3)
     side = up.sum(axis=1) >= 2  # the majority side of each prism

@@ -43,7 +43,7 @@ import numpy as np
 
 from .errors import ModelError
 from .segment import PIECE_MANDIBLE
-from .geometry import Mesh, cast_rays, vertex_labels
+from .geometry import Mesh, cast_rays, face_normals, vertex_labels
 
 #: Region names accepted by :func:`select_region`.
 REGIONS = ("face", "lower-face", "whole-head")
@@ -675,7 +675,7 @@ def surface_samples(
         raise ModelError(f"subdivisions must be >= 1, got {subdivisions}")
     bary = _subtriangle_centroids(int(subdivisions))  # (S, 3)
     tri = p[f]  # (T, 3, 3)
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    area = 0.5 * np.linalg.norm(face_normals(Mesh(p, f), unit=False), axis=1)
     pos = np.einsum("sk,tkc->tsc", bary, tri)  # (T, S, 3) sub-triangle centroids
     wts = np.broadcast_to(bary, (f.shape[0],) + bary.shape).copy()  # (T, S, 3) corner weights
     if torn is not None and np.any(torn):

@@ -114,6 +114,7 @@ from .elements import (
     make_springs,
     prism_quality,
     prism_volumes,
+    torn_triangles,
 )
 from .materials import (
     DEEP,
@@ -188,6 +189,7 @@ __all__ = [
     "prism_quality",
     "prism_volumes",
     "read_materials",
+    "torn_triangles",
     "save_model",
     "to_pyvista",
     "write_materials",

@@ -430,6 +430,53 @@ def lip_split(skin_points: np.ndarray, springs: np.ndarray, kind: np.ndarray, la
     return cand & box[a] & box[b]
 
 
+def torn_triangles(skin_points: np.ndarray, faces: np.ndarray, landmarks: Landmarks, n_region: int, *,
+                   mouth: Mouth | None = None, triangles: np.ndarray | None = None) -> np.ndarray:
+    """Which triangles lie across the mouth slit: those with an edge of ``faces`` that
+    :func:`lip_split` cuts (the MSC springs the lips part along).
+
+    Parameters
+    ----------
+    skin_points : numpy.ndarray
+        (V, 3) region skin vertices (mm).
+    faces : numpy.ndarray
+        (T, 3) the region's skin triangles (region vertex indices): their edges are judged.
+    landmarks : Landmarks
+        Lip level, stomion and midline.
+    n_region : int
+        V.
+    mouth : Mouth, optional
+        As for :func:`lip_split`.
+    triangles : numpy.ndarray, optional
+        (P, 3) region vertex triangles to classify (default ``faces``; e.g. the prisms'
+        outer triangles).
+
+    Returns
+    -------
+    numpy.ndarray
+        (P,) bool, True for a triangle with a cut edge.
+
+    Examples
+    --------
+    >>> lm = Landmarks(0.0, np.array([0.0, -90.0, 0.0]), np.zeros(3), np.zeros(3), {}, midline_x=0.0)
+    >>> p = np.array([[-2, -90, 2], [2, -90, 2], [0, -90, -2], [0, -90, 6]], float)
+    >>> torn_triangles(p, np.array([[0, 1, 2], [0, 1, 3]]), lm, 4).tolist()
+    [True, False]
+    """
+    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    tri = f if triangles is None else np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    torn = np.zeros(tri.shape[0], dtype=bool)
+    edges = unique_edges(f)
+    cut = lip_split(skin_points, edges, np.full(edges.shape[0], SPRING_EDGE), landmarks, n_region, mouth=mouth)
+    if not cut.any():
+        return torn
+    v = n_region
+    cut_keys = np.sort(edges[cut], axis=1) @ np.array([v, 1], dtype=np.int64)
+    for i, j in ((0, 1), (1, 2), (0, 2)):
+        torn |= np.isin(np.minimum(tri[:, i], tri[:, j]) * v + np.maximum(tri[:, i], tri[:, j]), cut_keys)
+    return torn
+
+
 def make_springs(
     nodes: np.ndarray, region_faces: np.ndarray, n_region: int, n_node_layers: int, *, shear: bool = False
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
