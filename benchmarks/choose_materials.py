@@ -4,6 +4,7 @@ Usage::
 
     python benchmarks/choose_materials.py [--vhf PATH] [--layers 3,4] [--law consistent]
                                           [--grid coarse|fine] [--json OUT.json] [--top 12]
+    python benchmarks/choose_materials.py --diagnose [--vhf-model DIR] [--show a_out,a_in,beta,d_max]
 
 For the phantom and ``vhf_head_ct.nrrd`` (default ``../shared/data`` beside the checkout),
 for 3- and 4-node-layer models, every candidate material set (a grid over each layer's
@@ -26,6 +27,16 @@ every target is met). The elastic engine does not depend on the MSC materials, s
 solved once per plan. Prints one table per model (best candidates first) and the
 candidate that is best over both models. Needs :mod:`craniosim.validate` (the clinical
 validation; branch ``osteo`` until it is merged into main).
+
+``--diagnose`` prints, instead of the grid, where MSC and the elastic engine differ
+(:meth:`Evaluator.diagnose`): per plan the skin's mean / p90 distance overall, per facial
+region and on each side of the osteotomy (skin nearer, along the springs, to the moved
+bone or to the bone that stays), binned by that distance, with MSC's and the elastic
+engine's mean moves; and for the 6 mm setback every prism MSC turns inside out outside
+the osteotomy (layer, segments, rest volume, each node's wavefront level, distance to its
+own and to the nearest still bone, MSC and elastic moves) and every spring left beyond its
+limits. ``--vhf-model DIR`` reads a built vhf model (``craniosim build``) instead of
+building one.
 """
 
 from __future__ import annotations
@@ -179,6 +190,102 @@ class Evaluator:
                 "rows": [(r.plan, r.soft, r.hard, round(r.ratio, 3), r.low, r.high, bool(r.inside)) for r in rows]}
 
 
+    def diagnose(self, materials: dict, fold_plan: str = "BSSO setback 6 mm") -> str:
+        """Where MSC (``materials``) and the elastic engine differ: a text report (see the
+        module docstring, ``--diagnose``). Sides and distances are graph distances along the
+        springs (rest lengths, mm) from the skin node to the nearest bone node that the plan
+        moves and to the nearest one it keeps at rest (constrained, or driven to rest)."""
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import dijkstra
+
+        from craniosim.surgery import across_cut
+        from craniosim.tissue import prism_volumes
+
+        m = self.model
+        v = m.n_region
+        n = m.nodes.shape[0]
+        a, b = np.asarray(m.springs).T
+        w = np.linalg.norm(m.nodes[a] - m.nodes[b], axis=1)
+        graph = coo_matrix((np.r_[w, w], (np.r_[a, b], np.r_[b, a])), shape=(n, n)).tocsr()
+        sols = self.solve_all(materials)
+        regions = ("lips", "chin", "cheeks", "nose", "forehead")
+        out = [f"{self.name}: {v} skin nodes, {m.n_node_layers} node layers, law {self.law}",
+               "  plan                                     mean   p90 | " + " ".join(f"{r:>11}" for r in regions)
+               + " |       other | moved side  still side | inv lim"]
+        bins = (0.0, 5.0, 10.0, 20.0, 40.0, np.inf)
+        detail = []
+        for key, res in sols.items():
+            setup = self.setups[key]
+            e = np.linalg.norm(res.positions[:v] - self.elastic[key][:v], axis=1)
+            named = np.zeros(v, dtype=bool)
+            cells = []
+            for r in regions:
+                msk = self.regions[r]
+                named |= msk
+                cells.append(f"{e[msk].mean():5.2f}/{np.percentile(e[msk], 90):5.2f}" if msk.any() else " " * 11)
+            moved = setup.driven[np.linalg.norm(setup.targets - m.nodes[setup.driven], axis=1) > 1e-9]
+            still = np.setdiff1d(np.r_[setup.driven, setup.constrained], moved)
+            dmv = dijkstra(graph, indices=moved, min_only=True)[:v] if moved.size else np.full(v, np.inf)
+            dst = dijkstra(graph, indices=still, min_only=True)[:v] if still.size else np.full(v, np.inf)
+            side = dmv <= dst
+            vol = prism_volumes(res.positions, m.prisms)
+            inv = int(np.count_nonzero((vol <= 0) & ~across_cut(setup)))
+            oth = e[~named]
+            out.append(f"  {key[:40]:40} {e.mean():5.3f} {np.percentile(e, 90):5.2f} | " + " ".join(cells)
+                       + f" | {oth.mean():5.2f}/{np.percentile(oth, 90):5.2f}"
+                       + f" | {e[side].mean() if side.any() else 0:4.2f} ({side.sum():4d})"
+                       + f" {e[~side].mean() if (~side).any() else 0:4.2f} ({(~side).sum():4d}) | {inv:3d} {np.asarray(res.violated).size:3d}")
+            dm = np.linalg.norm(res.positions[:v] - m.nodes[:v], axis=1)
+            de = np.linalg.norm(self.elastic[key][:v] - m.nodes[:v], axis=1)
+            rows = [f"  {key}: skin error by side and distance to the other side's bone (mm): "
+                    "n, error mean/p90, |MSC move|, |elastic move|, share of the summed error"]
+            for lab, msk, x in (("moved", side, dst - dmv), ("still", ~side, dmv - dst)):
+                for lo, hi in zip(bins[:-1], bins[1:]):
+                    q = msk & (x >= lo) & (x < hi)
+                    if q.any():
+                        rows.append(f"    {lab} [{lo:4.0f},{hi:4.0f}) {q.sum():5d} {e[q].mean():5.2f}/{np.percentile(e[q], 90):5.2f}"
+                                    f" {dm[q].mean():5.2f} {de[q].mean():5.2f} {e[q].sum() / e.sum():5.2f}")
+            detail.append("\n".join(rows))
+            if key == fold_plan:
+                folds = self._folds(res, setup, graph, moved, still, vol, across_cut(setup))
+        return "\n".join(out + detail + [folds])
+
+    def _folds(self, res, setup, graph, moved, still, vol, torn) -> str:
+        from scipy.sparse.csgraph import dijkstra
+
+        m = self.model
+        v = m.n_region
+        key = setup.plan.name
+        bad = np.flatnonzero((vol <= 0) & ~torn)
+        dmv = dijkstra(graph, indices=moved, min_only=True) if moved.size else None
+        dst = dijkstra(graph, indices=still, min_only=True) if still.size else None
+        names = list(setup.segment_names) + ["free"]
+        lines = [f"  {key}: {bad.size} prisms inverted outside the osteotomy "
+                 "(per node, skin first: level, distance to moved / still bone, |MSC| / |elastic| move)"]
+        vol0 = self.model_volumes()
+        for p in bad:
+            nodes = m.prisms[p]
+            segs = sorted({names[int(x)] for x in setup.node_segment[nodes % v]})
+            cells = " ".join(f"{res.level[i]}:{dmv[i]:.1f}/{dst[i]:.1f}:{np.linalg.norm(res.positions[i] - m.nodes[i]):.1f}"
+                             f"/{np.linalg.norm(self.elastic[key][i] - m.nodes[i]):.1f}" for i in nodes)
+            lines.append(f"    prism {p} layer {m.prism_layer[p]} over {','.join(segs)} rest {vol0[p]:.1f} mm3 -> {vol[p]:.1f} | {cells}")
+        lengths = np.linalg.norm(res.positions[m.springs[:, 0]] - res.positions[m.springs[:, 1]], axis=1)
+        rest = np.linalg.norm(m.nodes[m.springs[:, 0]] - m.nodes[m.springs[:, 1]], axis=1)
+        for j in np.asarray(res.violated):
+            i, k = m.springs[j]
+            lines.append(f"    spring {j} layers {i // v},{k // v} rest {rest[j]:.2f} mm strain {lengths[j] / rest[j] - 1:+.3f}"
+                         f" levels {res.level[i]},{res.level[k]} over {names[int(setup.node_segment[i % v])]},"
+                         f"{names[int(setup.node_segment[k % v])]}")
+        return "\n".join(lines)
+
+    def model_volumes(self) -> np.ndarray:
+        from craniosim.tissue import prism_volumes
+
+        if not hasattr(self, "_vol0"):
+            self._vol0 = prism_volumes(self.model.nodes, self.model.prisms)
+        return self._vol0
+
+
 def load_models(vhf: str | None, layers: list[int], cache: str | None):
     from craniosim.phantom import make_phantom
     from craniosim.pipeline import build_model
@@ -226,8 +333,13 @@ def main(argv=None) -> int:
     ap.add_argument("--top", type=int, default=12)
     ap.add_argument("--phantom-only", action="store_true")
     ap.add_argument("--show", default=None, help="a_out,a_in,beta,d_max: print that candidate's ratio table")
+    ap.add_argument("--diagnose", action="store_true",
+                    help="where MSC and the elastic engine differ, per plan, region and side; the setback's folds")
+    ap.add_argument("--vhf-model", default=None, help="a built vhf model folder (craniosim build) for --diagnose")
     args = ap.parse_args(argv)
     print(f"CPU {cpu_model()}, load average {tuple(round(x, 2) for x in os.getloadavg())}", flush=True)
+    if args.diagnose:
+        return diagnose(args)
     grid = GRIDS[args.grid]
     combos = list(itertools.product(grid["alpha_outer"], grid["alpha_inner"], grid["beta"], grid["d_max"]))
     if args.show:
@@ -273,6 +385,25 @@ def main(argv=None) -> int:
     if args.json:
         doc = {n: [{"params": list(c), **r} for c, r in res.items()] for n, res in results.items()}
         Path(args.json).write_text(json.dumps(doc, indent=1))
+    return 0
+
+
+def diagnose(args) -> int:
+    """``--diagnose``: :meth:`Evaluator.diagnose` for the phantom and vhf (3 node layers as
+    built by default), with the shipped materials or ``--show``'s candidate."""
+    from craniosim.pipeline import phantom_model
+    from craniosim.tissue import load_model
+
+    models = [("phantom", phantom_model)]
+    if args.vhf_model:
+        models.append(("vhf", lambda: load_model(args.vhf_model)))
+    elif not args.phantom_only and Path(args.vhf).exists():
+        models.append(("vhf", lambda: next(m for _, m in load_models(args.vhf, [3], args.cache) if _.startswith("vhf"))))
+    for name, make in models:
+        model = make()
+        ev = Evaluator(model, name, args.law)
+        mats = model.materials if not args.show else candidate_materials(model, *(float(x) for x in args.show.split(",")))
+        print(ev.diagnose(mats), flush=True)
     return 0
 
 
