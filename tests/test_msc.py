@@ -1026,3 +1026,26 @@ def test_a_node_takes_the_cut_blend_only_from_drivers_on_its_own_body():
     assert res.level[2] == 2 and res.level[6] == 3  # S placed from A alone
     np.testing.assert_array_equal(res.displacement[2], 0.0)
     assert res.displacement[6, 1] > 0.0  # the chain from D moves with it
+
+
+@pytest.mark.parametrize("op", ["setback", "advancement"])
+def test_rule6_settle_ends_within_the_limits_on_the_phantom(phantom_model, op):
+    """Rule 6's sweeps over the whole tissue (``_settle``) may run ``SETTLE_SWEEPS`` times
+    the per-step cap: with the cap of 100 the phantom's 6 mm BSSO setback (the demo's plan)
+    ended with 3 springs 4.6e-9-6.3e-9 of their rest length past their limits and the 6 mm
+    advancement with 4 (unconverged sweeps, reported to the user as tissue deformed beyond
+    what the model allows); now none (the skin moves by less than 5e-5 mm,
+    ``benchmarks/choose_materials.py --diagnose``)."""
+    from craniosim.engine import model_lattice, msc_solve_setup
+    from craniosim.msc import SETTLE_SWEEPS
+    from craniosim.plan import preset
+    from craniosim.surgery import surgery_setup
+
+    setup = surgery_setup(phantom_model, preset(op, 6.0))
+    lat = model_lattice(phantom_model)
+    res = msc_solve_setup(lat, setup)
+    assert SETTLE_SWEEPS > 1
+    assert res.violated.size == 0
+    strain = res.strain
+    mats = phantom_model.spring_material_arrays()
+    assert strain.max() <= (mats["s_max"] * (1 + LIMIT_TOL)).max() and (strain >= -mats["c_max"] - LIMIT_TOL).all()

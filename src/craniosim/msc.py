@@ -197,7 +197,14 @@ and a fifth and a sixth, for several bone segments, when their bodies are given)
    6 mm setback where the elastic engine moves them 5 mm back), and once the
    wavefront has passed every placed node moves by ``f_S e_S`` (:func:`_cut_blend`), so
    in the linear range ``d_S = f_S (d_B + e_S)``, and §3.3's correction sweeps then run
-   once more over the tissue (:func:`_settle`); the offsets never enter the proposals or
+   once more over the tissue (:func:`_settle`, at most :data:`SETTLE_SWEEPS` times the
+   per-step cap ``sweeps``: it sweeps every tissue node at once, not one wavefront, so
+   conflicting corrections take longer to agree; with the per-step cap of 100 the
+   phantom's 6 mm setback ended with 3 springs 4.6e-9-6.3e-9 of their rest length past
+   their limits and the 6 mm advancement with 4 up to 1.5e-6, the 3 springs
+   ``craniosim demo`` warned about; at 3 times the cap both end with none, in 237 and
+   272 sweeps over the solve instead of 224 and 202, the skin moving by at most 0.03 mm;
+   measured, see ``benchmarks/choose_materials.py --diagnose``); the offsets never enter the proposals or
    the wavefront's own sweeps (carried up the columns, or corrected level by level, they
    compounded where the deformation saturates: a still BSSO segment moved by eps then
    changed the skin by 5.2 eps; now 2.3 eps, phantom 6 mm setback). Still
@@ -437,6 +444,9 @@ __all__ = [
 LIMIT_TOL = 1e-9
 #: Default maximum number of correction sweeps per wavefront step.
 DEFAULT_SWEEPS = 100
+#: Rule 6: the correction sweeps over the whole tissue once the offsets are added
+#: (:func:`_settle`) run at most this many times the per-step cap (module notes, rule 6).
+SETTLE_SWEEPS = 3
 #: The propagation laws (see the module docstring): the paper's literal rule, and the
 #: consistent one (deformation capped at the imposed change; rigidity per unit of the
 #: distance to the fixed nodes; stiffness-weighted mean).
@@ -1374,7 +1384,7 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
                 disp[s, 1] += cut[s, 2]
                 disp[s, 2] += cut[s, 3]
         if max_sweeps > 0:
-            nsw, stamp_id = _settle(qn, max_sweeps, queue, rest, indptr, nbr, hrest, hmat, mtab,
+            nsw, stamp_id = _settle(qn, SETTLE_SWEEPS * max_sweeps, queue, rest, indptr, nbr, hrest, hmat, mtab,
                                     level, disp, corr, chk, moved, stamp, stamp_id)
             sweeps += nsw
     clock[0] = stamp_id
@@ -2126,7 +2136,8 @@ def solve(lattice: Lattice, driven, targets, constrained=(), *,
         Node indices that never move (attachment nodes of bone that stays); disjoint from
         ``driven``.
     sweeps : int, optional
-        Maximum correction sweeps per wavefront step (default 100).
+        Maximum correction sweeps per wavefront step (default 100; rule 6's sweeps over
+        the whole tissue, with several ``groups``, at most :data:`SETTLE_SWEEPS` times as many).
     anchor : bool, optional
         Constrained nodes propose "stay at rest" to their semi-active neighbours (the
         default; see the module notes). ``False`` is the paper's rule.
