@@ -37,6 +37,52 @@ the osteotomy (layer, segments, rest volume, each node's wavefront level, distan
 own and to the nearest still bone, MSC and elastic moves) and every spring left beyond its
 limits. ``--vhf-model DIR`` reads a built vhf model (``craniosim build``) instead of
 building one.
+
+Findings (``--diagnose``, main 836823f's law and materials, 2026-12-17; phantom and the
+3-layer vhf_head_ct.nrrd model):
+
+* **A pattern, not a magnitude.** MSC - elastic grows in proportion to the move (phantom
+  BSSO setback 3 / 6 / 10 mm: 0.255 / 0.509 / 0.844 mm mean, 0.63 / 1.26 / 2.09 p90; vhf
+  0.294 / 0.588 / 0.985), so the 0.5 / 1 mm goal is met at 3 mm and missed at 6-10 mm.
+  Materials barely move it: 120 sets (outer alpha 0-0.6, inner 0-0.6, beta 1-5, d_max
+  0.3 / 0.6) give worst plans of 0.884-1.101 mm (phantom) and 0.976-1.158 (vhf) against
+  0.903 / 0.985 with the shipped ones.
+* **Half over the still bone.** In the phantom's 6 mm setback the summed error splits
+  0.50 / 0.50 between skin nearer the moved bone (573 nodes, 0.76 mm mean) and nearer the
+  still bone (1143, 0.39); on the still side 5-40 mm from the moved bone the elastic
+  engine moves the skin 0.78 mm mean but along the bone move only +0.02 mm on average
+  (0.51 mm in absolute value): the nearly incompressible layer flows round the moved
+  bone with both signs, which no blend of bone moves (MSC's rules) can give. Over the
+  moved bone MSC's move along the elastic one is right (median ratio 0.99) and the error
+  is across it (0.66 mm mean at the skin).
+* **The holds do not see how much bone a holder is.** Rule 5 holds tissue over the moved
+  bone by the nearest node of a still body: at the distal segment's posterior rim, next
+  to the thin proximal segments, nodes as near (along the springs) to a proximal segment
+  as to their own bone (11.5 against 11.6 mm) are held fully (the share saturates at 1)
+  and follow the bone by alpha: MSC 0.1-3.8 mm, elastic 1.1-6.1 mm; neighbouring columns
+  with share 0.88 and 0.98 move 2.7 and 1.5 mm and turn the thin prisms between them
+  inside out (all 13 of the 6 mm setback's folds outside the osteotomy, the demo's 7 by
+  the straddling rule; the elastic engine: 0). The Le Fort I impaction's upper lip is the
+  converse: its column (15.4 mm to the maxilla) is 39.8 mm along the springs from any
+  still bone, so MSC carries the stomion 0.76:1 (rule 6 off: 0.90) where the elastic
+  engine's lip, held by the still lip and cheeks round it, follows 0.40:1 (published
+  0.20-0.50). The genioplasty's chin region: the elastic engine moves the skin over the
+  chin segment 6.0 mm mean for a 5 mm move (phantom), MSC 2.9.
+* **Springs beyond their limits**: the 6 mm setback's 3 (the demo's) and the 6 mm
+  advancement's 4 were rule 6's settle sweeps stopped at the cap (4.6e-9-1.5e-6 of rest
+  past the limit); the settle now runs up to ``craniosim.msc.SETTLE_SWEEPS`` times the cap
+  and ends with none (phantom, all 11 plans: 52 -> 40; vhf 6 -> 0).
+
+Measured and rejected (phantom / vhf; worst plan and 6 mm setback, mean / p90 mm; folds
+outside the osteotomy in the setback): rule 2's and 5's share ``x / (1 + x)`` instead of
+``min(1, x)`` (exact for a 1-D bar at alpha 0): setback 0.566 / 1.470 and 0.627 / 1.858
+(worse; folds 13 -> 11); the same for the other bodies only: 0.545 / 1.336 and 0.596 /
+1.816, springs past their limits 3 -> 6; rule 6 with the lateral distance
+``sqrt(hold^2 - own^2)``: at ``W = 2`` 0.509 / 1.232 but vhf 0.598 / 1.813 and the
+stomion 0.82, at ``W = 1`` worse on both; rule 6 off: folds 14, stomion 0.90, setback
+0.557 / 1.533; ``c_max`` 0.2 or 0.1, ``s_max`` 0.2: folds 12-14, more springs past their
+limits; the bone moves averaged over the skin by a half-space Poisson kernel (a naive
+continuum guess): 1.11 / 2.05 mm in the setback.
 """
 
 from __future__ import annotations

@@ -252,7 +252,22 @@ transition, but the tissue over a still segment beside a moved one stays nearly 
 where the elastic engine moves it, mostly across the bone move (phantom, 6 mm setback:
 skin over the proximal segments 0.01-0.03 mm, elastic 0.74 mm mean), and MSC stays
 farther than 0.5 mm mean / 1 mm p90 from the elastic engine in most plans (rule 6,
-measured). Materials keep their meaning, ranges and files (``alpha`` per unit of hold
+measured). Where and why, measured (``benchmarks/choose_materials.py --diagnose``; its
+module notes have the numbers and the candidates measured and rejected): the gap grows
+with the move in proportion (phantom BSSO setback 3 / 6 / 10 mm: 0.26 / 0.51 / 0.84 mm
+mean), so it is a pattern, not saturation, and no material set of a 120-set grid lowers
+the worst plan by more than 0.02 mm; half of it lies over the still bone next to the
+moved one, where the elastic engine moves the skin 0.78 mm mean with both signs along
+the bone move (mean +0.02 mm: the flow of a nearly incompressible layer, which no blend
+of bone moves gives), and half over the moved bone, mostly across the elastic engine's
+direction. The holds read the distance to the nearest node of a holder, not how much
+of the tissue's surroundings it is: deep tissue at the moved segment's rim as near to a
+small still segment as to its own bone is held fully (rule 5's share saturates at 1) and
+lags where the elastic engine carries it along, and neighbouring columns that lag
+differently turn thin prisms inside out (the phantom's 6 mm setback: 13 prisms, the
+elastic engine none); the upper lip, far along the springs from any still bone, follows
+an impaction 0.76:1 where the elastic engine's lip, held by the still tissue round it,
+follows 0.40:1. Materials keep their meaning, ranges and files (``alpha`` per unit of hold
 distance, ``beta``, ``d_max``, ``s_max``, ``c_max`` as before). Measured with today's
 default materials (``benchmarks/msc_law_study.py``, 6 mm mandibular setback, with rule
 2's held length): the chin region follows the bone by 0.93-0.98 (paper law 0.24-0.58 on
