@@ -115,11 +115,36 @@ class _Shape:
             return None
         if np.all(lo <= blo) and np.all(hi >= bhi):
             return self.fn(x, y, z)
+        if x.ndim == 3:  # a grid block's axes: the points within the box are a sub-grid
+            cut = _sub_grid((z, y, x), lo[::-1], hi[::-1])
+            if cut is not None:
+                out = np.full(np.broadcast_shapes(x.shape, y.shape, z.shape), _MARGIN, np.float32)
+                if cut:
+                    kz, jy, ix = cut
+                    out[kz, jy, ix] = self.fn(x[:, :, ix], y[:, jy, :], z[kz, :, :])
+                return out
+            x, y, z = (np.broadcast_to(c, np.broadcast_shapes(x.shape, y.shape, z.shape)) for c in (x, y, z))
         sel = (x >= lo[0]) & (x <= hi[0]) & (y >= lo[1]) & (y <= hi[1]) & (z >= lo[2]) & (z <= hi[2])
         out = np.full(x.shape, _MARGIN, np.float32)
         if sel.any():
             out[sel] = self.fn(x[sel], y[sel], z[sel])
         return out
+
+
+def _sub_grid(axes, lo, hi) -> tuple[slice, ...] | None:
+    """The slices (one per axis, in ``axes``' order: z, y, x) of the grid points within
+    ``lo..hi`` (the same comparisons as on the points themselves); ``()`` when none is,
+    None when an axis is not sorted (then the points are masked one by one)."""
+    cut = []
+    for a, (c, l, h) in enumerate(zip(axes, lo, hi)):
+        inside = (c.reshape(-1) >= l) & (c.reshape(-1) <= h)
+        idx = np.flatnonzero(inside)
+        if idx.size == 0:
+            return ()
+        if idx[-1] - idx[0] + 1 != idx.size:
+            return None
+        cut.append(slice(int(idx[0]), int(idx[-1]) + 1))
+    return tuple(cut)
 
 
 def _ellipsoid(c, r) -> _Shape:
@@ -423,11 +448,14 @@ class _Anatomy:
 
     # -----------------------------------------------------------------------------------
     def materials(self, x, y, z) -> np.ndarray:
-        """Material codes at points (flat float32 arrays)."""
-        n = x.shape[0]
+        """Material codes at points: flat float32 arrays of one shape, or a grid block's
+        axes shaped to broadcast (``(1, 1, nx)``, ``(1, ny, 1)``, ``(nz, 1, 1)``; each
+        shape is then computed on the sub-grid its box covers, the same operations point
+        by point, so the same codes)."""
+        shape = np.broadcast_shapes(x.shape, y.shape, z.shape)
         blo = np.array([x.min(), y.min(), z.min()], np.float64)
         bhi = np.array([x.max(), y.max(), z.max()], np.float64)
-        mat = np.zeros(n, np.uint8)
+        mat = np.zeros(shape, np.uint8)
         skin = _smooth_union(self.soft, 10.0, x, y, z, blo, bhi)
         if skin is None:
             return mat
@@ -445,10 +473,12 @@ class _Anatomy:
         f = self.v.fat_factor
         shell = np.flatnonzero(inside & (skin > -(1.5 + f * _FAT_MAX)))
         if shell.size:
-            sx, sy, sz, ss = x[shell], y[shell], z[shell], skin[shell]
+            sx, sy, sz = (np.broadcast_to(c, shape).reshape(-1)[shell] for c in (x, y, z))
+            ss = skin.reshape(-1)[shell]
             fat_depth = 1.5 + f * _fat_thickness(sx, sy, sz)
-            mat[shell[ss > -fat_depth]] = _FAT
-            mat[shell[ss > -1.5]] = _SKIN
+            flat = mat.reshape(-1)
+            flat[shell[ss > -fat_depth]] = _FAT
+            flat[shell[ss > -1.5]] = _SKIN
         # cranium
         co = self.cran_outer(x, y, z, blo, bhi)
         if co is not None:
@@ -787,9 +817,9 @@ def _sample_blocks(an: _Anatomy, ax: list, s: float, b: int, k_start: int, k_sto
             ys = (ax[1][j0 : j0 + b] / s).astype(np.float32)
             for i0 in range(0, ax[0].size, b):
                 xx = xs[i0 : i0 + b]
-                Z, Y, X = np.meshgrid(zs, ys, xx, indexing="ij")
-                m = an.materials(X.ravel(), Y.ravel(), Z.ravel())
-                out[k0 - k_start : k0 - k_start + b, j0 : j0 + b, i0 : i0 + b] = m.reshape(Z.shape)
+                # the block's axes, broadcast (the points of the grid block, z, y, x order)
+                m = an.materials(xx[None, None, :], ys[None, :, None], zs[:, None, None])
+                out[k0 - k_start : k0 - k_start + b, j0 : j0 + b, i0 : i0 + b] = m
     return out
 
 
