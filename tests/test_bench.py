@@ -76,15 +76,17 @@ def test_issue_table_has_every_row_of_the_issue_with_its_target():
 
 def test_first_run_is_measured_in_fresh_cache_cycles_into_new_folders(monkeypatch, tmp_path):
     """Each cycle: a new numba cache folder, ``craniosim warmup`` into it, then the first and
-    the warm simulations, every one into a folder of its own (none with --overwrite); the
-    ratio is of the medians over the cycles."""
+    the warm simulations, an idle pause as long as the warm-up and one more warm run, every
+    one into a folder of its own (none with --overwrite); the first run is judged against
+    the warm run after the pause, the ratio of the medians over the cycles."""
     import json
     from pathlib import Path
 
     from craniosim.bench import user
 
     calls = []
-    walls = iter([1.3, 1.0, 1.5, 1.1, 0.9, 1.4, 1.2, 1.0, 1.6])  # first, warm, pictures per cycle
+    walls = iter([1.3, 1.0, 1.5, 1.25, 1.1, 0.9, 1.4, 1.1, 1.2, 1.0, 1.6, 1.0])  # first, warm, pictures, after a pause
+    pauses = []
 
     def fake(argv, env=None, cwd=None):
         calls.append((list(argv), (env or {}).get("NUMBA_CACHE_DIR")))
@@ -95,9 +97,12 @@ def test_first_run_is_measured_in_fresh_cache_cycles_into_new_folders(monkeypatc
             (out / "summary.json").write_text(json.dumps({"timing_s": {"write_outputs": 0.1}}))
             if "--preset" in argv and "--amount" not in argv and "s_cold" not in str(out):
                 wall = next(walls)
-        return {"wall_s": wall, "cpu_s": wall, "rc": 0, "err": ""}
+        if argv[-1] == "warmup":
+            wall = 70.0 + len(pauses)
+        return {"wall_s": wall, "cpu_s": wall, "majflt": 0, "inblock": 8, "rc": 0, "err": ""}
 
     monkeypatch.setattr(user, "time_command", fake)
+    monkeypatch.setattr(user, "_idle", lambda s: (pauses.append(s), calls.append((["pause"], None))))
     monkeypatch.setattr(user.subprocess, "run", lambda *a, **k: None)  # no compileall
     res = user.user_benchmark("phantom", repeats=3, workdir=tmp_path)
     sims = [(a, c) for a, c in calls if "simulate" in a and "--preset" in a and "--amount" not in a
@@ -105,16 +110,24 @@ def test_first_run_is_measured_in_fresh_cache_cycles_into_new_folders(monkeypatc
     warmups = [c for a, c in calls if a[-1] == "warmup"]
     assert len(warmups) == 3 and len(set(warmups)) == 3 and all(warmups)
     timed = [(a, c) for a, c in sims if "s_cold" not in a[a.index("--out") + 1]]
-    assert len(timed) == 9 and all("--overwrite" not in a for a, _ in timed)
-    assert len({a[a.index("--out") + 1] for a, _ in timed}) == 9  # a new folder each
-    for i, cache in enumerate(warmups):  # each cycle's three runs use its fresh cache, after its warm-up
-        cyc = timed[3 * i: 3 * i + 3]
+    assert len(timed) == 12 and all("--overwrite" not in a for a, _ in timed)
+    assert len({a[a.index("--out") + 1] for a, _ in timed}) == 12  # a new folder each
+    assert pauses == [70.0, 71.0, 72.0]  # each cycle idles as long as its own warm-up took
+    for i, cache in enumerate(warmups):  # each cycle's four runs use its fresh cache, after its warm-up
+        cyc = timed[4 * i: 4 * i + 4]
         assert all(c == cache for _, c in cyc)
         assert calls.index((cyc[0][0], cache)) > calls.index(([*user._craniosim(), "-q", "warmup"], cache))
-        assert ["--no-pictures" in a for a, _ in cyc] == [True, True, False]
+        assert ["--no-pictures" in a for a, _ in cyc] == [True, True, False, True]
+        # the last run of the cycle comes after the pause, the others before it
+        pause_at = [j for j, (a, _) in enumerate(calls) if a == ["pause"]][i]
+        assert calls.index((cyc[2][0], cache)) < pause_at < calls.index((cyc[3][0], cache))
     s = res["simulate"]
     assert s["first_after_warmup"]["wall_s"] == 1.2 and s["warm"]["wall_s"] == 1.0 and s["pictures"]["wall_s"] == 1.5
-    assert abs(s["first_over_warm"] - 1.2) < 1e-12 and s["first_after_warmup"]["n"] == 3
+    assert s["warm_after_pause"]["wall_s"] == 1.1 and s["first_after_warmup"]["inblock"] == 8
+    assert abs(s["first_over_warm"] - 1.2 / 1.1) < 1e-12 and abs(s["first_over_hot"] - 1.2) < 1e-12
+    assert s["first_after_warmup"]["n"] == 3
+    text = user.format_user(res)
+    assert "warm, after the same pause" in text and "after a pause" in text and "read from disk" in text
 
 
 def test_build_rows_time_cephalometry_and_leave_only_start_up_and_writing_as_the_remainder():

@@ -785,6 +785,8 @@ def _run_calibrate(args: argparse.Namespace) -> int:
 def _add_bench(sub) -> None:
     p = sub.add_parser("bench", help="benchmarks: what the user waits for, MSC at the paper's sizes and larger, MSS and FEM")
     p.add_argument("--quick", action="store_true", help="MSC only, without the 100x lattices (3 repeats)")
+    p.add_argument("--user", action="store_true",
+                   help="only what the user waits for (the craniosim commands) and its rows of issue 15's table")
     p.add_argument("--repeats", type=int, default=7, help="timed MSC solves per lattice (median reported; default 7)")
     p.add_argument("--runs", type=int, default=3, help="runs of each command and reference solve (median; default 3)")
     p.add_argument("--ct", metavar="CT", help="CT for the build and simulate timings (default vhf_head_ct.nrrd, else phantom)")
@@ -796,19 +798,14 @@ def _add_bench(sub) -> None:
 
 
 def _run_bench(args: argparse.Namespace) -> int:
-    import os
-
-    from threadpoolctl import threadpool_limits
-
-    from .bench import benchmark, format_benchmark, machine
-    from .msc import warmup
-
     if args.repeats < 1 or args.runs < 1:
         raise CraniosimError(f"--repeats and --runs must be at least 1, got {args.repeats}, {args.runs}")
     if args.json is not None:
         from .output import check_output
 
         check_output(args.json, overwrite=args.overwrite, kind="file", option="--json")
+    if args.quick and args.user:
+        raise CraniosimError("--quick and --user exclude each other (--quick times MSC only)")
     out: dict = {}
     if not args.quick:
         from .bench.user import format_user, user_benchmark
@@ -818,6 +815,32 @@ def _run_bench(args: argparse.Namespace) -> int:
         print(format_user(user), flush=True)
         print()
         out["user"] = user
+    if args.user:
+        from .bench.user import format_targets, issue_targets
+
+        out["targets"] = issue_targets(out["user"])
+        print("Issue 15's rows of this table, against their targets")
+        print(format_targets(out["targets"]))
+    else:
+        _bench_solvers(args, out)
+    if args.json:
+        from .output import output_file
+
+        with output_file(args.json, overwrite=args.overwrite, option="--json") as tmp:
+            _write_json(tmp, out)
+    return 0
+
+
+def _bench_solvers(args: argparse.Namespace, out: dict) -> None:
+    """``craniosim bench``'s solver tables (MSC lattices, the one-pass baseline, the
+    reference solvers) and issue 15's table, into ``out``."""
+    import os
+
+    from threadpoolctl import threadpool_limits
+
+    from .bench import benchmark, format_benchmark, machine
+    from .msc import warmup
+
     with threadpool_limits(limits=1):
         warm = warmup()
         print(f"MSC kernel on the example lattices; machine: {machine()}; load average "
@@ -850,12 +873,6 @@ def _run_bench(args: argparse.Namespace) -> int:
         print("Issue 15 in one table: each row measured above, in this run, against its target")
         print(format_targets(targets))
         out["targets"] = targets
-    if args.json:
-        from .output import output_file
-
-        with output_file(args.json, overwrite=args.overwrite, option="--json") as tmp:
-            _write_json(tmp, out)
-    return 0
 
 
 def _add_warmup(sub) -> None:

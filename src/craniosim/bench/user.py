@@ -14,9 +14,22 @@ The first run after a warm-up is measured as a user meets it, ``repeats`` times:
 cycle takes a new, empty numba cache folder (``NUMBA_CACHE_DIR``), runs ``craniosim
 warmup`` into it, then ``simulate --no-pictures`` (the first run), ``simulate
 --no-pictures`` again and ``simulate`` with pictures (the warm runs), every one into a
-new output folder, so the first and the warm runs differ only in being first. The
-table gives the medians over the cycles (a single first run on a shared machine is
-one draw of its load). The demo runs ``repeats`` times into one folder (``--overwrite``).
+new output folder; then it waits, idle, as long as the warm-up took, and runs ``simulate
+--no-pictures`` once more (the warm run after the same pause). The first run is judged
+against that one, so the two differ only in being first: both come after the same time
+in which nothing of the command ran. A run right after another finds every file it reads
+(the model, the libraries, the byte code, the kernels' cache) in the page cache; one after
+a pause may not: a machine that reclaims memory proactively drops page-cache pages left
+unused for a while (this project's virtual machines page out unmapped file pages idle
+for 60 s: DAMON, ``/sys/kernel/mm/damon``), and the next run reads them from disk again,
+compiled kernels or not. Measured on such a machine (vhf, ``simulate --no-pictures``,
+warm kernels): right after a run 0 major page faults; after a 75 s sleep 19 faults, twice
+the system time, +0.14 s; after a 72 s ``craniosim warmup`` 20 faults, +0.18 s, and with
+``NUMBA_DEBUG_CACHE=1`` it only loads kernels (10 indexes, 10 kernels), so that cost is the
+pause's, not a compile's. The table shows the first run against both warm runs, with the
+disk reads (``ru_inblock``, 512-byte blocks) and major page faults of each. The table
+gives the medians over the cycles (a single first run on a shared machine is one draw of
+its load). The demo runs ``repeats`` times into one folder (``--overwrite``).
 """
 
 from __future__ import annotations
@@ -69,9 +82,16 @@ def pinned_env(**extra: str) -> dict[str, str]:
     return env
 
 
-def _children_cpu() -> float:
+def _children_usage() -> tuple[float, int, int]:
+    """CPU seconds (user + system), major page faults and blocks read from disk of the
+    finished children so far."""
     r = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return r.ru_utime + r.ru_stime
+    return r.ru_utime + r.ru_stime, r.ru_majflt, r.ru_inblock
+
+
+def _idle(seconds: float) -> None:
+    """Wait, running nothing (the pause before a warm run: see the module notes)."""
+    time.sleep(max(0.0, float(seconds)))
 
 
 def time_command(argv: list[str], env: dict[str, str] | None = None, cwd: str | None = None) -> dict:
@@ -89,14 +109,17 @@ def time_command(argv: list[str], env: dict[str, str] | None = None, cwd: str | 
     Returns
     -------
     dict
-        ``wall_s``, ``cpu_s`` (user + system of the child), ``rc`` and the last line of
-        stderr (``err``).
+        ``wall_s``, ``cpu_s`` (user + system of the child), ``majflt`` (its major page
+        faults), ``inblock`` (its blocks read from disk, 512 bytes each), ``rc`` and the
+        last line of stderr (``err``).
     """
-    c0, t0 = _children_cpu(), time.perf_counter()
+    (c0, f0, b0), t0 = _children_usage(), time.perf_counter()
     out = subprocess.run(argv, env=env or pinned_env(), cwd=cwd, capture_output=True, text=True)
     wall = time.perf_counter() - t0
+    c1, f1, b1 = _children_usage()
     err = out.stderr.strip().splitlines()
-    return {"wall_s": wall, "cpu_s": _children_cpu() - c0, "rc": out.returncode, "err": err[-1] if err else ""}
+    return {"wall_s": wall, "cpu_s": c1 - c0, "majflt": f1 - f0, "inblock": b1 - b0, "rc": out.returncode,
+            "err": err[-1] if err else ""}
 
 
 def median_run(walls: list[float]) -> int:
@@ -131,8 +154,12 @@ def _succeeded(runs: list[dict], what: str) -> list[dict]:
 
 
 def _median_runs(runs: list[dict]) -> dict:
-    return {"wall_s": float(np.median([r["wall_s"] for r in runs])), "cpu_s": float(np.median([r["cpu_s"] for r in runs])),
-            "rc": runs[-1]["rc"], "n": len(runs), "err": runs[-1]["err"]}
+    out = {"wall_s": float(np.median([r["wall_s"] for r in runs])), "cpu_s": float(np.median([r["cpu_s"] for r in runs])),
+           "rc": runs[-1]["rc"], "n": len(runs), "err": runs[-1]["err"]}
+    for k in ("majflt", "inblock"):
+        if all(k in r for r in runs):
+            out[k] = float(np.median([r[k] for r in runs]))
+    return out
 
 
 def _interleaved(cases: dict[str, list[str]], repeats: int, env=None) -> dict[str, dict]:
@@ -247,12 +274,13 @@ def user_benchmark(ct: str | Path | None = None, *, repeats: int = 3, workdir: s
 
         # first simulate: a cold cache (compiles, with the note); then `repeats` cycles of a
         # fresh cache, `craniosim warmup`, the first simulate and two warm ones (without and
-        # with pictures), each into a new folder (see the module notes)
+        # with pictures), each into a new folder, and a warm one after a pause as long as
+        # the warm-up (see the module notes)
         sim = cs + ["-q", "simulate", str(model), "--preset", "setback"]
         cold_env = pinned_env(NUMBA_CACHE_DIR=str(tmp / "numba_cold"))
         cold = _succeeded([time_command(sim + ["--out", str(tmp / "s_cold"), "--no-pictures"], cold_env)], "simulate")[0]
         cycle = {"first": ["--no-pictures"], "no_pictures": ["--no-pictures"], "pictures": []}
-        runs: dict[str, list[dict]] = {k: [] for k in ["warmup", *cycle]}
+        runs: dict[str, list[dict]] = {k: [] for k in ["warmup", *cycle, "after_pause"]}
         writes: dict[str, list[float]] = {k: [] for k in cycle}
         for i in range(max(1, repeats)):
             fresh_env = pinned_env(NUMBA_CACHE_DIR=str(tmp / f"numba_fresh{i}"))
@@ -262,13 +290,18 @@ def user_benchmark(ct: str | Path | None = None, *, repeats: int = 3, workdir: s
                 runs[name] += _succeeded([time_command(sim + ["--out", str(folder), *extra], fresh_env)],
                                          f"simulate ({name})")
                 writes[name].append(json.loads((folder / "summary.json").read_text())["timing_s"]["write_outputs"])
+            _idle(runs["warmup"][-1]["wall_s"])
+            runs["after_pause"] += _succeeded([time_command(sim + ["--out", str(tmp / f"s_after_pause{i}"), "--no-pictures"],
+                                                            fresh_env)], "simulate (after a pause)")
         both = {k: _median_runs(v) for k, v in runs.items()}
-        first = both["first"]
+        first, paused = both["first"], both["after_pause"]
         res["simulate"] = {
             "cold_cache": cold, "warmup": both["warmup"], "first_after_warmup": first,
-            "warm": both["no_pictures"], "pictures": both["pictures"],
-            "first_over_warm": first["wall_s"] / both["no_pictures"]["wall_s"],
-            "first_over_warm_cpu": first["cpu_s"] / both["no_pictures"]["cpu_s"],
+            "warm": both["no_pictures"], "warm_after_pause": paused, "pictures": both["pictures"],
+            "first_over_warm": first["wall_s"] / paused["wall_s"],
+            "first_over_warm_cpu": first["cpu_s"] / paused["cpu_s"],
+            "first_over_hot": first["wall_s"] / both["no_pictures"]["wall_s"],
+            "first_over_hot_cpu": first["cpu_s"] / both["no_pictures"]["cpu_s"],
             "pictures_over_none": both["pictures"]["wall_s"] / both["no_pictures"]["wall_s"],
             "pictures_over_none_cpu": both["pictures"]["cpu_s"] / both["no_pictures"]["cpu_s"],
             "write_outputs_s": {k: float(np.median(writes[k])) for k in ("no_pictures", "pictures")},
@@ -318,9 +351,20 @@ def format_user(res: dict) -> str:
     s = res["simulate"]
     row("simulate, cold numba cache (compiles)", s["cold_cache"])
     row("craniosim warmup (make's install step)", s["warmup"])
+    paused = s.get("warm_after_pause")
     row(f"simulate, first after warmup ({s['first_after_warmup']['n']} caches)", s["first_after_warmup"],
-        f"{s['first_over_warm']:.2f}x / {s['first_over_warm_cpu']:.2f}x", "warm simulate")
+        f"{s['first_over_warm']:.2f}x / {s['first_over_warm_cpu']:.2f}x",
+        "warm, after the same pause" if paused else "warm simulate")
+    if paused:
+        row("simulate --no-pictures, warm, after a pause", paused, "", "idle as long as the warm-up")
+        lines.append(f"{'  first run against a warm one right after a run':<60}{s['first_over_hot']:.2f}x / "
+                     f"{s['first_over_hot_cpu']:.2f}x")
     row("simulate --no-pictures, warm", s["warm"])
+    reads = [(name, s[key]) for name, key in (("first", "first_after_warmup"), ("after a pause", "warm_after_pause"),
+                                               ("right after a run", "warm")) if "inblock" in s.get(key, {})]
+    if reads:
+        lines.append("  read from disk (512-byte blocks / major page faults, medians): "
+                     + ", ".join(f"{n} {r['inblock']:.0f} / {r['majflt']:.0f}" for n, r in reads))
     row("simulate with pictures, warm", s["pictures"],
         f"{s['pictures_over_none']:.2f}x / {s['pictures_over_none_cpu']:.2f}x", "--no-pictures")
     w = s["write_outputs_s"]
@@ -515,7 +559,11 @@ def issue_targets(user: dict | None = None, kernel: str | None = None, suite: li
             add("startup", r["ratio"], f"cpu {r['cpu_ratio']:.2f}x; {r['wall_s']:.2f} s",
                 what=f"{name} / import numpy")
         s = user["simulate"]
-        add("first_run", s["first_over_warm"], f"{s['first_after_warmup']['wall_s']:.2f} vs {s['warm']['wall_s']:.2f} s")
+        paused = s.get("warm_after_pause")
+        add("first_run", s["first_over_warm"], f"{s['first_after_warmup']['wall_s']:.2f} vs "
+            f"{(paused or s['warm'])['wall_s']:.2f} s" + (f" (warm after the same pause; right after a run "
+                                                           f"{s['warm']['wall_s']:.2f} s, {s['first_over_hot']:.2f}x)"
+                                                           if paused else ""))
         add("pictures_s", pictures_s(user), "write_outputs with pictures less without (medians)")
         add("pictures_ratio", s["pictures_over_none"],
             f"{s['pictures']['wall_s']:.2f} vs {s['warm']['wall_s']:.2f} s; cpu {s['pictures_over_none_cpu']:.2f}x")
