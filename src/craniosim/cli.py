@@ -617,18 +617,21 @@ def _run_demo(args: argparse.Namespace) -> int:
     _check_plan(args, plan)
     prog = _Progress(args.quiet)
     t0 = time.perf_counter()
-    with _pictures_ahead(args) as pictures:
-        prog("generating the phantom head CT")
-        vol = make_phantom().volume
-        prog("building the tissue model")
-        model = build_model(vol)
-        build_s = time.perf_counter() - t0
-        out = Path(args.out)
-        args.force = False
-        with _out_dir(args) as tmp:
-            prog("writing the model")
-            save_model(model, tmp / "model")
-            _simulate_and_write(model, plan, tmp, args, prog, extra={"demo": {"build_s": build_s}}, pictures=pictures)
+    prog("generating the phantom head CT")
+    vol = make_phantom().volume
+    prog("building the tissue model")
+    model = build_model(vol)
+    del vol  # (the picture worker's child is forked from a smaller process)
+    build_s = time.perf_counter() - t0
+    out = Path(args.out)
+    args.force = False
+    # the picture worker starts once the model is built: its child's set-up (the rendering
+    # libraries, the window, the shaders) then runs beside the model's writing and the solve
+    # (one process) instead of taking turns with the build's own children
+    with _pictures_ahead(args) as pictures, _out_dir(args) as tmp:
+        prog("writing the model")
+        save_model(model, tmp / "model")
+        _simulate_and_write(model, plan, tmp, args, prog, extra={"demo": {"build_s": build_s}}, pictures=pictures)
     if not args.quiet:
         print(f"demo finished in {time.perf_counter() - t0:.1f} s; open {out / 'report.html'}")
     return 0

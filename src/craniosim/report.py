@@ -408,6 +408,9 @@ def _draw_files(inbox: _Inbox, size: tuple[int, int]) -> tuple[dict[str, Path], 
     with Scene(size, in_memory=True) as scene:
         if inbox.value is None:
             scene.prepare()
+            # Pillow too (the side-by-side pictures, the profile tracing), not on the drawing's path
+            import PIL.ImageDraw  # noqa: F401
+            import PIL.ImageFont  # noqa: F401
         ps = inbox.receive()
         names = draw_pictures(ps, scene)
         scene.flush()
