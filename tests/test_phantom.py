@@ -64,6 +64,24 @@ def test_deterministic_and_matches_analytic_labels():
     np.testing.assert_array_equal(label_at(pts), a.labels[tuple(kji.T)])
 
 
+def test_grid_blocks_label_their_voxels_as_the_same_points_given_one_by_one():
+    """The grid is sampled block by block from each block's broadcast axes, every shape on
+    the sub-grid its box covers; the analytic function at the same block's voxel centres,
+    given as a flat list of points (each shape masked point by point), labels every voxel
+    of the block the same (all blocks of the 2 mm grid: 16 voxels a side, inside, outside
+    and across every shape's box)."""
+    for variant in (0, 2):
+        a = make_phantom(spacing=2.0, variant=variant)
+        b = 16
+        shape = a.labels.shape
+        for k0 in range(0, shape[0], b):
+            for j0 in range(0, shape[1], b):
+                for i0 in range(0, shape[2], b):
+                    kji = np.indices(a.labels[k0:k0 + b, j0:j0 + b, i0:i0 + b].shape).reshape(3, -1).T + [k0, j0, i0]
+                    pts = a.volume.index_to_lps(kji[:, ::-1].astype(float))
+                    np.testing.assert_array_equal(label_at(pts, variant), a.labels[tuple(kji.T)])
+
+
 def test_mandible_is_a_separate_bone_component(ph):
     lab, n = ndi.label(ph.bone_mask, structure=np.ones((3, 3, 3)))
     assert n == 2
