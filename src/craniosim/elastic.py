@@ -81,7 +81,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import SolverError
+from .errors import ModelError, SolverError
 from .tissue import Mouth, torn_triangles
 
 __all__ = [
@@ -689,6 +689,12 @@ class ElasticEngine:
         Crack the mouth slit (:func:`lip_crack`); None follows the model.
     cache_size : int
         Factorisations kept (least recently used dropped first).
+    stiffness_scale : numpy.ndarray, optional
+        (P,) factor on each prism's Young's modulus (its layer's Poisson ratio kept), for
+        tissue stiffer or softer than its layer in part of the model (a candidate: the
+        nasal cartilage, ``benchmarks/midface_candidates.py``); None: every prism its
+        layer's material. The FEM reference gets the same tissue from a layer table with
+        one row per distinct (layer, factor).
 
     Notes
     -----
@@ -697,7 +703,8 @@ class ElasticEngine:
     ones are a back-substitution (about 2 ms).
     """
 
-    def __init__(self, model, *, split_lips: bool | None = None, cache_size: int = 8) -> None:
+    def __init__(self, model, *, split_lips: bool | None = None, cache_size: int = 8,
+                 stiffness_scale: np.ndarray | None = None) -> None:
         t0 = time.perf_counter()
         self.mesh = tissue_mesh(model, split_lips=split_lips)
         m = self.mesh
@@ -705,8 +712,15 @@ class ElasticEngine:
         self.tets = tetrahedra(m.nodes, m.prisms)
         lam, mu = lame(e, nu)
         layer = m.prism_layer[self.tets.tet_prism]
+        lam_t, mu_t = lam[layer], mu[layer]
+        if stiffness_scale is not None:
+            scale = np.asarray(stiffness_scale, dtype=np.float64).reshape(-1)
+            if scale.size != m.prisms.shape[0] or not (np.isfinite(scale).all() and (scale > 0).all()):
+                raise ModelError(f"elastic: stiffness_scale needs {m.prisms.shape[0]} positive finite factors "
+                                 f"(one per prism), got {scale.size}")
+            lam_t, mu_t = lam_t * scale[self.tets.tet_prism], mu_t * scale[self.tets.tet_prism]
         t1 = time.perf_counter()
-        self.k = linear_stiffness(vector_basis(m.nodes, self.tets.tets), lam[layer], mu[layer])
+        self.k = linear_stiffness(vector_basis(m.nodes, self.tets.tets), lam_t, mu_t)
         used = np.zeros(m.nodes.shape[0], dtype=bool)
         used[self.tets.tets.ravel()] = True
         self.orphans = np.flatnonzero(~used)

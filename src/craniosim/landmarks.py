@@ -690,3 +690,97 @@ def surface_samples(
     field = np.einsum("tsk,tkc->tsc", wts, val[f])  # (T, S, k)
     mag = field[..., 0] if val.shape[1] == 1 else np.linalg.norm(field, axis=2)
     return pos.reshape(-1, 3), np.repeat(area / bary.shape[0], bary.shape[0]), mag.reshape(-1)
+
+
+#: Half the alar width (mm): the external nose's lateral extent from the mid-sagittal
+#: plane. Farkas' anthropometry gives an alar width (al-al) of 31-35 mm in adults
+#: (women 31.4 +- 2.0, men 34.9 +- 2.1 mm).
+ALAR_HALF_WIDTH_MM = 17.0
+#: Half the columella's width (mm): the columella (7-8 mm wide in adults, Farkas)
+#: stands on the caudal septum, whose foot rests on the anterior nasal spine.
+COLUMELLA_HALF_WIDTH_MM = 4.0
+
+
+def nose_mask(points: np.ndarray, frame, soft_nasion: np.ndarray, subnasale: np.ndarray, *,
+              half_width_mm: float = ALAR_HALF_WIDTH_MM) -> np.ndarray:
+    """The skin of the external nose: what its cartilages hold (dorsum, tip, columella, alae).
+
+    A skin point belongs to the nose when, in the head frame, it lies
+
+    * above the subnasale (the columella's junction with the upper lip; the subnasale
+      itself and the lip below it are not nose) and not above the soft nasion;
+    * within ``half_width_mm`` of the mid-sagittal plane (half the alar width);
+    * in front of the facial line through the soft nasion and the subnasale (the nose
+      protrudes from the face; the cheeks beside it and the alar creases lie behind it).
+
+    Parameters
+    ----------
+    points : numpy.ndarray
+        (n, 3) skin positions (LPS mm).
+    frame : craniosim.cephalometry.HeadFrame
+        The head frame (``to_frame`` gives lateral, anterior, superior coordinates).
+    soft_nasion, subnasale : numpy.ndarray
+        (3,) the soft-tissue nasion and the subnasale (LPS mm).
+    half_width_mm : float
+        Half the alar width (mm; :data:`ALAR_HALF_WIDTH_MM`).
+
+    Returns
+    -------
+    numpy.ndarray
+        (n,) bool.
+
+    Examples
+    --------
+    >>> from craniosim.cephalometry import head_frame
+    >>> f = head_frame(np.zeros(3), np.array([1.0, 0.0, 0.0]))
+    >>> sn, na = np.array([0.0, -90.0, -50.0]), np.array([0.0, -90.0, -10.0])
+    >>> p = np.array([[0.0, -110.0, -40.0], [0.0, -95.0, -52.0], [30.0, -100.0, -40.0], [5.0, -85.0, -30.0]])
+    >>> nose_mask(p, f, na, sn).tolist()  # tip; lip below Sn; beside the nose; behind the facial line
+    [True, False, False, False]
+    """
+    wuv = frame.to_frame(np.asarray(points, dtype=np.float64).reshape(-1, 3))
+    na = frame.to_frame(np.asarray(soft_nasion, dtype=np.float64).reshape(1, 3))[0]
+    sn = frame.to_frame(np.asarray(subnasale, dtype=np.float64).reshape(1, 3))[0]
+    h = na[2] - sn[2]
+    if not h > 0:
+        return np.zeros(wuv.shape[0], dtype=bool)
+    t = (wuv[:, 2] - sn[2]) / h  # 0 at the subnasale, 1 at the soft nasion
+    line_u = sn[1] + t * (na[1] - sn[1])  # the facial line's anterior coordinate at each height
+    return (t > 0.0) & (t <= 1.0) & (np.abs(wuv[:, 0]) <= half_width_mm) & (wuv[:, 1] > line_u)
+
+
+def columella_mask(points: np.ndarray, frame, pronasale: np.ndarray, subnasale: np.ndarray, *,
+                   half_width_mm: float = COLUMELLA_HALF_WIDTH_MM) -> np.ndarray:
+    """The columella's skin: within ``half_width_mm`` of the mid-sagittal plane, from 1 mm
+    below the subnasale up to halfway to the pronasale (the columella stands on the caudal
+    septum, whose foot rests on the anterior nasal spine).
+
+    Parameters
+    ----------
+    points : numpy.ndarray
+        (n, 3) skin positions (LPS mm).
+    frame : craniosim.cephalometry.HeadFrame
+        The head frame.
+    pronasale, subnasale : numpy.ndarray
+        (3,) the nasal tip and the subnasale (LPS mm).
+    half_width_mm : float
+        Half the columella's width (mm; :data:`COLUMELLA_HALF_WIDTH_MM`).
+
+    Returns
+    -------
+    numpy.ndarray
+        (n,) bool.
+
+    Examples
+    --------
+    >>> from craniosim.cephalometry import head_frame
+    >>> f = head_frame(np.zeros(3), np.array([1.0, 0.0, 0.0]))
+    >>> prn, sn = np.array([0.0, -110.0, -40.0]), np.array([0.0, -92.0, -50.0])
+    >>> p = np.array([[1.0, -100.0, -48.0], [8.0, -100.0, -48.0], [1.0, -108.0, -41.0]])
+    >>> columella_mask(p, f, prn, sn).tolist()  # columella; beside it (nostril, ala); the tip
+    [True, False, False]
+    """
+    wuv = frame.to_frame(np.asarray(points, dtype=np.float64).reshape(-1, 3))
+    prn = frame.to_frame(np.asarray(pronasale, dtype=np.float64).reshape(1, 3))[0]
+    sn = frame.to_frame(np.asarray(subnasale, dtype=np.float64).reshape(1, 3))[0]
+    return (np.abs(wuv[:, 0]) <= half_width_mm) & (wuv[:, 2] > sn[2] - 1.0) & (wuv[:, 2] < 0.5 * (prn[2] + sn[2]))

@@ -68,7 +68,8 @@ from .tissue import TissueModel
 __all__ = ["FOLLOW_MM", "OUTER_DEFAULT", "OUTER_MARGIN_MM", "OUTER_RULES", "SurgerySetup", "across_cut", "held_nodes", "moved_bone",
            "model_rim", "motion_groups", "OUTER_STRAIN", "outer_nodes", "outer_reach", "outer_targets", "operated_rim",
            "rim_segment_distance", "rim_vertices", "shortfall_pairs", "straddling", "stretch_shortfall",
-           "surgery_setup", "degloved_contact"]
+           "surgery_setup", "degloved_contact", "FORNIX_MAX_MM", "nasal_columns", "released_boundary",
+           "vestibule_columns"]
 
 #: A segment transform whose rotation part is exactly this turns nothing (rotation vector 0).
 _IDENTITY3 = np.eye(3)
@@ -1200,3 +1201,156 @@ def degloved_contact(setup: SurgerySetup, transforms: dict[str, np.ndarray] | No
             sel = seg[cols] == i
             move[sel] = apply_transform(np.asarray(transforms[name], dtype=np.float64), bone[sel]) - bone[sel]
     return nodes.astype(np.int64), nrm, np.einsum("ij,ij->i", move, nrm), loose
+
+
+#: The vestibular fold's height above the upper incisal edge is at most this (mm): the
+#: fold (where the Le Fort I's vestibular incision lies) runs at about the A point's
+#: height, 15-20 mm above the incisal edge in adults.
+FORNIX_MAX_MM = 20.0
+
+
+def _lefort_columns(setup: SurgerySetup) -> np.ndarray:
+    """(V,) bool: the columns whose bone node lies on a moved Le Fort I segment."""
+    from .plan import OSTEOTOMIES
+
+    idx = [setup.segment_names.index(n) for n in OSTEOTOMIES["lefort1"]
+           if n in setup.segment_names and n in setup.transforms]
+    return np.isin(np.asarray(setup.node_segment), idx) if idx else np.zeros(setup.model.n_region, dtype=bool)
+
+
+def vestibule_columns(setup: SurgerySetup) -> np.ndarray:
+    """The upper lip's columns below the vestibular fold, on a moved Le Fort I segment.
+
+    Anatomy: the upper lip is attached to the maxilla only at the vestibular fold (the
+    fornix; the Le Fort I's incision lies there and is sutured back), its inner mucosa
+    lies on the incisor crowns and the alveolus without being bonded to them. The lip's
+    skin is the skin above the mouth slit, between the commissures and below the
+    subnasale (``model.info["mouth"]``); the fold's height is
+    ``min(A point, upper incisor + FORNIX_MAX_MM)`` in the head frame; a column is the
+    lip's below the fold when its skin is the lip's and its bone node lies below the fold
+    on a Le Fort I segment the plan moves. A candidate boundary condition (README,
+    "The midface candidates"): not part of the setup's default.
+
+    Parameters
+    ----------
+    setup : SurgerySetup
+        Model (with cephalometry and the mouth slit) and plan.
+
+    Returns
+    -------
+    numpy.ndarray
+        (V,) bool over the region's columns; all False for a plan without a moved Le Fort
+        I segment or a model without cephalometry or mouth slit.
+
+    Examples
+    --------
+    >>> from craniosim.pipeline import phantom_model
+    >>> from craniosim.plan import preset
+    >>> m = phantom_model()
+    >>> int(vestibule_columns(surgery_setup(m, preset("lefort1_advancement", 6))).sum()) > 5
+    True
+    >>> int(vestibule_columns(surgery_setup(m, preset("setback", 6))).sum())
+    0
+    """
+    model = setup.model
+    v, nl = model.n_region, model.n_node_layers
+    ceph, mouth = model.cephalometry, model.info.get("mouth")
+    on_seg = _lefort_columns(setup)
+    if ceph is None or not mouth or not on_seg.any():
+        return np.zeros(v, dtype=bool)
+    pos = ceph.positions()
+    if not all(k in pos for k in ("a_point", "upper_incisor", "subnasale")):
+        return np.zeros(v, dtype=bool)
+    up = lambda p: ceph.frame.to_frame(np.asarray(p, dtype=np.float64).reshape(-1, 3))[:, 2]  # noqa: E731
+    mx, mz = np.asarray(mouth["x"], dtype=np.float64), np.asarray(mouth["z"], dtype=np.float64)
+    o = np.argsort(mx)
+    mx, mz = mx[o], mz[o]
+    skin, bone = model.nodes[:v], model.nodes[(nl - 1) * v:]
+    lip = (skin[:, 0] >= mx[0]) & (skin[:, 0] <= mx[-1]) & (skin[:, 2] > np.interp(skin[:, 0], mx, mz)) \
+        & (up(skin) < up(pos["subnasale"])[0])
+    fornix = min(up(pos["a_point"])[0], up(pos["upper_incisor"])[0] + FORNIX_MAX_MM)
+    return lip & on_seg & (up(bone) < fornix)
+
+
+def nasal_columns(setup: SurgerySetup) -> np.ndarray:
+    """The external nose's columns but the columella's, on a moved Le Fort I segment.
+
+    Anatomy: the nasal tip and the alae hang from the nasal pyramid by their cartilages
+    (alar, lateral, septal); no tissue runs from the nose's skin through the nasal
+    cavity to the maxilla below the Le Fort I cut, which is where the rays of most of the
+    nose's columns end (phantom 73 of 91, vhf_head_ct.nrrd 43 of 49). The columella stands
+    on the caudal septum, whose foot rests on the anterior nasal spine, and keeps its
+    bone. Nose: :func:`craniosim.landmarks.nose_mask`; columella:
+    :func:`craniosim.landmarks.columella_mask`. A candidate boundary condition (README,
+    "The midface candidates"): not part of the setup's default.
+
+    Parameters
+    ----------
+    setup : SurgerySetup
+        Model (with cephalometry) and plan.
+
+    Returns
+    -------
+    numpy.ndarray
+        (V,) bool over the region's columns; all False for a plan without a moved Le Fort
+        I segment or a model without the nose's landmarks.
+
+    Examples
+    --------
+    >>> from craniosim.pipeline import phantom_model
+    >>> from craniosim.plan import preset
+    >>> m = phantom_model()
+    >>> int(nasal_columns(surgery_setup(m, preset("lefort1_advancement", 6))).sum()) > 20
+    True
+    """
+    from .landmarks import columella_mask, nose_mask
+
+    model = setup.model
+    v, ceph = model.n_region, model.cephalometry
+    on_seg = _lefort_columns(setup)
+    if ceph is None or not on_seg.any():
+        return np.zeros(v, dtype=bool)
+    pos = ceph.positions()
+    if not all(k in pos for k in ("soft_nasion", "subnasale", "pronasale")):
+        return np.zeros(v, dtype=bool)
+    skin = model.nodes[:v]
+    nose = nose_mask(skin, ceph.frame, pos["soft_nasion"], pos["subnasale"])
+    col = columella_mask(skin, ceph.frame, pos["pronasale"], pos["subnasale"])
+    return nose & ~col & on_seg
+
+
+def released_boundary(setup: SurgerySetup, columns: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The setup's boundary conditions with some columns' bone nodes released (free).
+
+    Parameters
+    ----------
+    setup : SurgerySetup
+        Model and plan.
+    columns : numpy.ndarray
+        (V,) bool: the columns whose bone node is neither driven nor constrained.
+
+    Returns
+    -------
+    driven, targets, constrained : numpy.ndarray
+        As :attr:`SurgerySetup.driven`, ``targets``, ``constrained``, less the released nodes.
+    released : numpy.ndarray
+        (R,) sorted model node indices (bone layer) released.
+
+    Examples
+    --------
+    >>> from craniosim.pipeline import phantom_model
+    >>> from craniosim.plan import preset
+    >>> m = phantom_model()
+    >>> s = surgery_setup(m, preset("lefort1_advancement", 6))
+    >>> d, t, c, r = released_boundary(s, vestibule_columns(s))
+    >>> bool(r.size > 5 and not np.isin(r, d).any() and d.size == s.driven.size - r.size)
+    True
+    """
+    model = setup.model
+    v, nl = model.n_region, model.n_node_layers
+    cols = np.asarray(columns, dtype=bool).reshape(-1)
+    if cols.size != v:
+        raise PlanError(f"released_boundary: {cols.size} columns given, the model has {v}")
+    released = ((nl - 1) * v + np.flatnonzero(cols)).astype(np.int64)
+    keep = ~np.isin(setup.driven, released)
+    return setup.driven[keep], setup.targets[keep], np.setdiff1d(setup.constrained, released), released
