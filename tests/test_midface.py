@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from craniosim.elastic import ElasticEngine, sliding_frames
-from craniosim.errors import SolverError
+from craniosim.errors import ModelError, SolverError
 from craniosim.geometry import apply_transform
 from craniosim.plan import preset
 from craniosim.surgery import surgery_setup
@@ -180,3 +180,110 @@ def test_degloved_contact_only_with_a_le_fort_i(phantom_model):
     assert np.allclose(t[:3, :3], np.eye(3))
     assert np.allclose(g, nrm @ t[:3, 3])
     assert np.all(np.einsum("ij,ij->i", nrm, m.nodes[nodes % v] - m.nodes[nodes]) > 0)  # toward the skin
+
+
+# --- the midface candidates (benchmarks/midface_candidates.py; none is default) ---------
+
+
+def test_stiffness_scale_uniform_changes_nothing_and_equals_fem_per_prism(phantom_model, engine):
+    """Known answers: a Dirichlet problem is unchanged when every modulus is scaled alike;
+    per-prism factors give the FEM reference's answer with one layer row per (layer, factor)."""
+    from types import SimpleNamespace
+
+    from craniosim.elastic import model_materials
+    from craniosim.reference.fem import solve_fem
+    from craniosim.surgery import nasal_columns
+
+    m = phantom_model
+    s = surgery_setup(m, preset("lefort1_advancement", 6))
+    base = engine.solve(s.driven, s.targets, s.constrained).positions
+    three = ElasticEngine(m, stiffness_scale=np.full(m.prisms.shape[0], 3.0))
+    assert np.abs(three.solve(s.driven, s.targets, s.constrained).positions - base).max() < 1e-9
+    # the nose ten times stiffer (the cartilage candidate): the nose moves, the answer is the FEM's
+    v = m.n_region
+    nose = nasal_columns(s) | np.zeros(v, dtype=bool)
+    stiff = nose[m.prisms % v].all(axis=1)
+    assert stiff.sum() > 20
+    el = ElasticEngine(m, stiffness_scale=np.where(stiff, 10.0, 1.0))
+    a = el.solve(s.driven, s.targets, s.constrained)
+    assert np.abs(a.positions - base).max() > 0.05
+    mesh = el.mesh
+    e, nu = model_materials(m)
+    n_l = e.size
+    layer = np.where(stiff, mesh.prism_layer + n_l, mesh.prism_layer)
+    bc = mesh.boundary(s.driven, s.targets, s.constrained, "FEM")
+    fem = solve_fem(mesh.nodes, mesh.prisms, layer, np.concatenate([e, 10.0 * e]), np.concatenate([nu, nu]), *bc,
+                     cg_rtol=1e-12)  # a tenfold stiffness contrast: CG needs a tighter stop
+    assert np.abs(fem.positions[: mesh.n_model] - a.positions).max() < 1e-6
+    with pytest.raises(ModelError, match="stiffness_scale"):
+        ElasticEngine(m, stiffness_scale=np.ones(3))
+    with pytest.raises(ModelError, match="stiffness_scale"):
+        ElasticEngine(m, stiffness_scale=np.zeros(m.prisms.shape[0]))
+
+
+def test_vestibule_columns_are_the_upper_lip_below_the_fold_on_the_segment(phantom_model):
+    from craniosim.surgery import FORNIX_MAX_MM, vestibule_columns
+
+    m = phantom_model
+    v, nl = m.n_region, m.n_node_layers
+    ceph = m.cephalometry
+    up = lambda p: ceph.frame.to_frame(np.atleast_2d(p))[:, 2]  # noqa: E731
+    pos = ceph.positions()
+    for plan in (preset("lefort1_advancement", 6), preset("lefort1_impaction", 3), preset("bimaxillary")):
+        s = surgery_setup(m, plan)
+        cols = np.flatnonzero(vestibule_columns(s))
+        assert cols.size >= 5
+        assert np.all(s.node_segment[cols] == s.segment_names.index("maxilla"))
+        fold = min(up(pos["a_point"])[0], up(pos["upper_incisor"])[0] + FORNIX_MAX_MM)
+        assert np.all(up(m.nodes[(nl - 1) * v + cols]) < fold)
+        skin = m.nodes[cols]
+        assert np.all(up(skin) < up(pos["subnasale"])[0])
+        assert np.all(up(skin) > up(pos["stomion_inferius"])[0] - 1.0)  # the upper lip, not the lower
+    for plan in (preset("setback", 6), preset("genioplasty", 5)):
+        assert not vestibule_columns(surgery_setup(m, plan)).any()
+
+
+def test_nasal_columns_are_the_nose_but_the_columella(phantom_model):
+    from craniosim.landmarks import columella_mask, nose_mask
+    from craniosim.surgery import nasal_columns
+
+    m = phantom_model
+    v, ceph = m.n_region, m.cephalometry
+    pos = ceph.positions()
+    s = surgery_setup(m, preset("lefort1_advancement", 6))
+    cols = nasal_columns(s)
+    nose = nose_mask(m.nodes[:v], ceph.frame, pos["soft_nasion"], pos["subnasale"])
+    col = columella_mask(m.nodes[:v], ceph.frame, pos["pronasale"], pos["subnasale"])
+    assert cols.sum() > 20 and col.any() and (nose & col).any()
+    assert not (cols & ~nose).any() and not (cols & col).any()
+    assert np.all(s.node_segment[cols] == s.segment_names.index("maxilla"))
+    # the pronasale is the nose's, the subnasale is not
+    d = np.linalg.norm(m.nodes[:v] - pos["pronasale"], axis=1)
+    assert nose[np.argmin(d)]
+    assert not nasal_columns(surgery_setup(m, preset("setback", 6))).any()
+
+
+def test_released_boundary_frees_exactly_the_columns_bone_nodes(phantom_model, engine):
+    from craniosim.errors import PlanError
+    from craniosim.surgery import released_boundary, vestibule_columns
+
+    m = phantom_model
+    s = surgery_setup(m, preset("lefort1_impaction", 3))
+    cols = vestibule_columns(s)
+    d, t, c, r = released_boundary(s, cols)
+    assert np.array_equal(r, m.bone_nodes[np.flatnonzero(cols)])
+    assert not np.isin(r, d).any() and not np.isin(r, c).any()
+    keep = ~np.isin(s.driven, r)
+    assert np.array_equal(d, s.driven[keep]) and np.array_equal(t, s.targets[keep])
+    assert np.array_equal(np.union1d(c, np.intersect1d(s.constrained, r)), s.constrained)
+    # nothing released: the setup's own boundary conditions, bit for bit
+    d0, t0, c0, r0 = released_boundary(s, np.zeros(m.n_region, dtype=bool))
+    assert r0.size == 0 and np.array_equal(d0, s.driven) and np.array_equal(t0, s.targets) and np.array_equal(c0, s.constrained)
+    # the released lip, free, no longer follows the crowns 1:1 in an impaction (it is not bonded to them)
+    lip = np.flatnonzero(cols)
+    u_main = engine.solve(s.driven, s.targets, s.constrained).positions[lip] - m.nodes[lip]
+    u_rel = engine.solve(d, t, c).positions[lip] - m.nodes[lip]
+    up = m.cephalometry.frame.superior
+    assert (u_rel @ up).mean() < (u_main @ up).mean()
+    with pytest.raises(PlanError, match="columns"):
+        released_boundary(s, np.zeros(3, dtype=bool))
