@@ -13,6 +13,16 @@ as the engines solve them: the rules select no node there):
   (:func:`craniosim.surgery.nasal_columns`) are not tied to the Le Fort I segment their
   rays reach through the nasal cavity: their bone nodes are free.
 * ``nose released + cartilage xK``: both.
+* ``nose on skeleton`` (a second model, built with ``TissueOptions(nose_rule="skeleton")``,
+  ``craniosim build --nose-rule skeleton``; branch b11nose's rule): the tissue build ends
+  the nose's columns on skull bone 3 mm above the Le Fort I line
+  (:class:`craniosim.landmarks.NasalSkeleton`) but the mid-sagittal strip below that
+  line, which keeps its ray's bone (meant as the columella on the caudal septum and the
+  ANS; on both test models the strip holds the tip too); ``nose on skeleton + cartilage
+  xK``: that model with the cartilage.
+* ``tip on skeleton`` (a third model, ``nose_rule="skeleton_tip"``): only the anatomical
+  columella (:func:`craniosim.landmarks.columella_mask`, the subnasale to halfway up to
+  the tip) keeps its ray's bone; the tip lobule hangs from the skeleton too.
 * ``vestibule released``: the upper lip's columns below the vestibular fold
   (:func:`craniosim.surgery.vestibule_columns`: the lip is attached to the maxilla only at
   the fold, its mucosa lies on the crowns unbonded) have free bone nodes.
@@ -24,7 +34,9 @@ as the engines solve them: the rules select no node there):
 For each released or contact node set it prints the *gap* after the 6 mm advancement: the
 node's move along its bone face's normal less the bone's (negative: the tissue has passed
 into the moved bone, a prediction that cannot be true). Usage:
-``OMP_NUM_THREADS=1 python benchmarks/midface_candidates.py [VHF_MODEL_DIR]``.
+``OMP_NUM_THREADS=1 python benchmarks/midface_candidates.py [VHF_MODEL_DIR [VHF_SKELETON_DIR
+[VHF_SKELETON_TIP_DIR]]] [--only=LABEL,LABEL]`` (the rule's candidates need the models built with
+``--nose-rule skeleton`` / ``skeleton_tip`` for vhf).
 """
 
 from __future__ import annotations
@@ -36,7 +48,8 @@ import numpy as np
 from craniosim.elastic import ElasticEngine
 from craniosim.engine import model_lattice, msc_solve
 from craniosim.landmarks import nose_mask
-from craniosim.pipeline import phantom_model
+from craniosim.phantom import make_phantom
+from craniosim.pipeline import BuildOptions, TissueOptions, build_model, phantom_model
 from craniosim.plan import preset
 from craniosim.surgery import degloved_contact, nasal_columns, released_boundary, surgery_setup, vestibule_columns
 from craniosim.tissue import load_model
@@ -141,6 +154,13 @@ CANDIDATES = {
     "vestibule released": dict(released=vestibule_columns),
     "vestibule contact": dict(released=vestibule_columns, contact=True),
     "nose released + cartilage x10 + vestibule contact": dict(released=both, cartilage=10.0, contact=True),
+    # on the models built with a nose rule (its columns on the nasal skeleton)
+    "nose on skeleton": dict(nose_rule="skeleton"),
+    "nose on skeleton + cartilage x3": dict(nose_rule="skeleton", cartilage=3.0),
+    "nose on skeleton + cartilage x10": dict(nose_rule="skeleton", cartilage=10.0),
+    "tip on skeleton": dict(nose_rule="skeleton_tip"),
+    "tip on skeleton + cartilage x3": dict(nose_rule="skeleton_tip", cartilage=3.0),
+    "tip on skeleton + cartilage x10": dict(nose_rule="skeleton_tip", cartilage=10.0),
 }
 
 
@@ -151,29 +171,40 @@ def row_value(res, plan, soft):
     return ""
 
 
-def main(models):
+def main(models, only=None):
+    """``models``: (name, {nose rule: model or None}) with the rules "off", "skeleton", "skeleton_tip"."""
     head = " | ".join(f"{p.replace('Le Fort I ', 'LFI ')} {s}" for p, s in ROWS)
     print(f"| model | engine | candidate | inside | {head} | gap p10 / p50 mm | MSC - elastic, Le Fort I plans, mean / p90 mm |")
     print("|---|---|---|---|" + "---|" * len(ROWS) + "---|---|")
-    for name, m in models:
+    for name, by_rule in models:
         for label, kw in CANDIDATES.items():
-            cand = Candidate(m, **kw)
+            if only is not None and label not in only:
+                continue
+            kw = dict(kw)
+            model = by_rule.get(kw.pop("nose_rule", "off"))
+            if model is None:
+                continue
+            cand = Candidate(model, **kw)
             for eng in ("msc", "elastic"):
-                res = validate(m, engine=getattr(cand, eng))
+                res = validate(model, engine=getattr(cand, eng))
                 n_in = sum(r.inside for r in res.rows)
                 gap = cand.gaps.get(eng)
                 gtxt = "" if gap is None else f"{np.percentile(gap, 10):.2f} / {np.percentile(gap, 50):.2f}"
                 vals = " | ".join(row_value(res, p, s) for p, s in ROWS)
                 dist = "" if eng == "msc" else "{:.3f} / {:.3f}".format(*cand.msc_vs_elastic())
                 print(f"| {name} | {eng} | {label} | {n_in} / {len(res.rows)} | {vals} | {gtxt} | {dist} |", flush=True)
-    # the upper face in a setback is untouched by every rule (no Le Fort I: nothing selected)
-    for name, m in models:
-        s = surgery_setup(m, preset("setback", 6))
+    # the upper face in a setback is untouched by every release rule (no Le Fort I: nothing selected)
+    for name, by_rule in models:
+        s = surgery_setup(by_rule["off"], preset("setback", 6))
         assert not both(s).any()
 
 
 if __name__ == "__main__":
-    ms = [("phantom", phantom_model())]
-    if len(sys.argv) > 1:
-        ms.append(("vhf", load_model(sys.argv[1])))
-    main(ms)
+    args = [a for a in sys.argv[1:] if not a.startswith("--only")]
+    only = next((set(a.split("=", 1)[1].split(",")) for a in sys.argv[1:] if a.startswith("--only=")), None)
+    vol = make_phantom().volume
+    ms = [("phantom", {"off": phantom_model(), **{r: build_model(vol, BuildOptions(tissue=TissueOptions(nose_rule=r)))
+                                               for r in ("skeleton", "skeleton_tip")}})]
+    if args:
+        ms.append(("vhf", {r: load_model(d) for r, d in zip(("off", "skeleton", "skeleton_tip"), args)}))
+    main(ms, only)

@@ -287,3 +287,162 @@ def test_released_boundary_frees_exactly_the_columns_bone_nodes(phantom_model, e
     assert (u_rel @ up).mean() < (u_main @ up).mean()
     with pytest.raises(PlanError, match="columns"):
         released_boundary(s, np.zeros(3, dtype=bool))
+
+
+# --- the nose rule (opt-in build rule, ported from branch b11nose): the external nose's
+# columns end on the nasal skeleton above the Le Fort I line ----------------------------
+
+from craniosim.landmarks import NASAL_CLEARANCE_MM, nose_mask  # noqa: E402
+from craniosim.osteotomy import LEFORT_ABOVE_ANS_MM  # noqa: E402
+from craniosim.pipeline import NOSE_RULES, BuildOptions, TissueOptions, build_model, nasal_skeleton  # noqa: E402
+from craniosim.segment import PIECE_SKULL  # noqa: E402
+from craniosim.surgery import nose_rule_columns, rim_vertices  # noqa: E402
+from craniosim.validate import standard_plans  # noqa: E402
+
+NOSE_RULE = BuildOptions(tissue=TissueOptions(nose_rule="skeleton"))
+
+
+@pytest.fixture(scope="module")
+def phantom_nose(phantom, phantom_seg, phantom_surfaces):
+    """The phantom built with the nose rule (same segmentation and surfaces as the session's)."""
+    return build_model(phantom.volume, NOSE_RULE, segmentation=phantom_seg, surfaces=phantom_surfaces)
+
+
+@pytest.fixture(scope="module")
+def vhf_nose(vhf_ct):
+    return build_model(vhf_ct["volume"], NOSE_RULE, segmentation=vhf_ct["seg"], surfaces=vhf_ct["surfaces"])
+
+
+def _bottom(model, cols):
+    return (model.n_node_layers - 1) * model.n_region + np.asarray(cols)
+
+
+def _rule_columns(model):
+    """The nose's columns the nose rule ends on the nasal skeleton (all but the columella)."""
+    nose = nose_rule_columns(model)
+    return nose[~nasal_skeleton(model.cephalometry).columella(model.nodes[nose])]
+
+
+def test_nose_rule_is_opt_in(phantom_model, phantom_nose):
+    """The default build is main's (no nose rule, nothing freed); its nose's rays run
+    through the nasal cavity to the maxilla below the cut, which a Le Fort I moves."""
+    assert phantom_model.info.get("nose") is None and nose_rule_columns(phantom_model).size == 0
+    ceph = phantom_model.cephalometry
+    pos = ceph.positions()
+    nose = np.flatnonzero(nose_mask(phantom_model.nodes[: phantom_model.n_region], ceph.frame,
+                                    pos["soft_nasion"], pos["subnasale"]))
+    s = surgery_setup(phantom_model, preset("lefort1_advancement", 6))
+    assert np.mean(s.node_segment[nose] == s.segment_names.index("maxilla")) > 0.7
+    assert abs(nose_rule_columns(phantom_nose).size - nose.size) <= 5  # the same nose (regions differ by a few vertices)
+    from craniosim.cli import build_parser
+
+    assert build_parser().parse_args(["build", "phantom", "--out", "x", "--nose-rule", "skeleton_tip"]).nose_rule \
+        == "skeleton_tip"
+    assert build_parser().parse_args(["build", "phantom", "--out", "x"]).nose_rule == TissueOptions().nose_rule == "off"
+    for rule in NOSE_RULES:  # the CLI takes every rule
+        assert build_parser().parse_args(["build", "phantom", "--out", "x", "--nose-rule", rule]).nose_rule == rule
+    with pytest.raises(ModelError, match="unknown nose rule"):
+        TissueOptions(nose_rule="yes").validate()
+
+
+def test_nasal_skeleton_needs_its_landmarks(phantom_model):
+    import dataclasses
+
+    ceph = phantom_model.cephalometry
+    ns = nasal_skeleton(ceph)
+    up = ceph.frame.superior
+    assert ns.floor @ up == pytest.approx(ceph["ans"] @ up + LEFORT_ABOVE_ANS_MM + NASAL_CLEARANCE_MM)
+    lms = dict(ceph.landmarks)
+    lms["ans"] = dataclasses.replace(lms["ans"], status="missing")
+    assert nasal_skeleton(dataclasses.replace(ceph, landmarks=lms)) is None
+    assert nasal_skeleton(None) is None
+
+
+@pytest.mark.parametrize("which", ["phantom", "vhf"])
+def test_nose_rule_columns_end_on_the_nasal_skeleton(which, request):
+    """Every nose column with bone stands on the skull above the Le Fort I line (+ clearance)."""
+    model = request.getfixturevalue("phantom_nose" if which == "phantom" else "vhf_nose")
+    nose = _rule_columns(model)
+    assert nose.size > 20 and model.info["nose"]["columns"] == nose.size
+    on = nose[model.hit[nose]]
+    assert on.size >= 0.8 * nose.size  # most of the nose finds its skeleton
+    ceph = model.cephalometry
+    up = ceph.frame.superior
+    floor = (ceph["ans"] @ up) + LEFORT_ABOVE_ANS_MM + NASAL_CLEARANCE_MM
+    corners = model.bone.vertices[model.bone.faces[model.bone_face[on]]]  # (n, 3, 3)
+    assert (corners @ up > floor).all()
+    assert (model.bone_piece[model.bone_face[on]] == PIECE_SKULL).all()
+    assert (model.attachment[on] == PIECE_SKULL).all()
+    assert (model.nodes[_bottom(model, on)] @ up > floor - 1e-6).all()
+
+
+def test_nose_rule_no_held_bone_node_on_moving_bone(phantom_nose):
+    """Known answer: a bottom node on bone takes that bone's segment, so no bone node on a
+    moving segment is held still and none on still bone is driven (every standard plan)."""
+    model = phantom_nose
+    on_bone = np.flatnonzero(model.bone_face >= 0)
+    for kind, mm, plan in standard_plans():
+        s = surgery_setup(model, plan)
+        seg_of_face = s.face_segment[model.bone_face[on_bone]]
+        assert np.array_equal(s.node_segment[on_bone], seg_of_face), kind
+        moving = [i for i, name in enumerate(s.segment_names)
+                  if not np.allclose(s.transforms.get(name, np.eye(4)), np.eye(4))]
+        on_moving = _bottom(model, on_bone[np.isin(seg_of_face, moving)])
+        assert not np.isin(on_moving, s.constrained).any(), kind
+        assert np.isin(on_moving, s.driven).all(), kind
+
+
+def test_nose_rule_lefort1_holds_the_nose_on_the_skull(phantom_nose):
+    """A Le Fort I drives none of the rule's nose columns: those on bone are held with the
+    skull, those without bone are free (not tied to the lip's maxilla beside them), held
+    only where they are the block's side wall; the columella keeps the ANS's maxilla."""
+    model = phantom_nose
+    nose = _rule_columns(model)
+    on = _bottom(model, nose[model.hit[nose]])
+    off = _bottom(model, nose[~model.hit[nose]])
+    s = surgery_setup(model, preset("lefort1_advancement", 6))
+    assert np.isin(on, s.constrained).all() and not np.isin(on, s.driven).any()
+    assert off.size and not np.isin(off, s.driven).any()
+    rim = _bottom(model, rim_vertices(model.region_faces, model.n_region))
+    assert np.isin(off[np.isin(off, s.constrained)], rim).all()
+    columella = np.setdiff1d(nose_rule_columns(model), nose)
+    assert columella.size and np.isin(_bottom(model, columella), s.driven).mean() > 0.5
+
+
+def _solve_both(model, plan):
+    from craniosim.engine import model_lattice, msc_solve_setup
+
+    s = surgery_setup(model, plan)
+    return {"msc": msc_solve_setup(model_lattice(model), s).positions - model.nodes,
+            "elastic": ElasticEngine(model).solve_bc(s).positions - model.nodes}
+
+
+def test_nose_rule_dorsum_stays_and_setback_leaves_the_nose_still(phantom_model, phantom_nose):
+    """A 6 mm Le Fort I advancement leaves the nose above the cut nearly still with the
+    rule (MSC and elastic), where without it the dorsum went with the maxilla; a 6 mm
+    setback moves the nose tip <= 0.3 mm and the forehead <= 0.2 mm in both engines."""
+    from craniosim.tissue import face_regions
+
+    ns = nasal_skeleton(phantom_nose.cephalometry)
+    rule = _rule_columns(phantom_nose)
+    dorsum = rule[ns.above(phantom_nose.nodes[rule])]
+    ceph = phantom_model.cephalometry
+    pos = ceph.positions()
+    bare = np.flatnonzero(nose_mask(phantom_model.nodes[: phantom_model.n_region], ceph.frame,
+                                    pos["soft_nasion"], pos["subnasale"]))  # the default build's nose
+    bare_dorsum = bare[ns.above(phantom_model.nodes[bare])]
+    assert dorsum.size > 20 and bare_dorsum.size > 20
+    plan = preset("lefort1_advancement", 6)
+    with_rule, without = _solve_both(phantom_nose, plan), _solve_both(phantom_model, plan)
+    for name in ("msc", "elastic"):
+        still = np.linalg.norm(with_rule[name][dorsum], axis=1).mean()
+        went = np.linalg.norm(without[name][bare_dorsum], axis=1).mean()
+        assert still < 0.5 and still < 0.5 * went, (name, still, went)
+    m = phantom_nose
+    reg = face_regions(m)
+    x = m.nodes[: m.n_region]
+    nose = np.flatnonzero(reg["nose"])
+    tip = nose[np.linalg.norm(x[nose] - x[nose[np.argmin(x[nose, 1])]], axis=1) <= 5.0]
+    for name, d in _solve_both(m, preset("setback", 6)).items():
+        assert np.linalg.norm(d[tip], axis=1).max() <= 0.3, name
+        assert np.linalg.norm(d[: m.n_region][reg["forehead"]], axis=1).max() <= 0.2, name

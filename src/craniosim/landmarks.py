@@ -784,3 +784,136 @@ def columella_mask(points: np.ndarray, frame, pronasale: np.ndarray, subnasale: 
     prn = frame.to_frame(np.asarray(pronasale, dtype=np.float64).reshape(1, 3))[0]
     sn = frame.to_frame(np.asarray(subnasale, dtype=np.float64).reshape(1, 3))[0]
     return (np.abs(wuv[:, 0]) <= half_width_mm) & (wuv[:, 2] > sn[2] - 1.0) & (wuv[:, 2] < 0.5 * (prn[2] + sn[2]))
+
+
+#: Clearance (mm) of the nasal skeleton above the Le Fort I line: the nose's columns end
+#: on bone at least this far above the cut (the nasal bones, the frontal processes of the
+#: maxilla, the piriform rim above the cut), so that no cut of the standard presets --
+#: nor a few millimetres' error in the ANS -- puts them on the moving maxilla.
+NASAL_CLEARANCE_MM = 3.0
+
+
+@dataclass
+class NasalSkeleton:
+    """Where the external nose hangs from: the skin of the nose and the bone that holds it.
+
+    A build rule, opt-in (``TissueOptions(nose_rule="skeleton")`` or ``"skeleton_tip"``;
+    README, "The midface candidates"). The columella and the nasal tip hang from the septal and alar cartilages, which the
+    nasal bones and the piriform aperture above a Le Fort I cut hold. A homogeneous
+    tissue has no cartilage: the tissue build (:func:`craniosim.tissue.build_tissue`,
+    ``nose=``) ends the columns under :func:`nose_mask`'s skin on bone above ``floor``
+    (along ``superior``) or leaves them without bone.
+
+    Attributes
+    ----------
+    frame : craniosim.cephalometry.HeadFrame
+        The head frame.
+    soft_nasion, subnasale : numpy.ndarray
+        (3,) the soft-tissue nasion and the subnasale (LPS mm).
+    floor : numpy.ndarray
+        (3,) a point of the nasal skeleton's lower bound (LPS mm): the Le Fort I line
+        plus :data:`NASAL_CLEARANCE_MM`.
+    superior : numpy.ndarray
+        (3,) unit vector up (the frame's superior).
+    half_width_mm : float
+        Half the alar width (mm).
+    columella_half_width_mm : float
+        Half the columella's width (mm; :data:`COLUMELLA_HALF_WIDTH_MM`).
+    pronasale : numpy.ndarray or None
+        (3,) the nasal tip (LPS mm). Given: the columella is the anatomical one,
+        :func:`columella_mask` (from the subnasale up to halfway to the tip: the medial
+        crura on the caudal septum), and the tip lobule above it hangs from the skeleton
+        like the rest of the nose (rule ``"skeleton_tip"``). None: the columella is the
+        mid-sagittal strip below the floor (rule ``"skeleton"``, branch b11nose), which
+        on both test models holds the tip too.
+
+    Examples
+    --------
+    >>> from craniosim.cephalometry import head_frame
+    >>> f = head_frame(np.zeros(3), np.array([1.0, 0.0, 0.0]))
+    >>> ns = NasalSkeleton(f, np.array([0.0, -90.0, -10.0]), np.array([0.0, -92.0, -50.0]),
+    ...                    np.array([0.0, -80.0, -45.0]), f.superior)
+    >>> ns.above(np.array([[0.0, -70.0, -40.0], [0.0, -70.0, -50.0]])).tolist()
+    [True, False]
+    >>> ns.columella(np.array([[1.0, -100.0, -48.0], [8.0, -100.0, -48.0], [1.0, -100.0, -30.0]])).tolist()
+    [True, False, False]
+    >>> import dataclasses
+    >>> tip = dataclasses.replace(ns, pronasale=np.array([0.0, -110.0, -46.0]))
+    >>> tip.columella(np.array([[1.0, -100.0, -49.0], [1.0, -108.0, -46.5]])).tolist()  # columella; tip lobule
+    [True, False]
+    """
+
+    frame: object
+    soft_nasion: np.ndarray
+    subnasale: np.ndarray
+    floor: np.ndarray
+    superior: np.ndarray
+    half_width_mm: float = ALAR_HALF_WIDTH_MM
+    columella_half_width_mm: float = COLUMELLA_HALF_WIDTH_MM
+    pronasale: np.ndarray | None = None
+
+    def skin(self, points: np.ndarray) -> np.ndarray:
+        """The points of the external nose (:func:`nose_mask`).
+
+        Parameters
+        ----------
+        points : numpy.ndarray
+            (n, 3) skin positions (LPS mm).
+
+        Returns
+        -------
+        numpy.ndarray
+            (n,) bool.
+        """
+        return nose_mask(points, self.frame, self.soft_nasion, self.subnasale, half_width_mm=self.half_width_mm)
+
+    def above(self, points: np.ndarray) -> np.ndarray:
+        """The points above the floor (the nasal skeleton's side of the cut).
+
+        Parameters
+        ----------
+        points : numpy.ndarray
+            (n, 3) positions (LPS mm).
+
+        Returns
+        -------
+        numpy.ndarray
+            (n,) bool.
+        """
+        return (np.asarray(points, dtype=np.float64) - self.floor) @ self.superior > 0.0
+
+    def columella(self, points: np.ndarray) -> np.ndarray:
+        """The columella's points: with :attr:`pronasale`, :func:`columella_mask`;
+        without, the points within half the columella's width of the mid-sagittal plane
+        and below the floor (the columella, the nostrils' sill beside it and, on a low
+        nose, the tip).
+
+        Parameters
+        ----------
+        points : numpy.ndarray
+            (n, 3) positions (LPS mm).
+
+        Returns
+        -------
+        numpy.ndarray
+            (n,) bool.
+        """
+        if self.pronasale is not None:
+            return columella_mask(points, self.frame, self.pronasale, self.subnasale,
+                                  half_width_mm=self.columella_half_width_mm)
+        w = self.frame.to_frame(np.asarray(points, dtype=np.float64))[:, 0]
+        return (np.abs(w) <= self.columella_half_width_mm) & ~self.above(points)
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary.
+
+        Returns
+        -------
+        dict
+            The points and widths (mm).
+        """
+        return {"soft_nasion": self.soft_nasion.tolist(), "subnasale": self.subnasale.tolist(),
+                "floor": self.floor.tolist(), "superior": self.superior.tolist(),
+                "half_width_mm": float(self.half_width_mm),
+                "columella_half_width_mm": float(self.columella_half_width_mm),
+                "pronasale": None if self.pronasale is None else self.pronasale.tolist()}

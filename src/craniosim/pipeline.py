@@ -30,7 +30,7 @@ from .segment import BONE_HU, SKIN_HU, segment
 from .surface import SURFACE_LIBRARIES, extract_surfaces, start_skin_surface
 from .tissue import BONE_MARGIN_MM, Material, TissueModel, build_tissue
 
-__all__ = ["BuildOptions", "CephalometryOptions", "SegmentOptions", "SurfaceOptions", "TissueOptions", "build_model", "phantom_model"]
+__all__ = ["BuildOptions", "CephalometryOptions", "SegmentOptions", "SurfaceOptions", "TissueOptions", "NOSE_RULES", "build_model", "nasal_skeleton", "phantom_model"]
 
 
 def _kwargs(options) -> dict[str, Any]:
@@ -173,6 +173,10 @@ class TissueOptions:
         Cast rays without an accepted bone hit again (inward normal, nearest bone) before any fill.
     bone_margin : float or None
         Keep only skin with real bone beneath plus this free margin (mm); None: the whole region.
+    nose_rule : str
+        One of :data:`NOSE_RULES`: end the external nose's columns on the nasal skeleton
+        above the Le Fort I line (:func:`nasal_skeleton`; ``build_tissue(nose=)``); needs
+        the cephalometry. Default ``"off"`` (README, "The midface candidates").
 
     Examples
     --------
@@ -199,6 +203,7 @@ class TissueOptions:
     split_lips: bool = True
     retry: bool = True
     bone_margin: float | None = BONE_MARGIN_MM
+    nose_rule: str = "off"
 
     def validate(self) -> None:
         """Raise :class:`~craniosim.errors.ModelError` for an impossible option."""
@@ -208,6 +213,8 @@ class TissueOptions:
             raise ModelError(f"fill must be 'average' or 'local', got {self.fill!r}")
         if not (self.max_thickness > self.min_thickness >= 0):
             raise ModelError(f"need max_thickness > min_thickness >= 0, got {self.max_thickness}, {self.min_thickness}")
+        if self.nose_rule not in NOSE_RULES:
+            raise ModelError(f"unknown nose rule {self.nose_rule!r}: choose one of {', '.join(NOSE_RULES)}")
         if self.bone_margin is not None and not self.bone_margin >= 0:
             raise ModelError(f"bone_margin must be >= 0 mm or None, got {self.bone_margin}")
         if isinstance(self.layers, int) and self.layers < 2:
@@ -377,7 +384,9 @@ def build_model(volume, options: BuildOptions | None = None, *, segmentation=Non
                                 upper_centre=tissue.upper_centre, lower_centre=tissue.lower_centre)
             tissue = dataclasses.replace(tissue, landmarks=lm)
     t3 = time.perf_counter()
-    model = build_tissue(surfaces, volume=volume, **_kwargs(tissue))
+    kw = _kwargs(tissue)
+    nose = nasal_skeleton(ceph, kw.pop("nose_rule"))
+    model = build_tissue(surfaces, volume=volume, nose=nose, **kw)
     model.cephalometry = ceph
     t4 = time.perf_counter()
     checks += anatomy.check_landmarks(model.landmarks, model.bone, model.bone_piece)
@@ -436,6 +445,57 @@ class _Orienting:
 #: Modules the stages after the surfaces import: Embree's ray scene (tissue rays) and
 #: VTK's XML writers (``model.vtu``).
 LATER_LIBRARIES = ("embreex.rtcore_scene", "embreex.mesh_construction", "vtkmodules.vtkIOXML")
+
+
+#: The tissue build's nose rules (``TissueOptions.nose_rule``): ``"off"`` (every column
+#: takes the bone its ray reaches), ``"skeleton"`` (the nose's columns end on the nasal
+#: skeleton but the mid-sagittal strip below it, branch b11nose), ``"skeleton_tip"`` (only
+#: the anatomical columella keeps its ray's bone; the tip lobule hangs from the skeleton).
+NOSE_RULES = ("off", "skeleton", "skeleton_tip")
+
+
+def nasal_skeleton(ceph, rule: str = "skeleton") -> "NasalSkeleton | None":
+    """The external nose and the bone that holds it, from the cephalometry.
+
+    The nasal skeleton is the skull's bone :data:`craniosim.landmarks.NASAL_CLEARANCE_MM`
+    above the Le Fort I line (:data:`craniosim.osteotomy.LEFORT_ABOVE_ANS_MM` above ANS,
+    the highest cut of the presets): the nasal bones, the frontal processes of the
+    maxilla and the piriform rim above the cut.
+
+    Parameters
+    ----------
+    ceph : craniosim.cephalometry.Cephalometry or None
+        The cephalometric landmarks.
+    rule : str
+        One of :data:`NOSE_RULES`; ``"off"`` gives None, ``"skeleton_tip"`` the
+        anatomical columella (needs the pronasale).
+
+    Returns
+    -------
+    NasalSkeleton or None
+        None for ``"off"``, without cephalometry or when ANS, the soft nasion or the
+        subnasale (for ``"skeleton_tip"`` also the pronasale) is missing.
+
+    Examples
+    --------
+    >>> nasal_skeleton(None) is None
+    True
+    """
+    import numpy as np
+
+    from .landmarks import NASAL_CLEARANCE_MM, NasalSkeleton
+    from .osteotomy import LEFORT_ABOVE_ANS_MM
+
+    if rule not in NOSE_RULES:
+        raise ModelError(f"unknown nose rule {rule!r}: choose one of {', '.join(NOSE_RULES)}")
+    need = ("ans", "soft_nasion", "subnasale") + (("pronasale",) if rule == "skeleton_tip" else ())
+    if rule == "off" or ceph is None or any(ceph.landmarks[k].status == "missing" for k in need):
+        return None
+    up = np.asarray(ceph.frame.superior, dtype=np.float64)
+    floor = np.asarray(ceph["ans"], dtype=np.float64) + (LEFORT_ABOVE_ANS_MM + NASAL_CLEARANCE_MM) * up
+    tip = np.asarray(ceph["pronasale"], dtype=np.float64) if rule == "skeleton_tip" else None
+    return NasalSkeleton(ceph.frame, np.asarray(ceph["soft_nasion"], dtype=np.float64),
+                         np.asarray(ceph["subnasale"], dtype=np.float64), floor, up, pronasale=tip)
 
 
 def _load_later_stages() -> None:

@@ -68,7 +68,7 @@ from .tissue import TissueModel
 __all__ = ["FOLLOW_MM", "OUTER_DEFAULT", "OUTER_MARGIN_MM", "OUTER_RULES", "SurgerySetup", "across_cut", "held_nodes", "moved_bone",
            "model_rim", "motion_groups", "OUTER_STRAIN", "outer_nodes", "outer_reach", "outer_targets", "operated_rim",
            "rim_segment_distance", "rim_vertices", "shortfall_pairs", "straddling", "stretch_shortfall",
-           "surgery_setup", "degloved_contact", "FORNIX_MAX_MM", "nasal_columns", "released_boundary",
+           "surgery_setup", "degloved_contact", "FORNIX_MAX_MM", "nasal_columns", "nose_rule_columns", "released_boundary",
            "vestibule_columns"]
 
 #: A segment transform whose rotation part is exactly this turns nothing (rotation vector 0).
@@ -778,7 +778,10 @@ def surgery_setup(model: TissueModel, plan: Plan, *, force: bool = False, fracti
     bone_nodes = model.bone_nodes
     bf = np.asarray(model.bone_face)
     node_seg = np.where((bf >= 0) & (np.asarray(model.attachment) != PIECE_NONE), face_seg[np.maximum(bf, 0)], -1)
-    loose = np.flatnonzero(node_seg < 0)
+    # a model built with a nose rule (``TissueOptions(nose_rule=...)``): a nose column
+    # without bone stays free -- the build found no nasal skeleton for it, and the bone
+    # beside it is the lip's maxilla, not the nose's
+    loose = np.setdiff1d(np.flatnonzero(node_seg < 0), nose_rule_columns(model))
     held = np.flatnonzero(node_seg >= 0)
     if loose.size and held.size and follow_mm > 0:
         from scipy.spatial import cKDTree  # here: plan errors come before SciPy loads
@@ -1354,3 +1357,41 @@ def released_boundary(setup: SurgerySetup, columns: np.ndarray) -> tuple[np.ndar
     released = ((nl - 1) * v + np.flatnonzero(cols)).astype(np.int64)
     keep = ~np.isin(setup.driven, released)
     return setup.driven[keep], setup.targets[keep], np.setdiff1d(setup.constrained, released), released
+
+
+def nose_rule_columns(model: TissueModel) -> np.ndarray:
+    """The external nose's columns of a model built with the nose rule.
+
+    The tissue build's nose rule (``build_tissue(nose=)``,
+    :class:`craniosim.landmarks.NasalSkeleton`; ``TissueOptions(nose_rule=...)``) ends
+    these columns on the nasal skeleton above the Le Fort I line or on no bone; the
+    setup leaves the ones without bone free (the follow rule does not tie them to the
+    lip's maxilla beside them).
+
+    Parameters
+    ----------
+    model : TissueModel
+        The model (``info["nose"]`` set by the build, its cephalometry).
+
+    Returns
+    -------
+    numpy.ndarray
+        (n,) sorted region vertex indices (int64) of :func:`craniosim.landmarks.nose_mask`;
+        empty for a model built without the nose rule or without the nose's landmarks.
+
+    Examples
+    --------
+    >>> from craniosim.pipeline import phantom_model
+    >>> nose_rule_columns(phantom_model()).size  # main's build: no nose rule
+    0
+    """
+    from .landmarks import nose_mask
+
+    ceph = getattr(model, "cephalometry", None)
+    if not model.info.get("nose") or ceph is None:
+        return np.zeros(0, dtype=np.int64)
+    pos = ceph.positions()
+    if not all(k in pos for k in ("soft_nasion", "subnasale")):
+        return np.zeros(0, dtype=np.int64)
+    skin = model.nodes[: model.n_region]
+    return np.flatnonzero(nose_mask(skin, ceph.frame, pos["soft_nasion"], pos["subnasale"])).astype(np.int64)

@@ -43,6 +43,12 @@ Construction (:func:`build_tissue`)
    first: the chin's tissue stands on the bone beneath it, not on the symphysis 4-5 mm
    higher where the rays toward the lower centre land, above the genioplasty cut
    (:data:`~craniosim.tissue.build.CANDIDATE_ORDER_CHIN`; ``info["retried_hits"]``).
+   The nose rule (``nose=``, a :class:`craniosim.landmarks.NasalSkeleton`, which
+   :func:`craniosim.pipeline.build_model` gives from the cephalometry): the external
+   nose's rays but the columella's accept only the nasal skeleton (skull bone 3 mm above
+   the Le Fort I line), their nearest-bone candidates aim at its nearest face, and a nose
+   ray that finds none keeps no bone (``info["nose"]``); straight rays from the nose run
+   through the nasal cavity to the maxilla below the cut, which a Le Fort I moves.
    Region limit (``bone_margin``, default :data:`BONE_MARGIN_MM` = 5 mm, about one skin
    edge): skin without bone farther than the margin from every vertex with bone is
    dropped (``info["dropped_no_bone"]``); the share of bottom nodes on bone found in the

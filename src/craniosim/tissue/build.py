@@ -14,7 +14,7 @@ import numpy as np
 
 from ..errors import ModelError
 from ..geometry import Mesh, RayScene, face_normals, largest_component_mask, unique_edges, vertex_normals
-from ..landmarks import Landmarks, check_landmarks, find_landmarks, region_masks, select_region
+from ..landmarks import Landmarks, NasalSkeleton, check_landmarks, find_landmarks, region_masks, select_region
 from ..segment import PIECE_NAMES, PIECE_NONE
 from ..surface import Surfaces
 from .elements import (SPRING_EDGE, SPRING_SHEAR, SPRING_VERTICAL, find_mouth, lip_split, make_prisms, make_springs,
@@ -115,6 +115,7 @@ class Rays:
     found: np.ndarray | None = None
     via: np.ndarray | None = None
     centre_direction: np.ndarray | None = None
+    nose: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -282,7 +283,8 @@ def _columns_inverted(origin: np.ndarray, direction: np.ndarray, thickness: np.n
 
 
 def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_faces: np.ndarray, lm: Landmarks,
-                 scene: RayScene, max_thickness: float, min_thickness: float, rounds: int = 40) -> dict[str, int]:
+                 scene: RayScene, max_thickness: float, min_thickness: float, rounds: int = 40,
+                 nasal: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, int]:
     """Step 3b, the retries: give every ray the direction that reaches real bone without
     turning its neighbours' prisms inside out.
 
@@ -322,6 +324,13 @@ def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_f
     2 + 4, 0 + 5) lifted vhf to 97.3 % and dropped 10 triangles fewer, but reached the
     maxilla from the phantom's cartilaginous nasal tip, so that a Le Fort I carried the
     tip (pronasale / A point 0.19 → 0.49, published 0.17-0.25).
+
+    The nose rule (``nasal = (nose_ray, skeleton_face)``, from :func:`_nasal_rule`): a
+    ray of the external nose accepts only a hit on the nasal skeleton (bone above the
+    Le Fort I line); its candidates 4 and 5 run toward the centre of the nearest face
+    of the nasal skeleton (within ``max_thickness``, without the angle limit: the nose's
+    columns lean up and back to the nasal bones and the piriform rim), 1 and 3 halfway
+    between that and 2 or 0; a nose ray without such bone keeps no bone at all.
 
     Returns the counts of rays on bone found by a retry, by kind (``normal``:
     1-3, ``nearest``: 4-5)."""
@@ -364,7 +373,26 @@ def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_f
     own_jaw = toward_nearest(bone.vertices[vpiece == PIECE_SKULL], own == PIECE_SKULL)
     lower = toward_nearest(bone.vertices[vpiece == PIECE_MANDIBLE], own == PIECE_MANDIBLE)
     own_jaw[own == PIECE_MANDIBLE] = lower[own == PIECE_MANDIBLE]
+    nose_ray = np.zeros(v, dtype=bool) if nasal is None else nasal[0]
+    if nose_ray.any():
+        # toward the nearest skeleton face's centre: a ray at a vertex or an edge may
+        # graze past the surface
+        sk_points = bone.vertices[bone.faces[nasal[1]]].mean(axis=1)
+        to_sk = np.full((v, 3), np.nan)
+        sel = np.flatnonzero(nose_ray)
+        if sk_points.shape[0]:
+            dist, near = cKDTree(sk_points).query(rays.origin[sel], distance_upper_bound=max_thickness)
+            found = np.isfinite(dist) & (dist > 0)
+            to_sk[sel[found]] = (sk_points[near[found]] - rays.origin[sel[found]]) / dist[found, None]
+        nearest[nose_ray] = own_jaw[nose_ray] = to_sk[nose_ray]
     dirs = [c, inward, smooth, unit(c + smooth), nearest, own_jaw, c, smooth]
+    if nose_ray.any():
+        # a nose ray's straight candidates mostly reach the maxilla through the nasal
+        # cavity: blends toward its skeleton give its neighbours' columns room to agree
+        blend = np.where(np.isfinite(to_sk), to_sk, 0.0)
+        for k, base_dir in ((1, smooth), (3, c)):
+            mixed = unit(base_dir + blend)
+            dirs[k] = np.where(nose_ray[:, None] & np.isfinite(to_sk), mixed, dirs[k])
     k_all = len(dirs)
     dirs = np.stack(dirs, axis=1)  # (V, K, 3)
     valid = np.isfinite(dirs).all(axis=2)
@@ -384,6 +412,8 @@ def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_f
         okk = _judge(bone, tk, fk, dirs[idx, k], max_thickness, min_thickness)[0]
         okk &= np.einsum("ij,ij->i", dirs[idx, k], c[idx]) > 0
         okk &= ~(near_mid[idx] & (piece[np.maximum(fk, 0)] == wrong_jaw[idx]))
+        if nose_ray.any():
+            okk &= ~nose_ray[idx] | nasal[1][np.maximum(fk, 0)]
         ok[idx, k], t[idx, k], face[idx, k] = okk, np.where(okk, tk, 0.0), np.where(okk, fk, -1)
     mean_t = float(rays.thickness[rays.hit].mean())
     t[:, 6] = t[:, 7] = np.minimum(mean_t, 0.9 * rays.reach)
@@ -441,6 +471,33 @@ def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_f
     rays.via = np.where(rays.hit, via[choice], VIA_NONE).astype(np.uint8)
     return {"normal": int((rays.via == VIA_NORMAL).sum()), "nearest": int((rays.via == VIA_NEAREST).sum()),
             "rounds": _ + 1}
+
+
+def _nasal_rule(bone: Mesh, piece: np.ndarray, rays: Rays, nose: NasalSkeleton | None
+                ) -> tuple[np.ndarray, np.ndarray] | None:
+    """Step 3a, the nose rule: ``(nose_ray, skeleton_face)`` -- (V,) the rays from the
+    external nose's skin but the columella (:meth:`NasalSkeleton.columella`: it stands on
+    the caudal septum, which rests on the anterior nasal spine, and keeps the bone its
+    ray reaches), (F,) the bone faces of the nasal skeleton (skull piece, every
+    corner above ``nose.floor``) -- and the first pass's hits of nose rays elsewhere
+    (the maxilla below the Le Fort I line, through the nasal cavity) undone (counted
+    as ``rays.nasal_rejected``). None without ``nose`` or when no ray is the nose's."""
+    if nose is None:
+        return None
+    from ..segment import PIECE_SKULL
+
+    nose_ray = nose.skin(rays.origin) & ~nose.columella(rays.origin)
+    if not nose_ray.any():
+        return None
+    corner_up = nose.above(bone.vertices)[bone.faces].all(axis=1)
+    skeleton = corner_up & (piece == PIECE_SKULL)
+    wrong = nose_ray & rays.hit & ~skeleton[np.maximum(rays.bone_face, 0)]
+    rays.hit = rays.hit & ~wrong
+    rays.thickness = np.where(wrong, 0.0, rays.thickness)
+    rays.bone_face = np.where(wrong, -1, rays.bone_face).astype(np.int64)
+    rays.attachment = np.where(wrong, PIECE_NONE, rays.attachment).astype(np.uint8)
+    rays.via = np.where(wrong, VIA_NONE, rays.via).astype(np.uint8)
+    return nose_ray, skeleton
 
 
 def _limit_to_bone(rays: Rays, region_faces: np.ndarray, bone_margin: float | None,
@@ -555,6 +612,7 @@ def build_tissue(
     split_lips: bool = True,
     retry: bool = True,
     bone_margin: float | None = BONE_MARGIN_MM,
+    nose: NasalSkeleton | None = None,
 ) -> TissueModel:
     """Build the layered prism model from skin and bone surfaces (paper section 2).
 
@@ -604,6 +662,11 @@ def build_tissue(
         Keep only the skin with real bone beneath plus this free margin (mm; default
         :data:`BONE_MARGIN_MM`); None keeps the whole region (the paper: every vertex
         without bone gets the fill).
+    nose : NasalSkeleton, optional
+        The external nose and its skeleton (:class:`craniosim.landmarks.NasalSkeleton`;
+        :func:`craniosim.pipeline.build_model` gives it from the cephalometry): the
+        nose's columns end on the nasal skeleton above the Le Fort I line or on no bone
+        (:func:`_nasal_rule`); None: every column takes the bone its ray reaches.
 
     Returns
     -------
@@ -636,9 +699,13 @@ def build_tissue(
     rays, t_ray = _cast(skin, bone, piece, region_vertices, lm, max_thickness, min_thickness, region, scene)
     first_hits = int(rays.hit.sum())
     t0r = time.perf_counter()
+    hit_before = rays.hit.copy()
+    nasal = _nasal_rule(bone, piece, rays, nose)
+    n_nasal_rejected = int((hit_before & ~rays.hit).sum())
+    rays.nose = np.zeros(rays.n, dtype=bool) if nasal is None else nasal[0].copy()
     rfaces, flipped = _orient(rays, rfaces)
-    retries = (_choose_rays(skin, bone, piece, rays, rfaces, lm, scene, max_thickness, min_thickness) if retry
-               else {"normal": 0, "nearest": 0})
+    retries = (_choose_rays(skin, bone, piece, rays, rfaces, lm, scene, max_thickness, min_thickness, nasal=nasal)
+               if retry else {"normal": 0, "nearest": 0})
     n_before = rays.n
     rays, rfaces, n_no_bone = _limit_to_bone(rays, rfaces, bone_margin, region)
     t_ray += time.perf_counter() - t0r
@@ -700,6 +767,9 @@ def build_tissue(
         "retry": bool(retry),
         "bone_margin_mm": None if bone_margin is None else float(bone_margin),
         "dropped_no_bone": n_no_bone,
+        "nose": None if nose is None else {
+            **nose.to_dict(), "columns": int(rays.nose.sum()), "first_pass_rejected": n_nasal_rejected,
+            "on_skeleton": int((rays.nose & ok).sum()), "free": int((rays.nose & ~ok).sum())},
         "region_vertices_cast": n_before,
         "attachment_share": share,
         "rejected": {
