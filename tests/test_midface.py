@@ -446,3 +446,36 @@ def test_nose_rule_dorsum_stays_and_setback_leaves_the_nose_still(phantom_model,
     for name, d in _solve_both(m, preset("setback", 6)).items():
         assert np.linalg.norm(d[tip], axis=1).max() <= 0.3, name
         assert np.linalg.norm(d[: m.n_region][reg["forehead"]], axis=1).max() <= 0.2, name
+
+
+@pytest.fixture(scope="module")
+def phantom_tip(phantom, phantom_seg, phantom_surfaces):
+    """The phantom built with the rule "skeleton_tip" (only the anatomical columella keeps its bone)."""
+    return build_model(phantom.volume, BuildOptions(tissue=TissueOptions(nose_rule="skeleton_tip")),
+                       segmentation=phantom_seg, surfaces=phantom_surfaces)
+
+
+def test_skeleton_tip_rule_hangs_the_tip_from_the_skeleton(phantom_nose, phantom_tip):
+    """Known answer: "skeleton" (b11nose) keeps the whole mid-sagittal strip below the
+    floor on its ray's maxilla, the phantom's nasal tip with it (its tip lies below the
+    floor: the phantom has no ANS, the cavity's rim stands for it); "skeleton_tip" keeps
+    only the columella (subnasale to halfway up to the tip) there, so in a Le Fort I the
+    tip's columns (within 6 mm of the pronasale) are held with the skull or free, and the
+    columella's are driven with the maxilla."""
+    plan = preset("lefort1_advancement", 6)
+    for model, tip_driven in ((phantom_nose, True), (phantom_tip, False)):
+        ceph = model.cephalometry
+        v = model.n_region
+        tip = np.flatnonzero(np.linalg.norm(model.nodes[:v] - ceph["pronasale"], axis=1) <= 6.0)  # the lobule
+        s = surgery_setup(model, plan)
+        assert tip.size >= 5 and bool(np.isin(_bottom(model, tip), s.driven).any()) is tip_driven
+    ns = nasal_skeleton(phantom_tip.cephalometry, "skeleton_tip")
+    assert ns.pronasale is not None and phantom_tip.info["nose"]["pronasale"] is not None
+    nose = nose_rule_columns(phantom_tip)
+    columella = nose[ns.columella(phantom_tip.nodes[nose])]
+    s = surgery_setup(phantom_tip, plan)
+    assert columella.size >= 3 and np.isin(_bottom(phantom_tip, columella), s.driven).mean() > 0.5
+    rule = nose[~ns.columella(phantom_tip.nodes[nose])]
+    on = rule[phantom_tip.hit[rule]]
+    assert on.size >= 0.8 * rule.size and (phantom_tip.attachment[on] == PIECE_SKULL).all()
+    assert nasal_skeleton(phantom_tip.cephalometry, "off") is None

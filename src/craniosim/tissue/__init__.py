@@ -43,8 +43,9 @@ Construction (:func:`build_tissue`)
    first: the chin's tissue stands on the bone beneath it, not on the symphysis 4-5 mm
    higher where the rays toward the lower centre land, above the genioplasty cut
    (:data:`~craniosim.tissue.build.CANDIDATE_ORDER_CHIN`; ``info["retried_hits"]``).
-   The nose rule (``nose=``, a :class:`craniosim.landmarks.NasalSkeleton`, which
-   :func:`craniosim.pipeline.build_model` gives from the cephalometry): the external
+   The nose rule, opt-in (``nose=``, a :class:`craniosim.landmarks.NasalSkeleton`, which
+   :func:`craniosim.pipeline.build_model` gives from the cephalometry with
+   ``TissueOptions(nose_rule="skeleton"|"skeleton_tip")``; default none): the external
    nose's rays but the columella's accept only the nasal skeleton (skull bone 3 mm above
    the Le Fort I line), their nearest-bone candidates aim at its nearest face, and a nose
    ray that finds none keeps no bone (``info["nose"]``); straight rays from the nose run
