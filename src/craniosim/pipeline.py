@@ -16,6 +16,7 @@ line reads its defaults from them and validates them before any heavy work.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import time
@@ -30,7 +31,8 @@ from .segment import BONE_HU, SKIN_HU, segment
 from .surface import SURFACE_LIBRARIES, extract_surfaces, start_skin_surface
 from .tissue import BONE_MARGIN_MM, Material, TissueModel, build_tissue
 
-__all__ = ["BuildOptions", "CephalometryOptions", "SegmentOptions", "SurfaceOptions", "TissueOptions", "build_model", "phantom_model"]
+__all__ = ["BuildOptions", "CephalometryOptions", "SegmentOptions", "SurfaceOptions", "TissueOptions", "build_model", "kept_heap",
+           "phantom_model"]
 
 
 def _kwargs(options) -> dict[str, Any]:
@@ -314,6 +316,12 @@ def build_model(volume, options: BuildOptions | None = None, *, segmentation=Non
     elif kwargs:
         raise TypeError("build_model: give either options or keyword options, not both")
     options.validate()
+    with kept_heap():
+        return _build(volume, options, segmentation, surfaces, accept_anatomy)
+
+
+def _build(volume, options: BuildOptions, segmentation, surfaces, accept_anatomy: bool) -> TissueModel:
+    """:func:`build_model` after its options are checked."""
     t0 = time.perf_counter()
     skin = []  # the skin surface needs only the head mask: made in a child while the bone is segmented
     orienting = None
@@ -388,6 +396,66 @@ def build_model(volume, options: BuildOptions | None = None, *, segmentation=Non
     model.info["timing_s"] = timing
     model.info["segmentation"] = jsonable(getattr(seg, "info", {}))
     return model
+
+
+#: glibc's ``mallopt`` parameters (malloc.h).
+_M_TRIM_THRESHOLD, _M_MMAP_MAX = -1, -4
+#: glibc's defaults for them (bytes; blocks).
+_TRIM_DEFAULT, _MMAP_MAX_DEFAULT = 128 * 1024, 65536
+
+
+@functools.lru_cache(maxsize=1)
+def _glibc():
+    """The C library through ctypes where it is glibc (``mallopt``, ``malloc_trim``), else None."""
+    import ctypes
+    import os
+    import sys
+
+    try:
+        if not sys.platform.startswith("linux") or not os.confstr("CS_GNU_LIBC_VERSION").startswith("glibc"):
+            return None
+    except (ValueError, OSError, AttributeError):  # no such name here: not glibc
+        return None
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+        return libc
+    except (OSError, AttributeError):
+        return None
+
+
+@contextlib.contextmanager
+def kept_heap():
+    """While the model is built, big blocks come from the C heap and freed ones stay there.
+
+    glibc serves every block above 32 MiB (the build's masks, ITK's label images, 80-100 MB
+    each on a head CT) with a fresh ``mmap`` and gives it back with ``munmap`` when it is
+    freed, so each one is faulted in page by page again, zeroed, and unmapped (a flush of
+    every core's address cache); on vhf that was a second and more of system time, and
+    most of it on the build's critical path. Inside this context (glibc on Linux only;
+    elsewhere nothing changes) blocks come from the heap (``M_MMAP_MAX`` 0) and the heap is
+    not trimmed (``M_TRIM_THRESHOLD`` 2 GiB), so a freed block's pages serve the next one.
+    Afterwards glibc's defaults are back (a freed top of the heap is trimmed again as
+    usual). Results do not depend on it: only where the memory comes from.
+
+    Examples
+    --------
+    >>> with kept_heap():
+    ...     a = bytearray(1 << 26)
+    >>> len(a)
+    67108864
+    """
+    libc = _glibc()
+    if libc is None:
+        yield
+        return
+    libc.mallopt(_M_MMAP_MAX, 0)
+    libc.mallopt(_M_TRIM_THRESHOLD, 2**31 - 1)
+    try:
+        yield
+    finally:
+        libc.mallopt(_M_MMAP_MAX, _MMAP_MAX_DEFAULT)
+        libc.mallopt(_M_TRIM_THRESHOLD, _TRIM_DEFAULT)
 
 
 class _Turned(Exception):
