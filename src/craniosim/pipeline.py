@@ -435,8 +435,15 @@ def kept_heap():
     most of it on the build's critical path. Inside this context (glibc on Linux only;
     elsewhere nothing changes) blocks come from the heap (``M_MMAP_MAX`` 0) and the heap is
     not trimmed (``M_TRIM_THRESHOLD`` 2 GiB), so a freed block's pages serve the next one.
-    Afterwards glibc's defaults are back (a freed top of the heap is trimmed again as
-    usual). Results do not depend on it: only where the memory comes from.
+    Afterwards glibc's defaults are back: what the heap holds serves later blocks, a fresh
+    big block is mmapped again, and the heap's free top is trimmed at the next free there,
+    as usual. Results do not depend on it, only where the memory comes from (tested: a
+    build with and without it). Process-wide: builds in several threads at once share it
+    (the first to end restores the defaults).
+
+    Yields
+    ------
+    None
 
     Examples
     --------

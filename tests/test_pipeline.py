@@ -1,0 +1,58 @@
+"""craniosim.pipeline: the build's heap policy (pipeline.kept_heap) changes where memory comes from, not results."""
+
+import ctypes
+
+import numpy as np
+import pytest
+
+from craniosim import pipeline
+
+BIG = 64 << 20  # above glibc's largest mmap threshold (32 MiB): mmapped by default
+
+
+class _MallInfo2(ctypes.Structure):
+    _fields_ = [(name, ctypes.c_size_t) for name in
+                ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks", "fordblks",
+                 "keepcost")]
+
+
+def _mmapped_blocks() -> int:
+    """glibc's count of blocks served by mmap (mallinfo2().hblks)."""
+    libc = pipeline._glibc()
+    libc.mallinfo2.restype = _MallInfo2
+    return int(libc.mallinfo2().hblks)
+
+
+@pytest.mark.skipif(pipeline._glibc() is None or not hasattr(pipeline._glibc(), "mallinfo2"),
+                    reason="glibc >= 2.33 only")
+def test_kept_heap_serves_big_blocks_from_the_heap_then_restores_the_defaults():
+    before = _mmapped_blocks()
+    outside = np.ones(BIG, dtype=np.uint8)
+    assert _mmapped_blocks() == before + 1  # glibc's default: a big block is mmapped
+    del outside
+    assert _mmapped_blocks() == before
+    with pipeline.kept_heap():
+        inside = np.ones(BIG, dtype=np.uint8)
+        assert _mmapped_blocks() == before and int(inside.sum()) == BIG  # from the heap
+        del inside
+        again = np.ones(BIG, dtype=np.uint8)  # (the freed block's pages serve it)
+        assert _mmapped_blocks() == before
+        del again
+    after = np.ones(4 * BIG, dtype=np.uint8)  # more than the heap holds now
+    assert _mmapped_blocks() == before + 1  # the defaults are back: a fresh big block is mmapped
+    del after
+
+
+def test_a_build_is_the_same_with_and_without_the_kept_heap(monkeypatch):
+    """Reused heap memory is not zeroed as fresh pages are: a stage reading memory it did
+    not write would differ. The phantom (2 mm voxels) builds to the same model either way."""
+    from craniosim import make_phantom
+
+    vol = make_phantom(spacing=2.0).volume
+    kept = pipeline.build_model(vol, skin_faces=4000, bone_faces=8000)
+    monkeypatch.setattr(pipeline, "_glibc", lambda: None)
+    plain = pipeline.build_model(vol, skin_faces=4000, bone_faces=8000)
+    for name in ("nodes", "springs", "spring_rest", "prisms", "thickness"):
+        assert np.array_equal(getattr(kept, name), getattr(plain, name)), name
+    assert np.array_equal(kept.skin.vertices, plain.skin.vertices)
+    assert np.array_equal(kept.bone.vertices, plain.bone.vertices)
