@@ -16,7 +16,6 @@ line reads its defaults from them and validates them before any heavy work.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import functools
 import time
@@ -25,14 +24,14 @@ from typing import Any
 
 from . import anatomy, forked
 from .errors import ModelError
+from .heap import kept_heap
 from .landmarks import REGIONS, Landmarks, find_landmarks
 from .output import jsonable
 from .segment import BONE_HU, SKIN_HU, segment
 from .surface import SURFACE_LIBRARIES, extract_surfaces, start_skin_surface
 from .tissue import BONE_MARGIN_MM, Material, TissueModel, build_tissue
 
-__all__ = ["BuildOptions", "CephalometryOptions", "SegmentOptions", "SurfaceOptions", "TissueOptions", "build_model", "kept_heap",
-           "phantom_model"]
+__all__ = ["BuildOptions", "CephalometryOptions", "SegmentOptions", "SurfaceOptions", "TissueOptions", "build_model", "phantom_model"]
 
 
 def _kwargs(options) -> dict[str, Any]:
@@ -396,73 +395,6 @@ def _build(volume, options: BuildOptions, segmentation, surfaces, accept_anatomy
     model.info["timing_s"] = timing
     model.info["segmentation"] = jsonable(getattr(seg, "info", {}))
     return model
-
-
-#: glibc's ``mallopt`` parameters (malloc.h).
-_M_TRIM_THRESHOLD, _M_MMAP_MAX = -1, -4
-#: glibc's defaults for them (bytes; blocks).
-_TRIM_DEFAULT, _MMAP_MAX_DEFAULT = 128 * 1024, 65536
-
-
-@functools.lru_cache(maxsize=1)
-def _glibc():
-    """The C library through ctypes where it is glibc (``mallopt``, ``malloc_trim``), else None."""
-    import ctypes
-    import os
-    import sys
-
-    try:
-        if not sys.platform.startswith("linux") or not os.confstr("CS_GNU_LIBC_VERSION").startswith("glibc"):
-            return None
-    except (ValueError, OSError, AttributeError):  # no such name here: not glibc
-        return None
-    try:
-        libc = ctypes.CDLL("libc.so.6")
-        libc.mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
-        return libc
-    except (OSError, AttributeError):
-        return None
-
-
-@contextlib.contextmanager
-def kept_heap():
-    """While the model is built, big blocks come from the C heap and freed ones stay there.
-
-    glibc serves every block above 32 MiB (the build's masks, ITK's label images, 80-100 MB
-    each on a head CT) with a fresh ``mmap`` and gives it back with ``munmap`` when it is
-    freed, so each one is faulted in page by page again, zeroed, and unmapped (a flush of
-    every core's address cache); on vhf that was a second and more of system time, and
-    most of it on the build's critical path. Inside this context (glibc on Linux only;
-    elsewhere nothing changes) blocks come from the heap (``M_MMAP_MAX`` 0) and the heap is
-    not trimmed (``M_TRIM_THRESHOLD`` 2 GiB), so a freed block's pages serve the next one.
-    Afterwards glibc's defaults are back: what the heap holds serves later blocks, a fresh
-    big block is mmapped again, and the heap's free top is trimmed at the next free there,
-    as usual. Results do not depend on it, only where the memory comes from (tested: a
-    build with and without it). Process-wide: builds in several threads at once share it
-    (the first to end restores the defaults).
-
-    Yields
-    ------
-    None
-
-    Examples
-    --------
-    >>> with kept_heap():
-    ...     a = bytearray(1 << 26)
-    >>> len(a)
-    67108864
-    """
-    libc = _glibc()
-    if libc is None:
-        yield
-        return
-    libc.mallopt(_M_MMAP_MAX, 0)
-    libc.mallopt(_M_TRIM_THRESHOLD, 2**31 - 1)
-    try:
-        yield
-    finally:
-        libc.mallopt(_M_MMAP_MAX, _MMAP_MAX_DEFAULT)
-        libc.mallopt(_M_TRIM_THRESHOLD, _TRIM_DEFAULT)
 
 
 class _Turned(Exception):

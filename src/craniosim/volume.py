@@ -57,6 +57,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
+from .heap import kept_heap
 from .output import output_file
 
 
@@ -225,19 +226,8 @@ def load_ct(
     p = Path(path)
     if not p.exists():
         raise InputError(f"{p}: no such file or folder")
-    finite = False  # whether the voxels are finite by their stored type (integers)
-    if p.is_dir():
-        vol = _load_dicom_dir(p, series=series, force=force)
-    elif _suffix(p) in IMAGE_SUFFIXES:
-        if series is not None:
-            raise InputError(f"{p}: --series applies to DICOM folders only")
-        vol, finite = _load_image_file(p)
-    elif _is_dicom_file(p):
-        vol = _load_dicom_dir(p.parent, series=series, force=force, member=p)
-    else:
-        raise InputError(
-            f"{p}: unsupported file type (expected a DICOM folder, .nii, .nii.gz, .nrrd, .nhdr, .mha or .mhd)"
-        )
+    with kept_heap():  # the reader's big blocks reuse freed pages (craniosim.heap)
+        vol, finite = _read(p, series, force)
     _check_geometry(vol, p)
     if rescale is not None:
         try:
@@ -252,6 +242,22 @@ def load_ct(
         finite = False  # a huge slope can overflow float32
     _check_hu(vol, p, force, finite)
     return vol
+
+
+def _read(p: Path, series: str | None, force: bool) -> tuple[Volume, bool]:
+    """The CT at ``p`` as :func:`load_ct` reads it (before its checks and rescale), and
+    whether its voxels are finite by their stored type (integers)."""
+    if p.is_dir():
+        return _load_dicom_dir(p, series=series, force=force), False
+    if _suffix(p) in IMAGE_SUFFIXES:
+        if series is not None:
+            raise InputError(f"{p}: --series applies to DICOM folders only")
+        return _load_image_file(p)
+    if _is_dicom_file(p):
+        return _load_dicom_dir(p.parent, series=series, force=force, member=p), False
+    raise InputError(
+        f"{p}: unsupported file type (expected a DICOM folder, .nii, .nii.gz, .nrrd, .nhdr, .mha or .mhd)"
+    )
 
 
 def _check_hu(vol: Volume, p: Path, force: bool, finite: bool = False) -> None:

@@ -1,11 +1,11 @@
-"""craniosim.pipeline: the build's heap policy (pipeline.kept_heap) changes where memory comes from, not results."""
+"""craniosim.heap: the heap policy of reading a CT and building a model changes where memory comes from, not results."""
 
 import ctypes
 
 import numpy as np
 import pytest
 
-from craniosim import pipeline
+from craniosim import heap, pipeline
 
 BIG = 64 << 20  # above glibc's largest mmap threshold (32 MiB): mmapped by default
 
@@ -18,12 +18,12 @@ class _MallInfo2(ctypes.Structure):
 
 def _mmapped_blocks() -> int:
     """glibc's count of blocks served by mmap (mallinfo2().hblks)."""
-    libc = pipeline._glibc()
+    libc = heap._glibc()
     libc.mallinfo2.restype = _MallInfo2
     return int(libc.mallinfo2().hblks)
 
 
-@pytest.mark.skipif(pipeline._glibc() is None or not hasattr(pipeline._glibc(), "mallinfo2"),
+@pytest.mark.skipif(heap._glibc() is None or not hasattr(heap._glibc(), "mallinfo2"),
                     reason="glibc >= 2.33 only")
 def test_kept_heap_serves_big_blocks_from_the_heap_then_restores_the_defaults():
     before = _mmapped_blocks()
@@ -31,7 +31,7 @@ def test_kept_heap_serves_big_blocks_from_the_heap_then_restores_the_defaults():
     assert _mmapped_blocks() == before + 1  # glibc's default: a big block is mmapped
     del outside
     assert _mmapped_blocks() == before
-    with pipeline.kept_heap():
+    with heap.kept_heap():
         inside = np.ones(BIG, dtype=np.uint8)
         assert _mmapped_blocks() == before and int(inside.sum()) == BIG  # from the heap
         del inside
@@ -50,7 +50,7 @@ def test_a_build_is_the_same_with_and_without_the_kept_heap(monkeypatch):
 
     vol = make_phantom(spacing=2.0).volume
     kept = pipeline.build_model(vol, skin_faces=4000, bone_faces=8000)
-    monkeypatch.setattr(pipeline, "_glibc", lambda: None)
+    monkeypatch.setattr(heap, "_glibc", lambda: None)
     plain = pipeline.build_model(vol, skin_faces=4000, bone_faces=8000)
     for name in ("nodes", "springs", "spring_rest", "prisms", "thickness"):
         assert np.array_equal(getattr(kept, name), getattr(plain, name)), name

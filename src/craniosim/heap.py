@@ -1,0 +1,80 @@
+"""Where the build's big arrays get their memory: glibc's heap, kept while a CT is read and a model built.
+
+glibc serves every block above 32 MiB (a head CT's volume and masks, ITK's label images,
+80-250 MB each) with a fresh ``mmap`` and gives it back with ``munmap`` when it is freed,
+so each such block is faulted in page by page again, zeroed, and unmapped (which flushes
+every core's address cache). The build frees and allocates such blocks dozens of times:
+on vhf that was more than a second of system time, most of it on the build's critical
+path. :func:`kept_heap` serves them from the heap instead and keeps the freed pages for
+the next block, for as long as it is entered (:func:`craniosim.volume.load_ct`,
+:func:`craniosim.pipeline.build_model`). Elsewhere than glibc on Linux it changes nothing.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+
+__all__ = ["kept_heap"]
+
+#: glibc's ``mallopt`` parameters (malloc.h).
+_M_TRIM_THRESHOLD, _M_MMAP_MAX = -1, -4
+#: glibc's defaults for them (bytes; blocks).
+_TRIM_DEFAULT, _MMAP_MAX_DEFAULT = 128 * 1024, 65536
+
+
+@functools.lru_cache(maxsize=1)
+def _glibc():
+    """The C library through ctypes where it is glibc (``mallopt``, ``malloc_trim``), else None."""
+    import ctypes
+    import os
+    import sys
+
+    try:
+        if not sys.platform.startswith("linux") or not os.confstr("CS_GNU_LIBC_VERSION").startswith("glibc"):
+            return None
+    except (ValueError, OSError, AttributeError):  # no such name here: not glibc
+        return None
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+        return libc
+    except (OSError, AttributeError):
+        return None
+
+
+@contextlib.contextmanager
+def kept_heap():
+    """Inside, big blocks come from the C heap and freed ones stay there for the next.
+
+    Inside this context (glibc on Linux only; elsewhere nothing changes; see the module
+    notes) blocks come from the heap (``M_MMAP_MAX`` 0) and the heap is
+    not trimmed (``M_TRIM_THRESHOLD`` 2 GiB), so a freed block's pages serve the next one.
+    Afterwards glibc's defaults are back: what the heap holds serves later blocks, a fresh
+    big block is mmapped again, and the heap's free top is trimmed at the next free there,
+    as usual. Results do not depend on it, only where the memory comes from (tested: a
+    build with and without it). Process-wide: builds in several threads at once share it
+    (the first to end restores the defaults).
+
+    Yields
+    ------
+    None
+
+    Examples
+    --------
+    >>> with kept_heap():
+    ...     a = bytearray(1 << 26)
+    >>> len(a)
+    67108864
+    """
+    libc = _glibc()
+    if libc is None:
+        yield
+        return
+    libc.mallopt(_M_MMAP_MAX, 0)
+    libc.mallopt(_M_TRIM_THRESHOLD, 2**31 - 1)
+    try:
+        yield
+    finally:
+        libc.mallopt(_M_MMAP_MAX, _MMAP_MAX_DEFAULT)
+        libc.mallopt(_M_TRIM_THRESHOLD, _TRIM_DEFAULT)
