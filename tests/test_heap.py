@@ -56,3 +56,34 @@ def test_a_build_is_the_same_with_and_without_the_kept_heap(monkeypatch):
         assert np.array_equal(getattr(kept, name), getattr(plain, name)), name
     assert np.array_equal(kept.skin.vertices, plain.skin.vertices)
     assert np.array_equal(kept.bone.vertices, plain.bone.vertices)
+
+
+@pytest.mark.skipif(heap._glibc() is None or not hasattr(heap._glibc(), "mallinfo2"),
+                    reason="glibc >= 2.33 only")
+def test_nested_and_concurrent_contexts_keep_the_heap_until_the_last_one_ends():
+    import threading
+
+    before = _mmapped_blocks()
+    entered, release = threading.Event(), threading.Event()
+
+    def other():
+        with heap.kept_heap():
+            entered.set()
+            release.wait(10)
+
+    t = threading.Thread(target=other)
+    with heap.kept_heap():
+        t.start()
+        assert entered.wait(10)
+        with heap.kept_heap():  # nested
+            pass
+    # this thread's context ended, the other's is still open: big blocks still come from the heap
+    inside = np.ones(BIG, dtype=np.uint8)
+    assert _mmapped_blocks() == before
+    del inside
+    release.set()
+    t.join(10)
+    assert heap._open[0] == 0
+    after = np.ones(8 * BIG, dtype=np.uint8)
+    assert _mmapped_blocks() == before + 1  # the last one ended: the defaults are back
+    del after

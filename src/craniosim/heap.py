@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import threading
 
 __all__ = ["kept_heap"]
 
@@ -21,6 +22,10 @@ __all__ = ["kept_heap"]
 _M_TRIM_THRESHOLD, _M_MMAP_MAX = -1, -4
 #: glibc's defaults for them (bytes; blocks).
 _TRIM_DEFAULT, _MMAP_MAX_DEFAULT = 128 * 1024, 65536
+#: How many :func:`kept_heap` contexts are open (threads, nesting), under its lock: the
+#: first to enter sets the options, the last to leave restores the defaults.
+_open = [0]
+_lock = threading.Lock()
 
 
 @functools.lru_cache(maxsize=1)
@@ -53,8 +58,8 @@ def kept_heap():
     Afterwards glibc's defaults are back: what the heap holds serves later blocks, a fresh
     big block is mmapped again, and the heap's free top is trimmed at the next free there,
     as usual. Results do not depend on it, only where the memory comes from (tested: a
-    build with and without it). Process-wide: builds in several threads at once share it
-    (the first to end restores the defaults).
+    build with and without it). Process-wide and counted: contexts nested or open in
+    several threads at once share it, and the defaults come back when the last one ends.
 
     Yields
     ------
@@ -71,10 +76,16 @@ def kept_heap():
     if libc is None:
         yield
         return
-    libc.mallopt(_M_MMAP_MAX, 0)
-    libc.mallopt(_M_TRIM_THRESHOLD, 2**31 - 1)
+    with _lock:
+        _open[0] += 1
+        if _open[0] == 1:
+            libc.mallopt(_M_MMAP_MAX, 0)
+            libc.mallopt(_M_TRIM_THRESHOLD, 2**31 - 1)
     try:
         yield
     finally:
-        libc.mallopt(_M_MMAP_MAX, _MMAP_MAX_DEFAULT)
-        libc.mallopt(_M_TRIM_THRESHOLD, _TRIM_DEFAULT)
+        with _lock:
+            _open[0] -= 1
+            if _open[0] == 0:
+                libc.mallopt(_M_MMAP_MAX, _MMAP_MAX_DEFAULT)
+                libc.mallopt(_M_TRIM_THRESHOLD, _TRIM_DEFAULT)
