@@ -24,6 +24,7 @@ from typing import Any
 
 from . import anatomy, forked
 from .errors import ModelError
+from .heap import kept_heap
 from .landmarks import REGIONS, Landmarks, find_landmarks
 from .output import jsonable
 from .segment import BONE_HU, SKIN_HU, segment
@@ -321,6 +322,12 @@ def build_model(volume, options: BuildOptions | None = None, *, segmentation=Non
     elif kwargs:
         raise TypeError("build_model: give either options or keyword options, not both")
     options.validate()
+    with kept_heap():
+        return _build(volume, options, segmentation, surfaces, accept_anatomy)
+
+
+def _build(volume, options: BuildOptions, segmentation, surfaces, accept_anatomy: bool) -> TissueModel:
+    """:func:`build_model` after its options are checked."""
     t0 = time.perf_counter()
     skin = []  # the skin surface needs only the head mask: made in a child while the bone is segmented
     orienting = None
