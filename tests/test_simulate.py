@@ -26,7 +26,9 @@ def model(phantom_model):
 
 def test_boundary_conditions_of_a_setback(model):
     """A BSSO setback: nodes on the distal segment are driven 6 mm back, nodes on the
-    proximal segments (rami, condyles) and the skull are constrained."""
+    proximal segments (rami, condyles) and the skull are constrained; free bottom nodes
+    follow the nearest attached one within FOLLOW_MM, except a nose-rule model's boneless
+    nose columns, which stay free."""
     bc = surgery_setup(model, preset("setback", 6))
     bottom = model.bone_nodes
     names = bc.segment_names
@@ -58,7 +60,16 @@ def test_boundary_conditions_of_a_setback(model):
     beyond = set(free[dist > FOLLOW_MM].tolist()) - set(((model.n_node_layers - 1) * model.n_region + bc.rim).tolist())
     assert beyond.isdisjoint(set(bc.constrained.tolist()) | set(bc.driven.tolist()))
     assert set(bc.held.tolist()) <= set(bc.constrained.tolist())
-    assert set(free[dist <= FOLLOW_MM].tolist()) <= set(bc.constrained.tolist()) | set(bc.driven.tolist())
+    # ... but the boneless nose columns of a model built with the nose rule
+    # (surgery.nose_rule_columns; none with the rule off) are left free by design: the
+    # follow rule does not tie them to the lip's maxilla beside them (only the outer rule
+    # holds those on the rim)
+    from craniosim.surgery import nose_rule_columns
+
+    base = (model.n_node_layers - 1) * model.n_region
+    nose_free = set((base + nose_rule_columns(model)).tolist()) & set(free.tolist())
+    assert (nose_free - set((base + bc.rim).tolist())).isdisjoint(set(bc.constrained.tolist()) | set(bc.driven.tolist()))
+    assert set(free[dist <= FOLLOW_MM].tolist()) - nose_free <= set(bc.constrained.tolist()) | set(bc.driven.tolist())
     # (the held rim rays' upper nodes are constrained too, but are not bone nodes)
     assert on_bone.sum() + np.intersect1d(bc.constrained, bottom).size <= bottom.size
 

@@ -429,10 +429,22 @@ def test_phantom_thickness_matches_ground_truth(phantom_model, phantom):
     assert abs(m.landmarks.lip_z - phantom.lip_z) <= 1.5
 
 
+def _default_nose(model):
+    """The nose rule's skeleton the default build gave ``model`` (None with the rule off):
+    a rebuild that changes one option passes it, so that it differs from the model in
+    that option only."""
+    from craniosim.pipeline import TissueOptions, nasal_skeleton
+
+    return nasal_skeleton(model.cephalometry, TissueOptions().nose_rule)
+
+
 def test_phantom_patient_layers(phantom_model, phantom):
+    """The layer boundaries from the CT; the rebuild differs from the default model only
+    in ``patient_layers`` (it is given the default build's nose rule too)."""
     m = phantom_model
     surf = Surfaces(m.skin, m.bone, m.bone_piece)
-    mp = T.build_tissue(surf, volume=phantom.volume, patient_layers=True, landmarks=m.landmarks)
+    nose = _default_nose(m)
+    mp = T.build_tissue(surf, volume=phantom.volume, patient_layers=True, landmarks=m.landmarks, nose=nose)
     assert mp.info["patient_layers"] and mp.info["prisms_inverted"] == 0
     assert np.array_equal(mp.thickness, m.thickness)
     v = mp.n_region
@@ -447,7 +459,7 @@ def test_phantom_patient_layers(phantom_model, phantom):
     d0 = np.linalg.norm(m.nodes[v : 2 * v] - p, axis=1)
     assert np.median(np.abs(d0[ok] - (truth[ok, 0] + truth[ok, 1]))) > 2 * np.median(err)
     # four node layers: dermis | fat | muscle boundaries from the CT
-    m4 = T.build_tissue(surf, volume=phantom.volume, patient_layers=True, layers=4, landmarks=m.landmarks)
+    m4 = T.build_tissue(surf, volume=phantom.volume, patient_layers=True, layers=4, landmarks=m.landmarks, nose=nose)
     d2 = np.linalg.norm(m4.nodes[2 * v : 3 * v] - p, axis=1)
     assert np.median(np.abs(d2[ok] - (truth[ok, 0] + truth[ok, 1]))) <= 1.0
     with pytest.raises(ModelError, match="needs the CT"):
@@ -511,7 +523,8 @@ def test_model_summary(sphere_model):
 
 def test_lip_split_cuts_only_springs_across_the_mouth(phantom_model):
     """The default model cuts the edge springs across the mouth slit; without the cut the
-    count is exactly the paper's 2E + 2V."""
+    count is exactly the paper's 2E + 2V (the build without the cut is given the default
+    build's nose rule, so that it differs from the model in the cut only)."""
     m = phantom_model
     lm = m.landmarks
     cut = m.info["lip_split_springs"]
@@ -534,7 +547,7 @@ def test_lip_split_cuts_only_springs_across_the_mouth(phantom_model):
     assert cut == (m.n_node_layers - 1) * int(between.sum())
     from craniosim.surface import Surfaces
 
-    whole = T.build_tissue(Surfaces(m.skin, m.bone, m.bone_piece), landmarks=lm, split_lips=False)
+    whole = T.build_tissue(Surfaces(m.skin, m.bone, m.bone_piece), landmarks=lm, split_lips=False, nose=_default_nose(m))
     assert whole.info["lip_split_springs"] == 0
     assert whole.springs.shape[0] == 2 * e.shape[0] + 2 * v
     assert whole.springs.shape[0] - m.springs.shape[0] == cut
