@@ -701,6 +701,13 @@ ALAR_HALF_WIDTH_MM = 17.0
 COLUMELLA_HALF_WIDTH_MM = 4.0
 
 
+def _head_coords(frame, points, *marks) -> tuple:
+    """``points`` ((n, 3) LPS mm) and each (3,) landmark of ``marks`` in the head frame
+    (lateral, anterior, superior; :meth:`craniosim.cephalometry.HeadFrame.to_frame`)."""
+    pts = frame.to_frame(np.asarray(points, dtype=np.float64).reshape(-1, 3))
+    return (pts, *(frame.to_frame(np.asarray(m, dtype=np.float64).reshape(1, 3))[0] for m in marks))
+
+
 def nose_mask(points: np.ndarray, frame, soft_nasion: np.ndarray, subnasale: np.ndarray, *,
               half_width_mm: float = ALAR_HALF_WIDTH_MM) -> np.ndarray:
     """The skin of the external nose: what its cartilages hold (dorsum, tip, columella, alae).
@@ -738,9 +745,7 @@ def nose_mask(points: np.ndarray, frame, soft_nasion: np.ndarray, subnasale: np.
     >>> nose_mask(p, f, na, sn).tolist()  # tip; lip below Sn; beside the nose; behind the facial line
     [True, False, False, False]
     """
-    wuv = frame.to_frame(np.asarray(points, dtype=np.float64).reshape(-1, 3))
-    na = frame.to_frame(np.asarray(soft_nasion, dtype=np.float64).reshape(1, 3))[0]
-    sn = frame.to_frame(np.asarray(subnasale, dtype=np.float64).reshape(1, 3))[0]
+    wuv, na, sn = _head_coords(frame, points, soft_nasion, subnasale)
     h = na[2] - sn[2]
     if not h > 0:
         return np.zeros(wuv.shape[0], dtype=bool)
@@ -780,9 +785,7 @@ def columella_mask(points: np.ndarray, frame, pronasale: np.ndarray, subnasale: 
     >>> columella_mask(p, f, prn, sn).tolist()  # columella; beside it (nostril, ala); the tip
     [True, False, False]
     """
-    wuv = frame.to_frame(np.asarray(points, dtype=np.float64).reshape(-1, 3))
-    prn = frame.to_frame(np.asarray(pronasale, dtype=np.float64).reshape(1, 3))[0]
-    sn = frame.to_frame(np.asarray(subnasale, dtype=np.float64).reshape(1, 3))[0]
+    wuv, prn, sn = _head_coords(frame, points, pronasale, subnasale)
     return (np.abs(wuv[:, 0]) <= half_width_mm) & (wuv[:, 2] > sn[2] - 1.0) & (wuv[:, 2] < 0.5 * (prn[2] + sn[2]))
 
 
