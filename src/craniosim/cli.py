@@ -296,7 +296,7 @@ def _run_surfaces(args: argparse.Namespace) -> int:
 
 def _add_tissue_args(p: argparse.ArgumentParser) -> None:
     from .landmarks import REGIONS
-    from .pipeline import TissueOptions
+    from .pipeline import NOSE_RULES, TissueOptions
 
     t = TissueOptions  # the defaults live there
     g = p.add_argument_group("tissue model")
@@ -315,9 +315,9 @@ def _add_tissue_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--keep-inverted", action="store_true", help="keep skin triangles whose prisms invert (default: drop and count them)")
     g.add_argument("--patient-layers", action="store_true", help="place layer boundaries from the CT intensity along each ray")
     g.add_argument("--shear", action="store_true", help="add diagonal shear springs across prism side faces")
-    g.add_argument("--nose-rule", dest="nose_rule", choices=("off", "skeleton", "skeleton_tip"), default="off",
+    g.add_argument("--nose-rule", dest="nose_rule", choices=NOSE_RULES, default=t.nose_rule,
                    help="end the external nose's columns on the nasal skeleton above the Le Fort I line: 'skeleton' "
-                   "all but the mid-sagittal strip below it, 'skeleton_tip' all but the columella (default off)")
+                   f"all but the mid-sagittal strip below it, 'skeleton_tip' all but the columella (default {t.nose_rule})")
     g.add_argument("--materials", metavar="FILE", help="per-layer material parameters (JSON, as written by 'craniosim calibrate')")
     g.add_argument("--landmarks", metavar="FILE", help="cephalometric landmarks to use instead of the detected ones: a 3D Slicer "
                    "markups file (.mrk.json, e.g. the model's landmarks.mrk.json corrected in Slicer)")

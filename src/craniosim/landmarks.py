@@ -801,7 +801,8 @@ class NasalSkeleton:
     """Where the external nose hangs from: the skin of the nose and the bone that holds it.
 
     A build rule, opt-in (``TissueOptions(nose_rule="skeleton")`` or ``"skeleton_tip"``;
-    README, "The midface candidates"). The columella and the nasal tip hang from the septal and alar cartilages, which the
+    README, *Clinical validation*; measured in ``docs/history.md``, *The midface
+    candidates*). The columella and the nasal tip hang from the septal and alar cartilages, which the
     nasal bones and the piriform aperture above a Le Fort I cut hold. A homogeneous
     tissue has no cartilage: the tissue build (:func:`craniosim.tissue.build_tissue`,
     ``nose=``) ends the columns under :func:`nose_mask`'s skin on bone above ``floor``

@@ -177,7 +177,8 @@ class TissueOptions:
     nose_rule : str
         One of :data:`NOSE_RULES`: end the external nose's columns on the nasal skeleton
         above the Le Fort I line (:func:`nasal_skeleton`; ``build_tissue(nose=)``); needs
-        the cephalometry. Default ``"off"`` (README, "The midface candidates").
+        the cephalometry. Default ``"off"`` (README, *Clinical validation*; measured in
+        ``docs/history.md``, *The midface candidates*).
 
     Examples
     --------

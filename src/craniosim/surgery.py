@@ -1231,8 +1231,8 @@ def vestibule_columns(setup: SurgerySetup) -> np.ndarray:
     subnasale (``model.info["mouth"]``); the fold's height is
     ``min(A point, upper incisor + FORNIX_MAX_MM)`` in the head frame; a column is the
     lip's below the fold when its skin is the lip's and its bone node lies below the fold
-    on a Le Fort I segment the plan moves. A candidate boundary condition (README,
-    "The midface candidates"): not part of the setup's default.
+    on a Le Fort I segment the plan moves. A candidate boundary condition (measured in
+    ``docs/history.md``, *The midface candidates*): not part of the setup's default.
 
     Parameters
     ----------
@@ -1284,8 +1284,8 @@ def nasal_columns(setup: SurgerySetup) -> np.ndarray:
     nose's columns end (phantom 73 of 91, vhf_head_ct.nrrd 43 of 49). The columella stands
     on the caudal septum, whose foot rests on the anterior nasal spine, and keeps its
     bone. Nose: :func:`craniosim.landmarks.nose_mask`; columella:
-    :func:`craniosim.landmarks.columella_mask`. A candidate boundary condition (README,
-    "The midface candidates"): not part of the setup's default.
+    :func:`craniosim.landmarks.columella_mask`. A candidate boundary condition (measured in
+    ``docs/history.md``, *The midface candidates*): not part of the setup's default.
 
     Parameters
     ----------
@@ -1382,16 +1382,17 @@ def nose_rule_columns(model: TissueModel) -> np.ndarray:
     Examples
     --------
     >>> from craniosim.pipeline import phantom_model
-    >>> nose_rule_columns(phantom_model()).size  # main's build: no nose rule
+    >>> nose_rule_columns(phantom_model()).size  # the default build: no nose rule
     0
     """
     from .landmarks import nose_mask
 
     ceph = getattr(model, "cephalometry", None)
-    if not model.info.get("nose") or ceph is None:
+    rule = model.info.get("nose")
+    if not rule or ceph is None:
         return np.zeros(0, dtype=np.int64)
-    pos = ceph.positions()
-    if not all(k in pos for k in ("soft_nasion", "subnasale")):
-        return np.zeros(0, dtype=np.int64)
+    # the nose the build used (its landmarks and width, as recorded), not one found again
     skin = model.nodes[: model.n_region]
-    return np.flatnonzero(nose_mask(skin, ceph.frame, pos["soft_nasion"], pos["subnasale"])).astype(np.int64)
+    mask = nose_mask(skin, ceph.frame, np.asarray(rule["soft_nasion"]), np.asarray(rule["subnasale"]),
+                     half_width_mm=float(rule["half_width_mm"]))
+    return np.flatnonzero(mask).astype(np.int64)

@@ -480,8 +480,9 @@ def _nasal_rule(bone: Mesh, piece: np.ndarray, rays: Rays, nose: NasalSkeleton |
     the caudal septum, which rests on the anterior nasal spine, and keeps the bone its
     ray reaches), (F,) the bone faces of the nasal skeleton (skull piece, every
     corner above ``nose.floor``) -- and the first pass's hits of nose rays elsewhere
-    (the maxilla below the Le Fort I line, through the nasal cavity) undone (counted
-    as ``rays.nasal_rejected``). None without ``nose`` or when no ray is the nose's."""
+    (the maxilla below the Le Fort I line, through the nasal cavity) undone (the build
+    counts them: ``info["nose"]["first_pass_rejected"]``). None without ``nose`` or when
+    no ray is the nose's."""
     if nose is None:
         return None
     from ..segment import PIECE_SKULL
