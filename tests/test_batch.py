@@ -104,6 +104,8 @@ def test_example_cases_files_read():
     ("id,ct,spacing\na,phantom:1,9\n", "within 0.5..4 mm"),
     ("id,ct,spacing\na,x.nrrd,2\n", "phantom cases only"),
     ("id,ct,engine\na,phantom:1,warp\n", "unknown engine 'warp'"),
+    ("id,ct,element\na,phantom:1,q2\n", "unknown element 'q2'"),
+    ("id,ct,engine,element\na,phantom:1,msc,p1\n", "the msc engine has none"),
     ("id,ct,force\na,phantom:1,maybe\n", "force must be true or false"),
     ("id,ct,landmarks\na,phantom:1,a.mrk.json\n", "a.mrk.json"),
     ("id\na\n", "at least 'id' and 'ct'"),

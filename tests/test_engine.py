@@ -232,3 +232,50 @@ def test_msc_chin_column_follows_its_bone_as_the_elastic_engine_does(phantom_mod
     share = {e: (r.positions[column] - m.nodes[column]) @ ant / (bone @ ant) for e, r in res.items()}
     np.testing.assert_allclose(share["msc"], share["elastic"], atol=0.01)
     assert share["msc"][0] > 0.97
+
+
+def test_the_element_is_chosen_everywhere_and_cached_per_element(phantom_model):
+    plan = preset("setback", 6)
+    default, p1 = simulate(phantom_model, plan), simulate(phantom_model, plan, element="p1")
+    assert default.element == "esbbar" and p1.element == "p1" and simulate(phantom_model, plan, engine="msc").element is None
+    assert model_elastic(phantom_model, "p1") is model_elastic(phantom_model, "p1") is not model_elastic(phantom_model)
+    assert model_elastic(phantom_model, "p1").element == "p1"
+    # each element is its own FEM solution: p1 equals the P1 reference, and differs from esbbar by more than noise
+    fem = solve_fem_model(phantom_model, p1.setup, element="p1", cg_rtol=1e-13)
+    assert np.abs(p1.positions - fem.positions).max() < 1e-6
+    assert np.abs(p1.positions - default.positions).max() > 0.1
+    # the animation, the planner, compare and validate solve with the element named
+    frames = animate(phantom_model, plan, 1, element="p1")
+    np.testing.assert_allclose(frames[-1].vertices, p1.skin_post.vertices, atol=1e-9)
+    session = PlannerSession(phantom_model, element="p1")
+    session.set_move("mandible", anterior=-5)
+    ref = simulate(phantom_model, session.plan(), element="p1", force=True)
+    np.testing.assert_allclose(session.update().skin.vertices, ref.skin_post.vertices, atol=1e-9)
+    session.set_engine("msc")
+    assert session.element is None and session.elastic_element == "p1"
+    res = compare_bc(phantom_model, p1.setup, methods=("elastic",), element="p1", fem_kwargs={"cg_rtol": 1e-13})
+    assert res.methods["elastic"]["element"] == res.methods["fem"]["element"] == "p1"
+    assert res.methods["elastic"]["errors"]["overall"]["max"] < 1e-6
+    with pytest.raises(SolverError, match="unknown element 'q2'"):
+        simulate(phantom_model, plan, element="q2")
+    with pytest.raises(SolverError, match="msc engine has none"):
+        simulate(phantom_model, plan, engine="msc", element="p1")
+
+
+def test_cli_element_flag(tmp_path, capsys, model_dir):
+    out = tmp_path / "p1"
+    assert main(["-q", "simulate", str(model_dir), "--preset", "setback", "--out", str(out), "--no-pictures",
+                 "--element", "p1"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["engine"] == "elastic" and s["element"] == "p1"
+    assert "(p1 element)" in (out / "report.html").read_text()
+    capsys.readouterr()  # the run's warnings
+    bad = tmp_path / "bad"
+    assert main(["simulate", str(model_dir), "--preset", "setback", "--out", str(bad), "--engine", "msc",
+                 "--element", "p1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--element p1" in err and "msc" in err and len(err.splitlines()) == 1
+    assert not bad.exists()
+    with pytest.raises(SystemExit) as exc:  # an unknown element: argparse's usage error
+        main(["simulate", str(model_dir), "--preset", "setback", "--out", str(bad), "--element", "q2"])
+    assert exc.value.code == 2 and not bad.exists()

@@ -30,7 +30,7 @@ CASES formats
 -------------
 CSV: a header row, then one case per row. Columns ``id`` and ``ct`` are required;
 ``plans`` (items ``PRESET[:AMOUNT]`` or a plan file, separated by ``;``), ``landmarks``,
-``engine``, ``materials``, ``spacing`` (phantom voxel size, mm) and ``force`` are
+``engine``, ``element`` (the elastic engine's), ``materials``, ``spacing`` (phantom voxel size, mm) and ``force`` are
 optional; every other column is a :func:`craniosim.pipeline.build_model` option
 (``skin_faces``, ``bone_faces``, ``region``, ...; cells are read as YAML scalars). An
 empty cell takes the default.
@@ -69,7 +69,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .engine import DEFAULT_ENGINE, ENGINES
+from .elastic import ELEMENTS
+from .engine import DEFAULT_ENGINE, ENGINES, engine_element
 from .errors import CraniosimError, InputError
 from .output import jsonable, output_dir, output_file
 from .version import __version__
@@ -96,7 +97,7 @@ _CASE_FILE = "case.json"
 _VALIDATION_DIR = "validation"
 _ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
 _RESERVED = ("cohort.csv", "cohort.parquet", "cohort.html", "batch.json")
-_BASE_KEYS = ("id", "ct", "plans", "landmarks", "engine", "materials", "spacing", "force", "accept_anatomy")
+_BASE_KEYS = ("id", "ct", "plans", "landmarks", "engine", "element", "materials", "spacing", "force", "accept_anatomy")
 
 
 def worker_environment() -> dict[str, str]:
@@ -182,6 +183,9 @@ class CaseSpec:
         :func:`craniosim.pipeline.build_model` options, sorted by name.
     source : str
         Where the case was read (file and row), for messages.
+    element : str or None
+        The elastic engine's element (:data:`craniosim.elastic.ELEMENTS`; None: its
+        default; not with the msc engine).
     """
 
     id: str
@@ -195,6 +199,17 @@ class CaseSpec:
     accept_anatomy: bool = False
     options: tuple[tuple[str, Any], ...] = ()
     source: str = field(default="", compare=False)
+    element: str | None = None
+
+    def solver(self) -> tuple[str, str | None]:
+        """The case's engine and element, defaults filled in (the element None for MSC).
+
+        Returns
+        -------
+        tuple of (str, str or None)
+        """
+        engine = self.engine or DEFAULT_ENGINE
+        return engine, engine_element(engine, self.element)
 
     @property
     def phantom_variant(self) -> int | None:
@@ -339,6 +354,12 @@ def _case(raw: dict, base: Path, where: str, option_names: set[str]) -> CaseSpec
     engine = None if engine is None or str(engine).strip() == "" else str(engine).strip()
     if engine is not None and engine not in ENGINES:
         raise InputError(f"{where}: case {cid!r}: unknown engine {engine!r} (known: {', '.join(ENGINES)})")
+    element = raw.pop("element", None)
+    element = None if element is None or str(element).strip() == "" else str(element).strip()
+    if element is not None and element not in ELEMENTS:
+        raise InputError(f"{where}: case {cid!r}: unknown element {element!r} (known: {', '.join(ELEMENTS)})")
+    if element is not None and (engine or DEFAULT_ENGINE) == "msc":
+        raise InputError(f"{where}: case {cid!r}: element {element!r} is the elastic engine's; the msc engine has none")
     force, accept = (_flag(raw.pop(k, False), k, where) for k in ("force", "accept_anatomy"))
     plans = _plan_specs(raw.pop("plans", None), base, f"{where}: case {cid!r}")
     options = dict(raw.pop("options", None) or {})
@@ -354,7 +375,7 @@ def _case(raw: dict, base: Path, where: str, option_names: set[str]) -> CaseSpec
     except (CraniosimError, TypeError, ValueError) as exc:
         raise InputError(f"{where}: case {cid!r}: {str(exc).splitlines()[0]}") from None
     opts = tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in options.items()))
-    return CaseSpec(cid, ct, plans, landmarks, engine, materials, spacing, force, accept, opts, where)
+    return CaseSpec(cid, ct, plans, landmarks, engine, materials, spacing, force, accept, opts, where, element)
 
 
 def _flag(value: Any, key: str, where: str) -> bool:
@@ -430,7 +451,7 @@ def read_cases(path: str | os.PathLike) -> list[CaseSpec]:
                 v = (v or "").strip()
                 if v == "":
                     continue
-                raw[k] = v if k in ("id", "ct", "plans", "landmarks", "engine", "materials") else _yaml_scalar(v)
+                raw[k] = v if k in ("id", "ct", "plans", "landmarks", "engine", "element", "materials") else _yaml_scalar(v)
             raws.append((raw, f"{p}:{row_no}"))
     elif p.suffix.lower() in (".yaml", ".yml", ".json"):
         import yaml
@@ -516,7 +537,8 @@ def _build_options(spec: CaseSpec):
 def _simulate(model, plan, spec: CaseSpec):
     from .simulate import simulate
 
-    return simulate(model, plan, force=spec.force, engine=spec.engine or DEFAULT_ENGINE)
+    engine, element = spec.solver()
+    return simulate(model, plan, force=spec.force, engine=engine, element=element)
 
 
 def _plan_record(ps: PlanSpec, summary: dict, t_total: float) -> dict:
@@ -584,7 +606,7 @@ def run_case(spec: CaseSpec, out_dir: str | os.PathLike, *, pictures: bool = Tru
     out = Path(out_dir).resolve()
     rec: dict[str, Any] = {"id": spec.id, "status": "failed", "error": None, "fingerprint": spec.fingerprint(),
                            "craniosim_version": __version__, "case": spec.to_dict(),
-                           "engine": spec.engine or DEFAULT_ENGINE, "input": {}, "model": None,
+                           "engine": spec.solver()[0], "element": spec.solver()[1], "input": {}, "model": None,
                            "plans": [], "timing_s": {}}
     t_case = time.perf_counter()
     protect = [p for p in (spec.ct, spec.materials, spec.landmarks, *(ps.path for ps in spec.plans)) if p]
@@ -689,7 +711,8 @@ def _validate_case(model, spec: CaseSpec, out: Path) -> dict:
     try:
         # the name 'craniosim validate' gives the saved model: its input name, else its folder's
         name = str(model.info.get("input_name") or "model")
-        result = validate(model, engine=spec.engine or DEFAULT_ENGINE, force=spec.force, name=name)
+        engine, element = spec.solver()
+        result = validate(model, engine=engine, force=spec.force, name=name, element=element)
         write_validation(result, out)
     except Exception as exc:  # noqa: BLE001 -- recorded, the batch goes on
         log.debug("case %s validation failed:\n%s", spec.id, traceback.format_exc())
@@ -865,7 +888,7 @@ class _Bar:
 # ---------------------------------------------------------------------------------------
 # the cohort table
 
-_ROW_HEAD = ("case", "plan", "status", "error", "plan_name", "ct", "phantom_variant", "jaw_class", "engine")
+_ROW_HEAD = ("case", "plan", "status", "error", "plan_name", "ct", "phantom_variant", "jaw_class", "engine", "element")
 
 
 def _flat(prefix: str, d: Any, out: dict) -> None:
@@ -912,6 +935,7 @@ def cohort_rows(records: list[dict]) -> list[dict]:
             "phantom_variant": ph.get("variant"),
             "jaw_class": ph.get("jaw_class"),
             "engine": rec.get("engine") or case.get("engine") or DEFAULT_ENGINE,
+            "element": rec.get("element"),
         }
         common: dict[str, Any] = {}
         _flat("model", rec.get("model") or {}, common)

@@ -17,7 +17,7 @@ from collections.abc import Sequence
 
 
 from .version import __version__
-from .errors import CraniosimError, PlanError
+from .errors import CraniosimError, PlanError, SolverError
 
 log = logging.getLogger("craniosim")
 
@@ -414,10 +414,24 @@ def _plan(args: argparse.Namespace):
 
 
 def _add_engine_arg(p: argparse.ArgumentParser) -> None:
+    from .elastic import DEFAULT_ELEMENT, ELEMENTS
     from .engine import DEFAULT_ENGINE, ENGINES
 
     p.add_argument("--engine", choices=ENGINES, default=DEFAULT_ENGINE,
                    help=f"solver: msc (mass-spring chain) or elastic (linear elasticity, factorised; default {DEFAULT_ENGINE})")
+    p.add_argument("--element", choices=ELEMENTS, default=None,
+                   help=f"the elastic engine's element (default {DEFAULT_ELEMENT}: edge-smoothed, does not lock; p1: plain "
+                        "linear tetrahedra; README, 'Elements'); not with --engine msc")
+
+
+def _engine_element(args: argparse.Namespace) -> str | None:
+    """The element of ``--engine``/``--element``, checked before anything is loaded (None for MSC)."""
+    from .engine import DEFAULT_ENGINE, engine_element
+
+    engine, element = getattr(args, "engine", DEFAULT_ENGINE), getattr(args, "element", None)
+    if engine == "msc" and element is not None:
+        raise SolverError(f"--element {element} is the elastic engine's: the msc engine has no element")
+    return engine_element(engine, element)
 
 
 def _load_model_arg(args: argparse.Namespace):
@@ -503,16 +517,17 @@ def _simulate_and_write(model, plan, out, args, prog: _Progress, extra: dict | N
     cr = getattr(args, "colour_range", None)
     if cr is not None and not cr > 0:
         raise PlanError(f"--colour-range must be a positive number of mm, got {cr:g}")
-    engine = getattr(args, "engine", DEFAULT_ENGINE)
-    prog(f"solving ({engine})")
+    engine, element = getattr(args, "engine", DEFAULT_ENGINE), _engine_element(args)
+    prog(f"solving ({engine}{', ' + element if element else ''})")
     with _plan_errors_name_the_file(args):
-        res = simulate(model, plan, force=args.force, engine=engine)
+        res = simulate(model, plan, force=args.force, engine=engine, element=element)
     validation = None
     if getattr(args, "validate", False):
         from .validate import validate
 
         prog("clinical validation (standard plans)")
-        validation = validate(model, engine=engine, force=args.force, name=str(model.info.get("input_name", "")))
+        validation = validate(model, engine=engine, force=args.force, name=str(model.info.get("input_name", "")),
+                              element=element)
     prog("writing meshes, pictures and report")
     summary = write_result(res, out, pictures=pictures or not getattr(args, "no_pictures", False),
                            n_frames=getattr(args, "frames", 10),
@@ -534,6 +549,7 @@ def _run_simulate(args: argparse.Namespace) -> int:
     if args.frames < 1:
         raise PlanError(f"--frames must be at least 1, got {args.frames}")
     _check_out(args)
+    _engine_element(args)
     prog = _Progress(args.quiet)
     plan = _plan(args)
     _check_plan(args, plan)
@@ -552,9 +568,7 @@ def _add_validate(sub) -> None:
     p = sub.add_parser("validate", help="clinical validation: predicted soft/hard tissue ratios of the standard plans "
                                         "against their published ranges")
     p.add_argument("model", help="model folder written by 'craniosim build', or 'phantom'")
-    from .engine import DEFAULT_ENGINE, ENGINES
-
-    p.add_argument("--engine", default=DEFAULT_ENGINE, choices=ENGINES, help=f"the soft-tissue engine (default {DEFAULT_ENGINE})")
+    _add_engine_arg(p)
     p.add_argument("--out", default="validation", help="folder for validation.json, validation.md and report.html "
                                                        "(default ./validation)")
     _add_overwrite(p)
@@ -570,6 +584,7 @@ def _run_validate(args: argparse.Namespace) -> int:
     from .validate import validate
 
     _check_out(args)
+    element = _engine_element(args)
     prog = _Progress(args.quiet)
     prog("loading the model")
     if args.model == "phantom":
@@ -583,8 +598,8 @@ def _run_validate(args: argparse.Namespace) -> int:
     else:
         model = _load_model_arg(args)
         name = str(model.info.get("input_name") or Path(args.model).name)
-    prog(f"solving the standard plans ({args.engine})")
-    result = validate(model, engine=args.engine, force=args.force, name=name)
+    prog(f"solving the standard plans ({args.engine}{', ' + element if element else ''})")
+    result = validate(model, engine=args.engine, force=args.force, name=name, element=element)
     with _out_dir(args) as tmp:
         for fname, text in validation_files(result).items():
             (tmp / fname).write_text(text)
@@ -620,6 +635,7 @@ def _run_demo(args: argparse.Namespace) -> int:
     _check_out(args)
     plan = preset(args.preset, args.amount)
     _check_plan(args, plan)
+    _engine_element(args)
     prog = _Progress(args.quiet)
     t0 = time.perf_counter()
     prog("generating the phantom head CT")
@@ -661,6 +677,7 @@ def _run_compare(args: argparse.Namespace) -> int:
     from .jit import ensure_warm
 
     _check_out(args)
+    element = _engine_element(args)
     prog = _Progress(args.quiet)
     plan = _plan(args)
     _check_plan(args, plan)
@@ -670,7 +687,7 @@ def _run_compare(args: argparse.Namespace) -> int:
     ensure_warm()
     prog(f"solving {args.engine}, MSS and FEM")
     with _plan_errors_name_the_file(args):
-        result = compare(model, plan, nonlinear=args.nonlinear, force=args.force, engine=args.engine)
+        result = compare(model, plan, nonlinear=args.nonlinear, force=args.force, engine=args.engine, element=element)
     prog("writing the comparison")
     with _out_dir(args) as tmp:
         write_comparison(result, tmp, pictures=not args.no_pictures)
@@ -801,6 +818,10 @@ def _add_bench(sub) -> None:
     p.add_argument("--nonlinear", action="store_true", help="add the hyperelastic FEM to the reference table (slow)")
     p.add_argument("--engine", choices=("msc", "elastic", "both"), default="both",
                    help="engines timed on the real models beside MSS and FEM (default both)")
+    from .elastic import DEFAULT_ELEMENT, ELEMENTS
+
+    p.add_argument("--element", choices=ELEMENTS, default=None,
+                   help=f"the element of the elastic engine and the linear FEM timed (default {DEFAULT_ELEMENT})")
     p.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
     _add_overwrite(p)
 
@@ -814,6 +835,9 @@ def _run_bench(args: argparse.Namespace) -> int:
         check_output(args.json, overwrite=args.overwrite, kind="file", option="--json")
     if args.quick and args.user:
         raise CraniosimError("--quick and --user exclude each other (--quick times MSC only)")
+    if args.element is not None and (args.engine == "msc" or args.quick or args.user):
+        raise CraniosimError(f"--element {args.element} is the elastic engine's and the FEM's: it needs the reference "
+                             "table (not --quick or --user) with --engine elastic or both")
     out: dict = {}
     if not args.quick:
         from .bench.user import format_user, user_benchmark
@@ -869,7 +893,7 @@ def _bench_solvers(args: argparse.Namespace, out: dict) -> None:
 
         engines = ("msc", "elastic") if args.engine == "both" else (args.engine,)
         methods = engines + ("mss", "mss_shear", "fem") + (("fem_nh",) if args.nonlinear else ())
-        suite = benchmark_suite(methods=methods, repeats=args.runs)
+        suite = benchmark_suite(methods=methods, repeats=args.runs, element=args.element)
         print()
         print("Reference solvers on the same models (6 mm setback)")
         print(format_suite(suite))
@@ -925,6 +949,7 @@ def _add_serve(sub) -> None:
 def _run_serve(args: argparse.Namespace) -> int:
     from .webplanner import serve
 
+    element = _engine_element(args)
     plan = _plan(args)
     landmarks = None
     if args.landmarks:
@@ -935,7 +960,7 @@ def _run_serve(args: argparse.Namespace) -> int:
     segments = [s for s in args.segments.split(",") if s]  # a segment the plan cuts itself is not added twice
     return serve(model, plan=plan, segments=segments, engine=args.engine, host=args.host or "127.0.0.1", port=args.port,
                  allow_remote=args.host is not None, open_browser=args.open, force=args.force, workdir=args.workdir,
-                 quiet=args.quiet, landmarks=landmarks, overwrite=args.overwrite, protect=_inputs(args))
+                 quiet=args.quiet, landmarks=landmarks, overwrite=args.overwrite, protect=_inputs(args), element=element)
 
 
 def _add_planner(sub) -> None:

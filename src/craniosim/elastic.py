@@ -138,7 +138,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import ModelError, SolverError
-from .tissue import Mouth, torn_triangles
 
 __all__ = [
     "DEFAULT_ELEMENT",
@@ -869,6 +868,8 @@ def lip_crack(model, *, split_lips: bool | None = None) -> tuple[np.ndarray, np.
         split_lips = int(model.info.get("lip_split_springs", 0)) > 0
     if not split_lips or prisms.size == 0:
         return none
+    from .tissue import Mouth, torn_triangles  # here: the CLI names the elements without the tissue module
+
     v = model.n_region
     n = model.nodes.shape[0]
     skin = np.asarray(model.nodes[:v], dtype=np.float64)

@@ -14,6 +14,10 @@ solution on the model, which MSC does not reach at the osteotomies (README, *Def
 engine*), and it is interactive (one factorisation per model and boundary pattern, 0.3-0.9
 s on the phantom and vhf with the default element, then milliseconds a plan; MSC's
 set-up is shorter on the phantom). MSC is selectable everywhere (``engine="msc"``, ``--engine msc``).
+The elastic engine's element (:data:`craniosim.elastic.ELEMENTS`, default
+:data:`craniosim.elastic.DEFAULT_ELEMENT`) is chosen with ``element=`` (``--element``) in
+the same places; each element's state is built once per model. MSC has no element:
+naming one with it is an error.
 
 Both see the same tissue: the same nodes, the same boundary conditions from
 :func:`craniosim.surgery.surgery_setup` (driven bone, constrained bone, the rim nodes
@@ -45,7 +49,7 @@ import numpy as np
 
 from .errors import SolverError
 
-__all__ = ["DEFAULT_ENGINE", "ENGINES", "EngineSolve", "check_engine", "model_elastic", "model_lattice", "msc_boundary",
+__all__ = ["DEFAULT_ENGINE", "ENGINES", "EngineSolve", "check_engine", "engine_element", "model_elastic", "model_lattice", "msc_boundary",
            "msc_solve", "msc_solve_setup", "prepare", "solve", "solve_frames", "solve_setup"]
 
 #: The engines by name.
@@ -84,6 +88,40 @@ def check_engine(engine: str) -> str:
     if engine not in ENGINES:
         raise SolverError(f"unknown engine {engine!r} (known: {', '.join(ENGINES)})")
     return engine
+
+
+def engine_element(engine: str, element: str | None = None) -> str | None:
+    """The element an engine solves with, checked: None for MSC, the elastic engine's otherwise.
+
+    Parameters
+    ----------
+    engine : str
+        ``"msc"`` or ``"elastic"``.
+    element : str or None
+        One of :data:`craniosim.elastic.ELEMENTS`; None: the elastic engine's default.
+
+    Returns
+    -------
+    str or None
+        The element's name (None for MSC).
+
+    Raises
+    ------
+    SolverError
+        For an unknown engine or element, or an element named with MSC.
+
+    Examples
+    --------
+    >>> engine_element("elastic"), engine_element("elastic", "p1"), engine_element("msc")
+    ('esbbar', 'p1', None)
+    """
+    if check_engine(engine) == "msc":
+        if element is not None:
+            raise SolverError(f"the element ({element!r}) is the elastic engine's; the msc engine has none")
+        return None
+    from .elastic import check_element
+
+    return check_element(element)
 
 
 _LATTICES: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
@@ -182,13 +220,15 @@ def model_lattice(model):
     return lat
 
 
-def model_elastic(model):
-    """The elastic engine of a model (stiffness assembled once per model object, then reused).
+def model_elastic(model, element: str | None = None):
+    """The elastic engine of a model (stiffness assembled once per model object and element, then reused).
 
     Parameters
     ----------
     model : TissueModel
         The model.
+    element : str or None
+        One of :data:`craniosim.elastic.ELEMENTS`; None: :data:`craniosim.elastic.DEFAULT_ELEMENT`.
 
     Returns
     -------
@@ -198,19 +238,21 @@ def model_elastic(model):
     Examples
     --------
     >>> from craniosim.pipeline import phantom_model
-    >>> model_elastic(phantom_model()) is model_elastic(phantom_model())
+    >>> model_elastic(phantom_model()) is model_elastic(phantom_model(), "esbbar")
     True
     """
-    from .elastic import ElasticEngine
+    from .elastic import ElasticEngine, check_element
 
-    eng = _ELASTIC.get(model)
+    name = check_element(element)
+    per_element = _ELASTIC.setdefault(model, {})
+    eng = per_element.get(name)
     if eng is None:
-        eng = ElasticEngine(model)
-        _ELASTIC[model] = eng
+        eng = ElasticEngine(model, element=name)
+        per_element[name] = eng
     return eng
 
 
-def prepare(model, engine: str = DEFAULT_ENGINE) -> float:
+def prepare(model, engine: str = DEFAULT_ENGINE, element: str | None = None) -> float:
     """Build an engine's per-model state now (lattice and kernels, or the stiffness).
 
     Parameters
@@ -219,6 +261,8 @@ def prepare(model, engine: str = DEFAULT_ENGINE) -> float:
         The model.
     engine : str
         The engine.
+    element : str or None
+        The elastic engine's element (:func:`engine_element`).
 
     Returns
     -------
@@ -226,10 +270,11 @@ def prepare(model, engine: str = DEFAULT_ENGINE) -> float:
         Seconds it took (0 when it was built already).
     """
     t0 = time.perf_counter()
-    if check_engine(engine) == "msc":
+    element = engine_element(engine, element)
+    if engine == "msc":
         model_lattice(model)
     else:
-        model_elastic(model)
+        model_elastic(model, element)
     return time.perf_counter() - t0
 
 
@@ -264,6 +309,8 @@ class EngineSolve:
     boundary_s : float
         Seconds spent building the boundary conditions (:func:`solve_setup`; 0 when
         they were given).
+    element : str or None
+        The elastic engine's element (None for MSC).
     """
 
     engine: str
@@ -276,6 +323,7 @@ class EngineSolve:
     solve_s: float
     native: object
     boundary_s: float = 0.0
+    element: str | None = None
 
 
 def _spring_state(model, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -377,7 +425,7 @@ def msc_solve_setup(lattice, setup, **kwargs):
 
 
 def solve(model, driven, targets, constrained=(), engine: str = DEFAULT_ENGINE, *,
-          rotations=None, bodies=None) -> EngineSolve:
+          rotations=None, bodies=None, element: str | None = None) -> EngineSolve:
     """Solve the model with ``driven`` nodes at ``targets`` and ``constrained`` nodes at rest.
 
     Parameters
@@ -424,6 +472,7 @@ def solve(model, driven, targets, constrained=(), engine: str = DEFAULT_ENGINE, 
     (True, 'elastic')
     """
     name = check_engine(engine)
+    element = engine_element(name, element)
     t0 = time.perf_counter()
     if name == "msc":
         lat = model_lattice(model)
@@ -433,17 +482,18 @@ def solve(model, driven, targets, constrained=(), engine: str = DEFAULT_ENGINE, 
         reached = int(np.count_nonzero(np.asarray(res.level) >= 0))  # driven at rest included
         return EngineSolve(name, res.positions, res.strain, np.asarray(res.violated, dtype=np.int64), reached,
                            int(res.steps), t1 - t0, t2 - t1, res)
-    el = model_elastic(model)
+    el = model_elastic(model, element)
     t1 = time.perf_counter()
     res = el.solve(driven, targets, constrained)
     strain, violated = _spring_state(model, res.positions)
     n_driven = int(np.asarray(driven).size)
     prep = (t1 - t0) + float(res.info["factorise_s"])
     return EngineSolve(name, res.positions, strain, violated, int(res.info["n_free_nodes"]) + n_driven, 0, prep,
-                       float(res.info["solve_s"]), res)
+                       float(res.info["solve_s"]), res, element=element)
 
 
-def solve_setup(model, setup, engine: str = DEFAULT_ENGINE, transforms=None) -> EngineSolve:
+def solve_setup(model, setup, engine: str = DEFAULT_ENGINE, transforms=None, *,
+                element: str | None = None) -> EngineSolve:
     """Solve a surgery setup's boundary conditions with every part of them.
 
     The one call for a :class:`craniosim.surgery.SurgerySetup`: the driven nodes, their
@@ -462,6 +512,8 @@ def solve_setup(model, setup, engine: str = DEFAULT_ENGINE, transforms=None) -> 
     transforms : dict of str to numpy.ndarray, optional
         (4, 4) rigid transform per moved segment, for other moves of the same segments
         (:meth:`craniosim.surgery.SurgerySetup.boundary`); default: the setup's own plan.
+    element : str or None
+        The elastic engine's element (:func:`engine_element`).
 
     Returns
     -------
@@ -487,13 +539,14 @@ def solve_setup(model, setup, engine: str = DEFAULT_ENGINE, transforms=None) -> 
         driven, targets, constrained = setup.boundary(transforms)
     rotations = setup.rotations(driven, transforms)
     t1 = time.perf_counter()
-    res = solve(model, driven, targets, constrained, engine, rotations=rotations, bodies=setup.bodies)
+    res = solve(model, driven, targets, constrained, engine, rotations=rotations, bodies=setup.bodies,
+                element=element)
     res.boundary_s = t1 - t0
     return res
 
 
 def solve_frames(model, driven, target_frames, constrained=(), engine: str = DEFAULT_ENGINE, *,
-                 rotation_frames=None, bodies=None) -> np.ndarray:
+                 rotation_frames=None, bodies=None, element: str | None = None) -> np.ndarray:
     """One stateless solve per frame of targets (animations).
 
     Parameters
@@ -512,6 +565,8 @@ def solve_frames(model, driven, target_frames, constrained=(), engine: str = DEF
         The driven nodes' rotation vectors per frame.
     bodies : (N,) int array_like, optional
         As for :func:`solve`.
+    element : str or None
+        The elastic engine's element (:func:`engine_element`).
 
     Returns
     -------
@@ -519,6 +574,7 @@ def solve_frames(model, driven, target_frames, constrained=(), engine: str = DEF
         (F, N, 3) positions; frame ``i`` equals :func:`solve` with ``target_frames[i]``.
     """
     name = check_engine(engine)
+    element = engine_element(name, element)
     if name == "msc":
         from . import msc
 
@@ -537,5 +593,5 @@ def solve_frames(model, driven, target_frames, constrained=(), engine: str = DEF
             rotation_frames = None if rotation_frames is None else np.stack(rots)
         return msc.animate(model_lattice(model), driven, tf, constrained, rotation_frames=rotation_frames,
                            groups=groups)
-    el = model_elastic(model)  # one boundary pattern: one factorisation, then a back-substitution per frame
+    el = model_elastic(model, element)  # one boundary pattern: one factorisation, then a back-substitution per frame
     return np.stack([el.solve(driven, t, constrained).positions for t in np.asarray(target_frames)])

@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .engine import DEFAULT_ENGINE, check_engine
+from .engine import DEFAULT_ENGINE, check_engine, engine_element
 from .engine import prepare as prepare_engine
 from .engine import solve_setup
 from .errors import CraniosimError, PlanError
@@ -222,6 +222,9 @@ class PlannerSession:
     engine : {"msc", "elastic"}
         The solver of :meth:`update` (:mod:`craniosim.engine`; changeable later with
         :meth:`set_engine`).
+    element : str or None
+        The elastic engine's element whenever the session solves with it
+        (:data:`craniosim.elastic.ELEMENTS`; None: the default).
     landmarks : dict of str to numpy.ndarray, optional
         Cephalometric landmarks of this head (LPS mm, names of
         :data:`craniosim.cephalometry.LANDMARKS`: from
@@ -243,8 +246,10 @@ class PlannerSession:
 
     def __init__(self, model: TissueModel, *, segments: Sequence[str | SegmentSpec] = (), plan: Plan | None = None,
                  force: bool = False, name: str | None = None, engine: str = DEFAULT_ENGINE,
-                 landmarks: dict[str, np.ndarray] | None = None) -> None:
+                 landmarks: dict[str, np.ndarray] | None = None, element: str | None = None) -> None:
         self.model = model
+        #: the elastic engine's element (used whenever :attr:`engine` is ``"elastic"``)
+        self.elastic_element: str = engine_element("elastic", element)
         self.force = force
         self.name = name or (plan.name if plan is not None else "planner plan")
         self.specs = _segment_specs(segments, plan)
@@ -622,7 +627,12 @@ class PlannerSession:
             For an unknown engine.
         """
         self.engine = check_engine(engine)
-        prepare_engine(self.model, engine)  # the lattice and kernels, or the stiffness
+        prepare_engine(self.model, engine, self.element)  # the lattice and kernels, or the stiffness
+
+    @property
+    def element(self) -> str | None:
+        """The element the session solves with: :attr:`elastic_element`, None with MSC."""
+        return self.elastic_element if self.engine == "elastic" else None
 
     def transforms(self) -> dict[str, np.ndarray]:
         """The rigid transform of every moved segment, checked against the sanity bounds.
@@ -660,7 +670,7 @@ class PlannerSession:
         """
         t0 = time.perf_counter()
         tr = self.transforms()
-        res = solve_setup(self.model, self.setup, self.engine, tr)
+        res = solve_setup(self.model, self.setup, self.engine, tr, element=self.element)
         positions, violated = res.positions, res.violated
         t2 = time.perf_counter()
         t1 = t2 - res.prepare_s - res.solve_s  # the boundary conditions and the transforms before

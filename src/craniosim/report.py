@@ -69,6 +69,7 @@ def result_summary(result: Result) -> dict:
         {
             "craniosim_version": __version__,
             "engine": result.engine,
+            "element": result.element,
             "outer_boundary": result.setup.outer,
             "plan": plan_to_dict(result.plan),
             "model": {
@@ -623,7 +624,7 @@ def write_result(result: Result, out_dir: str | Path, *, pictures: "bool | Pictu
             frames = None
             if animation:
                 frames = [result.skin_pre] + animate(result.model, result.plan, n_frames, force=True, engine=result.engine,
-                                                    outer=result.setup.outer)
+                                                    outer=result.setup.outer, element=result.element)
             ps = picture_set(result, tmp, stills=pictures, size=size, top=top, landmarks=landmarks, frames=frames)
             if worker is None or worker.size != ps.size:
                 if worker is not None:
@@ -734,7 +735,8 @@ def validation_html(v: dict) -> str:
         ch = "–" if t["change"] is None else f"{t['change']:+.2f}"
         trend.append(f"<li>{html.escape(t['ratio_id'])}: {vals} (change {ch})</li>")
     n, out = v.get("n_rows", 0), v.get("n_outside", 0)
-    parts = [f"<h2>Clinical validation ({html.escape(str(v.get('engine')))} engine)</h2>",
+    element = f", {html.escape(str(v['element']))} element" if v.get("element") else ""
+    parts = [f"<h2>Clinical validation ({html.escape(str(v.get('engine')))} engine{element})</h2>",
              f"<p><b>{n - out} of {n}</b> soft/hard movement ratios inside their published range. Ratio = the soft "
              "landmark's movement along the bony movement (sagittal for advancement and setback, vertical for "
              "impaction) divided by the hard landmark's.</p>",
@@ -775,7 +777,8 @@ def report_html(summary: dict, folder: Path) -> str:
         "<p>" + (f"Input: <b>{html.escape(str(summary['input']))}</b>. " if summary.get("input") else "")
         + f"Plan: <b>{html.escape(plan)}</b> (moved: {html.escape(', '.join(summary.get('moved_segments', [])) or 'nothing')}). "
         f"craniosim {html.escape(str(summary.get('craniosim_version')))}, "
-        f"{html.escape(ENGINE_LABELS.get(summary.get('engine'), str(summary.get('engine'))))} prediction. "
+        f"{html.escape(ENGINE_LABELS.get(summary.get('engine'), str(summary.get('engine'))))}"
+        + (f" ({html.escape(str(summary['element']))} element)" if summary.get("element") else "") + " prediction. "
         "Coordinates: LPS patient frame, millimetres.</p>",
     ]
     if summary.get("warnings"):

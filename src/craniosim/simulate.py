@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .engine import DEFAULT_ENGINE, EngineSolve, check_engine, solve_frames
+from .engine import DEFAULT_ENGINE, EngineSolve, engine_element, solve_frames
 from .engine import model_lattice  # noqa: F401 - re-exported (planner, reference.compare)
 from .engine import solve_setup
 from .errors import PlanError
@@ -67,6 +67,11 @@ class Result:
     def engine(self) -> str:
         """The engine that solved it (:data:`craniosim.engine.ENGINES`)."""
         return self.solve.engine
+
+    @property
+    def element(self) -> str | None:
+        """The elastic engine's element (:data:`craniosim.elastic.ELEMENTS`), None for MSC."""
+        return self.solve.element
 
 
 #: Skin outside the modelled region within this distance (mm) is blended (see SkinBlend).
@@ -228,7 +233,7 @@ def displacement_stats(displacement: np.ndarray, model: TissueModel) -> dict:
 
 
 def simulate(model: TissueModel, plan: Plan, *, force: bool = False, engine: str = DEFAULT_ENGINE,
-             outer: str = OUTER_DEFAULT) -> Result:
+             outer: str = OUTER_DEFAULT, element: str | None = None) -> Result:
     """Predict the post-operative face for ``plan``.
 
     Parameters
@@ -245,6 +250,9 @@ def simulate(model: TissueModel, plan: Plan, *, force: bool = False, engine: str
     outer : {"still", "free", "fixed"}
         The tissue block's outer-boundary rule (:func:`craniosim.surgery.outer_nodes`;
         default: rim rays over bone that stays are held at rest).
+    element : str or None
+        The elastic engine's element (:data:`craniosim.elastic.ELEMENTS`; None: its
+        default, :data:`craniosim.elastic.DEFAULT_ELEMENT`); MSC takes none.
 
     Returns
     -------
@@ -257,7 +265,7 @@ def simulate(model: TissueModel, plan: Plan, *, force: bool = False, engine: str
     PlanError
         For an impossible plan or a solve that produced non-finite positions.
     SolverError
-        For an unknown engine.
+        For an unknown engine or element, or an element named with MSC.
 
     Examples
     --------
@@ -269,11 +277,11 @@ def simulate(model: TissueModel, plan: Plan, *, force: bool = False, engine: str
     >>> result.engine, simulate(phantom_model(), preset("setback", 6), engine="msc").engine
     ('elastic', 'msc')
     """
-    check_engine(engine)
+    element = engine_element(engine, element)
     t0 = time.perf_counter()
     setup = surgery_setup(model, plan, force=force, outer=outer)
     t1 = time.perf_counter()
-    res = solve_setup(model, setup, engine)
+    res = solve_setup(model, setup, engine, element=element)
     t3 = time.perf_counter()
     if not np.all(np.isfinite(res.positions)):
         raise PlanError("the solve produced non-finite positions; check the plan's moves")
@@ -321,7 +329,7 @@ def simulate(model: TissueModel, plan: Plan, *, force: bool = False, engine: str
 
 
 def animate(model: TissueModel, plan: Plan, n_frames: int = 12, *, force: bool = False,
-            engine: str = DEFAULT_ENGINE, outer: str = OUTER_DEFAULT) -> list[Mesh]:
+            engine: str = DEFAULT_ENGINE, outer: str = OUTER_DEFAULT, element: str | None = None) -> list[Mesh]:
     """Skin meshes for evenly spaced fractions (0..1] of the plan's moves.
 
     Each frame is one stateless solve with the interpolated total bone transform.
@@ -340,6 +348,8 @@ def animate(model: TissueModel, plan: Plan, n_frames: int = 12, *, force: bool =
         ``"msc"`` or ``"elastic"`` (:mod:`craniosim.engine`).
     outer : {"still", "free", "fixed"}
         The outer-boundary rule (:func:`craniosim.surgery.outer_nodes`).
+    element : str or None
+        The elastic engine's element (as for :func:`simulate`).
 
     Returns
     -------
@@ -356,7 +366,7 @@ def animate(model: TissueModel, plan: Plan, n_frames: int = 12, *, force: bool =
     """
     if n_frames < 1:
         raise PlanError("an animation needs at least one frame")
-    check_engine(engine)
+    element = engine_element(engine, element)
     fractions = np.linspace(0.0, 1.0, n_frames + 1)[1:]
     setup = surgery_setup(model, plan, force=force, outer=outer)
     bcs = [setup.at_fraction(float(f)) for f in fractions]
@@ -364,5 +374,6 @@ def animate(model: TissueModel, plan: Plan, n_frames: int = 12, *, force: bool =
     frames = np.stack([targets for _, targets, _ in bcs])
     turns = np.stack([setup.rotations(driven, {m.segment: move_matrix(m, setup.points, float(f)) for m in setup.plan.moves})
                       for f in fractions])
-    pos = solve_frames(model, driven, frames, constrained, engine, rotation_frames=turns, bodies=setup.bodies)
+    pos = solve_frames(model, driven, frames, constrained, engine, rotation_frames=turns, bodies=setup.bodies,
+                       element=element)
     return [skin_after(model, p) for p in pos]

@@ -29,8 +29,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .engine import DEFAULT_ENGINE, check_engine
-from .errors import ModelError
+from .engine import DEFAULT_ENGINE, engine_element
+from .errors import ModelError, SolverError
 from .plan import Plan, preset
 from .tissue import TissueModel
 
@@ -197,6 +197,8 @@ class ValidationResult:
         The engine used.
     model : str
         What was validated (an input name or path).
+    element : str or None
+        The elastic engine's element (None for MSC and engine functions).
     plans : list of dict
         Per plan: name, operation, amount, quality numbers (springs outside limits,
         inverted prisms) and solve time.
@@ -209,6 +211,7 @@ class ValidationResult:
     model: str = ""
     plans: list = field(default_factory=list)
     warnings: list = field(default_factory=list)
+    element: str | None = None
 
     @property
     def all_inside(self) -> bool:
@@ -262,6 +265,7 @@ class ValidationResult:
                   "change": None if not math.isfinite(t["change"]) else t["change"]} for t in self.trend()]
         return jsonable({
             "engine": self.engine,
+            "element": self.element,
             "model": self.model,
             "all_inside": self.all_inside,
             "n_rows": len(self.rows),
@@ -311,7 +315,8 @@ class ValidationResult:
             lines += ["  ".join(str(c).ljust(w) for c, w in zip(row, widths)).rstrip() for row in body]
         n_out, n_nm = len(self.outside), len(self.not_measurable)
         lines.append(f"{len(self.rows) - n_out} of {len(self.rows)} ratios inside their published range "
-                     f"({self.engine} engine{', ' + self.model if self.model else ''})"
+                     f"({self.engine} engine{', ' + self.element + ' element' if self.element else ''}"
+                     f"{', ' + self.model if self.model else ''})"
                      + (f"; {n_nm} of the others not measurable" if n_nm else ""))
         for r in self.not_measurable:
             lines.append(f"not measurable: {r.plan}, {r.soft} / {r.hard}: {r.note}")
@@ -331,7 +336,7 @@ class ValidationResult:
 # measuring
 
 
-def _predict(model: TissueModel, plan: Plan, engine, force: bool, setup=None):
+def _predict(model: TissueModel, plan: Plan, engine, force: bool, setup=None, element: str | None = None):
     """(setup, skin displacement (n_skin, 3), stats, seconds) of one plan (``setup``: already resolved)."""
     from .simulate import simulate, skin_after
     from .surgery import surgery_setup
@@ -343,7 +348,7 @@ def _predict(model: TissueModel, plan: Plan, engine, force: bool, setup=None):
         positions = np.asarray(engine(model, setup), dtype=np.float64)
         skin = skin_after(model, positions)
         return setup, skin.vertices - model.skin.vertices, {}, time.perf_counter() - t0
-    res = simulate(model, plan, force=force, engine=engine)
+    res = simulate(model, plan, force=force, engine=engine, element=element)
     return res.setup, res.displacement, res.stats, time.perf_counter() - t0
 
 
@@ -572,7 +577,7 @@ def prepare_validation(model: TissueModel, *, plans=None, ratios=None, force: bo
 
 
 def validate(model: TissueModel, *, engine: str | Callable = DEFAULT_ENGINE, plans=None, ratios=None, force: bool = False,
-             name: str = "", prepared: PreparedValidation | None = None) -> ValidationResult:
+             name: str = "", prepared: PreparedValidation | None = None, element: str | None = None) -> ValidationResult:
     """Run the standard plans and compare the predicted soft/hard ratios with the literature.
 
     Parameters
@@ -596,6 +601,9 @@ def validate(model: TissueModel, *, engine: str | Callable = DEFAULT_ENGINE, pla
         The plans, ratio table, setups and landmark measuring found once
         (:func:`prepare_validation`; replaces ``plans`` and ``ratios``); an engine function
         then receives the prepared setups.
+    element : str or None
+        The elastic engine's element (:data:`craniosim.elastic.ELEMENTS`; None: its
+        default); not with MSC or an engine function.
 
     Returns
     -------
@@ -605,6 +613,8 @@ def validate(model: TissueModel, *, engine: str | Callable = DEFAULT_ENGINE, pla
     ------
     ModelError
         For a model without cephalometric landmarks.
+    SolverError
+        For an unknown engine or element, or an element named with MSC or an engine function.
 
     Examples
     --------
@@ -615,8 +625,11 @@ def validate(model: TissueModel, *, engine: str | Callable = DEFAULT_ENGINE, pla
     """
     from .cephalometry import load_clinical_ratios
 
-    if not callable(engine):
-        engine = check_engine(engine)
+    if callable(engine):
+        if element is not None:
+            raise SolverError(f"validate: an element ({element!r}) is the elastic engine's, not an engine function's")
+    else:
+        element = engine_element(engine, element)
     ceph = getattr(model, "cephalometry", None)
     if ceph is None:
         raise ModelError("the model has no cephalometric landmarks: rebuild it with 'craniosim build' to validate it")
@@ -635,7 +648,8 @@ def validate(model: TissueModel, *, engine: str | Callable = DEFAULT_ENGINE, pla
     eng_name = engine if isinstance(engine, str) else getattr(engine, "__name__", "custom")
     for i, (operation, amount, plan) in enumerate(plans):
         setup, disp, stats, secs = _predict(model, plan, engine, force,
-                                            prepared.setups[i] if prepared is not None and callable(engine) else None)
+                                            prepared.setups[i] if prepared is not None and callable(engine) else None,
+                                            element)
         probe = prepared.probes[i] if prepared is not None else landmark_probe(model, setup, wanted)
         moved = probe.movements(disp)
         info = {"plan": plan.name, "operation": operation, "amount_mm": amount, "solve_s": secs}
@@ -669,4 +683,5 @@ def validate(model: TissueModel, *, engine: str | Callable = DEFAULT_ENGINE, pla
                 note=(f"{' and '.join(edge)} at the edge of the scan's field of view: the point found is the "
                       "scan's edge, not the structure") if edge else "",
             ))
-    return ValidationResult(rows=rows, engine=str(eng_name), model=name, plans=plan_info, warnings=warnings)
+    return ValidationResult(rows=rows, engine=str(eng_name), model=name, plans=plan_info, warnings=warnings,
+                            element=element)

@@ -722,7 +722,7 @@ class WebPlanner:
             try:
                 t0 = time.perf_counter()
                 result = simulate(self.session.model, self.session.plan(), force=self.session.force,
-                                  engine=self.session.engine)
+                                  engine=self.session.engine, element=self.session.element)
                 # as `craniosim simulate --out DIR [--overwrite]`: one transaction, inputs protected
                 with output_dir(out, overwrite=bool(self.server.state.overwrite), protect=self.protect) as tmp:
                     write_result(result, tmp, pictures=pictures, animation=None if pictures else False)
@@ -1075,7 +1075,8 @@ class WebPlanner:
 def serve(model: TissueModel, *, plan: Plan | None = None, segments: Sequence[str | SegmentSpec] = (),
           engine: str = DEFAULT_ENGINE, host: str = "127.0.0.1", port: int = 8080, allow_remote: bool = False,
           open_browser: bool = False, force: bool = False, workdir: str | Path = ".", quiet: bool = False,
-          landmarks: dict[str, np.ndarray] | None = None, overwrite: bool = False, protect: Sequence = ()) -> int:
+          landmarks: dict[str, np.ndarray] | None = None, overwrite: bool = False, protect: Sequence = (),
+          element: str | None = None) -> int:
     """Serve the planner page until interrupted (Ctrl-C).
 
     Parameters
@@ -1110,6 +1111,8 @@ def serve(model: TissueModel, *, plan: Plan | None = None, segments: Sequence[st
         The page's "overwrite" switch at start (see :class:`WebPlanner`).
     protect : sequence of path
         The inputs (model folder, plan file, ...) that no plan file or export may overlap.
+    element : str or None
+        The elastic engine's element (:data:`craniosim.elastic.ELEMENTS`; None: the default).
 
     Returns
     -------
@@ -1133,7 +1136,8 @@ def serve(model: TissueModel, *, plan: Plan | None = None, segments: Sequence[st
     # websocket's compression (permessage-deflate, on by default) only costs time: the face's
     # 50 kB message is deflated in a worker thread on the server and inflated in the browser
     os.environ["TRAME_ARGS"] = "--no-ws-compress" if is_loopback(host) else ""
-    session = PlannerSession(model, segments=segments, plan=plan, force=force, engine=engine, landmarks=landmarks)
+    session = PlannerSession(model, segments=segments, plan=plan, force=force, engine=engine, landmarks=landmarks,
+                             element=element)
     app = WebPlanner(session, workdir=workdir, overwrite=overwrite, protect=protect)
     server = app.server
 

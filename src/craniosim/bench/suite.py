@@ -84,6 +84,7 @@ def benchmark_suite(
     reference: str = "fem",
     msc_repeats: int = 7,
     repeats: int = 3,
+    element: str | None = None,
 ) -> list[dict]:
     """Time MSC, the elastic engine, MSS and FEM on the same models and plans, with the accuracy against FEM.
 
@@ -126,6 +127,9 @@ def benchmark_suite(
         Warm solves timed for MSC and the elastic engine.
     repeats : int, optional
         Comparisons each time is the median of.
+    element : str or None, optional
+        The element of the elastic engine and the linear FEM
+        (:func:`craniosim.reference.compare.compare_bc`; None: the default).
 
     Returns
     -------
@@ -137,10 +141,10 @@ def benchmark_suite(
     from ..heap import kept_heap
 
     with threadpool_limits(limits=1), kept_heap():
-        return _suite(models, plans, methods, reference, msc_repeats, repeats)
+        return _suite(models, plans, methods, reference, msc_repeats, repeats, element)
 
 
-def _suite(models, plans, methods, reference, msc_repeats, repeats) -> list[dict]:
+def _suite(models, plans, methods, reference, msc_repeats, repeats, element) -> list[dict]:
     import numpy as np
 
     if models is None:
@@ -150,10 +154,10 @@ def _suite(models, plans, methods, reference, msc_repeats, repeats) -> list[dict
     rows = []
     for name, model in items:
         # once per model, its first plan, not counted (docstring)
-        first = compare(model, plans[0], reference=reference, methods=methods, msc_repeats=msc_repeats)
+        first = compare(model, plans[0], reference=reference, methods=methods, msc_repeats=msc_repeats, element=element)
         for pi, plan in enumerate(plans):
-            runs = [compare(model, plan, reference=reference, methods=methods, msc_repeats=msc_repeats)
-                    for _ in range(max(1, repeats))]
+            runs = [compare(model, plan, reference=reference, methods=methods, msc_repeats=msc_repeats,
+                            element=element) for _ in range(max(1, repeats))]
             res = runs[-1]
             times = {m: [r.methods[m]["time_s"] for r in runs] for m in res.methods}
             cpu = {m: [r.methods[m].get("cpu_s", 0.0) for r in runs] for m in res.methods}

@@ -21,7 +21,7 @@ import numpy as np
 
 from ..errors import SolverError
 from ..output import atomic_dir, jsonable
-from ..engine import DEFAULT_ENGINE, check_engine, model_elastic, model_lattice, msc_solve_setup
+from ..engine import DEFAULT_ENGINE, engine_element, model_elastic, model_lattice, msc_solve_setup
 from ..surgery import surgery_setup
 from ..tissue import face_regions
 
@@ -143,9 +143,9 @@ def _time_msc(lat, bc, repeats: int):
     return res, float(np.median(times))
 
 
-def _time_elastic(model, bc, repeats: int):
+def _time_elastic(model, bc, repeats: int, element: str | None = None):
     t0 = time.perf_counter()
-    eng = model_elastic(model)
+    eng = model_elastic(model, element)
     first = eng.solve_bc(bc)  # a new boundary pattern factorises once
     prepare = time.perf_counter() - t0 - first.info["solve_s"]
     times = []
@@ -176,6 +176,7 @@ def compare_bc(
     msc_repeats: int = 5,
     fem_kwargs: dict | None = None,
     mss_kwargs: dict | None = None,
+    element: str | None = None,
 ) -> ComparisonResult:
     """Solve one set of boundary conditions with several methods and measure each against a reference.
 
@@ -199,6 +200,11 @@ def compare_bc(
         Timed MSC (and elastic) solves (median reported).
     fem_kwargs, mss_kwargs : dict, optional
         Options of the reference solvers.
+    element : str or None
+        The element of the elastic engine and of the linear FEM (the same one, so that
+        they agree within 1e-6 mm; :data:`craniosim.elastic.ELEMENTS`, None: the
+        default); ``fem_kwargs["element"]`` wins for the FEM. The neo-Hookean FEM has
+        linear tetrahedra only.
 
     Returns
     -------
@@ -207,7 +213,7 @@ def compare_bc(
     Raises
     ------
     SolverError
-        For an unknown method or reference.
+        For an unknown method, reference or element.
     """
     from .fem import solve_fem_model
     from .mss import solve_mss_model
@@ -219,6 +225,7 @@ def compare_bc(
         raise SolverError(f"compare: unknown method {bad[0]!r} (known: {', '.join(sorted(known))})")
     if reference not in ("fem", "fem_nh", "mss"):
         raise SolverError(f"compare: reference must be fem, fem_nh or mss, got {reference!r}")
+    element = engine_element("elastic", element)
     positions: dict[str, np.ndarray] = {}
     rows: dict[str, dict] = {}
     for name in methods:
@@ -230,21 +237,25 @@ def compare_bc(
             positions[name] = res.positions
             rows[name] = {"time_s": t, "iterations": int(res.steps), "violated_springs": int(np.asarray(res.violated).size)}
         elif name == "elastic":
-            res, t, prep = _time_elastic(model, bc, msc_repeats)
+            res, t, prep = _time_elastic(model, bc, msc_repeats, element)
             positions[name] = res.positions
-            rows[name] = {"time_s": t, "prepare_s": prep, "n_tets": int(model_elastic(model).info["n_tets"])}
+            rows[name] = {"time_s": t, "prepare_s": prep, "n_tets": int(model_elastic(model, element).info["n_tets"]),
+                          "element": element}
         elif name in ("mss", "mss_shear"):
             r = solve_mss_model(model, bc, shear=name == "mss_shear", **(mss_kwargs or {}))
             positions[name] = r.positions
             rows[name] = {"time_s": r.time_s, "iterations": r.iterations, "residual_mm": r.residual_mm, "converged": r.converged}
         else:
-            r = solve_fem_model(model, bc, nonlinear=(name == "fem_nh"), **(fem_kwargs or {}))
+            fk = dict(fem_kwargs or {})
+            if name == "fem":
+                fk.setdefault("element", element)
+            r = solve_fem_model(model, bc, nonlinear=(name == "fem_nh"), **fk)
             positions[name] = r.positions
             rows[name] = {
                 "time_s": r.time_s,
                 "iterations": r.iterations,
                 "n_tets": r.n_tets,
-                **{k: v for k, v in r.info.items() if k in ("load_steps", "n_tets_dropped", "n_tets_inverted", "assemble_s", "solve_s", "min_J")},
+                **{k: v for k, v in r.info.items() if k in ("element", "load_steps", "n_tets_dropped", "n_tets_inverted", "assemble_s", "solve_s", "min_J")},
             }
         rows[name]["cpu_s"] = time.process_time() - c0
     skin = np.asarray(model.skin_nodes)
@@ -281,6 +292,7 @@ def compare(
     reference: str | None = None,
     force: bool = False,
     engine: str = DEFAULT_ENGINE,
+    element: str | None = None,
     **kwargs,
 ) -> ComparisonResult:
     """An engine, MSS and FEM on a model under a plan (see :func:`compare_bc`).
@@ -301,6 +313,9 @@ def compare(
     engine : str
         The engine compared with the references (``"msc"`` or ``"elastic"``), unless
         ``methods`` is given.
+    element : str or None
+        The elastic engine's element, which the linear FEM uses too (:func:`compare_bc`);
+        not with ``engine="msc"``.
     **kwargs
         Passed to :func:`compare_bc`.
 
@@ -310,10 +325,10 @@ def compare(
     """
     if reference is None:
         reference = "fem_nh" if nonlinear else "fem"
-    check_engine(engine)
+    engine_element(engine, element)
     kwargs.setdefault("methods", (engine, "mss", "mss_shear", "fem"))
     bc = surgery_setup(model, plan, force=force)
-    return compare_bc(model, bc, reference=reference, **kwargs)
+    return compare_bc(model, bc, reference=reference, element=element, **kwargs)
 
 
 LABELS = {"msc": "MSC", "elastic": "elastic engine", "mss": "MSS", "mss_shear": "MSS + shear", "fem": "FEM linear", "fem_nh": "FEM neo-Hookean"}
@@ -338,6 +353,9 @@ def format_table(result: ComparisonResult) -> str:
         f"skin displacement error against {ref} (mm; within = share of {result.skin_nodes.size} skin nodes)",
         f"{'method':<16}{'time s':>9}{'x ref':>8}{'mean':>7}{'median':>7}{'p90':>7}{'p95':>7}{'max':>7}{'<1mm':>7}{'<2mm':>7}",
     ]
+    elements = [f"{LABELS.get(n, n)} {r['element']}" for n, r in result.methods.items() if r.get("element")]
+    if elements:
+        lines.insert(1, "element: " + ", ".join(elements))
     for name, row in result.methods.items():
         ratio = row.get("time_ratio_to_reference")
         head = f"{LABELS.get(name, name):<16}{row['time_s']:>9.4f}{(ratio if ratio is not None else float('nan')):>8.3f}"
