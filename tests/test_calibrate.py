@@ -11,6 +11,7 @@ import pytest
 
 from craniosim.cephalometry import load_clinical_ratios
 from craniosim.cli import main
+from craniosim.errors import SolverError
 from craniosim.reference.calibrate import (FOREHEAD_MM, NOSE_TIP_MM, MaterialScorer, calibrate, default_split,
                                            measured_block, plan_entry, write_calibration)
 from craniosim.tissue import read_materials
@@ -94,6 +95,7 @@ def test_both_is_clinic_plus_weighted_fem_and_the_materials_file_carries_it(phan
     m = doc["measured"]
     assert m == measured_block(res, "phantom")
     assert m["target"] == "both" and m["train_plans"] == ["BSSO setback 6 mm"] and m["node_layers"] == 3
+    assert m["element"] == "esbbar"  # the elastic engine's default: the reference the numbers are against
     assert set(m["ratios_inside"]) == {"default_materials", "these_materials"}  # the phantom model has the defaults
     assert m["ratios_inside"]["these_materials"]["train"].endswith("/ 3")
     assert set(m["setback_6mm"]["these_materials"]) == {"forehead_max_mm", "nose_max_mm", "nose_tip_mm"}
@@ -103,7 +105,6 @@ def test_both_is_clinic_plus_weighted_fem_and_the_materials_file_carries_it(phan
 
 
 def test_scorer_refuses_bad_input(phantom_model):
-    from craniosim.errors import SolverError
 
     train = [plan_entry("setback", 6)]
     with pytest.raises(SolverError, match="target"):
@@ -152,3 +153,18 @@ def test_cli_calibrate_clinic_writes_measured_materials(model_dir, tmp_path, cap
         assert other[key]["these_materials"] == m[key]["these_materials"], key
     assert (tmp_path / "fit.calibration.json").exists()
     assert set(read_materials(out)) == {"superficial", "deep"}  # the fit reads back as a materials file
+
+
+def test_the_scorer_measures_against_the_element_named(phantom_model):
+    from craniosim.engine import solve
+
+    train = [plan_entry("setback", 6)]
+    a, b = (MaterialScorer(phantom_model, train, target="fem", element=e) for e in (None, "p1"))
+    assert a.element == "esbbar" and b.element == "p1"
+    s = a.setups["train"][0]
+    np.testing.assert_array_equal(b.refs["train"][0], solve(phantom_model, s.driven, s.targets, s.constrained, "elastic",
+                                                            element="p1").positions)
+    tab = a.table()
+    assert a.objective(tab) != b.objective(tab)  # a different reference, a different error
+    with pytest.raises(SolverError, match="unknown element"):
+        MaterialScorer(phantom_model, train, target="fem", element="q2")

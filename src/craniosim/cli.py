@@ -720,6 +720,11 @@ def _add_calibrate(sub) -> None:
     p.add_argument("--materials", metavar="FILE", help="start from these per-layer materials (JSON)")
     p.add_argument("--check", nargs="+", default=None, metavar="MODEL_DIR|phantom",
                    help="other models (the same layers) to measure the fit on, on the same plans (a held-out model)")
+    from .elastic import DEFAULT_ELEMENT, ELEMENTS
+
+    p.add_argument("--element", choices=ELEMENTS, default=None,
+                   help=f"the elastic engine's element: it solves the linear FEM reference and the MSC-vs-elastic "
+                        f"numbers (default {DEFAULT_ELEMENT})")
 
 
 def _calibration_model(source: str, layers):
@@ -773,6 +778,7 @@ def _run_calibrate(args: argparse.Namespace) -> int:
     if args.fem_weight is not None and (args.target != "both" or not args.fem_weight >= 0):
         raise InputError("--fem-weight needs --target both" if args.target != "both"
                          else f"--fem-weight must be >= 0, got {args.fem_weight:g}")
+
     as_file = str(args.out).lower().endswith(".json")
     _check_out(args, kind="file" if as_file else "folder")
     train, test = _plans_arg(args.train), _plans_arg(args.test)
@@ -794,7 +800,7 @@ def _run_calibrate(args: argparse.Namespace) -> int:
     params = tuple(p.strip() for p in args.params.split(",") if p.strip())
     result = calibrate(model, train, test, target=args.target, params=params, nonlinear=args.nonlinear,
                        fem_weight=FEM_WEIGHT if args.fem_weight is None else args.fem_weight, max_evals=args.max_evals,
-                       check_models=checks)
+                       check_models=checks, element=args.element)
     if as_file:
         with output_file(args.out, overwrite=args.overwrite, protect=_inputs(args), option="--out") as tmp:
             write_calibration(result, tmp, model=name)

@@ -476,18 +476,22 @@ class MaterialScorer:
         Allow moves beyond the plan sanity bounds.
     ratios : dict, optional
         The ratio table (:func:`craniosim.cephalometry.load_clinical_ratios`; default the shipped one).
+    element : str or None
+        The element of the elastic engine that solves the linear FEM reference
+        (:data:`craniosim.elastic.ELEMENTS`; None: the default).
 
     Raises
     ------
     SolverError
-        For an unknown target, reference or parameter, or no training plan.
+        For an unknown target, reference, parameter or element, or no training plan.
     ModelError
         For the clinic target on a model without cephalometric landmarks.
     """
 
     def __init__(self, model, train, test=(), *, target: str = "fem", params: tuple[str, ...] = ("alpha", "beta", "d_max"),
-                 reference: str = "fem", fem_weight: float = FEM_WEIGHT, force: bool = False, ratios: dict | None = None):
-        from ..engine import model_lattice, solve
+                 reference: str = "fem", fem_weight: float = FEM_WEIGHT, force: bool = False, ratios: dict | None = None,
+                 element: str | None = None):
+        from ..engine import engine_element, model_lattice, solve
         from ..errors import ModelError
         from ..plan import preset
         from ..surgery import across_cut, surgery_setup
@@ -498,6 +502,8 @@ class MaterialScorer:
             raise SolverError(f"calibrate: target must be one of {', '.join(TARGETS)}, got {target!r}")
         if reference not in ("fem", "fem_nh"):
             raise SolverError(f"calibrate: reference must be fem or fem_nh, got {reference!r}")
+        #: the elastic engine's element (the linear reference; the neo-Hookean FEM has P1 only)
+        self.element = engine_element("elastic", element)
         params = tuple(params)
         bad = [p for p in params if p not in BOUNDS]
         if bad or not params:
@@ -529,8 +535,8 @@ class MaterialScorer:
         self.tip = landmark_probe(model, self.still_setup, ["pronasale"]) if self.clinic else None
         self.torn = {k: [across_cut(s) for s in v] for k, v in self.setups.items()}
         t1 = time.perf_counter()
-        self.elastic = {k: [solve(model, s.driven, s.targets, s.constrained, "elastic").positions for s in v]
-                        for k, v in self.setups.items()}
+        self.elastic = {k: [solve(model, s.driven, s.targets, s.constrained, "elastic", element=self.element).positions
+                            for s in v] for k, v in self.setups.items()}
         if reference == "fem":
             self.refs = self.elastic
         else:
@@ -773,6 +779,7 @@ def calibrate(
     grid: bool = True,
     ratios: dict | None = None,
     check_models: dict | None = None,
+    element: str | None = None,
 ) -> CalibrationResult:
     """Fit MSC per-layer parameters of a model to the clinic, the FEM reference, or both.
 
@@ -804,6 +811,9 @@ def calibrate(
     check_models : dict of str to TissueModel, optional
         Other models (the same layer names) on which the start and the fit are measured
         too, on the same plans (a held-out model: ``measured["other_models"]``).
+    element : str or None
+        The elastic engine's element, which solves the linear FEM reference and the
+        MSC-vs-elastic numbers (:data:`craniosim.elastic.ELEMENTS`; None: the default).
 
     Returns
     -------
@@ -816,7 +826,7 @@ def calibrate(
     if reference is None:
         reference = "fem_nh" if nonlinear else "fem"
     scorer = MaterialScorer(model, train, test, target=target, params=params, reference=reference,
-                            fem_weight=fem_weight, force=force, ratios=ratios)
+                            fem_weight=fem_weight, force=force, ratios=ratios, element=element)
     init = scorer.table()
     t0 = time.perf_counter()
     best, _, stages = _search(scorer.objective, init, scorer.lo, scorer.hi, scorer.params, grid=grid, max_evals=max_evals)
@@ -829,7 +839,7 @@ def calibrate(
         if names != [l.name for l in model.layers]:
             raise SolverError(f"calibrate: the model {name!r} has the layers {names}, not {[l.name for l in model.layers]}")
         sc = MaterialScorer(other, train, test, target=target, params=params, reference=reference,
-                            fem_weight=fem_weight, force=force, ratios=ratios)
+                            fem_weight=fem_weight, force=force, ratios=ratios, element=element)
         measured.setdefault("other_models", {})[name] = {"initial": sc.measure(sc.table()),
                                                          "calibrated": sc.measure(sc.table(fitted))}
     per_plan = [{"plan": a["plan"], "set": a["set"],
@@ -844,7 +854,7 @@ def calibrate(
         params=scorer.params,
         reference=reference,
         info={"optimizer": ("shared grid + per-layer alpha grid + " if grid else "") + "bounded Nelder-Mead (scipy, twice)",
-              "objective": _objective_text(target, fem_weight), "stages": stages},
+              "objective": _objective_text(target, fem_weight), "stages": stages, "element": scorer.element},
         target=target,
         scores={"initial": m0["score"], "calibrated": m1["score"]},
         measured=measured,
@@ -930,7 +940,8 @@ def measured_block(result: CalibrationResult, model: str = "") -> dict:
     Returns
     -------
     dict
-        Target, model, law, node layers, optimiser and objective, the training and
+        Target, model, law, node layers, the elastic engine's element (the linear
+        reference's and the MSC-vs-elastic numbers'), optimiser and objective, the training and
         held-out plans, and for the starting materials (``default_materials`` when they
         are the defaults, else ``initial_materials``) and ``these_materials``: the objective,
         the mean skin error against FEM, the ratios inside their ranges, the forehead and
@@ -943,7 +954,8 @@ def measured_block(result: CalibrationResult, model: str = "") -> dict:
     defaults = {l.name: l.material for l in default_layers(len(names) + 1)}
     start = "default_materials" if defaults == result.initial else "initial_materials"
     out: dict = {"target": result.target, "model": model, "law": DEFAULT_LAW, "node_layers": len(names) + 1,
-                 "reference": result.reference, "optimizer": result.info.get("optimizer"),
+                 "reference": result.reference, "element": result.info.get("element"),
+                 "optimizer": result.info.get("optimizer"),
                  "objective": result.info.get("objective"), "train_plans": result.split.get("train", []),
                  "held_out_plans": result.split.get("test", []),
                  "mean_skin_error_vs_fem_mm": {start: result.errors["initial"], "these_materials": result.errors["calibrated"]}}
