@@ -758,20 +758,21 @@ def closest_points(mesh: Mesh, points, *, k: int = 16) -> tuple[np.ndarray, np.n
 
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     v, f = mesh.vertices, mesh.faces
-    k = min(k, mesh.n_vertices)
-    _, near = cKDTree(v).query(p, k=k)
-    near = np.asarray(near).reshape(len(p), k)
+    used = np.unique(f)  # vertices on a face: every point gets candidate triangles
+    k = min(k, used.size)
+    _, near = cKDTree(v[used]).query(p, k=k)
+    near = used[np.asarray(near).reshape(len(p), k)]
     inc = csr_matrix((np.ones(f.size), (f.reshape(-1), np.repeat(np.arange(len(f)), 3))), shape=(mesh.n_vertices, len(f)))
-    face_out = np.zeros(len(p), dtype=np.int64)
-    bary_out = np.zeros((len(p), 3))
-    dist_out = np.zeros(len(p))
-    for i in range(len(p)):  # a handful of landmarks: not a hot path
-        cand = np.unique(inc[near[i]].indices)
-        tri = v[f[cand]]
-        q = np.repeat(p[i : i + 1], len(cand), axis=0)
-        bc = _closest_on_triangles(q, tri[:, 0], tri[:, 1], tri[:, 2])
-        pts = (tri * bc[:, :, None]).sum(axis=1)
-        d = np.linalg.norm(pts - p[i], axis=1)
-        j = int(np.argmin(d))
-        face_out[i], bary_out[i], dist_out[i] = cand[j], bc[j], d[j]
+    inc = inc.tocsr()
+    rows = near.reshape(-1)
+    start, stop = inc.indptr[rows], inc.indptr[rows + 1]
+    count = stop - start
+    pt = np.repeat(np.repeat(np.arange(len(p)), k), count)  # (point, incident face) pairs
+    cand = inc.indices[np.repeat(stop - np.cumsum(count), count) + np.arange(count.sum())]
+    tri = v[f[cand]]
+    bc = _closest_on_triangles(p[pt], tri[:, 0], tri[:, 1], tri[:, 2])
+    d = np.linalg.norm((tri * bc[:, :, None]).sum(axis=1) - p[pt], axis=1)
+    order = np.lexsort((cand, d, pt))  # per point the nearest, ties to the smallest face index
+    first = order[np.r_[0, np.flatnonzero(np.diff(pt[order])) + 1]]
+    face_out, bary_out, dist_out = cand[first].astype(np.int64), bc[first], d[first]
     return face_out, bary_out, dist_out

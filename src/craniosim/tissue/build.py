@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ModelError
-from ..geometry import Mesh, RayScene, face_normals, largest_component_mask, unique_edges, vertex_normals
+from ..geometry import Mesh, RayScene, closest_points, face_normals, submesh, largest_component_mask, unique_edges, vertex_normals
 from ..landmarks import Landmarks, NasalSkeleton, check_landmarks, find_landmarks, region_masks, select_region
 from ..segment import PIECE_NAMES, PIECE_NONE
 from ..surface import Surfaces
@@ -27,6 +27,9 @@ from .model import TissueModel
 VIA_CENTRE, VIA_NORMAL, VIA_NEAREST, VIA_NONE = 0, 1, 2, 255
 #: Retries toward the nearest bone vertex must run within this angle of the inward skin normal (degrees).
 NEAREST_MAX_ANGLE_DEG = 60.0
+#: Retries toward the nearest bone run to the nearest point of the bone surface, searched
+#: on the triangles about this many nearest bone vertices (:func:`craniosim.geometry.closest_points`).
+NEAREST_K = 4
 #: The free margin (mm) kept beyond the skin with real bone beneath (``build_tissue(bone_margin=...)``):
 #: about one edge of the default 10 000-triangle skin mesh, so that the region's rim rays
 #: without bone are one ring deep.
@@ -54,6 +57,15 @@ CANDIDATE_ORDER = (0, 1, 2, 3, 4, 5, 6, 7)
 #: face (the sides of the jaw too) cost 45 skin triangles over the lateral mandible (their
 #: columns tangle with the cheeks'), 105 dropped against 68.
 CANDIDATE_ORDER_CHIN = (2, 1, 0, 3, 5, 4, 6, 7)
+#: The least share of its skin triangle's area (along the skin normal) that every
+#: cross-section of a skin-to-bone column keeps (:func:`_columns_bad`): below it the
+#: column has collapsed, two of its rays ending on one bone point. Such a column's prism
+#: splits into a tetrahedron of near-zero volume (a sliver): on ``vhf_head_ct.nrrd`` the
+#: retries toward the nearest bone *vertex* ended 98 pairs of neighbouring rays on one
+#: vertex, 144 bone triangles and 176 tetrahedra under 1e-6 of the median volume (phantom
+#: 49, 74, 80), all in the bottom tissue layer, and the elastic engine's answer had a
+#: tail 3.6 mm (p99) from the quadratic reference on the same mesh.
+MIN_SECTION = 1e-3
 
 
 def _ranks(order: tuple[int, ...]) -> np.ndarray:
@@ -269,17 +281,23 @@ def _cast(skin: Mesh, bone: Mesh, piece: np.ndarray, region_vertices: np.ndarray
     return rays, t_ray
 
 
-def _columns_inverted(origin: np.ndarray, direction: np.ndarray, thickness: np.ndarray, levels: int = 9) -> np.ndarray:
-    """(T,) bool: the skin-to-bone columns of triangles that turn inside out.
+def _columns_bad(origin: np.ndarray, direction: np.ndarray, thickness: np.ndarray, levels: int = 9) -> np.ndarray:
+    """(T,) bool: the skin-to-bone columns of triangles that turn inside out or collapse.
 
     ``origin``, ``direction`` are (T, 3, 3) (triangle, corner, xyz; corners in the
-    outward order), ``thickness`` (T, 3); the column is checked between ``levels``
-    evenly spaced depths (rays crossing mid-way count)."""
+    outward order), ``thickness`` (T, 3); the column is checked at ``levels`` evenly
+    spaced depths (rays crossing mid-way count): bad when a slab between two depths has
+    negative volume (prism_quality's ``inverted``) or when a cross-section keeps less
+    than :data:`MIN_SECTION` of the skin triangle's area along the skin normal (two of
+    its rays meeting on one bone point, or its bone triangle turned over)."""
     t = origin.shape[0]
     f = np.linspace(0.0, 1.0, levels)
-    nodes = (origin[None] + direction[None] * (f[:, None, None] * thickness[None])[..., None]).reshape(-1, 3)
+    pts = origin[None] + direction[None] * (f[:, None, None] * thickness[None])[..., None]  # (levels, T, 3, 3)
     prisms, _ = make_prisms(np.arange(3 * t, dtype=np.int64).reshape(t, 3), 3 * t, levels)
-    return (prism_volumes(nodes, prisms) < 0).reshape(levels - 1, t).any(axis=0)  # prism_quality's "inverted"
+    inverted = (prism_volumes(pts.reshape(-1, 3), prisms) < 0).reshape(levels - 1, t).any(axis=0)
+    n = np.cross(pts[:, :, 1] - pts[:, :, 0], pts[:, :, 2] - pts[:, :, 0])  # (levels, T, 3)
+    section = np.einsum("ltk,tk->lt", n, n[0])  # twice the area times twice the skin's, along its normal
+    return inverted | (section < MIN_SECTION * section[0][None]).any(axis=0)
 
 
 def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_faces: np.ndarray, lm: Landmarks,
@@ -297,13 +315,16 @@ def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_f
     0. toward the centre (the first pass);
     1. along the inward skin normal; 2. along the inward normal smoothed over the region
        (three rounds of one-ring averaging); 3. halfway between 0 and 2;
-    4. toward the nearest bone vertex within ``max_thickness`` (when that runs within
-       :data:`NEAREST_MAX_ANGLE_DEG` of the inward normal); 5. the same toward the nearest
-       vertex of the ray's own jaw (skull above the lip level, mandible below);
+    4. toward the nearest point of the bone surface within ``max_thickness`` (when that
+       runs within :data:`NEAREST_MAX_ANGLE_DEG` of the inward normal; neighbouring rays
+       reach distinct points where the nearest bone vertex would be shared); 5. the same
+       toward the nearest point of the ray's own jaw (skull above the lip level, mandible
+       below);
     6., 7. no bone: the fill depth (the mean first-pass thickness) along 0 or 2.
 
-    A ray's cost is ``1000 × (its triangles whose skin-to-bone column inverts, checked
-    at nine depths, with the neighbours as they stand) + 100 × (no bone) + the
+    A ray's cost is ``1000 × (its triangles whose skin-to-bone column inverts or
+    collapses, :func:`_columns_bad`, checked at nine depths, with the neighbours as they
+    stand) + 100 × (no bone) + the
     candidate's rank``: no inverted column first, then real bone, then the preferred
     direction -- the first pass, but over the chin (below the lip level, within
     :data:`MIDLINE_BAND_MM` of the midline) the smoothed inward normal (the orders:
@@ -352,26 +373,25 @@ def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_f
     from scipy.spatial import cKDTree
     from ..segment import PIECE_MANDIBLE, PIECE_SKULL
 
-    def toward_nearest(points: np.ndarray, sel: np.ndarray) -> np.ndarray:
-        """(V, 3) unit directions toward the nearest of ``points`` (NaN: none near or off the normal)."""
+    def toward_nearest(mesh: Mesh, sel: np.ndarray) -> np.ndarray:
+        """(V, 3) unit directions toward the nearest point of ``mesh`` (NaN: none near or off the normal)."""
         out = np.full((v, 3), np.nan)
         sel = np.flatnonzero(sel)
-        if points.shape[0] == 0 or sel.size == 0:
+        if mesh.n_faces == 0 or sel.size == 0:
             return out
-        dist, near = cKDTree(points).query(rays.origin[sel], distance_upper_bound=max_thickness)
-        found = np.isfinite(dist) & (dist > 0)
-        sel, dist, near = sel[found], dist[found], near[found]
-        nd = (points[near] - rays.origin[sel]) / dist[:, None]
+        fc, bc, dist = closest_points(mesh, rays.origin[sel], k=NEAREST_K)
+        target = (mesh.vertices[mesh.faces[fc]] * bc[:, :, None]).sum(axis=1)
+        found = (dist <= max_thickness) & (dist > 0)
+        sel, dist, target = sel[found], dist[found], target[found]
+        nd = (target - rays.origin[sel]) / dist[:, None]
         good = np.einsum("ij,ij->i", nd, inward[sel]) >= np.cos(np.radians(NEAREST_MAX_ANGLE_DEG))
         out[sel[good]] = nd[good]
         return out
 
-    vpiece = np.zeros(bone.n_vertices, dtype=np.uint8)
-    vpiece[bone.faces.ravel()] = np.repeat(piece, 3)
     own = np.where(rays.upper, PIECE_SKULL, PIECE_MANDIBLE)
-    nearest = toward_nearest(bone.vertices, np.ones(v, dtype=bool))
-    own_jaw = toward_nearest(bone.vertices[vpiece == PIECE_SKULL], own == PIECE_SKULL)
-    lower = toward_nearest(bone.vertices[vpiece == PIECE_MANDIBLE], own == PIECE_MANDIBLE)
+    nearest = toward_nearest(bone, np.ones(v, dtype=bool))
+    own_jaw = toward_nearest(submesh(bone, piece == PIECE_SKULL), own == PIECE_SKULL)
+    lower = toward_nearest(submesh(bone, piece == PIECE_MANDIBLE), own == PIECE_MANDIBLE)
     own_jaw[own == PIECE_MANDIBLE] = lower[own == PIECE_MANDIBLE]
     nose_ray = np.zeros(v, dtype=bool) if nasal is None else nasal[0]
     if nose_ray.any():
@@ -446,7 +466,7 @@ def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_f
             th = cur_t[tris]
             d[j, cor] = dirs[own, k]
             th[j, cor] = t[own, k]
-            np.add.at(cnt[:, k], own, _columns_inverted(o, d, th))
+            np.add.at(cnt[:, k], own, _columns_bad(o, d, th))
         cost = 1000.0 * cnt + base
         best = np.argmin(cost, axis=1)
         gain = cost[np.arange(v), choice] - cost[np.arange(v), best]
