@@ -66,6 +66,12 @@ CANDIDATE_ORDER_CHIN = (2, 1, 0, 3, 5, 4, 6, 7)
 #: 49, 74, 80), all in the bottom tissue layer, and the elastic engine's answer had a
 #: tail 3.6 mm (p99) from the quadratic reference on the same mesh.
 MIN_SECTION = 1e-3
+#: The cost of a folded column (:func:`_columns_bad`) in :func:`_choose_rays`: below that
+#: of a ray without bone (100), so a fold is undone where another candidate on bone
+#: undoes it, and no attachment is given up for it. (At 1000, as an inverted column, the
+#: phantom's Le Fort I carried its cartilaginous nasal tip: pronasale / A point 0.19 ->
+#: 0.28.) On vhf 48 prisms stay folded (212 before).
+FOLD_COST = 50.0
 
 
 def _ranks(order: tuple[int, ...]) -> np.ndarray:
@@ -281,23 +287,29 @@ def _cast(skin: Mesh, bone: Mesh, piece: np.ndarray, region_vertices: np.ndarray
     return rays, t_ray
 
 
-def _columns_bad(origin: np.ndarray, direction: np.ndarray, thickness: np.ndarray, levels: int = 9) -> np.ndarray:
-    """(T,) bool: the skin-to-bone columns of triangles that turn inside out or collapse.
+def _columns_bad(origin: np.ndarray, direction: np.ndarray, thickness: np.ndarray,
+                 levels: int = 9) -> tuple[np.ndarray, np.ndarray]:
+    """The skin-to-bone columns of triangles that turn inside out, collapse or fold.
 
     ``origin``, ``direction`` are (T, 3, 3) (triangle, corner, xyz; corners in the
     outward order), ``thickness`` (T, 3); the column is checked at ``levels`` evenly
-    spaced depths (rays crossing mid-way count): bad when a slab between two depths has
-    negative volume (prism_quality's ``inverted``) or when a cross-section keeps less
-    than :data:`MIN_SECTION` of the skin triangle's area along the skin normal (two of
-    its rays meeting on one bone point, or its bone triangle turned over)."""
+    spaced depths (rays crossing mid-way count). Returns two (T,) bool arrays: ``bad``,
+    a slab between two depths has negative volume (prism_quality's ``inverted``) or a
+    cross-section keeps less than :data:`MIN_SECTION` of the skin triangle's area along
+    the skin normal (two of its rays meeting on one bone point, or its bone triangle
+    turned over); ``folded``, a slab that is not inverted folds over its neighbours (prism_quality's
+    ``overlapping``: a corner's edges left-handed, or its two triangles facing opposite
+    ways), which splits into a tetrahedron of negative volume."""
     t = origin.shape[0]
     f = np.linspace(0.0, 1.0, levels)
     pts = origin[None] + direction[None] * (f[:, None, None] * thickness[None])[..., None]  # (levels, T, 3, 3)
     prisms, _ = make_prisms(np.arange(3 * t, dtype=np.int64).reshape(t, 3), 3 * t, levels)
-    inverted = (prism_volumes(pts.reshape(-1, 3), prisms) < 0).reshape(levels - 1, t).any(axis=0)
+    q = prism_quality(pts.reshape(-1, 3), prisms)
+    inverted = q["inverted"].reshape(levels - 1, t).any(axis=0)
     n = np.cross(pts[:, :, 1] - pts[:, :, 0], pts[:, :, 2] - pts[:, :, 0])  # (levels, T, 3)
     section = np.einsum("ltk,tk->lt", n, n[0])  # twice the area times twice the skin's, along its normal
-    return inverted | (section < MIN_SECTION * section[0][None]).any(axis=0)
+    bad = inverted | (section < MIN_SECTION * section[0][None]).any(axis=0)
+    return bad, q["overlapping"].reshape(levels - 1, t).any(axis=0)
 
 
 def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_faces: np.ndarray, lm: Landmarks,
@@ -324,7 +336,8 @@ def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_f
 
     A ray's cost is ``1000 × (its triangles whose skin-to-bone column inverts or
     collapses, :func:`_columns_bad`, checked at nine depths, with the neighbours as they
-    stand) + 100 × (no bone) + the
+    stand) + 100 × (no bone) + 50 × (its triangles whose column folds,
+    :data:`FOLD_COST`) + the
     candidate's rank``: no inverted column first, then real bone, then the preferred
     direction -- the first pass, but over the chin (below the lip level, within
     :data:`MIDLINE_BAND_MM` of the midline) the smoothed inward normal (the orders:
@@ -452,12 +465,14 @@ def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_f
     # a ray's counts depend only on the choices of its triangles' other corners: after the
     # first round only the rays sharing a triangle with a ray that moved are counted again
     cnt = np.zeros((v, k_all))
+    fold = np.zeros((v, k_all))
     dirty = np.ones(v, dtype=bool)
     for _ in range(rounds):
         cur_d = dirs[np.arange(v), choice]
         cur_t = t[np.arange(v), choice]
         sel = np.flatnonzero(dirty[owner])
         cnt[dirty] = 0.0
+        fold[dirty] = 0.0
         own, cor, tris = owner[sel], corner[sel], tri[tri_of[sel]]
         j = np.arange(sel.size)
         for k in range(k_all):
@@ -466,8 +481,10 @@ def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_f
             th = cur_t[tris]
             d[j, cor] = dirs[own, k]
             th[j, cor] = t[own, k]
-            np.add.at(cnt[:, k], own, _columns_bad(o, d, th))
-        cost = 1000.0 * cnt + base
+            bad, folded = _columns_bad(o, d, th)
+            np.add.at(cnt[:, k], own, bad)
+            np.add.at(fold[:, k], own, folded)
+        cost = 1000.0 * cnt + FOLD_COST * fold + base
         best = np.argmin(cost, axis=1)
         gain = cost[np.arange(v), choice] - cost[np.arange(v), best]
         moving = gain > 0
