@@ -555,15 +555,11 @@ def test_lip_split_cuts_only_springs_across_the_mouth(phantom_model):
 
 def test_vhf_attachments_are_real_bone(vhf_model):
     """vhf_head_ct.nrrd: the issue's goal, at least 90 % of the face's bottom nodes on
-    bone found in the CT, is met (measured 0.950; the first pass alone 0.65 of the
+    bone found in the CT, is met (measured 0.968; the first pass alone 0.65 of the
     region it casts; before the per-ray choice of directions 0.730), with the region
-    kept (measured 1095 of the 1149 vertices cast: the chin, lips and cheeks keep their
-    tissue; the 5 mm free margin drops 53) and the share reported per facial region
-    (measured: lips 0.77, chin 1.00, nose 0.97, cheeks 0.95, forehead 0.99). The lips'
-    share was 0.96 while columns could collapse: 35 of the 45 lip vertices had a
-    triangle whose column ended two rays on one point of the incisors (a zero-area bone
-    triangle, a sliver tetrahedron); without collapsed columns (tests/test_tissue_slivers.py)
-    9 of the 39 lip rays keep no bone."""
+    kept (measured 1120 of the 1149 vertices cast: the chin, lips and cheeks keep their
+    tissue; the 5 mm free margin drops 28) and the share reported per facial region
+    (measured: lips 0.96, chin 1.00, nose 1.00, cheeks 0.96, forehead 0.99)."""
     m = vhf_model
     i = m.info
     share = i["attachment_share"]
@@ -571,7 +567,7 @@ def test_vhf_attachments_are_real_bone(vhf_model):
     assert share["overall"] == pytest.approx(m.hit.mean())
     paper = T.build_tissue(Surfaces(m.skin, m.bone, m.bone_piece), landmarks=m.landmarks, retry=False, bone_margin=None)
     assert share["overall"] >= paper.info["attachment_share"]["overall"] + 0.2
-    assert share["overall"] >= 0.90 and share["chin"] > 0.95 and share["lips"] > 0.75 and share["cheeks"] > 0.9
+    assert share["overall"] >= 0.90 and share["chin"] > 0.95 and share["lips"] > 0.9 and share["cheeks"] > 0.9
     # the region is not shrunk to reach the share: at most 5 % of the cast vertices dropped for want of bone
     assert i["dropped_no_bone"] <= 0.05 * i["region_vertices_cast"]
     assert m.n_region >= 0.9 * paper.n_region
@@ -582,7 +578,7 @@ def test_vhf_attachments_are_real_bone(vhf_model):
     for name in ("soft_pogonion", "soft_b", "labrale_superius", "labrale_inferius", "subnasale", "stomion_superius"):
         d, k = cKDTree(skin).query(np.asarray(m.cephalometry[name], dtype=float))
         assert d < 5.0 and m.hit[k], name
-    # the tangles no single ray's choice undoes cost skin triangles: measured 75 of about
+    # the tangles no single ray's choice undoes cost skin triangles: measured 69 of about
     # 2 050 against 29 for the first pass alone; none of the prisms left inverts
     assert i["triangles_dropped_inverted"] <= paper.info["triangles_dropped_inverted"] + 0.025 * m.region_faces.shape[0]
     assert i["prisms_inverted"] == 0

@@ -318,6 +318,9 @@ def _add_tissue_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--nose-rule", dest="nose_rule", choices=NOSE_RULES, default=t.nose_rule,
                    help="end the external nose's columns on the nasal skeleton above the Le Fort I line: 'skeleton' "
                    f"all but the mid-sagittal strip below it, 'skeleton_tip' all but the columella (default {t.nose_rule})")
+    g.add_argument("--columns", choices=("inverted", "sound"), default=t.columns,
+                   help="skin-to-bone columns the ray choice avoids: 'inverted' those turned inside out, 'sound' also "
+                   f"collapsed ones (sliver tetrahedra) and folded ones where bone allows (default {t.columns})")
     g.add_argument("--materials", metavar="FILE", help="per-layer material parameters (JSON, as written by 'craniosim calibrate')")
     g.add_argument("--landmarks", metavar="FILE", help="cephalometric landmarks to use instead of the detected ones: a 3D Slicer "
                    "markups file (.mrk.json, e.g. the model's landmarks.mrk.json corrected in Slicer)")
@@ -340,6 +343,7 @@ def _tissue_options(args: argparse.Namespace):
         patient_layers=args.patient_layers,
         shear=args.shear,
         nose_rule=args.nose_rule,
+        columns=args.columns,
         materials=read_materials(args.materials) if args.materials else None,
     )
 

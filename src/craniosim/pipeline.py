@@ -29,7 +29,7 @@ from .landmarks import REGIONS, Landmarks, find_landmarks
 from .output import jsonable
 from .segment import BONE_HU, SKIN_HU, segment
 from .surface import SURFACE_LIBRARIES, extract_surfaces, start_skin_surface
-from .tissue import BONE_MARGIN_MM, Material, TissueModel, build_tissue
+from .tissue import BONE_MARGIN_MM, COLUMN_RULES, COLUMNS_DEFAULT, Material, TissueModel, build_tissue
 
 __all__ = ["BuildOptions", "CephalometryOptions", "SegmentOptions", "SurfaceOptions", "TissueOptions", "NOSE_RULES", "build_model", "nasal_skeleton", "phantom_model"]
 
@@ -179,6 +179,10 @@ class TissueOptions:
         above the Le Fort I line (:func:`nasal_skeleton`; ``build_tissue(nose=)``); needs
         the cephalometry. Default ``"off"`` (README, *Clinical validation*; measured in
         ``docs/history.md``, *The midface candidates*).
+    columns : str
+        One of :data:`craniosim.tissue.COLUMN_RULES`: ``"inverted"`` (default) or
+        ``"sound"`` (no collapsed columns, hence no sliver tetrahedra; see
+        :func:`craniosim.tissue.build_tissue`).
 
     Examples
     --------
@@ -206,6 +210,7 @@ class TissueOptions:
     retry: bool = True
     bone_margin: float | None = BONE_MARGIN_MM
     nose_rule: str = "off"
+    columns: str = COLUMNS_DEFAULT
 
     def validate(self) -> None:
         """Raise :class:`~craniosim.errors.ModelError` for an impossible option."""
@@ -215,6 +220,8 @@ class TissueOptions:
             raise ModelError(f"fill must be 'average' or 'local', got {self.fill!r}")
         if not (self.max_thickness > self.min_thickness >= 0):
             raise ModelError(f"need max_thickness > min_thickness >= 0, got {self.max_thickness}, {self.min_thickness}")
+        if self.columns not in COLUMN_RULES:
+            raise ModelError(f"unknown column rule {self.columns!r}: choose one of {', '.join(COLUMN_RULES)}")
         if self.nose_rule not in NOSE_RULES:
             raise ModelError(f"unknown nose rule {self.nose_rule!r}: choose one of {', '.join(NOSE_RULES)}")
         if self.bone_margin is not None and not self.bone_margin >= 0:

@@ -150,7 +150,9 @@ from .model import (
     to_pyvista,
 )
 
-_LAZY = {"BONE_MARGIN_MM": "build", "Rays": "build", "build_tissue": "build"}  # CT -> model: loaded when a model is built
+# CT -> model: loaded when a model is built
+_LAZY = {"BONE_MARGIN_MM": "build", "COLUMN_RULES": "build", "COLUMNS_DEFAULT": "build", "Rays": "build",
+         "build_tissue": "build"}
 
 
 def __getattr__(name: str):
@@ -165,6 +167,8 @@ def __getattr__(name: str):
 
 __all__ = [
     "BONE_MARGIN_MM",
+    "COLUMN_RULES",
+    "COLUMNS_DEFAULT",
     "DEEP",
     "DERMIS",
     "FAT",

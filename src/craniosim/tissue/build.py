@@ -66,11 +66,14 @@ CANDIDATE_ORDER_CHIN = (2, 1, 0, 3, 5, 4, 6, 7)
 #: 49, 74, 80), all in the bottom tissue layer, and the elastic engine's answer had a
 #: tail 3.6 mm (p99) from the quadratic reference on the same mesh.
 MIN_SECTION = 1e-3
+#: The column rules of :func:`build_tissue` (``columns=``) and the default.
+COLUMN_RULES = ("inverted", "sound")
+COLUMNS_DEFAULT = "inverted"
 #: The cost of a folded column (:func:`_columns_bad`) in :func:`_choose_rays`: below that
 #: of a ray without bone (100), so a fold is undone where another candidate on bone
 #: undoes it, and no attachment is given up for it. (At 1000, as an inverted column, the
 #: phantom's Le Fort I carried its cartilaginous nasal tip: pronasale / A point 0.19 ->
-#: 0.28.) On vhf 48 prisms stay folded (212 before).
+#: 0.28.) On vhf 48 prisms stay folded with ``columns="sound"`` (212 with "inverted").
 FOLD_COST = 50.0
 
 
@@ -288,18 +291,19 @@ def _cast(skin: Mesh, bone: Mesh, piece: np.ndarray, region_vertices: np.ndarray
 
 
 def _columns_bad(origin: np.ndarray, direction: np.ndarray, thickness: np.ndarray,
-                 levels: int = 9) -> tuple[np.ndarray, np.ndarray]:
+                 levels: int = 9) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The skin-to-bone columns of triangles that turn inside out, collapse or fold.
 
     ``origin``, ``direction`` are (T, 3, 3) (triangle, corner, xyz; corners in the
     outward order), ``thickness`` (T, 3); the column is checked at ``levels`` evenly
-    spaced depths (rays crossing mid-way count). Returns two (T,) bool arrays: ``bad``,
-    a slab between two depths has negative volume (prism_quality's ``inverted``) or a
-    cross-section keeps less than :data:`MIN_SECTION` of the skin triangle's area along
-    the skin normal (two of its rays meeting on one bone point, or its bone triangle
-    turned over); ``folded``, a slab that is not inverted folds over its neighbours (prism_quality's
-    ``overlapping``: a corner's edges left-handed, or its two triangles facing opposite
-    ways), which splits into a tetrahedron of negative volume."""
+    spaced depths (rays crossing mid-way count). Returns three (T,) bool arrays:
+    ``inverted``, a slab between two depths has negative volume (prism_quality's
+    ``inverted``); ``collapsed``, a cross-section keeps less than :data:`MIN_SECTION` of
+    the skin triangle's area along the skin normal (two of its rays meeting on one bone
+    point, or its bone triangle turned over); ``folded``, a slab that is not inverted
+    folds over its neighbours (prism_quality's ``overlapping``: a corner's edges
+    left-handed, or its two triangles facing opposite ways), which splits into a
+    tetrahedron of negative volume."""
     t = origin.shape[0]
     f = np.linspace(0.0, 1.0, levels)
     pts = origin[None] + direction[None] * (f[:, None, None] * thickness[None])[..., None]  # (levels, T, 3, 3)
@@ -308,13 +312,13 @@ def _columns_bad(origin: np.ndarray, direction: np.ndarray, thickness: np.ndarra
     inverted = q["inverted"].reshape(levels - 1, t).any(axis=0)
     n = np.cross(pts[:, :, 1] - pts[:, :, 0], pts[:, :, 2] - pts[:, :, 0])  # (levels, T, 3)
     section = np.einsum("ltk,tk->lt", n, n[0])  # twice the area times twice the skin's, along its normal
-    bad = inverted | (section < MIN_SECTION * section[0][None]).any(axis=0)
-    return bad, q["overlapping"].reshape(levels - 1, t).any(axis=0)
+    collapsed = (section < MIN_SECTION * section[0][None]).any(axis=0)
+    return inverted, collapsed, q["overlapping"].reshape(levels - 1, t).any(axis=0)
 
 
 def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_faces: np.ndarray, lm: Landmarks,
                  scene: RayScene, max_thickness: float, min_thickness: float, rounds: int = 40,
-                 nasal: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, int]:
+                 nasal: tuple[np.ndarray, np.ndarray] | None = None, columns: str = "inverted") -> dict[str, int]:
     """Step 3b, the retries: give every ray the direction that reaches real bone without
     turning its neighbours' prisms inside out.
 
@@ -386,25 +390,34 @@ def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_f
     from scipy.spatial import cKDTree
     from ..segment import PIECE_MANDIBLE, PIECE_SKULL
 
-    def toward_nearest(mesh: Mesh, sel: np.ndarray) -> np.ndarray:
-        """(V, 3) unit directions toward the nearest point of ``mesh`` (NaN: none near or off the normal)."""
+    def toward_nearest(points: np.ndarray, mesh: Mesh, sel: np.ndarray) -> np.ndarray:
+        """(V, 3) unit directions toward the nearest of ``points`` (``columns="inverted"``)
+        or the nearest point of ``mesh`` (``"sound"``; NaN: none near or off the normal)."""
         out = np.full((v, 3), np.nan)
         sel = np.flatnonzero(sel)
-        if mesh.n_faces == 0 or sel.size == 0:
+        if points.shape[0] == 0 or mesh.n_faces == 0 or sel.size == 0:
             return out
-        fc, bc, dist = closest_points(mesh, rays.origin[sel], k=NEAREST_K)
-        target = (mesh.vertices[mesh.faces[fc]] * bc[:, :, None]).sum(axis=1)
-        found = (dist <= max_thickness) & (dist > 0)
+        if columns == "sound":
+            fc, bc, dist = closest_points(mesh, rays.origin[sel], k=NEAREST_K)
+            target = (mesh.vertices[mesh.faces[fc]] * bc[:, :, None]).sum(axis=1)
+            found = (dist <= max_thickness) & (dist > 0)
+        else:
+            dist, near = cKDTree(points).query(rays.origin[sel], distance_upper_bound=max_thickness)
+            found = np.isfinite(dist) & (dist > 0)
+            target = points[np.minimum(near, points.shape[0] - 1)]
         sel, dist, target = sel[found], dist[found], target[found]
         nd = (target - rays.origin[sel]) / dist[:, None]
         good = np.einsum("ij,ij->i", nd, inward[sel]) >= np.cos(np.radians(NEAREST_MAX_ANGLE_DEG))
         out[sel[good]] = nd[good]
         return out
 
+    vpiece = np.zeros(bone.n_vertices, dtype=np.uint8)
+    vpiece[bone.faces.ravel()] = np.repeat(piece, 3)
     own = np.where(rays.upper, PIECE_SKULL, PIECE_MANDIBLE)
-    nearest = toward_nearest(bone, np.ones(v, dtype=bool))
-    own_jaw = toward_nearest(submesh(bone, piece == PIECE_SKULL), own == PIECE_SKULL)
-    lower = toward_nearest(submesh(bone, piece == PIECE_MANDIBLE), own == PIECE_MANDIBLE)
+    nearest = toward_nearest(bone.vertices, bone, np.ones(v, dtype=bool))
+    own_jaw = toward_nearest(bone.vertices[vpiece == PIECE_SKULL], submesh(bone, piece == PIECE_SKULL), own == PIECE_SKULL)
+    lower = toward_nearest(bone.vertices[vpiece == PIECE_MANDIBLE], submesh(bone, piece == PIECE_MANDIBLE),
+                           own == PIECE_MANDIBLE)
     own_jaw[own == PIECE_MANDIBLE] = lower[own == PIECE_MANDIBLE]
     nose_ray = np.zeros(v, dtype=bool) if nasal is None else nasal[0]
     if nose_ray.any():
@@ -481,9 +494,12 @@ def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_f
             th = cur_t[tris]
             d[j, cor] = dirs[own, k]
             th[j, cor] = t[own, k]
-            bad, folded = _columns_bad(o, d, th)
-            np.add.at(cnt[:, k], own, bad)
-            np.add.at(fold[:, k], own, folded)
+            inverted, collapsed, folded = _columns_bad(o, d, th)
+            if columns == "sound":
+                np.add.at(cnt[:, k], own, inverted | collapsed)
+                np.add.at(fold[:, k], own, folded)
+            else:
+                np.add.at(cnt[:, k], own, inverted)
         cost = 1000.0 * cnt + FOLD_COST * fold + base
         best = np.argmin(cost, axis=1)
         gain = cost[np.arange(v), choice] - cost[np.arange(v), best]
@@ -660,6 +676,7 @@ def build_tissue(
     retry: bool = True,
     bone_margin: float | None = BONE_MARGIN_MM,
     nose: NasalSkeleton | None = None,
+    columns: str = COLUMNS_DEFAULT,
 ) -> TissueModel:
     """Build the layered prism model from skin and bone surfaces (paper section 2).
 
@@ -714,6 +731,12 @@ def build_tissue(
         :func:`craniosim.pipeline.build_model` gives it from the cephalometry): the
         nose's columns end on the nasal skeleton above the Le Fort I line or on no bone
         (:func:`_nasal_rule`); None: every column takes the bone its ray reaches.
+    columns : str
+        Which skin-to-bone columns the ray choice avoids (:data:`COLUMN_RULES`):
+        ``"inverted"`` (default) those that turn inside out, the retries toward the
+        nearest bone vertex; ``"sound"`` also those that collapse (two rays on one bone
+        point: sliver tetrahedra) and, where a candidate on bone allows, those that fold,
+        the retries toward the nearest point of the bone surface (see :data:`MIN_SECTION`).
 
     Returns
     -------
@@ -736,6 +759,8 @@ def build_tissue(
     t0 = time.perf_counter()
     skin, bone, piece = surfaces.skin, surfaces.bone, np.asarray(surfaces.bone_piece).reshape(-1)
     _check_options(surfaces, fill, max_thickness, min_thickness)
+    if columns not in COLUMN_RULES:
+        raise ModelError(f"unknown column rule {columns!r}: choose one of {', '.join(COLUMN_RULES)}")
     lay = as_layers(layers, materials)
     if patient_layers and volume is None:
         raise ModelError("patient_layers needs the CT volume")
@@ -751,7 +776,8 @@ def build_tissue(
     n_nasal_rejected = int((hit_before & ~rays.hit).sum())
     rays.nose = np.zeros(rays.n, dtype=bool) if nasal is None else nasal[0].copy()
     rfaces, flipped = _orient(rays, rfaces)
-    retries = (_choose_rays(skin, bone, piece, rays, rfaces, lm, scene, max_thickness, min_thickness, nasal=nasal)
+    retries = (_choose_rays(skin, bone, piece, rays, rfaces, lm, scene, max_thickness, min_thickness, nasal=nasal,
+                            columns=columns)
                if retry else {"normal": 0, "nearest": 0})
     n_before = rays.n
     rays, rfaces, n_no_bone = _limit_to_bone(rays, rfaces, bone_margin, region)
@@ -812,6 +838,7 @@ def build_tissue(
                          "from_first_pass_hits": {"retry": int((first_ok & ok & (rays.via != VIA_CENTRE)).sum()),
                                                   "fill": int((first_ok & ~ok).sum())}},
         "retry": bool(retry),
+        "columns": columns,
         "bone_margin_mm": None if bone_margin is None else float(bone_margin),
         "dropped_no_bone": n_no_bone,
         "nose": None if nose is None else {
