@@ -29,7 +29,7 @@ def sound(phantom, phantom_seg, phantom_surfaces, vhf_ct):
     }
 
 #: No tetrahedron of a session model is smaller than this share of the median
-#: (measured after the fix: phantom 2.4e-3, vhf 4.2e-4; before 3e-9 and 4e-9).
+#: (measured with "sound": phantom 1.9e-3, vhf 4.1e-4; "inverted": 3e-9 and 4e-9).
 SLIVER_SHARE = 1e-4
 
 
@@ -56,8 +56,8 @@ def test_no_sliver_tetrahedra(sound, name):
     skin = m.nodes[:v]
     edge = np.stack([np.linalg.norm(bone[f[:, i]] - bone[f[:, (i + 1) % 3]], axis=1) for i in range(3)], axis=1)
     skin_edge = np.stack([np.linalg.norm(skin[f[:, i]] - skin[f[:, (i + 1) % 3]], axis=1) for i in range(3)], axis=1)
-    # measured shortest bone edge / longest skin edge: phantom 2e-2, vhf 1.2e-3 (a few
-    # columns the ray choice cannot untangle); before: 1e-6 (one bone point, float noise)
+    # measured shortest bone edge / longest skin edge: phantom 3.3e-2, vhf 1.2e-3 (a few
+    # columns the ray choice cannot untangle); "inverted": 1e-6 (one bone point, float noise)
     assert (edge.min(axis=1) > 5e-4 * skin_edge.max(axis=1)).all()
 
 
