@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ModelError
-from ..geometry import Mesh, RayScene, face_normals, largest_component_mask, unique_edges, vertex_normals
+from ..geometry import Mesh, RayScene, closest_points, face_normals, submesh, largest_component_mask, unique_edges, vertex_normals
 from ..landmarks import Landmarks, NasalSkeleton, check_landmarks, find_landmarks, region_masks, select_region
 from ..segment import PIECE_NAMES, PIECE_NONE
 from ..surface import Surfaces
@@ -27,6 +27,9 @@ from .model import TissueModel
 VIA_CENTRE, VIA_NORMAL, VIA_NEAREST, VIA_NONE = 0, 1, 2, 255
 #: Retries toward the nearest bone vertex must run within this angle of the inward skin normal (degrees).
 NEAREST_MAX_ANGLE_DEG = 60.0
+#: Retries toward the nearest bone run to the nearest point of the bone surface, searched
+#: on the triangles about this many nearest bone vertices (:func:`craniosim.geometry.closest_points`).
+NEAREST_K = 4
 #: The free margin (mm) kept beyond the skin with real bone beneath (``build_tissue(bone_margin=...)``):
 #: about one edge of the default 10 000-triangle skin mesh, so that the region's rim rays
 #: without bone are one ring deep.
@@ -54,6 +57,24 @@ CANDIDATE_ORDER = (0, 1, 2, 3, 4, 5, 6, 7)
 #: face (the sides of the jaw too) cost 45 skin triangles over the lateral mandible (their
 #: columns tangle with the cheeks'), 105 dropped against 68.
 CANDIDATE_ORDER_CHIN = (2, 1, 0, 3, 5, 4, 6, 7)
+#: The least share of its skin triangle's area (along the skin normal) that every
+#: cross-section of a skin-to-bone column keeps (:func:`_columns_bad`): below it the
+#: column has collapsed, two of its rays ending on one bone point. Such a column's prism
+#: splits into a tetrahedron of near-zero volume (a sliver): on ``vhf_head_ct.nrrd`` the
+#: retries toward the nearest bone *vertex* ended 98 pairs of neighbouring rays on one
+#: vertex, 144 bone triangles and 176 tetrahedra under 1e-6 of the median volume (phantom
+#: 49, 74, 80), all in the bottom tissue layer, and the elastic engine's answer had a
+#: tail 3.6 mm (p99) from the quadratic reference on the same mesh.
+MIN_SECTION = 1e-3
+#: The column rules of :func:`build_tissue` (``columns=``) and the default.
+COLUMN_RULES = ("inverted", "sound")
+COLUMNS_DEFAULT = "inverted"
+#: The cost of a folded column (:func:`_columns_bad`) in :func:`_choose_rays`: below that
+#: of a ray without bone (100), so a fold is undone where another candidate on bone
+#: undoes it, and no attachment is given up for it. (At 1000, as an inverted column, the
+#: phantom's Le Fort I carried its cartilaginous nasal tip: pronasale / A point 0.19 ->
+#: 0.28.) On vhf 48 prisms stay folded with ``columns="sound"`` (212 with "inverted").
+FOLD_COST = 50.0
 
 
 def _ranks(order: tuple[int, ...]) -> np.ndarray:
@@ -269,22 +290,35 @@ def _cast(skin: Mesh, bone: Mesh, piece: np.ndarray, region_vertices: np.ndarray
     return rays, t_ray
 
 
-def _columns_inverted(origin: np.ndarray, direction: np.ndarray, thickness: np.ndarray, levels: int = 9) -> np.ndarray:
-    """(T,) bool: the skin-to-bone columns of triangles that turn inside out.
+def _columns_bad(origin: np.ndarray, direction: np.ndarray, thickness: np.ndarray,
+                 levels: int = 9) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The skin-to-bone columns of triangles that turn inside out, collapse or fold.
 
     ``origin``, ``direction`` are (T, 3, 3) (triangle, corner, xyz; corners in the
-    outward order), ``thickness`` (T, 3); the column is checked between ``levels``
-    evenly spaced depths (rays crossing mid-way count)."""
+    outward order), ``thickness`` (T, 3); the column is checked at ``levels`` evenly
+    spaced depths (rays crossing mid-way count). Returns three (T,) bool arrays:
+    ``inverted``, a slab between two depths has negative volume (prism_quality's
+    ``inverted``); ``collapsed``, a cross-section keeps less than :data:`MIN_SECTION` of
+    the skin triangle's area along the skin normal (two of its rays meeting on one bone
+    point, or its bone triangle turned over); ``folded``, a slab that is not inverted
+    folds over its neighbours (prism_quality's ``overlapping``: a corner's edges
+    left-handed, or its two triangles facing opposite ways), which splits into a
+    tetrahedron of negative volume."""
     t = origin.shape[0]
     f = np.linspace(0.0, 1.0, levels)
-    nodes = (origin[None] + direction[None] * (f[:, None, None] * thickness[None])[..., None]).reshape(-1, 3)
+    pts = origin[None] + direction[None] * (f[:, None, None] * thickness[None])[..., None]  # (levels, T, 3, 3)
     prisms, _ = make_prisms(np.arange(3 * t, dtype=np.int64).reshape(t, 3), 3 * t, levels)
-    return (prism_volumes(nodes, prisms) < 0).reshape(levels - 1, t).any(axis=0)  # prism_quality's "inverted"
+    q = prism_quality(pts.reshape(-1, 3), prisms)
+    inverted = q["inverted"].reshape(levels - 1, t).any(axis=0)
+    n = np.cross(pts[:, :, 1] - pts[:, :, 0], pts[:, :, 2] - pts[:, :, 0])  # (levels, T, 3)
+    section = np.einsum("ltk,tk->lt", n, n[0])  # twice the area times twice the skin's, along its normal
+    collapsed = (section < MIN_SECTION * section[0][None]).any(axis=0)
+    return inverted, collapsed, q["overlapping"].reshape(levels - 1, t).any(axis=0)
 
 
 def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_faces: np.ndarray, lm: Landmarks,
                  scene: RayScene, max_thickness: float, min_thickness: float, rounds: int = 40,
-                 nasal: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, int]:
+                 nasal: tuple[np.ndarray, np.ndarray] | None = None, columns: str = "inverted") -> dict[str, int]:
     """Step 3b, the retries: give every ray the direction that reaches real bone without
     turning its neighbours' prisms inside out.
 
@@ -297,13 +331,17 @@ def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_f
     0. toward the centre (the first pass);
     1. along the inward skin normal; 2. along the inward normal smoothed over the region
        (three rounds of one-ring averaging); 3. halfway between 0 and 2;
-    4. toward the nearest bone vertex within ``max_thickness`` (when that runs within
-       :data:`NEAREST_MAX_ANGLE_DEG` of the inward normal); 5. the same toward the nearest
-       vertex of the ray's own jaw (skull above the lip level, mandible below);
+    4. toward the nearest point of the bone surface within ``max_thickness`` (when that
+       runs within :data:`NEAREST_MAX_ANGLE_DEG` of the inward normal; neighbouring rays
+       reach distinct points where the nearest bone vertex would be shared); 5. the same
+       toward the nearest point of the ray's own jaw (skull above the lip level, mandible
+       below);
     6., 7. no bone: the fill depth (the mean first-pass thickness) along 0 or 2.
 
-    A ray's cost is ``1000 × (its triangles whose skin-to-bone column inverts, checked
-    at nine depths, with the neighbours as they stand) + 100 × (no bone) + the
+    A ray's cost is ``1000 × (its triangles whose skin-to-bone column inverts or
+    collapses, :func:`_columns_bad`, checked at nine depths, with the neighbours as they
+    stand) + 100 × (no bone) + 50 × (its triangles whose column folds,
+    :data:`FOLD_COST`) + the
     candidate's rank``: no inverted column first, then real bone, then the preferred
     direction -- the first pass, but over the chin (below the lip level, within
     :data:`MIDLINE_BAND_MM` of the midline) the smoothed inward normal (the orders:
@@ -352,16 +390,23 @@ def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_f
     from scipy.spatial import cKDTree
     from ..segment import PIECE_MANDIBLE, PIECE_SKULL
 
-    def toward_nearest(points: np.ndarray, sel: np.ndarray) -> np.ndarray:
-        """(V, 3) unit directions toward the nearest of ``points`` (NaN: none near or off the normal)."""
+    def toward_nearest(points: np.ndarray, mesh: Mesh, sel: np.ndarray) -> np.ndarray:
+        """(V, 3) unit directions toward the nearest of ``points`` (``columns="inverted"``)
+        or the nearest point of ``mesh`` (``"sound"``; NaN: none near or off the normal)."""
         out = np.full((v, 3), np.nan)
         sel = np.flatnonzero(sel)
-        if points.shape[0] == 0 or sel.size == 0:
+        if points.shape[0] == 0 or mesh.n_faces == 0 or sel.size == 0:
             return out
-        dist, near = cKDTree(points).query(rays.origin[sel], distance_upper_bound=max_thickness)
-        found = np.isfinite(dist) & (dist > 0)
-        sel, dist, near = sel[found], dist[found], near[found]
-        nd = (points[near] - rays.origin[sel]) / dist[:, None]
+        if columns == "sound":
+            fc, bc, dist = closest_points(mesh, rays.origin[sel], k=NEAREST_K)
+            target = (mesh.vertices[mesh.faces[fc]] * bc[:, :, None]).sum(axis=1)
+            found = (dist <= max_thickness) & (dist > 0)
+        else:
+            dist, near = cKDTree(points).query(rays.origin[sel], distance_upper_bound=max_thickness)
+            found = np.isfinite(dist) & (dist > 0)
+            target = points[np.minimum(near, points.shape[0] - 1)]
+        sel, dist, target = sel[found], dist[found], target[found]
+        nd = (target - rays.origin[sel]) / dist[:, None]
         good = np.einsum("ij,ij->i", nd, inward[sel]) >= np.cos(np.radians(NEAREST_MAX_ANGLE_DEG))
         out[sel[good]] = nd[good]
         return out
@@ -369,9 +414,10 @@ def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_f
     vpiece = np.zeros(bone.n_vertices, dtype=np.uint8)
     vpiece[bone.faces.ravel()] = np.repeat(piece, 3)
     own = np.where(rays.upper, PIECE_SKULL, PIECE_MANDIBLE)
-    nearest = toward_nearest(bone.vertices, np.ones(v, dtype=bool))
-    own_jaw = toward_nearest(bone.vertices[vpiece == PIECE_SKULL], own == PIECE_SKULL)
-    lower = toward_nearest(bone.vertices[vpiece == PIECE_MANDIBLE], own == PIECE_MANDIBLE)
+    nearest = toward_nearest(bone.vertices, bone, np.ones(v, dtype=bool))
+    own_jaw = toward_nearest(bone.vertices[vpiece == PIECE_SKULL], submesh(bone, piece == PIECE_SKULL), own == PIECE_SKULL)
+    lower = toward_nearest(bone.vertices[vpiece == PIECE_MANDIBLE], submesh(bone, piece == PIECE_MANDIBLE),
+                           own == PIECE_MANDIBLE)
     own_jaw[own == PIECE_MANDIBLE] = lower[own == PIECE_MANDIBLE]
     nose_ray = np.zeros(v, dtype=bool) if nasal is None else nasal[0]
     if nose_ray.any():
@@ -432,12 +478,14 @@ def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_f
     # a ray's counts depend only on the choices of its triangles' other corners: after the
     # first round only the rays sharing a triangle with a ray that moved are counted again
     cnt = np.zeros((v, k_all))
+    fold = np.zeros((v, k_all))
     dirty = np.ones(v, dtype=bool)
     for _ in range(rounds):
         cur_d = dirs[np.arange(v), choice]
         cur_t = t[np.arange(v), choice]
         sel = np.flatnonzero(dirty[owner])
         cnt[dirty] = 0.0
+        fold[dirty] = 0.0
         own, cor, tris = owner[sel], corner[sel], tri[tri_of[sel]]
         j = np.arange(sel.size)
         for k in range(k_all):
@@ -446,8 +494,13 @@ def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_f
             th = cur_t[tris]
             d[j, cor] = dirs[own, k]
             th[j, cor] = t[own, k]
-            np.add.at(cnt[:, k], own, _columns_inverted(o, d, th))
-        cost = 1000.0 * cnt + base
+            inverted, collapsed, folded = _columns_bad(o, d, th)
+            if columns == "sound":
+                np.add.at(cnt[:, k], own, inverted | collapsed)
+                np.add.at(fold[:, k], own, folded)
+            else:
+                np.add.at(cnt[:, k], own, inverted)
+        cost = 1000.0 * cnt + FOLD_COST * fold + base
         best = np.argmin(cost, axis=1)
         gain = cost[np.arange(v), choice] - cost[np.arange(v), best]
         moving = gain > 0
@@ -623,6 +676,7 @@ def build_tissue(
     retry: bool = True,
     bone_margin: float | None = BONE_MARGIN_MM,
     nose: NasalSkeleton | None = None,
+    columns: str = COLUMNS_DEFAULT,
 ) -> TissueModel:
     """Build the layered prism model from skin and bone surfaces (paper section 2).
 
@@ -677,6 +731,12 @@ def build_tissue(
         :func:`craniosim.pipeline.build_model` gives it from the cephalometry): the
         nose's columns end on the nasal skeleton above the Le Fort I line or on no bone
         (:func:`_nasal_rule`); None: every column takes the bone its ray reaches.
+    columns : str
+        Which skin-to-bone columns the ray choice avoids (:data:`COLUMN_RULES`):
+        ``"inverted"`` (default) those that turn inside out, the retries toward the
+        nearest bone vertex; ``"sound"`` also those that collapse (two rays on one bone
+        point: sliver tetrahedra) and, where a candidate on bone allows, those that fold,
+        the retries toward the nearest point of the bone surface (see :data:`MIN_SECTION`).
 
     Returns
     -------
@@ -699,6 +759,8 @@ def build_tissue(
     t0 = time.perf_counter()
     skin, bone, piece = surfaces.skin, surfaces.bone, np.asarray(surfaces.bone_piece).reshape(-1)
     _check_options(surfaces, fill, max_thickness, min_thickness)
+    if columns not in COLUMN_RULES:
+        raise ModelError(f"unknown column rule {columns!r}: choose one of {', '.join(COLUMN_RULES)}")
     lay = as_layers(layers, materials)
     if patient_layers and volume is None:
         raise ModelError("patient_layers needs the CT volume")
@@ -714,7 +776,8 @@ def build_tissue(
     n_nasal_rejected = int((hit_before & ~rays.hit).sum())
     rays.nose = np.zeros(rays.n, dtype=bool) if nasal is None else nasal[0].copy()
     rfaces, flipped = _orient(rays, rfaces)
-    retries = (_choose_rays(skin, bone, piece, rays, rfaces, lm, scene, max_thickness, min_thickness, nasal=nasal)
+    retries = (_choose_rays(skin, bone, piece, rays, rfaces, lm, scene, max_thickness, min_thickness, nasal=nasal,
+                            columns=columns)
                if retry else {"normal": 0, "nearest": 0})
     n_before = rays.n
     rays, rfaces, n_no_bone = _limit_to_bone(rays, rfaces, bone_margin, region)
@@ -775,6 +838,7 @@ def build_tissue(
                          "from_first_pass_hits": {"retry": int((first_ok & ok & (rays.via != VIA_CENTRE)).sum()),
                                                   "fill": int((first_ok & ~ok).sum())}},
         "retry": bool(retry),
+        "columns": columns,
         "bone_margin_mm": None if bone_margin is None else float(bone_margin),
         "dropped_no_bone": n_no_bone,
         "nose": None if nose is None else {
