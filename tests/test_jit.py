@@ -112,8 +112,8 @@ def test_warmup_compiles_every_kernel_a_simulation_uses(model_dir, tmp_path):
         "from numba.core.registry import CPUDispatcher\n"
         "import craniosim.jit as j\n"
         "j.warmup()\n"
-        "import craniosim.msc, craniosim.reference.mss, craniosim.tissue.kernels\n"
-        "mods = (craniosim.msc, craniosim.reference.mss, craniosim.tissue.kernels)\n"
+        "import craniosim.msc, craniosim.reference.mss, craniosim.tissue.kernels, craniosim.elastic_kernels\n"
+        "mods = (craniosim.msc, craniosim.reference.mss, craniosim.tissue.kernels, craniosim.elastic_kernels)\n"
         "def sigs():\n"
         "    return {f'{m.__name__}.{k}': sorted(map(str, v.signatures)) for m in mods\n"
         "            for k, v in vars(m).items() if isinstance(v, CPUDispatcher)}\n"
@@ -133,4 +133,5 @@ def test_warmup_compiles_every_kernel_a_simulation_uses(model_dir, tmp_path):
     assert out.returncode == 0, out.stderr
     kernels, new = json.loads(out.stdout.strip().splitlines()[-1])
     assert "craniosim.msc._strain" in kernels and "craniosim.msc._propagate_consistent" in kernels
+    assert "craniosim.elastic_kernels.smoothed_stiffness_kernel" in kernels
     assert new == {}, f"compiled after warmup: {new}"

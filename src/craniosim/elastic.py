@@ -620,7 +620,12 @@ def smoothing_groups(tets: np.ndarray, tet_prism: np.ndarray, n_nodes: int, kind
     elif kind in ("edge", "face"):
         local = _TET_EDGES if kind == "edge" else _TET_FACES
         parts = np.sort(tets[:, local], axis=2).reshape(nt * local.shape[0], -1)
-        _, rows = np.unique(parts, axis=0, return_inverse=True)
+        # one integer key per edge / triangle, in the lexicographic order of its sorted nodes
+        # (np.unique over rows, axis=0, sorts the rows as structured values: 5-10x slower)
+        key = parts[:, 0]
+        for c in range(1, parts.shape[1]):
+            key = key * np.int64(max(n_nodes, 1)) + parts[:, c]
+        _, rows = np.unique(key, return_inverse=True)
         cols, w = np.repeat(ids, local.shape[0]), np.full(parts.shape[0], 1.0 / local.shape[0])
     else:
         raise SolverError(f"elastic: unknown smoothing domain {kind!r}")
@@ -665,7 +670,9 @@ def element_stiffness(nodes: np.ndarray, tetra: Tetrahedra, lam: np.ndarray, mu:
     >>> all(abs(element_stiffness(p, t, np.full(3, 9.), np.ones(3), e) @ rot).max() < 1e-12 for e in ELEMENTS)
     True
     """
-    from scipy.sparse import diags, vstack
+    from scipy.sparse import csr_matrix
+
+    from .elastic_kernels import smoothed_stiffness
 
     name = check_element(element)
     lam = np.asarray(lam, dtype=np.float64).reshape(-1)
@@ -674,27 +681,25 @@ def element_stiffness(nodes: np.ndarray, tetra: Tetrahedra, lam: np.ndarray, mu:
     if name == "p1":
         return linear_stiffness(vector_basis(nodes, tetra.tets), lam, mu)
     n = np.asarray(nodes).shape[0]
-    vol = tetra.volume
-    div = divergence_operator(nodes, tetra.tets, vol)
-    # deviatoric part, 2 mu dev(eps) : dev(eps) = 2 mu (eps : eps - tr(eps)^2 / 3), per domain
-    if dev_kind == "tet":
-        k_dev = linear_stiffness(vector_basis(nodes, tetra.tets), -2.0 * mu / 3.0, mu)
-    else:
-        a = smoothing_groups(tetra.tets, tetra.tet_prism, n, dev_kind)
-        v_g = a @ vol
-        w = (a @ (mu * vol)) / v_g / v_g * 2.0  # 2 mu_g / V_g, the strains integrated over the domain
-        # the six strains and the divergence of every domain stacked: one product H^T W H
-        ops = strain_operators(nodes, tetra.tets, vol) + [div]
-        h = vstack([(a @ op) for op in ops], format="csr")
-        wts = np.concatenate([w, w, w, 2.0 * w, 2.0 * w, 2.0 * w, -w / 3.0])
-        k_dev = h.T @ diags(wts) @ h
-    # volumetric part: kappa_g / V_g (sum_t w_gt V_t div_t u)^2 per domain, kappa = lam + 2 mu / 3
-    a = smoothing_groups(tetra.tets, tetra.tet_prism, n, vol_kind)
-    v_g = a @ vol
-    kappa_g = (a @ ((lam + 2.0 * mu / 3.0) * vol)) / v_g  # volume-weighted bulk modulus of the domain
-    g = (a @ div).tocsr()
-    k = (k_dev + g.T @ diags(kappa_g / v_g) @ g).tocsr()
-    k.sort_indices()
+    tets = np.asarray(tetra.tets, dtype=np.int64)
+    vol = np.asarray(tetra.volume, dtype=np.float64)
+    grads = tet_gradients(nodes, tets) * vol[:, None, None]  # (T, 4, 3) V_t grad N_ta
+    # c_D of each domain (module notes, and craniosim.elastic_kernels): 2 mu_D / V_D for the
+    # deviatoric ones, kappa_D / V_D for the volumetric (kappa = lam + 2 mu / 3), with the
+    # volume-weighted moduli of the domain; the kernel sums c_D Q_D straight into CSR arrays
+    dev = smoothing_groups(tets, tetra.tet_prism, n, dev_kind)
+    v_dev = dev @ vol
+    c_dev = 2.0 * (dev @ (mu * vol)) / v_dev / v_dev
+    volu = smoothing_groups(tets, tetra.tet_prism, n, vol_kind)
+    v_vol = volu @ vol
+    c_vol = (volu @ ((lam + 2.0 * mu / 3.0) * vol)) / v_vol / v_vol
+    indptr, indices, data = smoothed_stiffness(
+        tets, grads, np.concatenate([dev.indptr[:-1], dev.indptr[-1] + volu.indptr]),
+        np.concatenate([dev.indices, volu.indices]), np.concatenate([dev.data, volu.data]),
+        np.concatenate([c_dev, c_vol]), np.repeat([0, 1], [c_dev.size, c_vol.size]), n)
+    k = csr_matrix((data, indices, indptr), shape=(3 * n, 3 * n))
+    k.eliminate_zeros()  # entries that cancel exactly (axis-aligned tetrahedra), as the sparse products drop them
+    k.has_sorted_indices = True
     return k
 
 

@@ -1,7 +1,7 @@
 """The compiled kernels' cache: where numba keeps them, and the warm-up that fills it.
 
 The hot loops (the MSC kernel in :mod:`craniosim.msc`, the spring forces of
-:mod:`craniosim.reference.mss`) are ``numba.njit(cache=True)`` functions. Compiling them
+:mod:`craniosim.reference.mss`, the elastic stiffness of :mod:`craniosim.elastic_kernels`) are ``numba.njit(cache=True)`` functions. Compiling them
 takes a few seconds once; later processes load them from numba's cache in a fraction of
 a second. So that no user waits for a compiler:
 
@@ -32,7 +32,7 @@ __all__ = ["KERNEL_SOURCES", "cache_dir", "configure_cache", "ensure_warm", "is_
 PACKAGE_DIR = Path(__file__).resolve().parent
 
 #: The source files that hold ``njit(cache=True)`` kernels (relative to the package).
-KERNEL_SOURCES = ("msc.py", "reference/mss.py", "tissue/kernels.py", "nearest.py")
+KERNEL_SOURCES = ("msc.py", "reference/mss.py", "tissue/kernels.py", "nearest.py", "elastic_kernels.py")
 
 STAMP_NAME = "craniosim-kernels.json"
 
@@ -182,6 +182,9 @@ def warmup() -> dict:
     from .nearest import warmup as nearest_warmup  # the mid-sagittal plane's fit (build)
 
     nearest_warmup()
+    from .elastic_kernels import warmup as elastic_warmup  # the elastic engine's stiffness
+
+    elastic_warmup()
     t2 = time.perf_counter()
     folder = cache_dir()
     try:
