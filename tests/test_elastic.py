@@ -494,29 +494,6 @@ def test_elements_reduce_to_p1_when_nothing_is_averaged():
         smoothing_groups(t.tets, t.tet_prism, model.nodes.shape[0], "cell")
 
 
-def _sparse_stiffness(nodes, t, lam, mu, element):
-    """The smoothed element as scipy sparse products, ``K = Hᵀ W H`` over the stacked
-    domain strains (the assembly before the compiled kernel, main 5a34b88; the deviatoric
-    part per tetrahedron by the same products, with the domains the identity)."""
-    from scipy.sparse import diags, vstack
-
-    from craniosim.elastic import divergence_operator, smoothing_groups, strain_operators
-
-    dev_kind, vol_kind = {"bbar": ("tet", "prism"), "anp": ("tet", "node"), "esnp": ("edge", "node"),
-                          "esbbar": ("edge", "prism"), "fsbbar": ("face", "prism")}[element]
-    n, vol = nodes.shape[0], t.volume
-    div = divergence_operator(nodes, t.tets, vol)
-    a = smoothing_groups(t.tets, t.tet_prism, n, dev_kind)
-    v_g = a @ vol
-    w = (a @ (mu * vol)) / v_g / v_g * 2.0
-    h = vstack([(a @ op) for op in strain_operators(nodes, t.tets, vol) + [div]], format="csr")
-    k_dev = h.T @ diags(np.concatenate([w, w, w, 2.0 * w, 2.0 * w, 2.0 * w, -w / 3.0])) @ h
-    a = smoothing_groups(t.tets, t.tet_prism, n, vol_kind)
-    v_g = a @ vol
-    g = (a @ div).tocsr()
-    return (k_dev + g.T @ diags((a @ ((lam + 2.0 * mu / 3.0) * vol)) / v_g / v_g) @ g).tocsr()
-
-
 @pytest.mark.parametrize("element", ["bbar", "anp", "esnp", "esbbar", "fsbbar"])
 def test_compiled_stiffness_equals_the_sparse_products(phantom_model, element):
     """:func:`craniosim.elastic_kernels.smoothed_stiffness_kernel` (one node row at a time)
@@ -524,7 +501,7 @@ def test_compiled_stiffness_equals_the_sparse_products(phantom_model, element):
     irregular block and on the phantom (lips cracked, slivers) on the same sparsity; on a
     regular block (axis-aligned tetrahedra, whose entries cancel to exactly zero in one
     summation order and to rounding in another) the patterns differ by such entries only."""
-    from craniosim.elastic import element_stiffness, lame, tetrahedra
+    from craniosim.elastic import element_stiffness, lame, stiffness_by_products, tetrahedra
 
     for model, same_pattern in ((_irregular_block(), True), (block(3, 2), False), (phantom_model, True)):
         mesh = tissue_mesh(model)
@@ -532,7 +509,7 @@ def test_compiled_stiffness_equals_the_sparse_products(phantom_model, element):
         lam, mu = lame(mesh.youngs_kpa, mesh.poisson)
         layer = mesh.prism_layer[t.tet_prism]
         k = element_stiffness(mesh.nodes, t, lam[layer], mu[layer], element)
-        ref = _sparse_stiffness(mesh.nodes, t, lam[layer], mu[layer], element)
+        ref = stiffness_by_products(mesh.nodes, t, lam[layer], mu[layer], element)
         assert abs(k - ref).max() <= 1e-12 * abs(ref).max()
         assert k.nnz == ref.nnz or not same_pattern
         assert (k != k.T).nnz == 0 and k.has_sorted_indices

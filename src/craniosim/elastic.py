@@ -64,8 +64,10 @@ sphere at nu 0.499 the field's RMS error is 13 % with P1, 7 % with the nodal ave
 on the same mesh, the Le Fort I and bimaxillary lip ratios differ by up to 0.17 (phantom)
 / 0.21 (vhf) with P1, 0.12 / 0.13 with ``bbar``, 0.05 / 0.09 with ``esbbar``, 0.04 / 0.07
 with ``esnp`` (which moves one vhf node 14 mm in a 6 mm setback: the nodal average's
-spurious modes); on vhf ``esbbar`` costs 1.9x P1's preparation and 1.8x its solve. The
-neo-Hookean reference model (:mod:`craniosim.reference.fem`) has P1 elements only.
+spurious modes); on vhf (11 862 tetrahedra) ``esbbar``'s set-up, the stiffness and the
+setback's factorisation, costs about as much CPU as P1's (0.17 / 0.16 s: its stiffness is
+assembled by a compiled kernel, 0.06 s against scikit-fem's 0.12 s for P1, but its factor
+has 2.6x the non-zeros) and its solve 1.7x as much. The neo-Hookean reference model (:mod:`craniosim.reference.fem`) has P1 elements only.
 
 The default element is ``"esbbar"`` (since 2026-12-17; before, ``"p1"``): it is the
 clean element nearest the converged answer. Against P2 on the same mesh it is 0.05 /
@@ -120,7 +122,10 @@ surface without being attached to it can lift off but not pass into it): an acti
 (a node whose contact force pulls is released, a released node that would pass into the
 surface is put back), one sliding solve per set, until the set repeats.
 
-Solve (:class:`ElasticEngine`): the stiffness ``K`` is assembled once per model. For
+Solve (:class:`ElasticEngine`): the stiffness ``K`` is assembled once per model (the
+smoothed elements by :func:`craniosim.elastic_kernels.smoothed_stiffness_kernel`, straight
+into CSR form: 0.07 s for the phantom's esbbar stiffness, where scipy's sparse products
+``Hᵀ W H`` took 0.3-0.6 s). For
 a set of prescribed nodes (the *boundary pattern*: driven and constrained) the
 free block ``K_ff`` is factorised once with SuperLU (``scipy.sparse.linalg.splu``,
 minimum-degree ordering on ``K + Kᵀ``, symmetric mode: ``K_ff`` is symmetric positive
@@ -161,6 +166,7 @@ __all__ = [
     "sliding_frames",
     "solve_elastic",
     "smoothing_groups",
+    "stiffness_by_products",
     "strain_operators",
     "tet_gradients",
     "tet_volumes",
@@ -703,6 +709,54 @@ def element_stiffness(nodes: np.ndarray, tetra: Tetrahedra, lam: np.ndarray, mu:
     return k
 
 
+def stiffness_by_products(nodes: np.ndarray, tetra: Tetrahedra, lam: np.ndarray, mu: np.ndarray,
+                          element: str | None = None):
+    """:func:`element_stiffness` of a smoothed element by scipy's sparse products, the reference
+    for its compiled kernel (and the assembly before it, 5-10x slower).
+
+    The six integrated strains and the divergence of every deviatoric domain are stacked into
+    ``H``, ``K_dev = Hᵀ W H`` with the weights ``2 mu_D / V_D`` (twice that on the shear rows,
+    ``-1/3`` of it on the divergence row: ``eps : eps - tr(eps)^2 / 3``), and the volumetric
+    part ``Gᵀ diag(kappa_D / V_D) G`` with ``G`` the domains' integrated divergence.
+
+    Parameters
+    ----------
+    nodes, tetra, lam, mu, element :
+        As in :func:`element_stiffness` (``"p1"`` is P1 by the same products, every
+        tetrahedron its own domain).
+
+    Returns
+    -------
+    scipy.sparse.csr_matrix
+
+    Examples
+    --------
+    >>> p = np.array([[0., 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1], [2, 0, 1]])
+    >>> t = tetrahedra(p, np.array([[0, 1, 2, 3, 4, 5]]))
+    >>> k, ref = element_stiffness(p, t, np.full(3, 9.), np.ones(3)), stiffness_by_products(p, t, np.full(3, 9.), np.ones(3))
+    >>> bool(abs(k - ref).max() <= 1e-12 * abs(ref).max())
+    True
+    """
+    from scipy.sparse import diags, vstack
+
+    dev_kind, vol_kind = _ELEMENT_DOMAINS[check_element(element)]
+    lam = np.asarray(lam, dtype=np.float64).reshape(-1)
+    mu = np.asarray(mu, dtype=np.float64).reshape(-1)
+    n, vol = np.asarray(nodes).shape[0], tetra.volume
+    div = divergence_operator(nodes, tetra.tets, vol)
+    a = smoothing_groups(tetra.tets, tetra.tet_prism, n, dev_kind)
+    v_g = a @ vol
+    w = (a @ (mu * vol)) / v_g / v_g * 2.0
+    h = vstack([(a @ op) for op in strain_operators(nodes, tetra.tets, vol) + [div]], format="csr")
+    k_dev = h.T @ diags(np.concatenate([w, w, w, 2.0 * w, 2.0 * w, 2.0 * w, -w / 3.0])) @ h
+    a = smoothing_groups(tetra.tets, tetra.tet_prism, n, vol_kind)
+    v_g = a @ vol
+    g = (a @ div).tocsr()
+    k = (k_dev + g.T @ diags((a @ ((lam + 2.0 * mu / 3.0) * vol)) / v_g / v_g) @ g).tocsr()
+    k.sort_indices()
+    return k
+
+
 def sliding_frames(normals) -> np.ndarray:
     """Orthonormal frames ``(n, t1, t2)`` (rows) for nodes sliding on surfaces with ``normals``.
 
@@ -1073,10 +1127,11 @@ class ElasticEngine:
 
     Notes
     -----
-    Construction assembles ``K`` (0.2 s at the 14 178 tetrahedra of the vhf model); the
-    first solve with a new set of prescribed nodes factorises (0.05 s there); later
-    ones are a back-substitution (about 2 ms). With ``element="esbbar"`` preparing and
-    solving take about 1.9x and 1.8x as long (wider ``K``, 2.6x the factor's non-zeros).
+    Construction assembles ``K`` (CPU, at the 11 862 tetrahedra of the vhf model: 0.06 s
+    with ``"esbbar"``, 0.12 s with ``"p1"``); the first solve with a new set of prescribed
+    nodes factorises (the setback: 0.11 s with ``"esbbar"``, 1.8 M non-zeros in the
+    factors; 0.04 s, 0.7 M with ``"p1"``); later ones are a back-substitution (about 2.5
+    ms, 1.5 ms with ``"p1"``).
     """
 
     def __init__(self, model, *, split_lips: bool | None = None, cache_size: int = 8,
