@@ -19,6 +19,18 @@ factorisation), the CPU model and the load averages before and after. ``--simula
 warmed (``craniosim warmup``: loads them when cached) and each command runs once
 untimed. The outputs of the last runs are kept under ``--out`` (``old_demo``,
 ``new_demo``, ...) for :mod:`benchmarks.compare_outputs`-style diffs.
+
+The demo draws its pictures in a child only where a core is spare
+(:func:`craniosim.report.spare_core`: 1-minute load below 1.5 on 2 cores), so on a shared
+machine runs of one A/B can mix the two paths; ``CRANIOSIM_FORK=1`` in this script's
+environment forces the child (the idle machine's path) for every run.
+
+Measured 2026-12-17 (Intel Xeon, 2 cores, shared: load 1.1-4.3), old main 5a34b88 against
+the compiled stiffness kernel, 5 runs each: demo wall 5.49 -> 5.43 s (0.99; CPU 0.96),
+engine set-up (``prepare``) 0.57 -> 0.30 s, load 1.1-2.2; with ``CRANIOSIM_FORK=1`` 6.45 ->
+5.94 s (0.92; CPU 0.91), load 2.0-2.8; vhf ``simulate --no-pictures`` 1.15 -> 1.02 s (0.89;
+CPU 0.89), its ``prepare`` 0.31 -> 0.45 s because it now holds numba's start-up (the first
+compiled kernel of the process), which the springs' strain paid before.
 """
 
 from __future__ import annotations
