@@ -494,6 +494,27 @@ def test_elements_reduce_to_p1_when_nothing_is_averaged():
         smoothing_groups(t.tets, t.tet_prism, model.nodes.shape[0], "cell")
 
 
+@pytest.mark.parametrize("element", ["bbar", "anp", "esnp", "esbbar", "fsbbar"])
+def test_compiled_stiffness_equals_the_sparse_products(phantom_model, element):
+    """:func:`craniosim.elastic_kernels.smoothed_stiffness_kernel` (one node row at a time)
+    is the sparse-product assembly to rounding, and symmetric to the last bit, on an
+    irregular block and on the phantom (lips cracked, slivers) on the same sparsity; on a
+    regular block (axis-aligned tetrahedra, whose entries cancel to exactly zero in one
+    summation order and to rounding in another) the patterns differ by such entries only."""
+    from craniosim.elastic import element_stiffness, lame, stiffness_by_products, tetrahedra
+
+    for model, same_pattern in ((_irregular_block(), True), (block(3, 2), False), (phantom_model, True)):
+        mesh = tissue_mesh(model)
+        t = tetrahedra(mesh.nodes, mesh.prisms)
+        lam, mu = lame(mesh.youngs_kpa, mesh.poisson)
+        layer = mesh.prism_layer[t.tet_prism]
+        k = element_stiffness(mesh.nodes, t, lam[layer], mu[layer], element)
+        ref = stiffness_by_products(mesh.nodes, t, lam[layer], mu[layer], element)
+        assert abs(k - ref).max() <= 1e-12 * abs(ref).max()
+        assert k.nnz == ref.nnz or not same_pattern
+        assert (k != k.T).nnz == 0 and k.has_sorted_indices
+
+
 def test_strain_and_divergence_of_a_linear_field_are_exact():
     from craniosim.elastic import divergence_operator, strain_operators, tetrahedra
 
