@@ -291,7 +291,7 @@ def _cast(skin: Mesh, bone: Mesh, piece: np.ndarray, region_vertices: np.ndarray
 
 
 def _columns_bad(origin: np.ndarray, direction: np.ndarray, thickness: np.ndarray,
-                 levels: int = 9) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                 levels: int = 9, *, inverted_only: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The skin-to-bone columns of triangles that turn inside out, collapse or fold.
 
     ``origin``, ``direction`` are (T, 3, 3) (triangle, corner, xyz; corners in the
@@ -303,11 +303,15 @@ def _columns_bad(origin: np.ndarray, direction: np.ndarray, thickness: np.ndarra
     point, or its bone triangle turned over); ``folded``, a slab that is not inverted
     folds over its neighbours (prism_quality's ``overlapping``: a corner's edges
     left-handed, or its two triangles facing opposite ways), which splits into a
-    tetrahedron of negative volume."""
+    tetrahedron of negative volume. ``inverted_only``: only the first is found (the
+    others all False; ``columns="inverted"``, a tenth of the work)."""
     t = origin.shape[0]
     f = np.linspace(0.0, 1.0, levels)
     pts = origin[None] + direction[None] * (f[:, None, None] * thickness[None])[..., None]  # (levels, T, 3, 3)
     prisms, _ = make_prisms(np.arange(3 * t, dtype=np.int64).reshape(t, 3), 3 * t, levels)
+    if inverted_only:
+        inverted = (prism_volumes(pts.reshape(-1, 3), prisms) < 0).reshape(levels - 1, t).any(axis=0)
+        return inverted, np.zeros(t, dtype=bool), np.zeros(t, dtype=bool)
     q = prism_quality(pts.reshape(-1, 3), prisms)
     inverted = q["inverted"].reshape(levels - 1, t).any(axis=0)
     n = np.cross(pts[:, :, 1] - pts[:, :, 0], pts[:, :, 2] - pts[:, :, 0])  # (levels, T, 3)
@@ -494,7 +498,7 @@ def _choose_rays(skin: Mesh, bone: Mesh, piece: np.ndarray, rays: Rays, region_f
             th = cur_t[tris]
             d[j, cor] = dirs[own, k]
             th[j, cor] = t[own, k]
-            inverted, collapsed, folded = _columns_bad(o, d, th)
+            inverted, collapsed, folded = _columns_bad(o, d, th, inverted_only=columns != "sound")
             if columns == "sound":
                 np.add.at(cnt[:, k], own, inverted | collapsed)
                 np.add.at(fold[:, k], own, folded)
