@@ -17,7 +17,9 @@ consistent law as ``NAME@consistent``.
 The boundary conditions (driven, targets, constrained) are saved with the results and
 ``compare`` replays the saved ones, so a changed surgery rule (which nodes are driven or
 fixed) does not hide whether the solver changed; cases whose current inputs differ from
-the saved ones are named. ``--rotations`` adds the model mouth openings solved with the
+the saved ones are named. Each model plan is also solved as ``simulate`` solves it
+(``NAME+bodies``, consistent law: :func:`craniosim.engine.msc_boundary`'s bodies as
+``groups``, the mouth opening with its rotations; rules 4-6). ``--rotations`` adds the model mouth openings solved with the
 consistent law and each driven node's rotation (``NAME@consistent+rot``; save those with
 a branch that has ``rotations=``).
 """
@@ -63,7 +65,7 @@ def cases(vhf: bool, rotations: bool = False):
     yield "figure7_push", push.lattice, push.driven, push.targets, push.constrained, {}
     pull = lattices.figure7(move=(6.0, 0.0, 0.0))
     yield "figure7_overpull", pull.lattice, pull.driven, pull.targets, pull.constrained, {}
-    from craniosim.engine import model_lattice
+    from craniosim.engine import model_lattice, msc_boundary
     from craniosim.phantom import make_phantom
     from craniosim.pipeline import build_model
     from craniosim.plan import preset
@@ -85,6 +87,13 @@ def cases(vhf: bool, rotations: bool = False):
                 rot = bc.rotations(bc.driven)
                 yield (f"{vname}_{plan_name}+rot", lat, bc.driven, bc.targets, bc.constrained,
                        {"rotations": rot})
+            # as simulate solves it (engine.msc_solve_setup): every segment but the skull a
+            # body (rules 5 and 6), the mouth opening with its rotations (rule 4)
+            turn = bc.rotations(bc.driven) if plan_name == "mouth_opening" else None
+            d5, t5, c5, g5, r5 = msc_boundary(bc.driven, bc.targets, bc.constrained, bc.bodies,
+                                              lat.positions, turn)
+            kw5 = {"groups": g5} if r5 is None else {"groups": g5, "rotations": r5}
+            yield f"{vname}_{plan_name}+bodies", lat, d5, t5, c5, kw5
 
 
 def run(name, lat, d, t, c, kw, law: str = "paper") -> dict:
@@ -112,7 +121,7 @@ def main(argv=None) -> int:
     ref = np.load(args.path) if args.mode == "compare" else None
     replayed = []
     for name, lat, d, t, c, kw in cases(args.vhf, args.rotations):
-        case_laws = ("consistent",) if "rotations" in kw else laws
+        case_laws = ("consistent",) if "rotations" in kw or "groups" in kw else laws
         for law in case_laws:
             key = _key(name, law)
             dd, tt, cc = d, t, c
@@ -123,8 +132,10 @@ def main(argv=None) -> int:
                         and np.array_equal(cc, np.asarray(c)))
                 if not same:
                     replayed.append(key)
-                if "rotations" in kw:
+                if "rotations" in kw and f"{key}/in_rotations" in ref.files:
                     kw = dict(kw, rotations=ref[f"{key}/in_rotations"])
+                if "groups" in kw and f"{key}/in_groups" in ref.files:
+                    kw = dict(kw, groups=ref[f"{key}/in_groups"])
             for f, v in run(name, lat, dd, tt, cc, kw, law).items():
                 out[f"{key}/{f}"] = v
             # the inputs too, so a changed pipeline is told apart from a changed solver
@@ -134,6 +145,8 @@ def main(argv=None) -> int:
             out[f"{key}/in_constrained"] = np.asarray(cc)
             if "rotations" in kw:
                 out[f"{key}/in_rotations"] = np.asarray(kw["rotations"])
+            if "groups" in kw:
+                out[f"{key}/in_groups"] = np.asarray(kw["groups"])
         print(f"{name}: {lat.n_nodes} nodes, {lat.n_springs} springs", flush=True)
     for key in replayed:
         print(f"inputs replayed from the snapshot (today's surgery setup differs): {key}")
