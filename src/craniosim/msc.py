@@ -1280,6 +1280,10 @@ def _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr, nbr
                 ay += py
                 az += pz
             cnt += 1
+        elif lt == k + 1:  # a semi-active neighbour placed earlier in this step (tested
+            # before the passive and constrained ones: the placement 0.97x, module notes)
+            lox, loy, loz, hix, hiy, hiz = _widen(lox, loy, loz, hix, hiy, hiz,
+                                                  disp[t, 0], disp[t, 1], disp[t, 2])
         elif lt == PASSIVE:
             level[t] = WAITING
             queue[qn] = t
@@ -1289,9 +1293,6 @@ def _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr, nbr
             if anchor:
                 cnt += 1
                 wsum += 1.0 / hrest[h]
-        elif lt == k + 1:  # a semi-active neighbour placed earlier in this step
-            lox, loy, loz, hix, hiy, hiz = _widen(lox, loy, loz, hix, hiy, hiz,
-                                                  disp[t, 0], disp[t, 1], disp[t, 2])
     if held:  # a constrained neighbour stays at rest
         lox, loy, loz, hix, hiy, hiz = _widen(lox, loy, loz, hix, hiy, hiz, 0.0, 0.0, 0.0)
     if consistent:
