@@ -30,7 +30,9 @@ consistent/base`` that is the law's own arithmetic, not checks, sweeps or bookke
 ``--phantom`` adds the phantom model's 6 mm setback as the boundary conditions give it
 (``phantom``) and as the engine solves it (``phantom5``: every segment but the skull a
 wavefront source and a body, rule 5 of :mod:`craniosim.msc`; an ``--old`` module solves
-the same sources without bodies, so ``new consistent/old`` there is the price of rule 5).
+the same sources without bodies, so ``new consistent/old`` there is the price of rule 5;
+with ``--old-groups`` it solves them with its bodies too, so the column compares the two
+modules' several-body kernels).
 
 ``--old`` loads a second copy of the msc module from a file (e.g. ``git show
 0fb1573:src/craniosim/msc.py > /tmp/msc_old.py``) and times its ``solve`` in the same
@@ -349,6 +351,8 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=31)
     ap.add_argument("--old", default=None, help="path of an older msc.py to time as well")
     ap.add_argument("--phantom", action="store_true", help="also the phantom model's 6 mm setback")
+    ap.add_argument("--old-groups", action="store_true",
+                    help="the --old module solves phantom5 with its bodies too (its solve needs groups=)")
     ap.add_argument("--phases", action="store_true", help="also where the time goes")
     ap.add_argument("--floor", action="store_true",
                     help="also the consistent law's one-pass (its proposals, no checks or sweeps)")
@@ -394,7 +398,7 @@ def main(argv=None) -> int:
                 lat._pos, lat.indptr, lat.nbr, lat._hrest, lat._hmat, lat._mtab, lat._node_rank,
                 lat.positions, di, ti, ci, *ws, np.empty((n, 3)), rig)
         for k, m in mods.items():
-            kw = {"groups": g} if g is not None and k == "new" else {}
+            kw = {"groups": g} if g is not None and (k == "new" or args.old_groups) else {}
             for law in m.LAWS:
                 runs[f"{k} {law}"] = (lambda m=m, L=lats[k], law=law, kw=kw: m.solve(L, d, t, c, law=law, **kw))
 
@@ -403,9 +407,9 @@ def main(argv=None) -> int:
             return msc.solve(L, d, t, c, law="consistent", groups=g)
 
         if "old" in mods:
-            def old_set(L=lats["old"], m=mods["old"]):
+            def old_set(L=lats["old"], m=mods["old"], kw={"groups": g} if args.old_groups else {}):
                 L._scratch.pop("hold", None)
-                return m.solve(L, d, t, c, law="consistent")
+                return m.solve(L, d, t, c, law="consistent", **kw)
 
             runs["old set"] = old_set
         runs["new set"] = new_set
