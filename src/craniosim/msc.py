@@ -563,6 +563,34 @@ every array of the examples, the phantom and vhf models with both laws):
   array streams beside the rest lengths); several bodies unchanged (0.98-1.00x). A new
   boundary pattern pays the pass once (55 / 125 us on moon / face, about 3 ns a
   half-edge: the first solve of a pattern 1.04-1.13x), repaid from its second solve.
+* **The placement's branch order** (:func:`_place`): a placed semi-active neighbour
+  (level ``k + 1``) is tested right after the active ones, before the passive and
+  constrained ones (the levels are exclusive: the same bits, ``benchmarks/msc_snapshot.py``
+  436 arrays identical, the several-body plans included). Measured
+  (``bench_kernel.py --old --phantom``, five runs, interleaved medians of 41, 2-core Xeon,
+  load 2.9-5; noisy): the consistent law 0.97-1.00x on moon, 0.92-1.03x on face,
+  0.96-1.23x on moon10 (one run 0.61x), 0.97-1.00x on face10, 0.98-1.06x on the phantom;
+  the paper law 0.91-0.97x on moon, 0.98-1.00x on face, 0.96-0.98x on face10 (moon10
+  0.74-1.40x: noise); the phantom's bodies in both modules (``--old-groups``, three runs)
+  0.93-1.04x. Small, about the noise of one run.
+  Where the consistent law stands against issue 15's 1.3x after it (moon / face / moon10 /
+  face10; minima of 201 / 201 / 41 / 41 interleaved runs of the kernel alone, one module,
+  load 1.7-5): the kernel without checks and sweeps 1.07 / 1.21 / 1.30 / 1.14x the baseline
+  (the law's own arithmetic, ``--floor``, 0.99 / 1.02 / 1.05 / 1.03x; the box of the skip
+  test 5-9 % of the placement, nearly all of it the semi-active neighbours placed earlier
+  in the step; the levels' map-back 1-2 %), the first check +0.02 / +0.03 / 0 / 0, the
+  sweeps +0.17 / +0.15 / +0.03 / +0.1 (noisy), the call (input checks, result arrays and object,
+  dispatch) about +0.05; :func:`solve` in ``bench_kernel.py`` 1.45-1.52 / 1.45-1.56 /
+  1.46-1.99 / 1.26-1.27x. The sweeps already visit only what is violated (an instrumented
+  copy of the module: moon 189 sweeps in the 6 of its 34 steps with a violation, 617 node
+  moves, 3.3 nodes a sweep, 37 nodes listed beyond the moved ones in all; face 88 sweeps,
+  1127 moves; moon10 5 and 12; face10 56 and 3118): their number is rule 7's, and their
+  cost the springs of the moved nodes, read once a sweep. Measured and not taken (the same
+  bits; interleaved against the module with this change): the corrections computed
+  branch-free (1.03-1.04x slower on moon and face); a table per step of each corrected
+  node's rest vectors, limits and their squares (the sweeps 0.9x on face, 1.0x on moon,
+  the placement 1-3 % slower from the code it adds); the box kept by branches instead of
+  min/max, or its update for same-step neighbours made branch-free (1.0x).
 
 Everything that depends only on the lattice is built once by :func:`make_lattice`: an
 internal node numbering along a Morton (Z-order) curve of the rest positions (a
