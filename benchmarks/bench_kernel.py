@@ -269,10 +269,16 @@ def _timed(runs: dict, repeats: int) -> dict:
 
 @njit(cache=True, error_model="numpy")
 def _map_back(rest_e, node_rank, level, disp, pos_e, level_e):
-    """The kernel's last loop alone (internal -> user numbering)."""
+    """The kernel's last loop alone (internal -> user numbering; a node never reached gets
+    its zero displacement there)."""
     for i in range(rest_e.shape[0]):
         ii = node_rank[i]
-        level_e[i] = level[ii]
+        li = level[ii]
+        level_e[i] = li
+        if li == -1:
+            disp[ii, 0] = 0.0
+            disp[ii, 1] = 0.0
+            disp[ii, 2] = 0.0
         for c in range(3):
             pos_e[i, c] = rest_e[i, c] + disp[ii, c]
 

@@ -504,10 +504,17 @@ every array of the examples, the phantom and vhf models with both laws):
   left 2001 of the moon's 3198 nodes to be tested with the consistent law, 34 of them
   with a violated spring; the box leaves 93: the solve 0.81x the time, bit for bit the
   same results.)
-* **Nothing reset that need not be**: the start resets only the levels and
-  displacements; list marks (``stamp``) are ids from a counter kept with the workspace
-  that only grows; the driven nodes are put in memory order by a scan of the levels
-  (a sort where they are few).
+* **Nothing reset that need not be**: the start resets only the levels; a displacement
+  is written where its node is placed (driven and constrained nodes at the start, the
+  others by :func:`_place`, the nodes never reached at the map-back), and no step reads
+  one that is not placed (``benchmarks/msc_snapshot.py`` with every displacement array
+  filled with NaN before the kernel: 436 arrays identical). Measured against zeroing them
+  all at the start (``bench_kernel.py --old --old-groups --phantom``, two runs,
+  interleaved medians of 41, load 2.7-3.0): the consistent law 0.95-0.98x on moon and
+  face, 0.95x on moon10, 0.96-0.98x on face10, 0.97-1.00x on the phantom (with and
+  without bodies); the paper law 0.89-0.98x. List marks (``stamp``) are ids from a counter
+  kept with the workspace that only grows; the driven nodes are put in memory order by a
+  scan of the levels (a sort where they are few; a branch-free scan measured no faster).
 * **The consistent law's hold distances** depend only on the lattice, the constrained
   nodes and (rule 5) the driven nodes' bodies, not on the targets, so the last
   pattern's are kept on the lattice (an interactive drag, the frames of :func:`animate`
@@ -860,11 +867,8 @@ def _start(node_rank, driven, targets, constrained, rest, level, disp, queue):
     then touches nearby memory) fills ``queue[:K]``.
     """
     n = rest.shape[0]
-    for i in range(n):
-        level[i] = PASSIVE
-        disp[i, 0] = 0.0
-        disp[i, 1] = 0.0
-        disp[i, 2] = 0.0
+    for i in range(n):  # the displacements are written as the nodes are placed (the
+        level[i] = PASSIVE  # constrained ones below, the unreached ones at the map-back)
     nd = driven.shape[0]
     for i in range(nd):
         if driven[i] < 0 or driven[i] >= n:
@@ -885,6 +889,9 @@ def _start(node_rank, driven, targets, constrained, rest, level, disp, queue):
         if level[c] == 0:
             return -5, i, 0
         level[c] = CONSTRAINED
+        disp[c, 0] = 0.0
+        disp[c, 1] = 0.0
+        disp[c, 2] = 0.0
     if 16 * nd >= n:  # many driven nodes: a scan of the levels is cheaper than a sort
         q = 0
         for i in range(n):
@@ -1677,7 +1684,12 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
     clock[0] = stamp_id
     for i in range(rest_e.shape[0]):  # back to the user's numbering
         ii = node_rank[i]
-        level_e[i] = level[ii]
+        li = level[ii]
+        level_e[i] = li
+        if li == PASSIVE:  # never reached: at rest (no step wrote its displacement)
+            disp[ii, 0] = 0.0
+            disp[ii, 1] = 0.0
+            disp[ii, 2] = 0.0
         for c in range(3):
             pos_e[i, c] = rest_e[i, c] + disp[ii, c]
     return 0, k, sweeps
