@@ -106,6 +106,21 @@ def run(name, lat, d, t, c, kw, law: str = "paper") -> dict:
     return {f: np.asarray(getattr(res, f)) for f in FIELDS}
 
 
+def _poison_displacements() -> None:
+    """``--nan-disp``: every kernel run (solve and animate frames) starts from a NaN-filled
+    displacement array, so a result that reads one no step wrote differs from the snapshot
+    (msc's start resets only the levels)."""
+    from craniosim import msc
+
+    run = msc._run
+
+    def poisoned(lattice, d, t, c, sweeps, anchor, law, disp, *args, **kwargs):
+        disp.fill(np.nan)
+        return run(lattice, d, t, c, sweeps, anchor, law, disp, *args, **kwargs)
+
+    msc._run = poisoned
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("mode", choices=("save", "compare"))
@@ -115,7 +130,12 @@ def main(argv=None) -> int:
                     help="also the model mouth openings with rotations (consistent law)")
     ap.add_argument("--law", choices=("paper", "consistent", "both"), default="both",
                     help="the law(s) to solve with (default both)")
+    ap.add_argument("--nan-disp", action="store_true",
+                    help="fill the kernel's displacement array with NaN before every solve (a "
+                         "read of a displacement no step wrote then shows as a difference)")
     args = ap.parse_args(argv)
+    if args.nan_disp:
+        _poison_displacements()
     laws = ("paper", "consistent") if args.law == "both" else (args.law,)
     out: dict[str, np.ndarray] = {}
     ref = np.load(args.path) if args.mode == "compare" else None

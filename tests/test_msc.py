@@ -1253,3 +1253,28 @@ def test_consistent_sweeps_meet_limits_that_can_be_met():
     res = solve(lat, driven, pos[driven] + [1.2, 2.0, 0.4], constrained)
     assert 100 < res.sweeps < LAW_SWEEPS["consistent"]
     assert res.violated.size == 0
+
+
+@pytest.mark.parametrize("law", LAWS)
+def test_unreached_and_constrained_nodes_stay_at_rest_whatever_the_arrays_held(monkeypatch, law):
+    # the kernel's start resets only the levels: every displacement is written where its node
+    # is placed, the constrained nodes at the start and the unreached ones at the map-back;
+    # a displacement array full of NaN before the solve must leave no trace
+    from craniosim import msc
+
+    run = msc._run
+
+    def poisoned(lattice, d, t, c, sweeps, anchor, code, disp, *args, **kwargs):
+        disp.fill(np.nan)
+        return run(lattice, d, t, c, sweeps, anchor, code, disp, *args, **kwargs)
+
+    monkeypatch.setattr(msc, "_run", poisoned)
+    pos = np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0], [9, 9, 9], [10, 9, 9]])
+    lat = make_lattice(pos, [[0, 1], [1, 2], [2, 3], [4, 5]], alpha=0.5)
+    res = solve(lat, [0], [[0.5, 0.0, 0.0]], [3], law=law)
+    assert res.level.tolist() == [0, 1, 2, -2, -1, -1]
+    assert np.array_equal(res.positions[3:], pos[3:])
+    assert np.array_equal(res.displacement[3:], np.zeros((3, 3)))
+    assert np.isfinite(res.positions).all() and res.positions[1, 0] > 1.0
+    frames = animate(lat, [0], [[[0.2, 0.0, 0.0]], [[0.4, 0.0, 0.0]]], [3], law=law)
+    assert np.array_equal(frames[:, 3:], np.broadcast_to(pos[3:], (2, 3, 3)))
