@@ -504,10 +504,17 @@ every array of the examples, the phantom and vhf models with both laws):
   left 2001 of the moon's 3198 nodes to be tested with the consistent law, 34 of them
   with a violated spring; the box leaves 93: the solve 0.81x the time, bit for bit the
   same results.)
-* **Nothing reset that need not be**: the start resets only the levels and
-  displacements; list marks (``stamp``) are ids from a counter kept with the workspace
-  that only grows; the driven nodes are put in memory order by a scan of the levels
-  (a sort where they are few).
+* **Nothing reset that need not be**: the start resets only the levels; a displacement
+  is written where its node is placed (driven and constrained nodes at the start, the
+  others by :func:`_place`, the nodes never reached at the map-back), and no step reads
+  one that is not placed (``benchmarks/msc_snapshot.py`` with every displacement array
+  filled with NaN before the kernel: 436 arrays identical). Measured against zeroing them
+  all at the start (``bench_kernel.py --old --old-groups --phantom``, two runs,
+  interleaved medians of 41, load 2.7-3.0): the consistent law 0.95-0.98x on moon and
+  face, 0.95x on moon10, 0.96-0.98x on face10, 0.97-1.00x on the phantom (with and
+  without bodies); the paper law 0.89-0.98x. List marks (``stamp``) are ids from a counter
+  kept with the workspace that only grows; the driven nodes are put in memory order by a
+  scan of the levels (a sort where they are few; a branch-free scan measured no faster).
 * **The consistent law's hold distances** depend only on the lattice, the constrained
   nodes and (rule 5) the driven nodes' bodies, not on the targets, so the last
   pattern's are kept on the lattice (an interactive drag, the frames of :func:`animate`
@@ -563,6 +570,34 @@ every array of the examples, the phantom and vhf models with both laws):
   array streams beside the rest lengths); several bodies unchanged (0.98-1.00x). A new
   boundary pattern pays the pass once (55 / 125 us on moon / face, about 3 ns a
   half-edge: the first solve of a pattern 1.04-1.13x), repaid from its second solve.
+* **The placement's branch order** (:func:`_place`): a placed semi-active neighbour
+  (level ``k + 1``) is tested right after the active ones, before the passive and
+  constrained ones (the levels are exclusive: the same bits, ``benchmarks/msc_snapshot.py``
+  436 arrays identical, the several-body plans included). Measured
+  (``bench_kernel.py --old --phantom``, five runs, interleaved medians of 41, 2-core Xeon,
+  load 2.9-5; noisy): the consistent law 0.97-1.00x on moon, 0.92-1.03x on face,
+  0.96-1.23x on moon10 (one run 0.61x), 0.97-1.00x on face10, 0.98-1.06x on the phantom;
+  the paper law 0.91-0.97x on moon, 0.98-1.00x on face, 0.96-0.98x on face10 (moon10
+  0.74-1.40x: noise); the phantom's bodies in both modules (``--old-groups``, three runs)
+  0.93-1.04x. Small, about the noise of one run.
+  Where the consistent law stands against issue 15's 1.3x after it (moon / face / moon10 /
+  face10; minima of 201 / 201 / 41 / 41 interleaved runs of the kernel alone, one module,
+  load 1.7-5): the kernel without checks and sweeps 1.07 / 1.21 / 1.30 / 1.14x the baseline
+  (the law's own arithmetic, ``--floor``, 0.99 / 1.02 / 1.05 / 1.03x; the box of the skip
+  test 5-9 % of the placement, nearly all of it the semi-active neighbours placed earlier
+  in the step; the levels' map-back 1-2 %), the first check +0.02 / +0.03 / 0 / 0, the
+  sweeps +0.17 / +0.15 / +0.03 / +0.1 (noisy), the call (input checks, result arrays and object,
+  dispatch) about +0.05; :func:`solve` in ``bench_kernel.py`` 1.45-1.52 / 1.45-1.56 /
+  1.46-1.99 / 1.26-1.27x. The sweeps already visit only what is violated (an instrumented
+  copy of the module: moon 189 sweeps in the 6 of its 34 steps with a violation, 617 node
+  moves, 3.3 nodes a sweep, 37 nodes listed beyond the moved ones in all; face 88 sweeps,
+  1127 moves; moon10 5 and 12; face10 56 and 3118): their number is rule 7's, and their
+  cost the springs of the moved nodes, read once a sweep. Measured and not taken (the same
+  bits; interleaved against the module with this change): the corrections computed
+  branch-free (1.03-1.04x slower on moon and face); a table per step of each corrected
+  node's rest vectors, limits and their squares (the sweeps 0.9x on face, 1.0x on moon,
+  the placement 1-3 % slower from the code it adds); the box kept by branches instead of
+  min/max, or its update for same-step neighbours made branch-free (1.0x).
 
 Everything that depends only on the lattice is built once by :func:`make_lattice`: an
 internal node numbering along a Morton (Z-order) curve of the rest positions (a
@@ -832,11 +867,8 @@ def _start(node_rank, driven, targets, constrained, rest, level, disp, queue):
     then touches nearby memory) fills ``queue[:K]``.
     """
     n = rest.shape[0]
-    for i in range(n):
-        level[i] = PASSIVE
-        disp[i, 0] = 0.0
-        disp[i, 1] = 0.0
-        disp[i, 2] = 0.0
+    for i in range(n):  # the displacements are written as the nodes are placed (the
+        level[i] = PASSIVE  # constrained ones below, the unreached ones at the map-back)
     nd = driven.shape[0]
     for i in range(nd):
         if driven[i] < 0 or driven[i] >= n:
@@ -857,6 +889,9 @@ def _start(node_rank, driven, targets, constrained, rest, level, disp, queue):
         if level[c] == 0:
             return -5, i, 0
         level[c] = CONSTRAINED
+        disp[c, 0] = 0.0
+        disp[c, 1] = 0.0
+        disp[c, 2] = 0.0
     if 16 * nd >= n:  # many driven nodes: a scan of the levels is cheaper than a sort
         q = 0
         for i in range(n):
@@ -1280,6 +1315,10 @@ def _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr, nbr
                 ay += py
                 az += pz
             cnt += 1
+        elif lt == k + 1:  # a semi-active neighbour placed earlier in this step (tested
+            # before the passive and constrained ones: the placement 0.97x, module notes)
+            lox, loy, loz, hix, hiy, hiz = _widen(lox, loy, loz, hix, hiy, hiz,
+                                                  disp[t, 0], disp[t, 1], disp[t, 2])
         elif lt == PASSIVE:
             level[t] = WAITING
             queue[qn] = t
@@ -1289,9 +1328,6 @@ def _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr, nbr
             if anchor:
                 cnt += 1
                 wsum += 1.0 / hrest[h]
-        elif lt == k + 1:  # a semi-active neighbour placed earlier in this step
-            lox, loy, loz, hix, hiy, hiz = _widen(lox, loy, loz, hix, hiy, hiz,
-                                                  disp[t, 0], disp[t, 1], disp[t, 2])
     if held:  # a constrained neighbour stays at rest
         lox, loy, loz, hix, hiy, hiz = _widen(lox, loy, loz, hix, hiy, hiz, 0.0, 0.0, 0.0)
     if consistent:
@@ -1648,7 +1684,12 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
     clock[0] = stamp_id
     for i in range(rest_e.shape[0]):  # back to the user's numbering
         ii = node_rank[i]
-        level_e[i] = level[ii]
+        li = level[ii]
+        level_e[i] = li
+        if li == PASSIVE:  # never reached: at rest (no step wrote its displacement)
+            disp[ii, 0] = 0.0
+            disp[ii, 1] = 0.0
+            disp[ii, 2] = 0.0
         for c in range(3):
             pos_e[i, c] = rest_e[i, c] + disp[ii, c]
     return 0, k, sweeps
