@@ -11,8 +11,8 @@ the planner, ``compare`` and ``bench``) picks its engine by name here:
 
 The default (:data:`DEFAULT_ENGINE`) is ``"elastic"``: it is the verified finite-element
 solution on the model, which MSC does not reach at the osteotomies (README, *Default
-engine*), and it is interactive (one factorisation per model and boundary pattern, about
-0.2-0.5 s on the phantom and vhf with the default element, then milliseconds a plan). MSC is selectable everywhere (``engine="msc"``, ``--engine msc``).
+engine*), and it is interactive (one factorisation per model and boundary pattern, 0.17-0.38
+s on vhf and the phantom with the default element, then milliseconds a plan). MSC is selectable everywhere (``engine="msc"``, ``--engine msc``).
 The elastic engine's element (:data:`craniosim.elastic.ELEMENTS`, default
 :data:`craniosim.elastic.DEFAULT_ELEMENT`) is chosen with ``element=`` (``--element``) in
 the same places; each element's state is built once per model. MSC has no element:
