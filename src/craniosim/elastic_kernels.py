@@ -72,6 +72,22 @@ def warmup() -> None:
                        [0, 1], 4)
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _row_nodes(i, nd_ptr, nd_group, gn_ptr, gn_node, mark, cols):  # pragma: no cover - compiled
+    """The nodes of node ``i``'s domains, each once, into ``cols``; their count (``mark``:
+    the row each node was last counted in)."""
+    c = 0
+    for q in range(nd_ptr[i], nd_ptr[i + 1]):
+        d = nd_group[q]
+        for e in range(gn_ptr[d], gn_ptr[d + 1]):
+            j = gn_node[e]
+            if mark[j] != i:
+                mark[j] = i
+                cols[c] = j
+                c += 1
+    return c
+
+
 @numba.njit(cache=True, nogil=True)
 def smoothed_stiffness_kernel(tets: np.ndarray, grads: np.ndarray, g_indptr: np.ndarray, g_tets: np.ndarray,
                               g_weights: np.ndarray, g_coef: np.ndarray, g_volumetric: np.ndarray,
@@ -151,36 +167,20 @@ def smoothed_stiffness_kernel(tets: np.ndarray, grads: np.ndarray, g_indptr: np.
     # the node pattern: row i's columns are the nodes of i's domains
     mark[:] = -1
     row_len = np.zeros(n_nodes, dtype=np.int64)
+    cols = np.empty(n_nodes, dtype=np.int64)
     for i in range(n_nodes):
-        c = 0
-        for q in range(nd_ptr[i], nd_ptr[i + 1]):
-            d = nd_group[q]
-            for e in range(gn_ptr[d], gn_ptr[d + 1]):
-                j = gn_node[e]
-                if mark[j] != i:
-                    mark[j] = i
-                    c += 1
-        row_len[i] = c
+        row_len[i] = _row_nodes(i, nd_ptr, nd_group, gn_ptr, gn_node, mark, cols)
     indptr = np.zeros(3 * n_nodes + 1, dtype=np.int64)
     for i in range(n_nodes):
         for r in range(3):
             indptr[3 * i + r + 1] = indptr[3 * i + r] + 3 * row_len[i]
     indices = np.empty(indptr[-1], dtype=np.int64)
     data = np.zeros(indptr[-1])
-    cols = np.empty(n_nodes, dtype=np.int64)
     pos = np.empty(n_nodes, dtype=np.int64)
     mark[:] = -1
     third = 1.0 / 3.0
     for i in range(n_nodes):
-        c = 0
-        for q in range(nd_ptr[i], nd_ptr[i + 1]):
-            d = nd_group[q]
-            for e in range(gn_ptr[d], gn_ptr[d + 1]):
-                j = gn_node[e]
-                if mark[j] != i:
-                    mark[j] = i
-                    cols[c] = j
-                    c += 1
+        c = _row_nodes(i, nd_ptr, nd_group, gn_ptr, gn_node, mark, cols)
         if c == 0:
             continue
         row = np.sort(cols[:c])
