@@ -587,3 +587,17 @@ def test_refinement_converges_when_nearly_incompressible():
         assert d[e][1] < 0.7 * d[e][0]
     assert np.linalg.norm(probes["bbar"][-1] - probes["esbbar"][-1]) < 0.02
     assert np.linalg.norm(probes["p1"][-1] - probes["bbar"][-1]) > 0.1
+
+
+def test_smoothing_domains_are_numbered_alike_when_a_key_would_overflow(phantom_model):
+    """The edge and face domains are numbered by one int64 key per sorted node tuple; past
+    the key's range (over about 2 million nodes for faces) by the rows themselves, in the
+    same lexicographic order."""
+    from craniosim.elastic import smoothing_groups, tetrahedra, tissue_mesh
+
+    mesh = tissue_mesh(phantom_model)
+    t = tetrahedra(mesh.nodes, mesh.prisms)
+    for kind in ("edge", "face"):
+        a = smoothing_groups(t.tets, t.tet_prism, mesh.nodes.shape[0], kind)
+        b = smoothing_groups(t.tets, t.tet_prism, 3_000_000, kind)  # 3e6^3 > 2^62: the row path
+        assert a.shape == b.shape and (a != b).nnz == 0

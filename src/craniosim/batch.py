@@ -604,9 +604,10 @@ def run_case(spec: CaseSpec, out_dir: str | os.PathLike, *, pictures: bool = Tru
         records and timings (s).
     """
     out = Path(out_dir).resolve()
+    engine, element = spec.solver()
     rec: dict[str, Any] = {"id": spec.id, "status": "failed", "error": None, "fingerprint": spec.fingerprint(),
                            "craniosim_version": __version__, "case": spec.to_dict(),
-                           "engine": spec.solver()[0], "element": spec.solver()[1], "input": {}, "model": None,
+                           "engine": engine, "element": element, "input": {}, "model": None,
                            "plans": [], "timing_s": {}}
     t_case = time.perf_counter()
     protect = [p for p in (spec.ct, spec.materials, spec.landmarks, *(ps.path for ps in spec.plans)) if p]

@@ -500,6 +500,13 @@ def tet_gradients(nodes: np.ndarray, tets: np.ndarray) -> np.ndarray:
     return g
 
 
+def _volume_gradients(nodes: np.ndarray, tets: np.ndarray, volume: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """(tets as int64, (T, 4, 3) ``V_t grad N_ta``): the integrated shape-function gradients."""
+    tets = np.asarray(tets, dtype=np.int64)
+    vol = tet_volumes(nodes, tets) if volume is None else np.asarray(volume, dtype=np.float64)
+    return tets, tet_gradients(nodes, tets) * vol[:, None, None]
+
+
 def strain_operators(nodes: np.ndarray, tets: np.ndarray, volume: np.ndarray | None = None) -> list:
     """The integrated small strain of each tetrahedron as six sparse operators on the dofs.
 
@@ -528,9 +535,7 @@ def strain_operators(nodes: np.ndarray, tets: np.ndarray, volume: np.ndarray | N
     """
     from scipy.sparse import csr_matrix
 
-    tets = np.asarray(tets, dtype=np.int64)
-    vol = tet_volumes(nodes, tets) if volume is None else np.asarray(volume, dtype=np.float64)
-    g = tet_gradients(nodes, tets) * vol[:, None, None]  # (T, 4, 3)
+    tets, g = _volume_gradients(nodes, tets, volume)
     nt = tets.shape[0]
     n = 3 * np.asarray(nodes).shape[0]
     ops = []
@@ -572,9 +577,7 @@ def divergence_operator(nodes: np.ndarray, tets: np.ndarray, volume: np.ndarray 
     """
     from scipy.sparse import csr_matrix
 
-    tets = np.asarray(tets, dtype=np.int64)
-    vol = tet_volumes(nodes, tets) if volume is None else np.asarray(volume, dtype=np.float64)
-    g = tet_gradients(nodes, tets) * vol[:, None, None]  # (T, 4, 3)
+    tets, g = _volume_gradients(nodes, tets, volume)
     nt = tets.shape[0]
     cols = (3 * tets[:, :, None] + np.arange(3)).reshape(nt, 12)
     indptr = np.arange(0, 12 * nt + 1, 12)
@@ -627,10 +630,13 @@ def smoothing_groups(tets: np.ndarray, tet_prism: np.ndarray, n_nodes: int, kind
         parts = np.sort(tets[:, local], axis=2).reshape(nt * local.shape[0], -1)
         # one integer key per edge / triangle, in the lexicographic order of its sorted nodes
         # (np.unique over rows, axis=0, sorts the rows as structured values: 5-10x slower)
-        key = parts[:, 0]
-        for c in range(1, parts.shape[1]):
-            key = key * np.int64(max(n_nodes, 1)) + parts[:, c]
-        _, rows = np.unique(key, return_inverse=True)
+        if float(max(n_nodes, 1)) ** parts.shape[1] < 2.0**62:
+            key = parts[:, 0]
+            for c in range(1, parts.shape[1]):
+                key = key * np.int64(max(n_nodes, 1)) + parts[:, c]
+            _, rows = np.unique(key, return_inverse=True)
+        else:  # a key would overflow int64 (over 2 million nodes for faces): the rows themselves
+            _, rows = np.unique(parts, axis=0, return_inverse=True)
         cols, w = np.repeat(ids, local.shape[0]), np.full(parts.shape[0], 1.0 / local.shape[0])
     else:
         raise SolverError(f"elastic: unknown smoothing domain {kind!r}")
@@ -686,9 +692,8 @@ def element_stiffness(nodes: np.ndarray, tetra: Tetrahedra, lam: np.ndarray, mu:
     if name == "p1":
         return linear_stiffness(vector_basis(nodes, tetra.tets), lam, mu)
     n = np.asarray(nodes).shape[0]
-    tets = np.asarray(tetra.tets, dtype=np.int64)
     vol = np.asarray(tetra.volume, dtype=np.float64)
-    grads = tet_gradients(nodes, tets) * vol[:, None, None]  # (T, 4, 3) V_t grad N_ta
+    tets, grads = _volume_gradients(nodes, tetra.tets, vol)  # (T, 4, 3) V_t grad N_ta
     # c_D of each domain (module notes, and craniosim.elastic_kernels): 2 mu_D / V_D for the
     # deviatoric ones, kappa_D / V_D for the volumetric (kappa = lam + 2 mu / 3), with the
     # volume-weighted moduli of the domain; the kernel sums c_D Q_D straight into CSR arrays

@@ -43,7 +43,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .engine import DEFAULT_ENGINE, check_engine, engine_element
+from .elastic import check_element
+from .engine import DEFAULT_ENGINE, check_engine
 from .engine import prepare as prepare_engine
 from .engine import solve_setup
 from .errors import CraniosimError, PlanError
@@ -249,7 +250,7 @@ class PlannerSession:
                  landmarks: dict[str, np.ndarray] | None = None, element: str | None = None) -> None:
         self.model = model
         #: the elastic engine's element (used whenever :attr:`engine` is ``"elastic"``)
-        self.elastic_element: str = engine_element("elastic", element)
+        self.elastic_element: str = check_element(element)
         self.force = force
         self.name = name or (plan.name if plan is not None else "planner plan")
         self.specs = _segment_specs(segments, plan)

@@ -491,7 +491,8 @@ class MaterialScorer:
     def __init__(self, model, train, test=(), *, target: str = "fem", params: tuple[str, ...] = ("alpha", "beta", "d_max"),
                  reference: str = "fem", fem_weight: float = FEM_WEIGHT, force: bool = False, ratios: dict | None = None,
                  element: str | None = None):
-        from ..engine import engine_element, model_lattice, solve
+        from ..elastic import check_element
+        from ..engine import model_lattice, solve
         from ..errors import ModelError
         from ..plan import preset
         from ..surgery import across_cut, surgery_setup
@@ -503,7 +504,7 @@ class MaterialScorer:
         if reference not in ("fem", "fem_nh"):
             raise SolverError(f"calibrate: reference must be fem or fem_nh, got {reference!r}")
         #: the elastic engine's element (the linear reference; the neo-Hookean FEM has P1 only)
-        self.element = engine_element("elastic", element)
+        self.element = check_element(element)
         params = tuple(params)
         bad = [p for p in params if p not in BOUNDS]
         if bad or not params:

@@ -21,6 +21,7 @@ import numpy as np
 
 from ..errors import SolverError
 from ..output import atomic_dir, jsonable
+from ..elastic import check_element
 from ..engine import DEFAULT_ENGINE, engine_element, model_elastic, model_lattice, msc_solve_setup
 from ..surgery import surgery_setup
 from ..tissue import face_regions
@@ -225,7 +226,7 @@ def compare_bc(
         raise SolverError(f"compare: unknown method {bad[0]!r} (known: {', '.join(sorted(known))})")
     if reference not in ("fem", "fem_nh", "mss"):
         raise SolverError(f"compare: reference must be fem, fem_nh or mss, got {reference!r}")
-    element = engine_element("elastic", element)
+    element = check_element(element)
     positions: dict[str, np.ndarray] = {}
     rows: dict[str, dict] = {}
     for name in methods:
