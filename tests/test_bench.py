@@ -195,14 +195,18 @@ def test_issue_table_has_item_5_from_the_kernel_scripts_own_table():
 
 
 def test_build_stages_come_from_the_run_with_the_median_wall_time(monkeypatch, tmp_path):
-    """The build row's wall time is the median of the runs and its stages are that run's
-    (not the last run's), so the remainder row is one run's start-up and writing."""
+    """The build row's wall time is the median of the timed runs and its stages are that
+    run's (not the last run's), so the remainder row is one run's start-up and writing; the
+    untimed first run (the CT file and the libraries read into the page cache) counts for
+    nothing."""
     import json
     from pathlib import Path
 
     from craniosim.bench import user
 
-    walls = iter([5.9, 6.4, 5.2])  # the three builds: the median is the first, the last is the fastest
+    # the untimed warm-up build (slow: a cold page cache), then the three timed builds: the
+    # median is the first of them, the last is the fastest
+    walls = iter([9.0, 5.9, 6.4, 5.2])
 
     def fake(argv, env=None, cwd=None):
         wall = 1.0

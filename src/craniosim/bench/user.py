@@ -29,7 +29,10 @@ the system time, +0.14 s; after a 72 s ``craniosim warmup`` 20 faults, +0.18 s, 
 pause's, not a compile's. The table shows the first run against both warm runs, with the
 disk reads (``ru_inblock``, 512-byte blocks) and major page faults of each. The table
 gives the medians over the cycles (a single first run on a shared machine is one draw of
-its load). The demo runs ``repeats`` times into one folder (``--overwrite``).
+its load). The demo runs ``repeats`` times into one folder (``--overwrite``). The build
+runs once untimed, then ``repeats`` times into the same folder: "warm" as issue 15 means
+it, with the CT file and the libraries in the page cache (after a pause, the first build
+reads them from disk: on vhf its CT load has taken 2.1 s against 0.3-0.5 s warm).
 """
 
 from __future__ import annotations
@@ -234,8 +237,11 @@ def user_benchmark(ct: str | Path | None = None, *, repeats: int = 3, workdir: s
     res: dict = {"machine": machine(), "load_before": os.getloadavg(), "ct": ct, "repeats": repeats}
     try:
         model = tmp / "model"
-        # build (warm: the same command run repeats times); the stages are those of the run
-        # with the median wall time, so the remainder row is that run's own start-up and writing
+        # build (warm: one untimed run first, so that the CT file and the libraries are in the
+        # page cache, as "warm" means in issue 15, then the same command run repeats times);
+        # the stages are those of the run with the median wall time, so the remainder row is
+        # that run's own start-up and writing
+        _succeeded([time_command(cs + ["-q", "build", ct, "--out", str(model), "--overwrite"])], "build")
         runs, infos = [], []
         for _ in range(max(1, repeats)):
             runs.append(time_command(cs + ["-q", "build", ct, "--out", str(model), "--overwrite"]))
