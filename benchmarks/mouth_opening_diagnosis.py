@@ -38,9 +38,17 @@ MSC and the elastic engine:
   the CT, by skin distance, within ``FOLLOW_MM``); each with the 6 mm BSSO setback's
   largest change (MSC and elastic), since both rules belong to every plan.
 
+* **the physical reference** (``--no-reference`` skips it): the hyperelastic FEM
+  (``reference.fem.solve_fem_model(..., nonlinear=True)``: neo-Hookean, linear
+  tetrahedra, load steps with Newton) on the same model and boundary conditions, the
+  same counts and tables, and its tetrahedra that turn over (those of a sliver, under
+  1e-3 of the median volume at rest, counted apart): what the goal asks of MSC measured
+  on what a large-deformation continuum does with this tissue, and MSC's and the elastic
+  engine's skin distance from it (mean / p90 mm).
+
 Usage::
 
-    python benchmarks/mouth_opening_diagnosis.py [--angle 20] [--models phantom,vhf]
+    python benchmarks/mouth_opening_diagnosis.py [--angle 20] [--models phantom,vhf] [--no-reference]
 """
 
 from __future__ import annotations
@@ -261,10 +269,52 @@ def pairs_table(model, setup) -> None:
           f"{need.min():.0%}-{need.max():.0%} (median {np.median(need):.0%})")
 
 
+def reference_table(model, plan, answers: dict) -> None:
+    """The hyperelastic FEM on the same boundary conditions: counts, where, and the engines' distance."""
+    from types import SimpleNamespace
+
+    from craniosim.engine import _spring_state
+    from craniosim.reference.fem import solve_fem_model
+    from craniosim.elastic import tetrahedra
+
+    setup = surgery_setup(model, plan, force=True)
+    cut_p, cut_s = straddling(setup)
+    t0 = time.perf_counter()
+    fem = solve_fem_model(model, setup, nonlinear=True)
+    dt = time.perf_counter() - t0
+    pos = fem.positions
+    strain, viol = _spring_state(model, pos)
+    inv = prism_volumes(pos, model.prisms) <= 0
+    mesh = tetrahedra(model.nodes, model.prisms)
+
+    def signed(p):
+        a, b, c, d = (p[mesh.tets[:, i]] for i in range(4))
+        return np.einsum("ij,ij->i", np.cross(b - a, c - a), d - a) / 6.0
+
+    v0, v1 = signed(model.nodes), signed(pos)
+    flip = np.sign(v1) != np.sign(v0)
+    sliver = np.abs(v0) < 1e-3 * np.median(np.abs(v0))
+    steps = fem.info.get("steps", [])
+    print(f"  neo-Hookean FEM (the physical reference; {len(steps)} load steps, last residual "
+          f"{steps[-1]['residual'] if steps else float('nan'):.1e}, {dt:.1f} s): inverted prisms outside/straddling "
+          f"{int((inv & ~cut_p).sum())}/{int((inv & cut_p).sum())}, tetrahedra turned over {int(flip.sum())} "
+          f"({int((flip & sliver).sum())} of them slivers), springs beyond MSC's limits outside/straddling "
+          f"{int((~cut_s[viol]).sum())}/{int(cut_s[viol].sum())}, max stretch {100 * strain.max():.0f} %, "
+          f"max compression {-100 * strain.min():.0f} %")
+    res = SimpleNamespace(setup=setup, positions=pos, solve=SimpleNamespace(violated=viol, strain=strain))
+    springs_table(model, res)
+    where_table(model, res)
+    skin = np.arange(model.n_region)
+    for engine, r in answers.items():
+        err = np.linalg.norm(r.positions[skin] - pos[skin], axis=1)
+        print(f"    {engine} skin against it: mean {err.mean():.2f}, p90 {np.quantile(err, 0.9):.2f} mm")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--angle", type=float, default=20.0)
     ap.add_argument("--models", default="phantom,vhf")
+    ap.add_argument("--no-reference", action="store_true", help="skip the hyperelastic FEM")
     args = ap.parse_args()
     print(f"cpu: {os.cpu_count()} logical cores; load average {os.getloadavg()}")
     plan = preset("mouth_opening", args.angle)
@@ -272,11 +322,14 @@ def main() -> None:
         t0 = time.perf_counter()
         model = load(name)
         print(f"\n{name}: {args.angle:g} degree mouth opening (model built in {time.perf_counter() - t0:.1f} s)")
+        answers = {}
         for engine in ("msc", "elastic"):
-            res = simulate(model, plan, force=True, engine=engine)
+            res = answers[engine] = simulate(model, plan, force=True, engine=engine)
             describe(model, res, engine)
             springs_table(model, res)
             where_table(model, res)
+        if not args.no_reference:
+            reference_table(model, plan, answers)
         setup = surgery_setup(model, plan, force=True)
         cut_p, cut_s = straddling(setup)
         lat = model_lattice(model)
