@@ -343,17 +343,33 @@ def test_mouth_opening_tissue_turns_with_the_jaw(model):
     assert np.array_equal(a.positions, b.positions)
 
 
-def test_mouth_opening_20_degrees_cannot_be_clean_at_the_phantoms_lip_corners(model):
-    """Why the phantom's 20 degree opening stays unclean (the xfail below): each lip stands on
-    its own jaw, but pairs of a lower-lip bone node (on the lower teeth, driven) and an
+#: The hard limits (s_max, c_max) the default layers had before they were set from the
+#: hyperelastic reference (craniosim.tissue.materials.HARD_STRETCH).
+EARLIER_LIMITS = {"superficial": (0.4, 0.3), "deep": (0.3, 0.3), "dermis": (0.25, 0.2), "fat": (0.5, 0.4),
+                  "muscle": (0.4, 0.3)}
+
+
+def _with_limits(model, limits):
+    import dataclasses
+
+    return model.with_materials({l.name: dataclasses.replace(l.material, s_max=limits[l.name][0], c_max=limits[l.name][1])
+                                 for l in model.layers})
+
+
+def test_mouth_opening_20_degrees_could_not_be_clean_with_the_earlier_limits(model):
+    """With the earlier hard limits the phantom's 20 degree opening could not keep every
+    spring within them: pairs of a lower-lip bone node (on the lower teeth, driven) and an
     upper-lip one (on the upper teeth, still), joined by springs only around the
     commissures, end farther apart than springs at their stretch limits reach
     (:func:`craniosim.surgery.shortfall_pairs`; measured: 130 pairs, up to 6.1 mm short, the
-    shortest rest paths needing 30-53 % stretch). At 15 degrees every pair can be met."""
+    shortest rest paths needing 30-53 % stretch). The hyperelastic reference strains the
+    tissue there further (test below); with the limits set from it every pair can be met,
+    and at 15 degrees every pair could be met with the earlier ones too."""
     from craniosim.surgery import shortfall_pairs
     from craniosim.tissue.elements import Mouth
 
-    setup = surgery_setup(model, preset("mouth_opening", 20), force=True)
+    earlier = _with_limits(model, EARLIER_LIMITS)
+    setup = surgery_setup(earlier, preset("mouth_opening", 20), force=True)
     driven, held, short, needed = shortfall_pairs(setup)
     assert driven.size > 50 and short.max() > 3.0 and needed.min() > 0.25
     v, lip = model.n_region, model.landmarks.lip_z
@@ -364,45 +380,76 @@ def test_mouth_opening_20_degrees_cannot_be_clean_at_the_phantoms_lip_corners(mo
     mouth = Mouth.from_dict(model.info["mouth"])  # every node of a pair lies between the commissures
     for n in (driven, held):
         assert ((model.nodes[n, 0] > mouth.right[0]) & (model.nodes[n, 0] < mouth.left[0])).all()
-    assert shortfall_pairs(surgery_setup(model, preset("mouth_opening", 15), force=True))[0].size == 0
+    assert shortfall_pairs(surgery_setup(earlier, preset("mouth_opening", 15), force=True))[0].size == 0
+    assert shortfall_pairs(surgery_setup(model, preset("mouth_opening", 20), force=True))[0].size == 0
 
 
-@pytest.mark.xfail(strict=True, reason="issue 11 item 1, open: a 20 degree mouth opening on the phantom inverts 21 prisms outside the "
-                   "osteotomy and leaves 507 springs beyond their limits (455 outside it; MSC, default model; before "
-                   "msc rule 7's converging sweeps 32 / 394 / 354, and 35 / 396 / 357 before rule 2's shortest-path "
-                   "holds; rule 7 shares the shortfall among more springs: 157 of the 507 by < 1e-4 strain, the "
-                   "nose 4.15 mm against 4.22). Each lip stands on its own jaw (the split runs "
-                   "along the phantom's slit), but 130 pairs of a lower-lip bone node on the lower teeth and an "
-                   "upper-lip one on the upper teeth, joined only around the commissures, end farther apart than "
-                   "springs at their limits reach (their shortest rest paths would need 30-53 % stretch; "
-                   "surgery.shortfall_pairs): no placement can be clean, and MSC's correction sweeps then pull the "
-                   "upper lip and nose along (nose 0.62 mm with no sweeps, 4.44 with 100; elastic 1.51), which "
-                   "inverts prisms over still bone; benchmarks/mouth_opening_diagnosis.py")
+def test_the_hard_limits_hold_what_the_hyperelastic_reference_does(model):
+    """The default hard limits come from the physical reference: in the phantom's 20 degree
+    opening the neo-Hookean FEM on the same model and boundary conditions keeps 99.9 % of
+    each layer's springs away from the osteotomy within them, while it takes hundreds
+    beyond the earlier limits (measured 339); and MSC with them lies nearer that reference
+    than with the earlier ones (skin mean / p90 2.18 / 6.13 against 2.71 / 6.69 mm), drags
+    the nose less (0.68 against 4.15 mm; the reference 0.89) and turns fewer prisms over
+    away from the osteotomy (5 against 21; the reference none)."""
+    from craniosim.engine import _spring_state
+    from craniosim.reference.fem import solve_fem_model
+    from craniosim.surgery import straddling
+    from craniosim.tissue import HARD_COMPRESSION, HARD_STRETCH, prism_volumes
+
+    plan = preset("mouth_opening", 20)
+    setup = surgery_setup(model, plan, force=True)
+    cut_p, cut_s = straddling(setup)
+    ref = solve_fem_model(model, setup, nonlinear=True).positions
+    strain, _ = _spring_state(model, ref)
+    for layer in range(len(model.layers)):
+        s = strain[(model.spring_layer == layer) & ~cut_s]
+        assert np.quantile(s, 0.999) < HARD_STRETCH and np.quantile(s, 0.001) > -HARD_COMPRESSION
+    earlier = _with_limits(model, EARLIER_LIMITS)
+    old_s = np.array([EARLIER_LIMITS[l.name][0] for l in model.layers])[model.spring_layer]
+    old_c = np.array([EARLIER_LIMITS[l.name][1] for l in model.layers])[model.spring_layer]
+    assert np.count_nonzero(((strain > old_s) | (strain < -old_c)) & ~cut_s) > 300
+    assert np.count_nonzero((prism_volumes(ref, model.prisms) <= 0) & ~cut_p) == 0
+    v = model.n_region
+    nose = face_regions(model)["nose"]
+    out = {}
+    for name, m in (("now", model), ("earlier", earlier)):
+        r = simulate(m, plan, force=True, engine="msc")
+        err = np.linalg.norm(r.positions[:v] - ref[:v], axis=1)
+        out[name] = (err.mean(), np.quantile(err, 0.9), r.stats["nose"]["mean"], r.stats["prisms"]["inverted_outside_osteotomy"])
+    now, before = out["now"], out["earlier"]
+    assert now[0] < before[0] - 0.3 and now[1] < before[1] - 0.3
+    ref_nose = np.linalg.norm(ref[:v][nose] - model.nodes[:v][nose], axis=1).mean()
+    assert abs(now[2] - ref_nose) < 0.5 < abs(before[2] - ref_nose)
+    assert now[3] < before[3] / 2
+
+
+@pytest.mark.xfail(strict=True, reason="issue 11 item 1, open: a 20 degree mouth opening on the phantom inverts 5 prisms outside the "
+                   "osteotomy (MSC, default model; 21 with the earlier hard limits, whose shortfall at the lip "
+                   "corners the correction sweeps shared out, pulling the upper lip and nose along, nose 4.15 mm; "
+                   "now 0.68, the hyperelastic reference 0.89 mm and no prism inverted away from the osteotomy); "
+                   "every spring now ends within its limits; benchmarks/mouth_opening_diagnosis.py")
 def test_mouth_opening_20_degrees_is_clean_outside_the_osteotomy(model):
     """The goal: a 20 degree mouth opening inverts no prism outside the osteotomy and leaves
     no spring beyond its limits."""
     res = simulate(model, preset("mouth_opening", 20), force=True, engine="msc")
-    assert res.stats["prisms"]["inverted_outside_osteotomy"] == 0
     assert res.stats["springs"]["outside_limits"] == 0
+    assert res.stats["prisms"]["inverted_outside_osteotomy"] == 0
 
 
-@pytest.mark.xfail(strict=True, reason="issue 11 item 1, open: on vhf_head_ct.nrrd a 20 degree mouth opening inverts 21 prisms outside "
-                   "the osteotomy (20 before msc rule 7, 22 before rule 2's shortest-path holds), in the thick "
-                   "(30-40 mm) columns by the gonial angle whose skin lags the jaw next to a side wall held at rest, "
-                   "and leaves 39 springs beyond their limits (37 outside it, 8 of them by less than 1e-4 strain; "
-                   "before rule 7's converging sweeps 84 / 79, 58 by less than 1e-4 strain, the 100 correction "
-                   "sweeps per step running out; rule 7's sweeps end by themselves in 1713 sweeps, and run to their "
-                   "fixed point, msc.STALL 0, they leave 15); MSC, default model; measuring the no-bone margin's wall "
-                   "on the skin gives 9 / 71 (before rule 7) but moves the 6 mm setback "
-                   "(benchmarks/mouth_opening_diagnosis.py)")
+@pytest.mark.xfail(strict=True, reason="issue 11 item 1, open: on vhf_head_ct.nrrd a 20 degree mouth opening inverts 18 prisms outside "
+                   "the osteotomy (21 with the earlier hard limits), in the thick (30-40 mm) columns by the gonial "
+                   "angle whose skin lags the jaw next to a side wall held at rest (the hyperelastic reference "
+                   "inverts 2 there); every spring now ends within its limits (37 beyond the earlier ones); MSC, "
+                   "default model (benchmarks/mouth_opening_diagnosis.py)")
 def test_mouth_opening_20_degrees_is_clean_on_a_real_ct(vhf_model):
     """The goal on a real CT."""
     res = simulate(vhf_model, preset("mouth_opening", 20), force=True, engine="msc")
-    assert res.stats["prisms"]["inverted_outside_osteotomy"] == 0
     assert res.stats["springs"]["outside_limits"] == 0
+    assert res.stats["prisms"]["inverted_outside_osteotomy"] == 0
 
 
-def test_mouth_opening_20_degrees_can_keep_every_spring_within_its_limits_on_a_real_ct(vhf_model):
+def test_mouth_opening_20_degrees_keeps_every_spring_within_its_limits_on_a_real_ct(vhf_model):
     """On vhf_head_ct.nrrd the 20 degree opening's boundary conditions admit the springs'
     limits: no driven node ends farther from a constrained or held one than springs at
     their stretch limits reach (surgery.stretch_shortfall). Before the region's holes were
@@ -411,13 +458,18 @@ def test_mouth_opening_20_degrees_can_keep_every_spring_within_its_limits_on_a_r
     osteotomy (41 with the holes freed; 87 with MSC rule 2's held length, which carries the
     tissue over the turning jaw farther, 79 with the shortest-path holds; 37 with rule 7's
     correction sweeps, which end by themselves instead of at the cap of 100 per step; the
-    elastic engine 211 -> 148)."""
+    elastic engine 211 -> 148). With the hard limits set from the hyperelastic reference
+    (which strains 130 springs away from the osteotomy beyond the earlier ones) none is
+    left beyond them, and fewer prisms turn over than with the earlier ones (18 against 21)."""
     from craniosim.surgery import stretch_shortfall
 
     setup = surgery_setup(vhf_model, preset("mouth_opening", 20), force=True)
     assert stretch_shortfall(setup) == (0, 0.0)
     res = simulate(vhf_model, preset("mouth_opening", 20), force=True, engine="msc")
-    assert res.stats["springs"]["outside_limits_outside_osteotomy"] <= 40
+    assert res.stats["springs"]["outside_limits"] == 0
+    earlier = simulate(_with_limits(vhf_model, EARLIER_LIMITS), preset("mouth_opening", 20), force=True, engine="msc")
+    assert earlier.stats["springs"]["outside_limits_outside_osteotomy"] > 30
+    assert res.stats["prisms"]["inverted_outside_osteotomy"] < earlier.stats["prisms"]["inverted_outside_osteotomy"]
 
 
 def test_chin_and_lips_converge_with_layers(model, phantom):
