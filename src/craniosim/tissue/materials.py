@@ -53,7 +53,8 @@ class Material:
 # Default materials. The MSC parameters are chosen by measurement for the consistent law
 # (the default of craniosim.msc, where ``alpha`` is rigidity per unit of distance to the
 # fixed bone), see the table below. The hard limits s_max/c_max (HARD_STRETCH,
-# HARD_COMPRESSION, the same in every layer) are set by the physical reference, below. The elastic constants are order-of-magnitude values: the
+# HARD_COMPRESSION, the same in every layer) are set by the physical reference, below.
+# The elastic constants are order-of-magnitude values: the
 # ArtiSynth face model uses E ~ 15 kPa, nu ~ 0.49 for the bulk facial tissue; dermis is an
 # order of magnitude stiffer than subcutaneous fat; all soft tissue is nearly
 # incompressible (nu -> 0.5); we use nu = 0.45 because linear tetrahedra lock as nu
@@ -62,20 +63,22 @@ class Material:
 #: stays in ``[rest (1 - HARD_COMPRESSION), rest (1 + HARD_STRETCH)]``. Paper §3.3 leaves
 #: them to the user ("a certain percentage"); they are set from the physical reference:
 #: the hyperelastic FEM (``reference.fem``, neo-Hookean) on the same models and boundary
-#: conditions strains the tissue, in the largest move the planner offers (a 20 degree mouth
-#: opening), up to a stretch of 0.60-0.97 and a compression of 0.22-0.46 (99.9th
+#: conditions strains the tissue, in the largest move the validation goals name (a 20 degree
+#: mouth opening), up to a stretch of 0.60-0.97 and a compression of 0.22-0.46 (99.9th
 #: percentiles per layer, springs away from the osteotomy; phantom and vhf_head_ct.nrrd,
-#: 3 and 4 node layers; the maxima, 0.56-1.92 / 0.23-0.63, at the lip slit's ends and at
-#: slivers). The earlier limits (dermis 0.25 / 0.2, fat 0.5 / 0.4, muscle and superficial
+#: 3 and 4 node layers; the maxima 0.80-1.92 / 0.29-0.63). The
+#: earlier limits (dermis 0.25 / 0.2, fat 0.5 / 0.4, muscle and superficial
 #: 0.4 / 0.3, deep 0.3 / 0.3) lay below what that continuum does: in the 20 degree opening
-#: the reference left 130-1134 springs beyond them, and MSC, holding them, dragged the nose
-#: (phantom 4.15 mm, the reference 0.89) and turned prisms over (phantom 21, 4 node layers
-#: 239; the reference none away from the osteotomy). With these, MSC's skin lies nearer the
-#: reference in the 15 and 20 degree openings on every model measured (phantom 20 degrees
-#: mean / p90 2.71 / 6.69 -> 2.18 / 6.13 mm), and every standard plan's validation ratio and
-#: MSC's distance from the elastic engine are unchanged to 0.01 (the limits are not reached
-#: there). ``python benchmarks/mouth_opening_diagnosis.py`` measures both (README, "Convergence,
-#: move size and the mouth opening").
+#: the reference strains 127-339 springs away from the osteotomy beyond them, and MSC,
+#: holding them, dragged the nose (phantom 4.15 mm, the reference 0.89) and turned prisms
+#: over away from the osteotomy (phantom 21, with 4 node layers 239; the reference none,
+#: vhf 2). With these, MSC's skin lies nearer the reference in the 15 and 20 degree openings
+#: on every model measured (phantom 20 degrees mean / p90 2.71 / 6.69 -> 2.18 / 6.13 mm), the
+#: same validation rows are inside (the largest change: MSC's genioplasty chin 0.81 -> 0.84
+#: on the phantom, 0.79 -> 0.80 on vhf) and MSC's distance from the elastic engine over six
+#: standard plans moves by at most 0.021 mm mean / 0.084 mm p90 (vhf's 10 mm advancement;
+#: the phantom's is nearer). ``python benchmarks/mouth_opening_diagnosis.py`` measures the
+#: openings (README, "Convergence, move size and the mouth opening").
 HARD_STRETCH = 1.0
 #: See :data:`HARD_STRETCH`.
 HARD_COMPRESSION = 0.5
