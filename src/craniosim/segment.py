@@ -267,6 +267,52 @@ def fill_holes_slices(mask: np.ndarray, axis: int) -> np.ndarray:
     return np.moveaxis(out, 0, axis)
 
 
+def refill_changed_slices(mask: np.ndarray, before: np.ndarray, axis: int) -> np.ndarray:
+    """:func:`fill_holes_slices` of ``mask`` across ``axis``, given that every slice in which
+    ``mask`` equals ``before`` is filled already (``before`` was filled across ``axis``
+    and ``mask`` made from it): only the slices where they differ are filled again.
+
+    Filling the holes of a slice whose holes are filled changes nothing, so the result is
+    the same as ``fill_holes_slices(mask, axis)``.
+
+    Parameters
+    ----------
+    mask : numpy.ndarray
+        3-D boolean mask; changed in place and returned.
+    before : numpy.ndarray
+        A boolean mask of the same shape whose slices across ``axis`` are filled.
+    axis : int
+        The array axis the slices are taken across.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``mask`` with the holes of its changed slices filled.
+
+    Examples
+    --------
+    >>> ring = np.zeros((2, 5, 5), dtype=bool); ring[:, 1:4, 1:4] = True
+    >>> before = ring.copy(); ring[1, 2, 2] = False  # slice 1 changed: a hole
+    >>> bool(refill_changed_slices(ring, before, 0)[1, 2, 2])
+    True
+    """
+    others = tuple(a for a in range(3) if a != axis)
+    changed = np.flatnonzero(np.any(mask != before, axis=others))
+    if changed.size == 0:
+        return mask
+    lo, hi = int(changed[0]), int(changed[-1]) + 1
+    if changed.size == hi - lo:  # one run of slices: a view, filled in one go
+        index = [slice(None)] * 3
+        index[axis] = slice(lo, hi)
+        mask[tuple(index)] = fill_holes_slices(mask[tuple(index)], axis)
+        return mask
+    sel = np.take(mask, changed, axis=axis)
+    index = [slice(None)] * 3
+    index[axis] = changed
+    mask[tuple(index)] = fill_holes_slices(sel, axis)
+    return mask
+
+
 def _fill_tiled(m: np.ndarray, side_by_side: bool) -> np.ndarray:
     """:func:`fill_holes_slices` of the slices ``m[0], m[1], ...`` (n, r, c): the filled (n, r, c) mask."""
     import SimpleITK as sitk
@@ -403,8 +449,10 @@ def head_mask(volume, skin_hu: float = SKIN_HU, shoulder_cut_z: float | None = N
     # fill holes in axial slices (sinuses, airway, mouth closed in the slice), then in
     # coronal slices (the nasal cavity and mouth behind the nostrils and the lips)
     head = fill_holes_slices(head, z_axis(volume))
-    head = fill_holes_slices(head, y_axis(volume))
-    head = fill_holes_slices(head, z_axis(volume))  # holes the coronal pass closed off
+    axial = fill_holes_slices(head, y_axis(volume))
+    # holes the coronal pass closed off: only in the axial slices it changed (every other
+    # one is as the first axial pass filled it, and filling a filled slice changes nothing)
+    head = refill_changed_slices(axial, head, z_axis(volume))
     info = {"components": n_components, "dropped_voxels": dropped, "voxels": int(np.count_nonzero(head))}
     return head, box, info  # type: ignore[return-value]
 
