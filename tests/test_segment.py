@@ -338,3 +338,29 @@ def test_bounding_box_is_the_extent_of_the_true_voxels_on_every_axis():
             want = tuple(slice(max(int(i.min()) - pad, 0), min(int(i.max()) + pad + 1, n)) for i, n in zip(idx, m.shape))
             assert got == want, (m.shape, pad)
     assert bounding_box(np.array([[False, True], [False, False]])) == (slice(0, 1), slice(1, 2))  # 2-D too
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_refill_changed_slices_is_a_fill_of_every_slice(axis):
+    """Filling again only the slices that changed since a fill across the same axis gives
+    what filling every slice gives (a filled slice stays as it is), in one run of slices or
+    scattered ones, and with no change at all."""
+    from scipy import ndimage as ndi
+
+    from craniosim.segment import refill_changed_slices
+
+    rng = np.random.default_rng(10 + axis)
+    m = ndi.binary_opening(rng.random((12, 21, 27)) < 0.55)
+    m[3:10, 4:18, 5:23] = True  # a solid block: room for holes in every slice across it
+    before = fill_holes_slices(m, axis)
+    refilled = 0
+    for changed in ([5], [4, 5, 6], [0, 5, 8, 11], []):
+        after = before.copy()
+        moved = np.moveaxis(after, axis, 0)
+        for k in changed:  # punch holes into the slice (a change the first fill did not see)
+            moved[k] ^= ndi.binary_erosion(moved[k], iterations=2) & (rng.random(moved[k].shape) < 0.3)
+        expect = fill_holes_slices(after, axis)
+        refilled += int(np.count_nonzero(expect != after))
+        got = refill_changed_slices(after.copy(), before, axis)
+        assert np.array_equal(got, expect), changed
+    assert refilled > 0  # the changed slices had holes to fill again

@@ -417,3 +417,23 @@ def test_largest_component_ties_go_to_the_lowest_vertex():
     assert np.array_equal(big.vertices, v[:4])
     one = largest_component(Mesh(v, tet + 5))
     assert one.n_faces == 4 and np.array_equal(one.vertices, v[5:])
+
+
+def test_mesh_quality_area_of_a_big_mesh_is_the_face_normals_sum_bit_for_bit():
+    """Above AREA_COLUMNS_MIN_FACES the area is summed column by column: the same bits as
+    half the sum of face_normals' lengths (the formula small meshes use), at any scale."""
+    from craniosim import surface
+    from craniosim.geometry import Mesh, face_normals
+
+    rng = np.random.default_rng(7)
+    n_faces = surface.AREA_COLUMNS_MIN_FACES + 12345
+    for scale in (1e-3, 1.0, 250.0):
+        v = rng.standard_normal((20000, 3)) * scale + rng.uniform(-300, 300, 3)
+        f = rng.integers(0, v.shape[0], (n_faces, 3))
+        f[:50, 1] = f[:50, 0]  # degenerate triangles: zero area
+        for faces in (f, f.astype(np.int32)):
+            mesh = Mesh(v, faces)
+            expect = float(0.5 * np.linalg.norm(face_normals(mesh, unit=False), axis=1).sum())
+            assert surface.mesh_quality_area(mesh) == expect
+    small = Mesh(v, f[:100])
+    assert surface.mesh_quality_area(small) == float(0.5 * np.linalg.norm(face_normals(small, unit=False), axis=1).sum())

@@ -452,7 +452,9 @@ def head_mask(volume, skin_hu: float = SKIN_HU, shoulder_cut_z: float | None = N
     axial = fill_holes_slices(head, y_axis(volume))
     # holes the coronal pass closed off: only in the axial slices it changed (every other
     # one is as the first axial pass filled it, and filling a filled slice changes nothing)
-    head = refill_changed_slices(axial, head, z_axis(volume))
+    # (in C order: the coronal pass leaves the mask in its slices' order, which every
+    # later pass over the head would read across)
+    head = refill_changed_slices(np.ascontiguousarray(axial), head, z_axis(volume))
     info = {"components": n_components, "dropped_voxels": dropped, "voxels": int(np.count_nonzero(head))}
     return head, box, info  # type: ignore[return-value]
 

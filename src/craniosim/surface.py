@@ -1310,7 +1310,30 @@ def mesh_quality_area(mesh: Mesh) -> float:
     """
     if mesh.n_faces == 0:
         return 0.0
-    return float(0.5 * np.linalg.norm(face_normals(mesh, unit=False), axis=1).sum())
+    if mesh.n_faces <= AREA_COLUMNS_MIN_FACES:
+        return float(0.5 * np.linalg.norm(face_normals(mesh, unit=False), axis=1).sum())
+    # a raw contour (~10^6 faces): face_normals' products coordinate by coordinate on
+    # contiguous columns (a1 b2 - a2 b1, ... with a = v1 - v0, b = v2 - v0), and the norm
+    # as np.linalg.norm sums a row, (x² + y²) + z²: the same bits, without (m, 3) gathers
+    v = [np.ascontiguousarray(mesh.vertices[:, c], dtype=np.float64) for c in range(3)]
+    f = [np.ascontiguousarray(mesh.faces[:, c]) for c in range(3)]
+    a = [vc[f[1]] - vc[f[0]] for vc in v]
+    b = [vc[f[2]] - vc[f[0]] for vc in v]
+    del f
+    n0 = a[1] * b[2] - a[2] * b[1]
+    n1 = a[2] * b[0] - a[0] * b[2]
+    n2 = a[0] * b[1] - a[1] * b[0]
+    del a, b
+    n0 *= n0
+    n1 *= n1
+    n0 += n1
+    n2 *= n2
+    n0 += n2
+    return float(0.5 * np.sqrt(n0, out=n0).sum())
+
+
+#: Meshes with more faces than this get :func:`mesh_quality_area`'s column-wise sums.
+AREA_COLUMNS_MIN_FACES = 1 << 15
 
 
 def vertex_piece(surfaces: Surfaces) -> np.ndarray:
