@@ -584,18 +584,25 @@ def _find_mandible(volume, box, hu: np.ndarray, bone: np.ndarray, bone_hu: float
     return None, {"method": "auto", "found": False, "voxels": 0}
 
 
-#: Volumes of at most this many voxels get their masks' memory written once ahead.
-PREFAULT_MAX_VOXELS = 1 << 28
-
-
 def _zeroed(shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Zeroed head, bone (bool) and pieces (uint8) arrays, their memory written once
-    (for volumes up to :data:`PREFAULT_MAX_VOXELS`; above, left to the first writes)."""
-    out = (np.zeros(shape, dtype=bool), np.zeros(shape, dtype=bool), np.zeros(shape, dtype=np.uint8))
-    if int(np.prod(shape)) <= PREFAULT_MAX_VOXELS:
-        for a in out:
-            a.fill(0)
-    return out
+    """Zeroed head, bone (bool) and pieces (uint8) arrays whose pages come in when written.
+
+    Each is an anonymous memory map: the kernel's zero pages until a page is written (the
+    masks' box, about half of a head CT's pages), nothing to clear or fault in for the rest
+    (pages read there read as zeros). Taken from the C heap instead (:mod:`craniosim.heap`)
+    every page would be cleared once and, after the skin surface's child is forked,
+    copied again where the box is written (the child shares the pages).
+    """
+    import mmap
+
+    out = []
+    for dtype in (np.bool_, np.bool_, np.uint8):
+        n = int(np.prod(shape))
+        if n == 0:
+            out.append(np.zeros(shape, dtype=dtype))
+            continue
+        out.append(np.frombuffer(mmap.mmap(-1, n), dtype=dtype).reshape(shape))
+    return out[0], out[1], out[2]
 
 
 def _parse_planes(planes) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -700,16 +707,8 @@ def segment(volume, *, skin_hu: float = SKIN_HU, bone_hu: float = BONE_HU,
         raise InputError(f"segment: expected a 3-D volume, got shape {hu.shape}")
     planes = _parse_planes(mandible_planes) if mandible_planes is not None else []
     t0 = time.perf_counter()
-    from concurrent.futures import ThreadPoolExecutor
-
-    with ThreadPoolExecutor(max_workers=1) as pool:  # joined before on_head (which may fork)
-        # the memory of the whole-volume masks is faulted in meanwhile (the kernel's page
-        # work is a good part of a big new array's cost), in parallel. (Faulted in after
-        # on_head's fork instead, the box's writes below would not copy the pages the child
-        # shares, but the faulting would slow the bone's stages as much: measured.)
-        full = pool.submit(_zeroed, hu.shape)
-        head_sub, box, head_info = head_mask(volume, skin_hu, shoulder_cut_z)
-        head, bone, pieces = full.result()
+    head_sub, box, head_info = head_mask(volume, skin_hu, shoulder_cut_z)
+    head, bone, pieces = _zeroed(hu.shape)  # (lazily zero: only the box's pages are written)
     if on_head is not None:
         on_head(head_sub, tuple(s.start for s in box))
     t1 = time.perf_counter()
