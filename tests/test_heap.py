@@ -23,11 +23,19 @@ def _mmapped_blocks() -> int:
     return int(libc.mallinfo2().hblks)
 
 
+def _beyond_free(n: int) -> int:
+    """At least ``n`` bytes and more than the heap's free chunks hold (mallinfo2().fordblks):
+    a block no free chunk left by earlier tests can serve (else glibc serves it from there)."""
+    libc = heap._glibc()
+    libc.mallinfo2.restype = _MallInfo2
+    return max(int(n), int(libc.mallinfo2().fordblks) + BIG)
+
+
 @pytest.mark.skipif(heap._glibc() is None or not hasattr(heap._glibc(), "mallinfo2"),
                     reason="glibc >= 2.33 only")
 def test_kept_heap_serves_big_blocks_from_the_heap_then_restores_the_defaults():
     before = _mmapped_blocks()
-    outside = np.ones(BIG, dtype=np.uint8)
+    outside = np.ones(_beyond_free(BIG), dtype=np.uint8)
     assert _mmapped_blocks() == before + 1  # glibc's default: a big block is mmapped
     del outside
     assert _mmapped_blocks() == before
@@ -38,7 +46,7 @@ def test_kept_heap_serves_big_blocks_from_the_heap_then_restores_the_defaults():
         again = np.ones(BIG, dtype=np.uint8)  # (the freed block's pages serve it)
         assert _mmapped_blocks() == before
         del again
-    after = np.ones(4 * BIG, dtype=np.uint8)  # more than the heap holds now
+    after = np.ones(_beyond_free(4 * BIG), dtype=np.uint8)  # more than the heap holds now
     assert _mmapped_blocks() == before + 1  # the defaults are back: a fresh big block is mmapped
     del after
 
@@ -84,6 +92,6 @@ def test_nested_and_concurrent_contexts_keep_the_heap_until_the_last_one_ends():
     release.set()
     t.join(10)
     assert heap._open[0] == 0
-    after = np.ones(8 * BIG, dtype=np.uint8)
+    after = np.ones(_beyond_free(8 * BIG), dtype=np.uint8)
     assert _mmapped_blocks() == before + 1  # the last one ended: the defaults are back
     del after
