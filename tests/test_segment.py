@@ -364,3 +364,25 @@ def test_refill_changed_slices_is_a_fill_of_every_slice(axis):
         got = refill_changed_slices(after.copy(), before, axis)
         assert np.array_equal(got, expect), changed
     assert refilled > 0  # the changed slices had holes to fill again
+
+
+def test_whole_volume_masks_are_zero_writable_and_private_to_a_fork():
+    """The masks' lazily zeroed maps read as zeros, take writes, and (private) keep a
+    forked child's writes out of the parent, as heap memory would."""
+    import os
+    import sys
+
+    from craniosim.segment import _zeroed
+
+    head, bone, pieces = _zeroed((5, 7, 9))
+    assert head.dtype == bool and bone.dtype == bool and pieces.dtype == np.uint8
+    assert not head.any() and not bone.any() and not pieces.any()
+    pieces[1:3, 2:5, 4:8] = PIECE_MANDIBLE
+    assert int(np.count_nonzero(pieces)) == 2 * 3 * 4
+    if sys.platform.startswith("linux"):
+        pid = os.fork()
+        if pid == 0:  # the child writes everywhere, then leaves at once
+            head[:] = True
+            os._exit(0)
+        os.waitpid(pid, 0)
+        assert not head.any()

@@ -596,12 +596,13 @@ def _zeroed(shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     import mmap
 
     out = []
+    n = int(np.prod(shape))
     for dtype in (np.bool_, np.bool_, np.uint8):
-        n = int(np.prod(shape))
-        if n == 0:
+        if n == 0 or not hasattr(mmap, "MAP_PRIVATE"):  # (no private maps here: the C heap's zeros)
             out.append(np.zeros(shape, dtype=dtype))
             continue
-        out.append(np.frombuffer(mmap.mmap(-1, n), dtype=dtype).reshape(shape))
+        # private: a forked child's writes stay its own (copy-on-write), as with heap memory
+        out.append(np.frombuffer(mmap.mmap(-1, n, flags=mmap.MAP_PRIVATE), dtype=dtype).reshape(shape))
     return out[0], out[1], out[2]
 
 
