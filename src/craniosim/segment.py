@@ -267,6 +267,52 @@ def fill_holes_slices(mask: np.ndarray, axis: int) -> np.ndarray:
     return np.moveaxis(out, 0, axis)
 
 
+def refill_changed_slices(mask: np.ndarray, before: np.ndarray, axis: int) -> np.ndarray:
+    """:func:`fill_holes_slices` of ``mask`` across ``axis``, given that every slice in which
+    ``mask`` equals ``before`` is filled already (``before`` was filled across ``axis``
+    and ``mask`` made from it): only the slices where they differ are filled again.
+
+    Filling the holes of a slice whose holes are filled changes nothing, so the result is
+    the same as ``fill_holes_slices(mask, axis)``.
+
+    Parameters
+    ----------
+    mask : numpy.ndarray
+        3-D boolean mask; changed in place and returned.
+    before : numpy.ndarray
+        A boolean mask of the same shape whose slices across ``axis`` are filled.
+    axis : int
+        The array axis the slices are taken across.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``mask`` with the holes of its changed slices filled.
+
+    Examples
+    --------
+    >>> ring = np.zeros((2, 5, 5), dtype=bool); ring[:, 1:4, 1:4] = True
+    >>> before = ring.copy(); ring[1, 2, 2] = False  # slice 1 changed: a hole
+    >>> bool(refill_changed_slices(ring, before, 0)[1, 2, 2])
+    True
+    """
+    others = tuple(a for a in range(3) if a != axis)
+    changed = np.flatnonzero(np.any(mask != before, axis=others))
+    if changed.size == 0:
+        return mask
+    lo, hi = int(changed[0]), int(changed[-1]) + 1
+    if changed.size == hi - lo:  # one run of slices: a view, filled in one go
+        index = [slice(None)] * 3
+        index[axis] = slice(lo, hi)
+        mask[tuple(index)] = fill_holes_slices(mask[tuple(index)], axis)
+        return mask
+    sel = np.take(mask, changed, axis=axis)
+    index = [slice(None)] * 3
+    index[axis] = changed
+    mask[tuple(index)] = fill_holes_slices(sel, axis)
+    return mask
+
+
 def _fill_tiled(m: np.ndarray, side_by_side: bool) -> np.ndarray:
     """:func:`fill_holes_slices` of the slices ``m[0], m[1], ...`` (n, r, c): the filled (n, r, c) mask."""
     import SimpleITK as sitk
@@ -403,8 +449,12 @@ def head_mask(volume, skin_hu: float = SKIN_HU, shoulder_cut_z: float | None = N
     # fill holes in axial slices (sinuses, airway, mouth closed in the slice), then in
     # coronal slices (the nasal cavity and mouth behind the nostrils and the lips)
     head = fill_holes_slices(head, z_axis(volume))
-    head = fill_holes_slices(head, y_axis(volume))
-    head = fill_holes_slices(head, z_axis(volume))  # holes the coronal pass closed off
+    axial = fill_holes_slices(head, y_axis(volume))
+    # holes the coronal pass closed off: only in the axial slices it changed (every other
+    # one is as the first axial pass filled it, and filling a filled slice changes nothing)
+    # (in C order: the coronal pass leaves the mask in its slices' order, which every
+    # later pass over the head would read across)
+    head = refill_changed_slices(np.ascontiguousarray(axial), head, z_axis(volume))
     info = {"components": n_components, "dropped_voxels": dropped, "voxels": int(np.count_nonzero(head))}
     return head, box, info  # type: ignore[return-value]
 
@@ -534,18 +584,26 @@ def _find_mandible(volume, box, hu: np.ndarray, bone: np.ndarray, bone_hu: float
     return None, {"method": "auto", "found": False, "voxels": 0}
 
 
-#: Volumes of at most this many voxels get their masks' memory written once ahead.
-PREFAULT_MAX_VOXELS = 1 << 28
-
-
 def _zeroed(shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Zeroed head, bone (bool) and pieces (uint8) arrays, their memory written once
-    (for volumes up to :data:`PREFAULT_MAX_VOXELS`; above, left to the first writes)."""
-    out = (np.zeros(shape, dtype=bool), np.zeros(shape, dtype=bool), np.zeros(shape, dtype=np.uint8))
-    if int(np.prod(shape)) <= PREFAULT_MAX_VOXELS:
-        for a in out:
-            a.fill(0)
-    return out
+    """Zeroed head, bone (bool) and pieces (uint8) arrays whose pages come in when written.
+
+    Each is an anonymous memory map: the kernel's zero pages until a page is written (the
+    masks' box, about half of a head CT's pages), nothing to clear or fault in for the rest
+    (pages read there read as zeros). Taken from the C heap instead (:mod:`craniosim.heap`)
+    every page would be cleared once and, after the skin surface's child is forked,
+    copied again where the box is written (the child shares the pages).
+    """
+    import mmap
+
+    out = []
+    n = int(np.prod(shape))
+    for dtype in (np.bool_, np.bool_, np.uint8):
+        if n == 0 or not hasattr(mmap, "MAP_PRIVATE"):  # (no private maps here: the C heap's zeros)
+            out.append(np.zeros(shape, dtype=dtype))
+            continue
+        # private: a forked child's writes stay its own (copy-on-write), as with heap memory
+        out.append(np.frombuffer(mmap.mmap(-1, n, flags=mmap.MAP_PRIVATE), dtype=dtype).reshape(shape))
+    return out[0], out[1], out[2]
 
 
 def _parse_planes(planes) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -650,16 +708,8 @@ def segment(volume, *, skin_hu: float = SKIN_HU, bone_hu: float = BONE_HU,
         raise InputError(f"segment: expected a 3-D volume, got shape {hu.shape}")
     planes = _parse_planes(mandible_planes) if mandible_planes is not None else []
     t0 = time.perf_counter()
-    from concurrent.futures import ThreadPoolExecutor
-
-    with ThreadPoolExecutor(max_workers=1) as pool:  # joined before on_head (which may fork)
-        # the memory of the whole-volume masks is faulted in meanwhile (the kernel's page
-        # work is a good part of a big new array's cost), in parallel. (Faulted in after
-        # on_head's fork instead, the box's writes below would not copy the pages the child
-        # shares, but the faulting would slow the bone's stages as much: measured.)
-        full = pool.submit(_zeroed, hu.shape)
-        head_sub, box, head_info = head_mask(volume, skin_hu, shoulder_cut_z)
-        head, bone, pieces = full.result()
+    head_sub, box, head_info = head_mask(volume, skin_hu, shoulder_cut_z)
+    head, bone, pieces = _zeroed(hu.shape)  # (lazily zero: only the box's pages are written)
     if on_head is not None:
         on_head(head_sub, tuple(s.start for s in box))
     t1 = time.perf_counter()
