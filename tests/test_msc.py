@@ -387,6 +387,44 @@ def test_bad_boundary_messages_for_every_kernel(driven, targets, constrained, me
             assert np.array_equal(res.level, fresh.level) and res.sweeps == fresh.sweeps
 
 
+@pytest.mark.parametrize("law", LAWS)
+def test_boundary_given_as_arrays_or_lists_solves_alike(law):
+    """solve takes the kernel's own arrays (C-contiguous int64 indices, float64 targets)
+    without converting them (its fast path) and converts every other form: lists, int32,
+    strided views, Fortran-ordered or float32 targets give the same result bit for bit,
+    and the boundary arrays are not modified."""
+    pos, springs, lat = _small()
+    d = np.array([0, 1], dtype=np.int64)
+    t = np.array([[0.125, 0.0, 0.0], [1.0, 0.25, 0.0]])  # exact in float32 too
+    c = np.array([5], dtype=np.int64)
+    ref = solve(make_lattice(pos, springs, **MAT), d.tolist(), t.tolist(), c.tolist(), law=law)
+    wide_d = np.array([[0, 7], [1, 7]], dtype=np.int64)[:, 0]  # strided (not contiguous)
+    forms = [
+        (d, t, c),
+        (d.astype(np.int32), t, c.astype(np.int32)),
+        (wide_d, np.asfortranarray(t), c),
+        (d, t.astype(np.float32), c),
+        (tuple(d.tolist()), t, ()),
+    ]
+    for dd, tt, cc in forms[:4]:
+        res = solve(lat, dd, tt, cc, law=law)
+        assert np.array_equal(res.positions, ref.positions)
+        assert np.array_equal(res.level, ref.level) and res.sweeps == ref.sweeps
+    free = solve(lat, *forms[4], law=law)  # no constrained node: a different answer
+    assert np.array_equal(free.positions, solve(lat, d, t, np.zeros(0, dtype=np.int64), law=law).positions)
+    assert (d == [0, 1]).all() and (c == [5]).all() and (t == [[0.125, 0, 0], [1.0, 0.25, 0]]).all()
+    for dd, tt, cc, message in (
+        (np.array([0, 9]), t, c, "driven[1] = 9 is not a node index (0..8)"),
+        (d, t, np.array([5, 1]), "node 1 is both driven and constrained"),
+        (d, t[:1], c, "targets must have shape (2, 3), got (1, 3)"),
+        (d.reshape(2, 1), t, c, "driven must be a 1-D array of node indices, got shape (2, 1)"),
+        (d, t, c.reshape(1, 1), "constrained must be a 1-D array of node indices, got shape (1, 1)"),
+    ):
+        with pytest.raises(SolverError) as err:
+            solve(lat, dd, tt, cc, law=law)
+        assert str(err.value) == message
+
+
 def test_bad_animate_input_raises():
     _, _, lat = _small()
     with pytest.raises(SolverError, match="target_frames"):

@@ -2215,12 +2215,30 @@ _ERRORS = {
 }
 
 
+_I64 = np.dtype(np.int64)
+_F64 = np.dtype(np.float64)
+
+
+def _is_array(x, dtype: np.dtype, ndim: int) -> bool:
+    """Whether ``x`` is already what the kernel takes: a C-contiguous ndarray of ``dtype``
+    (native int64 or float64) with ``ndim`` axes. Such input skips the conversions of
+    :func:`_boundary` and :func:`_targets` (which would return it unchanged: the same
+    object, no copy), a few microseconds of a solve's fixed cost."""
+    return (type(x) is np.ndarray and x.dtype is dtype and x.ndim == ndim
+            and x.flags.c_contiguous)
+
+
 def _boundary(driven, constrained) -> tuple[np.ndarray, np.ndarray]:
     """Driven and constrained as 1-D int64 arrays (the kernel checks the indices)."""
-    if np.ndim(driven) > 1:
-        raise SolverError(
-            f"driven must be a 1-D array of node indices, got shape {np.shape(driven)}")
-    d = _index_array(driven, "driven").reshape(-1)
+    if _is_array(driven, _I64, 1):
+        d = driven
+    else:
+        if np.ndim(driven) > 1:
+            raise SolverError(
+                f"driven must be a 1-D array of node indices, got shape {np.shape(driven)}")
+        d = _index_array(driven, "driven").reshape(-1)
+    if _is_array(constrained, _I64, 1):
+        return d, constrained
     c = _index_array(constrained, "constrained")
     if c.ndim != 1:
         raise SolverError(f"constrained must be a 1-D array of node indices, got shape {c.shape}")
@@ -2228,6 +2246,8 @@ def _boundary(driven, constrained) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _targets(targets, shape) -> np.ndarray:
+    if _is_array(targets, _F64, 2) and targets.shape == shape:
+        return targets
     t = _floats(targets, "targets")
     if t.size == 0 and shape[-2] == 0:
         t = t.reshape(shape)
@@ -2257,6 +2277,22 @@ def _release(lattice: Lattice, ws: tuple) -> None:
     lattice._scratch["ws"] = ws
 
 
+#: The holds the paper's law passes (it reads none): empty placeholders, shared.
+_NO_HOLD = (np.zeros(0), np.zeros(0, dtype=np.int64))
+
+
+def _lattice_args(lattice: Lattice) -> tuple:
+    """The kernel's first arguments, the lattice's arrays (:func:`_propagate`), as one tuple
+    kept on the lattice (its fields are never reassigned: it is frozen, and
+    :meth:`Lattice.with_materials` makes a new one with a new scratch)."""
+    args = lattice._scratch.get("args")
+    if args is None:
+        args = (lattice._pos, lattice.indptr, lattice.nbr, lattice._hrest, lattice._hmat,
+                lattice._mtab, lattice._gap, lattice._node_rank, lattice.positions)
+        lattice._scratch["args"] = args
+    return args
+
+
 def _hold_for(lattice: Lattice, d: np.ndarray, c: np.ndarray, groups) -> tuple[np.ndarray, np.ndarray]:
     """The consistent law's holds for this boundary pattern: (``hold``, ``info``) of
     :func:`_group_holds` (internal numbering); with one body :func:`_rule2_holds`' ``hold``
@@ -2269,11 +2305,11 @@ def _hold_for(lattice: Lattice, d: np.ndarray, c: np.ndarray, groups) -> tuple[n
     only the constrained nodes hold (rule 2); the driven nodes give rule 2's distance to
     the own bone, so the key is both sets. Indices out of range give placeholders (the kernel reports them).
     """
-    n = lattice.n_nodes
     key = (c.tobytes(), d.tobytes()) if groups is None else (c.tobytes(), d.tobytes(), groups.tobytes())
     kept = lattice._scratch.get("hold")
     if kept is not None and kept[0] == key:
         return kept[1], kept[2]
+    n = lattice.n_nodes
     hold = np.empty(0)
     info = np.empty(0, dtype=np.int64)
     if (d.size and (d.min() < 0 or d.max() >= n)) or (c.size and (c.min() < 0 or c.max() >= n)):
@@ -2363,17 +2399,15 @@ def _run(lattice: Lattice, d, t, c, sweeps: int, anchor: bool, law: int, disp, p
     if law == 1:
         hold, info = _hold_for(lattice, d, c, groups)
     else:
-        hold, info = lattice._scratch.setdefault("no_hold", (np.zeros(0), np.zeros(0, dtype=np.int64)))
+        hold, info = _NO_HOLD
     ws = _workspace(lattice)
     try:
         lev_i, queue, corr, chk, moved, stamp, clock, hop = ws
-        many = law == 1 and info.shape[0] > 3 * lattice.n_nodes  # several bodies hold (rule 5)
+        many = law == 1 and info.shape[0] > 3 * lattice._node_rank.shape[0]  # several bodies hold (rule 5)
         if law == 1 and not many:  # one body: the kernel reads rule 2 per half-edge
             hold = _rigidity(lattice, hold)
-        args = (lattice._pos, lattice.indptr, lattice.nbr, lattice._hrest, lattice._hmat,
-                lattice._mtab, lattice._gap, lattice._node_rank, lattice.positions, d, t, c,
-                sweeps, anchor, lev_i, disp, queue, corr, chk, moved, stamp, clock, hold,
-                info, pos, level)
+        args = _lattice_args(lattice) + (d, t, c, sweeps, anchor, lev_i, disp, queue, corr, chk,
+                                         moved, stamp, clock, hold, info, pos, level)
         if rot_in is not None and law == 1:
             turning = _propagate_turning_bodies if many else _propagate_turning
             rot = np.empty((lattice.n_nodes, 3))
@@ -2522,7 +2556,7 @@ def solve(lattice: Lattice, driven, targets, constrained=(), *,
     rot = _rotations(rotations, d.shape[0])
     grp = _groups(groups, d.shape[0])
     sweeps = _check_sweeps(sweeps, law)
-    n = lattice.n_nodes
+    n = lattice._node_rank.shape[0]
     disp = np.empty((n, 3))
     pos = np.empty((n, 3))
     level = np.empty(n, dtype=np.int32)
