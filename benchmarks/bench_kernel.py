@@ -312,8 +312,8 @@ def phases(msc, lat, d, t, c, law: str, repeats: int) -> dict:
     level = np.empty(n, dtype=np.int32)
     never = np.full(n, np.inf)  # no node may violate: every check skipped
 
-    if law == "consistent":  # one body: rule 2's share per half-edge, as solve passes it
-        hold = msc._rigidity(lat, hold)
+    if law == "consistent":  # one body: rule 2's share per active spring, as solve passes it
+        hold = msc._visits(lat, hold, d, c) if hasattr(msc, "_visits") else msc._rigidity(lat, hold)
 
     cap = getattr(msc, "LAW_SWEEPS", {}).get(law, 100)  # the law's cap, as solve uses it
 
@@ -324,11 +324,12 @@ def phases(msc, lat, d, t, c, law: str, repeats: int) -> dict:
                                   stamp, clock, hold, info, pos, level)
 
     def new_holds():  # a new pattern's holds (and, consistent, rigidities); then the kept
-        kept = (lat._scratch.pop("hold", None), lat._scratch.pop("rigidity", None))
+        keys = ("hold", "rigidity", "visits")
+        kept = tuple(lat._scratch.pop(key, None) for key in keys)
         hold = msc._hold_for(lat, d, c, None)[0]
         if law == "consistent":
-            msc._rigidity(lat, hold)
-        for key, v in zip(("hold", "rigidity"), kept):  # ones back, so that solve keeps its
+            msc._visits(lat, hold, d, c) if hasattr(msc, "_visits") else msc._rigidity(lat, hold)
+        for key, v in zip(keys, kept):  # ones back, so that solve keeps its
             if v is not None:  # own (as repeated solves of one pattern do)
                 lat._scratch[key] = v
         return hold

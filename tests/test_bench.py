@@ -265,7 +265,8 @@ def test_kernel_baselines_compute_what_the_kernel_does_without_checks(monkeypatc
             msc._KERNELS[code](lat._pos, lat.indptr, lat.nbr, lat._hrest, lat._hmat, lat._mtab,
                                np.full(n, np.inf), lat._node_rank, lat.positions, d, t, c, 0, anchor,
                                lev, np.empty((n, 3)), queue, corr, chk, moved, stamp, clock,
-                               rig if code else hold, info, pos, np.empty(n, dtype=np.int32))
+                               msc._visits(lat, hold, d, c) if code else hold, info, pos,
+                               np.empty(n, dtype=np.int32))
             out = np.empty((n, 3))
             if code == 0:
                 bk.one_pass(lat._pos, lat.indptr, lat.nbr, lat._hrest, lat._hmat, lat._mtab,

@@ -1214,6 +1214,58 @@ def test_rule2_rigidity_kept_per_boundary_pattern():
     assert not np.array_equal(first[0].positions, first[1].positions)  # the holds matter
 
 
+
+def test_rule2_rigidity_read_in_visiting_order():
+    """The one-body consistent kernel reads rule 2's rigidities as one sequence, in the
+    order its wavefront visits the active springs (msc._visits): the sequence holds
+    exactly the per-half-edge rigidities of the springs from each node to the previous
+    wavefront (levels of the solve), node by node in wavefront order; the driven nodes'
+    order does not change it; and a kernel given a sequence made for another wavefront
+    refuses to return (code -6) rather than give another answer."""
+    from craniosim import msc
+
+    ex = lattices.example("moon")
+    lat = ex.lattice
+    d = np.ascontiguousarray(ex.driven, dtype=np.int64)
+    c = np.ascontiguousarray(ex.constrained, dtype=np.int64)
+    hold, info = msc._hold_for(lat, d, c, None)
+    seq = msc._visits(lat, hold, d, c)
+    rig = msc._rigidity(lat, hold)
+    res = solve(lat, d, ex.targets, c)
+    lev = np.empty(lat.n_nodes, dtype=np.int64)
+    lev[lat._node_rank] = res.level  # internal numbering
+    owner = np.repeat(np.arange(lat.n_nodes), np.diff(lat.indptr))
+    active = (lev[owner] > 0) & (lev[lat.nbr] == lev[owner] - 1)
+    assert seq.size == active.sum() < lat.nbr.size
+    # each node's active springs, CSR order, and nodes grouped by wavefront (levels ascending)
+    first = np.flatnonzero(active)
+    by_level = first[np.argsort(lev[owner[first]], kind="stable")]
+    assert np.array_equal(np.sort(seq), np.sort(rig[active]))
+    lv = lev[owner[by_level]]
+    starts = np.searchsorted(lv, np.unique(lv))
+    for a, b in zip(starts, list(starts[1:]) + [lv.size]):  # same springs in each wavefront
+        assert np.array_equal(np.sort(seq[a:b]), np.sort(rig[by_level[a:b]]))
+    rev = d[::-1].copy()
+    assert np.array_equal(msc._visits(dataclasses_replace(lat), msc._hold_for(lat, rev, c, None)[0], rev, c), seq)
+    n = lat.n_nodes
+    lev_i, queue, corr, chk, moved, stamp, clock, _hop = msc._workspace(lat)
+    for bad in (np.append(seq, 0.5),):  # one too many (a shorter one would be read past its end)
+        out = msc._KERNELS[1](lat._pos, lat.indptr, lat.nbr, lat._hrest, lat._hmat, lat._mtab,
+                              lat._gap, lat._node_rank, lat.positions, d,
+                              np.ascontiguousarray(ex.targets, dtype=np.float64), c, 10000, True,
+                              lev_i, np.empty((n, 3)), queue, corr, chk, moved, stamp, clock, bad,
+                              info, np.empty((n, 3)), np.empty(n, dtype=np.int32))
+        assert tuple(out) == (-6, seq.size, seq.size + 1)
+    msc._release(lat, (lev_i, queue, corr, chk, moved, stamp, clock, _hop))
+    assert np.array_equal(solve(lat, d, ex.targets, c).positions, res.positions)
+
+
+def dataclasses_replace(lat):
+    """A copy of ``lat`` with an empty scratch (nothing kept from earlier solves)."""
+    import dataclasses
+
+    return dataclasses.replace(lat, _scratch={})
+
 def _pulled_chain():
     """The smallest lattice whose limits cannot all hold: C (constrained) - S - P (driven),
     1 mm springs at most 1.3 mm long, P pulled from 2 to 3 mm (0.4 mm more than they

@@ -1161,6 +1161,49 @@ def _rule2_rigidity(indptr, nbr, hrest, hmat, mtab, hold, out):
             out[h] = oma
 
 
+@njit(cache=True, error_model="numpy")
+def _visit_rigidity(indptr, nbr, rig, seeds, constrained, level, queue, out):
+    """Rule 2 with one body: the per-half-edge rigidities ``rig`` (:func:`_rule2_rigidity`)
+    of the active springs, in the order :func:`_propagate` visits them, into ``out``;
+    returns how many. The wavefront's order depends only on the lattice and the boundary
+    pattern (the driven nodes ``seeds`` and the ``constrained`` ones, internal numbers,
+    valid and disjoint), not on the targets: wavefront 0 the driven nodes in memory order
+    (:func:`_start`), then breadth first, each node's springs in CSR order, a node's
+    active springs those to the previous wavefront. So :func:`_place` reads the next one
+    (``hold[ri]``) where it read ``hold[h]``: the same values in the same operations, the
+    same bits, from a sequential stream about 0.3 the size of one per half-edge
+    (``level``, ``queue``: (N,) workspaces)."""
+    n = indptr.shape[0] - 1
+    for i in range(n):
+        level[i] = PASSIVE
+    for j in range(constrained.shape[0]):
+        level[constrained[j]] = CONSTRAINED
+    for j in range(seeds.shape[0]):
+        level[seeds[j]] = 0
+    qn = 0
+    for i in range(n):  # wavefront 0 in memory order, as _start puts it
+        if level[i] == 0:
+            queue[qn] = i
+            qn += 1
+    m = 0
+    qi = 0
+    while qi < qn:
+        s = queue[qi]
+        qi += 1
+        ls = level[s]
+        for h in range(indptr[s], indptr[s + 1]):
+            t = nbr[h]
+            lt = level[t]
+            if lt == PASSIVE:  # discovered: the next wavefront
+                level[t] = ls + 1
+                queue[qn] = t
+                qn += 1
+            elif ls > 0 and lt == ls - 1:  # an active spring of s
+                out[m] = rig[h]
+                m += 1
+    return m
+
+
 @njit(cache=True, error_model="numpy", inline="always")
 def _cut_blend(s, fs, hold, info, rest, disp, n, cut):
     """Rule 6: the blend across a cut, one semi-active node S after its mean.
@@ -1251,7 +1294,7 @@ def _box_reach(dx, dy, dz, lox, loy, loz, hix, hiy, hiz):
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr, nbr, hrest, hmat, mtab,
-           level, disp, queue, qn, rot, cut):
+           level, disp, queue, qn, rot, cut, ri):
     """One semi-active node S of wavefront ``k + 1``: §3.1 discovery of its passive
     neighbours (wavefront ``k + 2``); §3.2-3.3 one proposal per active spring (and a
     "stay at rest" proposal per anchoring constrained neighbour); S takes their mean and
@@ -1259,16 +1302,18 @@ def _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr, nbr
     by :func:`_hold_share` (rules 2 and 5: ``min(1, rest / hold)`` with ``hold`` the
     distance from S to the constrained nodes or another body that moves less than A;
     :func:`_group_holds` wrote ``hold`` and ``info``; with one body ``hold`` is that
-    product per half-edge, :func:`_rule2_rigidity`), its deformation is capped at ``|dr|``, and the mean
+    product per active spring in the order the wavefront visits them, ``hold[ri]`` the
+    next one, :func:`_visit_rigidity`), its deformation is capped at ``|dr|``, and the mean
     weighted by ``1 / rest``; with rotations (``turn``, a compile-time constant) S turns
     by the same weighted mean of its drivers' rotations ``rot``, each times the spring's
     ``alpha`` (the anchors' rotation is zero). ``bodies`` (compile-time): several bodies
     hold (rule 5, :func:`_hold_share`).
 
-    Returns (queue length, reach2): ``reach2`` bounds ``|d_S - d_T|^2`` over S's placed
+    Returns (queue length, reach2, ri): ``reach2`` bounds ``|d_S - d_T|^2`` over S's placed
     neighbours T (active, constrained, or semi-active placed earlier in this step), from
     the box around their displacements (:func:`_box_reach`), for the skip test of the
-    first limit check."""
+    first limit check; ``ri`` the index of the next active spring's rigidity (one body,
+    consistent law; unchanged otherwise)."""
     ax = 0.0
     ay = 0.0
     az = 0.0
@@ -1290,8 +1335,9 @@ def _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr, nbr
                                                   disp[t, 0], disp[t, 1], disp[t, 2])
             r = hrest[h]
             mid = hmat[h]
-            if consistent and not bodies:  # rule 2, one body: 1 - alpha times the hold
-                oma = hold[h]  # share, per half-edge for this pattern (_rule2_rigidity)
+            if consistent and not bodies:  # rule 2, one body: 1 - alpha times the hold share,
+                oma = hold[ri]  # per active spring in visiting order, for this pattern
+                ri += 1  # (_visit_rigidity: read in sequence, not per half-edge)
             else:
                 oma = mtab[mid, _OMA]
                 if consistent:  # rigidity per unit length: 1 - alpha scaled by rest / hold
@@ -1345,7 +1391,7 @@ def _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr, nbr
         disp[s, 1] = ay / cnt
         disp[s, 2] = az / cnt
     level[s] = k + 1
-    return qn, _box_reach(disp[s, 0], disp[s, 1], disp[s, 2], lox, loy, loz, hix, hiy, hiz)
+    return qn, _box_reach(disp[s, 0], disp[s, 1], disp[s, 2], lox, loy, loz, hix, hiy, hiz), ri
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -1602,8 +1648,9 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
     Inputs in the user's numbering (driven, targets, constrained, rest_e); the lattice in
     the internal one. Writes ``disp``/``level`` (internal) and ``pos_e``/``level_e`` (user).
     The consistent law reads the holds ``hold``/``info`` (:func:`_group_holds`, computed
-    before the kernel for this boundary pattern; with one body ``hold`` is each
-    half-edge's rigidity, :func:`_rigidity`). ``stamp`` marks list membership with ids drawn from
+    before the kernel for this boundary pattern; with one body ``hold`` is each active
+    spring's rigidity in the order this wavefront visits them, :func:`_visits`; code -6,
+    with a = the springs visited and b = the rigidities given, where they differ). ``stamp`` marks list membership with ids drawn from
     ``clock[0]``, which only grows, so ``stamp`` is never reset.
     Returns (code, a, b): code < 0 is an input error at item a; code == 0 is success with
     a = wavefront steps, b = correction sweeps run. ``law`` is a compile-time constant:
@@ -1640,6 +1687,7 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
     k = 0
     sweeps = 0
     stamp_id = clock[0]
+    ri = 0  # one body, consistent law: the next active spring's rigidity, hold[ri]
     while qn > end:  # queue[end:nxt]: wavefront k + 1, the semi-active nodes
         nxt = qn
         stamp_id += 1
@@ -1647,8 +1695,9 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
         for qi in range(end, nxt):
             s = queue[qi]
             # §3.1 discovery of wavefront k + 2; §3.2-3.3 proposals; S takes their mean
-            qn, reach2 = _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr,
-                                nbr, hrest, hmat, mtab, level, disp, queue, qn, rot, cut)
+            qn, reach2, ri = _place(s, k, anchor, consistent, turn, bodies, hold, info, rest,
+                                    indptr, nbr, hrest, hmat, mtab, level, disp, queue, qn, rot,
+                                    cut, ri)
             # §3.3 limit check of S's springs whose far end is placed, skipped where it
             # cannot fail (module notes, "Speed"): a spring S-T changes its length by at
             # most |d_S - d_T| <= sqrt(reach2); squares compared (a gap < 0: always checked;
@@ -1670,6 +1719,9 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
             sweeps += nsw
         end = nxt  # §3.1 the semi-active nodes become active, the active ones done
         k += 1
+    clock[0] = stamp_id
+    if consistent and not bodies and ri != hold.shape[0]:  # the rigidities were made for
+        return -6, ri, hold.shape[0]  # another wavefront (never, for one made by _visits)
     if bodies:  # rule 6: every placed node takes on its offset f_S e_S (after the wavefront)
         for qi in range(qn):
             s = queue[qi]
@@ -1681,7 +1733,7 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
             nsw, stamp_id = _settle(qn, SETTLE_SWEEPS * max_sweeps, queue, rest, indptr, nbr, hrest, hmat, mtab,
                                     level, disp, corr, chk, moved, stamp, stamp_id)
             sweeps += nsw
-    clock[0] = stamp_id
+        clock[0] = stamp_id
     for i in range(rest_e.shape[0]):  # back to the user's numbering
         ii = node_rank[i]
         li = level[ii]
@@ -2389,6 +2441,29 @@ def _rigidity(lattice: Lattice, hold: np.ndarray) -> np.ndarray:
     return out
 
 
+def _visits(lattice: Lattice, hold: np.ndarray, d: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Rule 2 with one body: the rigidity of each active spring in the order the kernel
+    visits them (:func:`_visit_rigidity`, from :func:`_rigidity`'s per half-edge), kept on
+    the lattice for the hold array it was made from (the boundary pattern of ``d`` and
+    ``c``, as :func:`_hold_for` keys it). Empty where the holds are (a boundary the kernel
+    refuses before it reads them)."""
+    kept = lattice._scratch.get("visits")
+    if kept is not None and kept[0] is hold:
+        return kept[1]
+    rig = _rigidity(lattice, hold)
+    if rig.shape[0] == 0:
+        return rig
+    n = lattice.n_nodes
+    rank = lattice._node_rank
+    out = np.empty(rig.shape[0])
+    m = _visit_rigidity(lattice.indptr, lattice.nbr, rig, np.ascontiguousarray(rank[d]),
+                        np.ascontiguousarray(rank[c]), np.empty(n, dtype=np.int32),
+                        np.empty(n, dtype=lattice.nbr.dtype), out)
+    out = out[:m].copy()
+    lattice._scratch["visits"] = (hold, out)
+    return out
+
+
 def _run(lattice: Lattice, d, t, c, sweeps: int, anchor: bool, law: int, disp, pos,
          level, rot_in=None, groups=None) -> tuple[int, int]:
     """One kernel run: ``disp`` (internal numbering), ``pos`` and ``level`` (user's) are
@@ -2404,8 +2479,8 @@ def _run(lattice: Lattice, d, t, c, sweeps: int, anchor: bool, law: int, disp, p
     try:
         lev_i, queue, corr, chk, moved, stamp, clock, hop = ws
         many = law == 1 and info.shape[0] > 3 * lattice._node_rank.shape[0]  # several bodies hold (rule 5)
-        if law == 1 and not many:  # one body: the kernel reads rule 2 per half-edge
-            hold = _rigidity(lattice, hold)
+        if law == 1 and not many:  # one body: the kernel reads rule 2 per active spring
+            hold = _visits(lattice, hold, d, c)
         args = _lattice_args(lattice) + (d, t, c, sweeps, anchor, lev_i, disp, queue, corr, chk,
                                          moved, stamp, clock, hold, info, pos, level)
         if rot_in is not None and law == 1:
@@ -2419,6 +2494,9 @@ def _run(lattice: Lattice, d, t, c, sweeps: int, anchor: bool, law: int, disp, p
             code, a, b = _KERNELS[law](*args)
     finally:
         _release(lattice, ws)
+    if code == -6:  # an internal error: the rigidities were not made for this wavefront
+        raise SolverError(f"internal error: the wavefront visited {a} active springs, "
+                          f"the rigidities were made for {b}")
     if code < 0:
         arr = c if code in (-4, -5) else d
         raise SolverError(_ERRORS[code].format(i=a, v=int(arr[a]), n1=lattice.n_nodes - 1))
