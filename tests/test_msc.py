@@ -1266,6 +1266,30 @@ def dataclasses_replace(lat):
 
     return dataclasses.replace(lat, _scratch={})
 
+
+@pytest.mark.parametrize("law", LAWS)
+def test_displacement_of_a_kept_result_survives_later_solves(law):
+    """A result's displacement is gathered on first access from its own internal array:
+    later solves of the same lattice do not touch a result still held (read after them, it
+    equals a fresh lattice's), and the array of a result that is gone is reused by the next
+    solve (no new one), with the same bits."""
+    ex = lattices.example("face")
+    lat = dataclasses_replace(ex.lattice)
+    moves = [ex.targets, ex.targets + [0.5, 0.0, 0.2], ex.targets - [0.3, 0.4, 0.0]]
+    held = [solve(lat, ex.driven, m, ex.constrained, law=law) for m in moves]
+    assert len({id(r._disp) for r in held}) == 3  # each kept result its own array
+    for res, m in zip(held, moves):
+        fresh = solve(dataclasses_replace(ex.lattice), ex.driven, m, ex.constrained, law=law)
+        assert np.array_equal(res.displacement, fresh.displacement)
+        assert np.array_equal(res.positions, fresh.positions)
+    arr = held[-1]._disp
+    del held, res
+    again = solve(lat, ex.driven, moves[1], ex.constrained, law=law)
+    assert again._disp is arr  # the dropped result's array, reused
+    fresh = solve(dataclasses_replace(ex.lattice), ex.driven, moves[1], ex.constrained, law=law)
+    assert np.array_equal(again.displacement, fresh.displacement)
+    assert np.array_equal(again.strain, fresh.strain)
+
 def _pulled_chain():
     """The smallest lattice whose limits cannot all hold: C (constrained) - S - P (driven),
     1 mm springs at most 1.3 mm long, P pulled from 2 to 3 mm (0.4 mm more than they

@@ -570,6 +570,17 @@ every array of the examples, the phantom and vhf models with both laws):
   array streams beside the rest lengths); several bodies unchanged (0.98-1.00x). A new
   boundary pattern pays the pass once (55 / 125 us on moon / face, about 3 ns a
   half-edge: the first solve of a pattern 1.04-1.13x), repaid from its second solve.
+  **Read in visiting order** (:func:`_visit_rigidity`, kept with the holds by
+  :func:`_visits`): the wavefront's order (wavefront 0 in memory order, then breadth
+  first, each node's springs in CSR order) depends only on the lattice and the boundary
+  pattern, so the rigidities of the active springs (0.29 of the half-edges on moon,
+  0.27 on face10) are laid out once per pattern in the order :func:`_place` reads them
+  and it reads the next one: one sequential stream instead of a random read per node
+  beside the rest lengths (the same values, the same bits: ``benchmarks/msc_snapshot.py
+  --vhf --rotations`` 436 arrays identical; a kernel given a sequence of another length
+  refuses, code -6). In the one-pass floor (``bench_kernel.py``'s ``one_pass_consistent``)
+  that read was 0.15-0.25x the baseline on moon10 and face10 (the material table's
+  ``1 - alpha`` instead: 1.05-1.07x against 1.16-1.31x), the sequence 1.03-1.10x.
 * **The placement's branch order** (:func:`_place`): a placed semi-active neighbour
   (level ``k + 1``) is tested right after the active ones, before the passive and
   constrained ones (the levels are exclusive: the same bits, ``benchmarks/msc_snapshot.py``
@@ -615,6 +626,7 @@ where the rest of the time goes.
 from __future__ import annotations
 
 import time
+import weakref
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -1145,9 +1157,9 @@ def _rule2_rigidity(indptr, nbr, hrest, hmat, mtab, hold, out):
     spring's ``1 - alpha`` times :func:`_hold_share` (the holds ``hold`` of
     :func:`_rule2_holds`), into ``out[h]``. With one body the factor depends on the
     holds and the rest length alone, not on the moves, so it is made once per boundary
-    pattern (:func:`_rigidity` keeps it with the holds) and :func:`_place` reads it beside
-    the rest length instead of two distances of A's and a division per spring: the same
-    operations on the same values, so the same bits."""
+    pattern (:func:`_rigidity` keeps it with the holds) and :func:`_place` reads it (in the
+    wavefront's visiting order, :func:`_visit_rigidity`) instead of two distances of A's
+    and a division per spring: the same operations on the same values, so the same bits."""
     n = indptr.shape[0] - 1
     for s in range(n):
         hf = hold[2 * s + 1]  # S's hold and own share, read once per node
@@ -1162,10 +1174,11 @@ def _rule2_rigidity(indptr, nbr, hrest, hmat, mtab, hold, out):
 
 
 @njit(cache=True, error_model="numpy")
-def _visit_rigidity(indptr, nbr, rig, seeds, constrained, level, queue, out):
-    """Rule 2 with one body: the per-half-edge rigidities ``rig`` (:func:`_rule2_rigidity`)
-    of the active springs, in the order :func:`_propagate` visits them, into ``out``;
-    returns how many. The wavefront's order depends only on the lattice and the boundary
+def _visit_rigidity(indptr, nbr, hrest, hmat, mtab, hold, seeds, constrained, level, queue, out):
+    """Rule 2 with one body: the rigidities of :func:`_rule2_rigidity` (the same operations
+    on the same values, from the holds ``hold`` of :func:`_rule2_holds`) of the active
+    springs only, in the order :func:`_propagate` visits them, into ``out``; returns how
+    many. The wavefront's order depends only on the lattice and the boundary
     pattern (the driven nodes ``seeds`` and the ``constrained`` ones, internal numbers,
     valid and disjoint), not on the targets: wavefront 0 the driven nodes in memory order
     (:func:`_start`), then breadth first, each node's springs in CSR order, a node's
@@ -1191,6 +1204,10 @@ def _visit_rigidity(indptr, nbr, rig, seeds, constrained, level, queue, out):
         s = queue[qi]
         qi += 1
         ls = level[s]
+        hf = hold[2 * s + 1]  # S's hold and own share, read once per node
+        own_share = 0.0
+        if hf != np.inf:
+            own_share = _own_share(hold[2 * s], hf)
         for h in range(indptr[s], indptr[s + 1]):
             t = nbr[h]
             lt = level[t]
@@ -1198,8 +1215,10 @@ def _visit_rigidity(indptr, nbr, rig, seeds, constrained, level, queue, out):
                 level[t] = ls + 1
                 queue[qn] = t
                 qn += 1
-            elif ls > 0 and lt == ls - 1:  # an active spring of s
-                out[m] = rig[h]
+            elif ls > 0 and lt == ls - 1:  # an active spring of s: as _rule2_rigidity makes it
+                oma = mtab[hmat[h], _OMA]
+                oma *= _hold_share(s, t, hrest[h], hold, hmat, hold, n, False, hf, own_share)
+                out[m] = oma
                 m += 1
     return m
 
@@ -1960,7 +1979,8 @@ class MSCResult:
     and an O(M) pass that a caller wanting only positions does not pay for).
     """
 
-    __slots__ = ("positions", "level", "steps", "sweeps", "_lattice", "_disp", "_cache")
+    __slots__ = ("positions", "level", "steps", "sweeps", "_lattice", "_disp", "_cache",
+                 "__weakref__")
 
     def __init__(self, lattice: "Lattice", positions: np.ndarray, level: np.ndarray,
                  disp_internal: np.ndarray, steps: int, sweeps: int) -> None:
@@ -2443,20 +2463,20 @@ def _rigidity(lattice: Lattice, hold: np.ndarray) -> np.ndarray:
 
 def _visits(lattice: Lattice, hold: np.ndarray, d: np.ndarray, c: np.ndarray) -> np.ndarray:
     """Rule 2 with one body: the rigidity of each active spring in the order the kernel
-    visits them (:func:`_visit_rigidity`, from :func:`_rigidity`'s per half-edge), kept on
-    the lattice for the hold array it was made from (the boundary pattern of ``d`` and
-    ``c``, as :func:`_hold_for` keys it). Empty where the holds are (a boundary the kernel
-    refuses before it reads them)."""
+    visits them (:func:`_visit_rigidity`: :func:`_rigidity`'s values, made for the active
+    springs only), kept on the lattice for the hold array it was made from (the boundary
+    pattern of ``d`` and ``c``, as :func:`_hold_for` keys it). Empty where the holds are
+    (a boundary the kernel refuses before it reads them)."""
     kept = lattice._scratch.get("visits")
     if kept is not None and kept[0] is hold:
         return kept[1]
-    rig = _rigidity(lattice, hold)
-    if rig.shape[0] == 0:
-        return rig
     n = lattice.n_nodes
+    if hold.shape[0] < 2 * n:
+        return np.zeros(0)
     rank = lattice._node_rank
-    out = np.empty(rig.shape[0])
-    m = _visit_rigidity(lattice.indptr, lattice.nbr, rig, np.ascontiguousarray(rank[d]),
+    out = np.empty(lattice.nbr.shape[0])
+    m = _visit_rigidity(lattice.indptr, lattice.nbr, lattice._hrest, lattice._hmat, lattice._mtab,
+                        hold, np.ascontiguousarray(rank[d]),
                         np.ascontiguousarray(rank[c]), np.empty(n, dtype=np.int32),
                         np.empty(n, dtype=lattice.nbr.dtype), out)
     out = out[:m].copy()
@@ -2635,11 +2655,28 @@ def solve(lattice: Lattice, driven, targets, constrained=(), *,
     grp = _groups(groups, d.shape[0])
     sweeps = _check_sweeps(sweeps, law)
     n = lattice._node_rank.shape[0]
-    disp = np.empty((n, 3))
+    disp = _result_disp(lattice, n)
     pos = np.empty((n, 3))
     level = np.empty(n, dtype=np.int32)
     steps, nsw = _run(lattice, d, t, c, sweeps, bool(anchor), _law(law), disp, pos, level, rot, grp)
-    return MSCResult(lattice, pos, level, disp, steps, nsw)
+    res = MSCResult(lattice, pos, level, disp, steps, nsw)
+    lattice._scratch["disp"] = (disp, weakref.ref(res))
+    return res
+
+
+def _result_disp(lattice: Lattice, n: int) -> np.ndarray:
+    """The internal displacement array for a new result (:attr:`MSCResult.displacement` is
+    gathered from it on first access): the last result's where that result is gone (no
+    one else refers to the array: the property returns a copy), else a new one. A new
+    array costs its page faults where it is large (two new (N, 3) arrays, each written
+    once, 0.99 / 2.79 ms against 0.07 / 0.23 ms for one reused and written twice, at
+    moon10 / face10 sizes; 2-core EPYC, medians of 200);
+    the kernel reads no displacement it did not write (``benchmarks/msc_snapshot.py
+    --nan-disp``), so whatever the array holds does not change a bit."""
+    kept = lattice._scratch.pop("disp", None)
+    if kept is not None and kept[1]() is None and kept[0].shape[0] == n:
+        return kept[0]
+    return np.empty((n, 3))
 
 
 def animate(lattice: Lattice, driven, target_frames, constrained=(), *,
