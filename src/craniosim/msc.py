@@ -531,7 +531,13 @@ every array of the examples, the phantom and vhf models with both laws):
   with bodies 1.6 ms (0.76 ms with one body).
 * Only the positions and levels are mapped back to the user's node numbering in the
   kernel; ``MSCResult.displacement``, ``strain`` and ``violated`` are computed on first
-  access.
+  access. The call's fixed cost: the kernel's own arrays (C-contiguous int64 indices,
+  float64 targets) are taken without conversion, the lattice's kernel arguments are one
+  kept tuple (a solve of a 4-node lattice 15 -> 7 us); and the internal displacement
+  array of a result that is gone is reused (:func:`_result_disp`; a result still held
+  keeps its own), so a solve makes two new arrays (positions, levels), as the baseline
+  makes one, instead of three: a new large array costs its page faults (moon10 / face10
+  sizes: about 0.5 / 1.4 ms an (N, 3) array, against 0.04 / 0.1 ms reused).
 * **Each moved node's springs read once per sweep**: once a sweep is applied, the pass
   over a moved node's springs that lists its neighbours to check gives its next
   correction too (:func:`_correct`); rule 2 with one body reads S's hold and own share
@@ -580,7 +586,20 @@ every array of the examples, the phantom and vhf models with both laws):
   --vhf --rotations`` 436 arrays identical; a kernel given a sequence of another length
   refuses, code -6). In the one-pass floor (``bench_kernel.py``'s ``one_pass_consistent``)
   that read was 0.15-0.25x the baseline on moon10 and face10 (the material table's
-  ``1 - alpha`` instead: 1.05-1.07x against 1.16-1.31x), the sequence 1.03-1.10x.
+  ``1 - alpha`` instead: 1.05-1.07x against 1.16-1.31x), the sequence 1.03-1.10x. A
+  new pattern makes the rigidities of the active springs only, in the same pass.
+  Measured with the call's fixed cost above (``bench_kernel.py --floor --old``, four
+  runs, interleaved medians of 31, 2-core EPYC shared with other work, load 3.1-3.6:
+  noisy): the consistent law 0.79-0.95x the module before on moon, 0.72-0.88x on face,
+  0.86-0.97x on moon10, 0.63-0.92x on face10; over the one-pass baseline moon
+  1.42-1.61x, face 1.43-1.60x, moon10 1.11-1.45x, face10 0.87-1.28x (the module before
+  in the same runs 1.49-2.04x, 1.73-2.19x, 1.18-1.57x, 1.05-2.02x); the paper law
+  0.80-1.16x (unchanged code: noise); a new pattern (``new set``, two runs) 1.00-1.05x
+  on moon and moon10, 1.02-1.13x on face and face10 (the pass in wavefront order reads
+  memory less in order than the pass over the half-edges did); the phantom's 6 mm
+  setback 0.87x, with its bodies 0.97x (one run). Issue 15's 1.3x is met on moon10 and
+  face10 in most runs, not on moon and face, where the law's own arithmetic
+  (``--floor``) is already 1.21-1.54x the baseline in the same runs.
 * **The placement's branch order** (:func:`_place`): a placed semi-active neighbour
   (level ``k + 1``) is tested right after the active ones, before the passive and
   constrained ones (the levels are exclusive: the same bits, ``benchmarks/msc_snapshot.py``
@@ -2461,12 +2480,15 @@ def _rigidity(lattice: Lattice, hold: np.ndarray) -> np.ndarray:
     return out
 
 
-def _visits(lattice: Lattice, hold: np.ndarray, d: np.ndarray, c: np.ndarray) -> np.ndarray:
+def _visits(lattice: Lattice, hold: np.ndarray, d: np.ndarray, c: np.ndarray, level=None,
+            queue=None) -> np.ndarray:
     """Rule 2 with one body: the rigidity of each active spring in the order the kernel
     visits them (:func:`_visit_rigidity`: :func:`_rigidity`'s values, made for the active
     springs only), kept on the lattice for the hold array it was made from (the boundary
     pattern of ``d`` and ``c``, as :func:`_hold_for` keys it). Empty where the holds are
-    (a boundary the kernel refuses before it reads them)."""
+    (a boundary the kernel refuses before it reads them). ``level``, ``queue``: (N,)
+    workspaces (the kernel's, whose start resets them), or None for new ones. The
+    sequence is a view of an array of one slot per half-edge (not copied)."""
     kept = lattice._scratch.get("visits")
     if kept is not None and kept[0] is hold:
         return kept[1]
@@ -2476,10 +2498,10 @@ def _visits(lattice: Lattice, hold: np.ndarray, d: np.ndarray, c: np.ndarray) ->
     rank = lattice._node_rank
     out = np.empty(lattice.nbr.shape[0])
     m = _visit_rigidity(lattice.indptr, lattice.nbr, lattice._hrest, lattice._hmat, lattice._mtab,
-                        hold, np.ascontiguousarray(rank[d]),
-                        np.ascontiguousarray(rank[c]), np.empty(n, dtype=np.int32),
-                        np.empty(n, dtype=lattice.nbr.dtype), out)
-    out = out[:m].copy()
+                        hold, np.ascontiguousarray(rank[d]), np.ascontiguousarray(rank[c]),
+                        np.empty(n, dtype=np.int32) if level is None else level,
+                        np.empty(n, dtype=lattice.nbr.dtype) if queue is None else queue, out)
+    out = out[:m]
     lattice._scratch["visits"] = (hold, out)
     return out
 
@@ -2500,7 +2522,7 @@ def _run(lattice: Lattice, d, t, c, sweeps: int, anchor: bool, law: int, disp, p
         lev_i, queue, corr, chk, moved, stamp, clock, hop = ws
         many = law == 1 and info.shape[0] > 3 * lattice._node_rank.shape[0]  # several bodies hold (rule 5)
         if law == 1 and not many:  # one body: the kernel reads rule 2 per active spring
-            hold = _visits(lattice, hold, d, c)
+            hold = _visits(lattice, hold, d, c, lev_i, queue)
         args = _lattice_args(lattice) + (d, t, c, sweeps, anchor, lev_i, disp, queue, corr, chk,
                                          moved, stamp, clock, hold, info, pos, level)
         if rot_in is not None and law == 1:
