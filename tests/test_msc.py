@@ -387,6 +387,44 @@ def test_bad_boundary_messages_for_every_kernel(driven, targets, constrained, me
             assert np.array_equal(res.level, fresh.level) and res.sweeps == fresh.sweeps
 
 
+@pytest.mark.parametrize("law", LAWS)
+def test_boundary_given_as_arrays_or_lists_solves_alike(law):
+    """solve takes the kernel's own arrays (C-contiguous int64 indices, float64 targets)
+    without converting them (its fast path) and converts every other form: lists, int32,
+    strided views, Fortran-ordered or float32 targets give the same result bit for bit,
+    and the boundary arrays are not modified."""
+    pos, springs, lat = _small()
+    d = np.array([0, 1], dtype=np.int64)
+    t = np.array([[0.125, 0.0, 0.0], [1.0, 0.25, 0.0]])  # exact in float32 too
+    c = np.array([5], dtype=np.int64)
+    ref = solve(make_lattice(pos, springs, **MAT), d.tolist(), t.tolist(), c.tolist(), law=law)
+    wide_d = np.array([[0, 7], [1, 7]], dtype=np.int64)[:, 0]  # strided (not contiguous)
+    forms = [
+        (d, t, c),
+        (d.astype(np.int32), t, c.astype(np.int32)),
+        (wide_d, np.asfortranarray(t), c),
+        (d, t.astype(np.float32), c),
+        (tuple(d.tolist()), t, ()),
+    ]
+    for dd, tt, cc in forms[:4]:
+        res = solve(lat, dd, tt, cc, law=law)
+        assert np.array_equal(res.positions, ref.positions)
+        assert np.array_equal(res.level, ref.level) and res.sweeps == ref.sweeps
+    free = solve(lat, *forms[4], law=law)  # no constrained node: a different answer
+    assert np.array_equal(free.positions, solve(lat, d, t, np.zeros(0, dtype=np.int64), law=law).positions)
+    assert (d == [0, 1]).all() and (c == [5]).all() and (t == [[0.125, 0, 0], [1.0, 0.25, 0]]).all()
+    for dd, tt, cc, message in (
+        (np.array([0, 9]), t, c, "driven[1] = 9 is not a node index (0..8)"),
+        (d, t, np.array([5, 1]), "node 1 is both driven and constrained"),
+        (d, t[:1], c, "targets must have shape (2, 3), got (1, 3)"),
+        (d.reshape(2, 1), t, c, "driven must be a 1-D array of node indices, got shape (2, 1)"),
+        (d, t, c.reshape(1, 1), "constrained must be a 1-D array of node indices, got shape (1, 1)"),
+    ):
+        with pytest.raises(SolverError) as err:
+            solve(lat, dd, tt, cc, law=law)
+        assert str(err.value) == message
+
+
 def test_bad_animate_input_raises():
     _, _, lat = _small()
     with pytest.raises(SolverError, match="target_frames"):
@@ -1175,6 +1213,82 @@ def test_rule2_rigidity_kept_per_boundary_pattern():
         assert np.array_equal(res.positions, fresh.positions) and res.sweeps == fresh.sweeps
     assert not np.array_equal(first[0].positions, first[1].positions)  # the holds matter
 
+
+
+def test_rule2_rigidity_read_in_visiting_order():
+    """The one-body consistent kernel reads rule 2's rigidities as one sequence, in the
+    order its wavefront visits the active springs (msc._visits): the sequence holds
+    exactly the per-half-edge rigidities of the springs from each node to the previous
+    wavefront (levels of the solve), node by node in wavefront order; the driven nodes'
+    order does not change it; and a kernel given a sequence made for another wavefront
+    refuses to return (code -6) rather than give another answer."""
+    from craniosim import msc
+
+    ex = lattices.example("moon")
+    lat = ex.lattice
+    d = np.ascontiguousarray(ex.driven, dtype=np.int64)
+    c = np.ascontiguousarray(ex.constrained, dtype=np.int64)
+    hold, info = msc._hold_for(lat, d, c, None)
+    seq = msc._visits(lat, hold, d, c)
+    rig = msc._rigidity(lat, hold)
+    res = solve(lat, d, ex.targets, c)
+    lev = np.empty(lat.n_nodes, dtype=np.int64)
+    lev[lat._node_rank] = res.level  # internal numbering
+    owner = np.repeat(np.arange(lat.n_nodes), np.diff(lat.indptr))
+    active = (lev[owner] > 0) & (lev[lat.nbr] == lev[owner] - 1)
+    assert seq.size == active.sum() < lat.nbr.size
+    # each node's active springs, CSR order, and nodes grouped by wavefront (levels ascending)
+    first = np.flatnonzero(active)
+    by_level = first[np.argsort(lev[owner[first]], kind="stable")]
+    assert np.array_equal(np.sort(seq), np.sort(rig[active]))
+    lv = lev[owner[by_level]]
+    starts = np.searchsorted(lv, np.unique(lv))
+    for a, b in zip(starts, list(starts[1:]) + [lv.size]):  # same springs in each wavefront
+        assert np.array_equal(np.sort(seq[a:b]), np.sort(rig[by_level[a:b]]))
+    rev = d[::-1].copy()
+    assert np.array_equal(msc._visits(dataclasses_replace(lat), msc._hold_for(lat, rev, c, None)[0], rev, c), seq)
+    n = lat.n_nodes
+    lev_i, queue, corr, chk, moved, stamp, clock, _hop = msc._workspace(lat)
+    for bad in (np.append(seq, 0.5),):  # one too many (a shorter one would be read past its end)
+        out = msc._KERNELS[1](lat._pos, lat.indptr, lat.nbr, lat._hrest, lat._hmat, lat._mtab,
+                              lat._gap, lat._node_rank, lat.positions, d,
+                              np.ascontiguousarray(ex.targets, dtype=np.float64), c, 10000, True,
+                              lev_i, np.empty((n, 3)), queue, corr, chk, moved, stamp, clock, bad,
+                              info, np.empty((n, 3)), np.empty(n, dtype=np.int32))
+        assert tuple(out) == (-6, seq.size, seq.size + 1)
+    msc._release(lat, (lev_i, queue, corr, chk, moved, stamp, clock, _hop))
+    assert np.array_equal(solve(lat, d, ex.targets, c).positions, res.positions)
+
+
+def dataclasses_replace(lat):
+    """A copy of ``lat`` with an empty scratch (nothing kept from earlier solves)."""
+    import dataclasses
+
+    return dataclasses.replace(lat, _scratch={})
+
+
+@pytest.mark.parametrize("law", LAWS)
+def test_displacement_of_a_kept_result_survives_later_solves(law):
+    """A result's displacement is gathered on first access from its own internal array:
+    later solves of the same lattice do not touch a result still held (read after them, it
+    equals a fresh lattice's), and the array of a result that is gone is reused by the next
+    solve (no new one), with the same bits."""
+    ex = lattices.example("face")
+    lat = dataclasses_replace(ex.lattice)
+    moves = [ex.targets, ex.targets + [0.5, 0.0, 0.2], ex.targets - [0.3, 0.4, 0.0]]
+    held = [solve(lat, ex.driven, m, ex.constrained, law=law) for m in moves]
+    assert len({id(r._disp) for r in held}) == 3  # each kept result its own array
+    for res, m in zip(held, moves):
+        fresh = solve(dataclasses_replace(ex.lattice), ex.driven, m, ex.constrained, law=law)
+        assert np.array_equal(res.displacement, fresh.displacement)
+        assert np.array_equal(res.positions, fresh.positions)
+    arr = held[-1]._disp
+    del held, res
+    again = solve(lat, ex.driven, moves[1], ex.constrained, law=law)
+    assert again._disp is arr  # the dropped result's array, reused
+    fresh = solve(dataclasses_replace(ex.lattice), ex.driven, moves[1], ex.constrained, law=law)
+    assert np.array_equal(again.displacement, fresh.displacement)
+    assert np.array_equal(again.strain, fresh.strain)
 
 def _pulled_chain():
     """The smallest lattice whose limits cannot all hold: C (constrained) - S - P (driven),

@@ -531,7 +531,13 @@ every array of the examples, the phantom and vhf models with both laws):
   with bodies 1.6 ms (0.76 ms with one body).
 * Only the positions and levels are mapped back to the user's node numbering in the
   kernel; ``MSCResult.displacement``, ``strain`` and ``violated`` are computed on first
-  access.
+  access. The call's fixed cost: the kernel's own arrays (C-contiguous int64 indices,
+  float64 targets) are taken without conversion, the lattice's kernel arguments are one
+  kept tuple (a solve of a 4-node lattice 15 -> 7 us); and the internal displacement
+  array of a result that is gone is reused (:func:`_result_disp`; a result still held
+  keeps its own), so a solve makes two new arrays (positions, levels), as the baseline
+  makes one, instead of three: a new large array costs its page faults (moon10 / face10
+  sizes: about 0.5 / 1.4 ms an (N, 3) array, against 0.04 / 0.1 ms reused).
 * **Each moved node's springs read once per sweep**: once a sweep is applied, the pass
   over a moved node's springs that lists its neighbours to check gives its next
   correction too (:func:`_correct`); rule 2 with one body reads S's hold and own share
@@ -570,6 +576,30 @@ every array of the examples, the phantom and vhf models with both laws):
   array streams beside the rest lengths); several bodies unchanged (0.98-1.00x). A new
   boundary pattern pays the pass once (55 / 125 us on moon / face, about 3 ns a
   half-edge: the first solve of a pattern 1.04-1.13x), repaid from its second solve.
+  **Read in visiting order** (:func:`_visit_rigidity`, kept with the holds by
+  :func:`_visits`): the wavefront's order (wavefront 0 in memory order, then breadth
+  first, each node's springs in CSR order) depends only on the lattice and the boundary
+  pattern, so the rigidities of the active springs (0.29 of the half-edges on moon,
+  0.27 on face10) are laid out once per pattern in the order :func:`_place` reads them
+  and it reads the next one: one sequential stream instead of a random read per node
+  beside the rest lengths (the same values, the same bits: ``benchmarks/msc_snapshot.py
+  --vhf --rotations`` 436 arrays identical; a kernel given a sequence of another length
+  refuses, code -6). In the one-pass floor (``bench_kernel.py``'s ``one_pass_consistent``)
+  that read was 0.15-0.25x the baseline on moon10 and face10 (the material table's
+  ``1 - alpha`` instead: 1.05-1.07x against 1.16-1.31x), the sequence 1.03-1.10x. A
+  new pattern makes the rigidities of the active springs only, in the same pass.
+  Measured with the call's fixed cost above (``bench_kernel.py --floor --old``, four
+  runs, interleaved medians of 31, 2-core EPYC shared with other work, load 3.1-3.6:
+  noisy): the consistent law 0.79-0.95x the module before on moon, 0.72-0.88x on face,
+  0.86-0.97x on moon10, 0.63-0.92x on face10; over the one-pass baseline moon
+  1.42-1.61x, face 1.43-1.60x, moon10 1.11-1.45x, face10 0.87-1.28x (the module before
+  in the same runs 1.49-2.04x, 1.73-2.19x, 1.18-1.57x, 1.05-2.02x); the paper law
+  0.80-1.16x (unchanged code: noise); a new pattern (``new set``, two runs) 1.00-1.05x
+  on moon and moon10, 1.02-1.13x on face and face10 (the pass in wavefront order reads
+  memory less in order than the pass over the half-edges did); the phantom's 6 mm
+  setback 0.87x, with its bodies 0.97x (one run). Issue 15's 1.3x is met on moon10 and
+  face10 in most runs, not on moon and face, where the law's own arithmetic
+  (``--floor``) is already 1.21-1.54x the baseline in the same runs.
 * **The placement's branch order** (:func:`_place`): a placed semi-active neighbour
   (level ``k + 1``) is tested right after the active ones, before the passive and
   constrained ones (the levels are exclusive: the same bits, ``benchmarks/msc_snapshot.py``
@@ -615,6 +645,7 @@ where the rest of the time goes.
 from __future__ import annotations
 
 import time
+import weakref
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -1145,9 +1176,9 @@ def _rule2_rigidity(indptr, nbr, hrest, hmat, mtab, hold, out):
     spring's ``1 - alpha`` times :func:`_hold_share` (the holds ``hold`` of
     :func:`_rule2_holds`), into ``out[h]``. With one body the factor depends on the
     holds and the rest length alone, not on the moves, so it is made once per boundary
-    pattern (:func:`_rigidity` keeps it with the holds) and :func:`_place` reads it beside
-    the rest length instead of two distances of A's and a division per spring: the same
-    operations on the same values, so the same bits."""
+    pattern (:func:`_rigidity` keeps it with the holds) and :func:`_place` reads it (in the
+    wavefront's visiting order, :func:`_visit_rigidity`) instead of two distances of A's
+    and a division per spring: the same operations on the same values, so the same bits."""
     n = indptr.shape[0] - 1
     for s in range(n):
         hf = hold[2 * s + 1]  # S's hold and own share, read once per node
@@ -1159,6 +1190,56 @@ def _rule2_rigidity(indptr, nbr, hrest, hmat, mtab, hold, out):
             # one body (bodies=False): info and disp are never read (placeholders)
             oma *= _hold_share(s, nbr[h], hrest[h], hold, hmat, hold, n, False, hf, own_share)
             out[h] = oma
+
+
+@njit(cache=True, error_model="numpy")
+def _visit_rigidity(indptr, nbr, hrest, hmat, mtab, hold, seeds, constrained, level, queue, out):
+    """Rule 2 with one body: the rigidities of :func:`_rule2_rigidity` (the same operations
+    on the same values, from the holds ``hold`` of :func:`_rule2_holds`) of the active
+    springs only, in the order :func:`_propagate` visits them, into ``out``; returns how
+    many. The wavefront's order depends only on the lattice and the boundary
+    pattern (the driven nodes ``seeds`` and the ``constrained`` ones, internal numbers,
+    valid and disjoint), not on the targets: wavefront 0 the driven nodes in memory order
+    (:func:`_start`), then breadth first, each node's springs in CSR order, a node's
+    active springs those to the previous wavefront. So :func:`_place` reads the next one
+    (``hold[ri]``) where it read ``hold[h]``: the same values in the same operations, the
+    same bits, from a sequential stream about 0.3 the size of one per half-edge
+    (``level``, ``queue``: (N,) workspaces)."""
+    n = indptr.shape[0] - 1
+    for i in range(n):
+        level[i] = PASSIVE
+    for j in range(constrained.shape[0]):
+        level[constrained[j]] = CONSTRAINED
+    for j in range(seeds.shape[0]):
+        level[seeds[j]] = 0
+    qn = 0
+    for i in range(n):  # wavefront 0 in memory order, as _start puts it
+        if level[i] == 0:
+            queue[qn] = i
+            qn += 1
+    m = 0
+    qi = 0
+    while qi < qn:
+        s = queue[qi]
+        qi += 1
+        ls = level[s]
+        hf = hold[2 * s + 1]  # S's hold and own share, read once per node
+        own_share = 0.0
+        if hf != np.inf:
+            own_share = _own_share(hold[2 * s], hf)
+        for h in range(indptr[s], indptr[s + 1]):
+            t = nbr[h]
+            lt = level[t]
+            if lt == PASSIVE:  # discovered: the next wavefront
+                level[t] = ls + 1
+                queue[qn] = t
+                qn += 1
+            elif ls > 0 and lt == ls - 1:  # an active spring of s: as _rule2_rigidity makes it
+                oma = mtab[hmat[h], _OMA]
+                oma *= _hold_share(s, t, hrest[h], hold, hmat, hold, n, False, hf, own_share)
+                out[m] = oma
+                m += 1
+    return m
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -1251,7 +1332,7 @@ def _box_reach(dx, dy, dz, lox, loy, loz, hix, hiy, hiz):
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr, nbr, hrest, hmat, mtab,
-           level, disp, queue, qn, rot, cut):
+           level, disp, queue, qn, rot, cut, ri):
     """One semi-active node S of wavefront ``k + 1``: §3.1 discovery of its passive
     neighbours (wavefront ``k + 2``); §3.2-3.3 one proposal per active spring (and a
     "stay at rest" proposal per anchoring constrained neighbour); S takes their mean and
@@ -1259,16 +1340,18 @@ def _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr, nbr
     by :func:`_hold_share` (rules 2 and 5: ``min(1, rest / hold)`` with ``hold`` the
     distance from S to the constrained nodes or another body that moves less than A;
     :func:`_group_holds` wrote ``hold`` and ``info``; with one body ``hold`` is that
-    product per half-edge, :func:`_rule2_rigidity`), its deformation is capped at ``|dr|``, and the mean
+    product per active spring in the order the wavefront visits them, ``hold[ri]`` the
+    next one, :func:`_visit_rigidity`), its deformation is capped at ``|dr|``, and the mean
     weighted by ``1 / rest``; with rotations (``turn``, a compile-time constant) S turns
     by the same weighted mean of its drivers' rotations ``rot``, each times the spring's
     ``alpha`` (the anchors' rotation is zero). ``bodies`` (compile-time): several bodies
     hold (rule 5, :func:`_hold_share`).
 
-    Returns (queue length, reach2): ``reach2`` bounds ``|d_S - d_T|^2`` over S's placed
+    Returns (queue length, reach2, ri): ``reach2`` bounds ``|d_S - d_T|^2`` over S's placed
     neighbours T (active, constrained, or semi-active placed earlier in this step), from
     the box around their displacements (:func:`_box_reach`), for the skip test of the
-    first limit check."""
+    first limit check; ``ri`` the index of the next active spring's rigidity (one body,
+    consistent law; unchanged otherwise)."""
     ax = 0.0
     ay = 0.0
     az = 0.0
@@ -1290,8 +1373,9 @@ def _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr, nbr
                                                   disp[t, 0], disp[t, 1], disp[t, 2])
             r = hrest[h]
             mid = hmat[h]
-            if consistent and not bodies:  # rule 2, one body: 1 - alpha times the hold
-                oma = hold[h]  # share, per half-edge for this pattern (_rule2_rigidity)
+            if consistent and not bodies:  # rule 2, one body: 1 - alpha times the hold share,
+                oma = hold[ri]  # per active spring in visiting order, for this pattern
+                ri += 1  # (_visit_rigidity: read in sequence, not per half-edge)
             else:
                 oma = mtab[mid, _OMA]
                 if consistent:  # rigidity per unit length: 1 - alpha scaled by rest / hold
@@ -1345,7 +1429,7 @@ def _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr, nbr
         disp[s, 1] = ay / cnt
         disp[s, 2] = az / cnt
     level[s] = k + 1
-    return qn, _box_reach(disp[s, 0], disp[s, 1], disp[s, 2], lox, loy, loz, hix, hiy, hiz)
+    return qn, _box_reach(disp[s, 0], disp[s, 1], disp[s, 2], lox, loy, loz, hix, hiy, hiz), ri
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -1602,8 +1686,9 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
     Inputs in the user's numbering (driven, targets, constrained, rest_e); the lattice in
     the internal one. Writes ``disp``/``level`` (internal) and ``pos_e``/``level_e`` (user).
     The consistent law reads the holds ``hold``/``info`` (:func:`_group_holds`, computed
-    before the kernel for this boundary pattern; with one body ``hold`` is each
-    half-edge's rigidity, :func:`_rigidity`). ``stamp`` marks list membership with ids drawn from
+    before the kernel for this boundary pattern; with one body ``hold`` is each active
+    spring's rigidity in the order this wavefront visits them, :func:`_visits`; code -6,
+    with a = the springs visited and b = the rigidities given, where they differ). ``stamp`` marks list membership with ids drawn from
     ``clock[0]``, which only grows, so ``stamp`` is never reset.
     Returns (code, a, b): code < 0 is an input error at item a; code == 0 is success with
     a = wavefront steps, b = correction sweeps run. ``law`` is a compile-time constant:
@@ -1640,6 +1725,7 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
     k = 0
     sweeps = 0
     stamp_id = clock[0]
+    ri = 0  # one body, consistent law: the next active spring's rigidity, hold[ri]
     while qn > end:  # queue[end:nxt]: wavefront k + 1, the semi-active nodes
         nxt = qn
         stamp_id += 1
@@ -1647,8 +1733,9 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
         for qi in range(end, nxt):
             s = queue[qi]
             # §3.1 discovery of wavefront k + 2; §3.2-3.3 proposals; S takes their mean
-            qn, reach2 = _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr,
-                                nbr, hrest, hmat, mtab, level, disp, queue, qn, rot, cut)
+            qn, reach2, ri = _place(s, k, anchor, consistent, turn, bodies, hold, info, rest,
+                                    indptr, nbr, hrest, hmat, mtab, level, disp, queue, qn, rot,
+                                    cut, ri)
             # §3.3 limit check of S's springs whose far end is placed, skipped where it
             # cannot fail (module notes, "Speed"): a spring S-T changes its length by at
             # most |d_S - d_T| <= sqrt(reach2); squares compared (a gap < 0: always checked;
@@ -1670,6 +1757,9 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
             sweeps += nsw
         end = nxt  # §3.1 the semi-active nodes become active, the active ones done
         k += 1
+    clock[0] = stamp_id
+    if consistent and not bodies and ri != hold.shape[0]:  # the rigidities were made for
+        return -6, ri, hold.shape[0]  # another wavefront (never, for one made by _visits)
     if bodies:  # rule 6: every placed node takes on its offset f_S e_S (after the wavefront)
         for qi in range(qn):
             s = queue[qi]
@@ -1681,7 +1771,7 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
             nsw, stamp_id = _settle(qn, SETTLE_SWEEPS * max_sweeps, queue, rest, indptr, nbr, hrest, hmat, mtab,
                                     level, disp, corr, chk, moved, stamp, stamp_id)
             sweeps += nsw
-    clock[0] = stamp_id
+        clock[0] = stamp_id
     for i in range(rest_e.shape[0]):  # back to the user's numbering
         ii = node_rank[i]
         li = level[ii]
@@ -1908,7 +1998,8 @@ class MSCResult:
     and an O(M) pass that a caller wanting only positions does not pay for).
     """
 
-    __slots__ = ("positions", "level", "steps", "sweeps", "_lattice", "_disp", "_cache")
+    __slots__ = ("positions", "level", "steps", "sweeps", "_lattice", "_disp", "_cache",
+                 "__weakref__")
 
     def __init__(self, lattice: "Lattice", positions: np.ndarray, level: np.ndarray,
                  disp_internal: np.ndarray, steps: int, sweeps: int) -> None:
@@ -2215,12 +2306,30 @@ _ERRORS = {
 }
 
 
+_I64 = np.dtype(np.int64)
+_F64 = np.dtype(np.float64)
+
+
+def _is_array(x, dtype: np.dtype, ndim: int) -> bool:
+    """Whether ``x`` is already what the kernel takes: a C-contiguous ndarray of ``dtype``
+    (native int64 or float64) with ``ndim`` axes. Such input skips the conversions of
+    :func:`_boundary` and :func:`_targets` (which would return it unchanged: the same
+    object, no copy), a few microseconds of a solve's fixed cost."""
+    return (type(x) is np.ndarray and x.dtype is dtype and x.ndim == ndim
+            and x.flags.c_contiguous)
+
+
 def _boundary(driven, constrained) -> tuple[np.ndarray, np.ndarray]:
     """Driven and constrained as 1-D int64 arrays (the kernel checks the indices)."""
-    if np.ndim(driven) > 1:
-        raise SolverError(
-            f"driven must be a 1-D array of node indices, got shape {np.shape(driven)}")
-    d = _index_array(driven, "driven").reshape(-1)
+    if _is_array(driven, _I64, 1):
+        d = driven
+    else:
+        if np.ndim(driven) > 1:
+            raise SolverError(
+                f"driven must be a 1-D array of node indices, got shape {np.shape(driven)}")
+        d = _index_array(driven, "driven").reshape(-1)
+    if _is_array(constrained, _I64, 1):
+        return d, constrained
     c = _index_array(constrained, "constrained")
     if c.ndim != 1:
         raise SolverError(f"constrained must be a 1-D array of node indices, got shape {c.shape}")
@@ -2228,6 +2337,8 @@ def _boundary(driven, constrained) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _targets(targets, shape) -> np.ndarray:
+    if _is_array(targets, _F64, 2) and targets.shape == shape:
+        return targets
     t = _floats(targets, "targets")
     if t.size == 0 and shape[-2] == 0:
         t = t.reshape(shape)
@@ -2257,6 +2368,22 @@ def _release(lattice: Lattice, ws: tuple) -> None:
     lattice._scratch["ws"] = ws
 
 
+#: The holds the paper's law passes (it reads none): empty placeholders, shared.
+_NO_HOLD = (np.zeros(0), np.zeros(0, dtype=np.int64))
+
+
+def _lattice_args(lattice: Lattice) -> tuple:
+    """The kernel's first arguments, the lattice's arrays (:func:`_propagate`), as one tuple
+    kept on the lattice (its fields are never reassigned: it is frozen, and
+    :meth:`Lattice.with_materials` makes a new one with a new scratch)."""
+    args = lattice._scratch.get("args")
+    if args is None:
+        args = (lattice._pos, lattice.indptr, lattice.nbr, lattice._hrest, lattice._hmat,
+                lattice._mtab, lattice._gap, lattice._node_rank, lattice.positions)
+        lattice._scratch["args"] = args
+    return args
+
+
 def _hold_for(lattice: Lattice, d: np.ndarray, c: np.ndarray, groups) -> tuple[np.ndarray, np.ndarray]:
     """The consistent law's holds for this boundary pattern: (``hold``, ``info``) of
     :func:`_group_holds` (internal numbering); with one body :func:`_rule2_holds`' ``hold``
@@ -2269,11 +2396,11 @@ def _hold_for(lattice: Lattice, d: np.ndarray, c: np.ndarray, groups) -> tuple[n
     only the constrained nodes hold (rule 2); the driven nodes give rule 2's distance to
     the own bone, so the key is both sets. Indices out of range give placeholders (the kernel reports them).
     """
-    n = lattice.n_nodes
     key = (c.tobytes(), d.tobytes()) if groups is None else (c.tobytes(), d.tobytes(), groups.tobytes())
     kept = lattice._scratch.get("hold")
     if kept is not None and kept[0] == key:
         return kept[1], kept[2]
+    n = lattice.n_nodes
     hold = np.empty(0)
     info = np.empty(0, dtype=np.int64)
     if (d.size and (d.min() < 0 or d.max() >= n)) or (c.size and (c.min() < 0 or c.max() >= n)):
@@ -2353,6 +2480,32 @@ def _rigidity(lattice: Lattice, hold: np.ndarray) -> np.ndarray:
     return out
 
 
+def _visits(lattice: Lattice, hold: np.ndarray, d: np.ndarray, c: np.ndarray, level=None,
+            queue=None) -> np.ndarray:
+    """Rule 2 with one body: the rigidity of each active spring in the order the kernel
+    visits them (:func:`_visit_rigidity`: :func:`_rigidity`'s values, made for the active
+    springs only), kept on the lattice for the hold array it was made from (the boundary
+    pattern of ``d`` and ``c``, as :func:`_hold_for` keys it). Empty where the holds are
+    (a boundary the kernel refuses before it reads them). ``level``, ``queue``: (N,)
+    workspaces (the kernel's, whose start resets them), or None for new ones. The
+    sequence is a view of an array of one slot per half-edge (not copied)."""
+    kept = lattice._scratch.get("visits")
+    if kept is not None and kept[0] is hold:
+        return kept[1]
+    n = lattice.n_nodes
+    if hold.shape[0] < 2 * n:
+        return np.zeros(0)
+    rank = lattice._node_rank
+    out = np.empty(lattice.nbr.shape[0])
+    m = _visit_rigidity(lattice.indptr, lattice.nbr, lattice._hrest, lattice._hmat, lattice._mtab,
+                        hold, np.ascontiguousarray(rank[d]), np.ascontiguousarray(rank[c]),
+                        np.empty(n, dtype=np.int32) if level is None else level,
+                        np.empty(n, dtype=lattice.nbr.dtype) if queue is None else queue, out)
+    out = out[:m]
+    lattice._scratch["visits"] = (hold, out)
+    return out
+
+
 def _run(lattice: Lattice, d, t, c, sweeps: int, anchor: bool, law: int, disp, pos,
          level, rot_in=None, groups=None) -> tuple[int, int]:
     """One kernel run: ``disp`` (internal numbering), ``pos`` and ``level`` (user's) are
@@ -2363,17 +2516,15 @@ def _run(lattice: Lattice, d, t, c, sweeps: int, anchor: bool, law: int, disp, p
     if law == 1:
         hold, info = _hold_for(lattice, d, c, groups)
     else:
-        hold, info = lattice._scratch.setdefault("no_hold", (np.zeros(0), np.zeros(0, dtype=np.int64)))
+        hold, info = _NO_HOLD
     ws = _workspace(lattice)
     try:
         lev_i, queue, corr, chk, moved, stamp, clock, hop = ws
-        many = law == 1 and info.shape[0] > 3 * lattice.n_nodes  # several bodies hold (rule 5)
-        if law == 1 and not many:  # one body: the kernel reads rule 2 per half-edge
-            hold = _rigidity(lattice, hold)
-        args = (lattice._pos, lattice.indptr, lattice.nbr, lattice._hrest, lattice._hmat,
-                lattice._mtab, lattice._gap, lattice._node_rank, lattice.positions, d, t, c,
-                sweeps, anchor, lev_i, disp, queue, corr, chk, moved, stamp, clock, hold,
-                info, pos, level)
+        many = law == 1 and info.shape[0] > 3 * lattice._node_rank.shape[0]  # several bodies hold (rule 5)
+        if law == 1 and not many:  # one body: the kernel reads rule 2 per active spring
+            hold = _visits(lattice, hold, d, c, lev_i, queue)
+        args = _lattice_args(lattice) + (d, t, c, sweeps, anchor, lev_i, disp, queue, corr, chk,
+                                         moved, stamp, clock, hold, info, pos, level)
         if rot_in is not None and law == 1:
             turning = _propagate_turning_bodies if many else _propagate_turning
             rot = np.empty((lattice.n_nodes, 3))
@@ -2385,6 +2536,9 @@ def _run(lattice: Lattice, d, t, c, sweeps: int, anchor: bool, law: int, disp, p
             code, a, b = _KERNELS[law](*args)
     finally:
         _release(lattice, ws)
+    if code == -6:  # an internal error: the rigidities were not made for this wavefront
+        raise SolverError(f"internal error: the wavefront visited {a} active springs, "
+                          f"the rigidities were made for {b}")
     if code < 0:
         arr = c if code in (-4, -5) else d
         raise SolverError(_ERRORS[code].format(i=a, v=int(arr[a]), n1=lattice.n_nodes - 1))
@@ -2522,12 +2676,29 @@ def solve(lattice: Lattice, driven, targets, constrained=(), *,
     rot = _rotations(rotations, d.shape[0])
     grp = _groups(groups, d.shape[0])
     sweeps = _check_sweeps(sweeps, law)
-    n = lattice.n_nodes
-    disp = np.empty((n, 3))
+    n = lattice._node_rank.shape[0]
+    disp = _result_disp(lattice, n)
     pos = np.empty((n, 3))
     level = np.empty(n, dtype=np.int32)
     steps, nsw = _run(lattice, d, t, c, sweeps, bool(anchor), _law(law), disp, pos, level, rot, grp)
-    return MSCResult(lattice, pos, level, disp, steps, nsw)
+    res = MSCResult(lattice, pos, level, disp, steps, nsw)
+    lattice._scratch["disp"] = (disp, weakref.ref(res))
+    return res
+
+
+def _result_disp(lattice: Lattice, n: int) -> np.ndarray:
+    """The internal displacement array for a new result (:attr:`MSCResult.displacement` is
+    gathered from it on first access): the last result's where that result is gone (no
+    one else refers to the array: the property returns a copy), else a new one. A new
+    array costs its page faults where it is large (two new (N, 3) arrays, each written
+    once, 0.99 / 2.79 ms against 0.07 / 0.23 ms for one reused and written twice, at
+    moon10 / face10 sizes; 2-core EPYC, medians of 200);
+    the kernel reads no displacement it did not write (``benchmarks/msc_snapshot.py
+    --nan-disp``), so whatever the array holds does not change a bit."""
+    kept = lattice._scratch.pop("disp", None)
+    if kept is not None and kept[1]() is None and kept[0].shape[0] == n:
+        return kept[0]
+    return np.empty((n, 3))
 
 
 def animate(lattice: Lattice, driven, target_frames, constrained=(), *,
