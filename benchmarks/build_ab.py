@@ -24,17 +24,9 @@ import sys
 import tempfile
 from pathlib import Path
 
+from craniosim.bench.machine import machine
+
 STAGES = ("load", "segment", "head", "bone", "mandible", "surfaces", "cephalometry", "tissue", "rays", "total")
-
-
-def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "unknown"
 
 
 def _run(src: str, ct: str, out: Path) -> dict:
@@ -64,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     base = Path(args.out or tempfile.mkdtemp(prefix="build_ab_"))
     srcs = {"old": str(Path(args.old).resolve()), "new": str(Path(args.new).resolve())}
-    print(f"CPU: {_cpu()} x{os.cpu_count()}; load average before: {os.getloadavg()}")
+    print(f"machine: {machine()}; load average before: {os.getloadavg()}")
     for name, src in srcs.items():  # warm-up: page cache, numba cache, imports
         _run(src, args.ct, base / name)
     rows: dict[str, list[dict]] = {"old": [], "new": []}
