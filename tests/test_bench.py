@@ -154,14 +154,17 @@ def test_build_rows_time_cephalometry_and_leave_only_start_up_and_writing_as_the
     assert "cephalometry" not in text and text.splitlines()[-1].split()[-1] == f"{rest + 1.25:.2f}"
 
 
-def _script_table(rows: dict[str, tuple[float, ...]]) -> str:
-    """A table as ``benchmarks/bench_kernel.py`` prints it (its columns and widths)."""
+def _script_table(rows: dict[str, tuple[float, ...]], floor: dict[str, float] | None = None) -> str:
+    """A table as ``benchmarks/bench_kernel.py`` prints it (its columns and widths; with
+    ``floor``, lattice -> ``law floor`` ms, as ``--floor`` adds them)."""
     keys = ["new paper", "new consistent", "new set"]
-    cols = ["baseline"] + keys + [f"{k}/base" for k in keys]
+    cols = ["baseline"] + keys + [f"{k}/base" for k in keys] + (["law floor", "floor/base"] if floor else [])
     head = f"{'lattice':<9} {'nodes':>7} {'springs':>8} " + " ".join(f"{c[:14]:>14}" for c in cols)
     body = []
     for name, (base, paper, cons, set_) in rows.items():
         vals = [base, paper, cons, set_, paper / base, cons / base, set_ / base]
+        if floor:
+            vals += [floor[name], floor[name] / base]
         body.append(f"{name:<9} {3198:>7} {9588:>8} " + " ".join(f"{v:>14.3f}" for v in vals))
     return "\n".join(["CPU: x  cores: 2  load average: 1 1 1  python 3.11", "threads pinned to 1", head, "-" * len(head),
                       *body, "load average after: 1 1 1"])
@@ -230,6 +233,22 @@ def test_build_stages_come_from_the_run_with_the_median_wall_time(monkeypatch, t
     assert b["wall_s"] == 5.9 and b["n"] == 3
     assert abs(b["stages_s"]["load"] - 0.59) < 1e-12 and b["segment_s"]["head"] == 5.9  # the 5.9 s run's
     assert abs(user.build_remainder_s(b) - 0.05 * 5.9) < 1e-9
+
+
+def test_issue_table_gives_the_laws_own_one_pass_beside_item_5():
+    """With ``--floor`` (as the bench runs the script) item 5's ratio is the same and its
+    detail adds the consistent law's one pass alone over the baseline, per lattice."""
+    from craniosim.bench.user import kernel_floor, kernel_ratios
+
+    rows = {"moon": (0.200, 0.380, 0.300, 0.500), "face": (0.400, 0.560, 0.560, 0.900)}
+    text = _script_table(rows, floor={"moon": 0.250, "face": 0.480})
+    assert kernel_ratios(text) == kernel_ratios(_script_table(rows))
+    assert abs(kernel_ratios(text)["face"] - 1.4) < 1e-12
+    f = kernel_floor(text)
+    assert abs(f["moon"] - 1.25) < 1e-12 and abs(f["face"] - 1.2) < 1e-12
+    assert kernel_floor(_script_table(rows)) == {}
+    k = next(x for x in issue_targets(None, text, None) if x["what"] == TARGETS["kernel"][0])
+    assert abs(k["measured"] - 1.5) < 1e-12 and "one pass alone" in k["detail"] and "moon 1.25x, face 1.20x" in k["detail"]
 
 
 def test_kernel_baselines_compute_what_the_kernel_does_without_checks(monkeypatch):

@@ -53,7 +53,7 @@ from ..errors import CraniosimError
 from .machine import machine
 
 __all__ = ["BUILD_STAGES", "PINNED_THREADS", "TARGETS", "build_remainder_s", "format_targets", "format_user", "issue_targets",
-           "kernel_law", "kernel_ratios", "kernel_baseline", "median_run", "pictures_s", "pinned_env", "time_command", "user_benchmark"]
+           "kernel_floor", "kernel_law", "kernel_ratios", "kernel_baseline", "median_run", "pictures_s", "pinned_env", "time_command", "user_benchmark"]
 
 #: Environment variables that pin BLAS / OpenMP thread pools to one thread.
 PINNED_THREADS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
@@ -181,8 +181,9 @@ def _craniosim() -> list[str]:
 
 
 def kernel_baseline(repeats: int = 31) -> str | None:
-    """The MSC kernel against a one-pass wavefront baseline (``benchmarks/bench_kernel.py``
-    of the checkout, run in its own process), or None outside a checkout.
+    """The MSC kernel against a one-pass wavefront baseline (``benchmarks/bench_kernel.py
+    --floor`` of the checkout, run in its own process: with the consistent law's one pass
+    alone, the law's own arithmetic), or None outside a checkout.
 
     Parameters
     ----------
@@ -197,7 +198,8 @@ def kernel_baseline(repeats: int = 31) -> str | None:
     for up in Path(__file__).resolve().parents:
         script = up / "benchmarks" / "bench_kernel.py"
         if script.exists():
-            out = subprocess.run([sys.executable, str(script), "--repeats", str(repeats), "moon", "face", "moon10", "face10"],
+            out = subprocess.run([sys.executable, str(script), "--floor", "--repeats", str(repeats),
+                                  "moon", "face", "moon10", "face10"],
                                  env=pinned_env(NUMBA_NUM_THREADS="1"), capture_output=True, text=True)
             return out.stdout.strip() if out.returncode == 0 else f"(bench_kernel.py failed: {out.stderr.strip()[-200:]})"
     return None
@@ -469,37 +471,72 @@ def kernel_ratios(text: str | None, law: str | None = None) -> dict[str, float]:
     >>> {k: round(v, 3) for k, v in kernel_ratios(head + "\\n" + row, "consistent").items()}
     {'face': 4.0}
     """
-    if not text:
-        return {}
     if law is None:
         law = kernel_law()
+    names, rows, width = _kernel_table(text)
+    key = f"new {law}"[:width - 1]
+    if "baseline" not in names or key not in names:
+        return {}
+    b, k = names.index("baseline"), names.index(key)  # the first "new <law>": its time (ms), not a cut ratio's name
+    return {lat: vals[k] / vals[b] for lat, vals in rows if vals[b] > 0}
+
+
+def kernel_floor(text: str | None) -> dict[str, float]:
+    """The consistent law's one pass alone (no limit checks, no sweeps, no bookkeeping)
+    over the one-pass baseline per lattice: ``benchmarks/bench_kernel.py --floor``'s
+    ``floor/base`` column (empty without it).
+
+    Parameters
+    ----------
+    text : str or None
+        The table printed by ``benchmarks/bench_kernel.py --floor``.
+
+    Returns
+    -------
+    dict of str to float
+        Lattice -> ratio.
+
+    Examples
+    --------
+    >>> cols = ["baseline", "new consistent", "law floor", "floor/base"]
+    >>> head = f"{'lattice':<9} {'nodes':>7} {'springs':>8} " + " ".join(f"{c[:13]:>13}" for c in cols)
+    >>> row = f"{'face':<9} {7884:>7} {19758:>8} " + " ".join(f"{v:>13.3f}" for v in (0.3, 0.45, 0.36, 1.2))
+    >>> kernel_floor(head + "\\n" + row)
+    {'face': 1.2}
+    """
+    names, rows, _ = _kernel_table(text)
+    if "floor/base" not in names:
+        return {}
+    f = names.index("floor/base")
+    return {lat: vals[f] for lat, vals in rows}
+
+
+def _kernel_table(text: str | None) -> tuple[list[str], list[tuple[str, list[float]]], int]:
+    """``benchmarks/bench_kernel.py``'s table: the column names after lattice, nodes and
+    springs (cut to the column width, as printed), each lattice's values, the column width."""
+    if not text:
+        return [], [], 0
     lines = text.splitlines()
     head = next((ln for ln in lines if ln.startswith("lattice")), None)
     rows = [ln.split() for ln in lines]
     rows = [p for p in rows if len(p) > 3 and p[1].isdigit() and p[2].isdigit()]
     if head is None or not rows:
-        return {}
+        return [], [], 0
     # the script's columns: 27 characters of lattice, nodes, springs; then n columns of a
     # fixed width (the names cut to it, right-aligned) joined by a space each
     start, n = 27, len(rows[0]) - 3
     width = (len(head.rstrip()) - start + 1) // n  # the column's width and its space
     if width < 2:
-        return {}
+        return [], [], 0
     names = [head[start + c * width:start + (c + 1) * width].strip() for c in range(n)]
-    key = f"new {law}"[:width - 1]
-    if "baseline" not in names or key not in names:
-        return {}
-    b, k = names.index("baseline"), names.index(key)  # the first "new <law>": its time (ms), not a cut ratio's name
-    out = {}
+    out = []
     for parts in rows:
         if len(parts) >= 3 + len(names):
             try:
-                vals = [float(x) for x in parts[3:3 + len(names)]]
+                out.append((parts[0], [float(x) for x in parts[3:3 + len(names)]]))
             except ValueError:
                 continue
-            if vals[b] > 0:
-                out[parts[0]] = vals[k] / vals[b]
-    return out
+    return names, out, width
 
 
 def kernel_law() -> str:
@@ -579,8 +616,11 @@ def issue_targets(user: dict | None = None, kernel: str | None = None, suite: li
     if ratios:
         worst = max(ratios, key=ratios.get)
         law = kernel_law()
+        floor = kernel_floor(kernel)
         add("kernel", ratios[worst], f"worst {worst}; law {law!r}, range {min(ratios.values()):.2f}-{ratios[worst]:.2f}x "
-            f"over {len(ratios)} lattices: " + ", ".join(f"{k} {v:.2f}x" for k, v in ratios.items()))
+            f"over {len(ratios)} lattices: " + ", ".join(f"{k} {v:.2f}x" for k, v in ratios.items())
+            + ("; the law's one pass alone (no checks, sweeps, bookkeeping): " + ", ".join(f"{k} {v:.2f}x" for k, v in floor.items())
+               if floor else ""))
     if suite:
         # judged on the CPU time of each run (the solver's own work; see benchmark_suite):
         # a run kept off the cores by other programs counts in the wall-clock spread only
