@@ -327,8 +327,11 @@ seventh, the correction sweeps' mean and end, always):
    limits 84 -> 39; a step of its 15 degree opening takes 9835 sweeps, hence the cap).
    The stopping rule's share trades sweeps for the last springs of a creeping front
    (vhf, 20 degrees, :data:`STALL` 1e-3 / 1e-4 / 1e-5 / 0: 39 / 37 / 24 / 15 springs
-   left, 1713 / 2592 / 3655 / 13439 sweeps; 15 is the sweeps' own fixed point). The
-   paper's law keeps the paper's rule and cap, bit for bit (``benchmarks/msc_snapshot.py``:
+   left, 1713 / 2592 / 3655 / 13439 sweeps; 15 is the sweeps' own fixed point). These
+   counts are with the models' earlier hard limits (25-50 % stretch, 20-40 % compression
+   by layer); with the limits set from the hyperelastic reference since 2026-12-17 16:00
+   (:data:`craniosim.tissue.materials.HARD_STRETCH`), the 15 and 20 degree openings
+   leave none past them on the phantom and vhf. The paper's law keeps the paper's rule and cap, bit for bit (``benchmarks/msc_snapshot.py``:
    every paper-law array identical).
    Measured against the module before rule 7 (same machine, default models): the
    validation table of ``craniosim validate`` is unchanged (MSC 20 / 25 ratios inside on
