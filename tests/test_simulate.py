@@ -406,8 +406,8 @@ def test_the_hard_limits_hold_what_the_hyperelastic_reference_does(model):
         s = strain[(model.spring_layer == layer) & ~cut_s]
         assert np.quantile(s, 0.999) < HARD_STRETCH and np.quantile(s, 0.001) > -HARD_COMPRESSION
     earlier = _with_limits(model, EARLIER_LIMITS)
-    old_s = np.array([EARLIER_LIMITS[l.name][0] for l in model.layers])[model.spring_layer]
-    old_c = np.array([EARLIER_LIMITS[l.name][1] for l in model.layers])[model.spring_layer]
+    old = earlier.spring_material_arrays()
+    old_s, old_c = old["s_max"], old["c_max"]
     assert np.count_nonzero(((strain > old_s) | (strain < -old_c)) & ~cut_s) > 300
     assert np.count_nonzero((prism_volumes(ref, model.prisms) <= 0) & ~cut_p) == 0
     v = model.n_region

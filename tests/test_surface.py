@@ -419,14 +419,14 @@ def test_largest_component_ties_go_to_the_lowest_vertex():
     assert one.n_faces == 4 and np.array_equal(one.vertices, v[5:])
 
 
-def test_mesh_quality_area_of_a_big_mesh_is_the_face_normals_sum_bit_for_bit():
-    """Above AREA_COLUMNS_MIN_FACES the area is summed column by column: the same bits as
-    half the sum of face_normals' lengths (the formula small meshes use), at any scale."""
+def test_mesh_quality_area_is_the_face_normals_sum_bit_for_bit():
+    """The area is summed column by column: the same bits as half the sum of
+    face_normals' lengths, at any scale and size."""
     from craniosim import surface
     from craniosim.geometry import Mesh, face_normals
 
     rng = np.random.default_rng(7)
-    n_faces = surface.AREA_COLUMNS_MIN_FACES + 12345
+    n_faces = (1 << 15) + 12345
     for scale in (1e-3, 1.0, 250.0):
         v = rng.standard_normal((20000, 3)) * scale + rng.uniform(-300, 300, 3)
         f = rng.integers(0, v.shape[0], (n_faces, 3))

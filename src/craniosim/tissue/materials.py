@@ -20,46 +20,8 @@ from ..errors import ModelError
 from ..output import atomic_file
 
 
-@dataclass(frozen=True)
-class Material:
-    """MSC material of a tissue layer, and its elastic constants for the FEM reference.
-
-    ``alpha`` in [0, 1] (0 super-elastic, 1 rigid); ``beta`` > 0 the deformation rate;
-    ``d_max`` the maximum deformation as a fraction of the rest length; ``s_max`` and
-    ``c_max`` the hard stretch and compression limits as fractions of the rest length
-    (length always in [rest (1 - c_max), rest (1 + s_max)]). ``youngs_kpa`` and
-    ``poisson`` are used only by the physically based reference solvers.
-    """
-
-    alpha: float = 0.5
-    beta: float = 3.0
-    d_max: float = 0.3
-    s_max: float = 0.3
-    c_max: float = 0.3
-    youngs_kpa: float = 15.0
-    poisson: float = 0.45
-
-    def to_dict(self) -> dict[str, float]:
-        """The parameters as a dict of floats (for model files and summaries).
-
-        Returns
-        -------
-        dict of str to float
-            Field name -> value.
-        """
-        return {f.name: float(getattr(self, f.name)) for f in dataclasses.fields(self)}
-
-
-# Default materials. The MSC parameters are chosen by measurement for the consistent law
-# (the default of craniosim.msc, where ``alpha`` is rigidity per unit of distance to the
-# fixed bone), see the table below. The hard limits s_max/c_max (HARD_STRETCH,
-# HARD_COMPRESSION, the same in every layer) are set by the physical reference, below.
-# The elastic constants are order-of-magnitude values: the
-# ArtiSynth face model uses E ~ 15 kPa, nu ~ 0.49 for the bulk facial tissue; dermis is an
-# order of magnitude stiffer than subcutaneous fat; all soft tissue is nearly
-# incompressible (nu -> 0.5); we use nu = 0.45 because linear tetrahedra lock as nu
-# approaches 0.5 (and CG needs 2-6x more iterations at 0.49).
-#: The hard limits of every default layer, fractions of the rest length: a spring's length
+#: The hard limits of every layer unless its materials say otherwise (the :class:`Material`
+#: defaults), fractions of the rest length: a spring's length
 #: stays in ``[rest (1 - HARD_COMPRESSION), rest (1 + HARD_STRETCH)]``. Paper §3.3 leaves
 #: them to the user ("a certain percentage"); they are set from the physical reference:
 #: the hyperelastic FEM (``reference.fem``, neo-Hookean) on the same models and boundary
@@ -82,14 +44,56 @@ class Material:
 HARD_STRETCH = 1.0
 #: See :data:`HARD_STRETCH`.
 HARD_COMPRESSION = 0.5
-DERMIS = Material(alpha=0.5, beta=2.0, d_max=0.3, s_max=HARD_STRETCH, c_max=HARD_COMPRESSION, youngs_kpa=100.0, poisson=0.45)
-FAT = Material(alpha=0.2, beta=2.0, d_max=0.3, s_max=HARD_STRETCH, c_max=HARD_COMPRESSION, youngs_kpa=5.0, poisson=0.45)
-MUSCLE = Material(alpha=0.1, beta=2.0, d_max=0.3, s_max=HARD_STRETCH, c_max=HARD_COMPRESSION, youngs_kpa=15.0, poisson=0.45)
+
+
+@dataclass(frozen=True)
+class Material:
+    """MSC material of a tissue layer, and its elastic constants for the FEM reference.
+
+    ``alpha`` in [0, 1] (0 super-elastic, 1 rigid); ``beta`` > 0 the deformation rate;
+    ``d_max`` the maximum deformation as a fraction of the rest length; ``s_max`` and
+    ``c_max`` the hard stretch and compression limits as fractions of the rest length
+    (length always in [rest (1 - c_max), rest (1 + s_max)]; by default
+    :data:`HARD_STRETCH` and :data:`HARD_COMPRESSION`). ``youngs_kpa`` and
+    ``poisson`` are used only by the physically based reference solvers.
+    """
+
+    alpha: float = 0.5
+    beta: float = 3.0
+    d_max: float = 0.3
+    s_max: float = HARD_STRETCH
+    c_max: float = HARD_COMPRESSION
+    youngs_kpa: float = 15.0
+    poisson: float = 0.45
+
+    def to_dict(self) -> dict[str, float]:
+        """The parameters as a dict of floats (for model files and summaries).
+
+        Returns
+        -------
+        dict of str to float
+            Field name -> value.
+        """
+        return {f.name: float(getattr(self, f.name)) for f in dataclasses.fields(self)}
+
+
+# Default materials. The MSC parameters are chosen by measurement for the consistent law
+# (the default of craniosim.msc, where ``alpha`` is rigidity per unit of distance to the
+# fixed bone), see the table below. The hard limits s_max/c_max (HARD_STRETCH,
+# HARD_COMPRESSION, the same in every layer, the Material defaults) are set by the
+# physical reference, above.
+# The elastic constants are order-of-magnitude values: the
+# ArtiSynth face model uses E ~ 15 kPa, nu ~ 0.49 for the bulk facial tissue; dermis is an
+# order of magnitude stiffer than subcutaneous fat; all soft tissue is nearly
+# incompressible (nu -> 0.5); we use nu = 0.45 because linear tetrahedra lock as nu
+# approaches 0.5 (and CG needs 2-6x more iterations at 0.49).
+DERMIS = Material(alpha=0.5, beta=2.0, d_max=0.3, youngs_kpa=100.0, poisson=0.45)
+FAT = Material(alpha=0.2, beta=2.0, d_max=0.3, youngs_kpa=5.0, poisson=0.45)
+MUSCLE = Material(alpha=0.1, beta=2.0, d_max=0.3, youngs_kpa=15.0, poisson=0.45)
 #: The paper's outer tissue layer (dermis and subcutaneous fat together).
-SUPERFICIAL = Material(alpha=0.2, beta=2.0, d_max=0.3, s_max=HARD_STRETCH, c_max=HARD_COMPRESSION, youngs_kpa=15.0,
-                       poisson=0.45)
+SUPERFICIAL = Material(alpha=0.2, beta=2.0, d_max=0.3, youngs_kpa=15.0, poisson=0.45)
 #: The paper's inner tissue layer (SMAS and muscle down to the periosteum).
-DEEP = Material(alpha=0.1, beta=2.0, d_max=0.3, s_max=HARD_STRETCH, c_max=HARD_COMPRESSION, youngs_kpa=15.0, poisson=0.45)
+DEEP = Material(alpha=0.1, beta=2.0, d_max=0.3, youngs_kpa=15.0, poisson=0.45)
 # How they were chosen (benchmarks/choose_materials.py, consistent law): a grid over the
 # outer layers' alpha (superficial; fat, with the dermis 0.3 stiffer), the inner layers'
 # alpha (deep; muscle), and a shared beta and d_max (coarse: 90 sets, then 48 around the
