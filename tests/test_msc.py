@@ -1219,9 +1219,11 @@ def test_rule2_rigidity_read_in_visiting_order():
     """The one-body consistent kernel reads rule 2's rigidities as one sequence, in the
     order its wavefront visits the active springs (msc._visits): the sequence holds
     exactly the per-half-edge rigidities of the springs from each node to the previous
-    wavefront (levels of the solve), node by node in wavefront order; the driven nodes'
-    order does not change it; and a kernel given a sequence made for another wavefront
-    refuses to return (code -6) rather than give another answer."""
+    wavefront (levels of the solve), node by node in wavefront order, each with its
+    spring's constants (1 / rest, the limits, beta / rest, d_max rest: the values the
+    other kernels compute per spring, bit for bit); the driven nodes' order does not
+    change it; and a kernel given a sequence made for another wavefront refuses to
+    return (code -6) rather than give another answer."""
     from craniosim import msc
 
     ex = lattices.example("moon")
@@ -1229,7 +1231,9 @@ def test_rule2_rigidity_read_in_visiting_order():
     d = np.ascontiguousarray(ex.driven, dtype=np.int64)
     c = np.ascontiguousarray(ex.constrained, dtype=np.int64)
     hold, info = msc._hold_for(lat, d, c, None)
-    seq = msc._visits(lat, hold, d, c)
+    flat = msc._visits(lat, hold, d, c)
+    rec = flat.reshape(-1, msc._VISIT)
+    seq = rec[:, 0]
     rig = msc._rigidity(lat, hold)
     res = solve(lat, d, ex.targets, c)
     lev = np.empty(lat.n_nodes, dtype=np.int64)
@@ -1245,11 +1249,20 @@ def test_rule2_rigidity_read_in_visiting_order():
     starts = np.searchsorted(lv, np.unique(lv))
     for a, b in zip(starts, list(starts[1:]) + [lv.size]):  # same springs in each wavefront
         assert np.array_equal(np.sort(seq[a:b]), np.sort(rig[by_level[a:b]]))
+    # each record's constants are its spring's, computed as the other kernels compute them
+    r = lat._hrest[by_level]
+    m = lat._mtab[lat._hmat[by_level]]
+    consts = np.stack([1.0 / r, r * m[:, 3], r * m[:, 4], m[:, 1] / r, m[:, 2] * r], axis=1)
+    for a, b in zip(starts, list(starts[1:]) + [lv.size]):  # the same rows in each wavefront
+        key = np.lexsort(rec[a:b, 1:].T[::-1])
+        want = np.lexsort(consts[a:b].T[::-1])
+        assert np.array_equal(rec[a:b, 1:][key], consts[a:b][want])
     rev = d[::-1].copy()
-    assert np.array_equal(msc._visits(dataclasses_replace(lat), msc._hold_for(lat, rev, c, None)[0], rev, c), seq)
+    assert np.array_equal(msc._visits(dataclasses_replace(lat), msc._hold_for(lat, rev, c, None)[0], rev, c), flat)
     n = lat.n_nodes
     lev_i, queue, corr, chk, moved, stamp, clock, _hop = msc._workspace(lat)
-    for bad in (np.append(seq, 0.5),):  # one too many (a shorter one would be read past its end)
+    for bad in (np.append(flat, np.full(msc._VISIT, 0.5)),):  # one too many (a shorter one
+        # would be read past its end)
         out = msc._KERNELS[1](lat._pos, lat.indptr, lat.nbr, lat._hrest, lat._hmat, lat._mtab,
                               lat._gap, lat._node_rank, lat.positions, d,
                               np.ascontiguousarray(ex.targets, dtype=np.float64), c, 10000, True,

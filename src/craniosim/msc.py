@@ -691,6 +691,10 @@ DEFAULT_LAW = "consistent"
 
 # Columns of the material table ``Lattice._mtab`` (one row per distinct material).
 _OMA, _BETA, _DMAX, _CLO, _SHI = range(5)
+#: The one-body consistent kernel's visiting sequence (:func:`_visit_rigidity`): this many
+#: values per active spring, in the order it reads them: rule 2's rigidity, the weight
+#: ``1 / rest``, the limits ``lo``, ``hi``, ``beta / rest`` and ``d_max rest``.
+_VISIT = 6
 
 #: The kernel's law code of the consistent law with rule 4 (rotations); 0 and 1 are the
 #: indices of :data:`LAWS`.
@@ -737,6 +741,14 @@ def _limits(mtab, mid, r):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def _constants(mtab, mid, r):
+    """The constants of a spring of rest length ``r`` that a proposal reads: (``lo``, ``hi``,
+    ``bor``, ``dmr``) = the §3.3 limits ``r (1 - c_max)``, ``r (1 + s_max)``, ``beta / r``
+    and ``d_max r`` (:func:`_deformed_length`)."""
+    return r * mtab[mid, _CLO], r * mtab[mid, _SHI], mtab[mid, _BETA] / r, mtab[mid, _DMAX] * r
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def _orientation(ux, uy, uz, dx, dy, dz, oma):
     """§3.2 orientation vector ``w = alpha u + (1 - alpha) v`` of an active spring A -> S.
 
@@ -748,16 +760,19 @@ def _orientation(ux, uy, uz, dx, dy, dz, oma):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _deformed_length(wl, r, beta, d_max, lo, hi, capped):
+def _deformed_length(wl, r, dmr, bor, lo, hi, capped):
     """§3.3 the new length of a spring whose orientation vector has length ``wl``.
 
     ``dr = |w| - rest``; ``def = d_max rest (1 - exp(-beta |dr| / rest))`` is added for a
     stretch (``dr > 0``) and subtracted for a compression, then the length is clipped to
     the hard limits ``[lo, hi]``. ``capped`` (the consistent law): ``def <= |dr|``, the
-    spring never deforms by more than the change its orientation vector imposes.
+    spring never deforms by more than the change its orientation vector imposes. The
+    spring's constants come computed: ``dmr = d_max * rest``, ``bor = beta / rest``
+    (:func:`_constants`; the one-body consistent kernel reads them from its visiting
+    sequence, :func:`_visit_rigidity`: the same operations on the same values, the same bits).
     """
     dr = wl - r
-    de = (d_max * r) * (-np.expm1(-(beta / r) * abs(dr)))
+    de = dmr * (-np.expm1(-bor * abs(dr)))
     if capped and de > abs(dr):
         de = abs(dr)
     if dr > 0.0:
@@ -792,16 +807,17 @@ def _rotated(ux, uy, uz, rx, ry, rz):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _proposal(rest, disp, s, t, r, mtab, mid, oma, capped, turn, rot):
+def _proposal(rest, disp, sx, sy, sz, t, r, lo, hi, bor, dmr, oma, capped, turn, rot):
     """§3.2-3.3 the displacement of S proposed by the active spring from A = ``t``: S is
     placed at ``A + L w / |w|`` (along ``u`` where ``|w|`` vanishes); ``oma`` is the
     spring's ``1 - alpha`` (scaled by the hold in the consistent law). With ``turn`` (a
     compile-time constant: the consistent law with rotations; ``rot`` the (N, 3) rotation
     vectors) the rigid vector is the rest vector turned with A: ``w = (1 - oma) R_A u +
-    oma (u - d)``; a zero rotation takes the translation's arithmetic, bit for bit."""
-    ux = rest[s, 0] - rest[t, 0]
-    uy = rest[s, 1] - rest[t, 1]
-    uz = rest[s, 2] - rest[t, 2]
+    oma (u - d)``; a zero rotation takes the translation's arithmetic, bit for bit.
+    ``sx, sy, sz``: S's rest position (``rest[s]``, read once per node by the caller)."""
+    ux = sx - rest[t, 0]
+    uy = sy - rest[t, 1]
+    uz = sz - rest[t, 2]
     dtx = disp[t, 0]
     dty = disp[t, 1]
     dtz = disp[t, 2]
@@ -812,8 +828,7 @@ def _proposal(rest, disp, s, t, r, mtab, mid, oma, capped, turn, rot):
         wy = a * qy + oma * (uy - dty)
         wz = a * qz + oma * (uz - dtz)
         wl = np.sqrt(wx * wx + wy * wy + wz * wz)
-        lo, hi, _loc, _hic = _limits(mtab, mid, r)
-        ln = _deformed_length(wl, r, mtab[mid, _BETA], mtab[mid, _DMAX], lo, hi, capped)
+        ln = _deformed_length(wl, r, dmr, bor, lo, hi, capped)
         if wl > 1e-12 * r:
             sc = ln / wl
             return dtx + (wx * sc - ux), dty + (wy * sc - uy), dtz + (wz * sc - uz)
@@ -821,8 +836,7 @@ def _proposal(rest, disp, s, t, r, mtab, mid, oma, capped, turn, rot):
         return dtx + (qx * sc - ux), dty + (qy * sc - uy), dtz + (qz * sc - uz)
     wx, wy, wz = _orientation(ux, uy, uz, dtx, dty, dtz, oma)
     wl = np.sqrt(wx * wx + wy * wy + wz * wz)
-    lo, hi, _loc, _hic = _limits(mtab, mid, r)
-    ln = _deformed_length(wl, r, mtab[mid, _BETA], mtab[mid, _DMAX], lo, hi, capped)
+    ln = _deformed_length(wl, r, dmr, bor, lo, hi, capped)
     if wl > 1e-12 * r:
         sc = ln / wl
         return dtx + (wx * sc - ux), dty + (wy * sc - uy), dtz + (wz * sc - uz)
@@ -831,14 +845,15 @@ def _proposal(rest, disp, s, t, r, mtab, mid, oma, capped, turn, rot):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _spring_vector(rest, disp, s, t):
-    """The current vector t -> s of a spring, ``u + (d_s - d_t)``, and the rest vector ``u``."""
-    ux = rest[s, 0] - rest[t, 0]
-    uy = rest[s, 1] - rest[t, 1]
-    uz = rest[s, 2] - rest[t, 2]
-    ex = ux + (disp[s, 0] - disp[t, 0])
-    ey = uy + (disp[s, 1] - disp[t, 1])
-    ez = uz + (disp[s, 2] - disp[t, 2])
+def _spring_vector(rest, disp, sx, sy, sz, dx, dy, dz, t):
+    """The current vector t -> s of a spring, ``u + (d_s - d_t)``, and the rest vector ``u``
+    (``sx, sy, sz`` = ``rest[s]``, ``dx, dy, dz`` = ``d_s``: read once per node by the caller)."""
+    ux = sx - rest[t, 0]
+    uy = sy - rest[t, 1]
+    uz = sz - rest[t, 2]
+    ex = ux + (dx - disp[t, 0])
+    ey = uy + (dy - disp[t, 1])
+    ez = uz + (dz - disp[t, 2])
     return ex, ey, ez, ux, uy, uz
 
 
@@ -1207,7 +1222,11 @@ def _visit_rigidity(indptr, nbr, hrest, hmat, mtab, hold, seeds, constrained, le
     active springs those to the previous wavefront. So :func:`_place` reads the next one
     (``hold[ri]``) where it read ``hold[h]``: the same values in the same operations, the
     same bits, from a sequential stream about 0.3 the size of one per half-edge
-    (``level``, ``queue``: (N,) workspaces)."""
+    (``level``, ``queue``: (N,) workspaces). Each active spring's record is
+    :data:`_VISIT` values, ``out[_VISIT m:_VISIT (m + 1)]``: the rigidity, then the
+    spring's constants that the other kernels compute per spring and solve
+    (:func:`_constants`, and the weight ``1 / rest``), computed here once per boundary
+    pattern (the same operations on the same values: the same bits)."""
     n = indptr.shape[0] - 1
     for i in range(n):
         level[i] = PASSIVE
@@ -1238,9 +1257,18 @@ def _visit_rigidity(indptr, nbr, hrest, hmat, mtab, hold, seeds, constrained, le
                 queue[qn] = t
                 qn += 1
             elif ls > 0 and lt == ls - 1:  # an active spring of s: as _rule2_rigidity makes it
-                oma = mtab[hmat[h], _OMA]
-                oma *= _hold_share(s, t, hrest[h], hold, hmat, hold, n, False, hf, own_share)
-                out[m] = oma
+                r = hrest[h]
+                mid = hmat[h]
+                oma = mtab[mid, _OMA]
+                oma *= _hold_share(s, t, r, hold, hmat, hold, n, False, hf, own_share)
+                lo, hi, bor, dmr = _constants(mtab, mid, r)
+                v = _VISIT * m
+                out[v] = oma
+                out[v + 1] = 1.0 / r  # the weight of the stiffness-weighted mean
+                out[v + 2] = lo
+                out[v + 3] = hi
+                out[v + 4] = bor
+                out[v + 5] = dmr
                 m += 1
     return m
 
@@ -1343,8 +1371,9 @@ def _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr, nbr
     by :func:`_hold_share` (rules 2 and 5: ``min(1, rest / hold)`` with ``hold`` the
     distance from S to the constrained nodes or another body that moves less than A;
     :func:`_group_holds` wrote ``hold`` and ``info``; with one body ``hold`` is that
-    product per active spring in the order the wavefront visits them, ``hold[ri]`` the
-    next one, :func:`_visit_rigidity`), its deformation is capped at ``|dr|``, and the mean
+    product per active spring in the order the wavefront visits them, with the spring's
+    constants, the record at ``hold[_VISIT ri]`` the next one, :func:`_visit_rigidity`),
+    its deformation is capped at ``|dr|``, and the mean
     weighted by ``1 / rest``; with rotations (``turn``, a compile-time constant) S turns
     by the same weighted mean of its drivers' rotations ``rot``, each times the spring's
     ``alpha`` (the anchors' rotation is zero). ``bodies`` (compile-time): several bodies
@@ -1368,6 +1397,9 @@ def _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr, nbr
     fs = 0.0  # rule 6 (bodies): the share f of the bone move, over the active springs
     lox = loy = loz = np.inf  # the box around the placed neighbours' displacements
     hix = hiy = hiz = -np.inf
+    sx = rest[s, 0]  # S's rest position, read once (a proposal reads it per spring)
+    sy = rest[s, 1]
+    sz = rest[s, 2]
     for h in range(indptr[s], indptr[s + 1]):
         t = nbr[h]
         lt = level[t]
@@ -1375,17 +1407,25 @@ def _place(s, k, anchor, consistent, turn, bodies, hold, info, rest, indptr, nbr
             lox, loy, loz, hix, hiy, hiz = _widen(lox, loy, loz, hix, hiy, hiz,
                                                   disp[t, 0], disp[t, 1], disp[t, 2])
             r = hrest[h]
-            mid = hmat[h]
             if consistent and not bodies:  # rule 2, one body: 1 - alpha times the hold share,
-                oma = hold[ri]  # per active spring in visiting order, for this pattern
-                ri += 1  # (_visit_rigidity: read in sequence, not per half-edge)
+                v = _VISIT * ri  # and the spring's constants, per active spring in visiting
+                ri += 1  # order, for this pattern (_visit_rigidity: read in sequence)
+                oma = hold[v]
+                wt = hold[v + 1]
+                lo = hold[v + 2]
+                hi = hold[v + 3]
+                bor = hold[v + 4]
+                dmr = hold[v + 5]
             else:
+                mid = hmat[h]
+                lo, hi, bor, dmr = _constants(mtab, mid, r)
                 oma = mtab[mid, _OMA]
+                wt = 1.0 / r
                 if consistent:  # rigidity per unit length: 1 - alpha scaled by rest / hold
                     oma *= _hold_share(s, t, r, hold, info, disp, n, bodies, np.inf, 0.0)
-            px, py, pz = _proposal(rest, disp, s, t, r, mtab, mid, oma, consistent, turn, rot)
+            px, py, pz = _proposal(rest, disp, sx, sy, sz, t, r, lo, hi, bor, dmr, oma, consistent,
+                                   turn, rot)
             if consistent:  # stiffness-weighted mean: a spring of rest length r weighs 1 / r
-                wt = 1.0 / r
                 ax += wt * px
                 ay += wt * py
                 az += wt * pz
@@ -1449,12 +1489,18 @@ def _flag(s, k, rest, indptr, nbr, hrest, hmat, mtab, level, disp, stamp, stamp_
     this step) is checked once; both ends of a violating spring that the correction may
     move are put on the check list ``chk``."""
     kk = k + 1
+    sx = rest[s, 0]  # S's rest position and displacement, read once per node
+    sy = rest[s, 1]
+    sz = rest[s, 2]
+    dx = disp[s, 0]
+    dy = disp[s, 1]
+    dz = disp[s, 2]
     for h in range(indptr[s], indptr[s + 1]):
         t = nbr[h]
         lt = level[t]
         if not _placed(lt, k):
             continue
-        ex, ey, ez, _ux, _uy, _uz = _spring_vector(rest, disp, s, t)
+        ex, ey, ez, _ux, _uy, _uz = _spring_vector(rest, disp, sx, sy, sz, dx, dy, dz, t)
         if _violates(ex, ey, ez, hrest[h], mtab, hmat[h]):
             if stamp[s] != stamp_id:
                 stamp[s] = stamp_id
@@ -1489,6 +1535,12 @@ def _node_correction(s, k, rest, indptr, nbr, hrest, hmat, mtab, level, disp, fl
     nv = 0
     na = 0
     e2 = 0.0
+    sx = rest[s, 0]  # S's rest position and displacement, read once per node (nothing
+    sy = rest[s, 1]  # here writes a displacement)
+    sz = rest[s, 2]
+    dx = disp[s, 0]
+    dy = disp[s, 1]
+    dz = disp[s, 2]
     for h in range(indptr[s], indptr[s + 1]):
         t = nbr[h]
         lt = level[t]
@@ -1505,7 +1557,7 @@ def _node_correction(s, k, rest, indptr, nbr, hrest, hmat, mtab, level, disp, fl
             share = 1.0
         else:
             continue
-        ex, ey, ez, ux, uy, uz = _spring_vector(rest, disp, s, t)
+        ex, ey, ez, ux, uy, uz = _spring_vector(rest, disp, sx, sy, sz, dx, dy, dz, t)
         r = hrest[h]
         mid = hmat[h]
         bad, fx, fy, fz, xs, at = _limit_correction(ex, ey, ez, ux, uy, uz, r, mtab, mid, share)
@@ -1728,7 +1780,7 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
     k = 0
     sweeps = 0
     stamp_id = clock[0]
-    ri = 0  # one body, consistent law: the next active spring's rigidity, hold[ri]
+    ri = 0  # one body, consistent law: the next active spring's record, hold[_VISIT ri]
     while qn > end:  # queue[end:nxt]: wavefront k + 1, the semi-active nodes
         nxt = qn
         stamp_id += 1
@@ -1761,8 +1813,8 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
         end = nxt  # §3.1 the semi-active nodes become active, the active ones done
         k += 1
     clock[0] = stamp_id
-    if consistent and not bodies and ri != hold.shape[0]:  # the rigidities were made for
-        return -6, ri, hold.shape[0]  # another wavefront (never, for one made by _visits)
+    if consistent and not bodies and _VISIT * ri != hold.shape[0]:  # the rigidities were made
+        return -6, ri, hold.shape[0] // _VISIT  # for another wavefront (never, by _visits)
     if bodies:  # rule 6: every placed node takes on its offset f_S e_S (after the wavefront)
         for qi in range(qn):
             s = queue[qi]
@@ -2499,12 +2551,12 @@ def _visits(lattice: Lattice, hold: np.ndarray, d: np.ndarray, c: np.ndarray, le
     if hold.shape[0] < 2 * n:
         return np.zeros(0)
     rank = lattice._node_rank
-    out = np.empty(lattice.nbr.shape[0])
+    out = np.empty(_VISIT * lattice.nbr.shape[0])
     m = _visit_rigidity(lattice.indptr, lattice.nbr, lattice._hrest, lattice._hmat, lattice._mtab,
                         hold, np.ascontiguousarray(rank[d]), np.ascontiguousarray(rank[c]),
                         np.empty(n, dtype=np.int32) if level is None else level,
                         np.empty(n, dtype=lattice.nbr.dtype) if queue is None else queue, out)
-    out = out[:m]
+    out = out[:_VISIT * m]
     lattice._scratch["visits"] = (hold, out)
     return out
 
