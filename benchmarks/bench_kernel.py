@@ -25,7 +25,13 @@ new model or a new plan); with ``--old`` also ``old set``, the same with the old
 
 ``--floor`` adds ``law floor``: :func:`one_pass_consistent`, the baseline with the
 consistent law's proposals (one body), and ``floor/base``: the part of ``new
-consistent/base`` that is the law's own arithmetic, not checks, sweeps or bookkeeping.
+consistent/base`` that is the law's own arithmetic, not checks, sweeps or bookkeeping;
+and ``seq floor``, ``seq/base``: :func:`one_pass_visits`, the same with the rigidities
+and spring constants read as the kernel reads them (its visiting sequence,
+:func:`craniosim.msc._visits`). ``law floor`` reads rule 2's rigidity per half-edge
+(:func:`craniosim.msc._rigidity`), a random read per active spring that the kernel does
+not make, so it can take longer than the kernel's own placement (module notes of
+:mod:`craniosim.msc`); ``seq floor`` is the law's one pass as the kernel computes it.
 
 ``--phantom`` adds the phantom model's 6 mm setback as the boundary conditions give it
 (``phantom``) and as the engine solves it (``phantom5``: every segment but the skull a
@@ -196,6 +202,74 @@ def one_pass_consistent(rest, indptr, nbr, hrest, hmat, mtab, node_rank, rest_e,
                 ln = min(max(ln, r * mtab[mid, 3]), r * mtab[mid, 4])
                 sc = ln / wl
                 wt = 1.0 / r
+                ax += wt * (disp[t, 0] + (wx * sc - ux))
+                ay += wt * (disp[t, 1] + (wy * sc - uy))
+                az += wt * (disp[t, 2] + (wz * sc - uz))
+                wsum += wt
+            if wsum > 0.0:
+                disp[s, 0] = ax / wsum
+                disp[s, 1] = ay / wsum
+                disp[s, 2] = az / wsum
+        end = nxt
+        k += 1
+    _positions(rest_e, node_rank, disp, pos_e)
+    return k
+
+
+@njit(cache=True, error_model="numpy")
+def one_pass_visits(rest, indptr, nbr, hrest, hmat, mtab, node_rank, rest_e, driven, targets,
+                    constrained, level, disp, queue, pos_e, seq, width):
+    """``--floor``'s ``seq floor``: :func:`one_pass_consistent` with each active spring's
+    rigidity and constants read from the kernel's visiting sequence ``seq`` (records of
+    ``width`` values: rigidity, ``1 / rest``, the limits, ``beta / rest``, ``d_max rest``;
+    :func:`craniosim.msc._visits`), the next record per active spring, as the kernel reads
+    them; ``driven`` (and ``targets``) in memory order (ascending ``node_rank``), the
+    order of the kernel's wavefront 0 and so of the sequence. Its positions are the kernel's without checks and sweeps, bit for bit
+    (tests/test_msc_floor.py)."""
+    qn = _start_pass(rest, node_rank, driven, targets, constrained, level, disp, queue)
+    end = 0
+    k = -1
+    ri = 0
+    while qn > end:
+        nxt = qn
+        for qi in range(end, nxt):
+            s = queue[qi]
+            ax = 0.0
+            ay = 0.0
+            az = 0.0
+            wsum = 0.0
+            for h in range(indptr[s], indptr[s + 1]):
+                t = nbr[h]
+                lt = level[t]
+                if lt == -1:
+                    level[t] = k + 2
+                    queue[qn] = t
+                    qn += 1
+                if k < 0:
+                    continue
+                if lt == -2:  # a constrained neighbour proposes "stay at rest"
+                    wsum += 1.0 / hrest[h]
+                    continue
+                if lt != k:
+                    continue
+                v = width * ri
+                ri += 1
+                r = hrest[h]
+                ux = rest[s, 0] - rest[t, 0]
+                uy = rest[s, 1] - rest[t, 1]
+                uz = rest[s, 2] - rest[t, 2]
+                oma = seq[v]
+                wx = ux - oma * disp[t, 0]
+                wy = uy - oma * disp[t, 1]
+                wz = uz - oma * disp[t, 2]
+                wl = np.sqrt(wx * wx + wy * wy + wz * wz)
+                dr = wl - r
+                de = seq[v + 5] * (-np.expm1(-seq[v + 4] * abs(dr)))
+                de = min(de, abs(dr))
+                ln = r + de if dr > 0.0 else (r - de if dr < 0.0 else r)
+                ln = min(max(ln, seq[v + 2]), seq[v + 3])
+                sc = ln / wl
+                wt = seq[v + 1]
                 ax += wt * (disp[t, 0] + (wx * sc - ux))
                 ay += wt * (disp[t, 1] + (wy * sc - uy))
                 az += wt * (disp[t, 2] + (wz * sc - uz))
@@ -382,7 +456,7 @@ def main(argv=None) -> int:
     if "old" in mods:
         cols += [f"new {law}/old" for law in msc.LAWS] + ["new set/old"]
     if args.floor:
-        cols += ["law floor", "floor/base"]
+        cols += ["law floor", "floor/base", "seq floor", "seq/base"]
     head = f"{'lattice':<9} {'nodes':>7} {'springs':>8} " + " ".join(f"{c[:14]:>14}" for c in cols)
     print(head)
     print("-" * len(head))
@@ -404,6 +478,14 @@ def main(argv=None) -> int:
             runs["law floor"] = lambda: one_pass_consistent(  # noqa: E731
                 lat._pos, lat.indptr, lat.nbr, lat._hrest, lat._hmat, lat._mtab, lat._node_rank,
                 lat.positions, di, ti, ci, *ws, np.empty((n, 3)), rig)
+            if hasattr(msc, "_VISIT"):  # the kernel's visiting sequence with the constants
+                seq = msc._visits(lat, msc._hold_for(lat, di, ci, None)[0], di, ci)
+                o = np.argsort(lat._node_rank[di])  # wavefront 0 in memory order, as the kernel
+                ds, ts = di[o], np.ascontiguousarray(ti[o])  # puts it (the sequence's order)
+                runs["seq floor"] = lambda: one_pass_visits(  # noqa: E731
+                    lat._pos, lat.indptr, lat.nbr, lat._hrest, lat._hmat, lat._mtab,
+                    lat._node_rank, lat.positions, ds, ts, ci, *ws, np.empty((n, 3)), seq,
+                    msc._VISIT)
         for k, m in mods.items():
             kw = {"groups": g} if g is not None and (k == "new" or args.old_groups) else {}
             for law in m.LAWS:
@@ -428,6 +510,8 @@ def main(argv=None) -> int:
             vals.append(med["new set"] / med["old set"])
         if args.floor:  # rule 5's bodies (phantom5) have no one-body floor
             f = med.get("law floor", float("nan"))
+            vals += [f * 1e3, f / med["baseline"]]
+            f = med.get("seq floor", float("nan"))
             vals += [f * 1e3, f / med["baseline"]]
         print(f"{name:<9} {n:>7} {lat.n_springs:>8} " + " ".join(f"{v:>14.3f}" for v in vals),
               flush=True)
