@@ -642,33 +642,35 @@ every array of the examples, the phantom and vhf models with both laws):
   position (the checks also its displacement) once per node, not once per spring
   (``benchmarks/msc_snapshot.py --vhf --rotations``: 436 arrays identical). The sequence
   is 6 values per active spring instead of 1 (moon 0.27 MB, face10 5.3 MB per kept
-  pattern). Measured (``bench_kernel.py --floor --old``, three runs, interleaved medians
-  of 41, 2-core AMD EPYC shared with other work, load 2.1-2.5): the consistent law
-  0.96-0.99x the module before on moon, 0.95-0.97x on face, 0.91-0.94x on moon10,
-  0.93-0.96x on face10; over the one-pass baseline moon 1.37-1.40x (before 1.39-1.45x),
-  face 1.34-1.37x (1.41-1.42x), moon10 1.24-1.30x (1.37-1.41x), face10 1.11-1.14x
-  (1.18-1.22x); a new pattern (``new set``) 0.96-1.03x; the paper law (unchanged code
-  but for the helpers' arguments) 0.89-1.01x. Issue 15's 1.3x is met on moon10 and
+  pattern). Measured (``bench_kernel.py --floor --old``, five runs, interleaved medians
+  of 41-61, 2-core AMD EPYC shared with other work, load 2.1-2.8): the consistent law
+  0.96-0.99x the module before on moon, 0.93-0.97x on face, 0.91-0.98x on moon10,
+  0.93-0.96x on face10; over the one-pass baseline moon 1.33-1.40x (before 1.35-1.45x),
+  face 1.31-1.37x (1.40-1.42x), moon10 1.23-1.30x (1.29-1.41x), face10 1.10-1.14x
+  (1.15-1.22x); a new pattern (``new set``) 0.96-1.03x; the paper law (unchanged code
+  but for the helpers' arguments) 0.89-1.02x. Issue 15's 1.3x is met on moon10 and
   face10, not on moon and face. There the law's own arithmetic is no longer what stands
   over it: ``bench_kernel.py``'s ``seq floor`` (the consistent law's one pass reading the
-  sequence as the kernel does) is 1.01x / 1.03-1.04x / 0.95-0.99x / 0.90-0.92x the
+  sequence as the kernel does) is 0.97-1.02x / 0.99-1.04x / 0.93-0.99x / 0.90-0.92x the
   baseline in the same runs (``law floor``, reading the rigidities per half-edge at
-  random, 1.10-1.18x / 1.26-1.36x / 1.32-1.40x / 1.15-1.18x: it overstates the law).
+  random, 1.04-1.39x / 1.26-1.36x / 1.24-1.40x / 1.15-1.18x: it overstates the law).
   What is left on moon and face (minima of 201 runs of the kernel interleaved with the
-  baseline, load 2.1): the kernel without checks and sweeps 1.16-1.17x the baseline (the
+  baseline, load 2.1-2.5): the kernel without checks and sweeps 1.14-1.17x the baseline (the
   start's input checks and sort of the driven nodes, the box of the skip test, the
-  levels' map-back, over the floor's 1.01-1.04x), the first check +0.00-0.02x, the sweeps
+  levels' map-back, over the floor's 0.97-1.04x; the box alone 0.06-0.07x: the kernel
+  with the box left out, its results unused there, 1.07 / 1.11x against 1.14 / 1.17x,
+  minima of 301), the first check +0.00-0.02x, the sweeps
   +0.15x (face, 71 us) to +0.18x (moon, 41 us: 189 sweeps, 617 node moves, 66 ns a
   move), the call +0.01-0.03x (2-7 us: input checks, the hold key, the dispatch of 26
   arguments, the result object; a solve run right after another law's solve or the
-  baseline finds its arrays colder, +8-15 us more). Measured and not taken (the same bits, interleaved): the record with
-  the rigidity, ``1 / rest`` and ``beta / rest`` only (the divisions alone; the limits
+  baseline finds its arrays colder, +8-15 us more). Measured and not taken (the same
+  bits, interleaved): the record with the rigidity, ``1 / rest`` and ``beta / rest`` only (the divisions alone; the limits
   and ``d_max rest`` computed): no better than the module before (moon 1.425x against
   1.425x the baseline, face 1.405x against 1.401x, one run); a table of each half-edge's
   four squared limit bounds (``(hi + tol)^2``, ``(lo - tol)^2``, ``(hi - tol)^2``, ``(lo +
   tol)^2``, made once per lattice) read by the first check and the sweeps instead of
-  their products: the sweeps 2.3x slower (moon 39 -> 93 us; 4 loads a spring from a
-  table 4 times the rest lengths' size instead of about 10 products).
+  their arithmetic: the sweeps 2.4x slower (moon 39 -> 93 us; 4 loads a spring from a
+  table 4 times the rest lengths' size instead of about 10 operations).
 
 Everything that depends only on the lattice is built once by :func:`make_lattice`: an
 internal node numbering along a Morton (Z-order) curve of the rest positions (a
