@@ -484,7 +484,9 @@ def kernel_ratios(text: str | None, law: str | None = None) -> dict[str, float]:
 def kernel_floor(text: str | None) -> dict[str, float]:
     """The consistent law's one pass alone (no limit checks, no sweeps, no bookkeeping)
     over the one-pass baseline per lattice: ``benchmarks/bench_kernel.py --floor``'s
-    ``floor/base`` column (empty without it).
+    ``seq/base`` column (the pass reading each spring's constants from the visiting
+    sequence, as the kernel does), else its ``floor/base`` (the rigidities read per
+    half-edge); empty without either.
 
     Parameters
     ----------
@@ -505,9 +507,10 @@ def kernel_floor(text: str | None) -> dict[str, float]:
     {'face': 1.2}
     """
     names, rows, _ = _kernel_table(text)
-    if "floor/base" not in names:
+    col = next((c for c in ("seq/base", "floor/base") if c in names), None)
+    if col is None:
         return {}
-    f = names.index("floor/base")
+    f = names.index(col)
     return {lat: vals[f] for lat, vals in rows}
 
 
