@@ -223,3 +223,47 @@ def test_mouth_opening_frees_the_walls_beside_the_jaw(phantom_model):
     np.testing.assert_array_equal(setup.held, expect)
     np.testing.assert_array_equal(setup.driven, np.sort(jaw))
     np.testing.assert_array_equal(setup.at_fraction(0.3)[0], setup.driven)
+
+
+def test_a_margin_ray_is_judged_by_the_bone_beside_it(vhf_model):
+    """A rim ray of the free margin (no bone found under it: its bottom node is a fill
+    point) takes the side wall and the segment of the nearest column on found bone, on the
+    skin (surgery.margin_columns). On vhf_head_ct.nrrd one such ray by the gonial angle,
+    its skin 4.4 mm from skin over the mandible, has its fill point 17.3 mm from the
+    mandible's bone nodes: judged from the fill point its wall was held at rest, alone in
+    that stretch of rim, and a 20 degree mouth opening turned 18 prisms inside out beside
+    it with MSC (the elastic engine 6); judged by the bone beside it its wall is free and
+    its bottom goes with the mandible (measured: MSC 7, the elastic engine 1). Five rays
+    held before (fill points 10.6-17.3 mm from the jaw's bone) are free now."""
+    from scipy.spatial import cKDTree
+
+    from craniosim.simulate import simulate
+    from craniosim.surgery import margin_columns, operated_rim
+
+    m = vhf_model
+    v, nl = m.n_region, m.n_node_layers
+    anchor = margin_columns(m)
+    rim = model_rim(m)
+    judged = rim[anchor[rim] != rim]
+    assert judged.size >= 5 and (np.asarray(m.attachment)[judged] == PIECE_NONE).all()
+    assert (np.asarray(m.attachment)[anchor[judged]] != PIECE_NONE).all()
+    assert (np.linalg.norm(m.nodes[judged] - m.nodes[anchor[judged]], axis=1) <= 5.0).all()
+    setup = surgery_setup(m, preset("mouth_opening", 20), force=True)
+    assert (setup.node_segment[judged] == setup.node_segment[anchor[judged]]).all()
+    # the rule before: the wall judged from the ray's own fill point
+    jaw = np.setdiff1d(setup.segment_nodes["mandible"], (nl - 1) * v + judged)  # as the rule before had them
+    own = cKDTree(m.nodes[jaw]).query(m.nodes[(nl - 1) * v + rim])[0]
+    free_now = operated_rim(setup)
+    pinned = np.flatnonzero(free_now & (own > OUTER_MARGIN_MM))
+    assert pinned.size >= 3 and np.isin(rim[pinned], judged).all()
+    assert own[pinned].max() > 15.0  # measured: 5 rays, 10.6-17.3 mm
+    assert not np.isin(rim[pinned], setup.held % v).any()
+    gonial = rim[pinned[np.argmax(own[pinned])]]
+    assert setup.node_segment[gonial] == setup.segment_names.index("mandible")
+    msc = simulate(m, preset("mouth_opening", 20), force=True, engine="msc").stats["prisms"]
+    elastic = simulate(m, preset("mouth_opening", 20), force=True, engine="elastic").stats["prisms"]
+    assert msc["inverted_outside_osteotomy"] <= 8 and elastic["inverted_outside_osteotomy"] <= 1
+    # in a BSSO setback the gonial ray's bottom stays with the still proximal segment
+    back = surgery_setup(m, preset("setback", 6))
+    assert (nl - 1) * v + gonial in back.constrained
+    assert back.segment_names[back.node_segment[gonial]].startswith("proximal")

@@ -437,11 +437,11 @@ def test_mouth_opening_20_degrees_is_clean_outside_the_osteotomy(model):
     assert res.stats["prisms"]["inverted_outside_osteotomy"] == 0
 
 
-@pytest.mark.xfail(strict=True, reason="issue 11 item 1, open: on vhf_head_ct.nrrd a 20 degree mouth opening inverts 18 prisms outside "
-                   "the osteotomy (21 with the earlier hard limits), in the thick (30-40 mm) columns by the gonial "
-                   "angle whose skin lags the jaw next to a side wall held at rest (the hyperelastic reference "
-                   "inverts 2 there); every spring now ends within its limits (37 beyond the earlier ones); MSC, "
-                   "default model (benchmarks/mouth_opening_diagnosis.py)")
+@pytest.mark.xfail(strict=True, reason="issue 11 item 1, open: on vhf_head_ct.nrrd a 20 degree mouth opening inverts 7 prisms outside "
+                   "the osteotomy (21 with the earlier hard limits; 18 while a margin ray by the gonial angle, "
+                   "judged from its fill point, held its side wall at rest: surgery.margin_columns); every spring "
+                   "now ends within its limits (37 beyond the earlier ones); MSC, default model "
+                   "(benchmarks/mouth_opening_diagnosis.py)")
 def test_mouth_opening_20_degrees_is_clean_on_a_real_ct(vhf_model):
     """The goal on a real CT."""
     res = simulate(vhf_model, preset("mouth_opening", 20), force=True, engine="msc")
@@ -460,7 +460,7 @@ def test_mouth_opening_20_degrees_keeps_every_spring_within_its_limits_on_a_real
     correction sweeps, which end by themselves instead of at the cap of 100 per step; the
     elastic engine 211 -> 148). With the hard limits set from the hyperelastic reference
     (which strains 130 springs away from the osteotomy beyond the earlier ones) none is
-    left beyond them, and fewer prisms turn over than with the earlier ones (18 against 21)."""
+    left beyond them, and fewer prisms turn over than with the earlier ones (7 against 21)."""
     from craniosim.surgery import stretch_shortfall
 
     setup = surgery_setup(vhf_model, preset("mouth_opening", 20), force=True)

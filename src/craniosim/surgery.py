@@ -15,7 +15,10 @@ segment's rigid transform, and from those the boundary conditions (paper section
   that bone. ``follow_mm = 0`` leaves every such node free, for comparison: free margin
   nodes beside driven ones lag behind them and turn the prisms between them inside out
   (phantom, 15 degree mouth opening: 140 prisms outside the osteotomy against 21 with
-  15 mm; the standard plans' ratios move by at most 0.1, the vhf chin's most).
+  15 mm; the standard plans' ratios move by at most 0.1, the vhf chin's most). A margin
+  ray on the region's rim is judged by the nearest column on found bone, on the skin
+  (:func:`margin_columns`): its side wall is that column's, and its bottom node, when
+  the follow rule leaves it free, that column's segment.
 * the tissue block's outer boundary (``outer``, default :data:`OUTER_DEFAULT`
   ``"still"``): the block is cut out of the face along the region's rim, and its side
   walls are the rays of the rim vertices (:func:`model_rim`: the region's outer rim and
@@ -68,7 +71,7 @@ from .tissue import TissueModel
 __all__ = ["FOLLOW_MM", "OUTER_DEFAULT", "OUTER_MARGIN_MM", "OUTER_RULES", "SurgerySetup", "across_cut", "held_nodes", "moved_bone",
            "model_rim", "motion_groups", "OUTER_STRAIN", "outer_nodes", "outer_reach", "outer_targets", "operated_rim",
            "rim_segment_distance", "rim_vertices", "shortfall_pairs", "straddling", "stretch_shortfall",
-           "surgery_setup", "degloved_contact", "FORNIX_MAX_MM", "nasal_columns", "nose_rule_columns", "released_boundary",
+           "surgery_setup", "degloved_contact", "FORNIX_MAX_MM", "margin_columns", "nasal_columns", "nose_rule_columns", "released_boundary",
            "vestibule_columns"]
 
 #: A segment transform whose rotation part is exactly this turns nothing (rotation vector 0).
@@ -488,6 +491,9 @@ class SurgerySetup:
         node of an operated segment (every segment but the skull, moved or not), -1
         elsewhere (the skull, the tissue, free nodes). Fixed by the osteotomies, not by
         the moves; MSC's rule 5 (:func:`craniosim.engine.msc_boundary`).
+    margin_anchor : numpy.ndarray
+        (V,) int64 over the region's columns: the column whose bone node judges each
+        column's side wall (:func:`margin_columns`; itself where bone was found beneath).
     """
 
     model: TissueModel
@@ -510,6 +516,7 @@ class SurgerySetup:
     rim_distance: np.ndarray | None = None
     rim_free: np.ndarray | None = None
     bodies: np.ndarray | None = None
+    margin_anchor: np.ndarray | None = None
 
     def transforms_of(self, moves: Iterable[Move], *, fraction: float = 1.0,
                       force: bool | None = None) -> dict[str, np.ndarray]:
@@ -789,6 +796,12 @@ def surgery_setup(model: TissueModel, plan: Plan, *, force: bool = False, fracti
         dist, near = cKDTree(model.nodes[bone_nodes[held]]).query(model.nodes[bone_nodes[loose]])
         close = dist <= follow_mm
         node_seg[loose[close]] = node_seg[held[near[close]]]
+    # a margin ray on the rim is judged by the column beside it on found bone, its bottom
+    # node as its wall (``margin_columns``): a freed wall must not leave it held by nothing
+    anchor, rim = margin_columns(model), model_rim(model)
+    if follow_mm > 0:
+        rim_loose = rim[(anchor[rim] != rim) & (node_seg[rim] < 0)]
+        node_seg[rim_loose] = node_seg[anchor[rim_loose]]
     seg_nodes = {name: bone_nodes[node_seg == i] for i, name in enumerate(names)}
     bodies = np.full(model.nodes.shape[0], -1, dtype=np.int64)
     for i, name in enumerate(names):
@@ -796,8 +809,8 @@ def surgery_setup(model: TissueModel, plan: Plan, *, force: bool = False, fracti
             bodies[seg_nodes[name]] = i
     setup = SurgerySetup(model, resolved, points, names, face_seg, node_seg, seg_nodes, transforms,
                          np.zeros(0, dtype=np.int64), np.zeros((0, 3)), np.zeros(0, dtype=np.int64), force=force,
-                         condyle_shift_mm=shifts, outer=outer, rim=model_rim(model),
-                         outer_margin_mm=float(outer_margin_mm), bodies=bodies)
+                         condyle_shift_mm=shifts, outer=outer, rim=rim,
+                         outer_margin_mm=float(outer_margin_mm), bodies=bodies, margin_anchor=anchor)
     setup.rim_distance = rim_segment_distance(setup)
     setup.rim_free = operated_rim(setup)
     setup.driven, setup.targets, setup.constrained, setup.held = setup.outer_boundary(transforms)
@@ -833,8 +846,82 @@ def operated_rim(setup: SurgerySetup) -> np.ndarray:
     return (dist[:, cols] <= setup.outer_margin_mm).any(axis=1)
 
 
+def margin_columns(model: TissueModel) -> np.ndarray:
+    """The column whose bone judges each column's side wall and, on the rim, its bottom node.
+
+    A column with bone found beneath it (``attachment != PIECE_NONE``) is its own judge.
+    A column of the free margin (no bone found: its bottom node is a fill point at the
+    mean tissue depth, not bone) is judged by the nearest column on found bone, measured
+    on the skin, where the margin is defined (:data:`craniosim.tissue.BONE_MARGIN_MM`:
+    skin within 5 mm of skin with bone beneath). A margin ray on the rim then has the
+    side wall the bone beside it would have (:func:`rim_segment_distance` reads the
+    judge's bone node) and, when the follow rule leaves its bottom node without a
+    segment, that node takes the judge's segment (:func:`surgery_setup`): a wall freed
+    beside operated bone does not leave a column held by nothing.
+
+    Measured from the fill point instead (the rule before 2026-12-17), a margin ray by
+    vhf_head_ct.nrrd's gonial angle, its skin 4.4 mm from skin over the mandible, lay
+    17.3 mm from the mandible's bone nodes and 66 mm from the skull's: its wall, alone in
+    that stretch of rim, was held at rest as if over still bone and pinned the tissue a
+    20 degree mouth opening swings past it (the hyperelastic reference still moves the
+    skin 10 mm from it by 22 mm; MSC moved it 1.3 mm and turned 18 prisms inside out
+    beside it, the elastic engine 6, the reference 2; now MSC 7 and the elastic engine 1).
+    Its wall freed but its bottom left free, the elastic engine's skin beside it in a 6 mm
+    BSSO setback, over the still proximal segment, went up to 3.4 mm farther back through
+    the freed wall (MSC 0.4 mm; MSC against the elastic engine 0.578 -> 0.655 mm mean);
+    with the bottom on the judge's segment 1.6 mm (0.582 mm). Measured on the skin for
+    every margin column (the follow rule too, inside the region), more margin columns
+    were tied to a segment and more prisms turned over (the phantom's 6 mm Le Fort I
+    advancement: MSC 1 -> 14 outside the osteotomy), so inside the region the follow
+    rule (:data:`FOLLOW_MM`) still measures from the bottom node: a column there has
+    tissue on every side.
+
+    Two kinds of column keep their own judgement: the nose's (``face_regions(model)["nose"]``:
+    its holes are walls for the cartilage that holds the tip, :func:`model_rim`), and
+    the external nose's columns of a model built with a nose rule
+    (:func:`nose_rule_columns`: the build ended them on the nasal skeleton or on no bone,
+    and the bone beside them is the lip's maxilla, not the nose's).
+
+    Parameters
+    ----------
+    model : TissueModel
+        The model (``attachment``, ``bone_face``, its skin nodes and regions).
+
+    Returns
+    -------
+    (V,) int64 array
+        The judging column of every region column (itself for most).
+
+    Examples
+    --------
+    >>> from craniosim.pipeline import phantom_model
+    >>> m = phantom_model()
+    >>> anchor = margin_columns(m)
+    >>> moved = np.flatnonzero(anchor != np.arange(m.n_region))
+    >>> gap = np.linalg.norm(m.nodes[moved] - m.nodes[anchor[moved]], axis=1)
+    >>> moved.size > 0, bool(gap.max() <= 5.0), bool((m.attachment[anchor[moved]] != 0).all())
+    (True, True, True)
+    """
+    from .tissue import face_regions
+
+    v = model.n_region
+    anchor = np.arange(v, dtype=np.int64)
+    found = (np.asarray(model.bone_face) >= 0) & (np.asarray(model.attachment) != PIECE_NONE)
+    keep = found | np.asarray(face_regions(model)["nose"], dtype=bool)
+    keep[nose_rule_columns(model)] = True
+    loose, judges = np.flatnonzero(~keep), np.flatnonzero(found)
+    if loose.size and judges.size:
+        from scipy.spatial import cKDTree  # here: plan errors come before SciPy loads
+
+        anchor[loose] = judges[cKDTree(model.nodes[judges]).query(model.nodes[loose])[1]]
+    return anchor
+
+
 def rim_segment_distance(setup: SurgerySetup) -> np.ndarray:
     """Distance from each rim ray's bone node to the nearest bone node of each segment.
+
+    A rim ray of the free margin reads the bone node of the column that judges it
+    (:func:`margin_columns`): a fill point is not bone.
 
     Parameters
     ----------
@@ -850,7 +937,8 @@ def rim_segment_distance(setup: SurgerySetup) -> np.ndarray:
 
     model = setup.model
     rim = model_rim(model) if setup.rim is None else setup.rim
-    at = model.nodes[(model.n_node_layers - 1) * model.n_region + rim]
+    anchor = margin_columns(model) if setup.margin_anchor is None else setup.margin_anchor
+    at = model.nodes[(model.n_node_layers - 1) * model.n_region + anchor[rim]]
     out = np.full((rim.size, len(setup.segment_names)), np.inf)
     for s, name in enumerate(setup.segment_names):
         nodes = setup.segment_nodes[name]
