@@ -30,13 +30,13 @@ MSC and the elastic engine:
   before ``model_rim``) and every hole interior, the nose's too
   (``craniosim.surgery.model_rim`` replaced for the run);
 * the no-bone margin columns (no bone found beneath, given a fill point at the mean
-  depth): two experiments measuring them where the margin is defined, on the skin, not
-  from the fill point -- their side walls' distance to each segment
-  (``craniosim.surgery.rim_segment_distance`` replaced; the nose's hole walls kept, they
-  stand for the nasal cartilage) and, with it, the follow rule (a margin column outside
-  ``FOLLOW_MM`` of bone nodes takes the segment of the nearest column on bone found in
-  the CT, by skin distance, within ``FOLLOW_MM``); each with the 6 mm BSSO setback's
-  largest change (MSC and elastic), since both rules belong to every plan.
+  depth): the margin's rim rays are judged by the nearest column on found bone, on the
+  skin (:func:`craniosim.surgery.margin_columns`, the rule since 2026-12-17 18:30: their
+  side walls and free bottom nodes); one experiment measures the follow rule on the
+  skin for every margin column inside the region too (a margin column takes the segment
+  of the nearest column on bone found in the CT, by skin distance, within
+  ``FOLLOW_MM``), with the 6 mm BSSO setback's largest change (MSC and elastic), since
+  the rule belongs to every plan.
 
 * **the physical reference** (``--no-reference`` skips it): the hyperelastic FEM
   (``reference.fem.solve_fem_model(..., nonlinear=True)``: neo-Hookean, linear
@@ -94,27 +94,6 @@ def outer_loop_only(model) -> np.ndarray:
     return surgery.rim_vertices(model.region_faces, model.n_region, walls=np.zeros(model.n_region, dtype=bool))
 
 
-def skin_rim_distance(setup) -> np.ndarray:
-    """Experiment: the side walls of no-bone margin rays measured on the skin (nose walls kept)."""
-    from scipy.spatial import cKDTree
-
-    from craniosim.tissue import face_regions as regions_of
-
-    out = ORIGINAL_RIM_DISTANCE(setup)
-    model, v, rim = setup.model, setup.model.n_region, setup.rim
-    found = np.asarray(model.attachment) != 0
-    loose = ~found[rim] & ~np.asarray(regions_of(model)["nose"], dtype=bool)[rim]
-    for s, name in enumerate(setup.segment_names):
-        rays = setup.segment_nodes[name] % v
-        rays = rays[found[rays]]
-        if rays.size and loose.any():
-            out[loose, s] = cKDTree(model.nodes[rays]).query(model.nodes[rim[loose]])[0]
-    return out
-
-
-ORIGINAL_RIM_DISTANCE = surgery.rim_segment_distance
-
-
 def skin_follow(setup):
     """Experiment: free margin rays take the segment of the nearest column on found bone, by skin."""
     from scipy.spatial import cKDTree
@@ -141,31 +120,23 @@ def skin_follow(setup):
 
 
 def margin_experiments(model, plan) -> None:
-    """The no-bone margin measured on the skin: walls, then walls and follow rule."""
+    """The follow rule measured on the skin for every margin column (the rim's are already)."""
     from craniosim.engine import solve_setup
 
     back = preset("setback", 6)
     rest = {e: solve_setup(model, surgery_setup(model, back), e).positions for e in ("msc", "elastic")}
-    for label, follow in (("margin walls measured on the skin", False),
-                          ("margin walls and follow rule measured on the skin", True)):
-        surgery.rim_segment_distance = skin_rim_distance
-        try:
-            s2 = surgery_setup(model, plan, force=True)
-            s2 = skin_follow(s2) if follow else s2
-            cut_p, cut_s = straddling(s2)
-            parts = []
-            for e in ("msc", "elastic"):
-                r = solve_setup(model, s2, e)
-                inv = prism_volumes(r.positions, model.prisms) <= 0
-                sb = surgery_setup(model, back)
-                sb = skin_follow(sb) if follow else sb
-                change = np.linalg.norm(solve_setup(model, sb, e).positions - rest[e], axis=1)
-                parts.append(f"{e}: inverted outside {int((inv & ~cut_p).sum())}, springs beyond limits outside "
-                             f"{int((~cut_s[r.violated]).sum())}; 6 mm setback changes by up to {change.max():.3f} mm "
-                             f"at {int((change > 0).sum())} nodes")
-            print(f"  experiment, {label}: infeasible pairs {stretch_shortfall(s2)[0]}; " + "; ".join(parts))
-        finally:
-            surgery.rim_segment_distance = ORIGINAL_RIM_DISTANCE
+    s2 = skin_follow(surgery_setup(model, plan, force=True))
+    cut_p, cut_s = straddling(s2)
+    parts = []
+    for e in ("msc", "elastic"):
+        r = solve_setup(model, s2, e)
+        inv = prism_volumes(r.positions, model.prisms) <= 0
+        change = np.linalg.norm(solve_setup(model, skin_follow(surgery_setup(model, back)), e).positions - rest[e], axis=1)
+        parts.append(f"{e}: inverted outside {int((inv & ~cut_p).sum())}, springs beyond limits outside "
+                     f"{int((~cut_s[r.violated]).sum())}; 6 mm setback changes by up to {change.max():.3f} mm "
+                     f"at {int((change > 0).sum())} nodes")
+    print(f"  experiment, follow rule measured on the skin for every margin column: infeasible pairs "
+          f"{stretch_shortfall(s2)[0]}; " + "; ".join(parts))
 
 
 def load(name: str):
