@@ -295,7 +295,7 @@ def fit_midsagittal_plane(
     >>> round(float(f.point @ f.normal), 1), round(float(f.normal[0]), 3)
     (10.0, 1.0)
     """
-    from .nearest import WarmNearest
+    from .nearest import WarmNearest, keep_pairs
 
     sets = []
     for p in point_sets:
@@ -312,17 +312,13 @@ def fit_midsagittal_plane(
     d = float(np.median(allp[:, 0])) if initial_x is None else float(initial_x)
     rr = np.zeros(1)
 
-    def pairs(p, pm, tree, rot, tr):
-        """The kept pairs of one point set under the current map: (mirrored, partner, distance)."""
-        m = pm @ rot.T + tr
-        dist, j = tree.query(m)
-        sel = dist <= np.quantile(dist, keep)
-        return m[sel], p[j[sel]], dist[sel]
-
     from concurrent.futures import ThreadPoolExecutor
 
-    # the sets are matched at once, the later ones in a second thread (the nearest-point
-    # kernel and numpy's partition let go of Python's lock): the same pairs, sooner
+    # in each iteration the sets' nearest points are searched at once, the later sets' in a
+    # second thread (the kernel lets go of Python's lock); then, set by set in order, the
+    # pairs within the ``keep`` quantile of their distances are gathered into one array
+    # (keep_pairs: the rows ``m[sel]``, ``p[j[sel]]``, ``dist[sel]`` would give, stacked)
+    rows = sum(p.shape[0] for p in sets)
     with ThreadPoolExecutor(max_workers=1) as pool:  # joined on leaving: no thread outlives the fit
         for _ in range(restarts):  # mirror across the current plane, register, refit
             mirror = np.eye(3) - 2.0 * np.outer(n, n)
@@ -330,11 +326,14 @@ def fit_midsagittal_plane(
             rot, tr = np.eye(3), np.zeros(3)  # current map: x -> rot (mirror x + shift) + tr
             mirrored = [p @ mirror.T + shift for p in sets]
             for _ in range(iterations):
-                later = [pool.submit(pairs, p, pm, tree, rot, tr) for p, pm, tree in zip(sets[1:], mirrored[1:], trees[1:])]
-                got = [pairs(sets[0], mirrored[0], trees[0], rot, tr)] + [f.result() for f in later]
-                src, dst, res = (list(x) for x in zip(*got))
-                a, b = np.vstack(src), np.vstack(dst)
-                rr = np.concatenate(res)
+                moved = [pm @ rot.T + tr for pm in mirrored]
+                later = [pool.submit(tree.query, m) for tree, m in zip(trees[1:], moved[1:])]
+                found = [trees[0].query(moved[0])] + [f.result() for f in later]
+                a, b, rr = np.empty((rows, 3)), np.empty((rows, 3)), np.empty(rows)
+                k = 0
+                for p, m, (dist, j) in zip(sets, moved, found):
+                    k = keep_pairs(m, p, j, dist, np.quantile(dist, keep), a, b, rr, k)
+                a, b, rr = a[:k], b[:k], rr[:k]
                 ca, cb = a.mean(axis=0), b.mean(axis=0)
                 u_, _, vt = np.linalg.svd((a - ca).T @ (b - cb))
                 dfix = np.diag([1.0, 1.0, float(np.sign(np.linalg.det(vt.T @ u_.T)))])

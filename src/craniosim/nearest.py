@@ -17,7 +17,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["WarmNearest"]
+__all__ = ["WarmNearest", "keep_pairs"]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -139,6 +139,63 @@ class WarmNearest:
         return dist, idx
 
 
+@numba.njit(cache=True, nogil=True)
+def _keep(moved, points, idx, dist, limit, src, dst, res, start):  # pragma: no cover - compiled
+    """Copy the pairs with ``dist <= limit``, in order, to rows ``start, ...``; the next free row."""
+    k = start
+    for i in range(dist.shape[0]):
+        if dist[i] <= limit:
+            for a in range(3):
+                src[k, a] = moved[i, a]
+                dst[k, a] = points[idx[i], a]
+            res[k] = dist[i]
+            k += 1
+    return k
+
+
+def keep_pairs(moved: np.ndarray, points: np.ndarray, idx: np.ndarray, dist: np.ndarray, limit: float,
+               src: np.ndarray, dst: np.ndarray, res: np.ndarray, start: int = 0) -> int:
+    """Gather the close pairs of a nearest-point query into preallocated rows.
+
+    Row ``start + n`` of ``src``, ``dst`` and ``res`` gets the n-th query ``i`` (in query
+    order) with ``dist[i] <= limit``: ``moved[i]``, its partner ``points[idx[i]]`` and
+    ``dist[i]`` -- the same values, in the same order, as
+    ``moved[sel]``, ``points[idx[sel]]``, ``dist[sel]`` with ``sel = dist <= limit``.
+
+    Parameters
+    ----------
+    moved : numpy.ndarray
+        (m, 3) float64 query points.
+    points : numpy.ndarray
+        (n, 3) float64 fixed points.
+    idx, dist : numpy.ndarray
+        (m,) int64 partner indices and float64 distances (:meth:`WarmNearest.query`).
+    limit : float
+        Largest distance kept.
+    src, dst : numpy.ndarray
+        (r, 3) float64 C-contiguous outputs with room for the kept pairs.
+    res : numpy.ndarray
+        (r,) float64 output.
+    start : int
+        First row written.
+
+    Returns
+    -------
+    int
+        The row after the last one written.
+
+    Examples
+    --------
+    >>> pts = np.arange(12.0).reshape(4, 3)
+    >>> src, dst, res = np.zeros((4, 3)), np.zeros((4, 3)), np.zeros(4)
+    >>> keep_pairs(pts + 0.5, pts, np.array([0, 1, 2, 3]), np.array([1.0, 3.0, 0.5, 2.0]), 2.0, src, dst, res)
+    3
+    >>> res[:3].tolist(), dst[:3, 0].tolist()
+    ([1.0, 0.5, 2.0], [0.0, 6.0, 9.0])
+    """
+    return int(_keep(moved, points, idx, dist, float(limit), src, dst, res, int(start)))
+
+
 def warmup() -> None:
     """Compile (or load from numba's cache) the kernels on a tiny set.
 
@@ -148,4 +205,6 @@ def warmup() -> None:
     """
     nn = WarmNearest(np.eye(3))
     nn.query(np.eye(3))
-    nn.query(np.eye(3) + 0.1)
+    dist, idx = nn.query(np.eye(3) + 0.1)
+    out = np.empty((3, 3))
+    keep_pairs(np.eye(3), nn.points, idx, dist, 1.0, out, np.empty((3, 3)), np.empty(3))
