@@ -1066,6 +1066,14 @@ def _finish(mesh: Mesh, frame: IndexFrame, target_faces: int | None, smooth_iter
     return mesh, t1 - t0, time.perf_counter() - t1
 
 
+def _finish_rated(mesh: Mesh, frame: IndexFrame, target_faces: int | None, smooth_iterations: int
+                  ) -> tuple[Mesh, float, float, dict]:
+    """:func:`_finish`, and the finished mesh's :func:`mesh_quality` (where it was made: in
+    the skull's child, while the caller does other work)."""
+    mesh, dec_s, smooth_s = _finish(mesh, frame, target_faces, smooth_iterations)
+    return mesh, dec_s, smooth_s, mesh_quality(mesh)
+
+
 def _surface(sub: np.ndarray, start, volume, target_faces: int | None, smooth_iterations: int) -> tuple[Mesh, dict]:
     """Contour a cropped mask, keep its largest component, decimate, repair and
     smooth it, all in the volume's :class:`IndexFrame`; returns the LPS mesh and timings."""
@@ -1256,22 +1264,27 @@ def extract_surfaces(volume, segmentation, *, skin_faces: int | None = 10000, bo
         if bone_faces:
             target = max(int(round(bone_faces * frac)), 200)
         if n == 0 and len(raw) > 1 and forked.fork_enabled():  # the skull in a child, the mandible here meanwhile
-            finished.append(forked.start(_finish, mesh, frame, target, smooth_iterations))
+            finished.append(forked.start(_finish_rated, mesh, frame, target, smooth_iterations))
             if isinstance(skin, forked.Job):  # but first the skin's child ends: on two cores a third busy
                 skin.ready(SKIN_WAIT_S)  # process would slow the skull's child, the one the build waits for
         else:
-            finished.append(_finish(mesh, frame, target, smooth_iterations))
+            finished.append(_finish_rated(mesh, frame, target, smooth_iterations))
     if meanwhile is not None:
         meanwhile()
-    meshes, labels, bone_t = [], [], {}
-    for (piece, _, _), done in zip(raw, finished):
-        mesh, dec_s, smooth_s = done.result() if isinstance(done, forked.Job) else done
-        bone_t[PIECE_NAMES[piece]] = dec_s + smooth_s
-        meshes.append(mesh)
-        labels.append(np.full(mesh.n_faces, piece, dtype=np.uint8))
+    # the skin (whose child has ended by now, as a rule) and its quality while the skull's
+    # child may still work; the bone meshes come with theirs
     t2 = time.perf_counter()
     skin, skin_t = skin.result() if hasattr(skin, "result") else skin  # a job made it meanwhile
     skin_t = dict(skin_t, wait_s=time.perf_counter() - t2)
+    skin_quality = mesh_quality(skin)
+    meshes, labels, bone_t, bone_quality = [], [], {}, {}
+    for (piece, _, _), done in zip(raw, finished):
+        mesh, dec_s, smooth_s, quality = done.result() if isinstance(done, forked.Job) else done
+        bone_t[PIECE_NAMES[piece]] = dec_s + smooth_s
+        bone_quality[PIECE_NAMES[piece]] = quality
+        meshes.append(mesh)
+        labels.append(np.full(mesh.n_faces, piece, dtype=np.uint8))
+    t2 = time.perf_counter()
     if meshes:
         offsets = np.cumsum([0] + [m.n_vertices for m in meshes[:-1]])
         bone = Mesh(np.vstack([m.vertices for m in meshes]),
@@ -1283,8 +1296,8 @@ def extract_surfaces(volume, segmentation, *, skin_faces: int | None = 10000, bo
     surfaces = Surfaces(skin=skin, bone=bone, bone_piece=bone_piece)
     surfaces.info = {
         "skin_faces_target": skin_faces, "bone_faces_target": bone_faces, "smooth_iterations": smooth_iterations,
-        "skin": mesh_quality(skin),
-        "bone": {PIECE_NAMES[p]: mesh_quality(m) for (p, _, _), m in zip(raw, meshes)},
+        "skin": skin_quality,
+        "bone": bone_quality,
         "timing_s": {"skin": t1 - t0, "bone": t2 - t1, "skin_detail": skin_t, "bone_detail": bone_t},
     }
     return surfaces
