@@ -314,9 +314,16 @@ def fit_midsagittal_plane(
 
     from concurrent.futures import ThreadPoolExecutor
 
-    # in each iteration the sets' nearest points are searched at once, the later sets' in a
-    # second thread (the kernel lets go of Python's lock); then, set by set in order, the
-    # pairs within the ``keep`` quantile of their distances are gathered into one array
+    def near(pm, tree, rot, tr):
+        """One set under the current map: (moved points, distances and indices of their
+        nearest points, the ``keep`` quantile of the distances)."""
+        m = pm @ rot.T + tr
+        dist, j = tree.query(m)
+        return m, dist, j, np.quantile(dist, keep)
+
+    # in each iteration the sets are matched at once, the later ones in a second thread
+    # (the nearest-point kernel and numpy's partition let go of Python's lock); then, set
+    # by set in order, the pairs within the quantile are gathered into one array
     # (keep_pairs: the rows ``m[sel]``, ``p[j[sel]]``, ``dist[sel]`` would give, stacked)
     rows = sum(p.shape[0] for p in sets)
     with ThreadPoolExecutor(max_workers=1) as pool:  # joined on leaving: no thread outlives the fit
@@ -326,13 +333,12 @@ def fit_midsagittal_plane(
             rot, tr = np.eye(3), np.zeros(3)  # current map: x -> rot (mirror x + shift) + tr
             mirrored = [p @ mirror.T + shift for p in sets]
             for _ in range(iterations):
-                moved = [pm @ rot.T + tr for pm in mirrored]
-                later = [pool.submit(tree.query, m) for tree, m in zip(trees[1:], moved[1:])]
-                found = [trees[0].query(moved[0])] + [f.result() for f in later]
+                later = [pool.submit(near, pm, tree, rot, tr) for pm, tree in zip(mirrored[1:], trees[1:])]
+                found = [near(mirrored[0], trees[0], rot, tr)] + [f.result() for f in later]
                 a, b, rr = np.empty((rows, 3)), np.empty((rows, 3)), np.empty(rows)
                 k = 0
-                for p, m, (dist, j) in zip(sets, moved, found):
-                    k = keep_pairs(m, p, j, dist, np.quantile(dist, keep), a, b, rr, k)
+                for p, (m, dist, j, limit) in zip(sets, found):
+                    k = keep_pairs(m, p, j, dist, limit, a, b, rr, k)
                 a, b, rr = a[:k], b[:k], rr[:k]
                 ca, cb = a.mean(axis=0), b.mean(axis=0)
                 u_, _, vt = np.linalg.svd((a - ca).T @ (b - cb))
