@@ -420,13 +420,9 @@ def in_field_of_view(volume, points: np.ndarray) -> np.ndarray:
 
 def _in_field(volume, kji: np.ndarray) -> np.ndarray:
     """:func:`in_field_of_view` of (n, 3) fractional voxel indices (k, j, i)."""
-    return _in_field_voxels(volume, np.rint(kji).astype(np.int64))
-
-
-def _in_field_voxels(volume, kji: np.ndarray) -> np.ndarray:
-    """:func:`in_field_of_view` of (n, 3) nearest voxels (k, j, i; int64, may lie outside)."""
     hu = np.asarray(volume.hu)
     shape = np.array(hu.shape)
+    kji = np.rint(kji).astype(np.int64)
     inside = np.all((kji >= 0) & (kji < shape[None, :]), axis=1)
     lo = np.float32(hu.min())
     step = max(1, int(round((hu.size / 2e6) ** (1 / 3))))  # a sample of the voxels tells air from padding
@@ -460,6 +456,8 @@ def _sample(volume, frame: HeadFrame, masks, box, u: np.ndarray, v: np.ndarray, 
     samples need (their range and 2 voxels more on each cut side, so every sample's value
     is the one the whole ``box`` gives). ``inside`` is 1 within the image and, with
     ``field``, within the scanner's field of view (:func:`in_field_of_view`)."""
+    from scipy import ndimage as ndi
+
     # the rows v x columns u in the plane's coordinates (w, u, v), row by row, and their
     # fractional voxel indices; each array is let go as soon as the next one is made (a
     # section of a head is close to a million samples)
@@ -478,22 +476,9 @@ def _sample(volume, frame: HeadFrame, masks, box, u: np.ndarray, v: np.ndarray, 
     inside = np.ones(kji.shape[1], dtype=bool)
     for a in range(3):
         inside &= (kji[a] >= -0.5) & (kji[a] <= shape[a] - 0.5)
-    from concurrent.futures import ThreadPoolExecutor
-
-    # the field of view and every other mask are found in a second thread while this one
-    # does the rest (numpy's passes, its gathers and the interpolation let go of Python's
-    # lock); joined on leaving, no thread outlives the call
-    with ThreadPoolExecutor(max_workers=1) as pool:
-        fov = pool.submit(_in_field_voxels, volume, np.rint(kji.T).astype(np.int64)) if field else None
-        return _sample_masks(masks, box, kji, inside, nv, nu, fov, pool)
-
-
-def _sample_masks(masks, box, kji: np.ndarray, inside: np.ndarray, nv: int, nu: int, fov, pool) -> dict:
-    """:func:`_sample` from the samples' fractional voxel indices ``kji`` (3, n) on:
-    ``inside`` (n,) the samples within the image, ``fov`` the future of
-    :func:`_in_field_voxels` (or None), every other mask sampled in ``pool``'s thread."""
-    from scipy import ndimage as ndi
-
+    if field:
+        inside &= _in_field(volume, kji.T)
+    inside = inside.reshape(nv, nu)
     sub = []
     for a in range(3):  # a cut side lies 2 voxels beyond every sample's neighbours
         lo = max(box[a].start, int(np.floor(kji[a].min())) - 2)
@@ -517,8 +502,8 @@ def _sample_masks(masks, box, kji: np.ndarray, inside: np.ndarray, nv: int, nu: 
         flat += cell
     del cell
     flat[~interior] = 0
-
-    def one_mask(m: np.ndarray) -> np.ndarray:
+    out = {}
+    for name, m in masks(sub).items():
         near, full = m.astype(bool), m.astype(bool)  # any / every voxel among the corners [c, c + 1] of cell c
         for a in range(3):
             lo, hi = [slice(None)] * 3, [slice(None)] * 3
@@ -530,16 +515,8 @@ def _sample_masks(masks, box, kji: np.ndarray, inside: np.ndarray, nv: int, nu: 
         need |= ~interior
         values = one.astype(np.float32)
         values[need] = ndi.map_coordinates(m, coords[:, need], order=1, output=np.float32, mode="constant", cval=0.0)
-        return values.reshape(nv, nu)
-
-    given = masks(sub)
-    names = list(given)
-    there = {name: pool.submit(one_mask, given[name]) for name in names[1::2]}  # every other one
-    here = {name: one_mask(given[name]) for name in names[::2]}
-    out = {name: here[name] if name in here else there[name].result() for name in names}
-    if fov is not None:
-        inside &= fov.result()
-    out["inside"] = inside.reshape(nv, nu).astype(np.float32)
+        out[name] = values.reshape(nv, nu)
+    out["inside"] = inside.astype(np.float32)
     return out
 
 
