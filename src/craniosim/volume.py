@@ -307,37 +307,23 @@ def _load_image_file(p: Path) -> tuple[Volume, bool]:
                 raise InputError(f"{p}: a {len(size)}-D image ({dims}); a 3-D CT volume is needed")
             _check_3d(size, p)
             # verify the data (complete, checksums, NaN in NIfTI) while ITK decodes them
-            # (zlib releases the GIL); ITK's result is used only once the check passed.
-            # A NRRD file's single gzip stream is verified by its trailer instead: the
-            # CRC-32 and length of what ITK decoded (one pass over memory) against those
-            # the writer recorded; on any mismatch (a damaged, truncated or padded file,
-            # several gzip members) the whole stream is inflated and checked as above.
+            # (zlib releases the GIL); ITK's result is used only once the check passed
             from concurrent.futures import ThreadPoolExecutor
 
             check = {"nifti": _check_nifti_complete, "nrrd": _check_nrrd_stream}.get(fmt, _check_meta_stream)
             shape = tuple(int(n) for n in size[:3][::-1])
-            trailer = _nrrd_gzip_trailer(p) if fmt == "nrrd" else None
-            converted = None  # the float32 voxels, when cast while the trailer was checked
             with ThreadPoolExecutor(max_workers=2) as pool:
-                verified = pool.submit(check, p) if trailer is None else None
+                verified = pool.submit(check, p)
                 # and the memory of the float32 voxels is faulted in meanwhile (the kernel's
                 # page work, a good part of a first big array's cost, in parallel too)
                 memory = pool.submit(_touched, shape) if math.prod(shape) <= PREFAULT_MAX_VOXELS else None
                 try:
                     img = reader.Execute()
                 except RuntimeError:
-                    if verified is not None:
-                        verified.result()  # a damaged stream explains the failure best
-                    else:
-                        check(p)
+                    verified.result()  # a damaged stream explains the failure best
                     raise
+                verified.result()
                 out = memory.result() if memory is not None else None
-                if verified is not None:
-                    verified.result()
-                else:
-                    ok, converted = _decoded_matches(sitk.GetArrayViewFromImage(img), trailer, out, pool)
-                    if not ok:
-                        check(p)  # not the stream its trailer records: inflate and check it all
     except RuntimeError as exc:
         why = _first_line(exc)
         if native and ("no such file" in why.lower() or "reason:" in why.lower()):
@@ -358,9 +344,7 @@ def _load_image_file(p: Path) -> tuple[Volume, bool]:
     raw = sitk.GetArrayViewFromImage(img)
     if raw.dtype.kind == "f" and not np.isfinite(raw).all():  # before any cast
         raise InputError(f"{p}: image contains NaN or infinite values ({int(np.count_nonzero(~np.isfinite(raw)))} voxels)")
-    if converted is not None:
-        hu = converted
-    elif out is not None and out.shape == raw.shape:
+    if out is not None and out.shape == raw.shape:
         np.copyto(out, raw, casting="unsafe")  # one pass: stored type -> float32 (as astype)
         hu = out
     else:
@@ -375,36 +359,6 @@ def _load_image_file(p: Path) -> tuple[Volume, bool]:
         direction=np.array(img.GetDirection()).reshape(3, 3),
         metadata={"source_format": fmt, "number_of_slices": str(hu.shape[0])},
     ), integers
-
-
-def _nrrd_gzip_trailer(p: Path) -> tuple[int, int] | None:
-    """The CRC-32 and length recorded at the end of a NRRD file's gzip-compressed voxel
-    data (:func:`_gzip_trailer`); None for other encodings and layouts (raises for a
-    missing data file, as :func:`_check_nrrd_stream`)."""
-    where = _nrrd_stream(p)
-    if where is None or where[2] != "gzip":
-        return None
-    return _gzip_trailer(where[0], where[1])
-
-
-def _decoded_matches(raw: np.ndarray, trailer: tuple[int, int], out: np.ndarray | None, pool
-                     ) -> tuple[bool, np.ndarray | None]:
-    """Whether the voxels ITK decoded, ``raw`` (in the file's byte order on a little-endian
-    machine), have the CRC-32 and length (mod 2**32) of a gzip ``trailer``. The CRC runs in
-    a thread of ``pool`` (zlib lets go of the GIL); meanwhile integer voxels are cast into
-    ``out`` (float32 of their shape, if given), which is returned too (else None)."""
-    if raw.nbytes % (1 << 32) != trailer[1] or not raw.flags.c_contiguous:
-        return False, None
-    crc = pool.submit(zlib.crc32, raw)
-    hu = None
-    if out is not None and out.shape == raw.shape and raw.dtype.kind in "biu":
-        np.copyto(out, raw, casting="unsafe")  # one pass: stored type -> float32 (as astype)
-        hu = out
-    try:
-        ok = crc.result() == trailer[0]
-    except (TypeError, ValueError, BufferError):
-        ok = False
-    return ok, hu
 
 
 #: Images of at most this many voxels get their float32 memory faulted in while ITK reads.
@@ -572,16 +526,15 @@ def _text_header(p: Path, limit: int = 1 << 16) -> tuple[bytes, int]:
         return fh.read(limit), 0
 
 
-def _nrrd_stream(p: Path) -> tuple[Path, int, str] | None:
-    """Where the compressed voxel data of a NRRD file (attached, or the detached data file
-    of a .nhdr) lie: (file, offset of the stream, "gzip" or "bzip2"); None when the file
-    is not compressed or has a layout left to the reader. Raises for a missing data file."""
+def _check_nrrd_stream(p: Path) -> None:
+    """Verify the compressed voxel data of a NRRD file (attached, or the detached data
+    file of a .nhdr): gzip CRC-32 or bzip2 CRC, complete."""
     head, _ = _text_header(p)
     cut = head.find(b"\n\n")
     if cut < 0 and _suffix(p) == ".nhdr":
         cut = len(head)  # a detached header is the whole file
     if cut < 0:
-        return None  # no complete header in the first 64 kB: leave it to the reader
+        return  # no complete header in the first 64 kB: leave it to the reader
     fields = {}
     for line in head[:cut].decode("latin-1").splitlines()[1:]:
         if line.startswith("#") or ":" not in line or ":=" in line:
@@ -593,48 +546,19 @@ def _nrrd_stream(p: Path) -> tuple[Path, int, str] | None:
     if named and " " not in named and not named.upper().startswith("LIST") and not (p.parent / named).is_file():
         raise InputError(f"{p}: its data file {named} is missing")
     if enc not in ("gzip", "gz", "bzip2", "bz2"):
-        return None
+        return
     if int(fields.get("line skip", "0") or 0) or int(fields.get("byte skip", "0") or 0):
-        return None  # unusual layouts: leave them to the reader
+        return  # unusual layouts: leave them to the reader
     data_file = fields.get("data file") or fields.get("datafile")
     if data_file:
         if " " in data_file or data_file.upper().startswith("LIST"):
-            return None  # several data files
+            return  # several data files
         path, offset = p.parent / data_file, 0
         if not path.is_file():
             raise InputError(f"{p}: its data file {data_file} is missing")
     else:
         path, offset = p, cut + 2
-    return path, offset, "gzip" if enc in ("gzip", "gz") else "bzip2"
-
-
-def _gzip_trailer(path: Path, offset: int) -> tuple[int, int] | None:
-    """The CRC-32 and the length (mod 2**32) a gzip stream from ``offset`` to the end of
-    ``path`` records in its last 8 bytes (its trailer, when it is one complete member);
-    None when the file is too short to hold one or cannot be read."""
-    try:
-        with open(path, "rb") as fh:
-            size = fh.seek(0, os.SEEK_END)
-            if size - offset < 18:  # a gzip member's header and trailer at the least
-                return None
-            fh.seek(size - 8)
-            tail = fh.read(8)
-    except OSError:
-        return None
-    if len(tail) != 8:
-        return None
-    crc, isize = struct.unpack("<II", tail)
-    return crc, isize
-
-
-def _check_nrrd_stream(p: Path) -> None:
-    """Verify the compressed voxel data of a NRRD file (attached, or the detached data
-    file of a .nhdr): gzip CRC-32 or bzip2 CRC, complete."""
-    where = _nrrd_stream(p)
-    if where is None:
-        return
-    path, offset, enc = where
-    if enc == "gzip":
+    if enc in ("gzip", "gz"):
         _inflate(path, offset, 16 + zlib.MAX_WBITS, p, "gzip-compressed voxel data")
         return
     import bz2
