@@ -149,83 +149,37 @@ def one_pass(rest, indptr, nbr, hrest, hmat, mtab, node_rank, rest_e, driven, ta
     return k
 
 
-@njit(cache=True, error_model="numpy")
-def one_pass_consistent(rest, indptr, nbr, hrest, hmat, mtab, node_rank, rest_e, driven, targets,
-                        constrained, level, disp, queue, pos_e, rigidity):
-    """``--floor``: :func:`one_pass` with the consistent law's proposals for one body (each
-    half-edge's ``1 - alpha`` times rule 2's hold share from ``rigidity``, as
-    :func:`craniosim.msc._rigidity` makes it once per boundary pattern, the deformation
-    capped at ``|dr|``, the mean weighted by ``1 / rest`` with the constrained neighbours'
-    "stay at rest" proposals), still without limit checks, corrections or bookkeeping:
-    what the law's own arithmetic costs over the paper's. Its positions are the
-    kernel's without checks and sweeps, bit for bit (tests/test_bench.py), as
-    :func:`one_pass`'s are the paper law's kernel's without checks, sweeps and anchors."""
-    qn = _start_pass(rest, node_rank, driven, targets, constrained, level, disp, queue)
-    end = 0
-    k = -1
-    while qn > end:
-        nxt = qn
-        for qi in range(end, nxt):
-            s = queue[qi]
-            ax = 0.0
-            ay = 0.0
-            az = 0.0
-            wsum = 0.0
-            for h in range(indptr[s], indptr[s + 1]):
-                t = nbr[h]
-                lt = level[t]
-                if lt == -1:
-                    level[t] = k + 2
-                    queue[qn] = t
-                    qn += 1
-                if k < 0:
-                    continue
-                if lt == -2:  # a constrained neighbour proposes "stay at rest"
-                    wsum += 1.0 / hrest[h]
-                    continue
-                if lt != k:
-                    continue
-                mid = hmat[h]
-                r = hrest[h]
-                ux = rest[s, 0] - rest[t, 0]
-                uy = rest[s, 1] - rest[t, 1]
-                uz = rest[s, 2] - rest[t, 2]
-                oma = rigidity[h]
-                wx = ux - oma * disp[t, 0]
-                wy = uy - oma * disp[t, 1]
-                wz = uz - oma * disp[t, 2]
-                wl = np.sqrt(wx * wx + wy * wy + wz * wz)
-                dr = wl - r
-                de = (mtab[mid, 2] * r) * (-np.expm1(-(mtab[mid, 1] / r) * abs(dr)))
-                de = min(de, abs(dr))
-                ln = r + de if dr > 0.0 else (r - de if dr < 0.0 else r)
-                ln = min(max(ln, r * mtab[mid, 3]), r * mtab[mid, 4])
-                sc = ln / wl
-                wt = 1.0 / r
-                ax += wt * (disp[t, 0] + (wx * sc - ux))
-                ay += wt * (disp[t, 1] + (wy * sc - uy))
-                az += wt * (disp[t, 2] + (wz * sc - uz))
-                wsum += wt
-            if wsum > 0.0:
-                disp[s, 0] = ax / wsum
-                disp[s, 1] = ay / wsum
-                disp[s, 2] = az / wsum
-        end = nxt
-        k += 1
-    _positions(rest_e, node_rank, disp, pos_e)
-    return k
+@njit(cache=True, error_model="numpy", inline="always")
+def _law_proposal(rest, disp, s, t, r, oma, dmr, bor, lo, hi):
+    """Both floors' proposal for S by the active spring from A = ``t`` under the
+    consistent law (one body): the orientation vector with rigidity ``oma``, the
+    deformation ``dmr (1 - exp(-bor |dr|))`` (``dmr = d_max rest``, ``bor = beta / rest``)
+    capped at ``|dr|``, the length clipped to ``[lo, hi]``; the kernel's arithmetic in its
+    order (the floors' positions are the kernel's, bit for bit)."""
+    ux = rest[s, 0] - rest[t, 0]
+    uy = rest[s, 1] - rest[t, 1]
+    uz = rest[s, 2] - rest[t, 2]
+    wx = ux - oma * disp[t, 0]
+    wy = uy - oma * disp[t, 1]
+    wz = uz - oma * disp[t, 2]
+    wl = np.sqrt(wx * wx + wy * wy + wz * wz)
+    dr = wl - r
+    de = dmr * (-np.expm1(-bor * abs(dr)))
+    de = min(de, abs(dr))
+    ln = r + de if dr > 0.0 else (r - de if dr < 0.0 else r)
+    ln = min(max(ln, lo), hi)
+    sc = ln / wl
+    return disp[t, 0] + (wx * sc - ux), disp[t, 1] + (wy * sc - uy), disp[t, 2] + (wz * sc - uz)
 
 
-@njit(cache=True, error_model="numpy")
-def one_pass_visits(rest, indptr, nbr, hrest, hmat, mtab, node_rank, rest_e, driven, targets,
-                    constrained, level, disp, queue, pos_e, seq, width):
-    """``--floor``'s ``seq floor``: :func:`one_pass_consistent` with each active spring's
-    rigidity and constants read from the kernel's visiting sequence ``seq`` (records of
-    ``width`` values: rigidity, ``1 / rest``, the limits, ``beta / rest``, ``d_max rest``;
-    :func:`craniosim.msc._visits`), the next record per active spring, as the kernel reads
-    them; ``driven`` (and ``targets``) in memory order (ascending ``node_rank``), the
-    order of the kernel's wavefront 0 and so of the sequence. Its positions are the kernel's without checks and sweeps, bit for bit
-    (tests/test_msc_floor.py)."""
+@njit(cache=True, error_model="numpy", inline="always")
+def _consistent_pass(rest, indptr, nbr, hrest, hmat, mtab, node_rank, rest_e, driven, targets,
+                     constrained, level, disp, queue, pos_e, rigidity, seq, width):
+    """Both floors' pass: :func:`one_pass` with the consistent law's proposals for one body
+    (:func:`_law_proposal`, the mean weighted by ``1 / rest`` with the constrained
+    neighbours' "stay at rest" proposals); each active spring's rigidity and constants
+    computed per half-edge from ``rigidity`` (``width == 0``) or read from the next record
+    of the visiting sequence ``seq`` (records of ``width`` values)."""
     qn = _start_pass(rest, node_rank, driven, targets, constrained, level, disp, queue)
     end = 0
     k = -1
@@ -252,27 +206,21 @@ def one_pass_visits(rest, indptr, nbr, hrest, hmat, mtab, node_rank, rest_e, dri
                     continue
                 if lt != k:
                     continue
-                v = width * ri
-                ri += 1
                 r = hrest[h]
-                ux = rest[s, 0] - rest[t, 0]
-                uy = rest[s, 1] - rest[t, 1]
-                uz = rest[s, 2] - rest[t, 2]
-                oma = seq[v]
-                wx = ux - oma * disp[t, 0]
-                wy = uy - oma * disp[t, 1]
-                wz = uz - oma * disp[t, 2]
-                wl = np.sqrt(wx * wx + wy * wy + wz * wz)
-                dr = wl - r
-                de = seq[v + 5] * (-np.expm1(-seq[v + 4] * abs(dr)))
-                de = min(de, abs(dr))
-                ln = r + de if dr > 0.0 else (r - de if dr < 0.0 else r)
-                ln = min(max(ln, seq[v + 2]), seq[v + 3])
-                sc = ln / wl
-                wt = seq[v + 1]
-                ax += wt * (disp[t, 0] + (wx * sc - ux))
-                ay += wt * (disp[t, 1] + (wy * sc - uy))
-                az += wt * (disp[t, 2] + (wz * sc - uz))
+                if width == 0:
+                    mid = hmat[h]
+                    px, py, pz = _law_proposal(rest, disp, s, t, r, rigidity[h], mtab[mid, 2] * r,
+                                               mtab[mid, 1] / r, r * mtab[mid, 3], r * mtab[mid, 4])
+                    wt = 1.0 / r
+                else:
+                    v = width * ri
+                    ri += 1
+                    px, py, pz = _law_proposal(rest, disp, s, t, r, seq[v], seq[v + 5], seq[v + 4],
+                                               seq[v + 2], seq[v + 3])
+                    wt = seq[v + 1]
+                ax += wt * px
+                ay += wt * py
+                az += wt * pz
                 wsum += wt
             if wsum > 0.0:
                 disp[s, 0] = ax / wsum
@@ -282,6 +230,35 @@ def one_pass_visits(rest, indptr, nbr, hrest, hmat, mtab, node_rank, rest_e, dri
         k += 1
     _positions(rest_e, node_rank, disp, pos_e)
     return k
+
+
+@njit(cache=True, error_model="numpy")
+def one_pass_consistent(rest, indptr, nbr, hrest, hmat, mtab, node_rank, rest_e, driven, targets,
+                        constrained, level, disp, queue, pos_e, rigidity):
+    """``--floor``: :func:`one_pass` with the consistent law's proposals for one body (each
+    half-edge's ``1 - alpha`` times rule 2's hold share from ``rigidity``, as
+    :func:`craniosim.msc._rigidity` makes it once per boundary pattern, the deformation
+    capped at ``|dr|``, the mean weighted by ``1 / rest`` with the constrained neighbours'
+    "stay at rest" proposals), still without limit checks, corrections or bookkeeping:
+    what the law's own arithmetic costs over the paper's. Its positions are the
+    kernel's without checks and sweeps, bit for bit (tests/test_bench.py), as
+    :func:`one_pass`'s are the paper law's kernel's without checks, sweeps and anchors."""
+    return _consistent_pass(rest, indptr, nbr, hrest, hmat, mtab, node_rank, rest_e, driven, targets,
+                            constrained, level, disp, queue, pos_e, rigidity, rigidity, 0)
+
+
+@njit(cache=True, error_model="numpy")
+def one_pass_visits(rest, indptr, nbr, hrest, hmat, mtab, node_rank, rest_e, driven, targets,
+                    constrained, level, disp, queue, pos_e, seq, width):
+    """``--floor``'s ``seq floor``: :func:`one_pass_consistent` with each active spring's
+    rigidity and constants read from the kernel's visiting sequence ``seq`` (records of
+    ``width`` values: rigidity, ``1 / rest``, the limits, ``beta / rest``, ``d_max rest``;
+    :func:`craniosim.msc._visits`), the next record per active spring, as the kernel reads
+    them; ``driven`` (and ``targets``) in memory order (ascending ``node_rank``), the
+    order of the kernel's wavefront 0 and so of the sequence. Its positions are the kernel's without checks and sweeps, bit for bit
+    (tests/test_msc_floor.py)."""
+    return _consistent_pass(rest, indptr, nbr, hrest, hmat, mtab, node_rank, rest_e, driven, targets,
+                            constrained, level, disp, queue, pos_e, seq, seq, width)
 
 
 def load_module(path: str, name: str = "craniosim._bench_old_msc"):

@@ -122,3 +122,40 @@ def pytest_collection_modifyitems(session, config, items):
     """Run the fork tests first: a thread that an earlier test leaves alive (a Dask
     cluster's offload pool) switches forking off by design (craniosim.forked)."""
     items.sort(key=lambda item: 0 if item.nodeid.startswith("tests/test_forked.py") else 1)
+
+
+@pytest.fixture
+def bench_kernel(monkeypatch):
+    """``benchmarks/bench_kernel.py`` as a module, threads pinned as the script pins them
+    (restored afterwards) and importable by name while the test runs: numba's cache
+    records the kernels' module (an unnamed one, '<dynamic>', breaks the script's later
+    loads of the same cache)."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+        monkeypatch.setenv(v, "1")
+    spec = importlib.util.spec_from_file_location(
+        "bench_kernel", Path(__file__).resolve().parents[1] / "benchmarks" / "bench_kernel.py")
+    module = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, "bench_kernel", module)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture
+def kernel_examples():
+    """The small example lattices the kernel tests solve (``figure7``, ``moon``, ``face``):
+    (name, lattice, driven, targets, constrained), the arrays as ``solve`` hands them on."""
+    import numpy as np
+
+    from craniosim.bench import lattices
+
+    out = []
+    for name in ("figure7", "moon", "face"):
+        ex = lattices.example(name)
+        out.append((name, ex.lattice, np.ascontiguousarray(ex.driven, dtype=np.int64),
+                    np.ascontiguousarray(ex.targets, dtype=np.float64),
+                    np.ascontiguousarray(ex.constrained, dtype=np.int64)))
+    return out

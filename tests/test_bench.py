@@ -251,34 +251,18 @@ def test_issue_table_gives_the_laws_own_one_pass_beside_item_5():
     assert abs(k["measured"] - 1.5) < 1e-12 and "one pass alone" in k["detail"] and "moon 1.25x, face 1.20x" in k["detail"]
 
 
-def test_kernel_baselines_compute_what_the_kernel_does_without_checks(monkeypatch):
+def test_kernel_baselines_compute_what_the_kernel_does_without_checks(bench_kernel, kernel_examples):
     """``benchmarks/bench_kernel.py``'s one-pass baseline (the paper's proposals) and its
     ``--floor`` (the consistent law's) give the kernel's positions bit for bit when the
     kernel checks no limit and runs no sweep: the ratios then price only the checks,
     the corrections and the bookkeeping (and, for ``floor/base``, the law)."""
-    import importlib.util
-    from pathlib import Path
-
     import numpy as np
 
     from craniosim import msc
-    from craniosim.bench import lattices
 
-    for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
-        monkeypatch.setenv(v, "1")  # the script pins them on import; restored afterwards
-    spec = importlib.util.spec_from_file_location(
-        "bench_kernel", Path(__file__).resolve().parents[1] / "benchmarks" / "bench_kernel.py")
-    bk = importlib.util.module_from_spec(spec)
-    # importable by name while it runs: numba's cache records the kernels' module (an
-    # unnamed one, '<dynamic>', breaks the script's later loads of the same cache)
-    monkeypatch.setitem(sys.modules, "bench_kernel", bk)
-    spec.loader.exec_module(bk)
-    for name in ("figure7", "moon", "face"):
-        ex = lattices.example(name)
-        lat, n = ex.lattice, ex.lattice.n_nodes
-        d = np.ascontiguousarray(ex.driven, dtype=np.int64)
-        t = np.ascontiguousarray(ex.targets, dtype=np.float64)
-        c = np.ascontiguousarray(ex.constrained, dtype=np.int64)
+    bk = bench_kernel
+    for name, lat, d, t, c in kernel_examples:
+        n = lat.n_nodes
         ws = (np.empty(n, dtype=np.int32), np.empty((n, 3)), np.empty(n, dtype=lat.nbr.dtype))
         hold, info = msc._hold_for(lat, d, c, None)
         rig = msc._rigidity(lat, hold)  # what solve passes the one-body consistent kernel

@@ -5,31 +5,15 @@ law's own arithmetic as the kernel computes it."""
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
 
 from craniosim import msc
-from craniosim.bench import lattices
 
 
-def test_seq_floor_is_the_kernel_without_checks_and_sweeps(monkeypatch):
-    for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
-        monkeypatch.setenv(v, "1")  # the script pins them on import; restored afterwards
-    spec = importlib.util.spec_from_file_location(
-        "bench_kernel", Path(__file__).resolve().parents[1] / "benchmarks" / "bench_kernel.py")
-    bk = importlib.util.module_from_spec(spec)
-    # importable by name while it runs (numba's cache records the kernels' module)
-    monkeypatch.setitem(sys.modules, "bench_kernel", bk)
-    spec.loader.exec_module(bk)
-    for name in ("figure7", "moon", "face"):
-        ex = lattices.example(name)
-        lat, n = ex.lattice, ex.lattice.n_nodes
-        d = np.ascontiguousarray(ex.driven, dtype=np.int64)
-        t = np.ascontiguousarray(ex.targets, dtype=np.float64)
-        c = np.ascontiguousarray(ex.constrained, dtype=np.int64)
+def test_seq_floor_is_the_kernel_without_checks_and_sweeps(bench_kernel, kernel_examples):
+    bk = bench_kernel
+    for name, lat, d, t, c in kernel_examples:
+        n = lat.n_nodes
         hold, info = msc._hold_for(lat, d, c, None)
         seq = msc._visits(lat, hold, d, c)
         lev, queue, corr, chk, moved, stamp, clock, hop = msc._workspace(lat)

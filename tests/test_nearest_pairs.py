@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from craniosim.cephalometry import fit_midsagittal_plane, head_frame
+from craniosim.cephalometry import _kabsch_step, _symmetry_plane, fit_midsagittal_plane, head_frame
 from craniosim.nearest import WarmNearest, keep_pairs
 
 
@@ -23,7 +23,8 @@ def test_keep_pairs_is_numpy_selection():
 
 
 def _reference_fit(point_sets, initial_x, keep=0.7, iterations=60, max_points=6000, restarts=6):
-    """The fit as it was written before keep_pairs (numpy selection, vstack per iteration)."""
+    """The fit as it was written before keep_pairs (numpy selection, vstack per iteration;
+    the registration step and the plane's update are the fit's own helpers)."""
     sets = []
     for p in point_sets:
         p = np.asarray(p, dtype=np.float64).reshape(-1, 3)
@@ -47,23 +48,10 @@ def _reference_fit(point_sets, initial_x, keep=0.7, iterations=60, max_points=60
                 got.append((m[sel], p[j[sel]], dist[sel]))
             a, b = np.vstack([g[0] for g in got]), np.vstack([g[1] for g in got])
             rr = np.concatenate([g[2] for g in got])
-            ca, cb = a.mean(axis=0), b.mean(axis=0)
-            u_, _, vt = np.linalg.svd((a - ca).T @ (b - cb))
-            dfix = np.diag([1.0, 1.0, float(np.sign(np.linalg.det(vt.T @ u_.T)))])
-            r_step = vt.T @ dfix @ u_.T
-            t_step = cb - r_step @ ca
-            rot, tr = r_step @ rot, r_step @ tr + t_step
-            if np.linalg.norm(r_step - np.eye(3)) * 100.0 + np.linalg.norm(t_step) < 1e-4:
+            rot, tr, moved = _kabsch_step(a, b, rot, tr)  # the fit's own step, shared
+            if moved < 1e-4:
                 break
-        partner = (allp @ mirror.T + shift) @ rot.T + tr
-        diff = allp - partner
-        _, vecs = np.linalg.eigh(diff.T @ diff)
-        n_new = vecs[:, -1]
-        if n_new[0] < 0:
-            n_new = -n_new
-        d_new = float(np.mean(0.5 * (allp + partner) @ n_new))
-        change = abs(d_new - d) + 100.0 * float(np.linalg.norm(n_new - n))
-        n, d = n_new, d_new
+        n, d, change = _symmetry_plane(allp, (allp @ mirror.T + shift) @ rot.T + tr, n, d)
         if change < 0.01:
             break
     return head_frame(d * n, n, float(np.sqrt(np.mean(rr**2))), int(rr.size))

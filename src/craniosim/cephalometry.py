@@ -340,26 +340,40 @@ def fit_midsagittal_plane(
                 for p, (m, dist, j, limit) in zip(sets, found):
                     k = keep_pairs(m, p, j, dist, limit, a, b, rr, k)
                 a, b, rr = a[:k], b[:k], rr[:k]
-                ca, cb = a.mean(axis=0), b.mean(axis=0)
-                u_, _, vt = np.linalg.svd((a - ca).T @ (b - cb))
-                dfix = np.diag([1.0, 1.0, float(np.sign(np.linalg.det(vt.T @ u_.T)))])
-                r_step = vt.T @ dfix @ u_.T
-                t_step = cb - r_step @ ca
-                rot, tr = r_step @ rot, r_step @ tr + t_step
-                if np.linalg.norm(r_step - np.eye(3)) * 100.0 + np.linalg.norm(t_step) < 1e-4:
+                rot, tr, moved = _kabsch_step(a, b, rot, tr)
+                if moved < 1e-4:
                     break
-            partner = (allp @ mirror.T + shift) @ rot.T + tr
-            diff = allp - partner
-            _, vecs = np.linalg.eigh(diff.T @ diff)
-            n_new = vecs[:, -1]
-            if n_new[0] < 0:
-                n_new = -n_new
-            d_new = float(np.mean(0.5 * (allp + partner) @ n_new))
-            change = abs(d_new - d) + 100.0 * float(np.linalg.norm(n_new - n))
-            n, d = n_new, d_new
+            n, d, change = _symmetry_plane(allp, (allp @ mirror.T + shift) @ rot.T + tr, n, d)
             if change < 0.01:
                 break
     return head_frame(d * n, n, float(np.sqrt(np.mean(rr**2))), int(rr.size))
+
+
+def _kabsch_step(a: np.ndarray, b: np.ndarray, rot: np.ndarray, tr: np.ndarray):
+    """One ICP step of :func:`fit_midsagittal_plane`: Kabsch's least-squares rigid motion
+    taking the pairs' points ``a`` onto ``b``, composed with the map ``x -> rot x + tr``;
+    returns the new map and how far the step moved (rotation x 100 + translation)."""
+    ca, cb = a.mean(axis=0), b.mean(axis=0)
+    u_, _, vt = np.linalg.svd((a - ca).T @ (b - cb))
+    dfix = np.diag([1.0, 1.0, float(np.sign(np.linalg.det(vt.T @ u_.T)))])
+    r_step = vt.T @ dfix @ u_.T
+    t_step = cb - r_step @ ca
+    moved = np.linalg.norm(r_step - np.eye(3)) * 100.0 + np.linalg.norm(t_step)
+    return r_step @ rot, r_step @ tr + t_step, moved
+
+
+def _symmetry_plane(points: np.ndarray, partner: np.ndarray, n: np.ndarray, d: float):
+    """The plane of :func:`fit_midsagittal_plane` from each point's registered mirror
+    partner: the normal is the principal direction of the differences (x >= 0), the
+    offset the mean of the midpoints along it; returns (normal, offset, the change from
+    ``n``, ``d``: offset + 100 x normal)."""
+    diff = points - partner
+    _, vecs = np.linalg.eigh(diff.T @ diff)
+    n_new = vecs[:, -1]
+    if n_new[0] < 0:
+        n_new = -n_new
+    d_new = float(np.mean(0.5 * (points + partner) @ n_new))
+    return n_new, d_new, abs(d_new - d) + 100.0 * float(np.linalg.norm(n_new - n))
 
 
 # ---------------------------------------------------------------------------------------
