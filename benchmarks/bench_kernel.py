@@ -62,6 +62,8 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 from numba import njit  # noqa: E402
 
+from craniosim.msc import _proposal  # noqa: E402
+
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _start_pass(rest, node_rank, driven, targets, constrained, level, disp, queue):
@@ -152,24 +154,10 @@ def one_pass(rest, indptr, nbr, hrest, hmat, mtab, node_rank, rest_e, driven, ta
 @njit(cache=True, error_model="numpy", inline="always")
 def _law_proposal(rest, disp, s, t, r, oma, dmr, bor, lo, hi):
     """Both floors' proposal for S by the active spring from A = ``t`` under the
-    consistent law (one body): the orientation vector with rigidity ``oma``, the
-    deformation ``dmr (1 - exp(-bor |dr|))`` (``dmr = d_max rest``, ``bor = beta / rest``)
-    capped at ``|dr|``, the length clipped to ``[lo, hi]``; the kernel's arithmetic in its
-    order (the floors' positions are the kernel's, bit for bit)."""
-    ux = rest[s, 0] - rest[t, 0]
-    uy = rest[s, 1] - rest[t, 1]
-    uz = rest[s, 2] - rest[t, 2]
-    wx = ux - oma * disp[t, 0]
-    wy = uy - oma * disp[t, 1]
-    wz = uz - oma * disp[t, 2]
-    wl = np.sqrt(wx * wx + wy * wy + wz * wz)
-    dr = wl - r
-    de = dmr * (-np.expm1(-bor * abs(dr)))
-    de = min(de, abs(dr))
-    ln = r + de if dr > 0.0 else (r - de if dr < 0.0 else r)
-    ln = min(max(ln, lo), hi)
-    sc = ln / wl
-    return disp[t, 0] + (wx * sc - ux), disp[t, 1] + (wy * sc - uy), disp[t, 2] + (wz * sc - uz)
+    consistent law (one body): the kernel's own :func:`craniosim.msc._proposal` (the
+    orientation vector with rigidity ``oma``, the deformation ``dmr (1 - exp(-bor |dr|))``
+    capped at ``|dr|``, the length clipped to ``[lo, hi]``), without rotations."""
+    return _proposal(rest, disp, rest[s, 0], rest[s, 1], rest[s, 2], t, r, lo, hi, bor, dmr, oma, True, False, disp)
 
 
 @njit(cache=True, error_model="numpy", inline="always")

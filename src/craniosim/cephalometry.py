@@ -326,6 +326,7 @@ def fit_midsagittal_plane(
     # by set in order, the pairs within the quantile are gathered into one array
     # (keep_pairs: the rows ``m[sel]``, ``p[j[sel]]``, ``dist[sel]`` would give, stacked)
     rows = sum(p.shape[0] for p in sets)
+    pair_a, pair_b, pair_r = np.empty((rows, 3)), np.empty((rows, 3)), np.empty(rows)  # reused by every iteration
     with ThreadPoolExecutor(max_workers=1) as pool:  # joined on leaving: no thread outlives the fit
         for _ in range(restarts):  # mirror across the current plane, register, refit
             mirror = np.eye(3) - 2.0 * np.outer(n, n)
@@ -335,11 +336,10 @@ def fit_midsagittal_plane(
             for _ in range(iterations):
                 later = [pool.submit(near, pm, tree, rot, tr) for pm, tree in zip(mirrored[1:], trees[1:])]
                 found = [near(mirrored[0], trees[0], rot, tr)] + [f.result() for f in later]
-                a, b, rr = np.empty((rows, 3)), np.empty((rows, 3)), np.empty(rows)
                 k = 0
                 for p, (m, dist, j, limit) in zip(sets, found):
-                    k = keep_pairs(m, p, j, dist, limit, a, b, rr, k)
-                a, b, rr = a[:k], b[:k], rr[:k]
+                    k = keep_pairs(m, p, j, dist, limit, pair_a, pair_b, pair_r, k)
+                a, b, rr = pair_a[:k], pair_b[:k], pair_r[:k]
                 rot, tr, moved = _kabsch_step(a, b, rot, tr)
                 if moved < 1e-4:
                     break
