@@ -1313,6 +1313,102 @@ def _visit_rigidity(indptr, nbr, hrest, hmat, mtab, hold, seeds, constrained, le
     return m
 
 
+@njit(cache=True, error_model="numpy")
+def _plan_wave(indptr, nbr, hrest, hmat, mtab, hold, seeds, constrained, level, queue, qpos,
+               rec, ar, wsum, held, at, aoff, bt, boff, ends):
+    """Rule 2 with one body, translations, ``anchor=True``: the wavefront's plan for this
+    boundary pattern (:func:`_propagate_planned`). The wavefront's order, its levels and
+    which springs of a node are active, into a node placed earlier in its own step or
+    into a constrained node depend only on the lattice and the pattern, not on the
+    targets (:func:`_visit_rigidity`: the same traversal), so they are laid out here once:
+    ``queue`` (every reached node in visiting order, wavefront 0 first, in memory order),
+    ``ends`` (``ends[k]``: the end in ``queue`` of wavefront ``k``), per placed node ``p``
+    (its queue index less the driven nodes') its active springs ``aoff[p]:aoff[p + 1]``
+    (the far node ``at``, the rest length ``ar`` and :func:`_visit_rigidity`'s record
+    ``rec``, in CSR order), the nodes of its own wavefront placed before it
+    ``bt[boff[p]:boff[p + 1]]`` (for the skip test's box), whether a constrained node
+    neighbours it (``held``) and the weight sum of its stiffness-weighted mean
+    (``wsum``: the active springs' ``1 / rest`` and the anchoring constrained
+    neighbours', added in CSR order as :func:`_place` adds them: the same bits). Returns
+    (reached nodes, wavefronts, active springs, box neighbours). ``level``, ``qpos``:
+    (N,) workspaces."""
+    n = indptr.shape[0] - 1
+    for i in range(n):
+        level[i] = PASSIVE
+    for j in range(constrained.shape[0]):
+        level[constrained[j]] = CONSTRAINED
+    for j in range(seeds.shape[0]):
+        level[seeds[j]] = 0
+    qn = 0
+    for i in range(n):  # wavefront 0 in memory order, as _start puts it
+        if level[i] == 0:
+            queue[qn] = i
+            qpos[i] = qn
+            qn += 1
+    nd = qn
+    m = 0
+    nb = 0
+    nw = 0
+    qi = 0
+    while qi < qn:
+        s = queue[qi]
+        ls = level[s]
+        if ls > nw:  # the first node of wavefront ls: wavefront ls - 1 ends here
+            ends[nw] = qi
+            nw = ls
+        p = qi - nd
+        if ls > 0:
+            aoff[p] = m
+            boff[p] = nb
+        hf = hold[2 * s + 1]  # S's hold and own share, read once per node
+        own_share = 0.0
+        if hf != np.inf:
+            own_share = _own_share(hold[2 * s], hf)
+        ws = 0.0
+        hd = 0
+        for h in range(indptr[s], indptr[s + 1]):
+            t = nbr[h]
+            lt = level[t]
+            if lt == PASSIVE:  # discovered: the next wavefront
+                level[t] = ls + 1
+                queue[qn] = t
+                qpos[t] = qn
+                qn += 1
+            elif ls > 0 and lt == ls - 1:  # an active spring of s, as _visit_rigidity makes it
+                r = hrest[h]
+                mid = hmat[h]
+                oma = mtab[mid, _OMA]
+                oma *= _hold_share(s, t, r, hold, hmat, hold, n, False, hf, own_share)
+                lo, hi, bor, dmr = _constants(mtab, mid, r)
+                wt = 1.0 / r  # the weight of the stiffness-weighted mean
+                v = _VISIT * m
+                rec[v] = oma
+                rec[v + 1] = wt
+                rec[v + 2] = lo
+                rec[v + 3] = hi
+                rec[v + 4] = bor
+                rec[v + 5] = dmr
+                ar[m] = r
+                at[m] = t
+                m += 1
+                ws += wt
+            elif ls > 0 and lt == ls and qpos[t] < qi:  # placed before s in its wavefront
+                bt[nb] = t
+                nb += 1
+            elif lt == CONSTRAINED:
+                hd = 1
+                if ls > 0:
+                    ws += 1.0 / hrest[h]  # an anchor: a "stay at rest" proposal
+        if ls > 0:
+            wsum[p] = ws
+            held[p] = hd
+        qi += 1
+    ends[nw] = qn
+    aoff[qn - nd] = m
+    boff[qn - nd] = nb
+    return qn, nw, m, nb
+
+
 @njit(cache=True, error_model="numpy", inline="always")
 def _cut_blend(s, fs, hold, info, rest, disp, n, cut):
     """Rule 6: the blend across a cut, one semi-active node S after its mean.
@@ -1937,6 +2033,112 @@ def _propagate_turning_bodies(rest, indptr, nbr, hrest, hmat, mtab, gap, node_ra
                       targets, constrained, max_sweeps, anchor, _TURNING + _BODIES, level, disp,
                       queue, corr, chk, moved, stamp, clock, hold, info, pos_e, level_e, rot_in,
                       rot, cut)
+
+
+@njit(cache=True, error_model="numpy")
+def _propagate_planned(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
+                       targets, constrained, max_sweeps, level, disp, queue, corr, chk, moved,
+                       stamp, clock, pf, pi, pos_e, level_e):
+    """:func:`_propagate_consistent` (one body, translations, ``anchor=True``) reading the
+    wavefront's plan for this boundary pattern (:func:`_plan_wave`, kept with the holds:
+    ``pi`` its integers, ``pf`` its records, :func:`_plan`) instead of finding it: no
+    discovery, no scan of a node's springs for the active ones; the same proposals, means,
+    box, first check and sweeps in the same order on the same values, so the same bits
+    (``benchmarks/msc_snapshot.py``). Nodes not placed yet keep ``PASSIVE`` (the kernel's
+    ``WAITING``, which only :func:`_place` tells apart, is not needed). Returns as
+    :func:`_propagate`; code -6 where the plan was made for another wavefront 0."""
+    code, item, nd = _start(node_rank, driven, targets, constrained, rest, level, disp, queue)
+    if code < 0:
+        return code, item, 0
+    qn = pi[0]
+    nw = pi[1]
+    m = pi[2]
+    nb = pi[3]
+    npl = qn - nd
+    o = 4
+    pq = pi[o:o + qn]
+    o += qn
+    ends = pi[o:o + nw + 1]
+    o += nw + 1
+    aoff = pi[o:o + npl + 1]
+    o += npl + 1
+    at = pi[o:o + m]
+    o += m
+    boff = pi[o:o + npl + 1]
+    o += npl + 1
+    bt = pi[o:o + nb]
+    o += nb
+    held = pi[o:o + npl]
+    if qn < nd or pi.shape[0] != o + npl or pf.shape[0] != (_VISIT + 1) * m + npl:
+        return -6, qn, nd
+    for qi in range(nd):
+        if pq[qi] != queue[qi]:
+            return -6, qn, nd
+    ar = pf[_VISIT * m:(_VISIT + 1) * m]
+    wsum = pf[(_VISIT + 1) * m:]
+    sweeps = 0
+    stamp_id = clock[0]
+    for k in range(nw):  # pq[ends[k]:ends[k + 1]]: wavefront k + 1
+        stamp_id += 1
+        nchk = 0
+        for qi in range(ends[k], ends[k + 1]):
+            s = pq[qi]
+            p = qi - nd
+            ax = 0.0
+            ay = 0.0
+            az = 0.0
+            lox = loy = loz = np.inf  # the box around the placed neighbours' displacements
+            hix = hiy = hiz = -np.inf
+            sx = rest[s, 0]
+            sy = rest[s, 1]
+            sz = rest[s, 2]
+            for j in range(aoff[p], aoff[p + 1]):  # the active springs, in CSR order
+                t = at[j]
+                lox, loy, loz, hix, hiy, hiz = _widen(lox, loy, loz, hix, hiy, hiz,
+                                                      disp[t, 0], disp[t, 1], disp[t, 2])
+                v = _VISIT * j
+                px, py, pz = _proposal(rest, disp, sx, sy, sz, t, ar[j], pf[v + 2], pf[v + 3],
+                                       pf[v + 4], pf[v + 5], pf[v], True, False, disp)
+                wt = pf[v + 1]
+                ax += wt * px
+                ay += wt * py
+                az += wt * pz
+            for j in range(boff[p], boff[p + 1]):  # placed earlier in this wavefront
+                t = bt[j]
+                lox, loy, loz, hix, hiy, hiz = _widen(lox, loy, loz, hix, hiy, hiz,
+                                                      disp[t, 0], disp[t, 1], disp[t, 2])
+            if held[p]:  # a constrained neighbour stays at rest
+                lox, loy, loz, hix, hiy, hiz = _widen(lox, loy, loz, hix, hiy, hiz, 0.0, 0.0, 0.0)
+            ws = wsum[p]
+            dx = ax / ws
+            dy = ay / ws
+            dz = az / ws
+            disp[s, 0] = dx
+            disp[s, 1] = dy
+            disp[s, 2] = dz
+            level[s] = k + 1
+            reach2 = _box_reach(dx, dy, dz, lox, loy, loz, hix, hiy, hiz)
+            g = gap[s]  # the skip test of _propagate
+            if g < 0.0 or reach2 > g * g:
+                nchk = _flag(s, k, rest, indptr, nbr, hrest, hmat, mtab, level, disp, stamp,
+                             stamp_id, chk, nchk)
+        if nchk > 0 and max_sweeps > 0:
+            nsw, stamp_id = _correct_limits(k, nchk, max_sweeps, rest, indptr, nbr, hrest,
+                                            hmat, mtab, level, disp, corr, chk, moved,
+                                            stamp, stamp_id)
+            sweeps += nsw
+    clock[0] = stamp_id
+    for i in range(rest_e.shape[0]):  # back to the user's numbering
+        ii = node_rank[i]
+        li = level[ii]
+        level_e[i] = li
+        if li == PASSIVE:  # never reached: at rest (no step wrote its displacement)
+            disp[ii, 0] = 0.0
+            disp[ii, 1] = 0.0
+            disp[ii, 2] = 0.0
+        for c in range(3):
+            pos_e[i, c] = rest_e[i, c] + disp[ii, c]
+    return 0, nw, sweeps
 
 
 #: The kernel of each law, indexed like :data:`LAWS` (translations only, one body).
@@ -2601,6 +2803,47 @@ def _visits(lattice: Lattice, hold: np.ndarray, d: np.ndarray, c: np.ndarray, le
     return out
 
 
+def _plan(lattice: Lattice, hold: np.ndarray, d: np.ndarray, c: np.ndarray, level=None,
+          queue=None) -> tuple[np.ndarray, np.ndarray] | None:
+    """Rule 2 with one body (translations, ``anchor=True``): the wavefront's plan for the
+    boundary pattern of ``d`` and ``c`` (:func:`_plan_wave`), as (``pf``, ``pi``) for
+    :func:`_propagate_planned`, kept on the lattice for the hold array it was made from
+    (as :func:`_visits`). None where the holds are placeholders (a boundary the kernel
+    refuses before it reads a plan). ``level``, ``queue``: (N,) workspaces or None."""
+    kept = lattice._scratch.get("plan")
+    if kept is not None and kept[0] is hold:
+        return kept[1]
+    n = lattice.n_nodes
+    if hold.shape[0] < 2 * n:
+        return None
+    rank = lattice._node_rank
+    mh = lattice.nbr.shape[0]
+    itype = lattice.nbr.dtype
+    queue = np.empty(n, dtype=itype) if queue is None else queue
+    rec = np.empty(_VISIT * mh)
+    ar = np.empty(mh)
+    wsum = np.empty(n)
+    held = np.empty(n, dtype=np.int64)
+    at = np.empty(mh, dtype=np.int64)
+    aoff = np.empty(n + 1, dtype=np.int64)
+    bt = np.empty(mh, dtype=np.int64)
+    boff = np.empty(n + 1, dtype=np.int64)
+    ends = np.empty(n + 1, dtype=np.int64)
+    qn, nw, m, nb = _plan_wave(lattice.indptr, lattice.nbr, lattice._hrest, lattice._hmat,
+                               lattice._mtab, hold, np.ascontiguousarray(rank[d]),
+                               np.ascontiguousarray(rank[c]),
+                               np.empty(n, dtype=np.int32) if level is None else level, queue,
+                               np.empty(n, dtype=np.int64), rec, ar, wsum, held, at, aoff, bt,
+                               boff, ends)
+    npl = qn - int(ends[0])  # the placed nodes (ends[0]: the driven ones)
+    pi = np.concatenate([np.array([qn, nw, m, nb], dtype=np.int64), queue[:qn].astype(np.int64),
+                         ends[:nw + 1], aoff[:npl + 1], at[:m], boff[:npl + 1], bt[:nb], held[:npl]])
+    pf = np.concatenate([rec[:_VISIT * m], ar[:m], wsum[:npl]])
+    out = (pf, pi)
+    lattice._scratch["plan"] = (hold, out)
+    return out
+
+
 def _run(lattice: Lattice, d, t, c, sweeps: int, anchor: bool, law: int, disp, pos,
          level, rot_in=None, groups=None) -> tuple[int, int]:
     """One kernel run: ``disp`` (internal numbering), ``pos`` and ``level`` (user's) are
@@ -2616,24 +2859,34 @@ def _run(lattice: Lattice, d, t, c, sweeps: int, anchor: bool, law: int, disp, p
     try:
         lev_i, queue, corr, chk, moved, stamp, clock, hop = ws
         many = law == 1 and info.shape[0] > 3 * lattice._node_rank.shape[0]  # several bodies hold (rule 5)
-        if law == 1 and not many:  # one body: the kernel reads rule 2 per active spring
+        plan = None
+        if law == 1 and not many and rot_in is None and anchor:  # the wavefront's plan
+            plan = _plan(lattice, hold, d, c, lev_i, queue)
+        elif law == 1 and not many:  # one body: the kernel reads rule 2 per active spring
             hold = _visits(lattice, hold, d, c, lev_i, queue)
-        args = _lattice_args(lattice) + (d, t, c, sweeps, anchor, lev_i, disp, queue, corr, chk,
-                                         moved, stamp, clock, hold, info, pos, level)
-        if rot_in is not None and law == 1:
+        if plan is not None:
+            code, a, b = _propagate_planned(*_lattice_args(lattice), d, t, c, sweeps, lev_i, disp,
+                                            queue, corr, chk, moved, stamp, clock, plan[0],
+                                            plan[1], pos, level)
+        elif rot_in is not None and law == 1:
+            args = _lattice_args(lattice) + (d, t, c, sweeps, anchor, lev_i, disp, queue, corr, chk,
+                                             moved, stamp, clock, hold, info, pos, level)
             turning = _propagate_turning_bodies if many else _propagate_turning
             rot = np.empty((lattice.n_nodes, 3))
             code, a, b = (turning(*args, rot_in, rot, np.empty((lattice.n_nodes, 4))) if many
                           else turning(*args, rot_in, rot))
-        elif many:
-            code, a, b = _propagate_bodies(*args, np.empty((lattice.n_nodes, 4)))
         else:
-            code, a, b = _KERNELS[law](*args)
+            args = _lattice_args(lattice) + (d, t, c, sweeps, anchor, lev_i, disp, queue, corr, chk,
+                                             moved, stamp, clock, hold, info, pos, level)
+            if many:
+                code, a, b = _propagate_bodies(*args, np.empty((lattice.n_nodes, 4)))
+            else:
+                code, a, b = _KERNELS[law](*args)
     finally:
         _release(lattice, ws)
-    if code == -6:  # an internal error: the rigidities were not made for this wavefront
-        raise SolverError(f"internal error: the wavefront visited {a} active springs, "
-                          f"the rigidities were made for {b}")
+    if code == -6:  # an internal error: the rigidities or plan were not made for this wavefront
+        raise SolverError(f"internal error: the wavefront's rigidities or plan were not made "
+                          f"for this boundary ({a}, {b})")
     if code < 0:
         arr = c if code in (-4, -5) else d
         raise SolverError(_ERRORS[code].format(i=a, v=int(arr[a]), n1=lattice.n_nodes - 1))
