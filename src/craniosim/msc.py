@@ -1313,9 +1313,32 @@ def _visit_rigidity(indptr, nbr, hrest, hmat, mtab, hold, seeds, constrained, le
     return m
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def _plan_sections(pi, n, mh):
+    """The integer sections of a wavefront plan (:func:`_plan`) of a lattice of ``n`` nodes
+    and ``mh`` half-edges, each of its largest size (the first ones used): after a header
+    of 4 (reached nodes, wavefronts, active springs, box neighbours), ``queue`` (n),
+    ``ends`` (n + 1), ``aoff`` (n + 1), ``at`` (mh), ``boff`` (n + 1), ``bt`` (mh),
+    ``held`` (n)."""
+    o = 4
+    queue = pi[o:o + n]
+    o += n
+    ends = pi[o:o + n + 1]
+    o += n + 1
+    aoff = pi[o:o + n + 1]
+    o += n + 1
+    at = pi[o:o + mh]
+    o += mh
+    boff = pi[o:o + n + 1]
+    o += n + 1
+    bt = pi[o:o + mh]
+    o += mh
+    held = pi[o:o + n]
+    return queue, ends, aoff, at, boff, bt, held
+
+
 @njit(cache=True, error_model="numpy")
-def _plan_wave(indptr, nbr, hrest, hmat, mtab, hold, seeds, constrained, level, queue, qpos,
-               rec, ar, wsum, held, at, aoff, bt, boff, ends):
+def _plan_wave(indptr, nbr, hrest, hmat, mtab, hold, seeds, constrained, level, qpos, pf, pi):
     """Rule 2 with one body, translations, ``anchor=True``: the wavefront's plan for this
     boundary pattern (:func:`_propagate_planned`). The wavefront's order, its levels and
     which springs of a node are active, into a node placed earlier in its own step or
@@ -1329,10 +1352,18 @@ def _plan_wave(indptr, nbr, hrest, hmat, mtab, hold, seeds, constrained, level, 
     ``bt[boff[p]:boff[p + 1]]`` (for the skip test's box), whether a constrained node
     neighbours it (``held``) and the weight sum of its stiffness-weighted mean
     (``wsum``: the active springs' ``1 / rest`` and the anchoring constrained
-    neighbours', added in CSR order as :func:`_place` adds them: the same bits). Returns
-    (reached nodes, wavefronts, active springs, box neighbours). ``level``, ``qpos``:
-    (N,) workspaces."""
+    neighbours', added in CSR order as :func:`_place` adds them: the same bits). The
+    integers go to ``pi`` (:func:`_plan_sections`; its header: reached nodes, wavefronts,
+    active springs, box neighbours), the records ``rec`` (:data:`_VISIT` values each), then
+    ``ar`` (``mh`` each, the half-edges) and ``wsum`` (``n``) to ``pf``, each section of
+    its largest size. Returns the number of reached nodes. ``level``, ``qpos``: (N,)
+    workspaces."""
     n = indptr.shape[0] - 1
+    mh = nbr.shape[0]
+    queue, ends, aoff, at, boff, bt, held = _plan_sections(pi, n, mh)
+    rec = pf[:_VISIT * mh]
+    ar = pf[_VISIT * mh:(_VISIT + 1) * mh]
+    wsum = pf[(_VISIT + 1) * mh:]
     for i in range(n):
         level[i] = PASSIVE
     for j in range(constrained.shape[0]):
@@ -1406,7 +1437,11 @@ def _plan_wave(indptr, nbr, hrest, hmat, mtab, hold, seeds, constrained, level, 
     ends[nw] = qn
     aoff[qn - nd] = m
     boff[qn - nd] = nb
-    return qn, nw, m, nb
+    pi[0] = qn
+    pi[1] = nw
+    pi[2] = m
+    pi[3] = nb
+    return qn
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -2046,36 +2081,25 @@ def _propagate_planned(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, res
     box, first check and sweeps in the same order on the same values, so the same bits
     (``benchmarks/msc_snapshot.py``). Nodes not placed yet keep ``PASSIVE`` (the kernel's
     ``WAITING``, which only :func:`_place` tells apart, is not needed). Returns as
-    :func:`_propagate`; code -6 where the plan was made for another wavefront 0."""
+    :func:`_propagate`; code -6 where the plan was made for another wavefront 0 or
+    another lattice (its sections' sizes)."""
     code, item, nd = _start(node_rank, driven, targets, constrained, rest, level, disp, queue)
     if code < 0:
         return code, item, 0
+    n = rest.shape[0]
+    mh = nbr.shape[0]
+    if pi.shape[0] != 4 + 5 * n + 3 + 2 * mh or pf.shape[0] != (_VISIT + 1) * mh + n:
+        return -6, pi.shape[0], pf.shape[0]
     qn = pi[0]
     nw = pi[1]
-    m = pi[2]
-    nb = pi[3]
-    npl = qn - nd
-    o = 4
-    pq = pi[o:o + qn]
-    o += qn
-    ends = pi[o:o + nw + 1]
-    o += nw + 1
-    aoff = pi[o:o + npl + 1]
-    o += npl + 1
-    at = pi[o:o + m]
-    o += m
-    boff = pi[o:o + npl + 1]
-    o += npl + 1
-    bt = pi[o:o + nb]
-    o += nb
-    held = pi[o:o + npl]
-    if qn < nd or pi.shape[0] != o + npl or pf.shape[0] != (_VISIT + 1) * m + npl:
+    pq, ends, aoff, at, boff, bt, held = _plan_sections(pi, n, mh)
+    if qn < nd:
         return -6, qn, nd
     for qi in range(nd):
         if pq[qi] != queue[qi]:
             return -6, qn, nd
-    ar = pf[_VISIT * m:(_VISIT + 1) * m]
-    wsum = pf[(_VISIT + 1) * m:]
+    ar = pf[_VISIT * mh:(_VISIT + 1) * mh]
+    wsum = pf[(_VISIT + 1) * mh:]
     sweeps = 0
     stamp_id = clock[0]
     for k in range(nw):  # pq[ends[k]:ends[k + 1]]: wavefront k + 1
@@ -2818,27 +2842,13 @@ def _plan(lattice: Lattice, hold: np.ndarray, d: np.ndarray, c: np.ndarray, leve
         return None
     rank = lattice._node_rank
     mh = lattice.nbr.shape[0]
-    itype = lattice.nbr.dtype
-    queue = np.empty(n, dtype=itype) if queue is None else queue
-    rec = np.empty(_VISIT * mh)
-    ar = np.empty(mh)
-    wsum = np.empty(n)
-    held = np.empty(n, dtype=np.int64)
-    at = np.empty(mh, dtype=np.int64)
-    aoff = np.empty(n + 1, dtype=np.int64)
-    bt = np.empty(mh, dtype=np.int64)
-    boff = np.empty(n + 1, dtype=np.int64)
-    ends = np.empty(n + 1, dtype=np.int64)
-    qn, nw, m, nb = _plan_wave(lattice.indptr, lattice.nbr, lattice._hrest, lattice._hmat,
-                               lattice._mtab, hold, np.ascontiguousarray(rank[d]),
-                               np.ascontiguousarray(rank[c]),
-                               np.empty(n, dtype=np.int32) if level is None else level, queue,
-                               np.empty(n, dtype=np.int64), rec, ar, wsum, held, at, aoff, bt,
-                               boff, ends)
-    npl = qn - int(ends[0])  # the placed nodes (ends[0]: the driven ones)
-    pi = np.concatenate([np.array([qn, nw, m, nb], dtype=np.int64), queue[:qn].astype(np.int64),
-                         ends[:nw + 1], aoff[:npl + 1], at[:m], boff[:npl + 1], bt[:nb], held[:npl]])
-    pf = np.concatenate([rec[:_VISIT * m], ar[:m], wsum[:npl]])
+    pf = np.empty((_VISIT + 1) * mh + n)  # each section of its largest size: no copies
+    pi = np.empty(4 + 5 * n + 3 + 2 * mh, dtype=np.int64)
+    _plan_wave(lattice.indptr, lattice.nbr, lattice._hrest, lattice._hmat, lattice._mtab, hold,
+               np.ascontiguousarray(rank[d]), np.ascontiguousarray(rank[c]),
+               np.empty(n, dtype=np.int32) if level is None else level,
+               np.empty(n, dtype=np.int64) if queue is None or queue.dtype != np.int64 else queue,
+               pf, pi)
     out = (pf, pi)
     lattice._scratch["plan"] = (hold, out)
     return out
