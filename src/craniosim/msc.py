@@ -671,6 +671,33 @@ every array of the examples, the phantom and vhf models with both laws):
   tol)^2``, made once per lattice) read by the first check and the sweeps instead of
   their arithmetic: the sweeps 2.4x slower (moon 39 -> 93 us; 4 loads a spring from a
   table 4 times the rest lengths' size instead of about 10 operations).
+* **The wavefront's plan, per boundary pattern** (one body, consistent law, translations,
+  ``anchor=True``: the default solve): the wavefront's order and levels, which springs of
+  each node are active, which neighbours its skip test's box reads (the active ones,
+  those placed earlier in its own wavefront, a constrained one) and the weight sum of its
+  stiffness-weighted mean (the active springs' ``1 / rest`` and the anchors', added in CSR
+  order as :func:`_place` adds them) depend only on the lattice and the boundary pattern,
+  not on the targets. :func:`_plan_wave` lays them out once per pattern (the traversal of
+  :func:`_visit_rigidity`, the same records with each active spring's far node and rest
+  length beside them; kept with the holds, :func:`_plan`), and
+  :func:`_propagate_planned` places each node from its own list: no discovery and no scan
+  of every half-edge's level per solve, the same proposals, box, first check and
+  correction sweeps on the same values in the same order (nodes not placed yet keep
+  ``PASSIVE``: only :func:`_place` told ``WAITING`` apart), so the same bits
+  (``benchmarks/msc_snapshot.py --vhf --rotations``: 436 arrays identical, ``--nan-disp``
+  343; ``tests/test_msc_plan.py``: the planned kernel against the discovering one). The
+  other paths (the paper's law, rotations, several bodies, ``anchor=False``) keep their
+  kernels. A plan of a lattice with ``N`` nodes and ``H`` half-edges reserves ``7 H + N``
+  floats and ``5 N + 2 H + 7`` integers, about a third of it written (the active
+  springs). Measured (``bench_kernel.py --floor --old``, three runs, interleaved medians
+  of 31, 2-core AMD EPYC shared with other work, load 4.2-4.3: noisy): the consistent law
+  over the one-pass baseline moon 1.12-1.17x (the module before, same runs, 1.35-1.36x),
+  face 1.13-1.22x (1.46-1.47x), moon10 0.62-0.73x (1.18-1.62x), face10 0.81-0.83x
+  (1.04-1.14x): 0.83-0.86x / 0.77-0.83x / 0.43-0.62x / 0.71-0.78x the module before (the
+  baseline discovers its wavefront every call; the solve now reads it); a new pattern
+  (``new set``, the plan's pass instead of the visiting sequence's) 0.96-1.04x /
+  0.97-1.03x / 0.91-1.12x / 0.92-0.95x the module before. Issue 15's 1.3x is met on every
+  example lattice in these runs.
 
 Everything that depends only on the lattice is built once by :func:`make_lattice`: an
 internal node numbering along a Morton (Z-order) curve of the rest positions (a
