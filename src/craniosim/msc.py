@@ -3163,6 +3163,9 @@ def warmup() -> float:
     lat = make_lattice(pos, np.array([[0, 1], [1, 2], [2, 0]]))
     for law in LAWS:  # one compiled kernel per law
         solve(lat, np.array([0]), np.array([[0.1, 0.0, 0.0]]), np.array([2]), law=law)
+    # the consistent law's default solve reads its wavefront's plan (_propagate_planned);
+    # without anchors it finds the wavefront itself (_propagate_consistent)
+    solve(lat, np.array([0]), np.array([[0.1, 0.0, 0.0]]), np.array([2]), anchor=False)
     # and the consistent law's kernel with rule 4 (rotating drivers)
     solve(lat, np.array([0]), np.array([[0.1, 0.0, 0.0]]), np.array([2]),
           rotations=np.array([[0.0, 0.0, 0.1]]))
