@@ -17,9 +17,11 @@ that as well; its time over the baseline's is the price of the limit checks, the
 correction sweeps and the bookkeeping.
 
 Columns: ``new paper`` and ``new consistent`` are repeated solves of the same problem
-(as an interactive drag or an animation does); ``consistent, new set`` solves with the
-consistent law's hold distances recomputed every time (as for a new constrained set: a
-new model or a new plan); with ``--old`` also ``old set``, the same with the old module
+(as an interactive drag or an animation does: the consistent law then reads the
+wavefront's plan kept for the boundary pattern, :func:`craniosim.msc._plan`, where the
+baseline discovers its wavefront every call); ``consistent, new set`` solves with the
+consistent law's hold distances (and plan) recomputed every time (as for a new
+constrained set: a new model or a new plan); with ``--old`` also ``old set``, the same with the old module
 (without ``groups``, as its other columns), and ``new set/old``. ``--phases`` adds an estimate of where the time goes (see
 :func:`phases`).
 
@@ -327,8 +329,10 @@ def phases(msc, lat, d, t, c, law: str, repeats: int) -> dict:
     kernel's parts alone and the kernel with parts switched off:
 
     ``start`` (:func:`_start`: reset, boundary checks, wavefront 0), ``hold`` (the
-    consistent law's hold distances and rule 2's rigidities, kept between solves with
-    the same boundary pattern),
+    consistent law's hold distances and rule 2's rigidities, or the wavefront's plan
+    where the module has one (:func:`craniosim.msc._plan`, the kernel then
+    :func:`craniosim.msc._propagate_planned`, as :func:`solve` runs it), kept between
+    solves with the same boundary pattern),
     ``place`` (discovery, proposals, means, the skip test: the kernel with every limit
     check skipped and no sweeps, less start and map-back), ``check`` (the first limit
     check: the kernel without sweeps less the one without checks), ``sweeps`` (the
@@ -351,22 +355,32 @@ def phases(msc, lat, d, t, c, law: str, repeats: int) -> dict:
     level = np.empty(n, dtype=np.int32)
     never = np.full(n, np.inf)  # no node may violate: every check skipped
 
+    plan = None
     if law == "consistent":  # one body: rule 2's share per active spring, as solve passes it
+        if hasattr(msc, "_propagate_planned"):  # or the wavefront's plan, as solve runs it
+            plan = msc._plan(lat, hold, d, c)
         hold = msc._visits(lat, hold, d, c) if hasattr(msc, "_visits") else msc._rigidity(lat, hold)
 
     cap = getattr(msc, "LAW_SWEEPS", {}).get(law, 100)  # the law's cap, as solve uses it
 
     def kernel(gap=lat._gap, sweeps=cap):
+        if plan is not None:
+            return msc._propagate_planned(lat._pos, lat.indptr, lat.nbr, lat._hrest, lat._hmat,
+                                          lat._mtab, gap, lat._node_rank, lat.positions, d, t, c,
+                                          sweeps, lev_i, disp, queue, corr, chk, moved, stamp,
+                                          clock, plan[0], plan[1], pos, level)
         return msc._KERNELS[code](lat._pos, lat.indptr, lat.nbr, lat._hrest, lat._hmat,
                                   lat._mtab, gap, lat._node_rank, lat.positions, d, t, c,
                                   sweeps, True, lev_i, disp, queue, corr, chk, moved,
                                   stamp, clock, hold, info, pos, level)
 
     def new_holds():  # a new pattern's holds (and, consistent, rigidities); then the kept
-        keys = ("hold", "rigidity", "visits")
+        keys = ("hold", "rigidity", "visits", "plan")
         kept = tuple(lat._scratch.pop(key, None) for key in keys)
         hold = msc._hold_for(lat, d, c, None)[0]
-        if law == "consistent":
+        if law == "consistent" and plan is not None:
+            msc._plan(lat, hold, d, c)
+        elif law == "consistent":
             msc._visits(lat, hold, d, c) if hasattr(msc, "_visits") else msc._rigidity(lat, hold)
         for key, v in zip(keys, kept):  # ones back, so that solve keeps its
             if v is not None:  # own (as repeated solves of one pattern do)
