@@ -689,15 +689,16 @@ every array of the examples, the phantom and vhf models with both laws):
   other paths (the paper's law, rotations, several bodies, ``anchor=False``) keep their
   kernels. A plan of a lattice with ``N`` nodes and ``H`` half-edges reserves ``7 H + N``
   floats and ``5 N + 2 H + 7`` integers, about a third of it written (the active
-  springs). Measured (``bench_kernel.py --floor --old``, three runs, interleaved medians
-  of 31, 2-core AMD EPYC shared with other work, load 4.2-4.3: noisy): the consistent law
-  over the one-pass baseline moon 1.12-1.17x (the module before, same runs, 1.35-1.36x),
-  face 1.13-1.22x (1.46-1.47x), moon10 0.62-0.73x (1.18-1.62x), face10 0.81-0.83x
-  (1.04-1.14x): 0.83-0.86x / 0.77-0.83x / 0.43-0.62x / 0.71-0.78x the module before (the
-  baseline discovers its wavefront every call; the solve now reads it); a new pattern
-  (``new set``, the plan's pass instead of the visiting sequence's) 0.96-1.04x /
-  0.97-1.03x / 0.91-1.12x / 0.92-0.95x the module before. Issue 15's 1.3x is met on every
-  example lattice in these runs.
+  springs). Measured (``bench_kernel.py --floor --old``, six runs, interleaved medians of
+  31, 2-core AMD EPYC shared with other work, load 4.2-4.3 in three, 0.4-0.9 in three):
+  the consistent law over the one-pass baseline moon 1.12-1.20x (the module before, same
+  runs, 1.35-1.40x), face 1.13-1.22x (1.37-1.47x), moon10 0.62-0.83x (1.12-1.62x), face10
+  0.72-0.83x (1.04-1.14x): 0.83-0.86x / 0.77-0.86x / 0.43-0.69x / 0.64-0.78x the module
+  before (the baseline discovers its wavefront every call; the solve now reads it); a
+  new pattern (``new set``, the plan's pass instead of the visiting sequence's)
+  0.96-1.04x / 0.96-1.03x / 0.91-1.12x / 0.92-0.96x the module before; the law's one pass
+  (``seq floor``) 0.89-1.16x the baseline. Issue 15's 1.3x is met on every example
+  lattice in these runs.
 
 Everything that depends only on the lattice is built once by :func:`make_lattice`: an
 internal node numbering along a Morton (Z-order) curve of the rest positions (a
