@@ -671,6 +671,34 @@ every array of the examples, the phantom and vhf models with both laws):
   tol)^2``, made once per lattice) read by the first check and the sweeps instead of
   their arithmetic: the sweeps 2.4x slower (moon 39 -> 93 us; 4 loads a spring from a
   table 4 times the rest lengths' size instead of about 10 operations).
+* **The wavefront's plan, per boundary pattern** (one body, consistent law, translations,
+  ``anchor=True``: the default solve): the wavefront's order and levels, which springs of
+  each node are active, which neighbours its skip test's box reads (the active ones,
+  those placed earlier in its own wavefront, a constrained one) and the weight sum of its
+  stiffness-weighted mean (the active springs' ``1 / rest`` and the anchors', added in CSR
+  order as :func:`_place` adds them) depend only on the lattice and the boundary pattern,
+  not on the targets. :func:`_plan_wave` lays them out once per pattern (the traversal of
+  :func:`_visit_rigidity`, the same records with each active spring's far node and rest
+  length beside them; kept with the holds, :func:`_plan`), and
+  :func:`_propagate_planned` places each node from its own list: no discovery and no scan
+  of every half-edge's level per solve, the same proposals, box, first check and
+  correction sweeps on the same values in the same order (nodes not placed yet keep
+  ``PASSIVE``: only :func:`_place` told ``WAITING`` apart), so the same bits
+  (``benchmarks/msc_snapshot.py --vhf --rotations``: 436 arrays identical, ``--nan-disp``
+  343; ``tests/test_msc_plan.py``: the planned kernel against the discovering one). The
+  other paths (the paper's law, rotations, several bodies, ``anchor=False``) keep their
+  kernels. A plan of a lattice with ``N`` nodes and ``H`` half-edges reserves ``7 H + N``
+  floats and ``5 N + 2 H + 7`` integers, about a third of it written (the active
+  springs). Measured (``bench_kernel.py --floor --old``, six runs, interleaved medians of
+  31, 2-core AMD EPYC shared with other work, load 4.2-4.3 in three, 0.4-0.9 in three):
+  the consistent law over the one-pass baseline moon 1.12-1.20x (the module before, same
+  runs, 1.35-1.40x), face 1.13-1.22x (1.37-1.47x), moon10 0.62-0.83x (1.12-1.62x), face10
+  0.72-0.83x (1.04-1.14x): 0.83-0.86x / 0.77-0.86x / 0.43-0.69x / 0.64-0.78x the module
+  before (the baseline discovers its wavefront every call; the solve now reads it); a
+  new pattern (``new set``, the plan's pass instead of the visiting sequence's)
+  0.96-1.04x / 0.96-1.03x / 0.91-1.12x / 0.92-0.96x the module before; the law's one pass
+  (``seq floor``) 0.89-1.16x the baseline. Issue 15's 1.3x is met on every example
+  lattice in these runs.
 
 Everything that depends only on the lattice is built once by :func:`make_lattice`: an
 internal node numbering along a Morton (Z-order) curve of the rest positions (a
@@ -1314,6 +1342,137 @@ def _visit_rigidity(indptr, nbr, hrest, hmat, mtab, hold, seeds, constrained, le
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def _plan_sections(pi, n, mh):
+    """The integer sections of a wavefront plan (:func:`_plan`) of a lattice of ``n`` nodes
+    and ``mh`` half-edges, each of its largest size (the first ones used): after a header
+    of 4 (reached nodes, wavefronts, active springs, box neighbours), ``queue`` (n),
+    ``ends`` (n + 1), ``aoff`` (n + 1), ``at`` (mh), ``boff`` (n + 1), ``bt`` (mh),
+    ``held`` (n)."""
+    o = 4
+    queue = pi[o:o + n]
+    o += n
+    ends = pi[o:o + n + 1]
+    o += n + 1
+    aoff = pi[o:o + n + 1]
+    o += n + 1
+    at = pi[o:o + mh]
+    o += mh
+    boff = pi[o:o + n + 1]
+    o += n + 1
+    bt = pi[o:o + mh]
+    o += mh
+    held = pi[o:o + n]
+    return queue, ends, aoff, at, boff, bt, held
+
+
+@njit(cache=True, error_model="numpy")
+def _plan_wave(indptr, nbr, hrest, hmat, mtab, hold, seeds, constrained, level, qpos, pf, pi):
+    """Rule 2 with one body, translations, ``anchor=True``: the wavefront's plan for this
+    boundary pattern (:func:`_propagate_planned`). The wavefront's order, its levels and
+    which springs of a node are active, into a node placed earlier in its own step or
+    into a constrained node depend only on the lattice and the pattern, not on the
+    targets (:func:`_visit_rigidity`: the same traversal), so they are laid out here once:
+    ``queue`` (every reached node in visiting order, wavefront 0 first, in memory order),
+    ``ends`` (``ends[k]``: the end in ``queue`` of wavefront ``k``), per placed node ``p``
+    (its queue index less the driven nodes') its active springs ``aoff[p]:aoff[p + 1]``
+    (the far node ``at``, the rest length ``ar`` and :func:`_visit_rigidity`'s record
+    ``rec``, in CSR order), the nodes of its own wavefront placed before it
+    ``bt[boff[p]:boff[p + 1]]`` (for the skip test's box), whether a constrained node
+    neighbours it (``held``) and the weight sum of its stiffness-weighted mean
+    (``wsum``: the active springs' ``1 / rest`` and the anchoring constrained
+    neighbours', added in CSR order as :func:`_place` adds them: the same bits). The
+    integers go to ``pi`` (:func:`_plan_sections`; its header: reached nodes, wavefronts,
+    active springs, box neighbours), the records ``rec`` (:data:`_VISIT` values each), then
+    ``ar`` (``mh`` each, the half-edges) and ``wsum`` (``n``) to ``pf``, each section of
+    its largest size. Returns the number of reached nodes. ``level``, ``qpos``: (N,)
+    workspaces."""
+    n = indptr.shape[0] - 1
+    mh = nbr.shape[0]
+    queue, ends, aoff, at, boff, bt, held = _plan_sections(pi, n, mh)
+    rec = pf[:_VISIT * mh]
+    ar = pf[_VISIT * mh:(_VISIT + 1) * mh]
+    wsum = pf[(_VISIT + 1) * mh:]
+    for i in range(n):
+        level[i] = PASSIVE
+    for j in range(constrained.shape[0]):
+        level[constrained[j]] = CONSTRAINED
+    for j in range(seeds.shape[0]):
+        level[seeds[j]] = 0
+    qn = 0
+    for i in range(n):  # wavefront 0 in memory order, as _start puts it
+        if level[i] == 0:
+            queue[qn] = i
+            qpos[i] = qn
+            qn += 1
+    nd = qn
+    m = 0
+    nb = 0
+    nw = 0
+    qi = 0
+    while qi < qn:
+        s = queue[qi]
+        ls = level[s]
+        if ls > nw:  # the first node of wavefront ls: wavefront ls - 1 ends here
+            ends[nw] = qi
+            nw = ls
+        p = qi - nd
+        if ls > 0:
+            aoff[p] = m
+            boff[p] = nb
+        hf = hold[2 * s + 1]  # S's hold and own share, read once per node
+        own_share = 0.0
+        if hf != np.inf:
+            own_share = _own_share(hold[2 * s], hf)
+        ws = 0.0
+        hd = 0
+        for h in range(indptr[s], indptr[s + 1]):
+            t = nbr[h]
+            lt = level[t]
+            if lt == PASSIVE:  # discovered: the next wavefront
+                level[t] = ls + 1
+                queue[qn] = t
+                qpos[t] = qn
+                qn += 1
+            elif ls > 0 and lt == ls - 1:  # an active spring of s, as _visit_rigidity makes it
+                r = hrest[h]
+                mid = hmat[h]
+                oma = mtab[mid, _OMA]
+                oma *= _hold_share(s, t, r, hold, hmat, hold, n, False, hf, own_share)
+                lo, hi, bor, dmr = _constants(mtab, mid, r)
+                wt = 1.0 / r  # the weight of the stiffness-weighted mean
+                v = _VISIT * m
+                rec[v] = oma
+                rec[v + 1] = wt
+                rec[v + 2] = lo
+                rec[v + 3] = hi
+                rec[v + 4] = bor
+                rec[v + 5] = dmr
+                ar[m] = r
+                at[m] = t
+                m += 1
+                ws += wt
+            elif ls > 0 and lt == ls and qpos[t] < qi:  # placed before s in its wavefront
+                bt[nb] = t
+                nb += 1
+            elif lt == CONSTRAINED:
+                hd = 1
+                if ls > 0:
+                    ws += 1.0 / hrest[h]  # an anchor: a "stay at rest" proposal
+        if ls > 0:
+            wsum[p] = ws
+            held[p] = hd
+        qi += 1
+    ends[nw] = qn
+    aoff[qn - nd] = m
+    boff[qn - nd] = nb
+    pi[0] = qn
+    pi[1] = nw
+    pi[2] = m
+    pi[3] = nb
+    return qn
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def _cut_blend(s, fs, hold, info, rest, disp, n, cut):
     """Rule 6: the blend across a cut, one semi-active node S after its mean.
 
@@ -1937,6 +2096,101 @@ def _propagate_turning_bodies(rest, indptr, nbr, hrest, hmat, mtab, gap, node_ra
                       targets, constrained, max_sweeps, anchor, _TURNING + _BODIES, level, disp,
                       queue, corr, chk, moved, stamp, clock, hold, info, pos_e, level_e, rot_in,
                       rot, cut)
+
+
+@njit(cache=True, error_model="numpy")
+def _propagate_planned(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven,
+                       targets, constrained, max_sweeps, level, disp, queue, corr, chk, moved,
+                       stamp, clock, pf, pi, pos_e, level_e):
+    """:func:`_propagate_consistent` (one body, translations, ``anchor=True``) reading the
+    wavefront's plan for this boundary pattern (:func:`_plan_wave`, kept with the holds:
+    ``pi`` its integers, ``pf`` its records, :func:`_plan`) instead of finding it: no
+    discovery, no scan of a node's springs for the active ones; the same proposals, means,
+    box, first check and sweeps in the same order on the same values, so the same bits
+    (``benchmarks/msc_snapshot.py``). Nodes not placed yet keep ``PASSIVE`` (the kernel's
+    ``WAITING``, which only :func:`_place` tells apart, is not needed). Returns as
+    :func:`_propagate`; code -6 where the plan was made for another wavefront 0 or
+    another lattice (its sections' sizes)."""
+    code, item, nd = _start(node_rank, driven, targets, constrained, rest, level, disp, queue)
+    if code < 0:
+        return code, item, 0
+    n = rest.shape[0]
+    mh = nbr.shape[0]
+    if pi.shape[0] != 4 + 5 * n + 3 + 2 * mh or pf.shape[0] != (_VISIT + 1) * mh + n:
+        return -6, pi.shape[0], pf.shape[0]
+    qn = pi[0]
+    nw = pi[1]
+    pq, ends, aoff, at, boff, bt, held = _plan_sections(pi, n, mh)
+    if qn < nd:
+        return -6, qn, nd
+    for qi in range(nd):
+        if pq[qi] != queue[qi]:
+            return -6, qn, nd
+    ar = pf[_VISIT * mh:(_VISIT + 1) * mh]
+    wsum = pf[(_VISIT + 1) * mh:]
+    sweeps = 0
+    stamp_id = clock[0]
+    for k in range(nw):  # pq[ends[k]:ends[k + 1]]: wavefront k + 1
+        stamp_id += 1
+        nchk = 0
+        for qi in range(ends[k], ends[k + 1]):
+            s = pq[qi]
+            p = qi - nd
+            ax = 0.0
+            ay = 0.0
+            az = 0.0
+            lox = loy = loz = np.inf  # the box around the placed neighbours' displacements
+            hix = hiy = hiz = -np.inf
+            sx = rest[s, 0]
+            sy = rest[s, 1]
+            sz = rest[s, 2]
+            for j in range(aoff[p], aoff[p + 1]):  # the active springs, in CSR order
+                t = at[j]
+                lox, loy, loz, hix, hiy, hiz = _widen(lox, loy, loz, hix, hiy, hiz,
+                                                      disp[t, 0], disp[t, 1], disp[t, 2])
+                v = _VISIT * j
+                px, py, pz = _proposal(rest, disp, sx, sy, sz, t, ar[j], pf[v + 2], pf[v + 3],
+                                       pf[v + 4], pf[v + 5], pf[v], True, False, disp)
+                wt = pf[v + 1]
+                ax += wt * px
+                ay += wt * py
+                az += wt * pz
+            for j in range(boff[p], boff[p + 1]):  # placed earlier in this wavefront
+                t = bt[j]
+                lox, loy, loz, hix, hiy, hiz = _widen(lox, loy, loz, hix, hiy, hiz,
+                                                      disp[t, 0], disp[t, 1], disp[t, 2])
+            if held[p]:  # a constrained neighbour stays at rest
+                lox, loy, loz, hix, hiy, hiz = _widen(lox, loy, loz, hix, hiy, hiz, 0.0, 0.0, 0.0)
+            ws = wsum[p]
+            dx = ax / ws
+            dy = ay / ws
+            dz = az / ws
+            disp[s, 0] = dx
+            disp[s, 1] = dy
+            disp[s, 2] = dz
+            level[s] = k + 1
+            reach2 = _box_reach(dx, dy, dz, lox, loy, loz, hix, hiy, hiz)
+            g = gap[s]  # the skip test of _propagate
+            if g < 0.0 or reach2 > g * g:
+                nchk = _flag(s, k, rest, indptr, nbr, hrest, hmat, mtab, level, disp, stamp,
+                             stamp_id, chk, nchk)
+        if nchk > 0 and max_sweeps > 0:
+            nsw, stamp_id = _correct_limits(k, nchk, max_sweeps, rest, indptr, nbr, hrest,
+                                            hmat, mtab, level, disp, corr, chk, moved,
+                                            stamp, stamp_id)
+            sweeps += nsw
+    clock[0] = stamp_id
+    for i in range(rest_e.shape[0]):  # back to the user's numbering
+        ii = node_rank[i]
+        li = level[ii]
+        level_e[i] = li
+        if li == PASSIVE:  # never reached: at rest (no step wrote its displacement)
+            disp[ii, 0] = 0.0
+            disp[ii, 1] = 0.0
+            disp[ii, 2] = 0.0
+        for c in range(3):
+            pos_e[i, c] = rest_e[i, c] + disp[ii, c]
+    return 0, nw, sweeps
 
 
 #: The kernel of each law, indexed like :data:`LAWS` (translations only, one body).
@@ -2601,6 +2855,33 @@ def _visits(lattice: Lattice, hold: np.ndarray, d: np.ndarray, c: np.ndarray, le
     return out
 
 
+def _plan(lattice: Lattice, hold: np.ndarray, d: np.ndarray, c: np.ndarray, level=None,
+          queue=None) -> tuple[np.ndarray, np.ndarray] | None:
+    """Rule 2 with one body (translations, ``anchor=True``): the wavefront's plan for the
+    boundary pattern of ``d`` and ``c`` (:func:`_plan_wave`), as (``pf``, ``pi``) for
+    :func:`_propagate_planned`, kept on the lattice for the hold array it was made from
+    (as :func:`_visits`). None where the holds are placeholders (a boundary the kernel
+    refuses before it reads a plan). ``level``, ``queue``: (N,) workspaces or None."""
+    kept = lattice._scratch.get("plan")
+    if kept is not None and kept[0] is hold:
+        return kept[1]
+    n = lattice.n_nodes
+    if hold.shape[0] < 2 * n:
+        return None
+    rank = lattice._node_rank
+    mh = lattice.nbr.shape[0]
+    pf = np.empty((_VISIT + 1) * mh + n)  # each section of its largest size: no copies
+    pi = np.empty(4 + 5 * n + 3 + 2 * mh, dtype=np.int64)
+    _plan_wave(lattice.indptr, lattice.nbr, lattice._hrest, lattice._hmat, lattice._mtab, hold,
+               np.ascontiguousarray(rank[d]), np.ascontiguousarray(rank[c]),
+               np.empty(n, dtype=np.int32) if level is None else level,
+               np.empty(n, dtype=np.int64) if queue is None or queue.dtype != np.int64 else queue,
+               pf, pi)
+    out = (pf, pi)
+    lattice._scratch["plan"] = (hold, out)
+    return out
+
+
 def _run(lattice: Lattice, d, t, c, sweeps: int, anchor: bool, law: int, disp, pos,
          level, rot_in=None, groups=None) -> tuple[int, int]:
     """One kernel run: ``disp`` (internal numbering), ``pos`` and ``level`` (user's) are
@@ -2616,24 +2897,34 @@ def _run(lattice: Lattice, d, t, c, sweeps: int, anchor: bool, law: int, disp, p
     try:
         lev_i, queue, corr, chk, moved, stamp, clock, hop = ws
         many = law == 1 and info.shape[0] > 3 * lattice._node_rank.shape[0]  # several bodies hold (rule 5)
-        if law == 1 and not many:  # one body: the kernel reads rule 2 per active spring
+        plan = None
+        if law == 1 and not many and rot_in is None and anchor:  # the wavefront's plan
+            plan = _plan(lattice, hold, d, c, lev_i, queue)
+        elif law == 1 and not many:  # one body: the kernel reads rule 2 per active spring
             hold = _visits(lattice, hold, d, c, lev_i, queue)
-        args = _lattice_args(lattice) + (d, t, c, sweeps, anchor, lev_i, disp, queue, corr, chk,
-                                         moved, stamp, clock, hold, info, pos, level)
-        if rot_in is not None and law == 1:
+        if plan is not None:
+            code, a, b = _propagate_planned(*_lattice_args(lattice), d, t, c, sweeps, lev_i, disp,
+                                            queue, corr, chk, moved, stamp, clock, plan[0],
+                                            plan[1], pos, level)
+        elif rot_in is not None and law == 1:
+            args = _lattice_args(lattice) + (d, t, c, sweeps, anchor, lev_i, disp, queue, corr, chk,
+                                             moved, stamp, clock, hold, info, pos, level)
             turning = _propagate_turning_bodies if many else _propagate_turning
             rot = np.empty((lattice.n_nodes, 3))
             code, a, b = (turning(*args, rot_in, rot, np.empty((lattice.n_nodes, 4))) if many
                           else turning(*args, rot_in, rot))
-        elif many:
-            code, a, b = _propagate_bodies(*args, np.empty((lattice.n_nodes, 4)))
         else:
-            code, a, b = _KERNELS[law](*args)
+            args = _lattice_args(lattice) + (d, t, c, sweeps, anchor, lev_i, disp, queue, corr, chk,
+                                             moved, stamp, clock, hold, info, pos, level)
+            if many:
+                code, a, b = _propagate_bodies(*args, np.empty((lattice.n_nodes, 4)))
+            else:
+                code, a, b = _KERNELS[law](*args)
     finally:
         _release(lattice, ws)
-    if code == -6:  # an internal error: the rigidities were not made for this wavefront
-        raise SolverError(f"internal error: the wavefront visited {a} active springs, "
-                          f"the rigidities were made for {b}")
+    if code == -6:  # an internal error: the rigidities or plan were not made for this wavefront
+        raise SolverError(f"internal error: the wavefront's rigidities or plan were not made "
+                          f"for this boundary ({a}, {b})")
     if code < 0:
         arr = c if code in (-4, -5) else d
         raise SolverError(_ERRORS[code].format(i=a, v=int(arr[a]), n1=lattice.n_nodes - 1))
@@ -2873,6 +3164,9 @@ def warmup() -> float:
     lat = make_lattice(pos, np.array([[0, 1], [1, 2], [2, 0]]))
     for law in LAWS:  # one compiled kernel per law
         solve(lat, np.array([0]), np.array([[0.1, 0.0, 0.0]]), np.array([2]), law=law)
+    # the consistent law's default solve reads its wavefront's plan (_propagate_planned);
+    # without anchors it finds the wavefront itself (_propagate_consistent)
+    solve(lat, np.array([0]), np.array([[0.1, 0.0, 0.0]]), np.array([2]), anchor=False)
     # and the consistent law's kernel with rule 4 (rotating drivers)
     solve(lat, np.array([0]), np.array([[0.1, 0.0, 0.0]]), np.array([2]),
           rotations=np.array([[0.0, 0.0, 0.1]]))
