@@ -488,7 +488,7 @@ def test_chin_and_lips_converge_with_layers(model, phantom):
 
 
 _WORKER_SCRIPT = r'''
-import json, os, sys, time
+import functools, json, os, sys, time
 from pathlib import Path
 import craniosim.render as R
 import craniosim.report as rep
@@ -517,6 +517,26 @@ with rep.start_pictures(size) as worker:  # started ahead: prepares while the ca
     out["ahead_forked"] = worker.forked
     out["ahead"] = write("ahead", pictures=worker) == ref
 out["late"] = write("late") == ref  # started by write_result
+# started ahead with the pictures that need no solve: drawn meanwhile and kept; for another
+# plan (other bone, other colours) or when they cannot be made, dropped and drawn again
+early = functools.partial(rep.early_pictures, model, preset("mouth_opening", 10))
+with rep.start_pictures(size, early=early) as worker:
+    out["early"] = write("early", pictures=worker) == ref
+with rep.start_pictures(size, early=functools.partial(rep.early_pictures, model, preset("setback", 6))) as worker:
+    out["early_other"] = write("early_other", pictures=worker) == ref
+def unmade(size):
+    raise CraniosimError("no set-up")
+
+with rep.start_pictures(size, early=unmade) as worker:
+    out["early_error"] = write("early_error", pictures=worker) == ref
+os.environ["CRANIOSIM_FORK"] = "0"  # the same rule in the caller: kept for the plan, dropped for another
+scene_ps = rep.picture_set(result, tmp / "x", size=size, landmarks=rep.landmark_table(result))
+with R.Scene(size, in_memory=True) as sc:
+    e = rep.draw_early(rep.early_pictures(model, preset("mouth_opening", 10), size=size), sc)
+    out["matches_same"] = e.matches(scene_ps)
+    out["matches_other"] = rep.early_pictures(model, preset("setback", 6), size=size).matches(scene_ps)
+    out["matches_size"] = rep.early_pictures(model, preset("mouth_opening", 10), size=(96, 96)).matches(scene_ps)
+os.environ["CRANIOSIM_FORK"] = "1"
 draw, prepare = rep.draw_pictures, R.Scene.prepare
 
 def crash(ps, scene):
@@ -603,9 +623,11 @@ def test_pictures_drawn_in_a_child_are_the_callers_and_failures_fall_back(model_
     got = json.loads(code.stdout.strip().splitlines()[-1])
     assert got["n_files"] >= 12  # the picture set, the animation and its frames
     assert got["ahead_forked"] is True
-    assert {k: got[k] for k in ("ahead", "late", "crash", "crash_ahead", "hang")} == dict.fromkeys(
-        ("ahead", "late", "crash", "crash_ahead", "hang"), True)
+    same = ("ahead", "late", "early", "early_other", "early_error", "crash", "crash_ahead", "hang")
+    assert {k: got[k] for k in same} == dict.fromkeys(same, True)
+    assert (got["matches_same"], got["matches_other"], got["matches_size"]) == (True, False, False)
     assert got["hang_s"] < 60
     assert got["fail"] == "cannot draw"
     assert got["children_left"] is False
-    assert got["left"] == ["ahead", "crash", "crash_ahead", "hang", "in_caller", "late"]  # no 'fail', no temporaries
+    assert got["left"] == ["ahead", "crash", "crash_ahead", "early", "early_error", "early_other", "hang", "in_caller",
+                           "late"]  # no 'fail', no temporaries

@@ -494,16 +494,21 @@ def _add_simulate(sub) -> None:
                    help="also run the clinical validation (standard plans) and add its table to the report")
 
 
-def _pictures_ahead(args: argparse.Namespace):
+def _pictures_ahead(args: argparse.Namespace, model=None, plan=None):
     """A picture worker started now, before the solve (its child prepares the renderer
-    meanwhile; craniosim.report.PictureWorker), or nothing with --no-pictures."""
+    meanwhile and, given the model and the plan, draws the pictures that need no solve;
+    craniosim.report.PictureWorker), or nothing with --no-pictures."""
     import contextlib
+    import functools
 
     if getattr(args, "no_pictures", False):
         return contextlib.nullcontext(None)
-    from .report import start_pictures
+    from .report import early_pictures, start_pictures
 
-    return start_pictures()
+    early = None
+    if model is not None and plan is not None:
+        early = functools.partial(early_pictures, model, plan, force=bool(getattr(args, "force", False)))
+    return start_pictures(early=early)
 
 
 def _simulate_and_write(model, plan, out, args, prog: _Progress, extra: dict | None = None, pictures=None) -> dict:
@@ -653,7 +658,7 @@ def _run_demo(args: argparse.Namespace) -> int:
     # the picture worker starts once the model is built: its child's set-up (the rendering
     # libraries, the window, the shaders) then runs beside the model's writing and the solve
     # (one process) instead of taking turns with the build's own children
-    with _pictures_ahead(args) as pictures, _out_dir(args) as tmp:
+    with _pictures_ahead(args, model, plan) as pictures, _out_dir(args) as tmp:
         prog("writing the model")
         save_model(model, tmp / "model")
         _simulate_and_write(model, plan, tmp, args, prog, extra={"demo": {"build_s": build_s}}, pictures=pictures)

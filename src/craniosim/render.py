@@ -539,6 +539,37 @@ class Scene:
             path.write_bytes(data)
         return path
 
+    def rebase(self, old: str | Path, new: str | Path) -> None:
+        """Move the pictures saved under folder ``old`` to the same places under ``new``
+        (pictures drawn before their folder was known; see :meth:`discard`).
+
+        Parameters
+        ----------
+        old, new : str or Path
+            The folders.
+        """
+        old, new = Path(old), Path(new)
+
+        def moved(path: Path) -> Path:
+            return new / path.relative_to(old) if path.is_relative_to(old) else path
+
+        self._pictures = {moved(k): v for k, v in self._pictures.items()}
+        self._writes = [(moved(k), w) for k, w in self._writes]
+        self.files = {moved(k): v for k, v in self.files.items()}
+
+    def discard(self, folder: str | Path) -> None:
+        """Forget the pictures saved under ``folder`` (their encoding finishes unseen).
+
+        Parameters
+        ----------
+        folder : str or Path
+            The folder.
+        """
+        folder = Path(folder)
+        self._pictures = {k: v for k, v in self._pictures.items() if not k.is_relative_to(folder)}
+        self._writes = [(k, w) for k, w in self._writes if not k.is_relative_to(folder)]
+        self.files = {k: v for k, v in self.files.items() if not k.is_relative_to(folder)}
+
     def flush(self) -> None:
         """Wait until every picture saved so far is written (re-raising a write error)."""
         writes, self._writes = self._writes, []
@@ -963,7 +994,7 @@ def render_animation(frames: Sequence[Mesh], path: str | Path, *, view: str = "p
 def render_result_views(skin_pre: Mesh, skin_post: Mesh, displacement: np.ndarray, out_dir: str | Path, *,
                         size: tuple[int, int] = (800, 800), bounds: np.ndarray | None = None,
                         moved_mm: float = 0.5, clim: tuple[float, float] | None = None,
-                        scene: Scene | None = None) -> dict[str, Path]:
+                        scene: Scene | None = None, drawn: dict[str, Path] | None = None) -> dict[str, Path]:
     """The paper's Figure 9 pictures, front and profile: pre, post, superimposed, displacement.
 
     In the superimposed pictures the post-operative skin is opaque and the pre-operative
@@ -989,11 +1020,15 @@ def render_result_views(skin_pre: Mesh, skin_post: Mesh, displacement: np.ndarra
         Colour range of the displacement pictures (mm; default 0 to the maximum).
     scene : Scene, optional
         Draw in this scene (cleared first) instead of a new window.
+    drawn : dict of str to Path, optional
+        Pictures of this set drawn already in ``scene`` (:func:`render_pre_views`, with the
+        same ``bounds`` and back-face rule): not drawn again, their paths returned.
 
     Returns
     -------
     dict of str to Path
-        Pictures by name, e.g. ``pre_front``, ``superimposed_profile``.
+        Pictures by name, e.g. ``pre_front``, ``superimposed_profile`` (in the order
+        drawn without ``drawn``).
     """
     out = Path(out_dir)
     if scene is None or not scene.in_memory:
@@ -1015,6 +1050,50 @@ def render_result_views(skin_pre: Mesh, skin_post: Mesh, displacement: np.ndarra
         for view in VIEWS:
             sc.look_at(box, view)
             for name, actors in shown.items():
+                if drawn and f"{name}_{view}" in drawn:
+                    pics[f"{name}_{view}"] = drawn[f"{name}_{view}"]
+                    continue
                 sc.show_only(actors)
                 pics[f"{name}_{view}"] = sc.save(out / f"{name}_{view}.png")
+    return pics
+
+
+def render_pre_views(skin_pre: Mesh, out_dir: str | Path, *, bounds: np.ndarray, cull: bool,
+                     size: tuple[int, int] = (800, 800), scene: Scene | None = None) -> dict[str, Path]:
+    """The pre-operative pictures of :func:`render_result_views` (``pre_front``,
+    ``pre_profile``), drawn before the prediction exists (the same pixels: the pre-operative
+    skin alone, framed by ``bounds``).
+
+    Parameters
+    ----------
+    skin_pre : Mesh
+        The skin before (mm).
+    out_dir : str or Path
+        Folder for the PNGs.
+    bounds : numpy.ndarray
+        (6,) box framing every picture (mm), as :func:`render_result_views` will be given.
+    cull : bool
+        Draw the skin without its back faces: what :func:`render_result_views` decides
+        (both skins closed and outward).
+    size : tuple of int
+        Picture size in pixels.
+    scene : Scene, optional
+        Draw in this scene (cleared first) instead of a new window.
+
+    Returns
+    -------
+    dict of str to Path
+        Pictures by name.
+    """
+    out = Path(out_dir)
+    if scene is None or not scene.in_memory:
+        out.mkdir(parents=True, exist_ok=True)
+    box = np.asarray(bounds, dtype=np.float64)
+    pics: dict[str, Path] = {}
+    with scene_for(scene, size) as sc:
+        pre = sc.add_mesh(skin_pre, color=SKIN_RGB, specular=0.2, cull_back=bool(cull))
+        for view in VIEWS:
+            sc.look_at(box, view)
+            sc.show_only([pre])
+            pics[f"pre_{view}"] = sc.save(out / f"pre_{view}.png")
     return pics

@@ -42,9 +42,9 @@ from .output import atomic_dir, jsonable
 from .plan import plan_to_dict
 from .profile import draw_profile, side_by_side
 from .engine import ENGINE_LABELS
-from .render import Scene, render_animation, render_bone, render_result_views
+from .render import Scene, render_animation, render_bone, render_pre_views, render_result_views
 from .simulate import Result, animate
-from .geometry import Mesh, vertex_labels
+from .geometry import Mesh, closed_outward, vertex_labels
 from .surface import save_mesh
 
 MESH_FORMATS = (".stl", ".ply", ".obj", ".vtp")
@@ -276,7 +276,118 @@ def picture_set(result: Result, folder: Path, *, stills: bool = True, size: tupl
         landmarks=lms, frames=frames)
 
 
-def draw_pictures(ps: PictureSet, scene: Scene) -> dict[str, Path]:
+@dataclass(eq=False)
+class EarlyPictures:
+    """The pictures of a prediction that need no solve (the pre-operative skin, the bone
+    after the plan), drawn by a :class:`PictureWorker` started ahead while its caller
+    solves (:func:`early_pictures`); :func:`draw_pictures` keeps them where the picture
+    set it is then given has the very same inputs (else it draws everything itself).
+
+    ``drawn`` maps picture names to their paths under :data:`EARLY_FOLDER`.
+    """
+
+    size: tuple[int, int]
+    skin_pre: Mesh
+    box: np.ndarray
+    cull: bool  #: the pre-operative skin drawn without back faces (closed and outward)
+    bone_pre: Mesh
+    bone_post: Mesh
+    bone_post_segment: np.ndarray
+    moved_faces: np.ndarray
+    segment_names: tuple[str, ...]
+    drawn: dict | None = None
+
+    def matches(self, ps: PictureSet) -> bool:
+        """Whether ``ps`` draws these pictures from the same inputs, to the last bit.
+
+        Parameters
+        ----------
+        ps : PictureSet
+            The prediction's picture set.
+
+        Returns
+        -------
+        bool
+        """
+        def same(a: Mesh, b: Mesh) -> bool:
+            return _same(a.vertices, b.vertices) and _same(a.faces, b.faces)
+
+        return (bool(ps.stills) and tuple(ps.size) == tuple(self.size) and same(ps.skin_pre, self.skin_pre)
+                and _same(ps.box, self.box) and same(ps.bone_pre, self.bone_pre) and same(ps.bone_post, self.bone_post)
+                and _same(ps.bone_post_segment, self.bone_post_segment) and _same(ps.moved_faces, self.moved_faces)
+                and tuple(ps.segment_names) == tuple(self.segment_names)
+                and (closed_outward(ps.skin_pre) and closed_outward(ps.skin_post)) == self.cull)
+
+
+def _same(a, b) -> bool:
+    a, b = np.asarray(a), np.asarray(b)
+    return a.dtype == b.dtype and a.shape == b.shape and bool(np.array_equal(a, b))
+
+
+#: Where a worker started ahead draws its :class:`EarlyPictures` before the output folder
+#: is known (in memory only; moved to the output folder when the picture set comes).
+EARLY_FOLDER = Path("/craniosim-early-pictures")
+
+
+def early_pictures(model, plan, *, force: bool = False, size: tuple[int, int] = (800, 800)) -> EarlyPictures:
+    """The inputs of the pictures that need no solve, as :func:`picture_set` will give them
+    for ``simulate(model, plan, force=force)`` (the plan's surgery set-up, computed here).
+
+    Parameters
+    ----------
+    model : TissueModel
+        The model.
+    plan : Plan
+        The plan.
+    force : bool
+        As given to :func:`craniosim.simulate.simulate`.
+    size : tuple of int
+        Picture size in pixels.
+
+    Returns
+    -------
+    EarlyPictures
+        Not drawn yet.
+    """
+    from .surgery import moved_bone, surgery_setup
+
+    setup = surgery_setup(model, plan, force=force)
+    bone_post, bone_seg = moved_bone(setup)
+    face = model.nodes[model.skin_nodes]
+    return EarlyPictures(
+        size=(int(size[0]), int(size[1])), skin_pre=model.skin, box=np.concatenate([face.min(axis=0) - 8.0,
+                                                                                    face.max(axis=0) + 8.0]),
+        cull=closed_outward(model.skin), bone_pre=model.bone, bone_post=bone_post, bone_post_segment=bone_seg,
+        moved_faces=np.isin(setup.face_segment, [i for i, n in enumerate(setup.segment_names) if n in setup.transforms]),
+        segment_names=tuple(setup.segment_names))
+
+
+def draw_early(early: EarlyPictures, scene: Scene) -> EarlyPictures:
+    """Draw the pre-operative pictures and the bone's under :data:`EARLY_FOLDER`.
+
+    Parameters
+    ----------
+    early : EarlyPictures
+        What to draw.
+    scene : Scene
+        The window.
+
+    Returns
+    -------
+    EarlyPictures
+        ``early`` with ``drawn`` set.
+    """
+    folder = EARLY_FOLDER / "pictures"
+    scene.resize(early.size)
+    drawn = render_pre_views(early.skin_pre, folder, bounds=early.box, cull=early.cull, size=early.size, scene=scene)
+    drawn["bone_profile"] = render_bone(early.bone_pre, early.bone_post, early.bone_post_segment,
+                                        folder / "bone_profile.png", size=early.size, moved_faces=early.moved_faces,
+                                        segment_names=early.segment_names, scene=scene)
+    early.drawn = drawn
+    return early
+
+
+def draw_pictures(ps: PictureSet, scene: Scene, early: EarlyPictures | None = None) -> dict[str, Path]:
     """Draw a picture set (and its animation) in ``scene``; the files are complete when it
     is flushed.
 
@@ -286,6 +397,9 @@ def draw_pictures(ps: PictureSet, scene: Scene) -> dict[str, Path]:
         What to draw.
     scene : Scene
         The window (its files are kept in memory with ``in_memory``).
+    early : EarlyPictures, optional
+        Pictures drawn in ``scene`` already (:func:`draw_early`): kept where they
+        :meth:`~EarlyPictures.matches` ``ps``, else dropped and drawn again.
 
     Returns
     -------
@@ -294,13 +408,20 @@ def draw_pictures(ps: PictureSet, scene: Scene) -> dict[str, Path]:
     """
     pics: dict[str, Path] = {}
     folder = ps.folder / "pictures"
+    drawn: dict[str, Path] = {}
+    if early is not None and early.drawn:
+        if early.matches(ps):
+            scene.rebase(EARLY_FOLDER, ps.folder)
+            drawn = {k: ps.folder / Path(v).relative_to(EARLY_FOLDER) for k, v in early.drawn.items()}
+        else:
+            scene.discard(EARLY_FOLDER)
     scene.resize(ps.size)
     if ps.stills:
         pics.update(render_result_views(ps.skin_pre, ps.skin_post, ps.magnitude, folder, size=ps.size, bounds=ps.box,
-                                        clim=(0.0, ps.top), scene=scene))
-        pics["bone_profile"] = render_bone(ps.bone_pre, ps.bone_post, ps.bone_post_segment, folder / "bone_profile.png",
-                                           size=ps.size, moved_faces=ps.moved_faces, segment_names=ps.segment_names,
-                                           scene=scene)
+                                        clim=(0.0, ps.top), scene=scene, drawn=drawn))
+        pics["bone_profile"] = drawn["bone_profile"] if "bone_profile" in drawn else render_bone(
+            ps.bone_pre, ps.bone_post, ps.bone_post_segment, folder / "bone_profile.png", size=ps.size,
+            moved_faces=ps.moved_faces, segment_names=ps.segment_names, scene=scene)
         # composed from the rendered pixels (no file read back)
         for view in ("profile", "front"):
             pics[f"pre_post_{view}"] = side_by_side(
@@ -417,21 +538,29 @@ def spare_core() -> bool:
     return cores >= 2 and os.getloadavg()[0] < cores - 0.5
 
 
-def _draw_files(inbox: _Inbox, size: tuple[int, int]) -> tuple[dict[str, Path], dict[Path, bytes]]:
+def _draw_files(inbox: _Inbox, size: tuple[int, int], early=None) -> tuple[dict[str, Path], dict[Path, bytes]]:
     """The picture set's names and files, drawn in an in-memory scene (in a child, after
-    preparing the scene while the picture set is computed)."""
+    preparing the scene and drawing what ``early()`` gives, :class:`EarlyPictures`, while
+    the picture set is computed)."""
     if inbox.value is None:  # in a child started ahead: a short life, no cycles worth collecting, and a
         gc.disable()  # collection would touch (and so copy) every object inherited from the caller
     # the renders' and the encoder's big blocks reuse freed pages (craniosim.heap; measured
     # on the phantom's set drawn in the caller: 23-27k page faults -> 10-13k)
     with kept_heap(), Scene(size, in_memory=True) as scene:
+        drawn = None
         if inbox.value is None:
             scene.prepare()
+            if early is not None:
+                try:
+                    drawn = draw_early(early(size=size), scene)
+                except Exception:  # noqa: BLE001 - a plan refused, say: the picture set decides
+                    scene.discard(EARLY_FOLDER)
+                    drawn = None
             # Pillow too (the side-by-side pictures, the profile tracing), not on the drawing's path
             import PIL.ImageDraw  # noqa: F401
             import PIL.ImageFont  # noqa: F401
         ps = inbox.receive()
-        names = draw_pictures(ps, scene)
+        names = draw_pictures(ps, scene) if drawn is None else draw_pictures(ps, scene, early=drawn)
         scene.flush()
         return names, dict(scene.files)
 
@@ -457,9 +586,12 @@ class PictureWorker:
         Picture size in pixels.
     value : PictureSet, optional
         The picture set, when it is known already (then nothing is prepared ahead).
+    early : callable, optional
+        Started ahead: called in the child after its preparation (as ``early(size=size)``),
+        it gives the :class:`EarlyPictures` the child draws meanwhile (:func:`early_pictures`).
     """
 
-    def __init__(self, size: tuple[int, int] = (800, 800), value: PictureSet | None = None) -> None:
+    def __init__(self, size: tuple[int, int] = (800, 800), value: PictureSet | None = None, early=None) -> None:
         from . import forked
 
         self.size = (int(size[0]), int(size[1]))
@@ -471,7 +603,8 @@ class PictureWorker:
                 self._inbox = None
         self._job = None
         if self._inbox is not None:
-            self._job = forked.start(_draw_files, self._inbox, self.size, timeout_s=PICTURE_TIMEOUT_S)
+            self._job = forked.start(_draw_files, self._inbox, self.size, None if value is not None else early,
+                                     timeout_s=PICTURE_TIMEOUT_S)
             if self._job.forked:
                 self._inbox.forked()
             else:  # no fork after all
@@ -528,7 +661,7 @@ class PictureWorker:
             self._inbox = None
 
 
-def start_pictures(size: tuple[int, int] = (800, 800)) -> PictureWorker:
+def start_pictures(size: tuple[int, int] = (800, 800), early=None) -> PictureWorker:
     """A :class:`PictureWorker` started ahead: call it before the solve (once the inputs
     are checked) and pass it to :func:`write_result` (``pictures=worker``).
 
@@ -536,12 +669,17 @@ def start_pictures(size: tuple[int, int] = (800, 800)) -> PictureWorker:
     ----------
     size : tuple of int
         Picture size in pixels.
+    early : callable, optional
+        Gives the :class:`EarlyPictures` the child draws while the caller solves, e.g.
+        ``functools.partial(early_pictures, model, plan)`` (called in the child with
+        ``size=size``; kept only
+        where the picture set then sent draws them from the same inputs).
 
     Returns
     -------
     PictureWorker
     """
-    return PictureWorker(size)
+    return PictureWorker(size, early=early)
 
 
 def write_result(result: Result, out_dir: str | Path, *, pictures: "bool | PictureWorker" = True,
