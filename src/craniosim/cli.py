@@ -511,7 +511,8 @@ def _pictures_ahead(args: argparse.Namespace, model=None, plan=None):
     return start_pictures(early=early)
 
 
-def _simulate_and_write(model, plan, out, args, prog: _Progress, extra: dict | None = None, pictures=None) -> dict:
+def _simulate_and_write(model, plan, out, args, prog: _Progress, extra: dict | None = None, pictures=None,
+                        meanwhile=None) -> dict:
     from .jit import ensure_warm
     from .surgery import surgery_setup
 
@@ -540,7 +541,7 @@ def _simulate_and_write(model, plan, out, args, prog: _Progress, extra: dict | N
     prog("writing meshes, pictures and report")
     summary = write_result(res, out, pictures=pictures or not getattr(args, "no_pictures", False),
                            n_frames=getattr(args, "frames", 10),
-                           extra_summary=extra, colour_range_mm=cr, validation=validation)
+                           extra_summary=extra, colour_range_mm=cr, validation=validation, meanwhile=meanwhile)
     out = args.out
     prog.done()
     for w in summary.get("warnings", []):
@@ -656,12 +657,17 @@ def _run_demo(args: argparse.Namespace) -> int:
     out = Path(args.out)
     args.force = False
     # the picture worker starts once the model is built: its child's set-up (the rendering
-    # libraries, the window, the shaders) then runs beside the model's writing and the solve
-    # (one process) instead of taking turns with the build's own children
-    with _pictures_ahead(args, model, plan) as pictures, _out_dir(args) as tmp:
+    # libraries, the window, the shaders) and the pictures that need no solve then run beside
+    # the solve (one process) instead of taking turns with the build's own children; the
+    # model is written while the child draws the rest (the solve does not change it)
+
+    def write_model() -> None:
         prog("writing the model")
         save_model(model, tmp / "model")
-        _simulate_and_write(model, plan, tmp, args, prog, extra={"demo": {"build_s": build_s}}, pictures=pictures)
+
+    with _pictures_ahead(args, model, plan) as pictures, _out_dir(args) as tmp:
+        _simulate_and_write(model, plan, tmp, args, prog, extra={"demo": {"build_s": build_s}}, pictures=pictures,
+                            meanwhile=write_model)
     if not args.quiet:
         print(f"demo finished in {time.perf_counter() - t0:.1f} s; open {out / 'report.html'}")
     return 0

@@ -685,7 +685,8 @@ def start_pictures(size: tuple[int, int] = (800, 800), early=None) -> PictureWor
 def write_result(result: Result, out_dir: str | Path, *, pictures: "bool | PictureWorker" = True,
                  animation: bool | None = None,
                  n_frames: int = 10, size: tuple[int, int] = (800, 800), extra_summary: dict | None = None,
-                 colour_range_mm: float | None = None, validation=None, input_name: str | None = None) -> dict:
+                 colour_range_mm: float | None = None, validation=None, input_name: str | None = None,
+                 meanwhile=None) -> dict:
     """Write every output of ``result`` into ``out_dir`` (atomically) and return the summary.
 
     Meshes ``skin_post`` / ``bone_post`` (STL, PLY, OBJ, VTP), ``skin_pre.vtp``,
@@ -715,6 +716,9 @@ def write_result(result: Result, out_dir: str | Path, *, pictures: "bool | Pictu
         A clinical validation (:func:`craniosim.validate.validate`) to include.
     input_name : str, optional
         The input's name for the report (default: the model's ``info["input_name"]``).
+    meanwhile : callable, optional
+        Called with no arguments once the meshes are written, while the pictures are
+        drawn in their child (other writing of the caller's, such as the demo's model).
 
     Returns
     -------
@@ -770,6 +774,8 @@ def write_result(result: Result, out_dir: str | Path, *, pictures: "bool | Pictu
                 worker = stack.enter_context(PictureWorker(size, ps))
             worker.send(ps)
         _write_meshes(result, tmp, np.linalg.norm(result.displacement, axis=1))
+        if meanwhile is not None:
+            meanwhile()
         if pictures or animation:
             names, data = worker.files()
             _put_files(tmp, data)
