@@ -18,6 +18,7 @@ from craniosim.render import (
     render_bone,
     render_displacement,
     render_mesh,
+    render_pre_views,
     render_result_views,
     viridis,
 )
@@ -167,3 +168,32 @@ def test_png_encoding_is_lossless(skin, tmp_path):
     assert np.array_equal(_read(write_png(Image.fromarray(noise), tmp_path / "n.png")), noise)
     with pytest.raises(ValueError, match="RGB"):
         encode_png(np.zeros((4, 4), np.uint8))
+
+
+def test_pre_views_drawn_first_are_the_sets_and_move_to_their_folder(skin, tmp_path):
+    """The pre-operative pictures drawn before the prediction (under another folder, then
+    moved) are byte for byte those of the whole set, which draws only the others when given
+    them; pictures dropped with :meth:`Scene.discard` are gone."""
+    from craniosim.geometry import closed_outward
+
+    post, disp = _bulge(skin)
+    box = mesh_bounds(skin, post)
+    with Scene(SIZE, in_memory=True) as sc:
+        whole = render_result_views(skin, post, disp, tmp_path / "a", size=SIZE, bounds=box, scene=sc)
+        sc.flush()
+        ref = {p.relative_to(tmp_path / "a").as_posix(): d for p, d in sc.files.items()}
+    cull = closed_outward(skin) and closed_outward(post)
+    with Scene(SIZE, in_memory=True) as sc:
+        sc.prepare()
+        early = render_pre_views(skin, tmp_path / "early", bounds=box, cull=cull, size=SIZE, scene=sc)
+        render_mesh(post, tmp_path / "gone" / "x.png", size=SIZE, scene=sc)
+        sc.discard(tmp_path / "gone")
+        sc.rebase(tmp_path / "early", tmp_path / "b")
+        drawn = {k: tmp_path / "b" / p.relative_to(tmp_path / "early") for k, p in early.items()}
+        rest = render_result_views(skin, post, disp, tmp_path / "b", size=SIZE, bounds=box, scene=sc, drawn=drawn)
+        assert np.array_equal(sc.picture(rest["pre_front"]), sc.picture(drawn["pre_front"]))
+        sc.flush()
+        got = {p.relative_to(tmp_path / "b").as_posix(): d for p, d in sc.files.items()}
+    assert sorted(early) == ["pre_front", "pre_profile"]
+    assert list(rest) == list(whole)  # the same names in the same order
+    assert sorted(got) == sorted(ref) and all(got[k] == ref[k] for k in ref)
