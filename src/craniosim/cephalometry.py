@@ -470,7 +470,7 @@ def _sample(volume, frame: HeadFrame, masks, box, u: np.ndarray, v: np.ndarray, 
     samples need (their range and 2 voxels more on each cut side, so every sample's value
     is the one the whole ``box`` gives). ``inside`` is 1 within the image and, with
     ``field``, within the scanner's field of view (:func:`in_field_of_view`)."""
-    from concurrent.futures import ThreadPoolExecutor
+    from scipy import ndimage as ndi
 
     # the rows v x columns u in the plane's coordinates (w, u, v), row by row, and their
     # fractional voxel indices; each array is let go as soon as the next one is made (a
@@ -487,40 +487,21 @@ def _sample(volume, frame: HeadFrame, masks, box, u: np.ndarray, v: np.ndarray, 
     kji = np.ascontiguousarray(ijk[:, ::-1].T)  # (3, n): k, j, i
     del ijk
     shape = np.array(volume.hu.shape)
-
-    def within() -> np.ndarray:
-        inside = np.ones(kji.shape[1], dtype=bool)
-        for a in range(3):
-            inside &= (kji[a] >= -0.5) & (kji[a] <= shape[a] - 0.5)
-        if field:
-            inside &= _in_field(volume, kji.T)
-        return inside.reshape(nv, nu)
-
-    # which samples lie in the image (and the field of view) is judged in a second thread
-    # (numpy passes over the samples and the CT, without Python's lock) while the masks are
-    # interpolated here; both only read ``kji``; joined on leaving, an error or not
-    with ThreadPoolExecutor(max_workers=1) as pool:
-        judged = pool.submit(within)
-        out = _interpolate(kji, masks, box, nv, nu)
-        inside = judged.result()
-    out["inside"] = inside.astype(np.float32)
-    return out
-
-
-def _interpolate(kji: np.ndarray, masks, box, nv: int, nu: int) -> dict[str, np.ndarray]:
-    """The masks of :func:`_sample` interpolated at the (3, n) fractional voxel indices
-    ``kji`` (not changed), as (nv, nu) float32 fields."""
-    from scipy import ndimage as ndi
-
+    inside = np.ones(kji.shape[1], dtype=bool)
+    for a in range(3):
+        inside &= (kji[a] >= -0.5) & (kji[a] <= shape[a] - 0.5)
+    if field:
+        inside &= _in_field(volume, kji.T)
+    inside = inside.reshape(nv, nu)
     sub = []
     for a in range(3):  # a cut side lies 2 voxels beyond every sample's neighbours
         lo = max(box[a].start, int(np.floor(kji[a].min())) - 2)
         hi = min(box[a].stop, int(np.ceil(kji[a].max())) + 3)
         sub.append(slice(lo, hi) if lo < hi else box[a])  # (no sample near the box: the box)
     sub = tuple(sub)
-    coords = np.empty_like(kji)  # the indices in the crop ``sub``
+    coords = kji  # the indices in the crop ``sub``, in place
     for a in range(3):
-        np.subtract(kji[a], sub[a].start, out=coords[a])
+        coords[a] -= sub[a].start
     # a sample whose 8 neighbours are all 0 is 0 (exactly: map_coordinates adds 0 * weight)
     # and one whose 8 neighbours are all 1 is 1 (the weights' sum is 1 within a few units of
     # double rounding, far below float32's): the interpolation is run only on the others
@@ -549,6 +530,7 @@ def _interpolate(kji: np.ndarray, masks, box, nv: int, nu: int) -> dict[str, np.
         values = one.astype(np.float32)
         values[need] = ndi.map_coordinates(m, coords[:, need], order=1, output=np.float32, mode="constant", cval=0.0)
         out[name] = values.reshape(nv, nu)
+    out["inside"] = inside.astype(np.float32)
     return out
 
 
