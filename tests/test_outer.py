@@ -233,8 +233,10 @@ def test_a_margin_ray_is_judged_by_the_bone_beside_it(vhf_model):
     mandible's bone nodes: judged from the fill point its wall was held at rest, alone in
     that stretch of rim, and a 20 degree mouth opening turned 18 prisms inside out beside
     it with MSC (the elastic engine 6); judged by the bone beside it its wall is free and
-    its bottom goes with the mandible (measured: MSC 7, the elastic engine 1). Five rays
-    held before (fill points 10.6-17.3 mm from the jaw's bone) are free now."""
+    its bottom goes with the mandible (measured: MSC 7, the elastic engine 1, with the
+    paper's mean fill depth; with the local fill depth, the default, MSC 1 and 0). Rays
+    held before are free now: two with the local fill depth (fill points 12.8 and 15.5 mm
+    from the jaw's bone), five with the mean depth (10.6-17.3 mm)."""
     from scipy.spatial import cKDTree
 
     from craniosim.simulate import simulate
@@ -255,15 +257,47 @@ def test_a_margin_ray_is_judged_by_the_bone_beside_it(vhf_model):
     own = cKDTree(m.nodes[jaw]).query(m.nodes[(nl - 1) * v + rim])[0]
     free_now = operated_rim(setup)
     pinned = np.flatnonzero(free_now & (own > OUTER_MARGIN_MM))
-    assert pinned.size >= 3 and np.isin(rim[pinned], judged).all()
-    assert own[pinned].max() > 15.0  # measured: 5 rays, 10.6-17.3 mm
+    assert pinned.size >= 2 and np.isin(rim[pinned], judged).all()
+    assert own[pinned].max() > 15.0  # measured: 2 rays, 12.8 and 15.5 mm
     assert not np.isin(rim[pinned], setup.held % v).any()
     gonial = rim[pinned[np.argmax(own[pinned])]]
     assert setup.node_segment[gonial] == setup.segment_names.index("mandible")
     msc = simulate(m, preset("mouth_opening", 20), force=True, engine="msc").stats["prisms"]
     elastic = simulate(m, preset("mouth_opening", 20), force=True, engine="elastic").stats["prisms"]
-    assert msc["inverted_outside_osteotomy"] <= 8 and elastic["inverted_outside_osteotomy"] <= 1
+    assert msc["inverted_outside_osteotomy"] <= 1 and elastic["inverted_outside_osteotomy"] == 0
     # in a BSSO setback the gonial ray's bottom stays with the still proximal segment
     back = surgery_setup(m, preset("setback", 6))
     assert (nl - 1) * v + gonial in back.constrained
     assert back.segment_names[back.node_segment[gonial]].startswith("proximal")
+
+
+def test_a_column_without_bone_follows_bone_of_its_own_jaw(phantom_model):
+    """The follow rule ties a column without bone to the segment of the nearest bottom node
+    on found bone *of its own jaw* (its ray's side of the lip level, as the build aims
+    it). The phantom's lower lip at the stomion has one such column: its estimated
+    bottom lies 5.3 mm from a column on the skull above the lip level, but it is lower
+    lip, and in a BSSO setback it goes with the distal segment."""
+    from scipy.spatial import cKDTree
+
+    from craniosim.surgery import FOLLOW_MM
+
+    m = phantom_model
+    v, nl = m.n_region, m.n_node_layers
+    setup = surgery_setup(m, preset("setback", 6))
+    names = list(setup.segment_names)
+    att = np.asarray(m.attachment)
+    bottom = m.nodes[(nl - 1) * v + np.arange(v)]
+    upper = m.nodes[:v, 2] > m.landmarks.lip_z
+    found, loose = np.flatnonzero(att != PIECE_NONE), np.flatnonzero(att == PIECE_NONE)
+    dist, near = cKDTree(bottom[found]).query(bottom[loose])
+    crossed = (upper[found[near]] != upper[loose]) & (dist <= FOLLOW_MM)
+    lip = loose[crossed & ~upper[loose]]
+    assert lip.size == 1 and abs(m.nodes[lip[0], 2] - m.landmarks.lip_z) < 1.0
+    assert names[setup.node_segment[found[near[loose == lip[0]]][0]]] == "skull"  # nearest of any jaw
+    assert names[setup.node_segment[lip[0]]] == "distal"
+    # every column the rule tied lies within FOLLOW_MM of a bottom on found bone of its own
+    # jaw and segment
+    rim = model_rim(m)
+    for r in np.setdiff1d(loose[setup.node_segment[loose] >= 0], rim):
+        same = found[(upper[found] == upper[r]) & (setup.node_segment[found] == setup.node_segment[r])]
+        assert np.linalg.norm(bottom[same] - bottom[r], axis=1).min() <= FOLLOW_MM

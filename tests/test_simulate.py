@@ -388,10 +388,13 @@ def test_the_hard_limits_hold_what_the_hyperelastic_reference_does(model):
     """The default hard limits come from the physical reference: in the phantom's 20 degree
     opening the neo-Hookean FEM on the same model and boundary conditions keeps 99.9 % of
     each layer's springs away from the osteotomy within them, while it takes hundreds
-    beyond the earlier limits (measured 339); and MSC with them lies nearer that reference
-    than with the earlier ones (skin mean / p90 2.18 / 6.13 against 2.71 / 6.69 mm), drags
-    the nose less (0.68 against 4.15 mm; the reference 0.89) and turns fewer prisms over
-    away from the osteotomy (5 against 21; the reference none)."""
+    beyond the earlier limits (measured 267; 339 with the paper's mean fill depth for the
+    columns without bone); and MSC with them lies nearer that reference than with the
+    earlier ones (with the mean fill depth: skin mean / p90 2.18 / 6.13 against 2.71 / 6.69
+    mm; with the local one, the default, 2.07 / 5.70 with the new limits), drags the nose
+    less (0.68 against 4.15 mm; the reference 0.89) and turns fewer prisms over away from
+    the osteotomy (5 against 21 with the mean depth, 6 with the local one; the reference
+    none)."""
     from craniosim.engine import _spring_state
     from craniosim.reference.fem import solve_fem_model
     from craniosim.surgery import straddling
@@ -408,7 +411,7 @@ def test_the_hard_limits_hold_what_the_hyperelastic_reference_does(model):
     earlier = _with_limits(model, EARLIER_LIMITS)
     old = earlier.spring_material_arrays()
     old_s, old_c = old["s_max"], old["c_max"]
-    assert np.count_nonzero(((strain > old_s) | (strain < -old_c)) & ~cut_s) > 300
+    assert np.count_nonzero(((strain > old_s) | (strain < -old_c)) & ~cut_s) > 200
     assert np.count_nonzero((prism_volumes(ref, model.prisms) <= 0) & ~cut_p) == 0
     v = model.n_region
     nose = face_regions(model)["nose"]
@@ -424,8 +427,8 @@ def test_the_hard_limits_hold_what_the_hyperelastic_reference_does(model):
     assert now[3] < before[3] / 2
 
 
-@pytest.mark.xfail(strict=True, reason="issue 11 item 1, open: a 20 degree mouth opening on the phantom inverts 5 prisms outside the "
-                   "osteotomy (MSC, default model; 21 with the earlier hard limits, whose shortfall at the lip "
+@pytest.mark.xfail(strict=True, reason="issue 11 item 1, open: a 20 degree mouth opening on the phantom inverts 6 prisms outside the "
+                   "osteotomy (MSC, default model; 5 with the paper's mean fill depth for the columns without bone, 21 with the earlier hard limits, whose shortfall at the lip "
                    "corners the correction sweeps shared out, pulling the upper lip and nose along, nose 4.15 mm; "
                    "now 0.68, the hyperelastic reference 0.89 mm and no prism inverted away from the osteotomy); "
                    "every spring now ends within its limits; benchmarks/mouth_opening_diagnosis.py")
@@ -437,8 +440,9 @@ def test_mouth_opening_20_degrees_is_clean_outside_the_osteotomy(model):
     assert res.stats["prisms"]["inverted_outside_osteotomy"] == 0
 
 
-@pytest.mark.xfail(strict=True, reason="issue 11 item 1, open: on vhf_head_ct.nrrd a 20 degree mouth opening inverts 7 prisms outside "
-                   "the osteotomy (21 with the earlier hard limits; 18 while a margin ray by the gonial angle, "
+@pytest.mark.xfail(strict=True, reason="issue 11 item 1, open: on vhf_head_ct.nrrd a 20 degree mouth opening inverts 1 prism outside "
+                   "the osteotomy (7 with the paper's mean fill depth for the columns without bone, whose fill points "
+                   "at the jaw's sides lay 23.4 mm deep beside bone 32-39 mm deep; 21 with the earlier hard limits; 18 while a margin ray by the gonial angle, "
                    "judged from its fill point, held its side wall at rest: surgery.margin_columns); every spring "
                    "now ends within its limits (37 beyond the earlier ones); MSC, default model "
                    "(benchmarks/mouth_opening_diagnosis.py)")
@@ -460,7 +464,9 @@ def test_mouth_opening_20_degrees_keeps_every_spring_within_its_limits_on_a_real
     correction sweeps, which end by themselves instead of at the cap of 100 per step; the
     elastic engine 211 -> 148). With the hard limits set from the hyperelastic reference
     (which strains 130 springs away from the osteotomy beyond the earlier ones) none is
-    left beyond them, and fewer prisms turn over than with the earlier ones (7 against 21)."""
+    left beyond them, and no more prisms turn over than with the earlier ones (1 and 1 on
+    the default model; 7 against 21 with the paper's mean fill depth for the columns
+    without bone)."""
     from craniosim.surgery import stretch_shortfall
 
     setup = surgery_setup(vhf_model, preset("mouth_opening", 20), force=True)
@@ -469,7 +475,7 @@ def test_mouth_opening_20_degrees_keeps_every_spring_within_its_limits_on_a_real
     assert res.stats["springs"]["outside_limits"] == 0
     earlier = simulate(_with_limits(vhf_model, EARLIER_LIMITS), preset("mouth_opening", 20), force=True, engine="msc")
     assert earlier.stats["springs"]["outside_limits_outside_osteotomy"] > 30
-    assert res.stats["prisms"]["inverted_outside_osteotomy"] < earlier.stats["prisms"]["inverted_outside_osteotomy"]
+    assert res.stats["prisms"]["inverted_outside_osteotomy"] <= min(1, earlier.stats["prisms"]["inverted_outside_osteotomy"])
 
 
 def test_chin_and_lips_converge_with_layers(model, phantom):

@@ -204,7 +204,7 @@ def test_miss_gets_average_thickness():
     bone = Mesh(full.vertices, full.faces[keep])
     surf = Surfaces(_sphere(100.0, 4), bone, _pieces(bone))
     lm = _landmarks(centre=(0.0, 0.0, 5.0), lip_z=5.0)
-    m = T.build_tissue(surf, landmarks=lm, region="whole-head", retry=False, bone_margin=None)  # the paper's rule
+    m = T.build_tissue(surf, landmarks=lm, region="whole-head", fill="average", retry=False, bone_margin=None)  # the paper's
     miss = ~m.hit
     assert miss.sum() > 50 and m.info["rejected"]["miss"] == miss.sum() == m.info["fills"]
     avg = m.thickness[m.hit].mean()
@@ -237,7 +237,7 @@ def test_retries_attach_to_real_bone_and_the_region_keeps_a_margin():
     bone = Mesh(full.vertices, full.faces[keep])
     surf = Surfaces(_sphere(100.0, 4), bone, _pieces(bone))
     lm = _landmarks(centre=(0.0, 0.0, 5.0), lip_z=5.0)
-    paper = T.build_tissue(surf, landmarks=lm, region="whole-head", retry=False, bone_margin=None)
+    paper = T.build_tissue(surf, landmarks=lm, region="whole-head", fill="average", retry=False, bone_margin=None)
     m = T.build_tissue(surf, landmarks=lm, region="whole-head", bone_margin=None)
     kept = m.info["retried_hits"]["kept"]
     moved = m.info["retried_hits"]["from_first_pass_hits"]
@@ -650,3 +650,38 @@ def test_vhf_mouth_reaches_the_corners(vhf_model):
     e = unique_edges(m.region_faces)
     k = np.zeros(e.shape[0], np.int8)
     assert T.lip_split(p, e, k, lm, v, mouth=mouth).sum() > T.lip_split(p, e, k, lm, v).sum()
+
+
+def test_a_column_without_bone_takes_the_depth_of_the_bone_beside_it(phantom_model, vhf_model):
+    """Rays that found no bone end, by default (``fill="local"``), at the mean depth of the
+    bone found within 15 mm on the skin: on both models every such column outside the nose
+    with found columns in that reach lies within their depths (the paper's mean depth of
+    every hit would leave 21 of vhf's 36 and 24 of the phantom's 50 outside them: on vhf
+    fill points 23.4 mm deep beside bone 32-39 mm deep at the jaw's sides). The nose's keep
+    the mean of all hits (the nasal cavity lies beneath them: no bone by anatomy)."""
+    from scipy.spatial import cKDTree
+
+    from craniosim.landmarks import region_masks
+
+    for m in (phantom_model, vhf_model):
+        assert m.info["fill"] == "local"
+        v, nl = m.n_region, m.n_node_layers
+        skin = m.nodes[:v]
+        depth = np.linalg.norm(m.nodes[(nl - 1) * v + np.arange(v)] - skin, axis=1)
+        found = np.asarray(m.attachment) != PIECE_NONE
+        nose = region_masks(skin, m.landmarks)["nose"]
+        tree = cKDTree(skin[found])
+        inside = outside_mean = checked = 0
+        for r in np.flatnonzero(~found & ~nose):
+            near = tree.query_ball_point(skin[r], 15.0)
+            if not near:
+                continue
+            lo, hi = depth[found][near].min(), depth[found][near].max()
+            checked += 1
+            inside += lo - 1e-6 <= depth[r] <= hi + 1e-6
+            outside_mean += not lo <= depth[found].mean() <= hi
+        assert checked >= 30 and inside == checked
+        assert outside_mean >= 20  # the test tells the rules apart
+        nose_fill = depth[~found & nose]
+        if nose_fill.size:  # the phantom's 4
+            assert np.ptp(nose_fill) < 1e-9 and abs(nose_fill[0] - depth[found].mean()) < 0.1

@@ -305,7 +305,9 @@ def _add_tissue_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--lower-centre", type=_triple, metavar="X,Y,Z", help="ray centre in the lower jaw (LPS mm); default: automatic")
     g.add_argument("--region", default=t.region, choices=REGIONS, help=f"skin region modelled (default {t.region})")
     g.add_argument("--fill", default=t.fill, choices=("average", "local"),
-                   help="second pass for rays without a bone hit: the average thickness (paper) or a local average")
+                   help=f"second pass for rays without a bone hit: the mean depth of the bone found within "
+                        f"--fill-radius on the skin (local; the nose's rays the mean) or the mean depth of all hits "
+                        f"(average, the paper's; default {t.fill})")
     g.add_argument("--fill-radius", type=float, default=t.fill_radius, metavar="MM",
                    help=f"radius of the local average for --fill local (default {t.fill_radius:g} mm)")
     g.add_argument("--max-thickness", type=float, default=t.max_thickness, metavar="MM",

@@ -155,7 +155,9 @@ class TissueOptions:
     layers : int or sequence of Layer
         Node layers from skin to bone (3: the paper's), or the tissue layers.
     fill : str
-        Second pass: ``"average"`` or ``"local"``.
+        Second pass for rays with no bone hit: ``"local"`` (the mean depth of the bone
+        found within ``fill_radius`` on the skin; the nose's rays the mean) or
+        ``"average"`` (the paper's: the mean depth of every ray with a hit).
     fill_radius : float
         Radius of the local average (mm).
     max_thickness, min_thickness : float
@@ -198,7 +200,7 @@ class TissueOptions:
     lower_centre: Any = None
     region: str = "face"
     layers: Any = 3
-    fill: str = "average"
+    fill: str = "local"
     fill_radius: float = 15.0
     max_thickness: float = 40.0
     min_thickness: float = 0.5

@@ -10,9 +10,12 @@ segment's rigid transform, and from those the boundary conditions (paper section
 * a second-pass node with no bone under it (``attachment == PIECE_NONE``: the thin free
   margin the tissue model keeps beyond the skin with bone beneath,
   :data:`craniosim.tissue.BONE_MARGIN_MM`) within ``follow_mm`` (default
-  :data:`FOLLOW_MM`, 15 mm) of an attached bottom node belongs to that node's segment
-  (driven or constrained with it): the tissue just beyond a bone's edge is carried by
-  that bone. ``follow_mm = 0`` leaves every such node free, for comparison: free margin
+  :data:`FOLLOW_MM`, 15 mm) of an attached bottom node of its own jaw (the rays above
+  the lip level run to the upper centre, those below it to the lower one) belongs to
+  that node's segment (driven or constrained with it): the tissue just beyond a bone's
+  edge is carried by that bone. (Measured from any jaw, the phantom's lower lip column
+  at the stomion, without bone, took the skull's segment or the mandible's by where its
+  estimated bottom lay.) ``follow_mm = 0`` leaves every such node free, for comparison: free margin
   nodes beside driven ones lag behind them and turn the prisms between them inside out
   (phantom, 15 degree mouth opening: 140 prisms outside the osteotomy against 21 with
   15 mm; the standard plans' ratios move by at most 0.1, the vhf chin's most). A margin
@@ -793,9 +796,16 @@ def surgery_setup(model: TissueModel, plan: Plan, *, force: bool = False, fracti
     if loose.size and held.size and follow_mm > 0:
         from scipy.spatial import cKDTree  # here: plan errors come before SciPy loads
 
-        dist, near = cKDTree(model.nodes[bone_nodes[held]]).query(model.nodes[bone_nodes[loose]])
-        close = dist <= follow_mm
-        node_seg[loose[close]] = node_seg[held[near[close]]]
+        # within its own jaw: the build sends the rays above the lip level to the upper
+        # centre and those below to the lower one, and a column by the mouth must not take
+        # the other jaw's segment because its estimated bottom lies nearer that jaw's bone
+        upper = model.nodes[: model.n_region, 2] > model.landmarks.lip_z
+        for side in (True, False):
+            lo, near_of = loose[upper[loose] == side], held[upper[held] == side]
+            if lo.size and near_of.size:
+                dist, near = cKDTree(model.nodes[bone_nodes[near_of]]).query(model.nodes[bone_nodes[lo]])
+                close = dist <= follow_mm
+                node_seg[lo[close]] = node_seg[near_of[near[close]]]
     # a margin ray on the rim is judged by the column beside it on found bone, its bottom
     # node as its wall (``margin_columns``): a freed wall must not leave it held by nothing
     anchor, rim = margin_columns(model), model_rim(model)

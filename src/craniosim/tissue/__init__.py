@@ -55,11 +55,16 @@ Construction (:func:`build_tissue`)
    dropped (``info["dropped_no_bone"]``); the share of bottom nodes on bone found in the
    CT is reported per facial region (``info["attachment_share"]``; on
    ``vhf_head_ct.nrrd`` 0.97 of the face). The ``rejected`` counts are the first pass's.
-4. Rays, second pass (the paper's rule, ``fill="average"``): every vertex still without an
-   accepted hit (the free margin) gets the point on its own ray at the mean accepted thickness;
-   ``fill="local"`` uses the mean of the accepted hits within ``fill_radius`` mm on the skin
-   instead (falling back to the mean). Neighbouring intersection points are never
-   interpolated. Such nodes record ``attachment = PIECE_NONE`` and ``bone_face = -1``.
+4. Rays, second pass: every vertex still without an accepted hit (the free margin, and
+   the few columns inside the region whose ray found no bone) gets the point on its own
+   ray at the mean depth of the accepted hits within ``fill_radius`` mm (15) on the skin
+   (``fill="local"``, the default; falling back to the mean of all hits), the nose's rays
+   at the mean of all hits: the nasal cavity lies beneath them, no bone by anatomy, and
+   the bone beside it is the maxilla's. ``fill="average"`` is the paper's rule, the mean
+   of all hits for every such ray; on ``vhf_head_ct.nrrd`` it put fill points 23.4 mm
+   deep beside columns on bone 32-39 mm deep at the jaw's sides, and the prisms between
+   them turned over in a 20 degree mouth opening. Neighbouring intersection points are
+   never interpolated. Such nodes record ``attachment = PIECE_NONE`` and ``bone_face = -1``.
 5. Layers: each ray is divided into ``L - 1`` tissue layers (:func:`default_layers`,
    :func:`layer_fractions`), or, with ``patient_layers=True``, at the fat / muscle
    boundaries found in the CT along the ray (:func:`patient_layer_fractions`).

@@ -589,11 +589,15 @@ def _limit_to_bone(rays: Rays, region_faces: np.ndarray, bone_margin: float | No
     return rays.take(used), faces, rays.n - int(used.size)
 
 
-def _fill(rays: Rays, fill: str, fill_radius: float) -> float:
+def _fill(rays: Rays, fill: str, fill_radius: float, nose: np.ndarray | None = None) -> float:
     """Step 4, the second pass (after the retries, only the free margin is left): rays
-    without an accepted hit get, along their direction, the mean accepted
-    thickness (``"average"``) or the mean of the accepted hits within ``fill_radius`` mm
-    (``"local"``), never more than 90 % of the way to the centre. Returns the mean."""
+    without an accepted hit get, along their direction, the mean accepted thickness
+    (``"average"``, the paper's rule) or the mean of the accepted hits within
+    ``fill_radius`` mm on the skin (``"local"``, the default), never more than 90 % of the
+    way to the centre. With ``"local"`` the rays of the nose's skin (``nose``, (n,) bool)
+    keep the mean: under the nose lies the nasal cavity, no bone by anatomy, so the depth
+    of the bone beside it (the maxilla's, the cheeks') is no estimate of theirs. Returns
+    the mean."""
     ok = rays.hit
     acc = rays.thickness[ok]
     mean_t = float(acc.mean())
@@ -601,7 +605,7 @@ def _fill(rays: Rays, fill: str, fill_radius: float) -> float:
     if fill == "local":
         from scipy.spatial import cKDTree
 
-        need = np.flatnonzero(~ok)
+        need = np.flatnonzero(~ok if nose is None else ~ok & ~np.asarray(nose, dtype=bool))
         if need.size:
             tree = cKDTree(rays.origin[ok])
             k = int(min(64, ok.sum()))
@@ -667,7 +671,7 @@ def build_tissue(
     lower_centre=None,
     region: str = "face",
     layers=None,
-    fill: str = "average",
+    fill: str = "local",
     fill_radius: float = 15.0,
     max_thickness: float = 40.0,
     min_thickness: float = 0.5,
@@ -703,7 +707,9 @@ def build_tissue(
     layers : int or sequence of Layer, optional
         Node-layer count or the tissue layers (default: the paper's three node layers).
     fill : str
-        Second pass: ``"average"`` (the paper's rule) or ``"local"``.
+        Second pass, for rays with no bone hit: ``"local"`` (default: the mean depth of
+        the bone found within ``fill_radius`` on the skin; the nose's rays the mean) or
+        ``"average"`` (the paper's rule: the mean depth of every ray with a hit).
     fill_radius : float
         Radius of the local average (mm).
     max_thickness, min_thickness : float
@@ -786,7 +792,7 @@ def build_tissue(
     n_before = rays.n
     rays, rfaces, n_no_bone = _limit_to_bone(rays, rfaces, bone_margin, region)
     t_ray += time.perf_counter() - t0r
-    mean_t = _fill(rays, fill, fill_radius)
+    mean_t = _fill(rays, fill, fill_radius, region_masks(rays.origin, lm)["nose"] if fill == "local" else None)
     _place_layers(rays, lay, patient_layers, volume)
     nl = len(lay) + 1
     rays, rfaces, nodes, prisms, prism_layer, q, dropped = _prisms(rays, rfaces, nl, drop_inverted, region)
