@@ -1931,6 +1931,22 @@ def _settle(qn, max_sweeps, queue, rest, indptr, nbr, hrest, hmat, mtab, level, 
     return sweeps, sid
 
 
+@njit(cache=True)
+def _to_user_order(node_rank, level, disp, rest_e, pos_e, level_e):
+    """A kernel's answer back in the user's node numbering: each node's level and position
+    (rest + displacement; a node never reached stays at rest, its displacement zeroed)."""
+    for i in range(rest_e.shape[0]):
+        ii = node_rank[i]
+        li = level[ii]
+        level_e[i] = li
+        if li == PASSIVE:  # never reached: at rest (no step wrote its displacement)
+            disp[ii, 0] = 0.0
+            disp[ii, 1] = 0.0
+            disp[ii, 2] = 0.0
+        for c in range(3):
+            pos_e[i, c] = rest_e[i, c] + disp[ii, c]
+
+
 @njit(cache=True, error_model="numpy", inline="always")
 def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, driven, targets,
                constrained, max_sweeps, anchor, law, level, disp, queue, corr, chk,
@@ -2026,16 +2042,7 @@ def _propagate(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, rest_e, dri
                                     level, disp, corr, chk, moved, stamp, stamp_id)
             sweeps += nsw
         clock[0] = stamp_id
-    for i in range(rest_e.shape[0]):  # back to the user's numbering
-        ii = node_rank[i]
-        li = level[ii]
-        level_e[i] = li
-        if li == PASSIVE:  # never reached: at rest (no step wrote its displacement)
-            disp[ii, 0] = 0.0
-            disp[ii, 1] = 0.0
-            disp[ii, 2] = 0.0
-        for c in range(3):
-            pos_e[i, c] = rest_e[i, c] + disp[ii, c]
+    _to_user_order(node_rank, level, disp, rest_e, pos_e, level_e)
     return 0, k, sweeps
 
 
@@ -2180,16 +2187,7 @@ def _propagate_planned(rest, indptr, nbr, hrest, hmat, mtab, gap, node_rank, res
                                             stamp, stamp_id)
             sweeps += nsw
     clock[0] = stamp_id
-    for i in range(rest_e.shape[0]):  # back to the user's numbering
-        ii = node_rank[i]
-        li = level[ii]
-        level_e[i] = li
-        if li == PASSIVE:  # never reached: at rest (no step wrote its displacement)
-            disp[ii, 0] = 0.0
-            disp[ii, 1] = 0.0
-            disp[ii, 2] = 0.0
-        for c in range(3):
-            pos_e[i, c] = rest_e[i, c] + disp[ii, c]
+    _to_user_order(node_rank, level, disp, rest_e, pos_e, level_e)
     return 0, nw, sweeps
 
 
