@@ -1278,6 +1278,25 @@ def _rule2_rigidity(indptr, nbr, hrest, hmat, mtab, hold, out):
             out[h] = oma
 
 
+@njit(cache=True)
+def _seed_wavefront(n, level, constrained, seeds, queue):
+    """Levels at the start of a wavefront over ``n`` nodes: every node PASSIVE, the
+    constrained ones CONSTRAINED, the seeds 0; wavefront 0 (the seeds in memory order, as
+    :func:`_start` puts it) into ``queue``. Returns its length."""
+    for i in range(n):
+        level[i] = PASSIVE
+    for j in range(constrained.shape[0]):
+        level[constrained[j]] = CONSTRAINED
+    for j in range(seeds.shape[0]):
+        level[seeds[j]] = 0
+    qn = 0
+    for i in range(n):
+        if level[i] == 0:
+            queue[qn] = i
+            qn += 1
+    return qn
+
+
 @njit(cache=True, error_model="numpy")
 def _visit_rigidity(indptr, nbr, hrest, hmat, mtab, hold, seeds, constrained, level, queue, out):
     """Rule 2 with one body: the rigidities of :func:`_rule2_rigidity` (the same operations
@@ -1296,17 +1315,7 @@ def _visit_rigidity(indptr, nbr, hrest, hmat, mtab, hold, seeds, constrained, le
     (:func:`_constants`, and the weight ``1 / rest``), computed here once per boundary
     pattern (the same operations on the same values: the same bits)."""
     n = indptr.shape[0] - 1
-    for i in range(n):
-        level[i] = PASSIVE
-    for j in range(constrained.shape[0]):
-        level[constrained[j]] = CONSTRAINED
-    for j in range(seeds.shape[0]):
-        level[seeds[j]] = 0
-    qn = 0
-    for i in range(n):  # wavefront 0 in memory order, as _start puts it
-        if level[i] == 0:
-            queue[qn] = i
-            qn += 1
+    qn = _seed_wavefront(n, level, constrained, seeds, queue)
     m = 0
     qi = 0
     while qi < qn:
@@ -1392,18 +1401,9 @@ def _plan_wave(indptr, nbr, hrest, hmat, mtab, hold, seeds, constrained, level, 
     rec = pf[:_VISIT * mh]
     ar = pf[_VISIT * mh:(_VISIT + 1) * mh]
     wsum = pf[(_VISIT + 1) * mh:]
-    for i in range(n):
-        level[i] = PASSIVE
-    for j in range(constrained.shape[0]):
-        level[constrained[j]] = CONSTRAINED
-    for j in range(seeds.shape[0]):
-        level[seeds[j]] = 0
-    qn = 0
-    for i in range(n):  # wavefront 0 in memory order, as _start puts it
-        if level[i] == 0:
-            queue[qn] = i
-            qpos[i] = qn
-            qn += 1
+    qn = _seed_wavefront(n, level, constrained, seeds, queue)
+    for qi in range(qn):
+        qpos[queue[qi]] = qi
     nd = qn
     m = 0
     nb = 0
