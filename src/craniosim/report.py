@@ -234,6 +234,17 @@ class PictureSet:
     frames: list[Mesh] | None = None  #: animation frames (skin meshes), if any
 
 
+def _picture_box(model) -> np.ndarray:
+    """The pictures' bounds: the modelled skin's box, 8 mm wider on every side (6,)."""
+    face = model.nodes[model.skin_nodes]
+    return np.concatenate([face.min(axis=0) - 8.0, face.max(axis=0) + 8.0])
+
+
+def _moved_faces(setup) -> np.ndarray:
+    """(F,) bool over the bone triangles: those of a segment the plan moves."""
+    return np.isin(setup.face_segment, [i for i, n in enumerate(setup.segment_names) if n in setup.transforms])
+
+
 def picture_set(result: Result, folder: Path, *, stills: bool = True, size: tuple[int, int] = (800, 800),
                 top: float = 1.0, landmarks: list[dict] | None = None, frames: list[Mesh] | None = None) -> PictureSet:
     """The :class:`PictureSet` of a prediction.
@@ -259,7 +270,6 @@ def picture_set(result: Result, folder: Path, *, stills: bool = True, size: tupl
     -------
     PictureSet
     """
-    face = result.model.nodes[result.model.skin_nodes]
     bc = result.setup
     ceph = getattr(result.model, "cephalometry", None)
     lms = None
@@ -269,9 +279,8 @@ def picture_set(result: Result, folder: Path, *, stills: bool = True, size: tupl
     return PictureSet(
         folder=Path(folder), size=(int(size[0]), int(size[1])), stills=bool(stills), skin_pre=result.skin_pre,
         skin_post=result.skin_post, magnitude=np.linalg.norm(result.displacement, axis=1), top=float(top),
-        box=np.concatenate([face.min(axis=0) - 8.0, face.max(axis=0) + 8.0]), bone_pre=result.model.bone,
-        bone_post=result.bone_post, bone_post_segment=result.bone_post_segment,
-        moved_faces=np.isin(bc.face_segment, [i for i, n in enumerate(bc.segment_names) if n in bc.transforms]),
+        box=_picture_box(result.model), bone_pre=result.model.bone,
+        bone_post=result.bone_post, bone_post_segment=result.bone_post_segment, moved_faces=_moved_faces(bc),
         segment_names=tuple(bc.segment_names), title=result.plan.name, frame=None if ceph is None else ceph.frame,
         landmarks=lms, frames=frames)
 
@@ -353,13 +362,10 @@ def early_pictures(model, plan, *, force: bool = False, size: tuple[int, int] = 
 
     setup = surgery_setup(model, plan, force=force)
     bone_post, bone_seg = moved_bone(setup)
-    face = model.nodes[model.skin_nodes]
     return EarlyPictures(
-        size=(int(size[0]), int(size[1])), skin_pre=model.skin, box=np.concatenate([face.min(axis=0) - 8.0,
-                                                                                    face.max(axis=0) + 8.0]),
+        size=(int(size[0]), int(size[1])), skin_pre=model.skin, box=_picture_box(model),
         cull=closed_outward(model.skin), bone_pre=model.bone, bone_post=bone_post, bone_post_segment=bone_seg,
-        moved_faces=np.isin(setup.face_segment, [i for i, n in enumerate(setup.segment_names) if n in setup.transforms]),
-        segment_names=tuple(setup.segment_names))
+        moved_faces=_moved_faces(setup), segment_names=tuple(setup.segment_names))
 
 
 def draw_early(early: EarlyPictures, scene: Scene) -> EarlyPictures:

@@ -860,8 +860,8 @@ def margin_columns(model: TissueModel) -> np.ndarray:
     """The column whose bone judges each column's side wall and, on the rim, its bottom node.
 
     A column with bone found beneath it (``attachment != PIECE_NONE``) is its own judge.
-    A column of the free margin (no bone found: its bottom node is a fill point at the
-    mean tissue depth, not bone) is judged by the nearest column on found bone, measured
+    A column of the free margin (no bone found: its bottom node is a fill point at an
+    estimated depth, :mod:`craniosim.tissue` step 4, not bone) is judged by the nearest column on found bone, measured
     on the skin, where the margin is defined (:data:`craniosim.tissue.BONE_MARGIN_MM`:
     skin within 5 mm of skin with bone beneath). A margin ray on the rim then has the
     side wall the bone beside it would have (:func:`rim_segment_distance` reads the
