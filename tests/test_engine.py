@@ -145,19 +145,22 @@ def test_every_engine_holds_the_rim_over_bone_that_stays(phantom_model, engine):
 def test_msc_solves_with_the_bodies_given(phantom_model):
     """``bodies=setup.bodies`` (every operated segment a body) is what simulate passes to MSC;
     without bodies (or with none, all -1) it is the plain kernel solve of the boundary
-    conditions as given, which differs; engine.msc_solve (compare, calibrate) is the same
-    solve; the elastic engine gets the same answer either way (a node driven to rest is a
+    conditions as given (then rule 8), which differs; engine.msc_solve (compare,
+    calibrate) with the model's prisms is the same solve; the elastic engine gets the same answer either way (a node driven to rest is a
     node held at rest)."""
     from craniosim import msc
-    from craniosim.engine import model_lattice, msc_boundary, msc_solve
+    from craniosim.engine import model_lattice, msc_boundary, msc_solve, volume_limit
 
     model = phantom_model
     setup = surgery_setup(model, preset("setback", 6))
     d, t, c = setup.boundary(setup.transforms)
     with_bodies = solve(model, d, t, c, "msc", bodies=setup.bodies).positions
     np.testing.assert_array_equal(with_bodies, simulate(model, preset("setback", 6), engine="msc").positions)
-    np.testing.assert_array_equal(with_bodies, msc_solve(model_lattice(model), d, t, c, bodies=setup.bodies).positions)
-    plain = msc.solve(model_lattice(model), d, t, c).positions
+    lat = model_lattice(model)
+    np.testing.assert_array_equal(with_bodies, msc_solve(lat, d, t, c, bodies=setup.bodies, cells=model.prisms).positions)
+    # the engine's MSC is the kernel's solve, then rule 8 (the prisms' volume limit)
+    plain = volume_limit(lat, msc.solve(lat, d, t, c).positions, model.prisms, np.concatenate([d, c]),
+                         np.r_[np.zeros(d.size, int), np.ones(c.size, int)])[0]
     np.testing.assert_array_equal(solve(model, d, t, c, "msc").positions, plain)
     none = np.full(model.nodes.shape[0], -1)
     np.testing.assert_array_equal(solve(model, d, t, c, "msc", bodies=none).positions, plain)

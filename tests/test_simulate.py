@@ -392,9 +392,9 @@ def test_the_hard_limits_hold_what_the_hyperelastic_reference_does(model):
     columns without bone); and MSC with them lies nearer that reference than with the
     earlier ones (with the mean fill depth: skin mean / p90 2.18 / 6.13 against 2.71 / 6.69
     mm; with the local one, the default, 2.07 / 5.70 with the new limits), drags the nose
-    less (0.68 against 4.15 mm; the reference 0.89) and turns fewer prisms over away from
-    the osteotomy (5 against 21 with the mean depth, 6 with the local one; the reference
-    none)."""
+    less (0.68 against 4.15 mm; the reference 0.89) and, with rule 8's volume limit,
+    turns no prism over away from the osteotomy (the reference none; before rule 8, 5
+    against 21 with the mean depth, 6 with the local one)."""
     from craniosim.engine import _spring_state
     from craniosim.reference.fem import solve_fem_model
     from craniosim.surgery import straddling
@@ -424,30 +424,26 @@ def test_the_hard_limits_hold_what_the_hyperelastic_reference_does(model):
     assert now[0] < before[0] - 0.3 and now[1] < before[1] - 0.3
     ref_nose = np.linalg.norm(ref[:v][nose] - model.nodes[:v][nose], axis=1).mean()
     assert abs(now[2] - ref_nose) < 0.5 < abs(before[2] - ref_nose)
-    assert now[3] < before[3] / 2
+    assert now[3] == 0
 
 
-@pytest.mark.xfail(strict=True, reason="issue 11 item 1, open: a 20 degree mouth opening on the phantom inverts 6 prisms outside the "
-                   "osteotomy (MSC, default model; 5 with the paper's mean fill depth for the columns without bone, 21 with the earlier hard limits, whose shortfall at the lip "
-                   "corners the correction sweeps shared out, pulling the upper lip and nose along, nose 4.15 mm; "
-                   "now 0.68, the hyperelastic reference 0.89 mm and no prism inverted away from the osteotomy); "
-                   "every spring now ends within its limits; benchmarks/mouth_opening_diagnosis.py")
 def test_mouth_opening_20_degrees_is_clean_outside_the_osteotomy(model):
     """The goal: a 20 degree mouth opening inverts no prism outside the osteotomy and leaves
-    no spring beyond its limits."""
+    no spring beyond its limits. Met since MSC's rule 8 (the prisms' volume limit,
+    engine.volume_limit): before it 6 prisms turned inside out here (5 with the paper's
+    mean fill depth for the columns without bone, 21 with the earlier hard limits), in
+    the cheeks' columns 34-39 mm deep beside ones of 17-24 mm, where the hyperelastic
+    reference turns none."""
     res = simulate(model, preset("mouth_opening", 20), force=True, engine="msc")
     assert res.stats["springs"]["outside_limits"] == 0
     assert res.stats["prisms"]["inverted_outside_osteotomy"] == 0
 
 
-@pytest.mark.xfail(strict=True, reason="issue 11 item 1, open: on vhf_head_ct.nrrd a 20 degree mouth opening inverts 1 prism outside "
-                   "the osteotomy (7 with the paper's mean fill depth for the columns without bone, whose fill points "
-                   "at the jaw's sides lay 23.4 mm deep beside bone 32-39 mm deep; 21 with the earlier hard limits; 18 while a margin ray by the gonial angle, "
-                   "judged from its fill point, held its side wall at rest: surgery.margin_columns); every spring "
-                   "now ends within its limits (37 beyond the earlier ones); MSC, default model "
-                   "(benchmarks/mouth_opening_diagnosis.py)")
 def test_mouth_opening_20_degrees_is_clean_on_a_real_ct(vhf_model):
-    """The goal on a real CT."""
+    """The goal on a real CT, met since MSC's rule 8: before it 1 prism turned inside out
+    (a 38.5 mm column beside ones of 25 mm below the lip level; 7 with the paper's mean
+    fill depth, 21 with the earlier hard limits, 18 while a margin ray by the gonial
+    angle, judged from its fill point, held its side wall at rest)."""
     res = simulate(vhf_model, preset("mouth_opening", 20), force=True, engine="msc")
     assert res.stats["springs"]["outside_limits"] == 0
     assert res.stats["prisms"]["inverted_outside_osteotomy"] == 0

@@ -49,7 +49,7 @@ import numpy as np
 from .errors import SolverError
 
 __all__ = ["DEFAULT_ENGINE", "ENGINES", "EngineSolve", "check_engine", "engine_element", "model_elastic", "model_lattice", "msc_boundary",
-           "msc_solve", "msc_solve_setup", "prepare", "solve", "solve_frames", "solve_setup"]
+           "msc_solve", "msc_solve_setup", "prepare", "solve", "solve_frames", "solve_setup", "volume_limit"]
 
 #: The engines by name.
 ENGINES = ("msc", "elastic")
@@ -356,7 +356,157 @@ def _checked_bodies(n: int, driven, constrained, bodies):
     return b
 
 
-def msc_solve(lattice, driven, targets, constrained=(), *, rotations=None, bodies=None, **kwargs):
+#: Rule 8's sweeps at most (:func:`volume_limit`).
+VOLUME_SWEEPS = 100
+
+
+def _volume_graph(lattice, cells: np.ndarray, least: float, fixed: np.ndarray, groups: np.ndarray) -> tuple:
+    """What :func:`volume_limit` reads that depends only on the lattice, the cells, the
+    least volume ratio and the fixed nodes with their bodies, kept on the lattice: each
+    cell's least volume (mm³; -inf for a cell not positive at rest or on two bodies),
+    each node's cells (CSR), the springs as a CSR adjacency in the lattice's node
+    numbering, each spring's length limits (mm) and the slack within which a length
+    counts as at its limit (``msc.LIMIT_TOL`` of the rest length, as MSC counts it)."""
+    key = (least, fixed.tobytes(), groups.tobytes())
+    kept = lattice._scratch.get("volume")
+    if kept is not None and kept[1] == key and (kept[0] is cells or np.array_equal(kept[0], cells)):
+        return kept[2]
+    from .msc import LIMIT_TOL
+    from .tissue import prism_volumes
+
+    n, m = lattice.n_nodes, lattice.n_springs
+    v0 = prism_volumes(lattice.positions, cells)
+    body = np.full(n, np.iinfo(np.int64).min, dtype=np.int64)  # free nodes: no body
+    body[fixed] = groups
+    corner = body[cells]
+    free_corner = corner == np.iinfo(np.int64).min
+    lo_b = np.where(free_corner, np.iinfo(np.int64).max, corner).min(axis=1)
+    hi_b = np.where(free_corner, np.iinfo(np.int64).min, corner).max(axis=1)
+    torn = lo_b < hi_b  # fixed corners on two bodies: the osteotomy may tear the bone face
+    vmin = np.where((v0 > 0.0) & ~torn, least * v0, -np.inf)
+    flat = cells.reshape(-1)
+    order = np.argsort(flat, kind="stable")
+    cptr = np.searchsorted(flat[order], np.arange(n + 1)).astype(np.int64)
+    cidx = (order // cells.shape[1]).astype(np.int64)
+    ends = np.concatenate([lattice.springs[:, 0], lattice.springs[:, 1]])
+    far = np.concatenate([lattice.springs[:, 1], lattice.springs[:, 0]])
+    order = np.argsort(ends, kind="stable")
+    indptr = np.searchsorted(ends[order], np.arange(n + 1)).astype(np.int64)
+    spring = (order % m).astype(np.int64) if m else np.zeros(0, dtype=np.int64)
+    lo = lattice.rest * (1.0 - lattice.c_max)
+    hi = lattice.rest * (1.0 + lattice.s_max)
+    out = (vmin, cptr, cidx, indptr, np.ascontiguousarray(far[order], dtype=np.int64), spring, lo, hi,
+           lattice.rest * LIMIT_TOL)
+    lattice._scratch["volume"] = (cells, key, out)
+    return out
+
+
+def volume_limit(lattice, positions: np.ndarray, cells: np.ndarray, fixed, groups=None, *,
+                 least: float | None = None, sweeps: int = VOLUME_SWEEPS) -> tuple[np.ndarray, int]:
+    """MSC rule 8: a prism keeps at least ``least`` of its rest volume.
+
+    Paper section 3.3 limits each spring's length; a prism can still turn inside out with
+    every edge within its limits (where neighbouring columns of a wavefront lag
+    differently), which tissue cannot do. Rule 8 limits the prisms' volumes as section
+    3.3 limits the lengths: each correction sweep moves the free corners of every prism
+    under its least volume (``least`` times its rest volume) by the least move that
+    restores it to first order (along the volume's gradient), and every spring of a node
+    the rule has moved back within its length limits (the whole correction to that node,
+    half to each when both ends are such nodes); each node takes the mean of its
+    corrections (Jacobi, as the sweeps of section 3.3). The sweeps end when nothing is
+    corrected; where the two limits do not agree within ``sweeps``, the length limits
+    alone (the hard ones) are swept for up to ``sweeps`` more. Every correction is zero at its limit and grows with
+    the excess, so the answer stays continuous in the moves; a solve that leaves every
+    prism above its least volume is returned unchanged. A prism whose fixed corners lie
+    on two bodies (``groups``: bone on both sides of an osteotomy) has no limit: the cut
+    may tear its bone face, which no placement of its tissue corners undoes.
+
+    Parameters
+    ----------
+    lattice : craniosim.msc.Lattice
+        The springs (rest positions, lengths and limits) on the nodes of ``positions``.
+    positions : numpy.ndarray
+        (N, 3) positions after the solve (mm).
+    cells : numpy.ndarray
+        (P, 6) wedges (first triangle, then the second; :func:`craniosim.tissue.prism_volumes`);
+        a wedge whose rest volume is not positive has no limit.
+    fixed : array_like of int
+        Nodes that keep their positions (the driven and constrained ones).
+    groups : array_like of int, optional
+        The body of each fixed node (the same length as ``fixed``; default: one body).
+    least : float, optional
+        The least volume as a fraction of the rest volume (default
+        :data:`craniosim.tissue.materials.HARD_VOLUME`).
+    sweeps : int
+        The most correction sweeps.
+
+    Returns
+    -------
+    positions : numpy.ndarray
+        (N, 3) positions (``positions`` itself when no prism was under its least volume).
+    sweeps_run : int
+        Sweeps that corrected something.
+
+    Examples
+    --------
+    >>> from craniosim import msc
+    >>> x = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [0, 1, 1.0]])
+    >>> springs = np.array([[0, 1], [1, 2], [2, 0], [3, 4], [4, 5], [5, 3], [0, 3], [1, 4], [2, 5]])
+    >>> lat = msc.make_lattice(x, springs, s_max=10.0, c_max=0.99)
+    >>> folded = x.copy(); folded[3:, 2] = -0.2          # the top pushed through the base
+    >>> out, run = volume_limit(lat, folded, np.array([[0, 1, 2, 3, 4, 5]]), fixed=[0, 1, 2], least=0.25)
+    >>> from craniosim.tissue import prism_volumes
+    >>> run, bool(prism_volumes(out, np.array([[0, 1, 2, 3, 4, 5]]))[0] >= 0.25 * 0.5)   # rest volume 0.5
+    (2, True)
+    """
+    from .tissue.kernels import volume_limit_kernel
+    from .tissue.materials import HARD_VOLUME
+
+    least = HARD_VOLUME if least is None else float(least)
+    if not np.isfinite(least) or not 0.0 <= least < 1.0:
+        raise SolverError(f"the least volume must be a fraction in [0, 1), got {least}")
+    cells = np.ascontiguousarray(cells, dtype=np.int64).reshape(-1, 6)
+    pos = np.asarray(positions, dtype=np.float64)
+    if cells.shape[0] == 0 or sweeps <= 0:
+        return pos, 0
+    fixed = np.asarray(fixed, dtype=np.int64).reshape(-1)
+    groups = np.zeros(fixed.size, dtype=np.int64) if groups is None else np.asarray(groups, dtype=np.int64).reshape(-1)
+    if groups.size != fixed.size:
+        raise SolverError(f"groups must give a body for each of the {fixed.size} fixed nodes, got {groups.size}")
+    vmin, cptr, cidx, indptr, nbr, spring, lo, hi, slack = _volume_graph(lattice, cells, least, fixed, groups)
+    free = np.ones(lattice.n_nodes, dtype=bool)
+    free[fixed] = False
+    out = np.array(pos, dtype=np.float64, order="C")
+    run = volume_limit_kernel(out, cells, vmin, free, cptr, cidx, indptr, nbr, spring, lo, hi, slack, int(sweeps))
+    return (out, run) if run else (pos, 0)
+
+
+def _fixed_bodies(driven, constrained, groups) -> tuple[np.ndarray, np.ndarray]:
+    """The fixed nodes of a solve (driven, then constrained) and the body of each: the
+    driven nodes' ``groups`` (MSC's bodies; None: one body), the constrained nodes one
+    body more."""
+    d = np.asarray(driven, dtype=np.int64).reshape(-1)
+    c = np.asarray(constrained, dtype=np.int64).reshape(-1)
+    g = np.zeros(d.size, dtype=np.int64) if groups is None else np.asarray(groups, dtype=np.int64).reshape(-1)
+    top = int(g.max()) + 1 if g.size else 0
+    return np.concatenate([d, c]), np.concatenate([g, np.full(c.size, top, dtype=np.int64)])
+
+
+def _volume_limited(lattice, res, cells, driven, constrained, groups):
+    """``res`` (an MSC result) after :func:`volume_limit` over ``cells``: the same result
+    when no prism was under its least volume, else a new one at the corrected positions."""
+    from . import msc
+
+    fixed, bodies = _fixed_bodies(driven, constrained, groups)
+    pos, run = volume_limit(lattice, res.positions, cells, fixed, bodies)
+    if not run:
+        return res
+    disp = np.empty_like(pos)
+    disp[lattice._node_rank] = pos - lattice.positions
+    return msc.MSCResult(lattice, pos, res.level, disp, res.steps, res.sweeps)
+
+
+def msc_solve(lattice, driven, targets, constrained=(), *, rotations=None, bodies=None, cells=None, **kwargs):
     """:func:`craniosim.msc.solve` with the bodies of the boundary conditions (rule 5).
 
     The one place where ``bodies`` become MSC's boundary (:func:`msc_boundary`): the engine,
@@ -371,6 +521,9 @@ def msc_solve(lattice, driven, targets, constrained=(), *, rotations=None, bodie
         As for :func:`solve`.
     bodies : (N,) int array_like, optional
         As for :func:`solve`; None solves the boundary conditions as given.
+    cells : (P, 6) int array_like, optional
+        The tissue's prisms on the lattice's nodes: with the consistent law, rule 8
+        (:func:`volume_limit`) keeps each at least its least volume. None: not applied.
     **kwargs
         Passed to :func:`craniosim.msc.solve` (``law``, ``anchor``, ...).
 
@@ -385,7 +538,7 @@ def msc_solve(lattice, driven, targets, constrained=(), *, rotations=None, bodie
     >>> from craniosim.surgery import surgery_setup
     >>> m = phantom_model()
     >>> s = surgery_setup(m, preset("setback", 6))
-    >>> res = msc_solve(model_lattice(m), s.driven, s.targets, s.constrained, bodies=s.bodies)
+    >>> res = msc_solve(model_lattice(m), s.driven, s.targets, s.constrained, bodies=s.bodies, cells=m.prisms)
     >>> bool(np.allclose(res.positions, solve(m, s.driven, s.targets, s.constrained, "msc", bodies=s.bodies).positions))
     True
     """
@@ -396,7 +549,10 @@ def msc_solve(lattice, driven, targets, constrained=(), *, rotations=None, bodie
     if b is not None:
         driven, targets, constrained, groups, rotations = msc_boundary(driven, targets, constrained, b,
                                                                        lattice.positions, rotations)
-    return msc.solve(lattice, driven, targets, constrained, rotations=rotations, groups=groups, **kwargs)
+    res = msc.solve(lattice, driven, targets, constrained, rotations=rotations, groups=groups, **kwargs)
+    if cells is None or kwargs.get("law", msc.DEFAULT_LAW) != "consistent":
+        return res
+    return _volume_limited(lattice, res, cells, driven, constrained, groups)
 
 
 def msc_solve_setup(lattice, setup, **kwargs):
@@ -420,7 +576,8 @@ def msc_solve_setup(lattice, setup, **kwargs):
     turns = getattr(setup, "rotations", None)
     rotations = turns(setup.driven) if callable(turns) else None
     return msc_solve(lattice, setup.driven, setup.targets, setup.constrained, rotations=rotations,
-                     bodies=getattr(setup, "bodies", None), **kwargs)
+                     bodies=getattr(setup, "bodies", None), cells=getattr(getattr(setup, "model", None), "prisms", None),
+                     **kwargs)
 
 
 def solve(model, driven, targets, constrained=(), engine: str = DEFAULT_ENGINE, *,
@@ -476,7 +633,7 @@ def solve(model, driven, targets, constrained=(), engine: str = DEFAULT_ENGINE, 
     if name == "msc":
         lat = model_lattice(model)
         t1 = time.perf_counter()
-        res = msc_solve(lat, driven, targets, constrained, rotations=rotations, bodies=bodies)
+        res = msc_solve(lat, driven, targets, constrained, rotations=rotations, bodies=bodies, cells=model.prisms)
         t2 = time.perf_counter()
         reached = int(np.count_nonzero(np.asarray(res.level) >= 0))  # driven at rest included
         return EngineSolve(name, res.positions, res.strain, np.asarray(res.violated, dtype=np.int64), reached,
@@ -590,7 +747,9 @@ def solve_frames(model, driven, target_frames, constrained=(), engine: str = DEF
                 rots.append(r2)
             driven, constrained, tf = d2, c2, np.stack(frames)
             rotation_frames = None if rotation_frames is None else np.stack(rots)
-        return msc.animate(model_lattice(model), driven, tf, constrained, rotation_frames=rotation_frames,
-                           groups=groups)
+        lat = model_lattice(model)
+        frames = msc.animate(lat, driven, tf, constrained, rotation_frames=rotation_frames, groups=groups)
+        fixed, fixed_bodies = _fixed_bodies(driven, constrained, groups)
+        return np.stack([volume_limit(lat, f, model.prisms, fixed, fixed_bodies)[0] for f in frames])  # rule 8
     el = model_elastic(model, element)  # one boundary pattern: one factorisation, then a back-substitution per frame
     return np.stack([el.solve(driven, t, constrained).positions for t in np.asarray(target_frames)])

@@ -63,8 +63,10 @@ push. On the tissue model the chin then follows a 6 mm setback by 0.24-0.45 of t
 (clinically about 1:1) and the ratio changes with the move size and the number of layers.
 The consistent law keeps the paper's algorithm (one wavefront pass, local rules, O(N + M))
 and changes three rules (a fourth, for rotating drivers, applies when rotations are given,
-a fifth and a sixth, for several bone segments, when their bodies are given, and a
-seventh, the correction sweeps' mean and end, always):
+a fifth and a sixth, for several bone segments, when their bodies are given, a
+seventh, the correction sweeps' mean and end, always, and an eighth, the prisms' volume
+limit, where the tissue's prisms are given: :func:`craniosim.engine.volume_limit`, which
+every solve of a tissue model applies):
 
 1. **No overshoot (§3.3).** The deformation is capped at the imposed change:
    ``def = min(d_max rest (1 - exp(-beta |dr| / rest)), |dr|)``. The new length then lies
@@ -363,12 +365,47 @@ seventh, the correction sweeps' mean and end, always):
    compares with the old module without bodies). Rule 6's settle with the paper's mean
    instead ran 30000 sweeps, to its cap, in the phantom's 10 mm advancement.
 
+8. **A prism keeps a least volume (§3.3, where the tissue's prisms are given).** §3.3
+   limits each spring's length, but a prism can turn inside out with every edge within
+   its limits: within a wavefront nothing passes sideways between columns but the
+   correction sweeps, so where neighbouring columns lag differently (a column 34-39 mm
+   deep beside ones of 17-25 mm over the turning jaw of a 20 degree opening; columns at
+   a BSSO's rim held by a thin still segment) their thin prisms are sheared through
+   themselves. Measured before this rule (default models, ``craniosim validate``'s 11
+   standard plans and the 15 and 20 degree openings): 49 prisms turned inside out away
+   from the osteotomy on the phantom and 13 on vhf_head_ct.nrrd (the 20 degree opening 6
+   and 1), where the hyperelastic reference keeps every prism above 0.33 and 0.47 of its
+   rest volume. Rule 8 limits the volumes as §3.3 limits the lengths, after the solve
+   (:func:`craniosim.engine.volume_limit`, compiled: ``tissue.kernels.volume_limit_kernel``):
+   each correction sweep moves the free corners of every prism under
+   :data:`craniosim.tissue.materials.HARD_VOLUME` (0.25) of its rest volume by the least
+   move that restores it to first order (along the volume's gradient, as
+   position-based dynamics projects a volume constraint), and every spring of a node the
+   rule has moved back within its length limits; each node takes the mean of its
+   corrections (Jacobi, as the sweeps of §3.3); where the two limits do not agree within
+   :data:`craniosim.engine.VOLUME_SWEEPS` sweeps the length limits alone are swept (they
+   are the hard ones). A prism whose fixed corners lie on two bodies has no limit (the
+   osteotomy may tear its bone face, which no placement of the tissue undoes). Every
+   correction is zero at its limit and grows with the excess, so the answer stays
+   continuous in the moves (``tests/test_outer.py``: a segment moved by eps changes the
+   skin by at most 5 eps, as before); a solve with no prism under its limit is returned
+   bit for bit. The kernel and this module's solve are untouched (the lattice knows no
+   prisms): the snapshot of ``benchmarks/msc_snapshot.py`` is the same. Measured after
+   it (same plans): no prism turned inside out away from the osteotomy on either model,
+   84 of the phantom's 102 straddling ones and 98 of vhf's 100 left (their bone faces
+   are torn), no spring beyond its limits (none before); the validation table the same
+   to 0.01; the skin's distance from the physical answer over those plans (the elastic
+   engine; the hyperelastic reference for the 20 degree opening) the same to 0.001 mm
+   (the mean of the plans' means 0.686 on the phantom, 0.750 mm on vhf); the nodes it moves (up to 7.6
+   mm, deep at a fold at the phantom's 10 mm setback's rim) nearer the elastic engine
+   (the phantom's 6 mm setback: 1.77 -> 1.60 mm mean over them).
+
 What it does not fix: the profile ``(T / T0)^(1 - alpha)`` is steep next to the fixed
 nodes, so strain gathers in the springs that touch them (the moon example pulled 6.7 mm
 leaves 23 of 9588 springs up to 14 % past their limits; the paper's rule none, because it
-passes on little), and large rotations (a 20 degree mouth opening) still leave springs
-past their limits and prisms inverted, fewer than the paper's rule at the default
-resolution. At an osteotomy rule 6 gives the tissue over the moved segment its
+passes on little), and rule 8 corrects the prisms that turn over only after the
+wavefront, locally: it does not give the wavefront the sideways coupling whose absence
+lets them turn. At an osteotomy rule 6 gives the tissue over the moved segment its
 transition, but the tissue over a still segment beside a moved one stays nearly still
 where the elastic engine moves it, mostly across the bone move (phantom, 6 mm setback:
 skin over the proximal segments 0.01-0.03 mm, elastic 0.74 mm mean), and MSC stays

@@ -44,6 +44,13 @@ from ..output import atomic_file
 HARD_STRETCH = 1.0
 #: See :data:`HARD_STRETCH`.
 HARD_COMPRESSION = 0.5
+#: The least volume of a prism, as a fraction of its rest volume (MSC rule 8,
+#: :func:`craniosim.engine.volume_limit`): tissue does not turn inside out, and the nearly
+#: incompressible continuum keeps its volume. Set, like the lengths' limits, below what the
+#: hyperelastic reference does in the 20 degree mouth opening: the least volume ratio of
+#: its prisms away from the osteotomy is 0.33 on the phantom and 0.47 on
+#: vhf_head_ct.nrrd (0.1st percentiles 0.63 and 0.59); MSC's least were -1.31 and -0.14.
+HARD_VOLUME = 0.25
 
 
 @dataclass(frozen=True)
