@@ -10,7 +10,7 @@ openings, MSC is solved as the engine solves it (:func:`craniosim.engine.msc_sol
 with the model's prisms (rule 8) and without them, alternately in one process, BLAS and
 numba threads pinned to 1. Prints the CPU model, the load average, and per plan the
 median solve time of each (ms), their ratio, the sweeps rule 8 ran and the prisms it
-found under their least volume.
+found under their least volume (those with a limit: not on two bodies).
 """
 
 from __future__ import annotations
@@ -28,6 +28,7 @@ import numpy as np  # noqa: E402
 from craniosim.bench.machine import machine  # noqa: E402
 from craniosim.engine import (  # noqa: E402
     _fixed_bodies,
+    _volume_graph,
     model_lattice,
     msc_boundary,
     msc_solve,
@@ -64,7 +65,6 @@ def main() -> None:
     for name in args.models.split(","):
         model = _model(name)
         lat = model_lattice(model)
-        v0 = prism_volumes(model.nodes, model.prisms)
         ratios = []
         for label, plan in plans:
             s = surgery_setup(model, plan, force=True)
@@ -86,7 +86,8 @@ def main() -> None:
             d, _, c, g, _ = msc_boundary(s.driven, s.targets, s.constrained, np.asarray(s.bodies), lat.positions, rot)
             fixed, bodies = _fixed_bodies(d, c, g)
             _, sweeps = volume_limit(lat, raw.positions, model.prisms, fixed, bodies)
-            under = int(np.count_nonzero((v0 > 0) & (prism_volumes(raw.positions, model.prisms) < HARD_VOLUME * v0)))
+            vmin = _volume_graph(lat, model.prisms, HARD_VOLUME, fixed, bodies)[0]
+            under = int(np.count_nonzero(prism_volumes(raw.positions, model.prisms) < vmin))
             a, b = np.median(t_off) * 1e3, np.median(t_on) * 1e3
             ratios.append(b / a)
             print(f"| {name} | {label} | {a:.2f} | {b:.2f} | {b / a:.2f} | {sweeps} | {under} |", flush=True)

@@ -4,7 +4,8 @@ Every consumer (:func:`craniosim.simulate.simulate`, :func:`craniosim.simulate.a
 the planner, ``compare`` and ``bench``) picks its engine by name here:
 
 * ``"msc"``: the mass-spring chain (:mod:`craniosim.msc`, paper section 3) on the
-  model's springs (:func:`model_lattice`);
+  model's springs (:func:`model_lattice`), then its rule 8 on the model's prisms
+  (:func:`volume_limit`: no prism is left under its least volume);
 * ``"elastic"``: linear elasticity on the model's prisms, factorised once per boundary
   pattern (:class:`craniosim.elastic.ElasticEngine`, :func:`model_elastic`); it equals
   the FEM reference :func:`craniosim.reference.fem.solve_fem_model`.
@@ -411,8 +412,9 @@ def volume_limit(lattice, positions: np.ndarray, cells: np.ndarray, fixed, group
     3.3 limits the lengths: each correction sweep moves the free corners of every prism
     under its least volume (``least`` times its rest volume) by the least move that
     restores it to first order (along the volume's gradient), and every spring of a node
-    the rule has moved back within its length limits (the whole correction to that node,
-    half to each when both ends are such nodes); each node takes the mean of its
+    the rule has moved back within its length limits (half to each end when both are
+    free, the free end then moved by the rule too; the whole to the moved node when the
+    other is fixed); each node takes the mean of its
     corrections (Jacobi, as the sweeps of section 3.3). The sweeps end when nothing is
     corrected; where the two limits do not agree within ``sweeps``, the length limits
     alone (the hard ones) are swept for up to ``sweeps`` more. Every correction is zero at its limit and grows with

@@ -381,8 +381,11 @@ every solve of a tissue model applies):
    :data:`craniosim.tissue.materials.HARD_VOLUME` (0.25) of its rest volume by the least
    move that restores it to first order (along the volume's gradient, as
    position-based dynamics projects a volume constraint), and every spring of a node the
-   rule has moved back within its length limits; each node takes the mean of its
-   corrections (Jacobi, as the sweeps of §3.3); where the two limits do not agree within
+   rule has moved back within its length limits (half to each free end, which then joins
+   the moved nodes; held with the whole correction by the moved end alone, the sweeps
+   alternated and left 2-8 springs past their limits on the 20k / 40k triangle models);
+   each node takes the mean of its corrections (Jacobi, as the sweeps of §3.3); where the
+   two limits do not agree within
    :data:`craniosim.engine.VOLUME_SWEEPS` sweeps the length limits alone are swept (they
    are the hard ones). A prism whose fixed corners lie on two bodies has no limit (the
    osteotomy may tear its bone face, which no placement of the tissue undoes). Every
@@ -398,7 +401,12 @@ every solve of a tissue model applies):
    engine; the hyperelastic reference for the 20 degree opening) the same to 0.001 mm
    (the mean of the plans' means 0.686 on the phantom, 0.750 mm on vhf); the nodes it moves (up to 7.6
    mm, deep at a fold at the phantom's 10 mm setback's rim) nearer the elastic engine
-   (the phantom's 6 mm setback: 1.77 -> 1.60 mm mean over them).
+   (the phantom's 6 mm setback: 1.77 -> 1.60 mm mean over them); under refinement
+   (``benchmarks/msc_law_study.py``) no prism inside out away from the osteotomy in the 20
+   degree opening on any of the ten models (before: phantom 3 / 5 / 9 layers and 20k / 40k
+   triangles 6 / 13 / 20 / 17 / 20, vhf 1 / 2 / 0 / 36 / 38). Cost: 0.23-0.5 ms a solve
+   where nothing is under its limit, up to 4.3 ms where it corrects
+   (``benchmarks/bench_volume_limit.py``).
 
 What it does not fix: the profile ``(T / T0)^(1 - alpha)`` is steep next to the fixed
 nodes, so strain gathers in the springs that touch them (the moon example pulled 6.7 mm

@@ -95,8 +95,9 @@ def volume_limit_kernel(pos: np.ndarray, prisms: np.ndarray, vmin: np.ndarray, f
     Each sweep (Jacobi) corrects every wedge under its least volume ``vmin`` by the least
     move of its free corners that restores it to first order (along the volume's
     gradient: ``lambda = (vmin - V) / sum |grad|^2``), and every spring of a node this
-    rule has moved that lies beyond its length limits back to the nearest limit (the
-    whole correction to the moved node, half when both ends are such nodes); each node
+    rule has moved that lies beyond its length limits back to the nearest limit (half to
+    each end when both are free, a free end joining the moved nodes; the whole to the
+    moved node when the other is fixed); each node
     moves by the mean of its corrections. The sweeps end when nothing is corrected; if
     that has not happened after ``sweeps``, the length limits alone are swept (they win)
     until nothing is corrected or ``sweeps`` more have run.
@@ -177,6 +178,8 @@ def volume_limit_kernel(pos: np.ndarray, prisms: np.ndarray, vmin: np.ndarray, f
                 continue
             for h in range(indptr[i], indptr[i + 1]):
                 j = nbr[h]
+                if moved[j] and j < i:
+                    continue  # corrected from j's side
                 s = spring[h]
                 ex = pos[j, 0] - pos[i, 0]
                 ey = pos[j, 1] - pos[i, 1]
@@ -185,12 +188,21 @@ def volume_limit_kernel(pos: np.ndarray, prisms: np.ndarray, vmin: np.ndarray, f
                 if lo[s] - slack[s] <= ln <= hi[s] + slack[s] or ln <= 0.0:
                     continue
                 target = hi[s] if ln > hi[s] else lo[s]
-                share = 0.5 if (moved[j] and free[j]) else 1.0
-                f = share * (ln - target) / ln
+                # both ends free: half each (a free end the rule had not moved joins it)
+                f = (0.5 if free[j] else 1.0) * (ln - target) / ln
                 corr[i, 0] += f * ex
                 corr[i, 1] += f * ey
                 corr[i, 2] += f * ez
                 cnt[i] += 1
+                if free[j]:
+                    corr[j, 0] -= f * ex
+                    corr[j, 1] -= f * ey
+                    corr[j, 2] -= f * ez
+                    cnt[j] += 1
+                    if not moved[j]:
+                        moved[j] = True
+                        for k in range(cptr[j], cptr[j + 1]):
+                            watch[cidx[k]] = True
                 any_corr = True
         if not any_corr:
             break
