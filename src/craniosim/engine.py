@@ -50,7 +50,8 @@ import numpy as np
 from .errors import SolverError
 
 __all__ = ["DEFAULT_ENGINE", "ENGINES", "EngineSolve", "check_engine", "engine_element", "model_elastic", "model_lattice", "msc_boundary",
-           "msc_solve", "msc_solve_setup", "prepare", "solve", "solve_frames", "solve_setup", "volume_limit"]
+           "msc_solve", "msc_solve_setup", "prepare", "solve", "solve_frames", "solve_setup", "volume_limit",
+           "warm_volume_limit"]
 
 #: The engines by name.
 ENGINES = ("msc", "elastic")
@@ -215,6 +216,7 @@ def model_lattice(model):
     lat = _LATTICES.get(model)
     if lat is None:
         msc.warmup()  # compile or load the kernels here, so solve timings are warm solves
+        warm_volume_limit()  # and rule 8's
         lat = msc.make_lattice(model.nodes, model.springs, rest=model.spring_rest, **model.spring_material_arrays())
         _LATTICES[model] = lat
     return lat
@@ -492,6 +494,24 @@ def _fixed_bodies(driven, constrained, groups) -> tuple[np.ndarray, np.ndarray]:
     g = np.zeros(d.size, dtype=np.int64) if groups is None else np.asarray(groups, dtype=np.int64).reshape(-1)
     top = int(g.max()) + 1 if g.size else 0
     return np.concatenate([d, c]), np.concatenate([g, np.full(c.size, top, dtype=np.int64)])
+
+
+def warm_volume_limit() -> None:
+    """Compile or load :func:`volume_limit`'s kernel (a wedge turned over, given back its
+    volume): :func:`model_lattice` and ``craniosim warmup`` call it.
+
+    Examples
+    --------
+    >>> warm_volume_limit()
+    """
+    from . import msc
+
+    wedge = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [0, 1, 1]])
+    edges = np.array([[0, 1], [1, 2], [2, 0], [3, 4], [4, 5], [5, 3], [0, 3], [1, 4], [2, 5]])
+    folded = wedge.copy()
+    folded[3:, 2] = -0.2
+    volume_limit(msc.make_lattice(wedge, edges, s_max=10.0, c_max=0.99), folded, np.arange(6).reshape(1, 6),
+                 [0, 1, 2])
 
 
 def _volume_limited(lattice, res, cells, driven, constrained, groups):

@@ -179,13 +179,9 @@ def warmup() -> dict:
     from .tissue.kernels import prism_volumes_kernel
 
     prism_volumes_kernel(np.zeros((6, 3)), np.arange(6, dtype=np.int64).reshape(1, 6))
-    from .engine import volume_limit  # MSC rule 8 (the tissue kernels' volume limit), on a wedge turned over
+    from .engine import warm_volume_limit  # MSC rule 8 (the tissue kernels' volume limit)
 
-    wedge = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [0, 1, 1]])
-    edges = np.array([[0, 1], [1, 2], [2, 0], [3, 4], [4, 5], [5, 3], [0, 3], [1, 4], [2, 5]])
-    folded = wedge.copy()
-    folded[3:, 2] = -0.2
-    volume_limit(make_lattice(wedge, edges, s_max=10.0, c_max=0.99), folded, np.arange(6).reshape(1, 6), [0, 1, 2])
+    warm_volume_limit()
     from .nearest import warmup as nearest_warmup  # the mid-sagittal plane's fit (build)
 
     nearest_warmup()
