@@ -457,8 +457,8 @@ def test_mouth_opening_20_degrees_keeps_every_spring_within_its_limits_on_a_real
     short by up to 11.4 mm, and MSC left 235 springs beyond their limits outside the
     osteotomy (41 with the holes freed; 87 with MSC rule 2's held length, which carries the
     tissue over the turning jaw farther, 79 with the shortest-path holds; 37 with rule 7's
-    correction sweeps, which end by themselves instead of at the cap of 100 per step; the
-    elastic engine 211 -> 148). With the hard limits set from the hyperelastic reference
+    correction sweeps, which end by themselves instead of at the cap of 100 per step, 28
+    with rule 8's volume limit; the elastic engine 211 -> 148). With the hard limits set from the hyperelastic reference
     (which strains 130 springs away from the osteotomy beyond the earlier ones) none is
     left beyond them, and no more prisms turn over than with the earlier ones (1 and 1 on
     the default model; 7 against 21 with the paper's mean fill depth for the columns
@@ -470,7 +470,7 @@ def test_mouth_opening_20_degrees_keeps_every_spring_within_its_limits_on_a_real
     res = simulate(vhf_model, preset("mouth_opening", 20), force=True, engine="msc")
     assert res.stats["springs"]["outside_limits"] == 0
     earlier = simulate(_with_limits(vhf_model, EARLIER_LIMITS), preset("mouth_opening", 20), force=True, engine="msc")
-    assert earlier.stats["springs"]["outside_limits_outside_osteotomy"] > 30
+    assert earlier.stats["springs"]["outside_limits_outside_osteotomy"] > 20
     assert res.stats["prisms"]["inverted_outside_osteotomy"] <= min(1, earlier.stats["prisms"]["inverted_outside_osteotomy"])
 
 
