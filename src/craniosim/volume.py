@@ -60,6 +60,13 @@ from .errors import InputError
 from .heap import kept_heap
 from .output import output_file
 
+try:  # ISA-L's inflate: the same streams and checks as zlib's, about 3x faster here
+    from isal import isal_zlib as _inflater
+except ImportError:  # pragma: no cover - isal is a dependency; zlib does the same, slower
+    _inflater = zlib
+#: The errors a damaged stream raises in :func:`_inflate` (zlib's, and ISA-L's own class).
+_INFLATE_ERRORS = (zlib.error,) if _inflater is zlib else (zlib.error, _inflater.error)
+
 
 @dataclass(eq=False)
 class Volume:
@@ -443,7 +450,7 @@ class _NonFinite:
 def _inflate(path: Path, offset: int, wbits: int, p: Path, what: str, sink=None) -> int:
     """Decompress a zlib/gzip stream from ``offset`` to its end, verifying its checksum
     (gzip CRC-32 or zlib Adler-32); the decompressed length. ``sink`` sees the bytes."""
-    d = zlib.decompressobj(wbits)
+    d = _inflater.decompressobj(wbits)
     n = 0
     try:
         with open(path, "rb") as fh:
@@ -458,20 +465,32 @@ def _inflate(path: Path, offset: int, wbits: int, p: Path, what: str, sink=None)
                     if d.eof:
                         rest = d.unused_data
                         if wbits > 16 + 8 and rest.startswith(b"\x1f\x8b"):  # another gzip member
-                            d = zlib.decompressobj(wbits)
+                            d = _inflater.decompressobj(wbits)
                             chunk = rest
                         elif rest.strip(b"\x00"):
                             raise InputError(f"{p}: corrupt {what}: data after the end of the compressed stream")
                 if d.eof and not d.unused_data.startswith(b"\x1f\x8b"):
                     break
-    except zlib.error as exc:
-        why = "checksum mismatch" if "check" in str(exc) else str(exc).split(":")[-1].strip()
+    except _INFLATE_ERRORS as exc:
+        why = "checksum mismatch" if "check" in str(exc).lower() else _inflate_why(exc)
         raise InputError(f"{p}: corrupt {what} ({why}): the file is damaged") from None
     except OSError as exc:
         raise InputError(f"{p}: cannot read {what} ({exc.strerror or exc})") from None
     if not d.eof:
         raise InputError(f"{p}: truncated {what} (the compressed stream ends early)")
     return n
+
+
+def _inflate_why(exc: BaseException) -> str:
+    """The reason in an inflate error's message, without its code ("Error -3 while
+    decompressing data: invalid block type" (zlib), "Error -3 Invalid ..." (ISA-L))."""
+    text = str(exc)
+    if ":" in text:
+        return text.split(":")[-1].strip()
+    words = text.split()
+    if len(words) > 2 and words[0] == "Error" and words[1].lstrip("-").isdigit():
+        words = words[2:]
+    return " ".join(words).strip() or type(exc).__name__
 
 
 def _check_nifti_complete(p: Path) -> None:
