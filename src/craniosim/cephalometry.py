@@ -432,16 +432,25 @@ def in_field_of_view(volume, points: np.ndarray) -> np.ndarray:
     return _in_field(volume, kji)
 
 
-def _in_field(volume, kji: np.ndarray) -> np.ndarray:
-    """:func:`in_field_of_view` of (n, 3) fractional voxel indices (k, j, i)."""
+def _field_padding(volume) -> tuple[np.float32, bool]:
+    """The volume's lowest value, and whether it is the padding outside the field of view
+    (:func:`in_field_of_view`: air above it in at least 0.1 % of a sample of the voxels)."""
+    hu = np.asarray(volume.hu)
+    lo = np.float32(hu.min())
+    step = max(1, int(round((hu.size / 2e6) ** (1 / 3))))  # a sample of the voxels tells air from padding
+    sub = hu[::step, ::step, ::step]
+    return lo, not np.count_nonzero((sub > lo) & (sub < AIR_HU)) < 1e-3 * sub.size
+
+
+def _in_field(volume, kji: np.ndarray, padding: tuple[np.float32, bool] | None = None) -> np.ndarray:
+    """:func:`in_field_of_view` of (n, 3) fractional voxel indices (k, j, i); ``padding``:
+    :func:`_field_padding` of the volume, if made already."""
     hu = np.asarray(volume.hu)
     shape = np.array(hu.shape)
     kji = np.rint(kji).astype(np.int64)
     inside = np.all((kji >= 0) & (kji < shape[None, :]), axis=1)
-    lo = np.float32(hu.min())
-    step = max(1, int(round((hu.size / 2e6) ** (1 / 3))))  # a sample of the voxels tells air from padding
-    sub = hu[::step, ::step, ::step]
-    if np.count_nonzero((sub > lo) & (sub < AIR_HU)) < 1e-3 * sub.size:
+    lo, padded = _field_padding(volume) if padding is None else padding
+    if not padded:
         return inside
     k, j, i = (np.clip(kji[:, a], 0, shape[a] - 1) for a in range(3))
 
@@ -463,25 +472,23 @@ def _in_field(volume, kji: np.ndarray) -> np.ndarray:
 
 
 def _sample(volume, frame: HeadFrame, masks, box, u: np.ndarray, v: np.ndarray, w: float = 0.0,
-            field: bool = False):
+            field: bool = False, padding: tuple[np.float32, bool] | None = None):
     """Sample boolean masks on the plane ``w`` (mm from the mid-sagittal plane) at rows
     ``v`` x columns ``u``: linear interpolation. ``masks(sub)`` gives the masks (name ->
     uint8 array) on the volume's k, j, i slices ``sub``: ``box`` cropped to the voxels the
     samples need (their range and 2 voxels more on each cut side, so every sample's value
     is the one the whole ``box`` gives). ``inside`` is 1 within the image and, with
-    ``field``, within the scanner's field of view (:func:`in_field_of_view`)."""
+    ``field``, within the scanner's field of view (:func:`in_field_of_view`; ``padding``:
+    the volume's :func:`_field_padding`, if made already)."""
     from scipy import ndimage as ndi
 
-    # the rows v x columns u in the plane's coordinates (w, u, v), row by row, and their
-    # fractional voxel indices; each array is let go as soon as the next one is made (a
-    # section of a head is close to a million samples)
+    from .cephalometry_kernels import section_points
+
+    # the rows v x columns u on the plane w, row by row, in LPS (frame.to_lps's bits, in one
+    # compiled pass) and their fractional voxel indices; each array is let go as soon as
+    # the next one is made (a section of a head is close to a million samples)
     nv, nu = v.size, u.size
-    wuv = np.empty((nv, nu, 3))
-    wuv[:, :, 0] = w
-    wuv[:, :, 1] = u[None, :]
-    wuv[:, :, 2] = v[:, None]
-    pts = frame.to_lps(wuv.reshape(-1, 3))
-    del wuv
+    pts = section_points(frame, u, v, w)
     ijk = volume.lps_to_index(pts)
     del pts
     kji = np.ascontiguousarray(ijk[:, ::-1].T)  # (3, n): k, j, i
@@ -491,7 +498,7 @@ def _sample(volume, frame: HeadFrame, masks, box, u: np.ndarray, v: np.ndarray, 
     for a in range(3):
         inside &= (kji[a] >= -0.5) & (kji[a] <= shape[a] - 0.5)
     if field:
-        inside &= _in_field(volume, kji.T)
+        inside &= _in_field(volume, kji.T, padding)
     inside = inside.reshape(nv, nu)
     sub = []
     for a in range(3):  # a cut side lies 2 voxels beyond every sample's neighbours
@@ -1154,8 +1161,55 @@ def _slit(v: np.ndarray, u_tissue: np.ndarray, u_lips: float, i_st: int, depth_m
     return int(a), int(b)
 
 
+@dataclass(eq=False)
+class CephalometryPrep:
+    """What :func:`find_cephalometry` reads from the CT and the segmentation alone (not
+    from the surfaces): made by :func:`prepare_cephalometry`, e.g. while the skull's
+    surface is still being decimated.
+
+    ``box``: the segmentation's box (k, j, i slices); ``has_mandible``: any mandible voxel
+    in it; ``mandible_cloud``: (n, 3) LPS centres of the mandible's surface voxels;
+    ``padding``: the volume's lowest value and whether it pads a field of view.
+    """
+
+    box: tuple
+    has_mandible: bool
+    mandible_cloud: np.ndarray
+    padding: tuple
+
+
+def prepare_cephalometry(volume, segmentation) -> CephalometryPrep:
+    """The part of :func:`find_cephalometry` that needs only the CT and its segmentation.
+
+    Parameters
+    ----------
+    volume : the CT (:class:`~craniosim.volume.Volume`).
+    segmentation : its :class:`~craniosim.segment.Segmentation`.
+
+    Returns
+    -------
+    CephalometryPrep
+        To pass to :func:`find_cephalometry` (``prepared=``) with the same volume and
+        segmentation: the landmarks are the same bits as without it.
+
+    Examples
+    --------
+    >>> from craniosim.phantom import make_phantom
+    >>> from craniosim.segment import segment
+    >>> vol = make_phantom(spacing=2.0).volume
+    >>> prep = prepare_cephalometry(vol, segment(vol))
+    >>> prep.has_mandible, prep.mandible_cloud.shape[1]
+    (True, 3)
+    """
+    box = tuple(slice(a, b) for a, b in segmentation.info.get("bbox_kji", [[0, n] for n in segmentation.head.shape]))
+    mand = segmentation.pieces[box] == PIECE_MANDIBLE
+    has = bool(mand.any())
+    cloud = _surface_voxels(volume, mand, box) if has else np.zeros((0, 3))
+    return CephalometryPrep(box, has, cloud, _field_padding(volume))
+
+
 def find_cephalometry(volume, segmentation, surfaces, *, overrides=None, step: float = 0.25,
-                      tooth_hu: float = TOOTH_HU) -> Cephalometry:
+                      tooth_hu: float = TOOTH_HU, prepared: CephalometryPrep | None = None) -> Cephalometry:
     """Find the cephalometric landmarks of a head automatically (see the module docstring).
 
     Parameters
@@ -1168,6 +1222,8 @@ def find_cephalometry(volume, segmentation, surfaces, *, overrides=None, step: f
         landmarks are replaced (status ``overridden``), see :func:`apply_overrides`.
     step : sampling step (mm) of the mid-sagittal section.
     tooth_hu : HU above which the incisor site counts as dentate.
+    prepared : :func:`prepare_cephalometry` of this volume and segmentation, if made
+        already (default: made here).
 
     Returns
     -------
@@ -1181,8 +1237,9 @@ def find_cephalometry(volume, segmentation, surfaces, *, overrides=None, step: f
     vp = vertex_piece(surfaces)
     mand_v = bv[vp == PIECE_MANDIBLE]
     # every voxel of the segmentation lies in its box (``bbox_kji``): only the box is searched
-    box = tuple(slice(a, b) for a, b in segmentation.info.get("bbox_kji", [[0, n] for n in segmentation.head.shape]))
-    if mand_v.shape[0] < 10 or not (segmentation.pieces[box] == PIECE_MANDIBLE).any():
+    prep = prepare_cephalometry(volume, segmentation) if prepared is None else prepared
+    box = prep.box
+    if mand_v.shape[0] < 10 or not prep.has_mandible:
         raise ModelError("no mandible in the segmentation: cephalometric landmarks need the mandible as its own piece")
     z_lo = float(mand_v[:, 2].min()) - 10.0
     sk = surfaces.skin.vertices
@@ -1201,7 +1258,7 @@ def find_cephalometry(volume, segmentation, surfaces, *, overrides=None, step: f
     fsk = frame.to_frame(sk)
     u = np.arange(fsk[:, 1].min() - 3.0, fsk[:, 1].max() + 3.0, step)
     v = np.arange(fsk[:, 2].min() - 3.0, fsk[:, 2].max() + 3.0, step)
-    sec = _sample(volume, frame, masks, box, u, v, field=True)
+    sec = _sample(volume, frame, masks, box, u, v, field=True, padding=prep.padding)
     # round the voxel staircase of the masks (0.4 voxel: a one-voxel plate survives)
     from scipy.ndimage import gaussian_filter
 
@@ -1308,7 +1365,7 @@ def find_cephalometry(volume, segmentation, surfaces, *, overrides=None, step: f
     dentate = {"upper": bool(dent_up), "lower": bool(dent_lo)}
 
     # --- the rami and the mental foramina, from the mandible's surface voxels
-    cloud = frame.to_frame(_surface_voxels(volume, segmentation.pieces[box] == PIECE_MANDIBLE, box))
+    cloud = frame.to_frame(prep.mandible_cloud)
     for s, suffix in ((1.0, "_l"), (-1.0, "_r")):
         side = cloud[s * cloud[:, 0] > 15.0]
         got = _ramus_landmarks(side, me, max(0.3, 0.5 * vox)) if side.shape[0] > 50 else {}

@@ -32,7 +32,8 @@ __all__ = ["KERNEL_SOURCES", "cache_dir", "configure_cache", "ensure_warm", "is_
 PACKAGE_DIR = Path(__file__).resolve().parent
 
 #: The source files that hold ``njit(cache=True)`` kernels (relative to the package).
-KERNEL_SOURCES = ("msc.py", "reference/mss.py", "tissue/kernels.py", "nearest.py", "elastic_kernels.py")
+KERNEL_SOURCES = ("msc.py", "reference/mss.py", "tissue/kernels.py", "nearest.py", "elastic_kernels.py",
+                  "cephalometry_kernels.py")
 
 STAMP_NAME = "craniosim-kernels.json"
 
@@ -182,6 +183,8 @@ def warmup() -> dict:
     from .nearest import warmup as nearest_warmup  # the mid-sagittal plane's fit (build)
 
     nearest_warmup()
+    from .cephalometry_kernels import warmup as section_warmup  # the cephalometric section (build)
+    section_warmup()
     from .elastic_kernels import warmup as elastic_warmup  # the elastic engine's stiffness
 
     elastic_warmup()

@@ -365,6 +365,7 @@ def _build(volume, options: BuildOptions, segmentation, surfaces, accept_anatomy
     if segmentation is None and surfaces is None:  # the surfaces' libraries load while the head mask is made
         forked.import_meanwhile(*SURFACE_LIBRARIES, "scipy.ndimage")  # and the mandible's growth
     upright = anatomy.Check("orientation", "skipped", "segmentation given: not judged")
+    ceph_prep = None  # made while the skull's child works (when the surfaces are made here)
     try:
         if segmentation is None:
             hook = start_skin if surfaces is None else None
@@ -378,8 +379,18 @@ def _build(volume, options: BuildOptions, segmentation, surfaces, accept_anatomy
             seg = segmentation
         t1 = time.perf_counter()
         if surfaces is None:
+            def meanwhile(volume=volume, seg=seg) -> None:
+                """While the skull's child works: the later stages' libraries, and what the
+                cephalometry reads from the CT and the segmentation alone."""
+                nonlocal ceph_prep
+                _load_later_stages()
+                if options.cephalometry.cephalometry:
+                    from .cephalometry import prepare_cephalometry
+
+                    ceph_prep = prepare_cephalometry(volume, seg)
+
             surfaces = extract_surfaces(volume, seg, **_kwargs(options.surfaces), skin=skin[0] if skin else None,
-                                        meanwhile=_load_later_stages)
+                                        meanwhile=meanwhile)
     finally:
         if orienting is not None:  # an error before the check was collected: no thread left behind
             orienting.join()
@@ -394,7 +405,8 @@ def _build(volume, options: BuildOptions, segmentation, surfaces, accept_anatomy
     if options.cephalometry.cephalometry:
         from .cephalometry import find_cephalometry
 
-        ceph = find_cephalometry(volume, seg, surfaces, overrides=options.cephalometry.landmark_overrides)
+        ceph = find_cephalometry(volume, seg, surfaces, overrides=options.cephalometry.landmark_overrides,
+                                 prepared=ceph_prep)
         if tissue.landmarks is None and tissue.lip_z is None:
             # the cephalometric stomion is the lip level (the user's lip_z or landmarks win)
             lm = find_landmarks(surfaces.skin, surfaces.bone, surfaces.bone_piece, stomion_z=ceph.lip_z,
@@ -517,14 +529,15 @@ def nasal_skeleton(ceph, rule: str = "skeleton") -> "NasalSkeleton | None":
 
 def _load_later_stages() -> None:
     """Load what the cephalometry and tissue stages and the model writer use (scipy's k-d
-    tree and image filters, :data:`LATER_LIBRARIES`, the prisms' and the plane fit's
-    compiled kernels from numba's cache) while a child decimates the skull."""
+    tree and image filters, :data:`LATER_LIBRARIES`, the prisms', the plane fit's and the
+    section's compiled kernels from numba's cache) while a child decimates the skull."""
     import importlib
 
     import numpy as np
     import scipy.ndimage  # noqa: F401
     import scipy.spatial  # noqa: F401
 
+    from .cephalometry_kernels import warmup as section_warmup
     from .nearest import warmup as nearest_warmup
     from .tissue.elements import prism_volumes
 
@@ -535,6 +548,7 @@ def _load_later_stages() -> None:
             pass
     prism_volumes(np.zeros((6, 3)), np.arange(6).reshape(1, 6))
     nearest_warmup()
+    section_warmup()
 
 
 @functools.lru_cache(maxsize=1)

@@ -1,0 +1,83 @@
+"""Compiled kernels of :mod:`craniosim.cephalometry` (numba, ``cache=True``; warmed by :mod:`craniosim.jit`)."""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+
+@numba.njit(cache=True, nogil=True)
+def section_points_kernel(u: np.ndarray, v: np.ndarray, w: float, point: np.ndarray, normal: np.ndarray,
+                          anterior: np.ndarray, superior: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """The compiled kernel of :func:`section_points`: row ``r * u.size + c`` of ``out`` gets
+    ``((w normal + point) + u[c] anterior) + v[r] superior``, each product and sum rounded
+    on its own, in that order (as :meth:`craniosim.cephalometry.HeadFrame.to_lps` sums).
+
+    Parameters
+    ----------
+    u, v : numpy.ndarray
+        Columns (anterior) and rows (superior) of the section, mm.
+    w : float
+        The section's distance from the plane, mm.
+    point, normal, anterior, superior : numpy.ndarray
+        (3,) the head frame.
+    out : numpy.ndarray
+        (v.size * u.size, 3) float64, written.
+    """
+    nu = u.size
+    for r in range(v.size):
+        for c in range(nu):
+            row = r * nu + c
+            for a in range(3):
+                x = w * normal[a]
+                x = x + point[a]
+                x = x + u[c] * anterior[a]
+                out[row, a] = x + v[r] * superior[a]
+
+
+def section_points(frame, u: np.ndarray, v: np.ndarray, w: float = 0.0) -> np.ndarray:
+    """LPS points of a section's grid: rows ``v`` x columns ``u`` on the plane ``w`` of a head frame.
+
+    The same bits as ``frame.to_lps`` of the grid's frame coordinates ``(w, u[c], v[r])``
+    listed row by row, without making that (n, 3) array or to_lps' temporaries.
+
+    Parameters
+    ----------
+    frame : craniosim.cephalometry.HeadFrame
+        The head frame.
+    u, v : numpy.ndarray
+        Columns (anterior) and rows (superior), mm.
+    w : float
+        Distance from the mid-sagittal plane, mm.
+
+    Returns
+    -------
+    numpy.ndarray
+        (v.size * u.size, 3) LPS mm, row ``r * u.size + c`` for ``(u[c], v[r])``.
+
+    Examples
+    --------
+    >>> from craniosim.cephalometry import head_frame
+    >>> f = head_frame(np.array([1.0, 2, 3]), np.array([1.0, 0.2, 0]))
+    >>> u, v = np.array([0.0, 1.5]), np.array([-2.0, 0.25, 7.0])
+    >>> wuv = np.stack(np.broadcast_arrays(0.5, u[None, :], v[:, None]), axis=-1).reshape(-1, 3)
+    >>> bool(np.array_equal(section_points(f, u, v, 0.5), f.to_lps(wuv)))
+    True
+    """
+    f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64).reshape(-1)  # noqa: E731
+    u, v = f64(u), f64(v)
+    out = np.empty((v.size * u.size, 3))
+    section_points_kernel(u, v, float(w), f64(frame.point), f64(frame.normal), f64(frame.anterior),
+                          f64(frame.superior), out)
+    return out
+
+
+def warmup() -> None:
+    """Compile (or load from numba's cache) the kernels on a tiny section.
+
+    Examples
+    --------
+    >>> warmup()
+    """
+    one = np.ones(1)
+    section_points_kernel(one, one, 0.0, np.zeros(3), np.ones(3), np.ones(3), np.ones(3), np.empty((1, 3)))
