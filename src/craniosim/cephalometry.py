@@ -353,8 +353,10 @@ def _kabsch_step(a: np.ndarray, b: np.ndarray, rot: np.ndarray, tr: np.ndarray):
     """One ICP step of :func:`fit_midsagittal_plane`: Kabsch's least-squares rigid motion
     taking the pairs' points ``a`` onto ``b``, composed with the map ``x -> rot x + tr``;
     returns the new map and how far the step moved (rotation x 100 + translation)."""
-    ca, cb = a.mean(axis=0), b.mean(axis=0)
-    u_, _, vt = np.linalg.svd((a - ca).T @ (b - cb))
+    from .cephalometry_kernels import centred
+
+    ca, cb, da, db = centred(a, b)  # a.mean(axis=0), b.mean(axis=0), a - ca, b - cb: one compiled pass
+    u_, _, vt = np.linalg.svd(da.T @ db)
     dfix = np.diag([1.0, 1.0, float(np.sign(np.linalg.det(vt.T @ u_.T)))])
     r_step = vt.T @ dfix @ u_.T
     t_step = cb - r_step @ ca

@@ -35,6 +35,62 @@ def section_points_kernel(u: np.ndarray, v: np.ndarray, w: float, point: np.ndar
                 out[row, a] = x + v[r] * superior[a]
 
 
+@numba.njit(cache=True, nogil=True)
+def centred_kernel(a: np.ndarray, b: np.ndarray, ca: np.ndarray, cb: np.ndarray, da: np.ndarray,
+                   db: np.ndarray) -> None:  # pragma: no cover - compiled
+    """The compiled kernel of :func:`centred`: the column means ``ca``, ``cb`` of two (k, 3)
+    arrays and the arrays less their means ``da``, ``db`` (all written)."""
+    k = a.shape[0]
+    for c in range(3):
+        s, t = a[0, c], b[0, c]
+        for i in range(1, k):  # row after row (numpy's sum down a column of a C array)
+            s += a[i, c]
+            t += b[i, c]
+        ca[c] = s / k
+        cb[c] = t / k
+    for i in range(k):
+        for c in range(3):
+            da[i, c] = a[i, c] - ca[c]
+            db[i, c] = b[i, c] - cb[c]
+
+
+def centred(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Two point sets' means and the sets less them: ``a.mean(axis=0)``, ``b.mean(axis=0)``,
+    ``a - ca``, ``b - cb``, the same bits, in one compiled pass.
+
+    numpy sums a column of a C-ordered (k, 3) array row after row (the reduced axis is
+    the outer one: no pairwise summation) and divides by k; so does this.
+
+    Parameters
+    ----------
+    a, b : numpy.ndarray
+        (k, 3) float64 points, k >= 1.
+
+    Returns
+    -------
+    ca, cb : numpy.ndarray
+        (3,) the means.
+    da, db : numpy.ndarray
+        (k, 3) ``a - ca`` and ``b - cb``.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> a, b = rng.normal(size=(1001, 3)), rng.normal(size=(1001, 3))
+    >>> ca, cb, da, db = centred(a, b)
+    >>> all(np.array_equal(x, y) for x, y in ((ca, a.mean(axis=0)), (cb, b.mean(axis=0)), (da, a - a.mean(axis=0))))
+    True
+    """
+    a = np.ascontiguousarray(a, dtype=np.float64).reshape(-1, 3)
+    b = np.ascontiguousarray(b, dtype=np.float64).reshape(-1, 3)
+    if a.shape[0] == 0 or b.shape != a.shape:
+        raise ValueError("centred needs two (k, 3) arrays of the same k >= 1")
+    ca, cb = np.empty(3), np.empty(3)
+    da, db = np.empty_like(a), np.empty_like(b)
+    centred_kernel(a, b, ca, cb, da, db)
+    return ca, cb, da, db
+
+
 def section_points(frame, u: np.ndarray, v: np.ndarray, w: float = 0.0) -> np.ndarray:
     """LPS points of a section's grid: rows ``v`` x columns ``u`` on the plane ``w`` of a head frame.
 
@@ -73,7 +129,7 @@ def section_points(frame, u: np.ndarray, v: np.ndarray, w: float = 0.0) -> np.nd
 
 
 def warmup() -> None:
-    """Compile (or load from numba's cache) the kernels on a tiny section.
+    """Compile (or load from numba's cache) the kernels on a tiny section and point set.
 
     Examples
     --------
@@ -81,3 +137,4 @@ def warmup() -> None:
     """
     one = np.ones(1)
     section_points_kernel(one, one, 0.0, np.zeros(3), np.ones(3), np.ones(3), np.ones(3), np.empty((1, 3)))
+    centred(np.eye(3), np.eye(3))
