@@ -323,7 +323,8 @@ def fit_midsagittal_plane(
 
     # in each iteration the sets are matched at once, the later ones in a second thread
     # (the nearest-point kernel and numpy's partition let go of Python's lock); then, set
-    # by set in order, the pairs within the quantile are gathered into one array
+    # by set in order (the first set's while the thread still works), the pairs within
+    # the quantile are gathered into one array
     # (keep_pairs: the rows ``m[sel]``, ``p[j[sel]]``, ``dist[sel]`` would give, stacked)
     rows = sum(p.shape[0] for p in sets)
     pair_a, pair_b, pair_r = np.empty((rows, 3)), np.empty((rows, 3)), np.empty(rows)  # reused by every iteration
@@ -335,9 +336,10 @@ def fit_midsagittal_plane(
             mirrored = [p @ mirror.T + shift for p in sets]
             for _ in range(iterations):
                 later = [pool.submit(near, pm, tree, rot, tr) for pm, tree in zip(mirrored[1:], trees[1:])]
-                found = [near(mirrored[0], trees[0], rot, tr)] + [f.result() for f in later]
-                k = 0
-                for p, (m, dist, j, limit) in zip(sets, found):
+                m, dist, j, limit = near(mirrored[0], trees[0], rot, tr)
+                k = keep_pairs(m, sets[0], j, dist, limit, pair_a, pair_b, pair_r, 0)  # while the thread works
+                for p, f in zip(sets[1:], later):
+                    m, dist, j, limit = f.result()
                     k = keep_pairs(m, p, j, dist, limit, pair_a, pair_b, pair_r, k)
                 a, b, rr = pair_a[:k], pair_b[:k], pair_r[:k]
                 rot, tr, moved = _kabsch_step(a, b, rot, tr)
