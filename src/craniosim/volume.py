@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import functools
 import gzip
 import math
 import os
@@ -59,13 +60,6 @@ import numpy as np
 from .errors import InputError
 from .heap import kept_heap
 from .output import output_file
-
-try:  # ISA-L's inflate: the same streams and checks as zlib's, about 3x faster here
-    from isal import isal_zlib as _inflater
-except ImportError:  # pragma: no cover - isal is a dependency; zlib does the same, slower
-    _inflater = zlib
-#: The errors a damaged stream raises in :func:`_inflate` (zlib's, and ISA-L's own class).
-_INFLATE_ERRORS = (zlib.error,) if _inflater is zlib else (zlib.error, _inflater.error)
 
 
 @dataclass(eq=False)
@@ -447,10 +441,23 @@ class _NonFinite:
             self.bad += int(np.count_nonzero(~np.isfinite(np.frombuffer(buf[:n], dtype=self.dtype))))
 
 
+@functools.lru_cache(maxsize=1)
+def _inflater():
+    """The inflate module of :func:`_inflate` and the errors a damaged stream raises there:
+    ISA-L's (``isal.isal_zlib``: the same streams and checks as zlib's, about three times
+    faster: 0.08 against 0.25 s for vhf_head_ct.nrrd), else zlib."""
+    try:
+        from isal import isal_zlib
+    except ImportError:  # pragma: no cover - isal is a dependency; zlib does the same, slower
+        return zlib, (zlib.error,)
+    return isal_zlib, (zlib.error, isal_zlib.error)
+
+
 def _inflate(path: Path, offset: int, wbits: int, p: Path, what: str, sink=None) -> int:
     """Decompress a zlib/gzip stream from ``offset`` to its end, verifying its checksum
     (gzip CRC-32 or zlib Adler-32); the decompressed length. ``sink`` sees the bytes."""
-    d = _inflater.decompressobj(wbits)
+    inflater, errors = _inflater()
+    d = inflater.decompressobj(wbits)
     n = 0
     try:
         with open(path, "rb") as fh:
@@ -465,13 +472,13 @@ def _inflate(path: Path, offset: int, wbits: int, p: Path, what: str, sink=None)
                     if d.eof:
                         rest = d.unused_data
                         if wbits > 16 + 8 and rest.startswith(b"\x1f\x8b"):  # another gzip member
-                            d = _inflater.decompressobj(wbits)
+                            d = inflater.decompressobj(wbits)
                             chunk = rest
                         elif rest.strip(b"\x00"):
                             raise InputError(f"{p}: corrupt {what}: data after the end of the compressed stream")
                 if d.eof and not d.unused_data.startswith(b"\x1f\x8b"):
                     break
-    except _INFLATE_ERRORS as exc:
+    except errors as exc:
         why = "checksum mismatch" if "check" in str(exc).lower() else _inflate_why(exc)
         raise InputError(f"{p}: corrupt {what} ({why}): the file is damaged") from None
     except OSError as exc:
