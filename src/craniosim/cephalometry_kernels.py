@@ -38,8 +38,18 @@ def section_points_kernel(u: np.ndarray, v: np.ndarray, w: float, point: np.ndar
 @numba.njit(cache=True, nogil=True)
 def centred_kernel(a: np.ndarray, b: np.ndarray, ca: np.ndarray, cb: np.ndarray, da: np.ndarray,
                    db: np.ndarray) -> None:  # pragma: no cover - compiled
-    """The compiled kernel of :func:`centred`: the column means ``ca``, ``cb`` of two (k, 3)
-    arrays and the arrays less their means ``da``, ``db`` (all written)."""
+    """The compiled kernel of :func:`centred`: the column means of two (k, 3) arrays and the
+    arrays less their means.
+
+    Parameters
+    ----------
+    a, b : numpy.ndarray
+        (k, 3) float64, k >= 1.
+    ca, cb : numpy.ndarray
+        (3,) float64, written: the means.
+    da, db : numpy.ndarray
+        (k, 3) float64, written: ``a - ca``, ``b - cb``.
+    """
     k = a.shape[0]
     for c in range(3):
         s, t = a[0, c], b[0, c]
