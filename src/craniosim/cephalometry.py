@@ -450,10 +450,14 @@ def _in_field(volume, kji: np.ndarray, padding: tuple[np.float32, bool] | None =
     """:func:`in_field_of_view` of (n, 3) fractional voxel indices (k, j, i); ``padding``:
     :func:`_field_padding` of the volume, if made already."""
     hu = np.asarray(volume.hu)
+    lo, padded = _field_padding(volume) if padding is None else padding
+    if padded and hu.dtype == np.float32 and hu.flags.c_contiguous:  # the test below in one compiled pass
+        from .cephalometry_kernels import field_chords
+
+        return field_chords(hu, kji, lo)
     shape = np.array(hu.shape)
     kji = np.rint(kji).astype(np.int64)
     inside = np.all((kji >= 0) & (kji < shape[None, :]), axis=1)
-    lo, padded = _field_padding(volume) if padding is None else padding
     if not padded:
         return inside
     k, j, i = (np.clip(kji[:, a], 0, shape[a] - 1) for a in range(3))

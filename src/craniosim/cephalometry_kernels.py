@@ -101,6 +101,75 @@ def centred(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
     return ca, cb, da, db
 
 
+@numba.njit(cache=True, nogil=True)
+def field_chords_kernel(hu: np.ndarray, kji: np.ndarray, lo: np.float32, ok: np.ndarray) -> None:  # pragma: no cover - compiled
+    """The compiled kernel of :func:`field_chords`.
+
+    Parameters
+    ----------
+    hu : numpy.ndarray
+        (K, J, I) the CT.
+    kji : numpy.ndarray
+        (n, 3) float64 fractional voxel indices (k, j, i).
+    lo : numpy.float32
+        The padding value.
+    ok : numpy.ndarray
+        (n,) bool, written.
+    """
+    nk, nj, ni = hu.shape
+    first = np.full(nk * ni, -2, np.int64)  # -2: the line not read yet, -1: padding only
+    last = np.full(nk * ni, -1, np.int64)
+    for p in range(kji.shape[0]):
+        k, j, i = np.int64(np.rint(kji[p, 0])), np.int64(np.rint(kji[p, 1])), np.int64(np.rint(kji[p, 2]))
+        if not (0 <= k < nk and 0 <= j < nj and 0 <= i < ni):
+            ok[p] = False
+            continue
+        key = k * ni + i
+        if first[key] == -2:
+            first[key] = -1
+            for jj in range(nj):
+                if hu[k, jj, i] != lo:
+                    if first[key] < 0:
+                        first[key] = jj
+                    last[key] = jj
+        ok[p] = 0 <= first[key] <= j <= last[key]
+
+
+def field_chords(hu: np.ndarray, kji: np.ndarray, lo) -> np.ndarray:
+    """Which points lie in the image and on the chord of non-padding voxels of their line.
+
+    A point (fractional voxel indices, rounded to the nearest voxel) is inside when it
+    lies in the image and, along its line of constant k and i, between the first and the
+    last voxel whose value is not ``lo`` (the field-of-view test of
+    :func:`craniosim.cephalometry.in_field_of_view`).
+
+    Parameters
+    ----------
+    hu : numpy.ndarray
+        (K, J, I) the CT.
+    kji : numpy.ndarray
+        (n, 3) fractional voxel indices (k, j, i), finite.
+    lo : float
+        The padding value.
+
+    Returns
+    -------
+    numpy.ndarray
+        (n,) bool.
+
+    Examples
+    --------
+    >>> hu = np.full((1, 5, 2), -1024.0, np.float32); hu[0, 1:4, 0] = -990.0
+    >>> field_chords(hu, np.array([[0, 2.4, 0], [0, 0.4, 0], [0, 2, 1], [0, 7, 0]]), -1024.0).tolist()
+    [True, False, False, False]
+    """
+    hu = np.asarray(hu)
+    kji = np.ascontiguousarray(kji, dtype=np.float64).reshape(-1, 3)
+    ok = np.empty(kji.shape[0], np.bool_)
+    field_chords_kernel(hu, kji, hu.dtype.type(lo), ok)
+    return ok
+
+
 def section_points(frame, u: np.ndarray, v: np.ndarray, w: float = 0.0) -> np.ndarray:
     """LPS points of a section's grid: rows ``v`` x columns ``u`` on the plane ``w`` of a head frame.
 
@@ -148,3 +217,4 @@ def warmup() -> None:
     one = np.ones(1)
     section_points_kernel(one, one, 0.0, np.zeros(3), np.ones(3), np.ones(3), np.ones(3), np.empty((1, 3)))
     centred(np.eye(3), np.eye(3))
+    field_chords(np.zeros((1, 1, 1), np.float32), np.zeros((1, 3)), -1.0)
