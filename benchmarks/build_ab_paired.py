@@ -11,7 +11,7 @@ drifts (other jobs, slow hours) a pair's two builds see nearly the same machine,
 difference new - old within each pair says more than the two medians apart. Prints the
 CPU model, the load average before and after, and per quantity (wall, CPU = user + sys,
 the stage times): the medians of old and new, the median of the pairs' differences with
-its range, and in how many pairs new took less.
+its range, and in how many pairs new took less; and each pair's main numbers.
 """
 
 from __future__ import annotations
@@ -52,6 +52,10 @@ def main(argv: list[str] | None = None) -> int:
             row[name] = r
         pairs.append(row)
     print(f"load average after: {os.getloadavg()}; {args.pairs} pairs, s")
+    shown = [k for k in ("wall", "cpu", "load", "segment", "surfaces", "cephalometry", "total") if k in pairs[0]["old"]]
+    print("pair  " + "  ".join(f"{k[:8]:>13s}" for k in shown) + "   (old / new)")
+    for n, r in enumerate(pairs):
+        print(f"{n:4d}  " + "  ".join(f"{r['old'][k]:6.2f}/{r['new'][k]:<6.2f}" for k in shown))
     keys = ["wall", "cpu", "user", "sys"] + [k for k in STAGES if all(k in r[s] for r in pairs for s in r)]
     print(f"{'':14s}{'old':>8s}{'new':>8s}{'new-old median (min..max)':>30s}{'new<old':>9s}")
     for k in keys:
