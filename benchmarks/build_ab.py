@@ -45,20 +45,27 @@ def _run(src: str, ct: str, out: Path) -> dict:
     return row
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Run the A/B comparison; 0 on success."""
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def _setup(argv: list[str] | None, description: str, count: str, default: int):
+    """The two scripts' command line and warm-up: (args, output folder, the two ``src``
+    folders by name), after one untimed build of each (page cache, numba cache, imports)."""
+    p = argparse.ArgumentParser(description=description)
     p.add_argument("old")
     p.add_argument("new")
     p.add_argument("--ct", default="/work/shared/data/vhf_head_ct.nrrd")
-    p.add_argument("--runs", type=int, default=5)
+    p.add_argument(f"--{count}", type=int, default=default)
     p.add_argument("--out", default=None, help="folder for the two builds (default: a temporary one)")
     args = p.parse_args(argv)
     base = Path(args.out or tempfile.mkdtemp(prefix="build_ab_"))
     srcs = {"old": str(Path(args.old).resolve()), "new": str(Path(args.new).resolve())}
     print(f"machine: {machine()}; load average before: {os.getloadavg()}")
-    for name, src in srcs.items():  # warm-up: page cache, numba cache, imports
+    for name, src in srcs.items():
         _run(src, args.ct, base / name)
+    return args, base, srcs
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the A/B comparison; 0 on success."""
+    args, base, srcs = _setup(argv, __doc__.splitlines()[0], "runs", 5)
     rows: dict[str, list[dict]] = {"old": [], "new": []}
     for n in range(args.runs):
         for name in (("old", "new") if n % 2 == 0 else ("new", "old")):

@@ -16,33 +16,18 @@ its range, and in how many pairs new took less; and each pair's main numbers.
 
 from __future__ import annotations
 
-import argparse
 import os
 import statistics
 import sys
-import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from build_ab import STAGES, _run  # noqa: E402
-
-from craniosim.bench.machine import machine  # noqa: E402
+from build_ab import STAGES, _run, _setup  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the paired comparison; 0 on success."""
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("old")
-    p.add_argument("new")
-    p.add_argument("--ct", default="/work/shared/data/vhf_head_ct.nrrd")
-    p.add_argument("--pairs", type=int, default=6)
-    p.add_argument("--out", default=None, help="folder for the two builds (default: a temporary one)")
-    args = p.parse_args(argv)
-    base = Path(args.out or tempfile.mkdtemp(prefix="build_ab_"))
-    srcs = {"old": str(Path(args.old).resolve()), "new": str(Path(args.new).resolve())}
-    print(f"machine: {machine()}; load average before: {os.getloadavg()}")
-    for name, src in srcs.items():  # warm-up: page cache, numba cache, imports
-        _run(src, args.ct, base / name)
+    args, base, srcs = _setup(argv, __doc__.splitlines()[0], "pairs", 6)
     pairs = []
     for n in range(args.pairs):
         row = {}
