@@ -430,8 +430,8 @@ direction. The holds read the distance to the nearest node of a holder, not how 
 of the tissue's surroundings it is: deep tissue at the moved segment's rim as near to a
 small still segment as to its own bone is held fully (rule 5's share saturates at 1) and
 lags where the elastic engine carries it along, and neighbouring columns that lag
-differently turn thin prisms inside out (the phantom's 6 mm setback: 13 prisms, the
-elastic engine none); the upper lip, far along the springs from any still bone, follows
+differently turned thin prisms inside out (the phantom's 6 mm setback: 13 prisms, the
+elastic engine none; rule 8 now keeps every one of them from turning); the upper lip, far along the springs from any still bone, follows
 an impaction 0.76:1 where the elastic engine's lip, held by the still tissue round it,
 follows 0.40:1. Materials keep their meaning, ranges and files (``alpha`` per unit of hold
 distance, ``beta``, ``d_max``, ``s_max``, ``c_max`` as before). Measured with today's
