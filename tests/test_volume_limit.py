@@ -134,3 +134,21 @@ def test_msc_leaves_no_prism_under_its_least_volume_on_the_phantom(phantom_model
         before = np.linalg.norm(raw.positions[moved] - el[moved], axis=1).mean()
         after = np.linalg.norm(res.positions[moved] - el[moved], axis=1).mean()
         assert after < before - 0.1  # measured 1.77 -> 1.60 mm
+
+
+def test_a_materials_copy_keeps_its_own_limits():
+    """The pattern's tables are kept by the springs array that the copies of
+    ``Lattice.with_materials`` share (a calibration solves many materials on one model);
+    each copy's length limits are its own: a copy with a 5 % stretch limit answers as a
+    lattice built afresh with it, bit for bit, and not as the lattice it was copied from."""
+    folded = WEDGE.copy()
+    folded[3:, 2] = -0.2
+    loose = _lattice()
+    tight = loose.with_materials(s_max=0.05)
+    assert tight.springs is loose.springs
+    a, _ = volume_limit(loose, folded, CELL, [0, 1, 2], least=0.9)
+    b, _ = volume_limit(tight, folded, CELL, [0, 1, 2], least=0.9)
+    fresh = msc.make_lattice(WEDGE.copy(), EDGES.copy(), s_max=0.05, c_max=0.99)
+    c, _ = volume_limit(fresh, folded, CELL, [0, 1, 2], least=0.9)
+    np.testing.assert_array_equal(b, c)
+    assert np.abs(a - b).max() > 0.01

@@ -363,18 +363,54 @@ def _checked_bodies(n: int, driven, constrained, bodies):
 VOLUME_SWEEPS = 100
 
 
+#: :func:`_volume_graph`'s tables that do not depend on the materials, by the lattice's
+#: springs array (valid while its springs, rest positions and rest lengths are the very
+#: arrays they were built from: the copies :meth:`craniosim.msc.Lattice.with_materials`
+#: makes share them, so a calibration's many materials build them once per pattern).
+_VOLUME_TABLES: dict[int, tuple] = {}
+#: Boundary patterns whose tables :data:`_VOLUME_TABLES` keeps per springs array (the
+#: calibration's training and held-out plans, the validation's plans).
+VOLUME_PATTERNS = 16
+
+
 def _volume_graph(lattice, cells: np.ndarray, least: float, fixed: np.ndarray, groups: np.ndarray) -> tuple:
     """What :func:`volume_limit` reads that depends only on the lattice, the cells, the
-    least volume ratio and the fixed nodes with their bodies, kept on the lattice: each
-    cell's least volume (mm³; -inf for a cell not positive at rest or on two bodies),
-    each node's cells (CSR), the springs as a CSR adjacency in the lattice's node
-    numbering, each spring's length limits (mm) and the slack within which a length
-    counts as at its limit (``msc.LIMIT_TOL`` of the rest length, as MSC counts it)."""
+    least volume ratio and the fixed nodes with their bodies: each cell's least volume
+    (mm³; -inf for a cell not positive at rest or on two bodies), each node's cells (CSR),
+    the springs as a CSR adjacency in the lattice's node numbering (kept by the springs
+    array, :data:`_VOLUME_TABLES`), and, kept on the lattice, each spring's length limits
+    (mm) and the slack within which a length counts as at its limit (``msc.LIMIT_TOL`` of
+    the rest length, as MSC counts it)."""
     key = (least, fixed.tobytes(), groups.tobytes())
     kept = lattice._scratch.get("volume")
     if kept is not None and kept[1] == key and (kept[0] is cells or np.array_equal(kept[0], cells)):
         return kept[2]
     from .msc import LIMIT_TOL
+
+    springs = lattice.springs
+    same = (springs, lattice.positions, lattice.rest)  # the arrays with_materials' copies share
+    entry = _VOLUME_TABLES.get(id(springs))
+    if entry is None or any(r() is not a for r, a in zip(entry[0], same)):
+        if id(springs) not in _VOLUME_TABLES:
+            weakref.finalize(springs, _VOLUME_TABLES.pop, id(springs), None)
+        entry = (tuple(weakref.ref(a) for a in same), {})
+        _VOLUME_TABLES[id(springs)] = entry
+    patterns = entry[1]
+    found = patterns.get(key)
+    if found is None or not (found[0] is cells or np.array_equal(found[0], cells)):
+        found = (cells, _pattern_tables(lattice, cells, least, fixed, groups))
+        patterns.pop(key, None)
+        while len(patterns) >= VOLUME_PATTERNS:  # the oldest pattern goes
+            patterns.pop(next(iter(patterns)))
+        patterns[key] = found
+    out = found[1] + (lattice.rest * (1.0 - lattice.c_max), lattice.rest * (1.0 + lattice.s_max),
+                      lattice.rest * LIMIT_TOL)
+    lattice._scratch["volume"] = (cells, key, out)
+    return out
+
+
+def _pattern_tables(lattice, cells: np.ndarray, least: float, fixed: np.ndarray, groups: np.ndarray) -> tuple:
+    """:func:`_volume_graph`'s tables that do not depend on the materials."""
     from .tissue import prism_volumes
 
     n, m = lattice.n_nodes, lattice.n_springs
@@ -396,12 +432,7 @@ def _volume_graph(lattice, cells: np.ndarray, least: float, fixed: np.ndarray, g
     order = np.argsort(ends, kind="stable")
     indptr = np.searchsorted(ends[order], np.arange(n + 1)).astype(np.int64)
     spring = (order % m).astype(np.int64) if m else np.zeros(0, dtype=np.int64)
-    lo = lattice.rest * (1.0 - lattice.c_max)
-    hi = lattice.rest * (1.0 + lattice.s_max)
-    out = (vmin, cptr, cidx, indptr, np.ascontiguousarray(far[order], dtype=np.int64), spring, lo, hi,
-           lattice.rest * LIMIT_TOL)
-    lattice._scratch["volume"] = (cells, key, out)
-    return out
+    return vmin, cptr, cidx, indptr, np.ascontiguousarray(far[order], dtype=np.int64), spring
 
 
 def volume_limit(lattice, positions: np.ndarray, cells: np.ndarray, fixed, groups=None, *,
