@@ -57,7 +57,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=31)
     ap.add_argument("--models", default="phantom,vhf")
     args = ap.parse_args()
-    print(f"{machine()}; load average {os.getloadavg()}")
+    print(f"{machine()}; load average " + " ".join(f"{x:.2f}" for x in os.getloadavg()))
     plans = [(f"{op} {amount:g}", plan) for op, amount, plan in standard_plans()]
     plans += [("mouth opening 15", preset("mouth_opening", 15)), ("mouth opening 20", preset("mouth_opening", 20))]
     print("| model | plan | without rule 8 (ms) | with (ms) | ratio | sweeps | prisms under the limit |")
@@ -92,7 +92,7 @@ def main() -> None:
             ratios.append(b / a)
             print(f"| {name} | {label} | {a:.2f} | {b:.2f} | {b / a:.2f} | {sweeps} | {under} |", flush=True)
         print(f"| {name} | all | | | {min(ratios):.2f}-{max(ratios):.2f} | | |")
-    print(f"load average after: {os.getloadavg()}")
+    print("load average after: " + " ".join(f"{x:.2f}" for x in os.getloadavg()))
 
 
 if __name__ == "__main__":
