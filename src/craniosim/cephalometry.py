@@ -443,7 +443,7 @@ def _field_padding(volume) -> tuple[np.float32, bool]:
     lo = np.float32(hu.min())
     step = max(1, int(round((hu.size / 2e6) ** (1 / 3))))  # a sample of the voxels tells air from padding
     sub = hu[::step, ::step, ::step]
-    return lo, not np.count_nonzero((sub > lo) & (sub < AIR_HU)) < 1e-3 * sub.size
+    return lo, np.count_nonzero((sub > lo) & (sub < AIR_HU)) >= 1e-3 * sub.size
 
 
 def _in_field(volume, kji: np.ndarray, padding: tuple[np.float32, bool] | None = None) -> np.ndarray:
@@ -451,32 +451,14 @@ def _in_field(volume, kji: np.ndarray, padding: tuple[np.float32, bool] | None =
     :func:`_field_padding` of the volume, if made already."""
     hu = np.asarray(volume.hu)
     lo, padded = _field_padding(volume) if padding is None else padding
-    if padded and hu.dtype == np.float32 and hu.flags.c_contiguous:  # the test below in one compiled pass
-        from .cephalometry_kernels import field_chords
-
-        return field_chords(hu, kji, lo)
-    shape = np.array(hu.shape)
-    kji = np.rint(kji).astype(np.int64)
-    inside = np.all((kji >= 0) & (kji < shape[None, :]), axis=1)
     if not padded:
-        return inside
-    k, j, i = (np.clip(kji[:, a], 0, shape[a] - 1) for a in range(3))
+        r = np.rint(kji).astype(np.int64)
+        return np.all((r >= 0) & (r < np.array(hu.shape)[None, :]), axis=1)
+    from .cephalometry_kernels import field_chords
 
     # the field is convex (a disc): a point lies in it when it lies between the first and
     # the last voxel that is not padding on its line along j (the chord through it)
-    nb = int(shape[2])
-    key = k * nb + i
-    seen = np.zeros(int(shape[0]) * nb, dtype=bool)  # the distinct lines, in key order (as np.unique)
-    seen[key] = True
-    keys = np.flatnonzero(seen)
-    rank = np.empty(seen.size, dtype=np.int64)
-    rank[keys] = np.arange(keys.size)
-    inv = rank[key]
-    real = hu[keys // nb, :, keys % nb] != lo  # (pairs, J)
-    first = real.argmax(axis=1)
-    last = real.shape[1] - 1 - real[:, ::-1].argmax(axis=1)
-    ok = inside & real.any(axis=1)[inv] & (first[inv] <= j) & (j <= last[inv])
-    return ok
+    return field_chords(np.ascontiguousarray(hu, dtype=np.float32), kji, lo)
 
 
 def _sample(volume, frame: HeadFrame, masks, box, u: np.ndarray, v: np.ndarray, w: float = 0.0,

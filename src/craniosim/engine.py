@@ -374,19 +374,13 @@ VOLUME_PATTERNS = 16
 
 
 def _volume_graph(lattice, cells: np.ndarray, least: float, fixed: np.ndarray, groups: np.ndarray) -> tuple:
-    """What :func:`volume_limit` reads that depends only on the lattice, the cells, the
-    least volume ratio and the fixed nodes with their bodies: each cell's least volume
-    (mm³; -inf for a cell not positive at rest or on two bodies), each node's cells (CSR),
-    the springs as a CSR adjacency in the lattice's node numbering (kept by the springs
-    array, :data:`_VOLUME_TABLES`), and, kept on the lattice, each spring's length limits
-    (mm) and the slack within which a length counts as at its limit (``msc.LIMIT_TOL`` of
-    the rest length, as MSC counts it)."""
-    key = (least, fixed.tobytes(), groups.tobytes())
-    kept = lattice._scratch.get("volume")
-    if kept is not None and kept[1] == key and (kept[0] is cells or np.array_equal(kept[0], cells)):
-        return kept[2]
-    from .msc import LIMIT_TOL
-
+    """What :func:`volume_limit` reads besides the positions: the pattern's tables, which
+    depend only on the cells, the least volume ratio and the fixed nodes with their bodies
+    (each cell's least volume, mm³, -inf for a cell not positive at rest or on two bodies;
+    each node's cells, CSR; the springs as a CSR adjacency in the lattice's node
+    numbering; kept by the springs array, :data:`_VOLUME_TABLES`), then, kept on the
+    lattice, each spring's length limits (mm) and the slack within which a length counts
+    as at its limit (``msc.LIMIT_TOL`` of the rest length, as MSC counts it)."""
     springs = lattice.springs
     same = (springs, lattice.positions, lattice.rest)  # the arrays with_materials' copies share
     entry = _VOLUME_TABLES.get(id(springs))
@@ -396,6 +390,7 @@ def _volume_graph(lattice, cells: np.ndarray, least: float, fixed: np.ndarray, g
         entry = (tuple(weakref.ref(a) for a in same), {})
         _VOLUME_TABLES[id(springs)] = entry
     patterns = entry[1]
+    key = (least, fixed.tobytes(), groups.tobytes())
     found = patterns.get(key)
     if found is None or not (found[0] is cells or np.array_equal(found[0], cells)):
         found = (cells, _pattern_tables(lattice, cells, least, fixed, groups))
@@ -403,10 +398,14 @@ def _volume_graph(lattice, cells: np.ndarray, least: float, fixed: np.ndarray, g
         while len(patterns) >= VOLUME_PATTERNS:  # the oldest pattern goes
             patterns.pop(next(iter(patterns)))
         patterns[key] = found
-    out = found[1] + (lattice.rest * (1.0 - lattice.c_max), lattice.rest * (1.0 + lattice.s_max),
-                      lattice.rest * LIMIT_TOL)
-    lattice._scratch["volume"] = (cells, key, out)
-    return out
+    limits = lattice._scratch.get("length_limits")
+    if limits is None:
+        from .msc import LIMIT_TOL
+
+        rest = lattice.rest
+        limits = (rest * (1.0 - lattice.c_max), rest * (1.0 + lattice.s_max), rest * LIMIT_TOL)
+        lattice._scratch["length_limits"] = limits
+    return found[1] + limits
 
 
 def _pattern_tables(lattice, cells: np.ndarray, least: float, fixed: np.ndarray, groups: np.ndarray) -> tuple:
@@ -419,9 +418,9 @@ def _pattern_tables(lattice, cells: np.ndarray, least: float, fixed: np.ndarray,
     body[fixed] = groups
     corner = body[cells]
     free_corner = corner == np.iinfo(np.int64).min
-    lo_b = np.where(free_corner, np.iinfo(np.int64).max, corner).min(axis=1)
-    hi_b = np.where(free_corner, np.iinfo(np.int64).min, corner).max(axis=1)
-    torn = lo_b < hi_b  # fixed corners on two bodies: the osteotomy may tear the bone face
+    least_body = np.where(free_corner, np.iinfo(np.int64).max, corner).min(axis=1)
+    most_body = np.where(free_corner, np.iinfo(np.int64).min, corner).max(axis=1)
+    torn = least_body < most_body  # fixed corners on two bodies: the osteotomy may tear the bone face
     vmin = np.where((v0 > 0.0) & ~torn, least * v0, -np.inf)
     flat = cells.reshape(-1)
     order = np.argsort(flat, kind="stable")

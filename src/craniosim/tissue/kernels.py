@@ -34,30 +34,40 @@ def prism_volumes_kernel(x: np.ndarray, prisms: np.ndarray) -> np.ndarray:  # pr
 @numba.njit(cache=True, inline="always")
 def _wedge_volume(x: np.ndarray, prisms: np.ndarray, e: int, p: np.ndarray) -> float:  # pragma: no cover - compiled
     """The signed volume of wedge ``e`` (``p``: a (7, 3) scratch)."""
-    for k in range(6):
-        for d in range(3):
-            p[k, d] = x[prisms[e, k], d]
+    _corners(x, prisms, e, p)
     v = _tri(p, 0, 2, 1) + _tri(p, 3, 4, 5)
     for q in range(3):
-        for d in range(3):
-            p[6, d] = 0.25 * (p[_QUADS[q, 0], d] + p[_QUADS[q, 1], d] + p[_QUADS[q, 2], d] + p[_QUADS[q, 3], d])
+        _quad_centroid(p, q)
         for k in range(4):
             v += _tri(p, _QUADS[q, k], _QUADS[q, (k + 1) % 4], 6)
     return v / 6.0
 
 
 @numba.njit(cache=True, inline="always")
-def _wedge_gradient(x: np.ndarray, prisms: np.ndarray, e: int, p: np.ndarray, g: np.ndarray) -> float:  # pragma: no cover - compiled
-    """The signed volume of wedge ``e`` and, in ``g[:6]``, its gradient with respect to
-    each corner (``p``, ``g``: (7, 3) scratch; the divergence theorem's 14 triangles)."""
+def _corners(x: np.ndarray, prisms: np.ndarray, e: int, p: np.ndarray) -> None:  # pragma: no cover - compiled
+    """Rows 0-5 of ``p``: the six corners of wedge ``e``."""
     for k in range(6):
         for d in range(3):
             p[k, d] = x[prisms[e, k], d]
+
+
+@numba.njit(cache=True, inline="always")
+def _quad_centroid(p: np.ndarray, q: int) -> None:  # pragma: no cover - compiled
+    """Row 6 of ``p``: the centroid of the wedge's side face ``q`` (the mean of its corners)."""
+    for d in range(3):
+        p[6, d] = 0.25 * (p[_QUADS[q, 0], d] + p[_QUADS[q, 1], d] + p[_QUADS[q, 2], d] + p[_QUADS[q, 3], d])
+
+
+@numba.njit(cache=True, inline="always")
+def _wedge_gradient(x: np.ndarray, prisms: np.ndarray, e: int, p: np.ndarray, g: np.ndarray) -> float:  # pragma: no cover - compiled
+    """The signed volume of wedge ``e`` and, in ``g[:6]``, its gradient with respect to
+    each corner (``p``, ``g``: (7, 3) scratch; the divergence theorem's 14 triangles)."""
+    _corners(x, prisms, e, p)
     g[:, :] = 0.0
     v = _tri_grad(p, g, 0, 2, 1) + _tri_grad(p, g, 3, 4, 5)
     for q in range(3):
+        _quad_centroid(p, q)
         for d in range(3):
-            p[6, d] = 0.25 * (p[_QUADS[q, 0], d] + p[_QUADS[q, 1], d] + p[_QUADS[q, 2], d] + p[_QUADS[q, 3], d])
             g[6, d] = 0.0
         for k in range(4):
             v += _tri_grad(p, g, _QUADS[q, k], _QUADS[q, (k + 1) % 4], 6)
