@@ -7,8 +7,9 @@ Usage::
 
 Prints one markdown table: a row per plan and soft/hard landmark pair, a column per
 validation folder (its ratio, with ``✗`` where it falls outside the published range,
-``(scan edge)`` where its landmark lies at the edge of the scan's field of view), the
-published range and the number of ratios inside per column.
+``(scan edge)`` where its landmark lies at the edge of the scan's field of view,
+``(edentulous)`` where its incisor is of an edentulous arch: the alveolar crest), the
+published range and, per column, the number of ratios inside of those measurable.
 """
 
 from __future__ import annotations
@@ -16,6 +17,11 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
+
+
+def _why(row: dict) -> str:
+    """The short mark of a row that cannot be compared (its ``note`` says why in full)."""
+    return " (edentulous)" if "edentulous" in row.get("note", "") else " (scan edge)"
 
 
 def main(folders: list[str]) -> int:
@@ -40,12 +46,12 @@ def main(folders: list[str]) -> int:
             if r is None or r["ratio"] is None:
                 cells.append("–")
                 continue
-            cells.append(f"{r['ratio']:.2f}" + ("" if r["inside"] else " ✗" if r.get("measurable", True) else " (scan edge)"))
+            cells.append(f"{r['ratio']:.2f}" + ("" if r["inside"] else " ✗" if r.get("measurable", True) else _why(r)))
             rng = f"{r['low']:.2f}–{r['high']:.2f}"
         print(f"| {key[0]} | {key[1]} | " + " | ".join(cells) + f" | {rng} |")
-    inside = [f"{sum(bool(r['inside']) for r in d['rows'])} / {len(d['rows'])}"
-              + (f" ({n} not measurable)" if (n := sum(not r.get("measurable", True) for r in d["rows"])) else "")
-              for _, d in runs]
+    inside = [f"{sum(bool(r['inside']) for r in d['rows'])} / {len(d['rows']) - n}"
+              + (f" ({n} of {len(d['rows'])} not measurable)" if n else "")
+              for _, d in runs for n in [sum(not r.get("measurable", True) for r in d["rows"])]]
     print("| **inside the range** | | " + " | ".join(inside) + " | |")
     return 0
 

@@ -224,7 +224,8 @@ def test_batch_validation_equals_craniosim_validate(cohort, tmp_path):
         by_plan = {r["plan_name"]: r for r in vrows}
         for w in want["rows"]:
             r, rid = by_plan[w["plan"]], w["ratio_id"]
-            assert r[f"ratio_{rid}"] == w["ratio"] and r[f"ratio_{rid}_in_range"] == w["inside"]
+            assert r[f"ratio_{rid}"] == w["ratio"]
+            assert r[f"ratio_{rid}_in_range"] == (w["inside"] if w["measurable"] else None)
             assert (r[f"ratio_{rid}_lo"], r[f"ratio_{rid}_hi"], r[f"ratio_{rid}_typical"]) == (
                 w["low"], w["high"], w["typical"])
     assert "published range" in (out / "cohort.html").read_text()

@@ -168,3 +168,22 @@ def test_the_scorer_measures_against_the_element_named(phantom_model):
     assert a.objective(tab) != b.objective(tab)  # a different reference, a different error
     with pytest.raises(SolverError, match="unknown element"):
         MaterialScorer(phantom_model, train, target="fem", element="q2")
+
+
+def test_clinic_objective_leaves_out_what_the_scan_cannot_measure(phantom_model):
+    """With the upper arch edentulous, the Le Fort I lip ratio measures the alveolar crest:
+    it is reported as not measurable and no longer counts in the clinic objective (its
+    distance outside the range leaves the sum, and the count of ratios drops by one)."""
+    train = [plan_entry("lefort1", 6)]
+    bare = copy.copy(phantom_model)
+    bare.cephalometry = copy.copy(phantom_model.cephalometry)
+    bare.cephalometry.dentate = {"upper": False, "lower": True}
+    full, cut = (MaterialScorer(m, train, [], target="clinic") for m in (phantom_model, bare))
+    a, b = (s.measure(s.table(None))["clinic"]["train"] for s in (full, cut))
+    lip = [r for r in a["rows"] if r["ratio_id"] == "lefort1_advancement_labrale_superius"]
+    assert len(lip) == 1 and lip[0]["measurable"] and not lip[0]["inside"]  # 0.90 on the phantom
+    excess = lip[0]["ratio"] - lip[0]["range"][1]
+    assert b["n"] == a["n"] - 1 and b["inside"] == a["inside"]
+    assert b["outside_sum"] == pytest.approx(a["outside_sum"] - excess, abs=1e-12)
+    assert cut.objective(cut.table(None)) == pytest.approx(full.objective(full.table(None)) - excess, abs=1e-12)
+    assert [r["measurable"] for r in b["rows"] if r["ratio_id"] == lip[0]["ratio_id"]] == [False]

@@ -207,3 +207,33 @@ def test_cephalometric_ratios(model):
     ops = {r["operation"]: r for r in s2.landmark_table(s2.update()) if r["operation"]}
     assert set(ops) <= {"lefort1_advancement", "lefort1_impaction"} and ops
     assert all(r["segment"] == "maxilla" for r in ops.values())
+
+
+def test_cephalometric_ratio_the_scan_cannot_measure_is_not_judged(model):
+    """With the upper arch edentulous (as vhf's), the Le Fort I lip ratio measures the
+    alveolar crest: the planner still shows it, with the reason, and judges it neither in
+    nor out of its range; the other ratios are judged as before."""
+    import copy
+    import dataclasses
+
+    from craniosim.phantom import ground_truth_landmarks
+
+    lm = {k: v for k, v in ground_truth_landmarks().items() if k != "occlusal_z"}
+    plan = preset("lefort1", 4.0, impaction=2.0)
+    bare = copy.copy(model)
+    bare.cephalometry = dataclasses.replace(model.cephalometry, dentate={"upper": False, "lower": True})
+    rows = {}
+    for name, m in (("dentate", model), ("edentulous", bare)):
+        s = PlannerSession(m, plan=plan, landmarks=lm)
+        rows[name] = {r["name"]: r for r in s.landmark_table(s.update()) if r["operation"]}
+    assert set(rows["dentate"]) == set(rows["edentulous"])
+    # the impaction's stomion superius / upper incisor (the phantom's landmarks have no labrale superius)
+    lip = [n for n, r in rows["dentate"].items() if r["operation"] == "lefort1_impaction"]
+    assert len(lip) == 1, sorted(rows["dentate"])
+    for name, r in rows["dentate"].items():
+        e = rows["edentulous"][name]
+        assert e["ratio"] == r["ratio"] and r["note"] == "" and r["in_range"] is not None
+        if name in lip:
+            assert e["in_range"] is None and "upper arch is edentulous" in e["note"]
+        else:
+            assert e["in_range"] == r["in_range"] and e["note"] == ""

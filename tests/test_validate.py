@@ -235,3 +235,57 @@ def test_a_landmark_at_the_edge_of_the_scan_is_not_measured(model):
     assert all(r.measurable for r in res2.rows if r.soft != "pronasale")
     assert not res2.all_inside and res2.to_dict()["n_not_measurable"] == 1
     assert "not measurable" in res2.format_table()
+
+
+def _edentulous(model, arch: str):
+    """The phantom with one arch marked edentulous (as the cephalometry marks vhf's upper)."""
+    import copy
+
+    cut = copy.copy(model)
+    cut.cephalometry = copy.copy(model.cephalometry)
+    cut.cephalometry.dentate = {**model.cephalometry.dentate, arch: False}
+    return cut
+
+
+def test_an_incisor_of_an_edentulous_arch_is_not_measured(model):
+    """A ratio to the incisor of an edentulous arch compares the alveolar crest with a range
+    of dentate patients: marked not measurable, never inside, still computed and shown; the
+    other rows are untouched, and the tables count the measurable rows."""
+    from craniosim.report import validation_html
+
+    plans = [p for p in standard_plans() if p[0] in ("lefort1_advancement", "lefort1_impaction")]
+    plans += [p for p in standard_plans() if p[0] == "bsso_setback"][:1]
+    res = validate(model, plans=plans)
+    assert model.cephalometry.dentate == {"upper": True, "lower": True} and not res.not_measurable
+    up = validate(_edentulous(model, "upper"), plans=plans)
+    assert [r.ratio for r in up.rows] == [r.ratio for r in res.rows]  # the prediction is the same
+    bare = {(r.plan, r.ratio_id) for r in up.not_measurable}
+    expected = {(r.plan, r.ratio_id) for r in res.rows if "upper_incisor" in (r.soft, r.hard)}
+    assert bare == expected and len(expected) == 3  # Ls at 3 and 6 mm, the impaction's stomion
+    for r in up.not_measurable:
+        assert not r.inside and "upper arch is edentulous" in r.note and "prosthion" in r.note
+    assert all(a.inside == b.inside and a.measurable for a, b in zip(up.rows, res.rows)
+               if (a.plan, a.ratio_id) not in bare)
+    text = up.format_table()
+    n = len(up.rows)
+    assert f"{n - len(up.outside)} of {n - 3} measurable ratios" in text and f"3 of the {n} not measurable" in text
+    assert text.count("upper arch is edentulous") == 3
+    page = validation_html(up.to_dict())
+    assert page.count(">not measurable</td>") == 3 and "Not measurable on this scan (3)" in page
+    low = validate(_edentulous(model, "lower"), plans=plans)
+    assert {r.ratio_id for r in low.not_measurable} == {"bsso_setback_labrale_inferius"}
+    assert "infradentale" in low.not_measurable[0].note
+
+
+def test_vhf_upper_incisor_rows_are_not_measurable(vhf_model):
+    """vhf's upper arch is edentulous (no tooth density at the incisor site): its
+    Le Fort I lip and stomion rows measure prosthion, and are marked so."""
+    plans = [p for p in standard_plans() if p[0] in ("lefort1_advancement", "lefort1_impaction")]
+    res = validate(vhf_model, plans=plans[:1] + plans[-1:])
+    why = {r.ratio_id: r.note for r in res.not_measurable}
+    assert vhf_model.cephalometry.dentate["upper"] is False
+    assert {k for k, v in why.items() if "edentulous" in v} == {"lefort1_advancement_labrale_superius",
+                                                                 "lefort1_impaction_lip_shortening"}
+    assert "scan's field of view" in why["lefort1_advancement_pronasale"]  # the nasal tip
+    sn = next(r for r in res.rows if r.soft == "subnasale")
+    assert sn.measurable  # A point is found on an edentulous maxilla

@@ -703,7 +703,9 @@ def _validate_case(model, spec: CaseSpec, out: Path) -> dict:
         ``status`` (``ok`` or ``failed``), ``error`` (one line), ``folder``, ``timing_s``
         and ``plans``: per standard plan its name, operation, amount (mm), solve time (s)
         and ``validation`` entries (``id``, ``ratio``, ``lo``, ``hi``, ``typical``,
-        ``in_range``, ``soft``, ``hard``) that :func:`cohort_rows` turns into columns.
+        ``in_range``: None where the scan cannot measure the ratio, ``soft``, ``hard``,
+        ``note``: why not) that :func:`cohort_rows` turns into columns; ``n_inside``,
+        ``n_ratios`` and ``n_measurable`` count the rows.
     """
     from .report import write_validation
     from .validate import validate
@@ -723,12 +725,14 @@ def _validate_case(model, spec: CaseSpec, out: Path) -> dict:
     plans = []
     for info in result.plans:
         entries = [{"id": r.ratio_id, "ratio": r.ratio if math.isfinite(r.ratio) else None, "lo": r.low,
-                    "hi": r.high, "typical": r.typical, "in_range": bool(r.inside), "soft": r.soft, "hard": r.hard}
+                    "hi": r.high, "typical": r.typical, "in_range": bool(r.inside) if r.measurable else None,
+                    "soft": r.soft, "hard": r.hard, "note": r.note}
                    for r in result.rows if r.plan == info["plan"]]
         plans.append({"name": info["plan"], "operation": info["operation"], "amount_mm": info["amount_mm"],
                       "timing_s": {"solve": info.get("solve_s")}, "validation": entries})
     return {"status": "ok", "error": None, "folder": _VALIDATION_DIR, "n_inside": len(result.rows) - len(result.outside),
-            "n_ratios": len(result.rows), "timing_s": {"total": time.perf_counter() - t}, "plans": plans}
+            "n_ratios": len(result.rows), "n_measurable": len(result.rows) - len(result.not_measurable),
+            "timing_s": {"total": time.perf_counter() - t}, "plans": plans}
 
 
 def _limit_threads() -> None:
@@ -1132,7 +1136,8 @@ def cohort_html(rows: list[dict], records: list[dict], *, title: str = "craniosi
                  k.endswith(("_lo", "_hi", "_typical", "_in_range"))]
     if ratio_ids:
         parts.append("<h2>Soft/hard tissue ratios against the published ranges</h2>"
-                     "<p>One dot per case x plan (blue: in range, red: out of range); green band: the published "
+                     "<p>One dot per case x plan (blue: in range, red: out of range, grey: not measurable on the case's "
+                     "scan); green band: the published "
                      "range; dashed line: the typical value.</p>")
         for rid in ratio_ids:
             vals = [(f"{r['case']} / {r['plan']}", r.get(f"ratio_{rid}"), r.get(f"ratio_{rid}_in_range"))
@@ -1141,10 +1146,12 @@ def cohort_html(rows: list[dict], records: list[dict], *, title: str = "craniosi
             his = [r.get(f"ratio_{rid}_hi") for r in rows if r.get(f"ratio_{rid}_hi") is not None]
             typ = [r.get(f"ratio_{rid}_typical") for r in rows if r.get(f"ratio_{rid}_typical") is not None]
             n_in = sum(1 for _, _, i in vals if i)
+            n_nm = sum(1 for _, _, i in vals if i is None)
             svg = _svg_ratio_plot(rid, vals, los[0] if los else None, his[0] if his else None, typ[0] if typ else None)
             if svg:
-                parts.append(f"<figure>{svg}<figcaption>{html.escape(rid)}: {n_in} of {len(vals)} in range"
-                             "</figcaption></figure>")
+                parts.append(f"<figure>{svg}<figcaption>{html.escape(rid)}: {n_in} of {len(vals) - n_nm} in range"
+                             + (f" ({n_nm} not measurable on their scans, grey)" if n_nm else "")
+                             + "</figcaption></figure>")
     # displacement and timing per plan label (means over the cohort)
     labels = sorted({r["plan"] for r in rows if r.get("plan") and r.get("status") == "ok"})
     for key, unit, what in (("disp_chin_mean", "mm", "mean chin displacement"),

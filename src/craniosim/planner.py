@@ -282,10 +282,18 @@ class PlannerSession:
         self._landmarks = self._landmark_points()
         self._ceph = self._ceph_points(landmarks or {})
         self._ratios: list[dict] = []
+        #: per ratio id, why this scan cannot measure it (the model's cephalometry:
+        #: a landmark at the scan's edge, the incisor of an edentulous arch)
+        self._not_measurable: dict[str, str] = {}
         if self._ceph:
             from .cephalometry import load_clinical_ratios
 
             self._ratios = load_clinical_ratios()["ratios"]
+            ceph = getattr(model, "cephalometry", None)
+            if ceph is not None:
+                from .validate import not_measurable_reason
+
+                self._not_measurable = {r["id"]: why for r in self._ratios if (why := not_measurable_reason(r, ceph))}
 
     # -- state ------------------------------------------------------------------------
 
@@ -839,11 +847,13 @@ class PlannerSession:
             h_al, s_al = float(h @ d), float(sc @ d)
             ratio = s_al / h_al if abs(h_al) >= 0.5 else None
             lo, hi = r["range"]
+            why = self._not_measurable.get(r["id"], "")
             rows.append({"name": f"{soft['abbrev']} / {hard['abbrev']}", "segment": hard["segment"], "soft_vertex": v,
                          "direction": "AP" if r["direction"] == "anteroposterior" else "vertical",
                          "hard_mm": float(np.linalg.norm(h)), "soft_mm": float(np.linalg.norm(sc)),
                          "hard_along": h_al, "soft_along": s_al, "ratio": ratio, "range": (lo, hi),
-                         "operation": r["operation"], "in_range": None if ratio is None else bool(lo <= ratio <= hi)})
+                         "operation": r["operation"], "note": why,
+                         "in_range": None if ratio is None or why else bool(lo <= ratio <= hi)})
         return rows
 
     def landmark_table(self, up: PlannerUpdate) -> list[dict]:
@@ -875,8 +885,9 @@ class PlannerSession:
             ``hard_mm`` and ``soft_mm`` (3-D change magnitude), ``hard_along`` and
             ``soft_along`` (change along the direction, mm), ``ratio`` (soft over hard
             along the direction, or None), ``range`` (published, or None), ``operation``
-            (of the published ratio, or None) and ``in_range`` (None without a ratio or
-            range).
+            (of the published ratio, or None), ``note`` (why this scan cannot measure the
+            published ratio, :func:`craniosim.validate.not_measurable_reason`; "" when it
+            can) and ``in_range`` (None without a ratio or range, or with a note).
         """
         out = []
         ant = DIRECTIONS["anterior"]
@@ -892,7 +903,8 @@ class PlannerSession:
             out.append({"name": row["name"], "segment": row["segment"], "soft_vertex": row["soft_vertex"],
                         "direction": "AP", "hard_mm": float(np.linalg.norm(hard)),
                         "soft_mm": None if soft is None else float(np.linalg.norm(soft)), "hard_along": hard_ap,
-                        "soft_along": soft_ap, "ratio": ratio, "range": None, "operation": None, "in_range": None})
+                        "soft_along": soft_ap, "ratio": ratio, "range": None, "operation": None, "note": "",
+                        "in_range": None})
         return out + self._ceph_rows(up)
 
     # -- files ------------------------------------------------------------------------

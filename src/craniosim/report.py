@@ -871,8 +871,12 @@ def validation_html(v: dict) -> str:
     body = []
     for r in v.get("rows", []):
         ratio = "–" if r["ratio"] is None else f"{r['ratio']:.2f}"
-        ok = r["inside"]
-        mark = "<td style='color:#070'>inside</td>" if ok else "<td style='color:#b00;font-weight:bold'>outside</td>"
+        if r["inside"]:
+            mark = "<td style='color:#070'>inside</td>"
+        elif r.get("measurable", True):
+            mark = "<td style='color:#b00;font-weight:bold'>outside</td>"
+        else:  # the published range does not apply to this scan: why, in full
+            mark = f"<td style='color:#666' title='{html.escape(r.get('note', ''), quote=True)}'>not measurable</td>"
         d = "" if r["direction"] == "anteroposterior" else " (vertical)"
         body.append(f"<tr><td style='text-align:left'>{html.escape(r['plan'])}</td>"
                     f"<td style='text-align:left'>{html.escape(r['soft'])} / {html.escape(r['hard'])}{d}</td>"
@@ -884,13 +888,19 @@ def validation_html(v: dict) -> str:
         vals = ", ".join(f"{a:g} mm: {'–' if x is None else f'{x:.2f}'}" for a, x in zip(t["amounts"], t["ratios"]))
         ch = "–" if t["change"] is None else f"{t['change']:+.2f}"
         trend.append(f"<li>{html.escape(t['ratio_id'])}: {vals} (change {ch})</li>")
-    n, out = v.get("n_rows", 0), v.get("n_outside", 0)
+    n, out, n_nm = v.get("n_rows", 0), v.get("n_outside", 0), v.get("n_not_measurable", 0)
     element = f", {html.escape(str(v['element']))} element" if v.get("element") else ""
     parts = [f"<h2>Clinical validation ({html.escape(str(v.get('engine')))} engine{element})</h2>",
-             f"<p><b>{n - out} of {n}</b> soft/hard movement ratios inside their published range. Ratio = the soft "
+             f"<p><b>{n - out} of {n - n_nm}</b> measurable soft/hard movement ratios inside their published range"
+             + (f" ({n_nm} of {n} not measurable on this scan, below)" if n_nm else "") + ". Ratio = the soft "
              "landmark's movement along the bony movement (sagittal for advancement and setback, vertical for "
              "impaction) divided by the hard landmark's.</p>",
              f"<table>{head}{''.join(body)}</table>"]
+    nm = [r for r in v.get("rows", []) if not r.get("measurable", True)]
+    if nm:
+        parts.append(f"<p>Not measurable on this scan ({len(nm)}):</p><ul>"
+                     + "".join(f"<li>{html.escape(r['plan'])}, {html.escape(r['soft'])} / {html.escape(r['hard'])}: "
+                               f"{html.escape(r.get('note', ''))}</li>" for r in nm) + "</ul>")
     if trend:
         parts.append("<p>Change with the move size:</p><ul>" + "".join(trend) + "</ul>")
     if v.get("warnings"):

@@ -143,10 +143,13 @@ class ValidationRow:
     soft_in_region : bool
         Whether the soft landmark lies on the modelled skin region.
     measurable : bool
-        False where the scan's field of view cuts the skin at one of the landmarks
-        (:attr:`craniosim.cephalometry.Landmark.at_scan_edge`): the point found is the
-        edge of the scan, not the structure, and the ratio says nothing about it (never
-        ``inside``; tables mark it "not measurable").
+        False where the published ratio cannot be compared on this scan (never
+        ``inside``; tables mark it "not measurable", the ratio is still computed and
+        shown): the scan's field of view cuts the skin at one of the landmarks
+        (:attr:`craniosim.cephalometry.Landmark.at_scan_edge`: the point found is the
+        edge of the scan, not the structure), or the ratio's incisor is of an edentulous
+        arch (:attr:`craniosim.cephalometry.Cephalometry.dentate`: the point found is the
+        alveolar crest, and the published ranges are of dentate patients).
     note : str
         Why a ratio is not measurable.
     """
@@ -225,7 +228,7 @@ class ValidationResult:
 
     @property
     def not_measurable(self) -> list:
-        """The rows whose landmark the scan's field of view cuts (:attr:`ValidationRow.measurable`)."""
+        """The rows that cannot be compared on this scan (:attr:`ValidationRow.measurable`)."""
         return [r for r in self.rows if not r.measurable]
 
     def trend(self) -> list[dict]:
@@ -314,10 +317,10 @@ class ValidationResult:
             lines.append("  ".join(h.ljust(w) for h, w in zip(head, widths)).rstrip())
             lines += ["  ".join(str(c).ljust(w) for c, w in zip(row, widths)).rstrip() for row in body]
         n_out, n_nm = len(self.outside), len(self.not_measurable)
-        lines.append(f"{len(self.rows) - n_out} of {len(self.rows)} ratios inside their published range "
+        lines.append(f"{len(self.rows) - n_out} of {len(self.rows) - n_nm} measurable ratios inside their published range "
                      f"({self.engine} engine{', ' + self.element + ' element' if self.element else ''}"
                      f"{', ' + self.model if self.model else ''})"
-                     + (f"; {n_nm} of the others not measurable" if n_nm else ""))
+                     + (f"; {n_nm} of the {len(self.rows)} not measurable on this scan" if n_nm else ""))
         for r in self.not_measurable:
             lines.append(f"not measurable: {r.plan}, {r.soft} / {r.hard}: {r.note}")
         trend = self.trend()
@@ -576,6 +579,58 @@ def prepare_validation(model: TissueModel, *, plans=None, ratios=None, force: bo
     return PreparedValidation(model=model, plans=plans, ratios=table, setups=setups, probes=probes)
 
 
+#: The incisor landmarks and their arch: on an edentulous arch (``Cephalometry.dentate``)
+#: the landmark found is the alveolar crest (prosthion, infradentale), not an incisor.
+INCISOR_ARCH = {"upper_incisor": "upper", "lower_incisor": "lower"}
+
+
+def not_measurable_reason(ratio: dict, ceph) -> str:
+    """Why a published ratio cannot be compared on this scan ("" when it can).
+
+    Two reasons: a landmark at the edge of the scan's field of view (the point found is the
+    scan's edge, not the structure), and an incisor of an edentulous arch (the point found
+    is the alveolar crest, and the published ratios are of dentate patients: the lip over an
+    edentulous crest has no crown behind it).
+
+    Parameters
+    ----------
+    ratio : dict
+        A ratio of the table (:func:`craniosim.cephalometry.load_clinical_ratios`: its
+        ``soft`` and ``hard`` landmark names).
+    ceph : Cephalometry
+        The scan's landmarks (``landmarks``, ``dentate``).
+
+    Returns
+    -------
+    str
+        The reason, one sentence; "" when the ratio can be measured.
+
+    Examples
+    --------
+    >>> from craniosim.cephalometry import load_clinical_ratios
+    >>> from craniosim.pipeline import phantom_model
+    >>> ceph = phantom_model().cephalometry
+    >>> lip = next(r for r in load_clinical_ratios()["ratios"] if r["id"] == "lefort1_advancement_labrale_superius")
+    >>> not_measurable_reason(lip, ceph)
+    ''
+    >>> import dataclasses
+    >>> not_measurable_reason(lip, dataclasses.replace(ceph, dentate={"upper": False, "lower": True}))[:31]
+    'the upper arch is edentulous: u'
+    """
+    names = (ratio["soft"], ratio["hard"])
+    edge = [n for n in names if n in ceph.landmarks and ceph.landmarks[n].at_scan_edge]
+    if edge:
+        return (f"{' and '.join(edge)} at the edge of the scan's field of view: the point found is the "
+                "scan's edge, not the structure")
+    bare = [n for n in names if n in INCISOR_ARCH and not ceph.dentate.get(INCISOR_ARCH[n], True)]
+    if bare:
+        arch = INCISOR_ARCH[bare[0]]
+        crest = "prosthion" if arch == "upper" else "infradentale"
+        return (f"the {arch} arch is edentulous: {bare[0]} is the alveolar crest ({crest}), and the "
+                "published range is of dentate patients")
+    return ""
+
+
 def validate(model: TissueModel, *, engine: str | Callable = DEFAULT_ENGINE, plans=None, ratios=None, force: bool = False,
              name: str = "", prepared: PreparedValidation | None = None, element: str | None = None) -> ValidationResult:
     """Run the standard plans and compare the predicted soft/hard ratios with the literature.
@@ -672,16 +727,14 @@ def validate(model: TissueModel, *, engine: str | Callable = DEFAULT_ENGINE, pla
             h = float(moved[r["hard"]]["change"] @ d)
             s = float(moved[r["soft"]]["change"] @ d)
             ratio = s / h if abs(h) >= MIN_HARD_MOVE_MM else float("nan")
-            edge = [n for n in (r["soft"], r["hard"]) if n in ceph.landmarks and ceph.landmarks[n].at_scan_edge]
+            note = not_measurable_reason(r, ceph)
             rows.append(ValidationRow(
                 plan=plan.name, operation=operation, amount_mm=float(amount), ratio_id=r["id"], soft=r["soft"],
                 hard=r["hard"], direction=r["direction"], hard_move_mm=h, soft_move_mm=s, ratio=ratio,
                 low=float(lo), high=float(hi), typical=float(r["typical"]),
-                inside=bool(not edge and math.isfinite(ratio) and lo <= ratio <= hi),
+                inside=bool(not note and math.isfinite(ratio) and lo <= ratio <= hi),
                 sources=[citation(k2, table["sources"]) for k2 in r["sources"]], verified=str(r.get("verified", "")),
-                soft_in_region=moved[r["soft"]]["in_region"], measurable=not edge,
-                note=(f"{' and '.join(edge)} at the edge of the scan's field of view: the point found is the "
-                      "scan's edge, not the structure") if edge else "",
+                soft_in_region=moved[r["soft"]]["in_region"], measurable=not note, note=note,
             ))
     return ValidationResult(rows=rows, engine=str(eng_name), model=name, plans=plan_info, warnings=warnings,
                             element=element)

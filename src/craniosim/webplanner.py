@@ -904,7 +904,8 @@ class WebPlanner:
             "hard_along": _fmt(r["hard_along"], 2), "soft_along": _fmt(r["soft_along"], 2),
             "ratio": "" if r["ratio"] is None else f"{r['ratio']:.2f}",
             "range": "\u2013" if r["range"] is None else
-            f"{r['range'][0]:.2f}\u2013{r['range'][1]:.2f} ({r['operation'].replace('_', ' ')})",
+            f"{r['range'][0]:.2f}\u2013{r['range'][1]:.2f} ({r['operation'].replace('_', ' ')})"
+            + (" not measurable here" if r.get("note") else ""),
             "flag": r["in_range"] is False,
         } for r in sorted(s.landmark_table(up), key=lambda r: r["operation"] is None)]  # published ratios first
         st.describe = s.describe()

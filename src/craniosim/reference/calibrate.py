@@ -16,8 +16,9 @@ Targets
 ``"clinic"``
     The clinical validation of :func:`craniosim.validate.validate` on the training plans
     (soft/hard landmark movement ratios against their published ranges,
-    ``craniosim/data/clinical_ratios.yaml``): the sum over the ratios of the distance
-    outside the range (0 inside it), plus :data:`STILL_WEIGHT` (10 per mm) times the
+    ``craniosim/data/clinical_ratios.yaml``): the sum over the measurable ratios of the
+    distance outside the range (0 inside it; a ratio the scan cannot measure, see
+    :attr:`craniosim.validate.ValidationRow.measurable`, is left out), plus :data:`STILL_WEIGHT` (10 per mm) times the
     excess of the forehead (largest skin-node movement of the forehead region) over
     :data:`FOREHEAD_MM` (0.2 mm) and of the nose tip (the pronasale) over
     :data:`NOSE_TIP_MM` (0.3 mm) in a 6 mm BSSO setback (a mandible move must leave the
@@ -613,7 +614,10 @@ class MaterialScorer:
 
     @staticmethod
     def _outside(rows: list) -> tuple[float, int, int]:
-        rows = [r for r in rows if math.isfinite(r.ratio)]  # NaN: the hard landmark does not move (no material changes it)
+        # NaN: the hard landmark does not move (no material changes it); not measurable: the
+        # published range does not apply to this scan (a landmark at the scan's edge, the
+        # incisor of an edentulous arch), so no material should be fitted to it
+        rows = [r for r in rows if r.measurable and math.isfinite(r.ratio)]
         return sum(max(r.low - r.ratio, r.ratio - r.high, 0.0) for r in rows), sum(r.inside for r in rows), len(rows)
 
     def _fem_error(self, which: str, results: list) -> list:
@@ -693,7 +697,8 @@ class MaterialScorer:
                 clinic_sum, n_in, n = self._outside(rows)
                 out["clinic"][which] = {"inside": n_in, "n": n, "outside_sum": clinic_sum,
                                         "rows": [{"plan": r.plan, "ratio_id": r.ratio_id, "ratio": r.ratio if math.isfinite(r.ratio) else None,
-                                                  "range": [r.low, r.high], "inside": r.inside} for r in rows]}
+                                                  "range": [r.low, r.high], "inside": r.inside, "measurable": r.measurable}
+                                                 for r in rows]}
             if which == "train":
                 still = self._still(table, results)
                 out["still"] = still
@@ -1065,7 +1070,8 @@ def format_calibration(result: CalibrationResult) -> str:
         outside = [r for r in m1.get("clinic", {}).get("train", {}).get("rows", []) + m1.get("clinic", {}).get("test", {}).get("rows", [])
                    if not r["inside"] and r["ratio"] is not None]
         for r in outside:
-            lines.append(f"  outside: {r['plan']}: {r['ratio_id']} {r['ratio']:.2f} (published {r['range'][0]:.2f}-{r['range'][1]:.2f})")
+            what = "outside" if r.get("measurable", True) else "not measurable"
+            lines.append(f"  {what}: {r['plan']}: {r['ratio_id']} {r['ratio']:.2f} (published {r['range'][0]:.2f}-{r['range'][1]:.2f})")
     for other, meas in result.measured.get("other_models", {}).items():
         a, b = meas["initial"], meas["calibrated"]
         inside = ", ".join(f"{label} {a['clinic'][w]['inside']}/{a['clinic'][w]['n']} -> {b['clinic'][w]['inside']}/{b['clinic'][w]['n']}"
