@@ -289,3 +289,37 @@ def test_vhf_upper_incisor_rows_are_not_measurable(vhf_model):
     assert "scan's field of view" in why["lefort1_advancement_pronasale"]  # the nasal tip
     sn = next(r for r in res.rows if r.soft == "subnasale")
     assert sn.measurable  # A point is found on an edentulous maxilla
+
+
+#: vhf_head_ct.nrrd's measurable rows inside their published ranges (2026-12-18): every
+#: BSSO ratio, the bimaxillary chin and, with MSC, the genioplasty chin (the elastic
+#: engine's 0.74 is below 0.77). The Le Fort I subnasale is outside with both.
+_BSSO = {(op, a, f"{op}_{lm}") for op, lms in (("bsso_setback", ("soft_pogonion", "soft_b", "labrale_inferius")),
+                                               ("bsso_advancement", ("soft_pogonion", "soft_b")))
+         for a in (3.0, 6.0, 10.0) for lm in lms}
+INSIDE_ON_VHF = {
+    "msc": _BSSO | {("genioplasty_advancement", 5.0, "genioplasty_advancement_soft_pogonion"),
+                    ("bimaxillary", 4.0, "bimaxillary_soft_pogonion")},
+    "elastic": _BSSO | {("bimaxillary", 4.0, "bimaxillary_soft_pogonion")},
+}
+#: Its rows the scan cannot measure: the nasal tip at the scan's edge, the upper incisor of an edentulous arch.
+NOT_MEASURABLE_ON_VHF = {
+    ("lefort1_advancement", 3.0, "lefort1_advancement_pronasale"),
+    ("lefort1_advancement", 6.0, "lefort1_advancement_pronasale"),
+    ("lefort1_advancement", 3.0, "lefort1_advancement_labrale_superius"),
+    ("lefort1_advancement", 6.0, "lefort1_advancement_labrale_superius"),
+    ("lefort1_impaction", 3.0, "lefort1_impaction_lip_shortening"),
+    ("bimaxillary", 4.0, "bimaxillary_labrale_superius"),
+}
+
+
+@pytest.mark.parametrize("engine", ["msc", "elastic"])
+def test_vhf_ratios_inside_their_published_ranges_stay_inside(vhf_model, engine):
+    """The real head's table (README, *Clinical validation*): the rows inside stay inside,
+    and what the scan cannot measure is the nasal tip and the edentulous crest."""
+    res = validate(vhf_model, engine=engine)
+    key = {(r.operation, r.amount_mm, r.ratio_id) for r in res.rows}
+    assert len(res.rows) == 25 and NOT_MEASURABLE_ON_VHF <= key and INSIDE_ON_VHF[engine] <= key
+    inside = {(r.operation, r.amount_mm, r.ratio_id) for r in res.rows if r.inside}
+    assert INSIDE_ON_VHF[engine] <= inside, sorted(INSIDE_ON_VHF[engine] - inside)
+    assert {(r.operation, r.amount_mm, r.ratio_id) for r in res.not_measurable} == NOT_MEASURABLE_ON_VHF
