@@ -237,3 +237,14 @@ def test_cephalometric_ratio_the_scan_cannot_measure_is_not_judged(model):
             assert e["in_range"] is None and "upper arch is edentulous" in e["note"]
         else:
             assert e["in_range"] == r["in_range"] and e["note"] == ""
+
+
+def test_planner_locates_a_fold_as_simulate_does(model):
+    """The planner's quality names where prisms turn over and whether the skin folds,
+    with simulate's rule (the demo's setback: two beneath the skin of the lower face)."""
+    s = PlannerSession(model, plan=preset("setback", 6.0))
+    s.set_engine("elastic")
+    q = s.quality(s.update())
+    assert q["prisms_inverted"] - q["prisms_inverted_across_cut"] == 2
+    (warn,) = [w for w in q["warnings"] if "inside out" in w]
+    assert warn == "2 prisms turned inside out (2 in the lower face; the tissue folds beneath the skin: reduce the move)"

@@ -17,7 +17,7 @@ from craniosim.plan import Move, Plan, preset
 from craniosim.segment import PIECE_MANDIBLE, PIECE_NONE
 from craniosim.simulate import simulate
 from craniosim.surgery import FOLLOW_MM, surgery_setup
-from craniosim.tissue import face_regions
+from craniosim.tissue import face_regions, prism_volumes
 
 
 @pytest.fixture(scope="module")
@@ -315,6 +315,38 @@ def test_straddling_rule_splits_the_quality_counts(model):
     # a plan that moves nothing has nothing to straddle
     none = straddling(surgery_setup(model, preset("none")))
     assert not none[0].any() and not none[1].any()
+
+
+def test_a_fold_is_located_and_told_apart_from_a_folded_skin(model):
+    """The demo's setback (elastic) turns two prisms over beneath the chin's skin, which
+    keeps its orientation: located in the lower face, no skin triangle counted as turned
+    over, and the warning says the tissue folds beneath the skin. Pushing a skin node
+    through the tissue flips its skin triangles: then the warning says the skin folds."""
+    from craniosim.report import quality_warnings
+    from craniosim.simulate import where_folded
+
+    res = simulate(model, preset("setback", 6.0), engine="elastic")
+    p = res.stats["prisms"]
+    assert p["inverted_outside_osteotomy"] == 2 and p["inverted_by_region"] == {"lower_face": 2}
+    assert p["skin_flipped"] == 0
+    (warn,) = [w for w in quality_warnings({"prisms": p, "springs": {}}) if "inside out" in w]
+    assert warn.startswith("2 prisms turned inside out away from the osteotomy (2 in the lower face)")
+    assert "beneath the skin" in warn
+    # a chin skin node moved across the opposite edge of one of its skin triangles (to the
+    # parallelogram's fourth corner): that triangle turns over, and its prism with it
+    chin = face_regions(model)["chin"]
+    outer = np.flatnonzero((model.prism_layer == 0) & chin[model.prisms[:, :3] % model.n_region].all(axis=1))
+    v, a, b = model.prisms[outer[len(outer) // 2], :3]
+    pos = model.nodes.copy()
+    pos[v] = pos[a] + pos[b] - pos[v]
+    vol = prism_volumes(pos, model.prisms)
+    around = (model.prisms[:, :3] == v).any(axis=1) & (model.prism_layer == 0)
+    everywhere = np.ones(model.prisms.shape[0], dtype=bool)
+    w = where_folded(model, pos, vol <= 0, everywhere)
+    assert 1 <= w["skin_flipped"] <= int(around.sum()) and w["inverted_by_region"].get("chin", 0) >= 1
+    assert where_folded(model, pos, vol <= 0, ~around)["skin_flipped"] == 0  # only the counted ones
+    folded = quality_warnings({"prisms": {"inverted_outside_osteotomy": 3, **w}, "springs": {}})
+    assert any("skin triangles there turned over: the predicted skin surface folds" in x for x in folded)
 
 
 def test_mouth_opening_tissue_turns_with_the_jaw(model):

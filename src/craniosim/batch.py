@@ -968,7 +968,11 @@ def cohort_rows(records: list[dict]) -> list[dict]:
                     row[f"disp_{region}_{stat}"] = s.get(stat) if isinstance(s, dict) else None
             for group in ("prisms", "springs"):
                 for k, v in (p.get(group) or {}).items():
-                    row[f"{group}_{k}"] = v
+                    if isinstance(v, dict):  # counts by name (the folds by facial region): a column each
+                        for name, x in v.items():
+                            row[f"{group}_{k}_{name}"] = x
+                    else:
+                        row[f"{group}_{k}"] = v
             for r in p.get("validation") or []:
                 rid = r["id"]
                 row[f"ratio_{rid}"] = r.get("ratio")

@@ -51,7 +51,7 @@ from .errors import CraniosimError, PlanError
 from .geometry import Mesh, apply_transform, rotation_matrix, vertex_labels
 from .plan import DIRECTIONS, Move, Plan, SegmentSpec, load_plan, plan_to_dict, preset
 from .segment import PIECE_MANDIBLE, PIECE_SKULL
-from .simulate import displacement_stats, model_blend
+from .simulate import displacement_stats, fold_places, model_blend, where_folded
 from .surgery import across_cut, moved_bone, surgery_setup
 from .tissue import TissueModel, prism_volumes
 
@@ -726,7 +726,11 @@ class PlannerSession:
         if n_spr:
             warnings.append(f"{n_spr} of {self.model.springs.shape[0]} springs outside their stretch/compression limits")
         if n_inv - n_torn:
-            warnings.append(f"{n_inv - n_torn} prisms turned inside out (the tissue folds: reduce the move)")
+            w = where_folded(self.model, up.positions, new_inv & ~torn, ~torn)
+            at = fold_places(w["inverted_by_region"])
+            what = (f"the skin folds: {w['skin_flipped']} skin triangles turned over" if w["skin_flipped"]
+                    else "the tissue folds beneath the skin")
+            warnings.append(f"{n_inv - n_torn} prisms turned inside out ({at}; {what}: reduce the move)")
         if n_torn:
             warnings.append(f"{n_torn} prisms across the osteotomy turned over (their bone face is torn by the cut)")
         return {"springs_outside": n_spr, "springs_total": int(self.model.springs.shape[0]),

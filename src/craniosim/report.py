@@ -43,7 +43,7 @@ from .plan import plan_to_dict
 from .profile import draw_profile, side_by_side
 from .engine import ENGINE_LABELS
 from .render import Scene, render_animation, render_bone, render_pre_views, render_result_views
-from .simulate import Result, animate
+from .simulate import Result, animate, fold_places
 from .geometry import Mesh, closed_outward, vertex_labels
 from .surface import save_mesh
 
@@ -164,7 +164,16 @@ def quality_warnings(summary: dict) -> list[str]:
     else:
         extra = pr.get("inverted_after", 0) - pr.get("inverted_before", 0) - pr.get("inverted_across_cut", 0)
     if extra > 0:
-        out.append(f"{extra} prisms turned inside out away from the osteotomy: the predicted surface folds there")
+        where = pr.get("inverted_by_region") or {}
+        at = f" ({fold_places(where)})" if where else ""
+        if "skin_flipped" not in pr:  # a summary without the skin's count (older)
+            out.append(f"{extra} prisms turned inside out away from the osteotomy{at}: the predicted tissue folds there")
+        elif pr["skin_flipped"]:
+            out.append(f"{extra} prisms turned inside out away from the osteotomy{at}, and {pr['skin_flipped']} skin "
+                       "triangles there turned over: the predicted skin surface folds")
+        else:
+            out.append(f"{extra} prisms turned inside out away from the osteotomy{at}: the tissue folds beneath the "
+                       "skin (no skin triangle turned over), so the prediction there is not reliable")
     share = ((summary.get("model") or {}).get("info") or {}).get("attachment_share") or {}
     low = [f"{k} {100 * v:.0f} %" for k, v in share.items() if k in ("chin", "lips", "cheeks", "nose") and v is not None and v < 0.9]
     if low:

@@ -232,6 +232,79 @@ def displacement_stats(displacement: np.ndarray, model: TissueModel) -> dict:
     return out
 
 
+#: The facial regions a fold is located in (:func:`craniosim.tissue.face_regions`), in
+#: order; a fold in none of them is placed in the upper or lower face (``FOLD_FALLBACK``).
+FOLD_REGIONS = ("chin", "lips", "cheeks", "nose", "forehead")
+FOLD_FALLBACK = ("lower_face", "upper_face")
+
+
+def where_folded(model: TissueModel, positions: np.ndarray, folded: np.ndarray, counted: np.ndarray) -> dict:
+    """Where prisms turned inside out lie, and whether the skin over them folds too.
+
+    A prism can turn over beneath a skin that keeps its orientation (the layers below
+    pass through one another) or with its skin triangle flipped (the surface itself
+    folds, which the pictures show); a surgeon reads the two differently.
+
+    Parameters
+    ----------
+    model : TissueModel
+        The model.
+    positions : numpy.ndarray
+        (N, 3) solved node positions.
+    folded : numpy.ndarray
+        (P,) bool, the prisms to locate (e.g. inverted away from the osteotomy).
+    counted : numpy.ndarray
+        (P,) bool, the prisms whose skin triangle is counted (e.g. away from the osteotomy).
+
+    Returns
+    -------
+    dict
+        ``inverted_by_region``: the ``folded`` prisms per facial region of
+        :data:`FOLD_REGIONS` (the region holding most of the prism's three rays; else
+        ``lower_face`` or ``upper_face``; ``other`` for none), nonzero counts only; ``skin_flipped``: the skin triangles of
+        ``counted`` prisms of the outer layer whose normal turned by more than 90°.
+
+    Examples
+    --------
+    >>> from craniosim.pipeline import phantom_model
+    >>> m = phantom_model()
+    >>> none = np.zeros(m.prisms.shape[0], dtype=bool)
+    >>> where_folded(m, m.nodes, none, ~none)
+    {'inverted_by_region': {}, 'skin_flipped': 0}
+    """
+    prisms = np.asarray(model.prisms)
+    v = model.n_region
+    rays = prisms[folded, :3] % v
+    regions = face_regions(model)
+    where = np.full(rays.shape[0], len(FOLD_REGIONS) + len(FOLD_FALLBACK))  # "other"
+    for names, start in ((FOLD_FALLBACK, len(FOLD_REGIONS)), (FOLD_REGIONS, 0)):  # a named region wins
+        votes = np.stack([np.asarray(regions[r], dtype=bool)[rays].sum(axis=1) for r in names], axis=1)
+        where = np.where(votes.max(axis=1, initial=0) > 0, start + votes.argmax(axis=1), where)
+    names = FOLD_REGIONS + FOLD_FALLBACK + ("other",)
+    by_region = {names[i]: int(n) for i, n in zip(*np.unique(where, return_counts=True))}
+    outer = (np.asarray(model.prism_layer) == 0) & counted
+    tri = prisms[outer, :3]
+
+    def normals(x: np.ndarray) -> np.ndarray:
+        p = np.asarray(x, dtype=np.float64)[tri]
+        return np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+
+    flipped = np.einsum("ij,ij->i", normals(model.nodes), normals(positions)) < 0
+    return {"inverted_by_region": by_region, "skin_flipped": int(np.count_nonzero(flipped))}
+
+
+def fold_places(by_region: dict) -> str:
+    """Where folds lie, in words, from :func:`where_folded`'s ``inverted_by_region``.
+
+    Examples
+    --------
+    >>> fold_places({"chin": 3, "lower_face": 1, "other": 2})
+    '3 in the chin, 1 in the lower face, 2 elsewhere'
+    """
+    return ", ".join(f"{n} in the {r.replace('_', ' ')}" if r != "other" else f"{n} elsewhere"
+                     for r, n in by_region.items())
+
+
 def simulate(model: TissueModel, plan: Plan, *, force: bool = False, engine: str = DEFAULT_ENGINE,
              outer: str = OUTER_DEFAULT, element: str | None = None) -> Result:
     """Predict the post-operative face for ``plan``.
@@ -305,6 +378,7 @@ def simulate(model: TissueModel, plan: Plan, *, force: bool = False, engine: str
         "inverted_straddling": int(np.count_nonzero(inverted & cut_prisms)),
         "inverted_outside_osteotomy": int(np.count_nonzero(inverted & ~cut_prisms)),
         "volume_change_percent": float(100.0 * (vol_post.sum() / vol_pre.sum() - 1.0)) if vol_pre.sum() else 0.0,
+        **where_folded(model, res.positions, inverted & ~cut_prisms, ~cut_prisms),
     }
     stats["springs"] = {
         "total": int(model.springs.shape[0]),
