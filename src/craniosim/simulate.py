@@ -296,6 +296,16 @@ def where_folded(model: TissueModel, positions: np.ndarray, folded: np.ndarray, 
 def fold_places(by_region: dict) -> str:
     """Where folds lie, in words, from :func:`where_folded`'s ``inverted_by_region``.
 
+    Parameters
+    ----------
+    by_region : dict
+        Counts of folded prisms by region name (``other``: in none).
+
+    Returns
+    -------
+    str
+        "N in the REGION, ..." in the mapping's order.
+
     Examples
     --------
     >>> fold_places({"chin": 3, "lower_face": 1, "other": 2})
