@@ -142,6 +142,11 @@ def quality_warnings(summary: dict) -> list[str]:
     >>> quality_warnings({"engine": "elastic", "prisms": {}, "springs": {"outside_limits": 2, "total": 100,
     ...                   "max_stretch_percent": 53.6, "max_compression_percent": 41.4}})
     ["2 of 100 springs end outside the mass-spring chain's length limits: the elastic solution strains the tissue there beyond what the chain's materials allow (stretch up to 54 %, compression up to 41 %)"]
+
+    A summary written before folds were located (no ``skin_flipped``) is told in general terms:
+
+    >>> quality_warnings({"prisms": {"inverted_outside_osteotomy": 2}, "springs": {}})
+    ['2 prisms turned inside out away from the osteotomy: the predicted tissue folds there']
     """
     out = []
     sp = summary.get("springs") or {}
@@ -897,7 +902,8 @@ def validation_html(v: dict) -> str:
         vals = ", ".join(f"{a:g} mm: {'–' if x is None else f'{x:.2f}'}" for a, x in zip(t["amounts"], t["ratios"]))
         ch = "–" if t["change"] is None else f"{t['change']:+.2f}"
         trend.append(f"<li>{html.escape(t['ratio_id'])}: {vals} (change {ch})</li>")
-    n, out, n_nm = v.get("n_rows", 0), v.get("n_outside", 0), v.get("n_not_measurable", 0)
+    nm = [r for r in v.get("rows", []) if not r.get("measurable", True)]
+    n, out, n_nm = v.get("n_rows", 0), v.get("n_outside", 0), len(nm)
     element = f", {html.escape(str(v['element']))} element" if v.get("element") else ""
     parts = [f"<h2>Clinical validation ({html.escape(str(v.get('engine')))} engine{element})</h2>",
              f"<p><b>{n - out} of {n - n_nm}</b> measurable soft/hard movement ratios inside their published range"
@@ -905,7 +911,6 @@ def validation_html(v: dict) -> str:
              "landmark's movement along the bony movement (sagittal for advancement and setback, vertical for "
              "impaction) divided by the hard landmark's.</p>",
              f"<table>{head}{''.join(body)}</table>"]
-    nm = [r for r in v.get("rows", []) if not r.get("measurable", True)]
     if nm:
         parts.append(f"<p>Not measurable on this scan ({len(nm)}):</p><ul>"
                      + "".join(f"<li>{html.escape(r['plan'])}, {html.escape(r['soft'])} / {html.escape(r['hard'])}: "
