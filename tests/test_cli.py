@@ -134,3 +134,34 @@ def test_console_waits_for_threads_still_running(monkeypatch):
     monkeypatch.setattr(threading, "active_count", lambda: 1)  # other tests may leave pool threads behind
     cli.console()
     assert exits == [3]
+
+
+def test_a_command_runs_with_fewer_older_collections_and_restores_the_thresholds(monkeypatch):
+    """Python's collector visits the older generations less often while a command runs
+    (cli.GC_OLDER_THRESHOLDS), keeps the youngest's threshold, and gives the caller its
+    own thresholds back, also when the command fails."""
+    import gc
+
+    from craniosim import cli
+    from craniosim.errors import InputError
+
+    seen = []
+
+    def record(args):
+        seen.append(gc.get_threshold())
+        if len(seen) == 2:
+            raise InputError("refused on purpose")
+        return 0
+
+    monkeypatch.setitem(cli._COMMANDS, "warmup", (cli._COMMANDS["warmup"][0], record))
+    before = gc.get_threshold()
+    try:
+        gc.set_threshold(700, 10, 10)  # CPython's defaults
+        assert main(["warmup"]) == 0
+        assert gc.get_threshold() == (700, 10, 10)
+        gc.set_threshold(500, 300, 7)  # a caller's own: never lowered
+        assert main(["warmup"]) == 2
+        assert gc.get_threshold() == (500, 300, 7)
+    finally:
+        gc.set_threshold(*before)
+    assert seen == [(700, 100, 100), (500, 300, 100)]
