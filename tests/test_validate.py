@@ -323,3 +323,29 @@ def test_vhf_ratios_inside_their_published_ranges_stay_inside(vhf_model, engine)
     inside = {(r.operation, r.amount_mm, r.ratio_id) for r in res.rows if r.inside}
     assert INSIDE_ON_VHF[engine] <= inside, sorted(INSIDE_ON_VHF[engine] - inside)
     assert {(r.operation, r.amount_mm, r.ratio_id) for r in res.not_measurable} == NOT_MEASURABLE_ON_VHF
+
+
+#: How far a measurable ratio may move when the skin's triangle target changes by 1 %
+#: (benchmarks/mesh_sensitivity.py, 2026-12-18: at most 0.08 on the phantom, MSC's Le Fort I
+#: impaction stomion; at most 0.05 on vhf): well inside the published ranges' widths.
+MESH_SENSITIVITY = 0.1
+
+
+@pytest.mark.parametrize("engine", ["msc", "elastic"])
+def test_the_table_does_not_hinge_on_the_mesh_resolution(model, engine, phantom_mesh_variant):
+    """The phantom built with 1 % fewer skin triangles (its most sensitive variant) gives the
+    same verdict on every row and ratios within MESH_SENSITIVITY of the default model's."""
+    base = validate(model, engine=engine).rows
+    other = validate(phantom_mesh_variant, engine=engine).rows
+    assert [(r.plan, r.ratio_id) for r in other] == [(r.plan, r.ratio_id) for r in base]
+    assert [r.inside for r in other] == [r.inside for r in base]
+    moved = [abs(a.ratio - b.ratio) for a, b in zip(base, other)]
+    assert max(moved) <= MESH_SENSITIVITY, max(moved)
+    assert phantom_mesh_variant.skin.n_faces != model.skin.n_faces  # a different mesh indeed
+
+
+@pytest.fixture(scope="module")
+def phantom_mesh_variant(phantom, phantom_seg):
+    from craniosim.pipeline import SurfaceOptions, build_model
+
+    return build_model(phantom.volume, segmentation=phantom_seg, skin_faces=int(round(SurfaceOptions().skin_faces * 0.99)))
