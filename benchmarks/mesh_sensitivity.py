@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -46,16 +45,6 @@ def variants(change: float) -> dict[str, dict]:
         for sign, word in ((-1, "minus"), (1, "plus")):
             out[f"{key} {word}"] = {key: int(round(base * (1 + sign * change)))}
     return out
-
-
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
 
 
 def measure(ct: str, change: float, out: Path | None) -> dict:
@@ -121,7 +110,9 @@ def main(argv: list[str] | None = None) -> int:
     if not 0 < args.change < 0.5:
         ap.error("--change must lie between 0 and 0.5")
     t0 = time.perf_counter()
-    lines = [f"machine: {_cpu_model()}, {os.cpu_count()} logical cores, Python {platform.python_version()}; "
+    from craniosim.bench.machine import machine
+
+    lines = [f"machine: {machine()}; "
              f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}; targets changed by "
              f"{100 * args.change:g} % (variants: {', '.join(f'{n} {o}' for n, o in variants(args.change).items() if o)})"]
     for ct in args.ct:
