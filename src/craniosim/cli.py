@@ -1126,8 +1126,8 @@ def build_parser(argv: Sequence[str] | None = None, *, all_commands: bool = True
 #: command runs (CPython's default is 10 and 10; the youngest generation keeps its
 #: default). A command imports numba, scipy and VTK, hundreds of thousands of objects that
 #: live as long as the process: with the default, one ``craniosim demo`` ran 33 collections
-#: of the middle generation and 3 of all, about 0.18 s of its main process's time; with
-#: these, 3 and 0 (``gc.callbacks``, 2026-12-18). Garbage cycles still die young as before.
+#: of the middle generation and 3 of all in its main process, 0.22-0.27 s; with these, 7 and
+#: 0, 0.09-0.12 s (``gc.callbacks``, 2026-12-18). Garbage cycles still die young as before.
 GC_OLDER_THRESHOLDS = (100, 100)
 
 
