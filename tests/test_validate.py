@@ -40,6 +40,20 @@ def model(phantom_model):
     return phantom_model
 
 
+@pytest.fixture(scope="module")
+def table(model):
+    """The phantom's whole validation with one engine (``table("msc")``), made once for
+    the tests that read it."""
+    made = {}
+
+    def get(engine: str):
+        if engine not in made:
+            made[engine] = validate(model, engine=engine)
+        return made[engine]
+
+    return get
+
+
 def test_a_rigid_block_gives_ratio_one(model):
     plans = [p for p in standard_plans() if p[0] in ("bsso_setback", "bsso_advancement", "genioplasty_advancement")]
     res = validate(model, engine=rigid, plans=plans)
@@ -203,8 +217,8 @@ INSIDE_ON_THE_PHANTOM = {
 
 
 @pytest.mark.parametrize("engine", ["msc", "elastic"])
-def test_ratios_inside_their_published_ranges_stay_inside(model, engine):
-    res = validate(model, engine=engine)
+def test_ratios_inside_their_published_ranges_stay_inside(table, engine):
+    res = table(engine)
     inside = {(r.operation, r.amount_mm, r.ratio_id) for r in res.rows if r.inside}
     assert INSIDE_ON_THE_PHANTOM[engine] <= inside, sorted(INSIDE_ON_THE_PHANTOM[engine] - inside)
     # and the move size does not change what the chin does (the consistent law)
@@ -332,10 +346,10 @@ MESH_SENSITIVITY = 0.1
 
 
 @pytest.mark.parametrize("engine", ["msc", "elastic"])
-def test_the_table_does_not_hinge_on_the_mesh_resolution(model, engine, phantom_mesh_variant):
+def test_the_table_does_not_hinge_on_the_mesh_resolution(model, table, engine, phantom_mesh_variant):
     """The phantom built with 1 % fewer skin triangles (its most sensitive variant) gives the
     same verdict on every row and ratios within MESH_SENSITIVITY of the default model's."""
-    base = validate(model, engine=engine).rows
+    base = table(engine).rows
     other = validate(phantom_mesh_variant, engine=engine).rows
     assert [(r.plan, r.ratio_id) for r in other] == [(r.plan, r.ratio_id) for r in base]
     assert [r.inside for r in other] == [r.inside for r in base]
