@@ -283,3 +283,55 @@ def test_kernel_baselines_compute_what_the_kernel_does_without_checks(bench_kern
                                        lat._node_rank, lat.positions, d, t, c, *ws, out, rig)
             assert np.array_equal(out, pos), (name, msc.LAWS[code])
             assert np.abs(pos - lat.positions).max() > 0.5  # the drivers moved the lattice
+
+
+def _then_and_now():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "then_and_now.py"
+    spec = importlib.util.spec_from_file_location("then_and_now", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_then_and_now_states_the_issues_targets_as_ratios_in_one_run():
+    """``benchmarks/then_and_now.py``: a target in seconds on the issue's figure becomes a
+    ratio now / then; a case whose target is a ratio of its own, or another tree of then,
+    gets none."""
+    tn = _then_and_now()
+    assert tn.ISSUE["build"] == (8.55, 5.0) and tn.ISSUE["demo"] == (10.3, 5.0)
+    build = tn.compare_row("build", {"wall_s": 9.8, "cpu_s": 11.0}, {"wall_s": 5.5, "cpu_s": 9.35})
+    assert round(build["ratio"], 4) == round(5.5 / 9.8, 4) and build["cpu_ratio"] == 0.85
+    assert build["target_ratio"] == 5.0 / 8.55 and build["met"] is True
+    demo = tn.compare_row("demo", {"wall_s": 10.0, "cpu_s": 9.0}, {"wall_s": 5.0, "cpu_s": 6.0})
+    assert demo["target_ratio"] == 5.0 / 10.3 and demo["met"] is False  # 0.5 > 0.485
+    assert "target_ratio" not in tn.compare_row("help", {"wall_s": 1, "cpu_s": 1}, {"wall_s": 0.1, "cpu_s": 0.1})
+    other = tn.compare_row("build", {"wall_s": 9.8, "cpu_s": 11.0}, {"wall_s": 5.5, "cpu_s": 9.35}, issue=False)
+    assert other["issue_s"] is None and "met" not in other
+
+
+def test_then_and_now_runs_both_trees_alternately_and_leaves_nothing(tmp_path):
+    """The tree of then comes from git history into the scratch folder; both run the case;
+    a scratch folder that holds files of someone else is refused."""
+    import pytest
+
+    tn = _then_and_now()
+    if not (tn.REPO / ".git").exists():
+        pytest.skip("not a git checkout: no history to export")
+    res = tn.then_and_now("HEAD", ct="phantom", repeats=2, workdir=tmp_path / "scratch", cases=("help",))
+    row = res["rows"]["help"]
+    assert res["issue"] is False and row["then_s"] > 0 and row["now_s"] > 0 and row["issue_s"] is None
+    assert (tmp_path / "scratch" / "then_tree" / "src" / "craniosim" / "__init__.py").exists()
+    table = tn.format_table(res)
+    assert "| `craniosim --help` |" in table and "logical cores" in table
+    keep = tmp_path / "theirs"
+    keep.mkdir()
+    (keep / "notes.txt").write_text("mine")
+    with pytest.raises(SystemExit, match="not empty"):
+        tn.then_and_now("HEAD", workdir=keep, cases=("help",))
+    assert (keep / "notes.txt").read_text() == "mine"
+    with pytest.raises(SystemExit, match="is not a commit"):
+        tn.then_and_now("no-such-commit-x", workdir=tmp_path / "s2", cases=("help",))
+    assert not (tmp_path / "s2").exists()
