@@ -2,7 +2,8 @@
 
 Usage::
 
-    python benchmarks/then_and_now.py [--then COMMIT] [--ct CT] [--repeats N] [--out DIR]
+    python benchmarks/then_and_now.py [--then COMMIT] [--ct CT] [--repeats N] [--case NAME ...]
+                                      [--out DIR] [--json FILE]
 
 Issue 15 measured what a user waits for on the code of commit ``0fb1573`` (``build vhf``
 8.55 s, ``demo`` 10.3 s, ...) and set targets in seconds (``build vhf`` and ``demo`` 5 s
@@ -38,6 +39,7 @@ from __future__ import annotations
 
 import argparse
 import io
+import json
 import os
 import shutil
 import subprocess
@@ -49,20 +51,13 @@ from pathlib import Path
 import numpy as np
 
 from craniosim.bench.machine import machine
-from craniosim.bench.user import pinned_env, time_command
+from craniosim.bench.user import ISSUE_FIGURES, ISSUE_FILED, pinned_env, time_command
 
-#: the commit whose timings issue 15 reports
-FILED = "0fb1573"
-
-#: issue 15's figures for the code of FILED (s), and its targets in seconds (None: the
-#: issue's target for that command is a ratio, which ``craniosim bench`` measures)
-ISSUE = {
-    "help": (0.86, None),
-    "build": (8.55, 5.0),
-    "simulate": (4.96, None),
-    "no-pictures": (1.84, None),
-    "demo": (10.3, 5.0),
-}
+#: the commit whose timings issue 15 reports, and its figures for that code (s) with its
+#: targets in seconds (None: the issue's target for that command is a ratio, which
+#: ``craniosim bench`` measures); ``craniosim bench`` runs this script for its build and
+#: demo rows
+FILED, ISSUE = ISSUE_FILED, ISSUE_FIGURES
 
 #: how the table names each case
 LABELS = {"help": "craniosim --help", "build": "build CT", "simulate": "simulate --preset setback",
@@ -231,11 +226,16 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3, help="timed runs per command and tree (default 3)")
     ap.add_argument("--case", action="append", choices=list(ISSUE), help="only these commands (repeatable)")
     ap.add_argument("--out", type=Path, help="scratch folder, kept (default a temporary one, removed)")
+    ap.add_argument("--json", type=Path, help="also write the result as JSON (a new file)")
     args = ap.parse_args(argv)
     if args.repeats < 1:
         ap.error("--repeats must be at least 1")
+    if args.json is not None and args.json.exists():
+        ap.error(f"--json {args.json} exists (this script writes only new files)")
     res = then_and_now(args.then, args.ct, args.repeats, args.out, tuple(args.case or ISSUE))
     print(format_table(res))
+    if args.json is not None:
+        args.json.write_text(json.dumps(res, indent=1))
     return 0
 
 

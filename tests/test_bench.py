@@ -53,9 +53,17 @@ def test_issue_table_has_every_row_of_the_issue_with_its_target():
     kernel = "\n".join(["CPU: x", head, "-" * len(head), row("moon", (0.2, 0.5, 0.24, 2.5, 1.2)),
                         row("face", (0.3, 0.9, 0.6, 3.0, 2.0)), "load average after: 1 1 1"])
     suite = [{"model": "vhf", "repeats": 3, "fem_spread": 1.1, "mss_spread": 1.8, "msc_spread": 9.0}]
-    rows = issue_targets(_user_results(), kernel, suite)
+    then = {"issue": True, "then": "0fb1573", "repeats": 3,
+            "rows": {"build": {"ratio": 0.514, "now_s": 4.87, "then_s": 9.46, "cpu_ratio": 0.78},
+                     "demo": {"ratio": 0.50, "now_s": 4.7, "then_s": 9.4, "cpu_ratio": 0.69}}}
+    rows = issue_targets(_user_results(), kernel, suite, then)
     by = {r["what"]: r for r in rows}
     assert {r["target"] for r in rows} == {v[1] for v in TARGETS.values()}
+    # the seconds targets on the issue's figures as ratios: 5 / 8.55 and 5 / 10.3
+    b, d = by[TARGETS["build_then"][0]], by[TARGETS["demo_then"][0]]
+    assert b["measured"] == 0.514 and b["target"] == 5.0 / 8.55 and b["met"] and "4.87 vs 9.46 s for 0fb1573" in b["detail"]
+    assert d["measured"] == 0.50 and d["target"] == 5.0 / 10.3 and not d["met"]  # 0.50 > 0.485
+    assert len(issue_targets(None, None, None, dict(then, issue=False))) == 0  # another tree of then: no target
     assert by["craniosim --help / import numpy"]["met"] is True  # 1.5x against 2x
     pics = by[TARGETS["pictures_s"][0]]
     assert abs(pics["measured"] - 0.7) < 1e-9 and pics["met"]
@@ -78,14 +86,17 @@ def test_first_run_is_measured_in_fresh_cache_cycles_into_new_folders(monkeypatc
     """Each cycle: a new numba cache folder, ``craniosim warmup`` into it, then the first and
     the warm simulations, an idle pause as long as the warm-up and one more warm run, every
     one into a folder of its own (none with --overwrite); the first run is judged against
-    the warm run after the pause, the ratio of the medians over the cycles."""
+    the warm run after the pause, the ratio of the medians over the cycles. Then pictures
+    against none: one untimed run with pictures, then the two interleaved."""
     import json
     from pathlib import Path
 
     from craniosim.bench import user
 
     calls = []
-    walls = iter([1.3, 1.0, 1.5, 1.25, 1.1, 0.9, 1.4, 1.1, 1.2, 1.0, 1.6, 1.0])  # first, warm, pictures, after a pause
+    # wall seconds by output folder: per cycle first, warm, after a pause; then the pair
+    walls = {"s_first": [1.3, 1.25, 1.2], "s_no_pictures": [1.0, 1.1, 1.0], "s_after_pause": [1.5, 1.1, 1.0],
+             "s_pictures_untimed": [9.0], "s_beside": [0.9, 0.95, 0.92], "s_pictures": [1.4, 1.6, 1.3]}
     pauses = []
 
     def fake(argv, env=None, cwd=None):
@@ -94,9 +105,11 @@ def test_first_run_is_measured_in_fresh_cache_cycles_into_new_folders(monkeypatc
         if "--out" in argv and ("build" in argv or "simulate" in argv) and "no_such_input" not in " ".join(argv):
             out = Path(argv[argv.index("--out") + 1])
             out.mkdir(parents=True, exist_ok=True)
-            (out / "summary.json").write_text(json.dumps({"timing_s": {"write_outputs": 0.1}}))
-            if "--preset" in argv and "--amount" not in argv and "s_cold" not in str(out):
-                wall = next(walls)
+            key = out.name.rstrip("0123456789")
+            pics = key in ("s_pictures", "s_pictures_untimed")
+            (out / "summary.json").write_text(json.dumps({"timing_s": {"write_outputs": 0.5 if pics else 0.1}}))
+            if key in walls:
+                wall = walls[key].pop(0)
         if argv[-1] == "warmup":
             wall = 70.0 + len(pauses)
         return {"wall_s": wall, "cpu_s": wall, "majflt": 0, "inblock": 8, "rc": 0, "err": ""}
@@ -105,29 +118,39 @@ def test_first_run_is_measured_in_fresh_cache_cycles_into_new_folders(monkeypatc
     monkeypatch.setattr(user, "_idle", lambda s: (pauses.append(s), calls.append((["pause"], None))))
     monkeypatch.setattr(user.subprocess, "run", lambda *a, **k: None)  # no compileall
     res = user.user_benchmark("phantom", repeats=3, workdir=tmp_path)
+    assert all(not v for v in walls.values())  # every case ran as often as it should
     sims = [(a, c) for a, c in calls if "simulate" in a and "--preset" in a and "--amount" not in a
             and "no_such_input" not in " ".join(a)]
     warmups = [c for a, c in calls if a[-1] == "warmup"]
     assert len(warmups) == 3 and len(set(warmups)) == 3 and all(warmups)
     timed = [(a, c) for a, c in sims if "s_cold" not in a[a.index("--out") + 1]]
-    assert len(timed) == 12 and all("--overwrite" not in a for a, _ in timed)
-    assert len({a[a.index("--out") + 1] for a, _ in timed}) == 12  # a new folder each
+    assert len(timed) == 3 * 3 + 1 + 6 and all("--overwrite" not in a for a, _ in timed)
+    assert len({a[a.index("--out") + 1] for a, _ in timed}) == len(timed)  # a new folder each
     assert pauses == [70.0, 71.0, 72.0]  # each cycle idles as long as its own warm-up took
-    for i, cache in enumerate(warmups):  # each cycle's four runs use its fresh cache, after its warm-up
-        cyc = timed[4 * i: 4 * i + 4]
-        assert all(c == cache for _, c in cyc)
+    for i, cache in enumerate(warmups):  # each cycle's three runs use its fresh cache, after its warm-up
+        cyc = timed[3 * i: 3 * i + 3]
+        assert all(c == cache for _, c in cyc) and all("--no-pictures" in a for a, _ in cyc)
         assert calls.index((cyc[0][0], cache)) > calls.index(([*user._craniosim(), "-q", "warmup"], cache))
-        assert ["--no-pictures" in a for a, _ in cyc] == [True, True, False, True]
         # the last run of the cycle comes after the pause, the others before it
         pause_at = [j for j, (a, _) in enumerate(calls) if a == ["pause"]][i]
-        assert calls.index((cyc[2][0], cache)) < pause_at < calls.index((cyc[3][0], cache))
+        assert calls.index((cyc[1][0], cache)) < pause_at < calls.index((cyc[2][0], cache))
+    # after the cycles: one untimed run with pictures, then without / with, interleaved
+    pair = [a[a.index("--out") + 1].rsplit("/", 1)[-1] for a, _ in timed[9:]]
+    assert pair == ["s_pictures_untimed", "s_beside0", "s_pictures0", "s_beside1", "s_pictures1", "s_beside2",
+                    "s_pictures2"]
+    assert ["--no-pictures" in a for a, _ in timed[9:]] == [False, True, False, True, False, True, False]
     s = res["simulate"]
-    assert s["first_after_warmup"]["wall_s"] == 1.2 and s["warm"]["wall_s"] == 1.0 and s["pictures"]["wall_s"] == 1.5
+    assert s["first_after_warmup"]["wall_s"] == 1.25 and s["warm"]["wall_s"] == 1.0
     assert s["warm_after_pause"]["wall_s"] == 1.1 and s["first_after_warmup"]["inblock"] == 8
-    assert abs(s["first_over_warm"] - 1.2 / 1.1) < 1e-12 and abs(s["first_over_hot"] - 1.2) < 1e-12
+    assert abs(s["first_over_warm"] - 1.25 / 1.1) < 1e-12 and abs(s["first_over_hot"] - 1.25) < 1e-12
+    # the untimed run's 9 s is not in the medians; pictures against the runs beside them
+    assert s["pictures"]["wall_s"] == 1.4 and s["no_pictures_beside"]["wall_s"] == 0.92
+    assert abs(s["pictures_over_none"] - 1.4 / 0.92) < 1e-12
+    assert s["write_outputs_s"] == {"no_pictures": 0.1, "pictures": 0.5} and abs(user.pictures_s(res) - 0.4) < 1e-12
     assert s["first_after_warmup"]["n"] == 3
-    text = user.format_user(res)
-    assert "warm, after the same pause" in text and "after a pause" in text and "read from disk" in text
+    table = user.format_user(res)
+    assert "warm, after the same pause" in table and "after a pause" in table and "read from disk" in table
+    assert "simulate --no-pictures, beside pictures" in table and "1.52x / 1.52x" in table
 
 
 def test_build_rows_time_cephalometry_and_leave_only_start_up_and_writing_as_the_remainder():
@@ -335,3 +358,21 @@ def test_then_and_now_runs_both_trees_alternately_and_leaves_nothing(tmp_path):
     with pytest.raises(SystemExit, match="is not a commit"):
         tn.then_and_now("no-such-commit-x", workdir=tmp_path / "s2", cases=("help",))
     assert not (tmp_path / "s2").exists()
+
+
+def test_bench_runs_the_then_and_now_script_of_the_checkout():
+    """``craniosim bench``'s then-and-now rows come from the checkout's script, run with the
+    issue's commit from the git history (here only ``--help``, once per tree)."""
+    import pytest
+
+    from craniosim.bench.user import ISSUE_FILED, then_and_now
+
+    tn = _then_and_now()
+    if not (tn.REPO / ".git").exists():
+        pytest.skip("not a git checkout: no history to export")
+    res = then_and_now(repeats=1, cases=("help",))
+    assert "error" not in res, res.get("error")
+    assert res["issue"] is True and res["then"] == ISSUE_FILED
+    row = res["rows"]["help"]
+    assert row["issue_s"] == 0.86 and row["then_s"] > row["now_s"] > 0  # the old package imported numba and scipy
+    assert "| `craniosim --help` |" in res["table"]

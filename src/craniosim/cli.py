@@ -872,10 +872,18 @@ def _run_bench(args: argparse.Namespace) -> int:
         print(format_user(user), flush=True)
         print()
         out["user"] = user
+        from .bench.user import then_and_now
+
+        then = then_and_now(args.ct, repeats=args.runs)
+        if then is not None:
+            print("The issue's code and this one, alternately (benchmarks/then_and_now.py: build and demo)")
+            print(then.get("table") or then["error"], flush=True)
+            print()
+            out["then_and_now"] = then
     if args.user:
         from .bench.user import format_targets, issue_targets
 
-        out["targets"] = issue_targets(out["user"])
+        out["targets"] = issue_targets(out["user"], then=out.get("then_and_now"))
         print("Issue 15's rows of this table, against their targets")
         print(format_targets(out["targets"]))
     else:
@@ -925,7 +933,7 @@ def _bench_solvers(args: argparse.Namespace, out: dict) -> None:
         out["reference"] = suite
         from .bench.user import format_targets, issue_targets
 
-        targets = issue_targets(out.get("user"), base, suite)
+        targets = issue_targets(out.get("user"), base, suite, out.get("then_and_now"))
         print()
         print("Issue 15 in one table: each row measured above, in this run, against its target")
         print(format_targets(targets))

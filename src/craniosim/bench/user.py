@@ -12,9 +12,8 @@ the load average before and after.
 
 The first run after a warm-up is measured as a user meets it, ``repeats`` times: each
 cycle takes a new, empty numba cache folder (``NUMBA_CACHE_DIR``), runs ``craniosim
-warmup`` into it, then ``simulate --no-pictures`` (the first run), ``simulate
---no-pictures`` again and ``simulate`` with pictures (the warm runs), every one into a
-new output folder; then it waits, idle, as long as the warm-up took, and runs ``simulate
+warmup`` into it, then ``simulate --no-pictures`` (the first run) and ``simulate
+--no-pictures`` again (the warm run), each into a new output folder; then it waits, idle, as long as the warm-up took, and runs ``simulate
 --no-pictures`` once more (the warm run after the same pause). The first run is judged
 against that one, so the two differ only in being first: both come after the same time
 in which nothing of the command ran. A run right after another finds every file it reads
@@ -29,7 +28,14 @@ the system time, +0.14 s; after a 72 s ``craniosim warmup`` 20 faults, +0.18 s, 
 pause's, not a compile's. The table shows the first run against both warm runs, with the
 disk reads (``ru_inblock``, 512-byte blocks) and major page faults of each. The table
 gives the medians over the cycles (a single first run on a shared machine is one draw of
-its load). The demo runs ``repeats`` times into one folder (``--overwrite``). The build
+its load). ``simulate`` with pictures is judged against ``--no-pictures`` with both warm
+in the same sense, after the cycles: one untimed run with pictures, then the two
+interleaved ``repeats`` times, each into a new folder, each right after a run. Inside
+the cycles the rendering libraries (VTK's rendering, the EGL window), which only a run
+with pictures loads, sit unused through the pause and the warm-up, and are read from disk
+again; measured 2026-12-18 06:35 (vhf): with pictures 1.77 s (44 major page faults) after a
+100 s pause and two runs without pictures, 1.57 s (none) right after one with pictures;
+without pictures 1.43 s after the pause, 1.31 s right after a run. The demo runs ``repeats`` times into one folder (``--overwrite``). The build
 runs once untimed, then ``repeats`` times into the same folder: "warm" as issue 15 means
 it, with the CT file and the libraries in the page cache (after a pause, the first build
 reads them from disk: on vhf its CT load has taken 2.1 s against 0.3-0.5 s warm).
@@ -52,8 +58,10 @@ import numpy as np
 from ..errors import CraniosimError
 from .machine import machine
 
-__all__ = ["BUILD_STAGES", "PINNED_THREADS", "TARGETS", "build_remainder_s", "format_targets", "format_user", "issue_targets",
-           "kernel_floor", "kernel_law", "kernel_ratios", "kernel_baseline", "median_run", "pictures_s", "pinned_env", "time_command", "user_benchmark"]
+__all__ = ["BUILD_STAGES", "ISSUE_FIGURES", "ISSUE_FILED", "PINNED_THREADS", "TARGETS", "build_remainder_s",
+           "format_targets", "format_user", "issue_targets", "kernel_floor", "kernel_law", "kernel_ratios",
+           "kernel_baseline", "median_run", "pictures_s", "pinned_env", "then_and_now", "time_command",
+           "user_benchmark"]
 
 #: Environment variables that pin BLAS / OpenMP thread pools to one thread.
 PINNED_THREADS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
@@ -281,38 +289,48 @@ def user_benchmark(ct: str | Path | None = None, *, repeats: int = 3, workdir: s
         res["startup"] = start
 
         # first simulate: a cold cache (compiles, with the note); then `repeats` cycles of a
-        # fresh cache, `craniosim warmup`, the first simulate and two warm ones (without and
-        # with pictures), each into a new folder, and a warm one after a pause as long as
-        # the warm-up (see the module notes)
+        # fresh cache, `craniosim warmup`, the first simulate and a warm one, each into a new
+        # folder, and a warm one after a pause as long as the warm-up (see the module notes)
         sim = cs + ["-q", "simulate", str(model), "--preset", "setback"]
         cold_env = pinned_env(NUMBA_CACHE_DIR=str(tmp / "numba_cold"))
         cold = _succeeded([time_command(sim + ["--out", str(tmp / "s_cold"), "--no-pictures"], cold_env)], "simulate")[0]
-        cycle = {"first": ["--no-pictures"], "no_pictures": ["--no-pictures"], "pictures": []}
+        cycle = {"first": ["--no-pictures"], "no_pictures": ["--no-pictures"]}
         runs: dict[str, list[dict]] = {k: [] for k in ["warmup", *cycle, "after_pause"]}
-        writes: dict[str, list[float]] = {k: [] for k in cycle}
         for i in range(max(1, repeats)):
             fresh_env = pinned_env(NUMBA_CACHE_DIR=str(tmp / f"numba_fresh{i}"))
             runs["warmup"] += _succeeded([time_command(cs + ["-q", "warmup"], fresh_env)], "warmup")
             for name, extra in cycle.items():
-                folder = tmp / f"s_{name}{i}"
-                runs[name] += _succeeded([time_command(sim + ["--out", str(folder), *extra], fresh_env)],
+                runs[name] += _succeeded([time_command(sim + ["--out", str(tmp / f"s_{name}{i}"), *extra], fresh_env)],
                                          f"simulate ({name})")
-                writes[name].append(json.loads((folder / "summary.json").read_text())["timing_s"]["write_outputs"])
             _idle(runs["warmup"][-1]["wall_s"])
             runs["after_pause"] += _succeeded([time_command(sim + ["--out", str(tmp / f"s_after_pause{i}"), "--no-pictures"],
                                                             fresh_env)], "simulate (after a pause)")
+        # with pictures against without, both warm as issue 15 means it: one untimed run with
+        # pictures (the rendering libraries, which no run of the cycles loads, back in the page
+        # cache after the pauses), then the two interleaved, each right after a run
+        _succeeded([time_command(sim + ["--out", str(tmp / "s_pictures_untimed")], fresh_env)], "simulate (pictures)")
+        pair = {"beside": ["--no-pictures"], "pictures": []}
+        writes: dict[str, list[float]] = {k: [] for k in pair}
+        for i in range(max(1, repeats)):
+            for name, extra in pair.items():
+                folder = tmp / f"s_{name}{i}"
+                runs.setdefault(name, []).extend(_succeeded([time_command(sim + ["--out", str(folder), *extra], fresh_env)],
+                                                            f"simulate ({name})"))
+                writes[name].append(json.loads((folder / "summary.json").read_text())["timing_s"]["write_outputs"])
         both = {k: _median_runs(v) for k, v in runs.items()}
-        first, paused = both["first"], both["after_pause"]
+        first, paused, beside = both["first"], both["after_pause"], both["beside"]
         res["simulate"] = {
             "cold_cache": cold, "warmup": both["warmup"], "first_after_warmup": first,
             "warm": both["no_pictures"], "warm_after_pause": paused, "pictures": both["pictures"],
+            "no_pictures_beside": beside,
             "first_over_warm": first["wall_s"] / paused["wall_s"],
             "first_over_warm_cpu": first["cpu_s"] / paused["cpu_s"],
             "first_over_hot": first["wall_s"] / both["no_pictures"]["wall_s"],
             "first_over_hot_cpu": first["cpu_s"] / both["no_pictures"]["cpu_s"],
-            "pictures_over_none": both["pictures"]["wall_s"] / both["no_pictures"]["wall_s"],
-            "pictures_over_none_cpu": both["pictures"]["cpu_s"] / both["no_pictures"]["cpu_s"],
-            "write_outputs_s": {k: float(np.median(writes[k])) for k in ("no_pictures", "pictures")},
+            "pictures_over_none": both["pictures"]["wall_s"] / beside["wall_s"],
+            "pictures_over_none_cpu": both["pictures"]["cpu_s"] / beside["cpu_s"],
+            "write_outputs_s": {"no_pictures": float(np.median(writes["beside"])),
+                                "pictures": float(np.median(writes["pictures"]))},
         }
         res["demo"] = _median_runs(_succeeded([time_command(cs + ["-q", "demo", "--out", str(tmp / "demo"), "--overwrite"],
                                                             fresh_env) for _ in range(max(1, repeats))], "demo"))
@@ -373,8 +391,15 @@ def format_user(res: dict) -> str:
     if reads:
         lines.append("  read from disk (512-byte blocks / major page faults, medians): "
                      + ", ".join(f"{n} {r['inblock']:.0f} / {r['majflt']:.0f}" for n, r in reads))
+    beside = s.get("no_pictures_beside", s["warm"])
+    if "no_pictures_beside" in s:
+        row("simulate --no-pictures, beside pictures", beside, "", "interleaved with the next")
     row("simulate with pictures, warm", s["pictures"],
         f"{s['pictures_over_none']:.2f}x / {s['pictures_over_none_cpu']:.2f}x", "--no-pictures")
+    reads = [(n, r) for n, r in (("with pictures", s["pictures"]), ("without", beside)) if "inblock" in r]
+    if "no_pictures_beside" in s and len(reads) == 2:
+        lines.append("  read from disk (512-byte blocks / major page faults, medians): "
+                     + ", ".join(f"{n} {r['inblock']:.0f} / {r['majflt']:.0f}" for n, r in reads))
     w = s["write_outputs_s"]
     if w.get("pictures") is not None and w.get("no_pictures") is not None:
         lines.append(f"{'  of which pictures (write_outputs difference)':<44}{pictures_s(res):>8.2f}")
@@ -571,10 +596,61 @@ TARGETS = {
     "build": ("craniosim build vhf, warm", 5.0, "s"),
     "kernel": ("MSC solve() / the one-pass wavefront baseline", 1.3, "x"),
     "reference": ("FEM and mass-spring timings, slowest / fastest run (CPU)", 1.5, "x"),
+    "demo_then": ("craniosim demo / the issue's code, alternately", 5.0 / 10.3, "x"),
+    "build_then": ("craniosim build vhf / the issue's code, alternately", 5.0 / 8.55, "x"),
+}
+
+#: The commit whose timings issue 15 reports (the last before the work on the issues began,
+#: 2026-12-14), and its figures for that code: case -> (seconds, target in seconds or None
+#: where the issue's target is a ratio). ``benchmarks/then_and_now.py`` runs both trees.
+ISSUE_FILED = "0fb1573"
+ISSUE_FIGURES = {
+    "help": (0.86, None),
+    "build": (8.55, 5.0),
+    "simulate": (4.96, None),
+    "no-pictures": (1.84, None),
+    "demo": (10.3, 5.0),
 }
 
 
-def issue_targets(user: dict | None = None, kernel: str | None = None, suite: list[dict] | None = None) -> list[dict]:
+def then_and_now(ct: str | Path | None = None, repeats: int = 3, cases: tuple[str, ...] = ("build", "demo")) -> dict | None:
+    """``benchmarks/then_and_now.py`` of the checkout, run in its own process: ``cases`` run
+    by the code of :data:`ISSUE_FILED` and by this tree, alternately, ``repeats`` times
+    each; or None outside a checkout.
+
+    Parameters
+    ----------
+    ct : str or Path, optional
+        The CT the build cases read (default the script's: vhf beside the checkout).
+    repeats : int
+        Timed runs per case and tree (medians).
+    cases : tuple of str
+        Keys of :data:`ISSUE_FIGURES`.
+
+    Returns
+    -------
+    dict or None
+        The script's JSON (``rows``: case -> ``then_s, now_s, ratio, cpu_ratio, ...``)
+        with its printed ``table``, or ``{"error": ...}`` when it failed (a checkout
+        without the commit in its history, say).
+    """
+    for up in Path(__file__).resolve().parents:
+        script = up / "benchmarks" / "then_and_now.py"
+        if script.exists():
+            with tempfile.TemporaryDirectory(prefix="craniosim-then-") as tmp:
+                js = Path(tmp) / "then.json"
+                argv = [sys.executable, str(script), "--repeats", str(repeats), "--json", str(js)]
+                argv += [a for c in cases for a in ("--case", c)] + (["--ct", str(ct)] if ct else [])
+                out = subprocess.run(argv, env=pinned_env(), capture_output=True, text=True)
+                if out.returncode or not js.exists():
+                    err = (out.stderr.strip().splitlines() or ["no output"])[-1]
+                    return {"error": f"benchmarks/then_and_now.py failed: {err[-200:]}"}
+                return {**json.loads(js.read_text()), "table": out.stdout.strip()}
+    return None
+
+
+def issue_targets(user: dict | None = None, kernel: str | None = None, suite: list[dict] | None = None,
+                  then: dict | None = None) -> list[dict]:
     """Issue 15's rows measured in one ``craniosim bench`` run, against their targets.
 
     Parameters
@@ -585,6 +661,11 @@ def issue_targets(user: dict | None = None, kernel: str | None = None, suite: li
         :func:`kernel_baseline`'s table.
     suite : list of dict, optional
         :func:`craniosim.bench.suite.benchmark_suite` rows (with ``<m>_spread``).
+    then : dict, optional
+        :func:`then_and_now`'s result: the ``demo`` and ``build`` targets in seconds as
+        ratios to the issue's own figures (``demo_then``, ``build_then``: a machine k times
+        slower than the issue's makes the target k times longer, and the ratio now / then
+        of one run meets it exactly when it is at most target / the issue's figure).
 
     Returns
     -------
@@ -612,7 +693,8 @@ def issue_targets(user: dict | None = None, kernel: str | None = None, suite: li
                                                            if paused else ""))
         add("pictures_s", pictures_s(user), "write_outputs with pictures less without (medians)")
         add("pictures_ratio", s["pictures_over_none"],
-            f"{s['pictures']['wall_s']:.2f} vs {s['warm']['wall_s']:.2f} s; cpu {s['pictures_over_none_cpu']:.2f}x")
+            f"{s['pictures']['wall_s']:.2f} vs {s.get('no_pictures_beside', s['warm'])['wall_s']:.2f} s, interleaved; "
+            f"cpu {s['pictures_over_none_cpu']:.2f}x")
         add("demo", user["demo"]["wall_s"], f"cpu {user['demo']['cpu_s']:.2f} s")
         add("build", user["build"]["wall_s"], f"{Path(user['ct']).name}; cpu {user['build']['cpu_s']:.2f} s")
     ratios = kernel_ratios(kernel)
@@ -638,6 +720,13 @@ def issue_targets(user: dict | None = None, kernel: str | None = None, suite: li
                 f"{min(wall.values()):.2f}-{max(wall.values()):.2f}x")
         elif spreads:  # one run has no spread
             add("reference", float("nan"), "one run: measure with --runs 2 or more")
+    if then and then.get("issue"):
+        for name, r in then.get("rows", {}).items():
+            if f"{name}_then" in TARGETS:
+                issue_s, target_s = ISSUE_FIGURES[name]
+                add(f"{name}_then", r["ratio"], f"{r['now_s']:.2f} vs {r['then_s']:.2f} s for {then['then']} "
+                    f"(the issue's {issue_s} s, target {target_s} s); cpu {r['cpu_ratio']:.2f}x; "
+                    f"medians of {then['repeats']}")
     return rows
 
 
