@@ -165,3 +165,29 @@ def test_a_command_runs_with_fewer_older_collections_and_restores_the_thresholds
     finally:
         gc.set_threshold(*before)
     assert seen == [(700, 100, 100), (500, 300, 100)]
+
+
+def test_simulate_draws_the_pictures_that_need_no_solve_while_it_solves(monkeypatch, model_dir, tmp_path):
+    """``simulate`` (like ``demo``) hands its picture worker the model and the plan, so that
+    the child draws the pre-operative views and the bone while the caller solves."""
+    import craniosim.report as rep
+
+    class Started(Exception):
+        pass
+
+    seen = {}
+
+    def start(size=(800, 800), early=None):
+        seen["early"] = early
+        raise Started
+
+    monkeypatch.setattr(rep, "start_pictures", start)
+    with pytest.raises(Started):
+        main(["-q", "simulate", str(model_dir), "--preset", "genioplasty", "--amount", "3", "--out", str(tmp_path / "o")])
+    early = seen["early"](size=(64, 64))
+    assert isinstance(early, rep.EarlyPictures) and early.size == (64, 64) and early.drawn is None
+    assert early.moved_faces.any() and "chin" in " ".join(early.segment_names)
+    assert not (tmp_path / "o").exists()
+    seen.clear()
+    main(["-q", "simulate", str(model_dir), "--preset", "setback", "--no-pictures", "--out", str(tmp_path / "n")])
+    assert "early" not in seen  # no pictures: no worker

@@ -569,7 +569,7 @@ def _run_simulate(args: argparse.Namespace) -> int:
     _check_plan(args, plan)
     prog("loading the model")
     model = _load_model_arg(args)  # a missing or broken model is refused before anything starts
-    with _pictures_ahead(args) as pictures, _out_dir(args) as tmp:
+    with _pictures_ahead(args, model, plan) as pictures, _out_dir(args) as tmp:
         _simulate_and_write(model, plan, tmp, args, prog, pictures=pictures)
     return 0
 
