@@ -33,7 +33,7 @@ in the same sense, after the cycles: one untimed run with pictures, then the two
 interleaved ``repeats`` times, each into a new folder, each right after a run. Inside
 the cycles the rendering libraries (VTK's rendering, the EGL window), which only a run
 with pictures loads, sit unused through the pause and the warm-up, and are read from disk
-again; measured 2026-12-18 06:35 (vhf): with pictures 1.77 s (44 major page faults) after a
+again; measured 2026-12-18 06:28-06:30 (vhf): with pictures 1.77 s (44 major page faults) after a
 100 s pause and two runs without pictures, 1.57 s (none) right after one with pictures;
 without pictures 1.43 s after the pause, 1.31 s right after a run. The demo runs ``repeats`` times into one folder (``--overwrite``). The build
 runs once untimed, then ``repeats`` times into the same folder: "warm" as issue 15 means
