@@ -130,18 +130,13 @@ def bench_kernel(monkeypatch):
     (restored afterwards) and importable by name while the test runs: numba's cache
     records the kernels' module (an unnamed one, '<dynamic>', breaks the script's later
     loads of the same cache)."""
-    import importlib.util
     import sys
-    from pathlib import Path
+
+    from scripts import load_script
 
     for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
         monkeypatch.setenv(v, "1")
-    spec = importlib.util.spec_from_file_location(
-        "bench_kernel", Path(__file__).resolve().parents[1] / "benchmarks" / "bench_kernel.py")
-    module = importlib.util.module_from_spec(spec)
-    monkeypatch.setitem(sys.modules, "bench_kernel", module)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("bench_kernel", register=lambda m: monkeypatch.setitem(sys.modules, "bench_kernel", m))
 
 
 @pytest.fixture

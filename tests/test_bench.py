@@ -309,14 +309,9 @@ def test_kernel_baselines_compute_what_the_kernel_does_without_checks(bench_kern
 
 
 def _then_and_now():
-    import importlib.util
-    from pathlib import Path
+    from scripts import load_script
 
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "then_and_now.py"
-    spec = importlib.util.spec_from_file_location("then_and_now", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("then_and_now")
 
 
 def test_then_and_now_states_the_issues_targets_as_ratios_in_one_run():

@@ -2,19 +2,15 @@
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def _checker():
-    spec = importlib.util.spec_from_file_location(
-        "check_docstrings", ROOT / "benchmarks" / "check_docstrings.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    from scripts import load_script
+
+    return load_script("check_docstrings")
 
 
 def test_checker_finds_missing_sections(tmp_path):

@@ -1009,14 +1009,9 @@ def test_a_body_at_rest_holds_the_tissue_over_a_moved_one():
 # --- rule 5 read from the bodies' harmonic measures (benchmarks/hold_rules.py: measured, not taken)
 
 def _load_hold_rules():
-    import importlib.util
-    from pathlib import Path
+    from scripts import load_script
 
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "hold_rules.py"
-    spec = importlib.util.spec_from_file_location("hold_rules", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("hold_rules")
 
 
 HOLD_RULES = _load_hold_rules()
