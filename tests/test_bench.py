@@ -362,10 +362,17 @@ def test_bench_runs_the_then_and_now_script_of_the_checkout():
 
     from craniosim.bench.user import ISSUE_FILED, then_and_now
 
+    import subprocess
+
     tn = _then_and_now()
     if not (tn.REPO / ".git").exists():
         pytest.skip("not a git checkout: no history to export")
     res = then_and_now(repeats=1, cases=("help",))
+    known = subprocess.run(["git", "-C", str(tn.REPO), "cat-file", "-e", f"{ISSUE_FILED}^{{commit}}"],
+                           capture_output=True).returncode == 0
+    if not known:  # a shallow clone: the one-line reason, no table
+        assert set(res) == {"error"} and f"{ISSUE_FILED} is not a commit" in res["error"]
+        return
     assert "error" not in res, res.get("error")
     assert res["issue"] is True and res["then"] == ISSUE_FILED
     row = res["rows"]["help"]
