@@ -27,7 +27,8 @@ bytecode caches on (:func:`craniosim.bench.user.pinned_env`), into a new output 
 after one untimed run per command and tree (the CT in the page cache, each tree's numba
 kernels compiled into its own cache). The table gives the medians of the wall and CPU
 (user + system) seconds, the ratio now / then, the issue's own figure for the code of
-then, and where the issue set a target in seconds, the target as a ratio
+then (for ``build`` and ``simulate`` only when the CT is ``vhf_head_ct.nrrd``, as the
+issue's was), and where the issue set a target in seconds, the target as a ratio
 (target / issue's figure): on a machine that runs both trees k times slower than the
 issue's, the target in seconds becomes k times the target, which the ratio now / then
 meets exactly when it is at most target / issue's figure. That assumes the hour slows
@@ -58,6 +59,9 @@ from craniosim.bench.user import ISSUE_FIGURES, ISSUE_FILED, pinned_env, time_co
 #: ``craniosim bench`` measures); ``craniosim bench`` runs this script for its build and
 #: demo rows
 FILED, ISSUE = ISSUE_FILED, ISSUE_FIGURES
+
+#: the cases the issue timed on vhf_head_ct.nrrd (its figures hold for that CT only)
+VHF_CASES = frozenset({"build", "simulate", "no-pictures"})
 
 #: how the table names each case
 LABELS = {"help": "craniosim --help", "build": "build CT", "simulate": "simulate --preset setback",
@@ -118,6 +122,16 @@ def _run(name: str, tree: str, case: tuple[list[str], Path | None], env: dict[st
     if r["rc"]:
         raise SystemExit(f"then_and_now: {tree} {name} failed (exit {r['rc']}): {r['err']}")
     return r
+
+
+def same_input(name: str, ct: str) -> bool:
+    """Whether the case ``name`` run on ``ct`` is what the issue timed (build and simulate
+    on vhf_head_ct.nrrd; ``--help`` and the demo need no CT).
+
+    >>> same_input("build", "/data/vhf_head_ct.nrrd"), same_input("build", "phantom"), same_input("demo", "phantom")
+    (True, False, True)
+    """
+    return name not in VHF_CASES or Path(ct).name == "vhf_head_ct.nrrd"
 
 
 def compare_row(name: str, then_med: dict, now_med: dict, issue: bool = True) -> dict:
@@ -188,7 +202,7 @@ def then_and_now(then: str = FILED, ct: str | None = None, repeats: int = 3, wor
         rows = {}
         for name in cases:
             med = {t: {k: float(np.median([r[k] for r in runs[name][t]])) for k in ("wall_s", "cpu_s")} for t in trees}
-            rows[name] = compare_row(name, med["then"], med["now"], res["issue"])
+            rows[name] = compare_row(name, med["then"], med["now"], res["issue"] and same_input(name, ct))
         res["rows"] = rows
     finally:
         res["load_after"] = os.getloadavg()

@@ -328,6 +328,9 @@ def test_then_and_now_states_the_issues_targets_as_ratios_in_one_run():
     assert "target_ratio" not in tn.compare_row("help", {"wall_s": 1, "cpu_s": 1}, {"wall_s": 0.1, "cpu_s": 0.1})
     other = tn.compare_row("build", {"wall_s": 9.8, "cpu_s": 11.0}, {"wall_s": 5.5, "cpu_s": 9.35}, issue=False)
     assert other["issue_s"] is None and "met" not in other
+    # the issue built and simulated vhf_head_ct.nrrd: its figures do not judge another CT's build
+    assert tn.same_input("build", "/x/vhf_head_ct.nrrd") and not tn.same_input("build", "phantom")
+    assert not tn.same_input("simulate", "/x/other.nrrd") and tn.same_input("demo", "/x/other.nrrd")
 
 
 def test_then_and_now_runs_both_trees_alternately_and_leaves_nothing(tmp_path):
