@@ -54,8 +54,8 @@ def test_issue_table_has_every_row_of_the_issue_with_its_target():
                         row("face", (0.3, 0.9, 0.6, 3.0, 2.0)), "load average after: 1 1 1"])
     suite = [{"model": "vhf", "repeats": 3, "fem_spread": 1.1, "mss_spread": 1.8, "msc_spread": 9.0}]
     then = {"issue": True, "then": "0fb1573", "repeats": 3,
-            "rows": {"build": {"ratio": 0.514, "now_s": 4.87, "then_s": 9.46, "cpu_ratio": 0.78},
-                     "demo": {"ratio": 0.50, "now_s": 4.7, "then_s": 9.4, "cpu_ratio": 0.69}}}
+            "rows": {"build": {"ratio": 0.514, "now_s": 4.87, "then_s": 9.46, "cpu_ratio": 0.78, "target_ratio": 0.585},
+                     "demo": {"ratio": 0.50, "now_s": 4.7, "then_s": 9.4, "cpu_ratio": 0.69, "target_ratio": 0.485}}}
     rows = issue_targets(_user_results(), kernel, suite, then)
     by = {r["what"]: r for r in rows}
     assert {r["target"] for r in rows} == {v[1] for v in TARGETS.values()}
@@ -64,6 +64,8 @@ def test_issue_table_has_every_row_of_the_issue_with_its_target():
     assert b["measured"] == 0.514 and b["target"] == 5.0 / 8.55 and b["met"] and "4.87 vs 9.46 s for 0fb1573" in b["detail"]
     assert d["measured"] == 0.50 and d["target"] == 5.0 / 10.3 and not d["met"]  # 0.50 > 0.485
     assert len(issue_targets(None, None, None, dict(then, issue=False))) == 0  # another tree of then: no target
+    other_ct = dict(then, rows={"build": {k: v for k, v in then["rows"]["build"].items() if k != "target_ratio"}})
+    assert issue_targets(None, None, None, other_ct) == []  # a build of another CT than the issue's vhf
     assert by["craniosim --help / import numpy"]["met"] is True  # 1.5x against 2x
     pics = by[TARGETS["pictures_s"][0]]
     assert abs(pics["measured"] - 0.7) < 1e-9 and pics["met"]

@@ -13,8 +13,9 @@ the load average before and after.
 The first run after a warm-up is measured as a user meets it, ``repeats`` times: each
 cycle takes a new, empty numba cache folder (``NUMBA_CACHE_DIR``), runs ``craniosim
 warmup`` into it, then ``simulate --no-pictures`` (the first run) and ``simulate
---no-pictures`` again (the warm run), each into a new output folder; then it waits, idle, as long as the warm-up took, and runs ``simulate
---no-pictures`` once more (the warm run after the same pause). The first run is judged
+--no-pictures`` again (the warm run), each into a new output folder; then it waits,
+idle, as long as the warm-up took, and runs ``simulate --no-pictures`` once more (the
+warm run after the same pause). The first run is judged
 against that one, so the two differ only in being first: both come after the same time
 in which nothing of the command ran. A run right after another finds every file it reads
 (the model, the libraries, the byte code, the kernels' cache) in the page cache; one after
@@ -33,9 +34,10 @@ in the same sense, after the cycles: one untimed run with pictures, then the two
 interleaved ``repeats`` times, each into a new folder, each right after a run. Inside
 the cycles the rendering libraries (VTK's rendering, the EGL window), which only a run
 with pictures loads, sit unused through the pause and the warm-up, and are read from disk
-again; measured 2026-12-18 06:28-06:30 (vhf): with pictures 1.77 s (44 major page faults) after a
-100 s pause and two runs without pictures, 1.57 s (none) right after one with pictures;
-without pictures 1.43 s after the pause, 1.31 s right after a run. The demo runs ``repeats`` times into one folder (``--overwrite``). The build
+again; measured 2026-12-18 06:28-06:30 (vhf): with pictures 1.77 s (44 major page
+faults) after a 100 s pause and two runs without pictures, 1.57 s (none) right after one
+with pictures; without pictures 1.43 s after the pause, 1.31 s right after a run. The
+demo runs ``repeats`` times into one folder (``--overwrite``). The build
 runs once untimed, then ``repeats`` times into the same folder: "warm" as issue 15 means
 it, with the CT file and the libraries in the page cache (after a pause, the first build
 reads them from disk: on vhf its CT load has taken 2.1 s against 0.3-0.5 s warm).
@@ -585,21 +587,6 @@ def kernel_law() -> str:
     return DEFAULT_LAW
 
 
-#: Issue 15's targets: key -> (what, target, unit). Ratios are "x" (the measured value over
-#: the row's reference, at most the target), times "s" (at most the target).
-TARGETS = {
-    "startup": ("craniosim --help and every refused input / python -c 'import numpy'", 2.0, "x"),
-    "first_run": ("first simulate after craniosim warmup / a warm one", 1.10, "x"),
-    "pictures_s": ("the whole picture set of a vhf simulate", 1.0, "s"),
-    "pictures_ratio": ("simulate with pictures / --no-pictures", 1.5, "x"),
-    "demo": ("craniosim demo, warm", 5.0, "s"),
-    "build": ("craniosim build vhf, warm", 5.0, "s"),
-    "kernel": ("MSC solve() / the one-pass wavefront baseline", 1.3, "x"),
-    "reference": ("FEM and mass-spring timings, slowest / fastest run (CPU)", 1.5, "x"),
-    "demo_then": ("craniosim demo / the issue's code, alternately", 5.0 / 10.3, "x"),
-    "build_then": ("craniosim build vhf / the issue's code, alternately", 5.0 / 8.55, "x"),
-}
-
 #: The commit whose timings issue 15 reports (the last before the work on the issues began,
 #: 2026-12-14), and its figures for that code: case -> (seconds, target in seconds or None
 #: where the issue's target is a ratio). ``benchmarks/then_and_now.py`` runs both trees.
@@ -612,6 +599,23 @@ ISSUE_FIGURES = {
     "demo": (10.3, 5.0),
 }
 
+
+#: Issue 15's targets: key -> (what, target, unit). Ratios are "x" (the measured value over
+#: the row's reference, at most the target), times "s" (at most the target).
+TARGETS = {
+    "startup": ("craniosim --help and every refused input / python -c 'import numpy'", 2.0, "x"),
+    "first_run": ("first simulate after craniosim warmup / a warm one", 1.10, "x"),
+    "pictures_s": ("the whole picture set of a vhf simulate", 1.0, "s"),
+    "pictures_ratio": ("simulate with pictures / --no-pictures", 1.5, "x"),
+    "demo": ("craniosim demo, warm", 5.0, "s"),
+    "build": ("craniosim build vhf, warm", 5.0, "s"),
+    "kernel": ("MSC solve() / the one-pass wavefront baseline", 1.3, "x"),
+    "reference": ("FEM and mass-spring timings, slowest / fastest run (CPU)", 1.5, "x"),
+    # the seconds targets as ratios to the issue's figures (issue_targets)
+    "demo_then": ("craniosim demo / the issue's code, alternately", ISSUE_FIGURES["demo"][1] / ISSUE_FIGURES["demo"][0], "x"),
+    "build_then": ("craniosim build vhf / the issue's code, alternately",
+                   ISSUE_FIGURES["build"][1] / ISSUE_FIGURES["build"][0], "x"),
+}
 
 def then_and_now(ct: str | Path | None = None, repeats: int = 3, cases: tuple[str, ...] = ("build", "demo")) -> dict | None:
     """``benchmarks/then_and_now.py`` of the checkout, run in its own process: ``cases`` run
@@ -722,7 +726,7 @@ def issue_targets(user: dict | None = None, kernel: str | None = None, suite: li
             add("reference", float("nan"), "one run: measure with --runs 2 or more")
     if then and then.get("issue"):
         for name, r in then.get("rows", {}).items():
-            if f"{name}_then" in TARGETS:
+            if f"{name}_then" in TARGETS and "target_ratio" in r:  # the issue's input (its build: vhf)
                 issue_s, target_s = ISSUE_FIGURES[name]
                 add(f"{name}_then", r["ratio"], f"{r['now_s']:.2f} vs {r['then_s']:.2f} s for {then['then']} "
                     f"(the issue's {issue_s} s, target {target_s} s); cpu {r['cpu_ratio']:.2f}x; "
