@@ -46,13 +46,9 @@ from pathlib import Path
 import numpy as np
 
 from craniosim.bench.machine import machine
-from craniosim.bench.user import pinned_env, time_command
-
-
-def _env(src: Path) -> dict[str, str]:
-    env = pinned_env(PYTHONPATH=str(src))
-    env.pop("NUMBA_CACHE_DIR", None)  # each tree's own cache beside its sources, warmed below
-    return env
+from craniosim.bench.user import prepare_tree, time_command
+from craniosim.bench.user import tree_env as _env  # each tree's own numba cache beside its sources, warmed below
+from craniosim.errors import CraniosimError
 
 
 def main(argv=None) -> int:
@@ -69,11 +65,10 @@ def main(argv=None) -> int:
     cs = [str(Path(sys.executable).with_name("craniosim"))]
     trees = {"old": args.old.resolve(), "new": args.new.resolve()}
     for name, src in trees.items():
-        probe = subprocess.run([sys.executable, "-c", "import craniosim; print(craniosim.__file__)"], env=_env(src),
-                               capture_output=True, text=True)
-        if not probe.stdout.strip().startswith(str(src)):
-            raise SystemExit(f"{name}: PYTHONPATH={src} imports craniosim from {probe.stdout.strip() or probe.stderr}")
-        subprocess.run([sys.executable, "-m", "compileall", "-q", str(src / "craniosim")], env=_env(src), capture_output=True)
+        try:
+            prepare_tree(src)
+        except CraniosimError as exc:
+            raise SystemExit(f"{name}: {exc}") from None
         w = subprocess.run(cs + ["-q", "warmup"], env=_env(src), capture_output=True, text=True)
         if w.returncode:
             raise SystemExit(f"{name}: warmup failed: {w.stderr.strip()[-300:]}")

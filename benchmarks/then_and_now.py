@@ -23,7 +23,7 @@ same machine:
 
 Each command runs in a fresh process of this Python (``python -m craniosim``, with
 ``PYTHONPATH`` choosing the tree), with the BLAS / OpenMP threads pinned to one and
-bytecode caches on (:func:`craniosim.bench.user.pinned_env`), into a new output folder,
+bytecode caches on (:func:`craniosim.bench.user.tree_env`), into a new output folder,
 after one untimed run per command and tree (the CT in the page cache, each tree's numba
 kernels compiled into its own cache). The table gives the medians of the wall and CPU
 (user + system) seconds, the ratio now / then, the issue's own figure for the code of
@@ -52,13 +52,8 @@ from pathlib import Path
 import numpy as np
 
 from craniosim.bench.machine import machine
-from craniosim.bench.user import ISSUE_FIGURES, ISSUE_FILED, pinned_env, time_command
-
-#: the commit whose timings issue 15 reports, and its figures for that code (s) with its
-#: targets in seconds (None: the issue's target for that command is a ratio, which
-#: ``craniosim bench`` measures); ``craniosim bench`` runs this script for its build and
-#: demo rows
-FILED, ISSUE = ISSUE_FILED, ISSUE_FIGURES
+from craniosim.bench.user import ISSUE_FIGURES, ISSUE_FILED, prepare_tree, time_command, tree_env
+from craniosim.errors import CraniosimError
 
 #: the cases the issue timed on vhf_head_ct.nrrd (its figures hold for that CT only)
 VHF_CASES = frozenset({"build", "simulate", "no-pictures"})
@@ -94,13 +89,6 @@ def resolve(commit: str, repo: Path = REPO) -> str:
     if out.returncode:
         raise SystemExit(f"then_and_now: {commit} is not a commit of {repo}")
     return out.stdout.strip()
-
-
-def tree_env(src: Path) -> dict[str, str]:
-    """The environment a command of the tree ``src`` runs in (its own numba cache beside its sources)."""
-    env = pinned_env(PYTHONPATH=str(src))
-    env.pop("NUMBA_CACHE_DIR", None)
-    return env
 
 
 def commands(ct: str, model: Path, out: Path) -> dict[str, tuple[list[str], Path | None]]:
@@ -142,7 +130,7 @@ def compare_row(name: str, then_med: dict, now_med: dict, issue: bool = True) ->
     >>> round(r["ratio"], 3), round(r["target_ratio"], 3), r["met"]
     (0.561, 0.585, True)
     """
-    issue_s, target_s = ISSUE.get(name, (None, None)) if issue else (None, None)
+    issue_s, target_s = ISSUE_FIGURES.get(name, (None, None)) if issue else (None, None)
     row = {"then_s": then_med["wall_s"], "now_s": now_med["wall_s"], "then_cpu_s": then_med["cpu_s"],
            "now_cpu_s": now_med["cpu_s"], "ratio": now_med["wall_s"] / then_med["wall_s"],
            "cpu_ratio": now_med["cpu_s"] / then_med["cpu_s"], "issue_s": issue_s, "target_s": target_s}
@@ -152,8 +140,8 @@ def compare_row(name: str, then_med: dict, now_med: dict, issue: bool = True) ->
     return row
 
 
-def then_and_now(then: str = FILED, ct: str | None = None, repeats: int = 3, workdir: Path | None = None,
-                 cases: tuple[str, ...] = tuple(ISSUE)) -> dict:
+def then_and_now(then: str = ISSUE_FILED, ct: str | None = None, repeats: int = 3, workdir: Path | None = None,
+                 cases: tuple[str, ...] = tuple(ISSUE_FIGURES)) -> dict:
     """Time ``cases`` with the tree of ``then`` and this one, alternately; medians and ratios (module notes).
 
     Returns a dict with ``machine``, ``then``, ``ct``, ``repeats``, ``load_before`` /
@@ -167,7 +155,7 @@ def then_and_now(then: str = FILED, ct: str | None = None, repeats: int = 3, wor
         ct = str(vhf_path() or "phantom")
     full = resolve(then)
     try:
-        issue = full == resolve(FILED)
+        issue = full == resolve(ISSUE_FILED)
     except SystemExit:  # a history without the issue's commit (a shallow clone)
         issue = False
     if workdir and Path(workdir).exists() and any(Path(workdir).iterdir()):
@@ -180,13 +168,10 @@ def then_and_now(then: str = FILED, ct: str | None = None, repeats: int = 3, wor
         trees = {"then": export_tree(then, tmp / "then_tree"), "now": REPO / "src"}
         envs = {t: tree_env(src) for t, src in trees.items()}
         for t, src in trees.items():
-            probe = subprocess.run([sys.executable, "-c", "import craniosim; print(craniosim.__file__)"], env=envs[t],
-                                   capture_output=True, text=True)
-            if not probe.stdout.strip().startswith(str(src)):
-                raise SystemExit(f"then_and_now: PYTHONPATH={src} imports craniosim from "
-                                 f"{probe.stdout.strip() or probe.stderr.strip()}")
-            subprocess.run([sys.executable, "-m", "compileall", "-q", str(src / "craniosim")], env=envs[t],
-                           capture_output=True)
+            try:
+                prepare_tree(src)
+            except CraniosimError as exc:
+                raise SystemExit(f"then_and_now: {t}: {exc}") from None
         # each tree's model (for simulate), built by it, then one untimed run of every case
         argv = {t: commands(ct, tmp / f"{t}_model", tmp / f"{t}_out") for t in trees}
         for t in trees:
@@ -235,10 +220,10 @@ def format_table(res: dict) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--then", default=FILED, help=f"the commit to compare with (default {FILED}, the issue's)")
+    ap.add_argument("--then", default=ISSUE_FILED, help=f"the commit to compare with (default {ISSUE_FILED}, the issue's)")
     ap.add_argument("--ct", help="the CT to build and simulate (default vhf_head_ct.nrrd beside the checkout)")
     ap.add_argument("--repeats", type=int, default=3, help="timed runs per command and tree (default 3)")
-    ap.add_argument("--case", action="append", choices=list(ISSUE), help="only these commands (repeatable)")
+    ap.add_argument("--case", action="append", choices=list(ISSUE_FIGURES), help="only these commands (repeatable)")
     ap.add_argument("--out", type=Path, help="scratch folder, kept (default a temporary one, removed)")
     ap.add_argument("--json", type=Path, help="also write the result as JSON (a new file)")
     args = ap.parse_args(argv)
@@ -246,7 +231,7 @@ def main(argv=None) -> int:
         ap.error("--repeats must be at least 1")
     if args.json is not None and args.json.exists():
         ap.error(f"--json {args.json} exists (this script writes only new files)")
-    res = then_and_now(args.then, args.ct, args.repeats, args.out, tuple(args.case or ISSUE))
+    res = then_and_now(args.then, args.ct, args.repeats, args.out, tuple(args.case or ISSUE_FIGURES))
     print(format_table(res))
     if args.json is not None:
         args.json.write_text(json.dumps(res, indent=1))

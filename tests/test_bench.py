@@ -321,7 +321,7 @@ def test_then_and_now_states_the_issues_targets_as_ratios_in_one_run():
     ratio now / then; a case whose target is a ratio of its own, or another tree of then,
     gets none."""
     tn = _then_and_now()
-    assert tn.ISSUE["build"] == (8.55, 5.0) and tn.ISSUE["demo"] == (10.3, 5.0)
+    assert tn.ISSUE_FIGURES["build"] == (8.55, 5.0) and tn.ISSUE_FIGURES["demo"] == (10.3, 5.0)
     build = tn.compare_row("build", {"wall_s": 9.8, "cpu_s": 11.0}, {"wall_s": 5.5, "cpu_s": 9.35})
     assert round(build["ratio"], 4) == round(5.5 / 9.8, 4) and build["cpu_ratio"] == 0.85
     assert build["target_ratio"] == 5.0 / 8.55 and build["met"] is True
@@ -383,3 +383,15 @@ def test_bench_runs_the_then_and_now_script_of_the_checkout():
     row = res["rows"]["help"]
     assert row["issue_s"] == 0.86 and row["then_s"] > row["now_s"] > 0  # the old package imported numba and scipy
     assert "| `craniosim --help` |" in res["table"]
+
+
+def test_a_source_tree_that_does_not_hold_the_package_is_refused(tmp_path):
+    """``bench.user.prepare_tree``: a ``src`` folder without craniosim is named, not timed."""
+    import pytest
+
+    from craniosim.bench.user import prepare_tree, tree_env
+    from craniosim.errors import CraniosimError
+
+    assert tree_env(tmp_path)["PYTHONPATH"] == str(tmp_path) and "NUMBA_CACHE_DIR" not in tree_env(tmp_path)
+    with pytest.raises(CraniosimError, match=f"PYTHONPATH={tmp_path} imports craniosim from"):
+        prepare_tree(tmp_path)

@@ -62,8 +62,8 @@ from .machine import machine
 
 __all__ = ["BUILD_STAGES", "ISSUE_FIGURES", "ISSUE_FILED", "PINNED_THREADS", "TARGETS", "build_remainder_s",
            "format_targets", "format_user", "issue_targets", "kernel_floor", "kernel_law", "kernel_ratios",
-           "kernel_baseline", "median_run", "pictures_s", "pinned_env", "then_and_now", "time_command",
-           "user_benchmark"]
+           "kernel_baseline", "median_run", "pictures_s", "pinned_env", "prepare_tree", "then_and_now",
+           "time_command", "tree_env", "user_benchmark"]
 
 #: Environment variables that pin BLAS / OpenMP thread pools to one thread.
 PINNED_THREADS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
@@ -93,6 +93,54 @@ def pinned_env(**extra: str) -> dict[str, str]:
     env.update({k: "1" for k in PINNED_THREADS})
     env.update(extra)
     return env
+
+
+def tree_env(src: str | Path) -> dict[str, str]:
+    """:func:`pinned_env` for running the ``craniosim`` of another source tree with this
+    Python: ``PYTHONPATH`` set to its ``src`` folder and ``NUMBA_CACHE_DIR`` dropped (each
+    tree compiles its kernels into its own cache, beside its sources).
+
+    Parameters
+    ----------
+    src : str or Path
+        The tree's ``src`` folder.
+
+    Returns
+    -------
+    dict of str to str
+
+    Examples
+    --------
+    >>> tree_env("/tmp/old/src")["PYTHONPATH"]
+    '/tmp/old/src'
+    """
+    env = pinned_env(PYTHONPATH=str(src))
+    env.pop("NUMBA_CACHE_DIR", None)
+    return env
+
+
+def prepare_tree(src: str | Path) -> None:
+    """Check that this Python, in :func:`tree_env`, imports ``craniosim`` from ``src``, and
+    byte-compile that package (as an installation has it; a start-up is then not a compile).
+
+    Parameters
+    ----------
+    src : str or Path
+        The tree's ``src`` folder.
+
+    Raises
+    ------
+    CraniosimError
+        Where ``craniosim`` comes from elsewhere (or does not import).
+    """
+    src = Path(src)
+    env = tree_env(src)
+    probe = subprocess.run([sys.executable, "-c", "import craniosim; print(craniosim.__file__)"], env=env,
+                           capture_output=True, text=True)
+    if not probe.stdout.strip().startswith(str(src)):
+        found = probe.stdout.strip() or (probe.stderr.strip().splitlines() or ["nothing"])[-1]
+        raise CraniosimError(f"PYTHONPATH={src} imports craniosim from {found}")
+    subprocess.run([sys.executable, "-m", "compileall", "-q", str(src / "craniosim")], env=env, capture_output=True)
 
 
 def _children_usage() -> tuple[float, int, int]:
@@ -313,11 +361,12 @@ def user_benchmark(ct: str | Path | None = None, *, repeats: int = 3, workdir: s
         _succeeded([time_command(sim + ["--out", str(tmp / "s_pictures_untimed")], fresh_env)], "simulate (pictures)")
         pair = {"beside": ["--no-pictures"], "pictures": []}
         writes: dict[str, list[float]] = {k: [] for k in pair}
+        runs.update({k: [] for k in pair})
         for i in range(max(1, repeats)):
             for name, extra in pair.items():
                 folder = tmp / f"s_{name}{i}"
-                runs.setdefault(name, []).extend(_succeeded([time_command(sim + ["--out", str(folder), *extra], fresh_env)],
-                                                            f"simulate ({name})"))
+                runs[name] += _succeeded([time_command(sim + ["--out", str(folder), *extra], fresh_env)],
+                                         f"simulate ({name})")
                 writes[name].append(json.loads((folder / "summary.json").read_text())["timing_s"]["write_outputs"])
         both = {k: _median_runs(v) for k, v in runs.items()}
         first, paused, beside = both["first"], both["after_pause"], both["beside"]
