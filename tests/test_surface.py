@@ -393,6 +393,44 @@ def test_skin_surface_made_in_a_child_is_bit_identical(phantom, phantom_seg, pha
     assert np.array_equal(built.springs, phantom_model.springs)
 
 
+def _distance_to_mask_boundary(mask: np.ndarray, volume, points: np.ndarray) -> np.ndarray:
+    """Distance (voxels) of each point's voxel to the boundary of a [k, j, i] mask."""
+    from scipy import ndimage as ndi
+
+    dist = np.where(mask, ndi.distance_transform_edt(mask), ndi.distance_transform_edt(~mask))
+    ijk = np.rint(volume.lps_to_index(points)).astype(int)
+    return dist[ijk[:, 2], ijk[:, 1], ijk[:, 0]]
+
+
+def test_bone_step_contours_the_bone_on_blocks_and_leaves_the_skin(phantom, phantom_seg, phantom_surfaces):
+    """``bone_step=2`` contours the bone pieces on 2x2x2 blocks: the same closed pieces and
+    targets, on the phantom's analytic bone as closely as the voxel contour (2 mm blocks
+    of a 1 mm scan; benchmarks/bone_contour_step.py), and the skin untouched."""
+    coarse = extract_surfaces(phantom.volume, phantom_seg, bone_step=2)
+    assert np.array_equal(coarse.skin.vertices, phantom_surfaces.skin.vertices)
+    assert np.array_equal(coarse.skin.faces, phantom_surfaces.skin.faces)
+    assert abs(coarse.bone.n_faces - 20000) <= 600
+    assert set(np.unique(coarse.bone_piece)) == {PIECE_SKULL, PIECE_MANDIBLE}
+    for q in coarse.info["bone"].values():
+        assert q["closed"] and q["components"] == 1 and q["boundary_edges"] == 0 and q["non_manifold_edges"] == 0
+    assert not np.array_equal(coarse.bone.vertices, phantom_surfaces.bone.vertices)
+    d = {name: _distance_to_mask_boundary(phantom.bone_mask, phantom.volume, s.bone.vertices)
+         for name, s in (("voxels", phantom_surfaces), ("blocks", coarse))}
+    # (whole voxels from a vertex's voxel to the mask's boundary: 1 on it; filled cavities lie farther)
+    for name in d:
+        assert np.median(d[name]) <= 1.0 and np.percentile(d[name], 95) <= 1.5, name
+    assert np.mean(d["blocks"]) <= np.mean(d["voxels"]) + 0.1
+    assert np.percentile(d["blocks"], 99) <= np.percentile(d["voxels"], 99) + 0.5
+
+
+@pytest.mark.parametrize("step", [0, -1, 1.5, True, "2"])
+def test_bone_step_must_be_a_whole_number_of_voxels(phantom, phantom_seg, step):
+    from craniosim.errors import ModelError
+
+    with pytest.raises(ModelError, match="bone_step must be a whole number of voxels >= 1"):
+        extract_surfaces(phantom.volume, phantom_seg, bone_step=step)
+
+
 def test_cross3_is_numpys_cross_bit_for_bit():
     from craniosim.geometry import cross3
 
@@ -437,3 +475,34 @@ def test_mesh_quality_area_is_the_face_normals_sum_bit_for_bit():
             assert surface.mesh_quality_area(mesh) == expect
     small = Mesh(v, f[:100])
     assert surface.mesh_quality_area(small) == float(0.5 * np.linalg.norm(face_normals(small, unit=False), axis=1).sum())
+
+
+def test_bone_contour_study_measures_against_the_phantoms_exact_bone(phantom, phantom_seg, phantom_surfaces):
+    """benchmarks/bone_contour_step.py: its analytic first bone hit is the phantom's own
+    skin-to-bone thickness where a ray crosses no cavity (the forehead), its voxel truth
+    is the undecimated bone, and a bone surface measured against itself is off by 0."""
+    from scripts import load_script
+
+    study = load_script("bone_contour_step")
+    skin = phantom_surfaces.skin
+    normals = vertex_normals(skin)
+    fore = np.flatnonzero((skin.vertices[:, 2] > 40) & (skin.vertices[:, 1] < -60) & (np.abs(skin.vertices[:, 0]) < 30))
+    assert fore.size > 20
+    pts, rays = skin.vertices[fore], -normals[fore]
+    exact = study.analytic_first_bone(pts, rays)
+    thickness = phantom.tissue_thickness(pts, rays)  # labels 1-3 up to the first bone: no air on these rays
+    ok = np.isfinite(thickness)
+    assert ok.mean() > 0.95 and np.all(np.isfinite(exact[ok]))
+    gap = exact[ok] - thickness[ok]  # the air between a skin vertex a little outside the skin and the skin
+    assert gap.min() > -0.01 and np.median(gap) < 0.1 and gap.max() < 0.6  # (measured: -0.001, 0.04, 0.45)
+    truth = study.truth_bone(phantom.volume, phantom_seg)
+    assert mesh_quality(truth)["closed"] and truth.n_faces > 10 * phantom_surfaces.bone.n_faces
+
+    class Model:  # what ray_errors reads of a model
+        skin = phantom_surfaces.skin
+        region_vertices = fore
+        ray_dir = rays
+        bone = truth
+
+    own = study.ray_errors({1: Model}, truth)[1]
+    assert own["rays"] > 20 and own["missed"] == 0 and own["error"].max() < 1e-3

@@ -1045,10 +1045,11 @@ def _presmooth(mesh: Mesh, iterations: int) -> Mesh:
     return smooth(mesh, iterations) if mesh.n_faces <= PRESMOOTH_MAX_FACES else mesh
 
 
-def _frame_contour(mask_sub: np.ndarray, start_kji, frame: IndexFrame) -> Mesh:
-    """The largest component of a cropped mask's iso-surface, in frame mm."""
+def _frame_contour(mask_sub: np.ndarray, start_kji, frame: IndexFrame, step: int = 1) -> Mesh:
+    """The largest component of a cropped mask's iso-surface, in frame mm (``step``: see
+    :func:`contour_index`)."""
     sub, start = frame.crop(mask_sub, start_kji)
-    u, faces = contour_index(sub, start)
+    u, faces = contour_index(sub, start, step=step)
     return largest_component(Mesh(frame.points(u), faces))
 
 
@@ -1113,7 +1114,7 @@ def skin_surface(volume, head: np.ndarray, start_kji, *, skin_faces: int | None 
     Raises
     ------
     ModelError
-        For an empty head mask.
+        For an empty head mask, or a ``bone_step`` that is not a whole number >= 1.
 
     Examples
     --------
@@ -1169,7 +1170,7 @@ def start_skin_surface(volume, head: np.ndarray, start_kji, *, skin_faces: int |
 
 def extract_surfaces(volume, segmentation, *, skin_faces: int | None = 10000, bone_faces: int | None = 20000,
                      smooth_iterations: int = 20, fill_bone: bool = True,
-                     min_mandible_share: float = 0.15, skin=None, meanwhile=None) -> Surfaces:
+                     min_mandible_share: float = 0.15, bone_step: int = 1, skin=None, meanwhile=None) -> Surfaces:
     """Skin and bone surfaces of a :class:`~craniosim.segment.Segmentation`.
 
     Each mask is contoured (:func:`contour`) and reduced to its largest component;
@@ -1199,6 +1200,13 @@ def extract_surfaces(volume, segmentation, *, skin_faces: int | None = 10000, bo
         Fill the cavities of the bone in axial slices (outer bone surfaces).
     min_mandible_share : float
         Smallest share of ``bone_faces`` given to the mandible.
+    bone_step : int
+        Contour the bone pieces on ``bone_step``³-voxel blocks (``step`` of
+        :func:`contour_index`): about ``bone_step``² times fewer triangles to decimate, so
+        faster, but thin walls of one or two voxels can thin out or open. Default 1 (the
+        voxels themselves). ``benchmarks/bone_contour_step.py`` measures what 2 costs:
+        on ``vhf_head_ct.nrrd`` the tissue rays' first bone hits were less exact (README,
+        "Benchmarks": the bone on coarser blocks).
     skin : Job or tuple, optional
         The skin surface of this segmentation's head mask, made or being made with the
         same ``skin_faces`` and ``smooth_iterations``: a :func:`start_skin_surface` job
@@ -1216,7 +1224,7 @@ def extract_surfaces(volume, segmentation, *, skin_faces: int | None = 10000, bo
     Raises
     ------
     ModelError
-        For an empty head mask.
+        For an empty head mask, or a ``bone_step`` that is not a whole number >= 1.
 
     Examples
     --------
@@ -1228,6 +1236,10 @@ def extract_surfaces(volume, segmentation, *, skin_faces: int | None = 10000, bo
     """
     import time
 
+    from .errors import ModelError
+
+    if isinstance(bone_step, bool) or not isinstance(bone_step, (int, np.integer)) or bone_step < 1:
+        raise ModelError(f"bone_step must be a whole number of voxels >= 1, got {bone_step!r}")
     t0 = time.perf_counter()
     outer = segmentation.info.get("bbox_kji")  # everything lies in this box
     outer = tuple(slice(a, b) for a, b in outer) if outer else tuple(slice(0, n) for n in segmentation.head.shape)
@@ -1247,7 +1259,7 @@ def extract_surfaces(volume, segmentation, *, skin_faces: int | None = 10000, bo
         if fill_bone:
             sub = fill_holes_slices(sub, z_axis(volume))
         start = [o.start + s.start for o, s in zip(outer, pbox)]
-        raw.append((piece, _frame_contour(sub, start, frame), pbox))
+        raw.append((piece, _frame_contour(sub, start, frame, bone_step), pbox))
     areas = np.array([mesh_quality_area(m) for _, m, _ in raw])
     share = areas / max(areas.sum(), 1e-12)
     pieces_present = [p for p, _, _ in raw]

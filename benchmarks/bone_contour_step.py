@@ -1,0 +1,202 @@
+"""What contouring the bone on coarser voxel blocks costs and saves: the bone surfaces of a
+CT made with ``bone_step`` 1 (the default) and coarser, timed, measured against the bone's
+full-resolution iso-surface, and the models built on them validated.
+
+Usage::
+
+    python benchmarks/bone_contour_step.py [CT ...] [--steps 1 2] [--repeats 3]
+
+``CT`` is ``phantom`` (the default) or a CT file. The CT is segmented once; for each step
+:func:`craniosim.surface.extract_surfaces` makes the surfaces (``bone_step``; the steps
+alternate, ``repeats`` times, and the medians of its bone seconds and of its whole call are
+printed) and :func:`craniosim.pipeline.build_model` builds the model on them. The truth
+is the iso-surface of each bone piece's mask at the voxels themselves (cavities filled
+in axial slices, its largest component), as the build contours it before decimation.
+Printed per step:
+
+- the decimated bone against the truth: the distance of its vertices to the truth
+  (mean, 95th percentile, largest), and of 50 000 of the truth's vertices to it (mean,
+  95th percentile: thin walls the decimated surface lost show here);
+- the tissue rays (each model's skin region vertices along their ray directions, the
+  rays of every step pooled): where the truth is hit within 80 mm, how far the first hit
+  on the decimated bone lies from the truth's (mean, 95th percentile, rays off by more
+  than 1 and 3 mm, rays that miss the decimated bone);
+- on the phantom, the same rays against its analytic bone (:func:`craniosim.phantom.label_at`,
+  the exact surface the voxels sample);
+- the cephalometric landmarks: the largest shift against step 1 and the landmarks that
+  moved more than 0.5 mm;
+- the validation table (:func:`craniosim.validate.validate`, MSC and the elastic engine):
+  ratios inside their published ranges over the measurable rows, and the largest change
+  of a measurable ratio against step 1.
+
+A coarser step that decimates faster but puts the first bone hits farther from the CT's
+bone makes the tissue columns less true; the table says which. BLAS threads are pinned
+to one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import numpy as np  # noqa: E402
+
+ENGINES = ("msc", "elastic")
+#: Farthest first hit of a ray that counts (mm; twice the default maximum thickness).
+RAY_MM = 80.0
+#: Truth vertices sampled for the distance to the decimated bone.
+SAMPLE = 50_000
+
+
+def truth_bone(volume, seg):
+    """The bone pieces' full-resolution iso-surfaces, one mesh (LPS mm)."""
+    from craniosim.geometry import Mesh, largest_component
+    from craniosim.segment import PIECE_MANDIBLE, PIECE_SKULL, bounding_box, fill_holes_slices, z_axis
+    from craniosim.surface import contour_box
+
+    meshes = []
+    for piece in (PIECE_SKULL, PIECE_MANDIBLE):
+        mask = seg.pieces == piece
+        box = bounding_box(mask, pad=1)
+        if box is None:
+            continue
+        sub = fill_holes_slices(mask[box], z_axis(volume))
+        meshes.append(largest_component(contour_box(sub, [s.start for s in box], volume)))
+    offsets = np.cumsum([0] + [m.n_vertices for m in meshes[:-1]])
+    return Mesh(np.vstack([m.vertices for m in meshes]), np.vstack([m.faces + o for m, o in zip(meshes, offsets)]))
+
+
+def analytic_first_bone(origins: np.ndarray, dirs: np.ndarray, variant: int = 0, step: float = 0.1) -> np.ndarray:
+    """The phantom's exact first bone (or tooth) along each ray (mm; inf: none within
+    :data:`RAY_MM`), from its label function: sampled every ``step``, then bisected."""
+    from craniosim.phantom import label_at
+
+    t = np.arange(1, int(RAY_MM / step) + 1) * step
+    out = np.full(origins.shape[0], np.inf)
+    for s in range(0, origins.shape[0], 512):
+        o, d = origins[s:s + 512], dirs[s:s + 512]
+        lab = label_at((o[:, None, :] + t[None, :, None] * d[:, None, :]).reshape(-1, 3), variant).reshape(o.shape[0], -1)
+        bone = (lab == 4) | (lab == 5)
+        hit = np.flatnonzero(bone.any(axis=1))
+        hi = t[bone[hit].argmax(axis=1)]
+        lo = hi - step
+        for _ in range(10):
+            mid = 0.5 * (lo + hi)
+            inside = np.isin(label_at(o[hit] + mid[:, None] * d[hit], variant), (4, 5))
+            lo, hi = np.where(inside, lo, mid), np.where(inside, mid, hi)
+        out[s + hit] = 0.5 * (lo + hi)
+    return out
+
+
+def ray_errors(models: dict, truth, exact=None) -> dict:
+    """Per step: first-hit distance on its bone minus the truth's, over every model's rays
+    (``exact``: a function of (origins, directions) giving the truth's distances instead)."""
+    from craniosim.geometry import RayScene
+
+    origins = np.vstack([m.skin.vertices[m.region_vertices] for m in models.values()])
+    dirs = np.vstack([m.ray_dir for m in models.values()])
+    t_true = exact(origins, dirs) if exact is not None else RayScene(truth).cast(origins, dirs, RAY_MM)[0]
+    hit = np.isfinite(t_true)
+    out = {}
+    for step, m in models.items():
+        t, _ = RayScene(m.bone).cast(origins, dirs, RAY_MM)
+        both = hit & np.isfinite(t)
+        out[step] = {"rays": int(hit.sum()), "missed": int((hit & ~np.isfinite(t)).sum()),
+                     "error": np.abs(t[both] - t_true[both])}
+    return out
+
+
+def measure(ct: str, steps: list[int], repeats: int) -> list[str]:
+    """The table of one CT (markdown lines)."""
+    from craniosim.phantom import make_phantom
+    from craniosim.pipeline import build_model
+    from craniosim.segment import segment
+    from craniosim.surface import distance_to_surface, extract_surfaces
+    from craniosim.validate import validate
+    from craniosim.volume import load_ct
+
+    volume = make_phantom().volume if ct == "phantom" else load_ct(ct)
+    seg = segment(volume)
+    truth = truth_bone(volume, seg)
+    surfaces, bone_s, call_s = {}, {s: [] for s in steps}, {s: [] for s in steps}
+    extract_surfaces(volume, seg)  # libraries loaded, the CT's pages touched: every step's run alike
+    for _ in range(repeats):
+        for s in steps:
+            t0 = time.perf_counter()
+            surfaces[s] = extract_surfaces(volume, seg, bone_step=s)
+            call_s[s].append(time.perf_counter() - t0)
+            bone_s[s].append(surfaces[s].info["timing_s"]["bone"])
+    models = {s: build_model(volume, segmentation=seg, surfaces=surfaces[s]) for s in steps}
+    rays = ray_errors(models, truth)
+    exact = ray_errors(models, truth, analytic_first_bone) if ct == "phantom" else None
+    rng = np.random.default_rng(0)
+    sample = truth.vertices[rng.choice(truth.n_vertices, min(SAMPLE, truth.n_vertices), replace=False)]
+    valid = {s: {e: validate(models[s], engine=e).rows for e in ENGINES} for s in steps}
+    base = steps[0]
+    lines = [f"\n{Path(ct).name}: truth {truth.n_faces} triangles; medians of {repeats} alternating runs\n",
+             "| bone_step | bone s | extract_surfaces s | bone vertices to truth mean / p95 / max mm "
+             "| truth to bone mean / p95 mm | rays: first hit off mean / p95 mm, > 1 / > 3 mm, missed "
+             + ("| rays against the analytic bone: mean / p95 mm, > 1 / > 3 mm, missed " if exact else "")
+             + "| landmarks moved (largest mm; > 0.5 mm) | " + " | ".join(f"{e}: inside / measurable, largest change"
+                                                          for e in ENGINES) + " |",
+             "|" + "---|" * (7 + (exact is not None) + len(ENGINES))]
+    for s in steps:
+        m = models[s]
+        d_out = distance_to_surface(m.bone.vertices, truth)
+        d_in = distance_to_surface(sample, m.bone)
+        r = rays[s]
+        err = r["error"]
+        ex = ""
+        if exact is not None:
+            e = exact[s]["error"]
+            ex = (f"{e.mean():.2f} / {np.percentile(e, 95):.2f}, {int((e > 1).sum())} / {int((e > 3).sum())} "
+                  f"of {exact[s]['rays']}, {exact[s]['missed']} | ")
+        shifts = {name: float(np.linalg.norm(np.asarray(m.cephalometry[name]) - np.asarray(models[base].cephalometry[name])))
+                  for name in models[base].cephalometry.landmarks}
+        moved = ", ".join(f"{k} {v:.1f}" for k, v in sorted(shifts.items(), key=lambda kv: -kv[1]) if v > 0.5) or "none"
+        cells = []
+        for e in ENGINES:
+            rows, rows0 = valid[s][e], valid[base][e]
+            meas = [(a, b) for a, b in zip(rows, rows0) if a.measurable and b.measurable and np.isfinite(a.ratio)
+                    and np.isfinite(b.ratio)]
+            change = max((abs(a.ratio - b.ratio) for a, b in meas), default=0.0)
+            cells.append(f"{sum(bool(a.inside) for a in rows if a.measurable)} / {sum(bool(a.measurable) for a in rows)}, "
+                         f"{change:.2f}")
+        lines.append(f"| {s} | {statistics.median(bone_s[s]):.2f} | {statistics.median(call_s[s]):.2f} | "
+                     f"{d_out.mean():.2f} / {np.percentile(d_out, 95):.2f} / {d_out.max():.2f} | "
+                     f"{d_in.mean():.2f} / {np.percentile(d_in, 95):.2f} | "
+                     f"{err.mean():.2f} / {np.percentile(err, 95):.2f}, {int((err > 1).sum())} / {int((err > 3).sum())} "
+                     f"of {r['rays']}, {r['missed']} | {ex}{max(shifts.values()):.2f}; {moved} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the study; 0 on success."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("ct", nargs="*", default=["phantom"], help="'phantom' or CT files (default phantom)")
+    ap.add_argument("--steps", type=int, nargs="+", default=[1, 2], help="bone_step values, the first the "
+                                                                          "reference (default 1 2)")
+    ap.add_argument("--repeats", type=int, default=3, help="timed runs of each step (default 3)")
+    args = ap.parse_args(argv)
+    if args.repeats < 1 or min(args.steps) < 1:
+        ap.error("--repeats and --steps must be at least 1")
+    from craniosim.bench.machine import machine
+
+    t0 = time.perf_counter()
+    lines = [f"machine: {machine()}; load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}"]
+    for ct in args.ct:
+        lines += measure(ct, args.steps, args.repeats)
+    lines.append(f"\n{time.perf_counter() - t0:.0f} s; load average after {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
