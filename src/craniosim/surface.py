@@ -1114,7 +1114,7 @@ def skin_surface(volume, head: np.ndarray, start_kji, *, skin_faces: int | None 
     Raises
     ------
     ModelError
-        For an empty head mask, or a ``bone_step`` that is not a whole number >= 1.
+        For an empty head mask.
 
     Examples
     --------
