@@ -191,3 +191,40 @@ def test_simulate_draws_the_pictures_that_need_no_solve_while_it_solves(monkeypa
     seen.clear()
     main(["-q", "simulate", str(model_dir), "--preset", "setback", "--no-pictures", "--out", str(tmp_path / "n")])
     assert "early" not in seen  # no pictures: no worker
+
+
+def test_warmup_caches_the_phantoms_voxels_and_the_demo_reads_them(monkeypatch, tmp_path, capsys):
+    """``craniosim warmup`` samples the demo's phantom into the cache folder; ``demo`` and
+    the ``phantom`` input then read it instead of sampling (the same voxels)."""
+    import numpy as np
+
+    import craniosim.jit as jit
+    import craniosim.phantom as phantom
+
+    monkeypatch.setattr(jit, "cache_dir", lambda: tmp_path)
+    assert main(["warmup"]) == 0
+    out = capsys.readouterr().out
+    assert "phantom voxels ready in " in out and str(tmp_path / "phantom") in out and "not writable" not in out
+    (cached,) = (tmp_path / "phantom").iterdir()
+    assert cached.name.startswith("phantom-v0-1mm-")
+
+    class Read(Exception):
+        pass
+
+    make = phantom.make_phantom
+
+    def make_phantom(*a, **kw):
+        assert kw.get("cache") is True
+        vol = make(*a, **kw).volume
+        assert np.array_equal(vol.hu, phantom._MAT_HU_F32[np.load(cached)])
+        raise Read
+
+    def no_sampling(*args):
+        raise AssertionError("sampled although cached")
+
+    monkeypatch.setattr(phantom, "_sample_blocks", no_sampling)
+    monkeypatch.setattr(phantom, "make_phantom", make_phantom)
+    for argv in (["demo", "--out", str(tmp_path / "d")], ["build", "phantom", "--out", str(tmp_path / "b")]):
+        with pytest.raises(Read):
+            main(["-q", *argv])
+    assert not (tmp_path / "d").exists() and not (tmp_path / "b").exists()

@@ -300,3 +300,75 @@ def test_a_block_with_an_axis_not_ascending_gets_the_same_codes():
     down = an.materials(xs[None, None, ::-1], ys[None, :, None], zs[:, None, None])
     assert len(np.unique(up)) > 3  # skin, fat, muscle, bone, teeth, air around the mouth
     np.testing.assert_array_equal(down, up[:, :, ::-1])
+
+
+# --------------------------------------------------------------------------- the voxels' cache
+
+
+def _same_phantom(a, b) -> bool:
+    return (np.array_equal(a.codes, b.codes) and np.array_equal(a.volume.hu, b.volume.hu)
+            and a.volume.hu.dtype == b.volume.hu.dtype and np.array_equal(a.volume.origin, b.volume.origin)
+            and np.array_equal(a.volume.spacing, b.volume.spacing) and a.lip_z == b.lip_z
+            and np.array_equal(a.stomion, b.stomion) and np.array_equal(a.lower_centre, b.lower_centre))
+
+
+def test_cached_phantom_is_the_sampled_one_and_is_read_without_sampling(tmp_path, monkeypatch):
+    import craniosim.phantom as P
+
+    sampled = make_phantom(spacing=3.0, variant=2)
+    first = make_phantom(spacing=3.0, variant=2, cache=tmp_path)  # sampled and stored
+    files = sorted(p.name for p in tmp_path.iterdir())
+    assert len(files) == 1 and files[0].startswith("phantom-v2-3mm-") and files[0].endswith(".npy")
+    assert _same_phantom(first, sampled)
+
+    def no_sampling(*args):
+        raise AssertionError("sampled although cached")
+
+    monkeypatch.setattr(P, "_sample_blocks", no_sampling)
+    again = make_phantom(spacing=3.0, variant=2, cache=tmp_path)
+    assert _same_phantom(again, sampled)
+    assert sorted(p.name for p in tmp_path.iterdir()) == files
+    with pytest.raises(AssertionError, match="sampled although cached"):
+        make_phantom(spacing=3.0, variant=2)  # no cache: sampled
+    with pytest.raises(AssertionError, match="sampled although cached"):
+        make_phantom(spacing=3.0, variant=1, cache=tmp_path)  # another variant: its own file
+
+
+@pytest.mark.parametrize("damage", ["flip", "truncate", "not_npy", "wrong_shape"])
+def test_a_damaged_cache_file_is_sampled_again_and_replaced(tmp_path, damage):
+    sampled = make_phantom(spacing=3.0)
+    make_phantom(spacing=3.0, cache=tmp_path)
+    (path,) = tmp_path.iterdir()
+    data = bytearray(path.read_bytes())
+    if damage == "flip":
+        data[-100] ^= 1  # a voxel's code: the CRC-32 in the name tells
+    elif damage == "truncate":
+        data = data[: len(data) // 2]
+    elif damage == "not_npy":
+        data = bytearray(b"not a numpy file")
+    else:
+        np.save(path, np.zeros((3, 4, 5), np.uint8))
+        data = bytearray(path.read_bytes())
+    path.write_bytes(bytes(data))
+    again = make_phantom(spacing=3.0, cache=tmp_path)
+    assert _same_phantom(again, sampled)
+    (new,) = tmp_path.iterdir()
+    assert new.name == path.name and new.read_bytes() != bytes(data)
+
+
+def test_the_cache_keeps_others_files_drops_its_stale_ones_and_survives_an_unwritable_folder(tmp_path):
+    theirs = tmp_path / "notes.txt"
+    theirs.write_text("kept")
+    stale = tmp_path / "phantom-v0-3mm-0000000000000000-00000000.npy"  # another source's copy
+    stale.write_bytes(b"old")
+    other_spacing = tmp_path / "phantom-v0-2mm-0000000000000000-00000000.npy"
+    other_spacing.write_bytes(b"old")
+    make_phantom(spacing=3.0, cache=tmp_path)
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert "notes.txt" in names and other_spacing.name in names and stale.name not in names
+    assert sum(n.startswith("phantom-v0-3mm-") for n in names) == 1
+    blocked = tmp_path / "a_file"
+    blocked.write_text("x")
+    ph = make_phantom(spacing=3.0, cache=blocked / "cache")  # cannot be made: sampled, nothing written
+    assert _same_phantom(ph, make_phantom(spacing=3.0))
+    assert blocked.read_text() == "x" and not list(tmp_path.glob("**/.phantom*"))

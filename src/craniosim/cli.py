@@ -72,7 +72,7 @@ def _load_input(args: argparse.Namespace):
     if args.ct == "phantom":
         from .phantom import make_phantom
 
-        return make_phantom().volume
+        return make_phantom(cache=True).volume
     return load_ct(args.ct, series=args.series, rescale=args.rescale, force=args.force)
 
 
@@ -98,7 +98,7 @@ def _run_phantom(args: argparse.Namespace) -> int:
     _check_out(args, kind="file", option="phantom output")
     if not str(args.out).lower().endswith(SAVE_SUFFIXES):
         raise CraniosimError(f"phantom output {args.out}: unsupported image type (use {', '.join(SAVE_SUFFIXES)})")
-    ph = make_phantom(spacing=args.spacing, variant=args.variant)
+    ph = make_phantom(spacing=args.spacing, variant=args.variant, cache=True)
     with output_file(args.out, overwrite=args.overwrite, option="phantom output") as tmp:
         save_volume(ph.volume, tmp)
     if not args.quiet and args.variant:
@@ -653,7 +653,7 @@ def _run_demo(args: argparse.Namespace) -> int:
     prog = _Progress(args.quiet)
     t0 = time.perf_counter()
     prog("generating the phantom head CT")
-    vol = make_phantom().volume
+    vol = make_phantom(cache=True).volume  # sampled once, then read from the cache (the same voxels)
     prog("building the tissue model")
     model = build_model(vol)
     del vol  # (the picture worker's child is forked from a smaller process)
@@ -946,11 +946,19 @@ def _add_warmup(sub) -> None:
 
 def _run_warmup(args: argparse.Namespace) -> int:
     from .jit import warmup
+    from .phantom import cached_codes, make_phantom, phantom_cache_dir
 
     info = warmup()
+    t = time.perf_counter()
+    ph = make_phantom(cache=True)  # the demo's CT: sampled now, read from the cache by the demo
+    phantom_s = time.perf_counter() - t
     if not args.quiet:
         print(f"kernels ready in {info['total']:.2f} s (MSC {info['msc']:.2f} s, MSS {info['mss']:.2f} s); "
               f"cache: {info['cache']}" + ("" if info["stamped"] else " (not writable: compiled for this run only)"))
+        folder = phantom_cache_dir()
+        stored = cached_codes(folder, 1.0, 0, ph.codes.shape) is not None
+        print(f"phantom voxels ready in {phantom_s:.2f} s: {folder}"
+              + ("" if stored else " (not writable: sampled by each run)"))
     return 0
 
 

@@ -55,7 +55,9 @@ stub ending at z = -124 mm.
 from __future__ import annotations
 
 import functools
+import hashlib
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -792,7 +794,7 @@ class Phantom:
         return np.full(3, np.nan) if idx.size == 0 else o + t[idx[0]] * dv
 
 
-def make_phantom(spacing: float = 1.0, variant: int = 0) -> Phantom:
+def make_phantom(spacing: float = 1.0, variant: int = 0, *, cache: "bool | str | Path" = False) -> Phantom:
     """Sample the synthetic head on a grid of voxels (deterministic).
 
     Parameters
@@ -803,6 +805,14 @@ def make_phantom(spacing: float = 1.0, variant: int = 0) -> Phantom:
         Which head (:func:`phantom_variant`): 0 is the original phantom; others differ in
         head size, soft-tissue thickness, jaw relation (class I/II/III) and dentition.
         The grid spans :data:`BOUNDS` times the variant's scale.
+    cache : bool or path
+        Read the voxels' material codes from a cache folder (True:
+        :func:`phantom_cache_dir`; a path: that folder) instead of sampling them, where a
+        sound copy made from this very source is there; else sample and store them there
+        (one file per spacing and variant, written atomically; a folder that cannot be
+        written is left alone). The phantom is the same bit for bit either way
+        (:func:`cached_codes`). The command line's ``demo`` and its ``phantom`` input
+        use it; default False (sampled, nothing written).
 
     Returns
     -------
@@ -832,15 +842,20 @@ def make_phantom(spacing: float = 1.0, variant: int = 0) -> Phantom:
     n = np.floor((bounds[:, 1] - bounds[:, 0]) / spacing + 1e-9).astype(int) + 1
     ax = [bounds[a, 0] + spacing * np.arange(n[a]) for a in range(3)]
     an = _anatomy(pv.variant)
-    b = max(8, int(round(_BLOCK_MM / spacing)))
-    # the upper half of the blocks in a forked child meanwhile (the same blocks, the same codes)
-    half = b * (((n[2] + b - 1) // b) // 2)
-    with kept_heap():  # the blocks' temporaries reuse freed pages (craniosim.heap): the same codes
-        mat = np.empty((n[2], n[1], n[0]), np.uint8)
-        upper = forked.start(_sample_blocks, an, ax, s, b, half, int(n[2]))
-        mat[:half] = _sample_blocks(an, ax, s, b, 0, half)
-        mat[half:] = upper.result()
-        hu = _MAT_HU_F32[mat]
+    folder = None if cache is False else (phantom_cache_dir() if cache is True else Path(cache))
+    mat = None if folder is None else cached_codes(folder, spacing, pv.variant, (int(n[2]), int(n[1]), int(n[0])))
+    if mat is None:
+        b = max(8, int(round(_BLOCK_MM / spacing)))
+        # the upper half of the blocks in a forked child meanwhile (the same blocks, the same codes)
+        half = b * (((n[2] + b - 1) // b) // 2)
+        with kept_heap():  # the blocks' temporaries reuse freed pages (craniosim.heap): the same codes
+            mat = np.empty((n[2], n[1], n[0]), np.uint8)
+            upper = forked.start(_sample_blocks, an, ax, s, b, half, int(n[2]))
+            mat[:half] = _sample_blocks(an, ax, s, b, 0, half)
+            mat[half:] = upper.result()
+        if folder is not None:
+            _store_codes(folder, spacing, pv.variant, mat)
+    hu = _MAT_HU_F32[mat]
     origin = bounds[:, 0].copy()
     volume = Volume(
         hu=hu,
@@ -861,6 +876,110 @@ def make_phantom(spacing: float = 1.0, variant: int = 0) -> Phantom:
         lower_centre=np.array([0.0, -75.0 + pv.mandible_mm, -85.0]) * s,
         variant=pv.variant,
     )
+
+
+def phantom_cache_dir() -> Path:
+    """The folder of the phantom's cached voxels: ``phantom`` in the compiled kernels' cache
+    folder (:func:`craniosim.jit.cache_dir`: the package's ``__pycache__``, or the user's
+    cache where that is not writable).
+
+    Returns
+    -------
+    pathlib.Path
+
+    Examples
+    --------
+    >>> phantom_cache_dir().name
+    'phantom'
+    """
+    from .jit import cache_dir
+
+    return cache_dir() / "phantom"
+
+
+def _cache_stem(spacing: float, variant: int) -> str:
+    return f"phantom-v{int(variant)}-{spacing:g}mm-"
+
+
+def _source_key(spacing: float, variant: int) -> str:
+    """What the codes were sampled from: this module's source, numpy's version, the grid."""
+    h = hashlib.sha256(Path(__file__).read_bytes())
+    h.update(f"{np.__version__}|{float(spacing)!r}|{int(variant)}".encode())
+    return h.hexdigest()[:16]
+
+
+def cached_codes(folder: "str | Path", spacing: float, variant: int, shape: tuple[int, int, int]) -> np.ndarray | None:
+    """The phantom's material codes cached in ``folder`` for this source, spacing and
+    variant, or None. A copy whose size, type, values or CRC-32 (in its name) are not as
+    written is damaged: it is removed (its name says craniosim wrote it) and None returned.
+
+    Parameters
+    ----------
+    folder : str or Path
+        The cache folder.
+    spacing : float
+        Voxel size, mm.
+    variant : int
+        The phantom variant.
+    shape : tuple of int
+        The grid's (k, j, i) shape.
+
+    Returns
+    -------
+    numpy.ndarray or None
+        uint8[k, j, i] codes.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     ph = make_phantom(spacing=4.0, cache=d)  # sampled, then stored
+    ...     again = cached_codes(d, 4.0, 0, ph.codes.shape)
+    >>> bool(np.array_equal(again, ph.codes))
+    True
+    """
+    import zlib
+
+    stem = _cache_stem(spacing, variant) + _source_key(spacing, variant) + "-"
+    for path in sorted(Path(folder).glob(stem + "*.npy")):
+        try:
+            crc = int(path.stem[len(stem):], 16)
+            codes = np.load(path, allow_pickle=False)
+            sound = (codes.dtype == np.uint8 and codes.shape == tuple(shape) and codes.flags.c_contiguous
+                     and int(codes.max(initial=0)) < _MAT_HU_F32.size and zlib.crc32(codes) == crc)
+        except (OSError, ValueError):
+            sound = False
+        if sound:
+            return codes
+        try:
+            path.unlink()
+        except OSError:
+            pass
+    return None
+
+
+def _store_codes(folder: Path, spacing: float, variant: int, codes: np.ndarray) -> None:
+    """Write the codes into the cache (atomically), and remove this spacing's and variant's
+    copies from other sources; a folder that cannot be written is left as it is."""
+    import os
+    import zlib
+
+    stem = _cache_stem(spacing, variant)
+    name = f"{stem}{_source_key(spacing, variant)}-{zlib.crc32(codes):08x}.npy"
+    tmp = folder / f".{name}.{os.getpid()}.tmp"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with open(tmp, "wb") as f:
+            np.save(f, np.ascontiguousarray(codes), allow_pickle=False)
+        os.replace(tmp, folder / name)
+        for old in folder.glob(stem + "*.npy"):
+            if old.name != name:
+                old.unlink()
+    except OSError:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
 
 
 def _sample_blocks(an: _Anatomy, ax: list, s: float, b: int, k_start: int, k_stop: int) -> np.ndarray:
