@@ -98,7 +98,7 @@ def _run_phantom(args: argparse.Namespace) -> int:
     _check_out(args, kind="file", option="phantom output")
     if not str(args.out).lower().endswith(SAVE_SUFFIXES):
         raise CraniosimError(f"phantom output {args.out}: unsupported image type (use {', '.join(SAVE_SUFFIXES)})")
-    ph = make_phantom(spacing=args.spacing, variant=args.variant, cache=True)
+    ph = make_phantom(spacing=args.spacing, variant=args.variant)
     with output_file(args.out, overwrite=args.overwrite, option="phantom output") as tmp:
         save_volume(ph.volume, tmp)
     if not args.quiet and args.variant:
