@@ -11,7 +11,8 @@ Usage::
 alternate, ``repeats`` times, and the medians of its bone seconds and of its whole call are
 printed) and :func:`craniosim.pipeline.build_model` builds the model on them. The truth
 is the iso-surface of each bone piece's mask at the voxels themselves (cavities filled
-in axial slices, its largest component), as the build contours it before decimation.
+in axial slices, its largest component), as the build contours it before decimation
+(``extract_surfaces`` with no decimation and no smoothing).
 Printed per step:
 
 - the decimated bone against the truth: the distance of its vertices to the truth
@@ -56,21 +57,11 @@ SAMPLE = 50_000
 
 
 def truth_bone(volume, seg):
-    """The bone pieces' full-resolution iso-surfaces, one mesh (LPS mm)."""
-    from craniosim.geometry import Mesh, largest_component
-    from craniosim.segment import PIECE_MANDIBLE, PIECE_SKULL, bounding_box, fill_holes_slices, z_axis
-    from craniosim.surface import contour_box
+    """The bone pieces' iso-surfaces at the voxels themselves, one mesh (LPS mm): what
+    :func:`craniosim.surface.extract_surfaces` contours, neither decimated nor smoothed."""
+    from craniosim.surface import extract_surfaces
 
-    meshes = []
-    for piece in (PIECE_SKULL, PIECE_MANDIBLE):
-        mask = seg.pieces == piece
-        box = bounding_box(mask, pad=1)
-        if box is None:
-            continue
-        sub = fill_holes_slices(mask[box], z_axis(volume))
-        meshes.append(largest_component(contour_box(sub, [s.start for s in box], volume)))
-    offsets = np.cumsum([0] + [m.n_vertices for m in meshes[:-1]])
-    return Mesh(np.vstack([m.vertices for m in meshes]), np.vstack([m.faces + o for m, o in zip(meshes, offsets)]))
+    return extract_surfaces(volume, seg, skin_faces=0, bone_faces=0, smooth_iterations=0).bone
 
 
 def analytic_first_bone(origins: np.ndarray, dirs: np.ndarray, variant: int = 0, step: float = 0.1) -> np.ndarray:
