@@ -101,6 +101,7 @@ def test_example_cases_files_read():
     ("id,ct,plans\na,phantom:1,setback:far\n", "must be a number"),
     ("id,ct,skin_fces\na,phantom:1,100\n", "unknown option(s) skin_fces"),
     ("id,ct,skin_faces\na,phantom:1,-5\n", "skin_faces must be >= 0"),
+    ("id,ct,skin_step\na,phantom:1,0\n", "skin_step must be a whole number of voxels >= 1, got 0"),
     ("id,ct,spacing\na,phantom:1,9\n", "within 0.5..4 mm"),
     ("id,ct,spacing\na,x.nrrd,2\n", "phantom cases only"),
     ("id,ct,engine\na,phantom:1,warp\n", "unknown engine 'warp'"),

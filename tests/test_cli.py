@@ -60,6 +60,8 @@ def test_missing_model_folder(tmp_path, capsys):
     (["build", "{missing}", "--out", "{out}", "--max-thickness", "0.2"], "--max-thickness"),
     (["build", "{missing}", "--out", "{out}", "--skin-faces", "-5"], "--skin-faces"),
     (["surfaces", "{missing}", "--out", "{out}", "--bone-faces", "-1"], "--bone-faces"),
+    (["build", "{missing}", "--out", "{out}", "--skin-step", "0"], "--skin-step must be a whole number of voxels"),
+    (["surfaces", "{missing}", "--out", "{out}", "--bone-step", "-2"], "--bone-step must be a whole number of voxels"),
     (["simulate", "{missing}", "--preset", "setback", "--out", "{out}", "--frames", "0"], "frames"),
     (["simulate", "{missing}", "--plan", "{missing_json}", "--out", "{out}"], "plan file"),
 ])

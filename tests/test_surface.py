@@ -405,7 +405,7 @@ def _distance_to_mask_boundary(mask: np.ndarray, volume, points: np.ndarray) -> 
 def test_bone_step_contours_the_bone_on_blocks_and_leaves_the_skin(phantom, phantom_seg, phantom_surfaces):
     """``bone_step=2`` contours the bone pieces on 2x2x2 blocks: the same closed pieces and
     targets, on the phantom's analytic bone as closely as the voxel contour (2 mm blocks
-    of a 1 mm scan; benchmarks/bone_contour_step.py), and the skin untouched."""
+    of a 1 mm scan; benchmarks/contour_step.py), and the skin untouched."""
     coarse = extract_surfaces(phantom.volume, phantom_seg, bone_step=2)
     assert np.array_equal(coarse.skin.vertices, phantom_surfaces.skin.vertices)
     assert np.array_equal(coarse.skin.faces, phantom_surfaces.skin.faces)
@@ -423,12 +423,81 @@ def test_bone_step_contours_the_bone_on_blocks_and_leaves_the_skin(phantom, phan
     assert np.percentile(d["blocks"], 99) <= np.percentile(d["voxels"], 99) + 0.5
 
 
+@pytest.mark.parametrize("name", ["bone_step", "skin_step"])
 @pytest.mark.parametrize("step", [0, -1, 1.5, True, "2"])
-def test_bone_step_must_be_a_whole_number_of_voxels(phantom, phantom_seg, step):
+def test_contour_steps_must_be_whole_numbers_of_voxels(phantom, phantom_seg, name, step):
     from craniosim.errors import ModelError
 
-    with pytest.raises(ModelError, match="bone_step must be a whole number of voxels >= 1"):
-        extract_surfaces(phantom.volume, phantom_seg, bone_step=step)
+    with pytest.raises(ModelError, match=f"{name} must be a whole number of voxels >= 1"):
+        extract_surfaces(phantom.volume, phantom_seg, **{name: step})
+
+
+@pytest.mark.parametrize("make", ["skin_surface", "start_skin_surface"])
+def test_skin_step_is_refused_before_any_work(phantom, phantom_seg, make):
+    """A bad ``skin_step`` is refused where it is given: before a child is forked."""
+    from craniosim import surface
+    from craniosim.errors import ModelError
+
+    with pytest.raises(ModelError, match="skin_step must be a whole number of voxels >= 1, got 0"):
+        getattr(surface, make)(phantom.volume, phantom_seg.head, (0, 0, 0), skin_step=0)
+
+
+def test_skin_step_contours_the_skin_on_blocks_and_leaves_the_bone(phantom, phantom_seg, phantom_surfaces):
+    """``skin_step=2`` contours the head mask on 2x2x2 blocks: about a quarter of the
+    triangles to decimate, the same closed skin of the same size, the bone untouched, and
+    (on the phantom, whose skin is known exactly) the modelled face nearer its exact skin
+    than the voxel contour's decimation (measured: 0.11 against 0.22 mm mean, 0.27
+    against 0.62 mm 95th percentile; benchmarks/contour_step.py)."""
+    from scripts import load_script
+
+    coarse = extract_surfaces(phantom.volume, phantom_seg, skin_step=2)
+    assert np.array_equal(coarse.bone.vertices, phantom_surfaces.bone.vertices)
+    assert np.array_equal(coarse.bone.faces, phantom_surfaces.bone.faces)
+    assert coarse.info["skin_step"] == 2 and phantom_surfaces.info["skin_step"] == 1
+    raw = [s.info["timing_s"]["skin_detail"]["contour_faces"] for s in (phantom_surfaces, coarse)]
+    assert 3.5 < raw[0] / raw[1] < 4.5  # (measured 366 784 / 92 420)
+    q = coarse.info["skin"]
+    assert q["closed"] and q["components"] == 1 and q["boundary_edges"] == 0 and q["non_manifold_edges"] == 0
+    assert abs(coarse.skin.n_faces - 10000) <= 300
+    assert abs(mesh_quality(coarse.skin)["volume_mm3"] / mesh_quality(phantom_surfaces.skin)["volume_mm3"] - 1) < 0.01
+    study = load_script("contour_step")
+    face = {}
+    for name, s in (("voxels", phantom_surfaces), ("blocks", coarse)):
+        v = s.skin.vertices
+        sel = np.flatnonzero((v[:, 1] < -40) & (v[:, 2] > -110) & (v[:, 2] < 60))  # the face (anterior: -y)
+        d = study.analytic_skin_distance(v[sel], vertex_normals(s.skin)[sel])
+        assert np.isfinite(d).mean() > 0.99, name
+        face[name] = d[np.isfinite(d)]
+    assert np.mean(face["blocks"]) < 0.75 * np.mean(face["voxels"])
+    assert np.percentile(face["blocks"], 95) < np.percentile(face["voxels"], 95)
+
+
+def test_contour_study_finds_the_phantoms_exact_skin(phantom_surfaces):
+    """benchmarks/contour_step.py: its distance to the analytic skin is the nearest crossing
+    from air to tissue along the normal, as a search on a fine grid finds it, and none (inf)
+    for a point farther from the skin than it searches."""
+    from craniosim.phantom import label_at
+    from scripts import load_script
+
+    study = load_script("contour_step")
+    skin = phantom_surfaces.skin
+    fore = np.flatnonzero((skin.vertices[:, 2] > 40) & (skin.vertices[:, 1] < -60) & (np.abs(skin.vertices[:, 0]) < 30))
+    fore = fore[:: max(1, fore.size // 30)]
+    nrm = vertex_normals(skin)[fore]
+    shift = np.random.default_rng(3).uniform(-2.5, 2.5, fore.size)  # in and out of the skin
+    pts = np.vstack([skin.vertices[fore] + shift[:, None] * nrm, skin.vertices[fore[:1]] + 12.0 * nrm[:1]])
+    nrm = np.vstack([nrm, nrm[:1]])
+    got = study.analytic_skin_distance(pts, nrm)
+    t = np.linspace(-study.SKIN_SPAN_MM, study.SKIN_SPAN_MM, 16001)  # 0.0005 mm
+    for p, n, g in zip(pts, nrm, got):
+        air = label_at(p + t[:, None] * n) == 0
+        cross = np.flatnonzero(air[1:] != air[:-1])
+        if cross.size == 0:
+            assert g == np.inf
+        else:
+            assert abs(g - np.abs(0.5 * (t[cross] + t[cross + 1])).min()) < 0.002
+    assert np.isfinite(got[:-1]).all() and got[-1] == np.inf
+    assert np.abs(got[:-1] - np.abs(shift)).max() < 0.8  # the vertices lie within a voxel of the skin
 
 
 def test_cross3_is_numpys_cross_bit_for_bit():
@@ -478,12 +547,12 @@ def test_mesh_quality_area_is_the_face_normals_sum_bit_for_bit():
 
 
 def test_bone_contour_study_measures_against_the_phantoms_exact_bone(phantom, phantom_seg, phantom_surfaces):
-    """benchmarks/bone_contour_step.py: its analytic first bone hit is the phantom's own
+    """benchmarks/contour_step.py: its analytic first bone hit is the phantom's own
     skin-to-bone thickness where a ray crosses no cavity (the forehead), its voxel truth
     is the undecimated bone, and a bone surface measured against itself is off by 0."""
     from scripts import load_script
 
-    study = load_script("bone_contour_step")
+    study = load_script("contour_step")
     skin = phantom_surfaces.skin
     normals = vertex_normals(skin)
     fore = np.flatnonzero((skin.vertices[:, 2] > 40) & (skin.vertices[:, 1] < -60) & (np.abs(skin.vertices[:, 0]) < 30))

@@ -199,6 +199,11 @@ def _add_segment_args(p: argparse.ArgumentParser) -> None:
                    help=f"bone triangles after decimation (default {surf.bone_faces}; 0: full resolution)")
     g.add_argument("--smooth-iterations", type=int, default=surf.smooth_iterations,
                    help=f"non-shrinking smoothing iterations (default {surf.smooth_iterations})")
+    g.add_argument("--skin-step", type=int, default=surf.skin_step, metavar="N",
+                   help=f"contour the skin on N^3-voxel blocks (default {surf.skin_step}: the voxels; 2 is faster, "
+                        "README 'Benchmarks' says what it changes)")
+    g.add_argument("--bone-step", type=int, default=surf.bone_step, metavar="N",
+                   help=f"contour the bone on N^3-voxel blocks (default {surf.bone_step}; as --skin-step)")
     g.add_argument("--accept-anatomy", action="store_true",
                    help="go on when an anatomy check fails (no mandible, mandible not below the maxilla, a head that "
                         "cannot be turned upright, a face cut by the field of view, implausible landmarks); the "
@@ -216,7 +221,8 @@ def _segment_options(args: argparse.Namespace):
 def _surface_options(args: argparse.Namespace):
     from .pipeline import SurfaceOptions
 
-    return SurfaceOptions(skin_faces=args.skin_faces, bone_faces=args.bone_faces, smooth_iterations=args.smooth_iterations)
+    return SurfaceOptions(skin_faces=args.skin_faces, bone_faces=args.bone_faces, smooth_iterations=args.smooth_iterations,
+                          skin_step=args.skin_step, bone_step=args.bone_step)
 
 
 def _add_surfaces(sub) -> None:

@@ -28,7 +28,7 @@ from .heap import kept_heap
 from .landmarks import REGIONS, Landmarks, find_landmarks
 from .output import jsonable
 from .segment import BONE_HU, SKIN_HU, segment
-from .surface import SURFACE_LIBRARIES, extract_surfaces, start_skin_surface
+from .surface import SURFACE_LIBRARIES, check_contour_step, extract_surfaces, start_skin_surface
 from .tissue import BONE_MARGIN_MM, COLUMN_RULES, COLUMNS_DEFAULT, Material, TissueModel, build_tissue
 
 __all__ = ["BuildOptions", "CephalometryOptions", "SegmentOptions", "SurfaceOptions", "TissueOptions", "NOSE_RULES", "build_model", "nasal_skeleton", "phantom_model"]
@@ -88,6 +88,10 @@ class SurfaceOptions:
         Bone triangles after decimation, shared by skull and mandible (0 or None: full).
     smooth_iterations : int
         Non-shrinking smoothing iterations.
+    skin_step, bone_step : int
+        Contour the head mask, and the bone pieces, on blocks of this many voxels a side
+        (default 1: the voxels themselves; 2 decimates about four times fewer
+        triangles, faster; README, "Benchmarks", says what it changes).
 
     Examples
     --------
@@ -98,6 +102,8 @@ class SurfaceOptions:
     skin_faces: int | None = 10000
     bone_faces: int | None = 20000
     smooth_iterations: int = 20
+    skin_step: int = 1
+    bone_step: int = 1
 
     def validate(self) -> None:
         """Raise :class:`~craniosim.errors.ModelError` for an impossible option."""
@@ -105,6 +111,8 @@ class SurfaceOptions:
             value = getattr(self, name)
             if value is not None and value < 0:
                 raise ModelError(f"{name} must be >= 0, got {value}")
+        for name in ("skin_step", "bone_step"):
+            check_contour_step(name, getattr(self, name))
 
 
 @dataclass(frozen=True)
@@ -360,7 +368,8 @@ def _build(volume, options: BuildOptions, segmentation, surfaces, accept_anatomy
         oriented(volume)  # before any fork: no thread left, and the head mask is of the upright head
         forked.wait_imports()  # the child's libraries are in
         skin.append(start_skin_surface(volume, head, start_kji, skin_faces=options.surfaces.skin_faces,
-                                       smooth_iterations=options.surfaces.smooth_iterations))
+                                       smooth_iterations=options.surfaces.smooth_iterations,
+                                       skin_step=options.surfaces.skin_step))
 
     if segmentation is None and surfaces is None:  # the surfaces' libraries load while the head mask is made
         forked.import_meanwhile(*SURFACE_LIBRARIES, "scipy.ndimage")  # and the mandible's growth

@@ -1075,14 +1075,50 @@ def _finish_rated(mesh: Mesh, frame: IndexFrame, target_faces: int | None, smoot
     return mesh, dec_s, smooth_s, mesh_quality(mesh)
 
 
-def _surface(sub: np.ndarray, start, volume, target_faces: int | None, smooth_iterations: int) -> tuple[Mesh, dict]:
-    """Contour a cropped mask, keep its largest component, decimate, repair and
-    smooth it, all in the volume's :class:`IndexFrame`; returns the LPS mesh and timings."""
+def check_contour_step(name: str, step) -> int:
+    """A contouring block size (``skin_step``, ``bone_step``) as an int.
+
+    Parameters
+    ----------
+    name : str
+        The option's name, for the message.
+    step : int
+        Voxels a side of the blocks (:func:`contour_index`).
+
+    Returns
+    -------
+    int
+        ``step``.
+
+    Raises
+    ------
+    ModelError
+        One line naming ``name``, unless ``step`` is a whole number >= 1 (not a bool).
+
+    Examples
+    --------
+    >>> check_contour_step("skin_step", np.int64(2))
+    2
+    """
+    import numbers
+
+    from .errors import ModelError
+
+    if isinstance(step, bool) or not isinstance(step, numbers.Integral) or step < 1:
+        raise ModelError(f"{name} must be a whole number of voxels >= 1, got {step!r}")
+    return int(step)
+
+
+def _surface(sub: np.ndarray, start, volume, target_faces: int | None, smooth_iterations: int,
+             step: int = 1) -> tuple[Mesh, dict]:
+    """Contour a cropped mask (on ``step``³-voxel blocks), keep its largest component,
+    decimate, repair and smooth it, all in the volume's :class:`IndexFrame`; returns the
+    LPS mesh and timings."""
     import time
 
     t0 = time.perf_counter()
     frame = index_frame(volume)
-    mesh = _frame_contour(sub, start, frame)
+    mesh = _frame_contour(sub, start, frame, step)
     raw_faces = mesh.n_faces
     t1 = time.perf_counter()
     mesh, dec_s, smooth_s = _finish(mesh, frame, target_faces, smooth_iterations)
@@ -1090,7 +1126,7 @@ def _surface(sub: np.ndarray, start, volume, target_faces: int | None, smooth_it
 
 
 def skin_surface(volume, head: np.ndarray, start_kji, *, skin_faces: int | None = 10000,
-                 smooth_iterations: int = 20) -> tuple[Mesh, dict]:
+                 smooth_iterations: int = 20, skin_step: int = 1) -> tuple[Mesh, dict]:
     """The skin surface of a head mask (the skin half of :func:`extract_surfaces`).
 
     Parameters
@@ -1105,6 +1141,11 @@ def skin_surface(volume, head: np.ndarray, start_kji, *, skin_faces: int | None 
         Triangle target after decimation (0 or None: full resolution).
     smooth_iterations : int
         Non-shrinking smoothing iterations.
+    skin_step : int
+        Contour the head mask on ``skin_step``³-voxel blocks (``step`` of
+        :func:`contour_index`; default 1, the voxels themselves): about ``skin_step``²
+        times fewer triangles to decimate. ``benchmarks/contour_step.py`` measures what 2
+        costs and gains (README, "Benchmarks": the skin on coarser blocks).
 
     Returns
     -------
@@ -1114,7 +1155,7 @@ def skin_surface(volume, head: np.ndarray, start_kji, *, skin_faces: int | None 
     Raises
     ------
     ModelError
-        For an empty head mask.
+        For an empty head mask, or a ``skin_step`` that is not a whole number >= 1.
 
     Examples
     --------
@@ -1126,22 +1167,24 @@ def skin_surface(volume, head: np.ndarray, start_kji, *, skin_faces: int | None 
     """
     from .errors import ModelError
 
+    skin_step = check_contour_step("skin_step", skin_step)
     box = bounding_box(head, pad=1)
     if box is None:
         raise ModelError("segmentation has an empty head mask: no skin surface")
     start = [int(o) + s.start for o, s in zip(start_kji, box)]
-    return _surface(head[box], start, volume, skin_faces, smooth_iterations)
+    return _surface(head[box], start, volume, skin_faces, smooth_iterations, skin_step)
 
 
 def start_skin_surface(volume, head: np.ndarray, start_kji, *, skin_faces: int | None = 10000,
-                       smooth_iterations: int = 20):
+                       smooth_iterations: int = 20, skin_step: int = 1):
     """:func:`skin_surface` in a forked child (:mod:`craniosim.forked`), so that the bone
     can be segmented and contoured meanwhile; pass the job to :func:`extract_surfaces`.
 
     Parameters
     ----------
-    volume, head, start_kji, skin_faces, smooth_iterations
-        As :func:`skin_surface` (the child sees ``head`` as it is now).
+    volume, head, start_kji, skin_faces, smooth_iterations, skin_step
+        As :func:`skin_surface` (the child sees ``head`` as it is now; a bad ``skin_step``
+        is refused here, before the fork).
 
     Returns
     -------
@@ -1162,15 +1205,18 @@ def start_skin_surface(volume, head: np.ndarray, start_kji, *, skin_faces: int |
 
     from . import forked
 
+    skin_step = check_contour_step("skin_step", skin_step)
     for name in SURFACE_LIBRARIES:  # the child's libraries, imported here once for both
         importlib.import_module(name)
     return forked.start(functools.partial(skin_surface, volume, head, tuple(int(v) for v in start_kji),
-                                          skin_faces=skin_faces, smooth_iterations=smooth_iterations))
+                                          skin_faces=skin_faces, smooth_iterations=smooth_iterations,
+                                          skin_step=skin_step))
 
 
 def extract_surfaces(volume, segmentation, *, skin_faces: int | None = 10000, bone_faces: int | None = 20000,
                      smooth_iterations: int = 20, fill_bone: bool = True,
-                     min_mandible_share: float = 0.15, bone_step: int = 1, skin=None, meanwhile=None) -> Surfaces:
+                     min_mandible_share: float = 0.15, bone_step: int = 1, skin_step: int = 1, skin=None,
+                     meanwhile=None) -> Surfaces:
     """Skin and bone surfaces of a :class:`~craniosim.segment.Segmentation`.
 
     Each mask is contoured (:func:`contour`) and reduced to its largest component;
@@ -1204,12 +1250,14 @@ def extract_surfaces(volume, segmentation, *, skin_faces: int | None = 10000, bo
         Contour the bone pieces on ``bone_step``³-voxel blocks (``step`` of
         :func:`contour_index`): about ``bone_step``² times fewer triangles to decimate, so
         faster, but thin walls of one or two voxels can thin out or open. Default 1 (the
-        voxels themselves). ``benchmarks/bone_contour_step.py`` measures what 2 costs:
+        voxels themselves). ``benchmarks/contour_step.py`` measures what 2 costs:
         on ``vhf_head_ct.nrrd`` the tissue rays' first bone hits were less exact (README,
         "Benchmarks": the bone on coarser blocks).
+    skin_step : int
+        The same for the skin (:func:`skin_surface`); default 1.
     skin : Job or tuple, optional
         The skin surface of this segmentation's head mask, made or being made with the
-        same ``skin_faces`` and ``smooth_iterations``: a :func:`start_skin_surface` job
+        same ``skin_faces``, ``smooth_iterations`` and ``skin_step``: a :func:`start_skin_surface` job
         (collected after the bone surfaces, which are made meanwhile) or what
         :func:`skin_surface` returned. Default: made here.
     meanwhile : callable, optional
@@ -1224,7 +1272,8 @@ def extract_surfaces(volume, segmentation, *, skin_faces: int | None = 10000, bo
     Raises
     ------
     ModelError
-        For an empty head mask, or a ``bone_step`` that is not a whole number >= 1.
+        For an empty head mask, or a ``bone_step`` or ``skin_step`` that is not a whole
+        number >= 1.
 
     Examples
     --------
@@ -1236,16 +1285,14 @@ def extract_surfaces(volume, segmentation, *, skin_faces: int | None = 10000, bo
     """
     import time
 
-    from .errors import ModelError
-
-    if isinstance(bone_step, bool) or not isinstance(bone_step, (int, np.integer)) or bone_step < 1:
-        raise ModelError(f"bone_step must be a whole number of voxels >= 1, got {bone_step!r}")
+    bone_step = check_contour_step("bone_step", bone_step)
+    skin_step = check_contour_step("skin_step", skin_step)
     t0 = time.perf_counter()
     outer = segmentation.info.get("bbox_kji")  # everything lies in this box
     outer = tuple(slice(a, b) for a, b in outer) if outer else tuple(slice(0, n) for n in segmentation.head.shape)
     if skin is None:
         skin = skin_surface(volume, segmentation.head[outer], [o.start for o in outer], skin_faces=skin_faces,
-                            smooth_iterations=smooth_iterations)
+                            smooth_iterations=smooth_iterations, skin_step=skin_step)
     t1 = time.perf_counter()
     raw: list[tuple[int, Mesh, tuple]] = []  # bone piece contours in frame mm
     frame = index_frame(volume)
@@ -1308,6 +1355,7 @@ def extract_surfaces(volume, segmentation, *, skin_faces: int | None = 10000, bo
     surfaces = Surfaces(skin=skin, bone=bone, bone_piece=bone_piece)
     surfaces.info = {
         "skin_faces_target": skin_faces, "bone_faces_target": bone_faces, "smooth_iterations": smooth_iterations,
+        "skin_step": skin_step, "bone_step": bone_step,
         "skin": skin_quality,
         "bone": bone_quality,
         "timing_s": {"skin": t1 - t0, "bone": t2 - t1, "skin_detail": skin_t, "bone_detail": bone_t},
