@@ -192,6 +192,21 @@ def _landmarks_and_table(models: dict, steps: list[int]) -> dict:
     return out
 
 
+def _head(name: str, surface: str, truth, repeats: int, columns: list[str]) -> list[str]:
+    """A table's title and header (markdown lines): the step, the seconds, ``columns``, the
+    landmarks and each engine's validation."""
+    cols = [f"{surface}_step", f"{surface} s", "extract_surfaces s", *columns, "landmarks moved (largest mm; > 0.5 mm)",
+            *(f"{e}: inside / measurable, largest change" for e in ENGINES)]
+    return [f"\n{name}, the {surface}: truth {truth.n_faces} triangles; medians of {repeats} alternating runs\n",
+            "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+
+
+def _truth_sample(truth) -> np.ndarray:
+    """:data:`SAMPLE` of the truth's vertices (all where it has fewer), the same every run."""
+    rng = np.random.default_rng(0)
+    return truth.vertices[rng.choice(truth.n_vertices, min(SAMPLE, truth.n_vertices), replace=False)]
+
+
 def _spread(d: np.ndarray, with_max: bool = True) -> str:
     """``mean / p95 (/ max)`` of distances (mm)."""
     text = f"{d.mean():.2f} / {np.percentile(d, 95):.2f}"
@@ -208,16 +223,12 @@ def measure_bone(volume, seg, name: str, phantom: bool, steps: list[int], repeat
     models = {s: build_model(volume, segmentation=seg, surfaces=surfaces[s]) for s in steps}
     rays = ray_errors(models, truth)
     exact = ray_errors(models, truth, analytic_first_bone) if phantom else None
-    rng = np.random.default_rng(0)
-    sample = truth.vertices[rng.choice(truth.n_vertices, min(SAMPLE, truth.n_vertices), replace=False)]
+    sample = _truth_sample(truth)
     table = _landmarks_and_table(models, steps)
-    lines = [f"\n{name}, the bone: truth {truth.n_faces} triangles; medians of {repeats} alternating runs\n",
-             "| bone_step | bone s | extract_surfaces s | bone vertices to truth mean / p95 / max mm "
-             "| truth to bone mean / p95 mm | rays: first hit off mean / p95 mm, > 1 / > 3 mm, missed "
-             + ("| rays against the analytic bone: mean / p95 mm, > 1 / > 3 mm, missed " if exact else "")
-             + "| landmarks moved (largest mm; > 0.5 mm) | " + " | ".join(f"{e}: inside / measurable, largest change"
-                                                          for e in ENGINES) + " |",
-             "|" + "---|" * (7 + (exact is not None) + len(ENGINES))]
+    lines = _head(name, "bone", truth, repeats,
+                  ["bone vertices to truth mean / p95 / max mm", "truth to bone mean / p95 mm",
+                   "rays: first hit off mean / p95 mm, > 1 / > 3 mm, missed"]
+                  + (["rays against the analytic bone: mean / p95 mm, > 1 / > 3 mm, missed"] if exact else []))
     for s in steps:
         r = rays[s]
         err = r["error"]
@@ -243,18 +254,13 @@ def measure_skin(volume, seg, name: str, phantom: bool, steps: list[int], repeat
     truth = truth_surfaces(volume, seg).skin
     surfaces, skin_s, call_s = _made(volume, seg, "skin", steps, repeats)
     models = {s: build_model(volume, segmentation=seg, surfaces=surfaces[s]) for s in steps}
-    rng = np.random.default_rng(0)
-    sample = truth.vertices[rng.choice(truth.n_vertices, min(SAMPLE, truth.n_vertices), replace=False)]
+    sample = _truth_sample(truth)
     table = _landmarks_and_table(models, steps)
-    lines = [f"\n{name}, the skin: truth {truth.n_faces} triangles; medians of {repeats} alternating runs\n",
-             "| skin_step | skin s | extract_surfaces s | skin vertices to truth mean / p95 / max mm "
-             "| truth to skin mean / p95 mm | region's vertices to truth mean / p95 / max mm, "
-             f"> {SKIN_OFF_MM:g} mm "
-             + ("| region's vertices to the analytic skin mean / p95 mm, none within "
-                f"{SKIN_SPAN_MM:g} mm " if phantom else "")
-             + "| landmarks moved (largest mm; > 0.5 mm) | " + " | ".join(f"{e}: inside / measurable, largest change"
-                                                          for e in ENGINES) + " |",
-             "|" + "---|" * (7 + phantom + len(ENGINES))]
+    lines = _head(name, "skin", truth, repeats,
+                  ["skin vertices to truth mean / p95 / max mm", "truth to skin mean / p95 mm",
+                   f"region's vertices to truth mean / p95 / max mm, > {SKIN_OFF_MM:g} mm"]
+                  + ([f"region's vertices to the analytic skin mean / p95 mm, none within {SKIN_SPAN_MM:g} mm"]
+                     if phantom else []))
     for s in steps:
         m = models[s]
         region = np.unique(m.region_vertices)
