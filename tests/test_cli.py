@@ -76,6 +76,15 @@ def test_option_errors_come_before_any_heavy_work(tmp_path, capsys, command, fra
     assert not (tmp_path / "out").exists()
 
 
+def test_contour_steps_reach_the_surface_options():
+    from craniosim.cli import _surface_options, build_parser
+
+    for command in ("build", "surfaces"):
+        args = build_parser().parse_args([command, "phantom", "--out", "x", "--skin-step", "2", "--bone-step", "3"])
+        opts = _surface_options(args)
+        assert (opts.skin_step, opts.bone_step) == (2, 3), command
+
+
 def test_cli_defaults_are_the_pipeline_defaults():
     """The command line restates no default: each comes from craniosim.pipeline."""
     import inspect

@@ -472,6 +472,21 @@ def test_skin_step_contours_the_skin_on_blocks_and_leaves_the_bone(phantom, phan
     assert np.percentile(face["blocks"], 95) < np.percentile(face["voxels"], 95)
 
 
+def test_build_model_contours_the_skin_with_its_skin_step():
+    """``build_model(skin_step=...)`` reaches the skin's forked child: its skin is the one
+    ``extract_surfaces`` makes with that step, and not the voxel contour's."""
+    from craniosim.phantom import make_phantom
+    from craniosim.pipeline import build_model
+
+    vol = make_phantom(spacing=2.0).volume
+    seg = segment(vol)
+    model = build_model(vol, skin_step=2, skin_faces=4000, cephalometry=False)
+    blocks = extract_surfaces(vol, seg, skin_step=2, skin_faces=4000).skin
+    voxels = extract_surfaces(vol, seg, skin_faces=4000).skin
+    assert np.array_equal(model.skin.vertices, blocks.vertices) and np.array_equal(model.skin.faces, blocks.faces)
+    assert voxels.n_vertices != blocks.n_vertices or not np.array_equal(voxels.vertices, blocks.vertices)
+
+
 def test_contour_study_finds_the_phantoms_exact_skin(phantom_surfaces):
     """benchmarks/contour_step.py: its distance to the analytic skin is the nearest crossing
     from air to tissue along the normal, as a search on a fine grid finds it, and none (inf)
