@@ -200,8 +200,8 @@ def _add_segment_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--smooth-iterations", type=int, default=surf.smooth_iterations,
                    help=f"non-shrinking smoothing iterations (default {surf.smooth_iterations})")
     g.add_argument("--skin-step", type=int, default=surf.skin_step, metavar="N",
-                   help=f"contour the skin on N^3-voxel blocks (default {surf.skin_step}: the voxels; 2 is faster, "
-                        "README 'Benchmarks' says what it changes)")
+                   help=f"contour the skin on N^3-voxel blocks (default {surf.skin_step}: the voxels; 2 leaves a "
+                        "quarter of the triangles to decimate; README 'Benchmarks' says what it changes)")
     g.add_argument("--bone-step", type=int, default=surf.bone_step, metavar="N",
                    help=f"contour the bone on N^3-voxel blocks (default {surf.bone_step}; as --skin-step)")
     g.add_argument("--accept-anatomy", action="store_true",

@@ -90,8 +90,8 @@ class SurfaceOptions:
         Non-shrinking smoothing iterations.
     skin_step, bone_step : int
         Contour the head mask, and the bone pieces, on blocks of this many voxels a side
-        (default 1: the voxels themselves; 2 decimates about four times fewer
-        triangles, faster; README, "Benchmarks", says what it changes).
+        (default 1: the voxels themselves; 2 leaves about a quarter of the triangles to
+        decimate; README, "Benchmarks", says what it changes and what it saves).
 
     Examples
     --------
