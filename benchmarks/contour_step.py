@@ -80,11 +80,6 @@ def truth_surfaces(volume, seg):
     return extract_surfaces(volume, seg, skin_faces=0, bone_faces=0, smooth_iterations=0)
 
 
-def truth_bone(volume, seg):
-    """The bone pieces' iso-surfaces at the voxels themselves, one mesh (LPS mm)."""
-    return truth_surfaces(volume, seg).bone
-
-
 def analytic_skin_distance(points: np.ndarray, normals: np.ndarray, variant: int = 0, step: float = 0.02) -> np.ndarray:
     """How far each point lies from the phantom's exact skin (mm; inf: no crossing from
     air to tissue within :data:`SKIN_SPAN_MM` along its unit ``normals``, either way), from
@@ -153,7 +148,6 @@ def ray_errors(models: dict, truth, exact=None) -> dict:
 
 def _made(volume, seg, surface: str, steps: list[int], repeats: int) -> tuple[dict, dict, dict]:
     """Each step's surfaces, and the medians of ``surface``'s seconds and of the whole call."""
-
     from craniosim.surface import extract_surfaces
 
     surfaces, part_s, call_s = {}, {s: [] for s in steps}, {s: [] for s in steps}
@@ -213,12 +207,11 @@ def _spread(d: np.ndarray, with_max: bool = True) -> str:
     return text + (f" / {d.max():.2f}" if with_max else "")
 
 
-def measure_bone(volume, seg, name: str, phantom: bool, steps: list[int], repeats: int) -> list[str]:
-    """The bone table of one CT (markdown lines)."""
+def measure_bone(volume, seg, truth, name: str, phantom: bool, steps: list[int], repeats: int) -> list[str]:
+    """The bone table of one CT (markdown lines); ``truth``: its :func:`truth_surfaces` bone."""
     from craniosim.pipeline import build_model
     from craniosim.surface import distance_to_surface
 
-    truth = truth_bone(volume, seg)
     surfaces, bone_s, call_s = _made(volume, seg, "bone", steps, repeats)
     models = {s: build_model(volume, segmentation=seg, surfaces=surfaces[s]) for s in steps}
     rays = ray_errors(models, truth)
@@ -245,13 +238,12 @@ def measure_bone(volume, seg, name: str, phantom: bool, steps: list[int], repeat
     return lines
 
 
-def measure_skin(volume, seg, name: str, phantom: bool, steps: list[int], repeats: int) -> list[str]:
-    """The skin table of one CT (markdown lines)."""
+def measure_skin(volume, seg, truth, name: str, phantom: bool, steps: list[int], repeats: int) -> list[str]:
+    """The skin table of one CT (markdown lines); ``truth``: its :func:`truth_surfaces` skin."""
     from craniosim.geometry import vertex_normals
     from craniosim.pipeline import build_model
     from craniosim.surface import distance_to_surface
 
-    truth = truth_surfaces(volume, seg).skin
     surfaces, skin_s, call_s = _made(volume, seg, "skin", steps, repeats)
     models = {s: build_model(volume, segmentation=seg, surfaces=surfaces[s]) for s in steps}
     sample = _truth_sample(truth)
@@ -285,10 +277,11 @@ def measure(ct: str, surfaces: list[str], steps: list[int], repeats: int) -> lis
 
     volume = make_phantom().volume if ct == "phantom" else load_ct(ct)
     seg = segment(volume)
+    truth = truth_surfaces(volume, seg)  # both surfaces' truths from one contouring
     lines = []
     for surface in surfaces:
         study = measure_bone if surface == "bone" else measure_skin
-        lines += study(volume, seg, Path(ct).name, ct == "phantom", steps, repeats)
+        lines += study(volume, seg, getattr(truth, surface), Path(ct).name, ct == "phantom", steps, repeats)
     return lines
 
 

@@ -579,7 +579,7 @@ def test_bone_contour_study_measures_against_the_phantoms_exact_bone(phantom, ph
     assert ok.mean() > 0.95 and np.all(np.isfinite(exact[ok]))
     gap = exact[ok] - thickness[ok]  # the air between a skin vertex a little outside the skin and the skin
     assert gap.min() > -0.01 and np.median(gap) < 0.1 and gap.max() < 0.6  # (measured: -0.001, 0.04, 0.45)
-    truth = study.truth_bone(phantom.volume, phantom_seg)
+    truth = study.truth_surfaces(phantom.volume, phantom_seg).bone
     assert mesh_quality(truth)["closed"] and truth.n_faces > 10 * phantom_surfaces.bone.n_faces
 
     class Model:  # what ray_errors reads of a model
