@@ -85,10 +85,126 @@ def test_an_error_is_raised_in_the_caller_with_its_message():
 @needs_fork
 def test_cancel_leaves_no_child(monkeypatch):
     job = forked.start(_hang_in_child, 1.0)
-    pid = job._pid
+    pid = job._child.pid
     job.cancel()
     with pytest.raises(ChildProcessError):
         os.waitpid(pid, os.WNOHANG)  # reaped: not our child any more
+
+
+def _touch_faults(nbytes: int) -> int:
+    """Minor page faults of writing ``nbytes`` of C memory (malloc, memset, free)."""
+    import ctypes
+    import resource
+
+    libc = ctypes.CDLL("libc.so.6")
+    libc.malloc.restype, libc.malloc.argtypes = ctypes.c_void_p, [ctypes.c_size_t]
+    libc.free.argtypes = [ctypes.c_void_p]
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    p = libc.malloc(nbytes)
+    ctypes.memset(p, 1, nbytes)
+    libc.free(p)
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+
+
+@needs_fork
+def test_then_runs_in_the_same_child_in_order():
+    first = forked.start(_heavy, 3, keep=True)
+    second = first.then(_pid)
+    third = second.then(_heavy, 4)  # any job of the child takes more work
+    assert first.forked and second.forked and third.forked
+    assert np.array_equal(third.result(), _heavy(4))  # collected out of order: the earlier ones wait
+    assert second.result() == first._child.pid != os.getpid()
+    assert np.array_equal(first.result(), _heavy(3))
+    assert first.then(_pid).result() == second.result()  # still there after its results were taken
+    pid = first._child.pid
+    first.cancel()
+    with pytest.raises(ChildProcessError):
+        os.waitpid(pid, os.WNOHANG)
+    assert third.then(_pid).result() not in (pid, os.getpid())  # ended: a new child, as start() makes
+
+
+@pytest.mark.skipif(not forked.fork_enabled() or not os.path.exists("/proc/self/stat"), reason="no fork here")
+def test_then_reuses_the_childs_faulted_memory():
+    """The point of then(): the second computation's memory is the first's, not fresh pages
+    (with the build's heap settings, which the children inherit: craniosim.heap)."""
+    from craniosim.heap import kept_heap
+
+    n = 64 << 20
+    with kept_heap():
+        first = forked.start(_touch_faults, n, keep=True)
+        second = first.then(_touch_faults, n)
+        fresh = forked.start(_touch_faults, n)
+        faults_first, faults_second, faults_fresh = first.result(), second.result(), fresh.result()
+    first.cancel()
+    counts = (faults_first, faults_second, faults_fresh)
+    assert faults_first > 0.5 * n / 4096 and faults_fresh > 0.5 * n / 4096, counts  # about one per 4 KiB page
+    assert faults_second < 0.05 * faults_first, counts
+
+
+@needs_fork
+def test_then_without_keep_or_pickling_is_started_anew():
+    once = forked.start(_pid)
+    pid = once._child.pid
+    nxt = once.then(_pid)  # the first child answers and ends: a new one
+    assert nxt.forked and nxt.result() not in (pid, os.getpid()) and once.result() == pid
+    kept = forked.start(_pid, keep=True)
+    local = kept.then(lambda: os.getpid())  # does not pickle: forked anew (copy-on-write)
+    assert local.forked and local.result() not in (kept.result(), os.getpid())
+    kept.cancel()
+
+
+@needs_fork
+def test_then_a_failed_follower_is_recomputed_and_the_rest_kept():
+    first = forked.start(_heavy, 5, keep=True)
+    crash = first.then(_crash_in_child, 2.0)
+    after = crash.then(_pid)
+    assert crash.result() == 4.0  # the child died on it: computed here
+    assert np.array_equal(first.result(), _heavy(5))  # received before the crash
+    assert after.result() == os.getpid()  # sent to the dead child: computed here
+    failing = forked.start(_pid, keep=True).then(_fails, 7)
+    with pytest.raises(ValueError, match="bad 7"):
+        failing.result()
+
+
+def _ended(pid: int, within_s: float = 10.0) -> bool:
+    """Whether process ``pid`` has ended (a zombie, or reaped) within ``within_s`` seconds."""
+    deadline = time.monotonic() + within_s
+    while time.monotonic() < deadline:
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                if f.read().rsplit(")", 1)[1].split()[0] == "Z":
+                    return True
+        except FileNotFoundError:
+            return True
+        time.sleep(0.01)
+    return False
+
+
+@pytest.mark.skipif(not forked.fork_enabled() or not os.path.exists("/proc/self/stat"), reason="no fork here")
+def test_close_lets_the_child_end_by_itself():
+    first = forked.start(_pid, keep=True)
+    last = first.then(_heavy, 2)
+    first.close()  # no more work
+    pid = first._child.pid
+    assert _ended(pid)  # without cancel: it ends once its work is done ...
+    assert np.array_equal(last.result(), _heavy(2)) and first.result() == pid  # ... and its results arrive
+    again = first.then(_pid)  # closed: a new child
+    assert again.forked and again.result() not in (pid, os.getpid())
+    forked.reap_ended(block=True)
+    with pytest.raises(ChildProcessError):
+        os.waitpid(pid, os.WNOHANG)  # reaped
+    assert not forked._ending
+
+
+@needs_fork
+def test_then_ready_and_a_dropped_chain_leaves_no_child():
+    first = forked.start(_hang_in_child, 1.0, keep=True)
+    second = first.then(_pid)
+    assert not second.ready(0.2)  # the child still computes the first
+    pid = first._child.pid
+    del first, second  # no job refers to the child: it is stopped
+    with pytest.raises(ChildProcessError):
+        os.waitpid(pid, os.WNOHANG)
 
 
 def test_switched_off_computes_in_the_caller(monkeypatch):

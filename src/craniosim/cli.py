@@ -1231,6 +1231,9 @@ def console() -> None:
     mp = sys.modules.get("multiprocessing")
     if threading.active_count() > 1 or (mp is not None and mp.active_children()):
         sys.exit(rc)
+    forked = sys.modules.get("craniosim.forked")
+    if forked is not None:  # children that end by themselves (done by now, as a rule): reaped
+        forked.reap_ended(block=True)
     logging.shutdown()
     for stream in (sys.stdout, sys.stderr):
         try:

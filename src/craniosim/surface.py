@@ -1032,10 +1032,6 @@ def _boundary_half_edges(mesh: Mesh) -> np.ndarray:
 SURFACE_LIBRARIES = ("fast_simplification", "scipy.sparse.csgraph", "vtkmodules.vtkCommonDataModel",
                      "vtkmodules.vtkFiltersCore", "vtkmodules.util.numpy_support")
 
-#: Seconds :func:`extract_surfaces` waits at most, once the skull's child is started, for the
-#: skin's child to end before it finishes the mandible (which it does meanwhile otherwise).
-SKIN_WAIT_S = 1.0
-
 #: Contours with at most this many triangles are also smoothed before decimation:
 #: cheap, and it removes the voxel staircase of coarse scans.
 PRESMOOTH_MAX_FACES = 200_000
@@ -1180,6 +1176,11 @@ def start_skin_surface(volume, head: np.ndarray, start_kji, *, skin_faces: int |
     """:func:`skin_surface` in a forked child (:mod:`craniosim.forked`), so that the bone
     can be segmented and contoured meanwhile; pass the job to :func:`extract_surfaces`.
 
+    The child stays when the skin is done (``keep``): :func:`extract_surfaces` sends it
+    the skull's decimation next, which then reuses the memory the skin's decimation
+    faulted in (on ``vhf_head_ct.nrrd`` 90 000 page faults fewer than a new child's).
+    It ends by itself after that (or when the job is cancelled or dropped).
+
     Parameters
     ----------
     volume, head, start_kji, skin_faces, smooth_iterations, skin_step
@@ -1199,6 +1200,7 @@ def start_skin_surface(volume, head: np.ndarray, start_kji, *, skin_faces: int |
     >>> job = start_skin_surface(vol, head, (0, 0, 0), skin_faces=1000)
     >>> bool((job.result()[0].vertices == skin_surface(vol, head, (0, 0, 0), skin_faces=1000)[0].vertices).all())
     True
+    >>> job.cancel()
     """
     import functools
     import importlib
@@ -1210,7 +1212,7 @@ def start_skin_surface(volume, head: np.ndarray, start_kji, *, skin_faces: int |
         importlib.import_module(name)
     return forked.start(functools.partial(skin_surface, volume, head, tuple(int(v) for v in start_kji),
                                           skin_faces=skin_faces, smooth_iterations=smooth_iterations,
-                                          skin_step=skin_step))
+                                          skin_step=skin_step), keep=True)
 
 
 def extract_surfaces(volume, segmentation, *, skin_faces: int | None = 10000, bone_faces: int | None = 20000,
@@ -1258,8 +1260,9 @@ def extract_surfaces(volume, segmentation, *, skin_faces: int | None = 10000, bo
     skin : Job or tuple, optional
         The skin surface of this segmentation's head mask, made or being made with the
         same ``skin_faces``, ``smooth_iterations`` and ``skin_step``: a :func:`start_skin_surface` job
-        (collected after the bone surfaces, which are made meanwhile) or what
-        :func:`skin_surface` returned. Default: made here.
+        (collected after the bone surfaces, which are contoured meanwhile; its child then
+        decimates the skull too, :meth:`craniosim.forked.Job.then`, and ends by itself)
+        or what :func:`skin_surface` returned. Default: made here.
     meanwhile : callable, optional
         Called with no arguments while a forked child decimates the skull (work for the
         later stages, such as loading their libraries, can use the wait).
@@ -1322,10 +1325,13 @@ def extract_surfaces(volume, segmentation, *, skin_faces: int | None = 10000, bo
         target = None
         if bone_faces:
             target = max(int(round(bone_faces * frac)), 200)
-        if n == 0 and len(raw) > 1 and forked.fork_enabled():  # the skull in a child, the mandible here meanwhile
+        if n == 0 and len(raw) > 1 and isinstance(skin, forked.Job) and skin.forked:
+            # the skull in the skin's child once the skin is done (its heap, faulted in by
+            # the skin's decimation, serves the skull's), the mandible here meanwhile
+            finished.append(skin.then(_finish_rated, mesh, frame, target, smooth_iterations))
+            skin.close()  # its last work: it ends by itself once the skull is sent back
+        elif n == 0 and len(raw) > 1 and forked.fork_enabled():  # the skull in a child of its own
             finished.append(forked.start(_finish_rated, mesh, frame, target, smooth_iterations))
-            if isinstance(skin, forked.Job):  # but first the skin's child ends: on two cores a third busy
-                skin.ready(SKIN_WAIT_S)  # process would slow the skull's child, the one the build waits for
         else:
             finished.append(_finish_rated(mesh, frame, target, smooth_iterations))
     if meanwhile is not None:
