@@ -25,7 +25,8 @@ def _user_results() -> dict:
                         "first_over_warm": 1.03, "first_over_warm_cpu": 1.01, "pictures_over_none": 1.4,
                         "pictures_over_none_cpu": 1.3, "write_outputs_s": {"pictures": 0.9, "no_pictures": 0.2}},
            "demo": t, "build": dict(t, stages_s={"load": 0.2, "segment": 2.0, "surfaces": 1.5, "tissue": 0.3},
-                                    segment_s={"head": 1.0, "bone": 0.3, "mandible": 0.7})}
+                                    segment_s={"head": 1.0, "bone": 0.3, "mandible": 0.7},
+                                    skull_in=["child", "skin's child", "child"])}
     return res
 
 
@@ -34,7 +35,8 @@ def test_table_names_machine_load_and_every_ratio():
     text = format_user(res)
     assert "Some CPU" in text and "before: 1.00 2.00 3.00" in text
     for fragment in ("1.50x / 1.20x", "1.03x / 1.01x", "1.40x / 1.30x", "numpy import", "--no-pictures",
-                     "build vhf_head_ct.nrrd", "mandible", "of which pictures"):
+                     "build vhf_head_ct.nrrd", "mandible", "of which pictures",
+                     "skull decimated in: child 2, skin's child 1 of 3 builds"):
         assert fragment in text, fragment
 
 
@@ -169,14 +171,15 @@ def test_build_rows_time_cephalometry_and_leave_only_start_up_and_writing_as_the
     lines = format_user(res).splitlines()
     ceph = next(ln for ln in lines if ln.strip().startswith("cephalometry (landmarks, mid-sagittal plane)"))
     assert ceph.split()[-1] == "1.25"
-    tail = lines[-1]
-    assert tail.strip().startswith("start-up and writing model.vtu/.npz") and tail.split()[-1] == f"{rest:.2f}" == "0.39"
+    tail = next(ln for ln in lines if ln.strip().startswith("start-up and writing model.vtu/.npz"))
+    assert tail.split()[-1] == f"{rest:.2f}" == "0.39"
     order = [next(i for i, ln in enumerate(lines) if ln.strip().startswith(label)) for _, label in BUILD_STAGES]
     assert order == sorted(order) and order[-1] < len(lines) - 1
     # a summary without the stage (older models): no row, and the remainder keeps what it holds
     res["build"]["stages_s"] = {k: v for k, v in st.items() if k != "cephalometry"}
     text = format_user(res)
-    assert "cephalometry" not in text and text.splitlines()[-1].split()[-1] == f"{rest + 1.25:.2f}"
+    tail = next(ln for ln in text.splitlines() if ln.strip().startswith("start-up and writing model.vtu/.npz"))
+    assert "cephalometry" not in text and tail.split()[-1] == f"{rest + 1.25:.2f}"
 
 
 def _script_table(rows: dict[str, tuple[float, ...]], floor: dict[str, float] | None = None) -> str:

@@ -434,6 +434,7 @@ def _build(volume, options: BuildOptions, segmentation, surfaces, accept_anatomy
                    "total": t4 - t0})
     model.info["timing_s"] = timing
     model.info["segmentation"] = jsonable(getattr(seg, "info", {}))
+    model.info["surfaces"] = {"skull_decimated_in": surfaces.info.get("skull_decimated_in", "given")}
     return model
 
 

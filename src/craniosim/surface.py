@@ -1032,6 +1032,10 @@ def _boundary_half_edges(mesh: Mesh) -> np.ndarray:
 SURFACE_LIBRARIES = ("fast_simplification", "scipy.sparse.csgraph", "vtkmodules.vtkCommonDataModel",
                      "vtkmodules.vtkFiltersCore", "vtkmodules.util.numpy_support")
 
+#: Seconds :func:`extract_surfaces` waits at most, once the skull's child is started (the skin's
+#: child was still at work), for the skin's child to end before it finishes the mandible.
+SKIN_WAIT_S = 1.0
+
 #: Contours with at most this many triangles are also smoothed before decimation:
 #: cheap, and it removes the voxel staircase of coarse scans.
 PRESMOOTH_MAX_FACES = 200_000
@@ -1176,10 +1180,11 @@ def start_skin_surface(volume, head: np.ndarray, start_kji, *, skin_faces: int |
     """:func:`skin_surface` in a forked child (:mod:`craniosim.forked`), so that the bone
     can be segmented and contoured meanwhile; pass the job to :func:`extract_surfaces`.
 
-    The child stays when the skin is done (``keep``): :func:`extract_surfaces` sends it
-    the skull's decimation next, which then reuses the memory the skin's decimation
-    faulted in (on ``vhf_head_ct.nrrd`` 90 000 page faults fewer than a new child's).
-    It ends by itself after that (or when the job is cancelled or dropped).
+    The child stays when the skin is done (``keep``): where the skin is done by the time
+    the skull's contour is, :func:`extract_surfaces` sends it the skull's decimation,
+    which then reuses the memory the skin's decimation faulted in (on
+    ``vhf_head_ct.nrrd`` 90 000 page faults fewer than in a child of its own). It ends by
+    itself after its last work (or when the job is cancelled or dropped).
 
     Parameters
     ----------
@@ -1232,7 +1237,8 @@ def extract_surfaces(volume, segmentation, *, skin_faces: int | None = 10000, bo
     axial slice (cranial cavity, sinuses, marrow) are filled before contouring.
     ``Surfaces.bone`` holds the skull, then the mandible; ``bone_piece`` labels each
     bone face (``PIECE_SKULL``, ``PIECE_MANDIBLE``). ``Surfaces.info`` has the mesh
-    quality of each surface and the timings.
+    quality of each surface, the timings and where the skull was decimated
+    (``skull_decimated_in``: ``"skin's child"``, ``"child"`` or ``"caller"``).
 
     Parameters
     ----------
@@ -1260,9 +1266,10 @@ def extract_surfaces(volume, segmentation, *, skin_faces: int | None = 10000, bo
     skin : Job or tuple, optional
         The skin surface of this segmentation's head mask, made or being made with the
         same ``skin_faces``, ``smooth_iterations`` and ``skin_step``: a :func:`start_skin_surface` job
-        (collected after the bone surfaces, which are contoured meanwhile; its child then
-        decimates the skull too, :meth:`craniosim.forked.Job.then`, and ends by itself)
-        or what :func:`skin_surface` returned. Default: made here.
+        (collected after the bone surfaces, which are contoured meanwhile; where the skin
+        is done when the skull's contour is, its child decimates the skull too,
+        :meth:`craniosim.forked.Job.then`; it ends by itself) or what
+        :func:`skin_surface` returned. Default: made here.
     meanwhile : callable, optional
         Called with no arguments while a forked child decimates the skull (work for the
         later stages, such as loading their libraries, can use the wait).
@@ -1321,17 +1328,23 @@ def extract_surfaces(volume, segmentation, *, skin_faces: int | None = 10000, bo
     from . import forked
 
     finished = []
+    skull_in = "caller"  # where the first piece (the skull) is decimated
     for n, ((piece, mesh, _), frac) in enumerate(zip(raw, share)):
         target = None
         if bone_faces:
             target = max(int(round(bone_faces * frac)), 200)
-        if n == 0 and len(raw) > 1 and isinstance(skin, forked.Job) and skin.forked:
-            # the skull in the skin's child once the skin is done (its heap, faulted in by
-            # the skin's decimation, serves the skull's), the mandible here meanwhile
+        if n == 0 and len(raw) > 1 and isinstance(skin, forked.Job) and skin.forked and skin.ready(0.0):
+            # the skin is done: the skull in the skin's child (its heap, faulted in by the
+            # skin's decimation, serves the skull's; no fork), the mandible here meanwhile
             finished.append(skin.then(_finish_rated, mesh, frame, target, smooth_iterations))
             skin.close()  # its last work: it ends by itself once the skull is sent back
+            skull_in = "skin's child" if finished[-1].forked else "child"
         elif n == 0 and len(raw) > 1 and forked.fork_enabled():  # the skull in a child of its own
             finished.append(forked.start(_finish_rated, mesh, frame, target, smooth_iterations))
+            skull_in = "child" if finished[-1].forked else "caller"
+            if isinstance(skin, forked.Job):  # the skin's child is still at work: it ends with the skin,
+                skin.close()  # and it ends first: on two cores a third busy process would slow the
+                skin.ready(SKIN_WAIT_S)  # skull's child, the one the build waits for
         else:
             finished.append(_finish_rated(mesh, frame, target, smooth_iterations))
     if meanwhile is not None:
@@ -1361,7 +1374,7 @@ def extract_surfaces(volume, segmentation, *, skin_faces: int | None = 10000, bo
     surfaces = Surfaces(skin=skin, bone=bone, bone_piece=bone_piece)
     surfaces.info = {
         "skin_faces_target": skin_faces, "bone_faces_target": bone_faces, "smooth_iterations": smooth_iterations,
-        "skin_step": skin_step, "bone_step": bone_step,
+        "skin_step": skin_step, "bone_step": bone_step, "skull_decimated_in": skull_in,
         "skin": skin_quality,
         "bone": bone_quality,
         "timing_s": {"skin": t1 - t0, "bone": t2 - t1, "skin_detail": skin_t, "bone_detail": bone_t},

@@ -311,6 +311,7 @@ def user_benchmark(ct: str | Path | None = None, *, repeats: int = 3, workdir: s
         info = infos[median_run([r["wall_s"] for r in runs])]
         build["stages_s"] = dict(info.get("timing_s", {}))
         build["segment_s"] = dict(info.get("segmentation", {}).get("timing_s", {}))
+        build["skull_in"] = [i.get("surfaces", {}).get("skull_decimated_in", "?") for i in infos]
         res["build"] = build
 
         # start-up and refused inputs, against the numpy import
@@ -466,6 +467,9 @@ def format_user(res: dict) -> str:
                 if k in sg:
                     lines.append(f"{'    ' + k:<44}{sg[k]:>8.2f}")
     lines.append(f"{'  start-up and writing model.vtu/.npz':<44}{build_remainder_s(b):>8.2f}")
+    if b.get("skull_in"):  # where each timed build decimated the skull (surface.extract_surfaces)
+        lines.append("  skull decimated in: " + ", ".join(f"{k} {b['skull_in'].count(k)}" for k in sorted(set(b["skull_in"])))
+                     + f" of {len(b['skull_in'])} builds")
     return "\n".join(lines)
 
 

@@ -206,7 +206,7 @@ def model_summary(model: TissueModel) -> dict:
         "rays_upper", "rays_lower", "hits", "hit_fraction", "first_pass_hits", "retried_hits", "retry",
         "bone_margin_mm", "dropped_no_bone", "region_vertices_cast", "attachment_share", "rejected", "fills", "fill", "fill_thickness_mm",
         "max_thickness_mm", "thickness_hits_mm", "thickness_mm", "attachment", "shear", "patient_layers",
-        "patient_layers_found", "timing_s", "input", "segmentation", "anatomy_checks",
+        "patient_layers_found", "timing_s", "input", "segmentation", "surfaces", "anatomy_checks",
     )  # fmt: skip
     out = {k: i[k] for k in keys if k in i}
     out["landmarks"] = model.landmarks.to_dict()
