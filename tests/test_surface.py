@@ -423,6 +423,25 @@ def test_the_skull_is_decimated_in_the_skins_child_when_the_skin_is_done(phantom
     assert phantom_surfaces.info["skull_decimated_in"] == ("child" if fork else "caller")  # no skin job
 
 
+def test_a_skin_job_takes_no_more_work_once_the_surfaces_are_made():
+    """With one bone piece the skull is decimated here: the skin's child is told that no
+    work comes (it ends by itself once its skin is sent), not left waiting for a task."""
+    from craniosim import forked
+    from craniosim.phantom import make_phantom
+    from craniosim.segment import segment
+    from craniosim.surface import extract_surfaces, start_skin_surface
+
+    vol = make_phantom(spacing=4.0).volume
+    seg = segment(vol, find_mandible=False)  # one bone piece
+    box = tuple(slice(a, b) for a, b in seg.info["bbox_kji"])
+    job = start_skin_surface(vol, seg.head[box], [s.start for s in box], skin_faces=1000)
+    surf = extract_surfaces(vol, seg, skin=job, skin_faces=1000, bone_faces=2000)
+    assert surf.info["skull_decimated_in"] == "caller" and set(surf.bone_piece.tolist()) == {1}
+    if job.forked:
+        assert not job._child.keep and job._child.pid is None  # closed, answered, released
+    job.cancel()
+
+
 def _distance_to_mask_boundary(mask: np.ndarray, volume, points: np.ndarray) -> np.ndarray:
     """Distance (voxels) of each point's voxel to the boundary of a [k, j, i] mask."""
     from scipy import ndimage as ndi

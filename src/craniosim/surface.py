@@ -1347,6 +1347,8 @@ def extract_surfaces(volume, segmentation, *, skin_faces: int | None = 10000, bo
                 skin.ready(SKIN_WAIT_S)  # skull's child, the one the build waits for
         else:
             finished.append(_finish_rated(mesh, frame, target, smooth_iterations))
+    if isinstance(skin, forked.Job):
+        skin.close()  # no more work for the skin's child (one bone piece, or no fork)
     if meanwhile is not None:
         meanwhile()
     # the skin (whose child has ended by now, as a rule) and its quality while the skull's
