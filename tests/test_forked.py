@@ -269,3 +269,52 @@ def test_build_model_leaves_no_import_thread_behind():
     with pytest.raises(InputError):
         build_model(air)
     assert threading.active_count() == 1 and not forked._importers
+
+
+# --------------------------------------------------------------------------- the build's use of then()
+# (here, not in test_surface: this file runs first, before any test leaves a thread that
+# switches forking off, so these take the forked paths in every run)
+
+
+def _skin_later(skin, delay_s: float):
+    """A skin job's result, after ``delay_s`` seconds (a skin's child still at work)."""
+    time.sleep(delay_s)
+    return skin, {"contour_faces": 0}
+
+
+@needs_fork
+def test_the_skull_is_decimated_in_the_skins_child_when_the_skin_is_done(phantom, phantom_seg, phantom_surfaces):
+    """Where the skin's child is done when the skull's contour is, the skull goes to it
+    (Job.then), else to a child of its own: the same surfaces bit for bit either way."""
+    from craniosim.surface import extract_surfaces, start_skin_surface
+
+    box = tuple(slice(a, b) for a, b in phantom_seg.info["bbox_kji"])
+    done = start_skin_surface(phantom.volume, phantom_seg.head[box], [s.start for s in box])
+    assert done.forked and done.ready(300.0)
+    busy = forked.start(_skin_later, phantom_surfaces.skin, 6.0, keep=True)  # still at work
+    for job, where in ((done, "skin's child"), (busy, "child")):
+        surf = extract_surfaces(phantom.volume, phantom_seg, skin=job)
+        assert surf.info["skull_decimated_in"] == where
+        for a, b in ((surf.skin, phantom_surfaces.skin), (surf.bone, phantom_surfaces.bone)):
+            assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces)
+        assert np.array_equal(surf.bone_piece, phantom_surfaces.bone_piece)
+        assert not job._child.keep  # told that no more work comes
+
+
+@needs_fork
+def test_a_skin_job_takes_no_more_work_once_the_surfaces_are_made():
+    """With one bone piece the skull is decimated here: the skin's child is told that no
+    work comes (it ends by itself once its skin is sent), not left waiting for a task."""
+    from craniosim.phantom import make_phantom
+    from craniosim.segment import segment
+    from craniosim.surface import extract_surfaces, start_skin_surface
+
+    vol = make_phantom(spacing=4.0).volume
+    seg = segment(vol, find_mandible=False)  # one bone piece
+    box = tuple(slice(a, b) for a, b in seg.info["bbox_kji"])
+    job = start_skin_surface(vol, seg.head[box], [s.start for s in box], skin_faces=1000)
+    assert job.forked
+    surf = extract_surfaces(vol, seg, skin=job, skin_faces=1000, bone_faces=2000)
+    assert surf.info["skull_decimated_in"] == "caller" and set(surf.bone_piece.tolist()) == {1}
+    assert not job._child.keep and job._child.pid is None  # closed, answered, released
+    job.cancel()
