@@ -299,6 +299,9 @@ def test_the_skull_is_decimated_in_the_skins_child_when_the_skin_is_done(phantom
             assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces)
         assert np.array_equal(surf.bone_piece, phantom_surfaces.bone_piece)
         assert not job._child.keep  # told that no more work comes
+    once = forked.start(_skin_later, phantom_surfaces.skin, 0.0)  # done, but takes no more work
+    assert once.ready(60.0)
+    assert extract_surfaces(phantom.volume, phantom_seg, skin=once).info["skull_decimated_in"] == "child"
 
 
 @needs_fork

@@ -285,12 +285,8 @@ class _Child:
             self.release()
         if wait and self.ended is not None:
             ended, self.ended = self.ended, None
-            if ended in _ending:
+            if ended in _ending and _reaped(ended, block=True):
                 _ending.remove(ended)
-                try:
-                    os.waitpid(ended, 0)
-                except ChildProcessError:  # reaped elsewhere
-                    pass
         if self.sock is not None:
             self.sock.close()
             self.sock = None
@@ -331,12 +327,16 @@ def reap_ended(block: bool = False) -> None:
     >>> reap_ended(block=True)
     """
     for pid in list(_ending):
-        try:
-            done, _ = os.waitpid(pid, 0 if block else os.WNOHANG)
-        except ChildProcessError:  # not ours (a forked child's copy of the list) or reaped
-            done = pid
-        if done:
+        if _reaped(pid, block):
             _ending.remove(pid)
+
+
+def _reaped(pid: int, block: bool) -> bool:
+    """Reap child ``pid`` (``block``: waiting for it to end); whether it is gone."""
+    try:
+        return os.waitpid(pid, 0 if block else os.WNOHANG)[0] != 0
+    except ChildProcessError:  # not ours (a forked child's copy of the list) or reaped already
+        return True
 
 
 atexit.register(reap_ended, True)
@@ -355,6 +355,21 @@ class Job:
         self._done = False
         self._value: Any = None
         self.forked = False  #: whether a child computed (or is computing) the result
+
+    @property
+    def pid(self) -> int | None:
+        """The process id of the child computing this job (and the jobs :meth:`then` sent
+        to it), while it runs; None for a job computed in the caller or a child that ended.
+
+        Examples
+        --------
+        >>> job = start(sum, [1, 2], keep=True)
+        >>> follower = job.then(sum, [3])
+        >>> follower.pid == job.pid, follower.result(), job.result()
+        (True, 3, 3)
+        >>> job.cancel()
+        """
+        return self._child.pid if self._child is not None else None
 
     def _launch(self, keep: bool) -> None:
         ours, theirs = socket.socketpair()

@@ -1336,9 +1336,10 @@ def extract_surfaces(volume, segmentation, *, skin_faces: int | None = 10000, bo
         if n == 0 and len(raw) > 1 and isinstance(skin, forked.Job) and skin.forked and skin.ready(0.0):
             # the skin is done: the skull in the skin's child (its heap, faulted in by the
             # skin's decimation, serves the skull's; no fork), the mandible here meanwhile
+            skin_pid = skin.pid
             finished.append(skin.then(_finish_rated, mesh, frame, target, smooth_iterations))
-            skin.close()  # its last work: it ends by itself once the skull is sent back
-            skull_in = "skin's child" if finished[-1].forked else "child"
+            same = skin_pid is not None and finished[-1].pid == skin_pid  # else started anew
+            skull_in = "skin's child" if same else "child" if finished[-1].forked else "caller"
         elif n == 0 and len(raw) > 1 and forked.fork_enabled():  # the skull in a child of its own
             finished.append(forked.start(_finish_rated, mesh, frame, target, smooth_iterations))
             skull_in = "child" if finished[-1].forked else "caller"
@@ -1348,7 +1349,7 @@ def extract_surfaces(volume, segmentation, *, skin_faces: int | None = 10000, bo
         else:
             finished.append(_finish_rated(mesh, frame, target, smooth_iterations))
     if isinstance(skin, forked.Job):
-        skin.close()  # no more work for the skin's child (one bone piece, or no fork)
+        skin.close()  # no more work for the skin's child: it ends by itself once its work is sent back
     if meanwhile is not None:
         meanwhile()
     # the skin (whose child has ended by now, as a rule) and its quality while the skull's
