@@ -141,6 +141,53 @@ def test_then_reuses_the_childs_faulted_memory():
     assert faults_second < 0.05 * faults_first, counts
 
 
+def _huge_pages_on() -> bool:
+    """Whether the kernel gives huge pages where numpy asks for them (madvise or always)."""
+    try:
+        with open("/sys/kernel/mm/transparent_hugepage/enabled") as f:
+            return "[never]" not in f.read()
+    except OSError:
+        return False
+
+
+def _faults_reusing_a_freed_block_while_a_child_lives(monkeypatch, release: bool) -> int:
+    """Page faults of the caller's next 64 MiB array, the heap holding a freed block of that
+    size when a child was forked (and still lives): with ``release`` as forked.start does it
+    (craniosim.heap.release_free), else with the freed pages kept and so shared with the child."""
+    import resource
+
+    from craniosim import heap
+
+    if not release:
+        monkeypatch.setattr(heap, "release_free", lambda: False)
+    n = 64 << 20
+    with heap.kept_heap():
+        freed = np.ones(n, dtype=np.uint8)
+        del freed
+        child = forked.start(time.sleep, 2.0)
+        before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+        again = np.ones(n, dtype=np.uint8)
+        faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+        alive = child.pid is not None and not child.ready(0.0)
+        child.cancel()
+    del again
+    monkeypatch.undo()
+    assert alive, "the child ended before the caller reused the block"
+    return faults
+
+
+@needs_fork
+@pytest.mark.skipif(not _huge_pages_on(), reason="no transparent huge pages here")
+def test_a_fork_does_not_make_the_caller_copy_its_free_heap_page_by_page(monkeypatch):
+    """Pages shared with a child are copied 4 KiB at a time by whichever side writes them
+    first, even huge ones; the free pages released before the fork come back as fresh huge
+    pages (about 600 faults for 64 MiB here, against 16 400 kept)."""
+    kept = _faults_reusing_a_freed_block_while_a_child_lives(monkeypatch, release=False)
+    released = _faults_reusing_a_freed_block_while_a_child_lives(monkeypatch, release=True)
+    assert kept > 0.75 * (64 << 20) / 4096, (kept, released)  # one per 4 KiB page
+    assert released < 0.25 * kept, (kept, released)
+
+
 @needs_fork
 def test_then_without_keep_or_pickling_is_started_anew():
     once = forked.start(_pid)

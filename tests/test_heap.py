@@ -1,6 +1,7 @@
 """craniosim.heap: the heap policy of reading a CT and building a model changes where memory comes from, not results."""
 
 import ctypes
+import os
 
 import numpy as np
 import pytest
@@ -95,3 +96,27 @@ def test_nested_and_concurrent_contexts_keep_the_heap_until_the_last_one_ends():
     after = np.ones(_beyond_free(8 * BIG), dtype=np.uint8)
     assert _mmapped_blocks() == before + 1  # the last one ended: the defaults are back
     del after
+
+
+def _resident_bytes() -> int:
+    """This process's resident memory (/proc/self/statm)."""
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+@pytest.mark.skipif(heap._glibc() is None or not os.path.exists("/proc/self/statm"), reason="glibc on Linux only")
+def test_release_free_gives_the_free_pages_back_and_keeps_the_blocks_in_use():
+    with heap.kept_heap():
+        kept = np.full(BIG // 8, 7.0)  # in use: untouched by the release
+        freed = np.ones(BIG, dtype=np.uint8)
+        del freed  # kept in the heap (no munmap inside kept_heap)
+        before = _resident_bytes()
+        assert heap.release_free()
+        after = _resident_bytes()
+    assert before - after > 0.75 * BIG, (before, after)  # the freed block's pages went back
+    assert float(kept.sum()) == 7.0 * (BIG // 8)
+
+
+def test_release_free_does_nothing_without_glibc(monkeypatch):
+    monkeypatch.setattr(heap, "_glibc", lambda: None)
+    assert heap.release_free() is False

@@ -7,10 +7,13 @@ overlap them; a forked child can. :func:`start` forks a child that computes
 descriptor goes through a socket, so the child never waits for the caller to read);
 :meth:`Job.result` waits for it. The child gets a copy of the caller's memory
 (copy-on-write, nothing is pickled on the way in) and runs the very same code on the
-very same data, so the result is bit-identical to computing it in the caller. A child
-started with ``keep`` then takes more work, in order (:meth:`Job.then`, whose function
-and arguments are pickled on the way in): its heap, faulted in by the first
-computation, serves the next, which in a new child would fault every page in again.
+very same data, so the result is bit-identical to computing it in the caller. Just
+before each fork the caller's free heap pages go back to the kernel
+(:func:`craniosim.heap.release_free`), so that neither side copies them page by page
+when it allocates in them next. A child started with ``keep`` then takes more work, in
+order (:meth:`Job.then`, whose function and arguments are pickled on the way in): its
+heap, faulted in by the first computation, serves the next, which in a new child would
+fault every page in again.
 
 Anything going wrong in the child (an exception, a crash, a child that does not answer
 within ``timeout_s``) makes :meth:`Job.result` compute ``fn(*args)`` in the caller
@@ -372,8 +375,11 @@ class Job:
         return self._child.pid if self._child is not None else None
 
     def _launch(self, keep: bool) -> None:
+        from .heap import release_free
+
         ours, theirs = socket.socketpair()
         try:
+            release_free()  # the heap's free pages are not shared with the child (craniosim.heap)
             with warnings.catch_warnings():
                 # Python >= 3.12 warns about forking a multi-threaded process (ITK's worker
                 # threads); the child touches nothing those threads hold (module docstring)

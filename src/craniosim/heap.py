@@ -8,6 +8,17 @@ on vhf that was more than a second of system time, most of it on the build's cri
 path. :func:`kept_heap` serves them from the heap instead and keeps the freed pages for
 the next block, for as long as it is entered (:func:`craniosim.volume.load_ct`,
 :func:`craniosim.pipeline.build_model`). Elsewhere than glibc on Linux it changes nothing.
+
+A fork shares every page of the caller with the child until one of them writes it; the
+writer then gets a copy, 4 KiB at a time, even of a 2 MiB huge page (numpy asks for huge
+pages for its big arrays). The heap's free blocks are where both sides allocate next, so
+after a fork every page of them that either side reused was copied page by page.
+:func:`release_free` gives the free pages back to the kernel just before a fork
+(:func:`craniosim.forked.start` calls it): each side then gets fresh zeroed pages for what
+it uses, huge ones where numpy asked for them. Measured: the caller's next 64 MiB array
+while a child lives, 16 400 page faults (0.058 s) from the kept heap, 600 (0.009 s) after
+releasing it; in ``craniosim build`` of ``vhf_head_ct.nrrd``, 0.2 s less wall time
+(README, "Benchmarks").
 """
 
 from __future__ import annotations
@@ -16,7 +27,7 @@ import contextlib
 import functools
 import threading
 
-__all__ = ["kept_heap"]
+__all__ = ["kept_heap", "release_free"]
 
 #: glibc's ``mallopt`` parameters (malloc.h).
 _M_TRIM_THRESHOLD, _M_MMAP_MAX = -1, -4
@@ -43,6 +54,7 @@ def _glibc():
     try:
         libc = ctypes.CDLL("libc.so.6")
         libc.mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+        libc.malloc_trim.argtypes = [ctypes.c_size_t]
         return libc
     except (OSError, AttributeError):
         return None
@@ -89,3 +101,31 @@ def kept_heap():
             if _open[0] == 0:
                 libc.mallopt(_M_MMAP_MAX, _MMAP_MAX_DEFAULT)
                 libc.mallopt(_M_TRIM_THRESHOLD, _TRIM_DEFAULT)
+
+
+def release_free() -> bool:
+    """Give the heap's free pages back to the kernel (glibc's ``malloc_trim(0)``).
+
+    Called before a fork (see the module notes): the free pages would otherwise be shared
+    with the child, and whichever side reuses them first copies them. Blocks in use are
+    untouched, and a later allocation gets zero-filled pages as from a fresh heap. Elsewhere
+    than glibc on Linux it does nothing.
+
+    Returns
+    -------
+    bool
+        Whether any memory was given back.
+
+    Examples
+    --------
+    >>> with kept_heap():
+    ...     block = bytearray(1 << 26)  # 64 MiB from the heap, written (zeroed)
+    ...     del block  # freed: kept in the heap
+    ...     given_back = release_free()
+    >>> given_back or _glibc() is None
+    True
+    """
+    libc = _glibc()
+    if libc is None:
+        return False
+    return bool(libc.malloc_trim(0))
