@@ -150,10 +150,23 @@ def _huge_pages_on() -> bool:
         return False
 
 
-def _faults_reusing_a_freed_block_while_a_child_lives(monkeypatch, release: bool) -> int:
+def _huge_kib() -> int:
+    """This process's memory in transparent huge pages (AnonHugePages, KiB); -1: unknown."""
+    try:
+        with open("/proc/self/smaps_rollup") as f:
+            for line in f:
+                if line.startswith("AnonHugePages:"):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return -1
+
+
+def _faults_reusing_a_freed_block_while_a_child_lives(monkeypatch, release: bool) -> tuple[int, int]:
     """Page faults of the caller's next 64 MiB array, the heap holding a freed block of that
     size when a child was forked (and still lives): with ``release`` as forked.start does it
-    (craniosim.heap.release_free), else with the freed pages kept and so shared with the child."""
+    (craniosim.heap.release_free), else with the freed pages kept and so shared with the child.
+    Also the KiB of huge pages the array got (-1: unknown)."""
     import resource
 
     from craniosim import heap
@@ -165,15 +178,17 @@ def _faults_reusing_a_freed_block_while_a_child_lives(monkeypatch, release: bool
         freed = np.ones(n, dtype=np.uint8)
         del freed
         child = forked.start(time.sleep, 2.0)
+        huge_before = _huge_kib()
         before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
         again = np.ones(n, dtype=np.uint8)
         faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+        huge = _huge_kib() - huge_before if huge_before >= 0 else -1
         alive = child.pid is not None and not child.ready(0.0)
         child.cancel()
     del again
     monkeypatch.undo()
     assert alive, "the child ended before the caller reused the block"
-    return faults
+    return faults, huge
 
 
 @needs_fork
@@ -182,10 +197,12 @@ def test_a_fork_does_not_make_the_caller_copy_its_free_heap_page_by_page(monkeyp
     """Pages shared with a child are copied 4 KiB at a time by whichever side writes them
     first, even huge ones; the free pages released before the fork come back as fresh huge
     pages (about 600 faults for 64 MiB here, against 16 400 kept)."""
-    kept = _faults_reusing_a_freed_block_while_a_child_lives(monkeypatch, release=False)
-    released = _faults_reusing_a_freed_block_while_a_child_lives(monkeypatch, release=True)
+    kept, _ = _faults_reusing_a_freed_block_while_a_child_lives(monkeypatch, release=False)
+    released, huge = _faults_reusing_a_freed_block_while_a_child_lives(monkeypatch, release=True)
     assert kept > 0.75 * (64 << 20) / 4096, (kept, released)  # one per 4 KiB page
-    assert released < 0.25 * kept, (kept, released)
+    if 0 <= huge < 32 << 10:  # fresh pages, but the kernel had no huge ones to give (fragmented memory)
+        pytest.skip(f"the kernel gave {huge} KiB of huge pages for the 64 MiB array")
+    assert released < 0.25 * kept, (kept, released, huge)
 
 
 @needs_fork
