@@ -1183,7 +1183,7 @@ def start_skin_surface(volume, head: np.ndarray, start_kji, *, skin_faces: int |
     The child stays when the skin is done (``keep``): where the skin is done by the time
     the skull's contour is, :func:`extract_surfaces` sends it the skull's decimation,
     which then reuses the memory the skin's decimation faulted in (on
-    ``vhf_head_ct.nrrd`` 90 000 page faults fewer than in a child of its own). It ends by
+    ``vhf_head_ct.nrrd`` 3 200-3 700 page faults against 74 000 in a child of its own). It ends by
     itself after its last work (or when the job is cancelled or dropped).
 
     Parameters
@@ -1328,26 +1328,26 @@ def extract_surfaces(volume, segmentation, *, skin_faces: int | None = 10000, bo
     from . import forked
 
     finished = []
-    skull_in = "caller"  # where the first piece (the skull) is decimated
+    skin_pid = skin.pid if isinstance(skin, forked.Job) else None
     for n, ((piece, mesh, _), frac) in enumerate(zip(raw, share)):
         target = None
         if bone_faces:
             target = max(int(round(bone_faces * frac)), 200)
-        if n == 0 and len(raw) > 1 and isinstance(skin, forked.Job) and skin.forked and skin.ready(0.0):
+        if n == 0 and len(raw) > 1 and skin_pid is not None and skin.ready(0.0):
             # the skin is done: the skull in the skin's child (its heap, faulted in by the
             # skin's decimation, serves the skull's; no fork), the mandible here meanwhile
-            skin_pid = skin.pid
+            # (then() starts a child anew where the skin's takes no more work)
             finished.append(skin.then(_finish_rated, mesh, frame, target, smooth_iterations))
-            same = skin_pid is not None and finished[-1].pid == skin_pid  # else started anew
-            skull_in = "skin's child" if same else "child" if finished[-1].forked else "caller"
         elif n == 0 and len(raw) > 1 and forked.fork_enabled():  # the skull in a child of its own
             finished.append(forked.start(_finish_rated, mesh, frame, target, smooth_iterations))
-            skull_in = "child" if finished[-1].forked else "caller"
             if isinstance(skin, forked.Job):  # the skin's child is still at work: it ends with the skin,
                 skin.close()  # and it ends first: on two cores a third busy process would slow the
                 skin.ready(SKIN_WAIT_S)  # skull's child, the one the build waits for
         else:
             finished.append(_finish_rated(mesh, frame, target, smooth_iterations))
+    skull = finished[0] if finished else None  # where the first piece (the skull) is decimated
+    skull_in = ("caller" if not isinstance(skull, forked.Job) or not skull.forked
+                else "skin's child" if skin_pid is not None and skull.pid == skin_pid else "child")
     if isinstance(skin, forked.Job):
         skin.close()  # no more work for the skin's child: it ends by itself once its work is sent back
     if meanwhile is not None:
